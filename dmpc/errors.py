@@ -1,0 +1,53 @@
+"""Exceptions and warnings raised by :mod:`dmpc`.
+
+Every error raised for bad input derives from :class:`DMPCError` and from the
+matching built-in (``ValueError`` or ``TypeError``) so that callers can catch
+either.  Messages name the parameter, what was given and what was expected.
+"""
+
+from __future__ import annotations
+
+
+class DMPCError(Exception):
+    """Base class of every exception raised by :mod:`dmpc`."""
+
+
+class DimensionError(DMPCError, ValueError):
+    """An array has the wrong shape for the parameter it was passed as."""
+
+
+class ParameterError(DMPCError, ValueError):
+    """A parameter is out of its admissible range (sign, bounds, finiteness...)."""
+
+
+class GraphError(DMPCError, ValueError):
+    """An adjacency matrix or topology violates its structural requirements."""
+
+
+class InfeasibleBoundsError(ParameterError):
+    """Lower bounds exceed upper bounds, so no point can satisfy them."""
+
+
+class SolverFailure(DMPCError, RuntimeError):
+    """A solver did not return a usable solution.
+
+    Carries the problem and the raw solver result so the failure can be
+    reproduced outside the run.
+    """
+
+    def __init__(self, message: str, *, problem: object = None, result: object = None):
+        super().__init__(message)
+        self.problem = problem
+        self.result = result
+
+
+class DMPCWarning(UserWarning):
+    """Base class of every warning issued by :mod:`dmpc`."""
+
+
+class NoSpanningTreeWarning(DMPCWarning):
+    """An active communication graph has no directed spanning tree."""
+
+
+class GainConditionWarning(DMPCWarning):
+    """A controller or observer gain condition of the thesis does not hold."""

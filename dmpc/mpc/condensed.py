@@ -1,0 +1,456 @@
+"""Condensed per-agent MPC: prediction matrices, the QP, and its solution.
+
+Loop invariant: ``P`` (the Hessian) and ``C`` (the constraint matrix) depend
+only on the model, weights, horizons and bound *structure*; each step only
+``q``, ``l`` and ``u`` are rebuilt from ``(x, u_prev, ref)``.
+
+Decision vector ``z = [w; s]`` where ``w`` is ``dU`` (incremental form) or
+``U`` (positional form), stacked step by step, and ``s >= 0`` holds one slack
+per softly bounded state component (exact L1 penalty plus a small quadratic
+term so that ``P`` stays positive definite).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+import solvers
+from solvers.base import Solution
+from solvers.qp import check_hessian
+
+from ..errors import ParameterError
+from ..models import LinearModel
+from ..validation import as_array, as_bounds, positive_float, positive_int
+from .prediction import cumulative_sum_matrix, difference_matrix, incremental_matrices, positional_matrices
+from .weights import weight_matrix
+
+FORMS = ("incremental", "positional")
+
+
+@dataclass(frozen=True)
+class SolveInfo:
+    """What a solve returned besides the plan.
+
+    Attributes
+    ----------
+    status : str
+        Backend status (``"solved"``, ``"infeasible"``, ``"max_iter"``, ``"failed"``...).
+    solve_time : float
+        Seconds inside the solver.
+    iterations : int
+        Solver iterations (0 for the explicit gain).
+    found : bool
+        Whether the plan is usable (solved and finite).
+    backend : str
+        Name of the backend that produced it (``"explicit"`` for unconstrained problems).
+    objective : float
+        QP objective ``0.5 z'Pz + q'z`` (NaN when not found).
+    z : numpy.ndarray, shape (nz,)
+        Full decision vector, slacks included.
+    slack : numpy.ndarray, shape (n_slack,)
+        State-bound slacks (empty without soft state bounds).
+    extras : dict
+        Backend extras (e.g. the infeasibility certificate).
+    """
+
+    status: str
+    solve_time: float
+    iterations: int
+    found: bool
+    backend: str
+    objective: float
+    z: np.ndarray
+    slack: np.ndarray
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+class CondensedMPC:
+    """Condensed MPC of one agent, in incremental (Delta-u) or positional form.
+
+    Parameters
+    ----------
+    model : LinearModel
+        Agent model ``x(k+1) = A x(k) + B u(k)`` with ``n`` states, ``m`` inputs.
+    Hp : int
+        Prediction horizon (>= 1).
+    Hu : int
+        Control horizon, ``1 <= Hu <= Hp``; inputs are held after it.
+    Q : None, scalar, (n,) or (n, n)
+        State weight (positive semi-definite); ``None`` is the identity.
+    R : None, scalar, (m,) or (m, m)
+        Weight on ``du`` (incremental) or ``u`` (positional); positive
+        definite; ``None`` is the identity.
+    u_bounds, du_bounds : None or (lower, upper)
+        Boxes on the inputs and their increments; each side a scalar or
+        ``(m,)``; ``±inf`` entries are unbounded.
+    x_bounds : None or (lower, upper)
+        Box on the predicted states, each side scalar or ``(n,)``.
+    form : {"incremental", "positional"}
+        ``"incremental"``: decision ``dU`` (thesis section 3.3.3, SPEC 3);
+        ``"positional"``: decision ``U`` (the thesis's comparator).
+    Qf : None or (n, n), optional
+        Terminal weight replacing ``Q`` at step ``Hp``.
+    S : None, scalar, (m,) or (m, m), optional
+        Extra penalty on the input level ``u`` in the incremental form.
+    soft_state : bool, optional
+        Soften ``x_bounds`` with slacks (default ``True``) so that an
+        infeasible start never stops a run.
+    soft_penalty : float, optional
+        Linear (exact-penalty) weight of the slacks; the quadratic weight is
+        ``soft_penalty * 1e-3``.
+    solver_settings : dict, optional
+        Default settings passed to every backend created by this controller,
+        keyed by backend name, e.g. ``{"osqp": {"eps_abs": 1e-5}}``.
+
+    Attributes
+    ----------
+    Px : numpy.ndarray, shape (n*Hp, n)
+    Pu : numpy.ndarray, shape (n*Hp, m)
+        Effect of ``u(k-1)`` (zero in the positional form).
+    Pd : numpy.ndarray, shape (n*Hp, m*Hu)
+        Effect of the decision ``dU`` (or ``U`` in the positional form).
+    P : numpy.ndarray, shape (nz, nz)
+        Constant QP Hessian.
+    C : numpy.ndarray, shape (nc, nz)
+        Constant constraint matrix.
+    """
+
+    def __init__(
+        self,
+        model: LinearModel,
+        Hp: int,
+        Hu: int,
+        Q: object = None,
+        R: object = None,
+        u_bounds: object = None,
+        du_bounds: object = None,
+        x_bounds: object = None,
+        form: str = "incremental",
+        *,
+        Qf: object = None,
+        S: object = None,
+        soft_state: bool = True,
+        soft_penalty: float = 1e4,
+        solver_settings: dict[str, dict[str, Any]] | None = None,
+    ):
+        if not isinstance(model, LinearModel):
+            raise ParameterError(f"model must be a dmpc.models.LinearModel, got {type(model).__name__}")
+        if form not in FORMS:
+            raise ParameterError(f"form must be one of {FORMS}, got {form!r}")
+        self.model = model
+        self.form = form
+        self.Hp = positive_int("Hp", Hp, minimum=1)
+        self.Hu = positive_int("Hu", Hu, minimum=1, maximum=self.Hp)
+        n, m = model.n, model.m
+        self.n, self.m = n, m
+        self.Q = weight_matrix("Q", Q, n, definite=False)
+        self.R = weight_matrix("R", R, m, definite=True)
+        self.Qf = None if Qf is None else weight_matrix("Qf", Qf, n, definite=False)
+        self.S = None if S is None else weight_matrix("S", S, m, definite=False)
+        if self.S is not None and form == "positional":
+            raise ParameterError("S (input-level penalty) applies to form='incremental' only; use R in 'positional'")
+        self.u_bounds = as_bounds("u_bounds", u_bounds, m)
+        self.du_bounds = as_bounds("du_bounds", du_bounds, m)
+        self.x_bounds = as_bounds("x_bounds", x_bounds, n)
+        self.soft_state = bool(soft_state)
+        self.soft_penalty = positive_float("soft_penalty", soft_penalty)
+        self.solver_settings = dict(solver_settings or {})
+        self._build()
+        self._workspaces: dict[str, MPCWorkspace] = {}
+
+    # ------------------------------------------------------------------ construction
+    def _build(self) -> None:
+        A, B, n, m, Hp, Hu = self.model.A, self.model.B, self.n, self.m, self.Hp, self.Hu
+        if self.form == "incremental":
+            self.Px, self.Pu, self.Pd = incremental_matrices(A, B, Hp, Hu)
+        else:
+            self.Px, self.Pd = positional_matrices(A, B, Hp, Hu)
+            self.Pu = np.zeros((n * Hp, m))
+        Qs = [self.Q] * Hp
+        if self.Qf is not None:
+            Qs[-1] = self.Qf
+        self.Qbar = _blkdiag(Qs)
+        self.Rbar = np.kron(np.eye(Hu), self.R)
+        self.n_w = m * Hu
+        self._F = 2.0 * self.Pd.T @ self.Qbar  # q_w = F (Px x + Pu u_prev - Rf)
+        H = 2.0 * (self.Pd.T @ self.Qbar @ self.Pd + self.Rbar)
+        self._Tcum = cumulative_sum_matrix(m, Hu)
+        if self.S is not None:
+            Sbar = np.kron(np.eye(Hu), self.S)
+            H = H + 2.0 * self._Tcum.T @ Sbar @ self._Tcum
+            self._G_S = 2.0 * self._Tcum.T @ Sbar @ np.tile(np.eye(m), (Hu, 1))  # q_w += G_S u_prev
+        else:
+            self._G_S = None
+        self._build_constraints(H)
+
+    def _build_constraints(self, H: np.ndarray) -> None:
+        n, m, Hp, Hu, nw = self.n, self.m, self.Hp, self.Hu, self.n_w
+        ones_u = np.tile(np.eye(m), (Hu, 1))  # (m*Hu, m)
+        # Slack structure: one slack per state component with a finite soft bound.
+        lo_x = hi_x = None
+        soft_dims = np.zeros(0, dtype=int)
+        if self.x_bounds is not None:
+            lo_x, hi_x = self.x_bounds
+            if self.soft_state:
+                soft_dims = np.flatnonzero(np.isfinite(lo_x) | np.isfinite(hi_x))
+        ns = soft_dims.size
+        self.n_slack = ns
+        self.nz = nw + ns
+        E = np.kron(np.ones((Hp, 1)), np.eye(n)[:, soft_dims])  # (n*Hp, ns)
+        rows: list[np.ndarray] = []
+        blocks: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        # Each block: (label, rows C_w|C_s, lo_const, hi_const, lo_gain_state, lo_gain_uprev) — see _bound_vectors.
+
+        def add(label, Cw, Cs, lo, hi, Kx, Ku):
+            keep = np.isfinite(lo) | np.isfinite(hi)
+            if not np.any(keep):
+                return
+            rows.append(np.hstack([Cw[keep], Cs[keep]]))
+            blocks.append((label, lo[keep], hi[keep], Kx[keep], Ku[keep], np.flatnonzero(keep)))
+
+        zeros_s = np.zeros((nw, ns))
+        if self.form == "incremental":
+            if self.du_bounds is not None:
+                lo, hi = (np.tile(b, Hu) for b in self.du_bounds)
+                add("du", np.eye(nw), zeros_s, lo, hi, np.zeros((nw, n)), np.zeros((nw, m)))
+            if self.u_bounds is not None:
+                lo, hi = (np.tile(b, Hu) for b in self.u_bounds)
+                add("u", self._Tcum, zeros_s, lo, hi, np.zeros((nw, n)), ones_u)
+        else:
+            if self.u_bounds is not None:
+                lo, hi = (np.tile(b, Hu) for b in self.u_bounds)
+                add("u", np.eye(nw), zeros_s, lo, hi, np.zeros((nw, n)), np.zeros((nw, m)))
+            if self.du_bounds is not None:
+                lo, hi = (np.tile(b, Hu) for b in self.du_bounds)
+                first = np.zeros((nw, m))
+                first[:m] = -np.eye(m)  # D U - e1 u_prev in [lo, hi]  <=>  D U in [lo + e1 u_prev, ...]
+                add("du", difference_matrix(m, Hu), zeros_s, lo, hi, np.zeros((nw, n)), first)
+        if self.x_bounds is not None:
+            lo, hi = np.tile(lo_x, Hp), np.tile(hi_x, Hp)
+            inf = np.full(n * Hp, np.inf)
+            if ns == 0:
+                add("x", self.Pd, np.zeros((n * Hp, 0)), lo, hi, self.Px, self.Pu)
+            else:
+                add("x_lower", self.Pd, E, lo, inf, self.Px, self.Pu)
+                add("x_upper", self.Pd, -E, -inf, hi, self.Px, self.Pu)
+                add("slack", np.zeros((ns, nw)), np.eye(ns), np.zeros(ns), np.full(ns, np.inf),
+                    np.zeros((ns, n)), np.zeros((ns, m)))  # fmt: skip
+        self.C = np.vstack(rows) if rows else np.zeros((0, self.nz))
+        self.nc = self.C.shape[0]
+        self._blocks = blocks
+        self._lo_const = np.concatenate([b[1] for b in blocks]) if blocks else np.zeros(0)
+        self._hi_const = np.concatenate([b[2] for b in blocks]) if blocks else np.zeros(0)
+        self._Kx = np.vstack([b[3] for b in blocks]) if blocks else np.zeros((0, n))
+        self._Ku = np.vstack([b[4] for b in blocks]) if blocks else np.zeros((0, m))
+        P = np.zeros((self.nz, self.nz))
+        P[:nw, :nw] = H
+        P[nw:, nw:] = 2.0 * 1e-3 * self.soft_penalty * np.eye(ns)
+        self.P = 0.5 * (P + P.T)
+        self._q_slack = np.full(ns, self.soft_penalty)
+        self.row_labels = tuple(lbl for b in blocks for lbl in [b[0]] * b[1].size)
+        check_hessian(self.P, "P (the QP Hessian built from Q, R, the model and horizons)")
+
+    # ------------------------------------------------------------------ per-step data
+    def _check_inputs(self, x: object, u_prev: object, ref: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        x = as_array("x", x, (self.n,))
+        u_prev = np.zeros(self.m) if u_prev is None else as_array("u_prev", u_prev, (self.m,))
+        return x, u_prev, self.reference_vector(ref)
+
+    def reference_vector(self, ref: object) -> np.ndarray:
+        """Return the stacked reference ``Rf`` (n*Hp,) from ``ref`` of shape (n,) or (Hp, n)."""
+        r = np.asarray(ref, dtype=float)
+        if r.shape == (self.n,):
+            r = np.tile(r, self.Hp)
+        elif r.shape == (self.Hp, self.n):
+            r = r.reshape(-1)
+        else:
+            raise ParameterError(f"ref must have shape ({self.n},) or ({self.Hp}, {self.n}), got shape {r.shape}")
+        if not np.all(np.isfinite(r)):
+            raise ParameterError("ref must be finite")
+        return r
+
+    def vectors(self, x: np.ndarray, u_prev: np.ndarray, Rf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return ``(q, l, u)`` for validated ``x`` (n,), ``u_prev`` (m,), ``Rf`` (n*Hp,)."""
+        free = self.Px @ x + self.Pu @ u_prev - Rf
+        q_w = self._F @ free
+        if self._G_S is not None:
+            q_w = q_w + self._G_S @ u_prev
+        q = np.concatenate([q_w, self._q_slack])
+        offset = self._Kx @ x + self._Ku @ u_prev
+        return q, self._lo_const - offset, self._hi_const - offset
+
+    def qp(self, x: object, u_prev: object, ref: object) -> solvers.QP:
+        """Return the QP of one step, ``min 0.5 z'Pz + q'z s.t. l <= Cz <= u``.
+
+        Parameters
+        ----------
+        x : array_like, shape (n,)
+            Current state ``x(k)``.
+        u_prev : array_like, shape (m,) or None
+            Previously applied input ``u(k-1)`` (ignored by the positional
+            cost, used by its ``du`` bounds); ``None`` means zero.
+        ref : array_like, shape (n,) or (Hp, n)
+            Reference, constant over the horizon or per step.
+
+        Returns
+        -------
+        solvers.QP
+            Dense QP; ``z[: m*Hu]`` is ``dU`` (or ``U``), the rest slacks.
+        """
+        x, u_prev, Rf = self._check_inputs(x, u_prev, ref)
+        q, lo, hi = self.vectors(x, u_prev, Rf)
+        return solvers.QP(self.P, q, self.C, lo, hi, name=f"{self.form}-Hp{self.Hp}-Hu{self.Hu}")
+
+    @property
+    def constrained(self) -> bool:
+        """Whether the QP has any constraint row (otherwise the explicit gain solves it)."""
+        return self.nc > 0
+
+    # ------------------------------------------------------------------ solving
+    def workspace(self, solver: str = "osqp", **settings: Any) -> MPCWorkspace:
+        """Return a new, independent solver workspace for this controller (one per agent)."""
+        merged = {**self.solver_settings.get(solver, {}), **settings}
+        return MPCWorkspace(self, solver, merged)
+
+    def solve(
+        self, x: object, u_prev: object, ref: object, solver: str = "osqp", warm: bool = True
+    ) -> tuple[np.ndarray, SolveInfo]:
+        """Solve one step and return the plan.
+
+        Parameters
+        ----------
+        x, u_prev, ref
+            As in :meth:`qp`.
+        solver : str
+            Backend name (see ``solvers.available()``); unconstrained
+            problems always use the exact precomputed gain.
+        warm : bool
+            Warm-start from this controller's previous solve with ``solver``.
+
+        Returns
+        -------
+        plan : numpy.ndarray, shape (Hu, m)
+            ``dU`` (incremental form) or ``U`` (positional form).
+        info : SolveInfo
+        """
+        if solver not in self._workspaces:
+            self._workspaces[solver] = self.workspace(solver)
+        return self._workspaces[solver].solve(x, u_prev, ref, warm=warm)
+
+    def unconstrained_gain(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return the first-move gains of the unconstrained problem.
+
+        Returns
+        -------
+        Kx : numpy.ndarray, shape (m, n)
+        Ku : numpy.ndarray, shape (m, m)
+        Kr : numpy.ndarray, shape (m, n*Hp)
+            With no constraints, the first element of the plan is
+            ``-(Kx x + Ku u_prev) + Kr Rf``.
+        """
+        nw, m = self.n_w, self.m
+        Pinv_F = np.linalg.solve(self.P[:nw, :nw], self._F)[:m]
+        Ku = Pinv_F @ self.Pu
+        if self._G_S is not None:
+            Ku = Ku + np.linalg.solve(self.P[:nw, :nw], self._G_S)[:m]
+        return Pinv_F @ self.Px, Ku, Pinv_F
+
+    def predict(self, x: object, u_prev: object, plan: object) -> np.ndarray:
+        """Return the predicted states ``X`` (Hp, n) for a plan (Hu, m)."""
+        x = as_array("x", x, (self.n,))
+        u_prev = np.zeros(self.m) if u_prev is None else as_array("u_prev", u_prev, (self.m,))
+        w = as_array("plan", plan, (self.Hu, self.m)).reshape(-1)
+        return (self.Px @ x + self.Pu @ u_prev + self.Pd @ w).reshape(self.Hp, self.n)
+
+    def inputs(self, u_prev: object, plan: object) -> np.ndarray:
+        """Return the planned inputs ``U`` (Hu, m) for a plan (``dU`` or ``U``)."""
+        w = as_array("plan", plan, (self.Hu, self.m))
+        if self.form == "positional":
+            return w.copy()
+        u_prev = np.zeros(self.m) if u_prev is None else as_array("u_prev", u_prev, (self.m,))
+        return u_prev + np.cumsum(w, axis=0)
+
+    def first_input(self, u_prev: np.ndarray, plan: np.ndarray) -> np.ndarray:
+        """Return the input applied now: ``u_prev + dU[0]`` or ``U[0]``."""
+        return plan[0].copy() if self.form == "positional" else u_prev + plan[0]
+
+    def shifted_plan(self, plan: np.ndarray) -> np.ndarray:
+        """Return the previous plan shifted by one step (the safe fallback).
+
+        Incremental: ``[dU[1:], 0]`` (the input is held after the plan);
+        positional: ``[U[1:], U[-1]]``.
+        """
+        tail = np.zeros((1, self.m)) if self.form == "incremental" else plan[-1:]
+        return np.vstack([plan[1:], tail])
+
+    def describe(self) -> dict[str, Any]:
+        """Return a JSON-able description of every parameter (for run metadata)."""
+
+        def box(b):
+            return None if b is None else [b[0].tolist(), b[1].tolist()]
+
+        return {
+            "form": self.form, "Hp": self.Hp, "Hu": self.Hu, "model": self.model.describe(),
+            "Q": self.Q.tolist(), "R": self.R.tolist(), "Qf": None if self.Qf is None else self.Qf.tolist(),
+            "S": None if self.S is None else self.S.tolist(), "u_bounds": box(self.u_bounds),
+            "du_bounds": box(self.du_bounds), "x_bounds": box(self.x_bounds), "soft_state": self.soft_state,
+            "soft_penalty": self.soft_penalty, "nz": self.nz, "nc": self.nc,
+        }  # fmt: skip
+
+    def __repr__(self) -> str:
+        return (
+            f"CondensedMPC(form={self.form!r}, n={self.n}, m={self.m}, Hp={self.Hp}, Hu={self.Hu}, "
+            f"nz={self.nz}, nc={self.nc})"
+        )
+
+
+class MPCWorkspace:
+    """One agent's solver workspace for a :class:`CondensedMPC`.
+
+    The backend is set up once with the constant ``P`` and ``C``; each
+    :meth:`solve` only passes the new ``q``, ``l``, ``u`` (warm-started).
+    Unconstrained controllers use the exact Cholesky solve instead.
+    """
+
+    def __init__(self, mpc: CondensedMPC, solver: str, settings: dict[str, Any]):
+        self.mpc = mpc
+        self.solver = solver if mpc.constrained else "explicit"
+        self.backend = solvers.make(self.solver, **(settings if mpc.constrained else {}))
+        self.backend.setup(mpc.P, mpc.C)
+
+    def solve(self, x: object, u_prev: object, ref: object, warm: bool = True) -> tuple[np.ndarray, SolveInfo]:
+        """Validate inputs, solve, and return ``(plan (Hu, m), SolveInfo)``; see :meth:`CondensedMPC.solve`."""
+        mpc = self.mpc
+        x, u_prev, Rf = mpc._check_inputs(x, u_prev, ref)
+        q, lo, hi = mpc.vectors(x, u_prev, Rf)
+        return self.solve_vectors(q, lo, hi, warm=warm)
+
+    def solve_vectors(
+        self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, warm: bool = True
+    ) -> tuple[np.ndarray, SolveInfo]:
+        """Solve from precomputed QP vectors (no validation)."""
+        mpc = self.mpc
+        sol: Solution = self.backend.solve(q, lo, hi, warm=warm)
+        z = sol.z
+        objective = float(0.5 * z @ mpc.P @ z + q @ z) if sol.found else float("nan")
+        info = SolveInfo(
+            status=sol.status,
+            solve_time=sol.solve_time,
+            iterations=sol.iterations,
+            found=sol.found,
+            backend=self.backend.name,
+            objective=objective,
+            z=z,
+            slack=z[mpc.n_w :],
+            extras=sol.extras,
+        )
+        return z[: mpc.n_w].reshape(mpc.Hu, mpc.m), info
+
+
+def _blkdiag(mats: list[np.ndarray]) -> np.ndarray:
+    import scipy.linalg
+
+    return scipy.linalg.block_diag(*mats)
