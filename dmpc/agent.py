@@ -79,6 +79,7 @@ class Agent:
         solver_settings: dict | None = None,
         pinning: float = 0.0,
         exchange: str = "state",
+        estimate_disturbance: bool = False,
     ):
         self.id = int(agent_id)
         self.controller = controller
@@ -86,6 +87,9 @@ class Agent:
         self.u_prev = np.zeros(controller.m) if u0 is None else as_array(f"u0[{agent_id}]", u0, (controller.m,)).copy()
         self.pinning = float(pinning)
         self.exchange = exchange
+        self.estimate_disturbance = bool(estimate_disturbance)
+        self.d_hat = np.zeros(controller.m)
+        self._B_pinv = np.linalg.pinv(controller.model.B)
         self.plan: np.ndarray | None = None
         self.workspace = controller.workspace(solver, **(solver_settings or {})) if solver != "batched" else None
         self.step_count = 0
@@ -135,22 +139,29 @@ class Agent:
     def problem(self, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return this step's QP vectors ``(q, l, u)`` for reference ``ref``."""
         mpc = self.controller
-        return mpc.vectors(self.x, self.u_prev, mpc.reference_vector(ref))
+        d_hat = self.d_hat if self.estimate_disturbance else None
+        return mpc.vectors(self.x, self.u_prev, mpc.reference_vector(ref), d_hat)
 
-    def decide(self, inbox: Mapping[int, tuple[float, StateMessage]], leader: StateMessage | None = None) -> StepRecord:
+    def decide(
+        self,
+        inbox: Mapping[int, tuple[float, StateMessage]],
+        leader: StateMessage | None = None,
+        disturbance: np.ndarray | None = None,
+    ) -> StepRecord:
         """Solve this step's QP with the agent's own workspace, apply the input, advance the state."""
         if self.workspace is None:
             raise RuntimeError("agent was built with solver='batched'; the scheduler solves its QPs")
         q, lo, hi = self.problem(self.reference(inbox, leader))
         plan, info = self.workspace.solve_vectors(q, lo, hi)
-        return self.commit(plan, info)
+        return self.commit(plan, info, disturbance)
 
-    def commit(self, plan: np.ndarray, info: SolveInfo) -> StepRecord:
+    def commit(self, plan: np.ndarray, info: SolveInfo, disturbance: np.ndarray | None = None) -> StepRecord:
         """Apply a solved plan, or the safe fallback when the solve failed, and advance the state.
 
         The fallback is the previous plan shifted by one step (incremental:
         its next increment; positional: its next input), or the held input
-        when there is no previous plan.
+        when there is no previous plan.  ``disturbance`` (m,) is an unknown
+        matched input added by the plant, ``x+ = A x + B (u + d)``.
         """
         mpc = self.controller
         fallback = not info.found or not np.all(np.isfinite(plan))
@@ -159,7 +170,10 @@ class Agent:
         u = mpc.first_input(self.u_prev, plan)
         du = u - self.u_prev
         self.plan = plan
-        self.x = mpc.model.step(self.x, u)
+        x_next = mpc.model.step(self.x, u if disturbance is None else u + disturbance)
+        if self.estimate_disturbance:
+            self.d_hat = self._B_pinv @ (x_next - mpc.model.step(self.x, u))
+        self.x = x_next
         self.u_prev = u
         self.step_count += 1
         return StepRecord(u, du, info.status, info.solve_time, info.iterations, fallback)

@@ -43,6 +43,8 @@ def simulate(
     weighted: bool = False,
     channel: Channel | None = None,
     exchange: str = "state",
+    disturbance: Callable[[float, np.ndarray], np.ndarray] | None = None,
+    estimate_disturbance: bool = False,
     progress: bool | None = None,
     seed: int | None = None,
     label: str = "",
@@ -86,6 +88,13 @@ def simulate(
         thesis's one-step average (3.14), held over the horizon; ``"plan"``:
         agents also broadcast their predicted states and the reference is
         averaged per prediction step (removes the lag behind a moving leader).
+    disturbance : callable, optional
+        ``disturbance(t, x) -> (N, m)``: unknown matched input disturbance,
+        sampled at ``t = kT`` from the states ``x`` (N, n) and held over the
+        step, ``x_i+ = A x_i + B (u_i + d_i)``; the agents do not know it.
+    estimate_disturbance : bool
+        Each agent estimates a matched disturbance from its last transition
+        and holds it over its prediction (offset-free; see :class:`Agent`).
     progress : bool, optional
         Show a progress bar (default: only on a terminal).
     seed : int, optional
@@ -136,7 +145,7 @@ def simulate(
         raise ParameterError("solver='batched' needs one controller shared by all agents")
     agents = [
         Agent(i, controllers[i], x0[i], u0[i], solver=solver, solver_settings=solver_settings, pinning=b[i],
-              exchange=exchange)
+              exchange=exchange, estimate_disturbance=estimate_disturbance)
         for i in range(N)
     ]
     batch = _make_batch(controllers[0]) if batched else None
@@ -171,10 +180,11 @@ def simulate(
             sources = graphs.in_neighbors(adj, i)
             received = bus.inbox(i, sources, k)
             inboxes.append({j: (adj[i, j] if weighted else 1.0, msg) for j, msg in received.items()})
+        dist = _disturbance(disturbance, t, X[k], N, m)
         if batch is None:
-            records = [agent.decide(inboxes[i], leader_msg) for i, agent in enumerate(agents)]
+            records = [agent.decide(inboxes[i], leader_msg, dist[i]) for i, agent in enumerate(agents)]
         else:
-            records = _decide_batched(agents, inboxes, leader_msg, batch)
+            records = _decide_batched(agents, inboxes, leader_msg, batch, dist)
         for i, (agent, rec) in enumerate(zip(agents, records)):
             U[k, i], dU[k, i], status[k, i] = rec.u, rec.du, rec.status
             times[k, i], iters[k, i], fallback[k, i] = rec.solve_time, rec.iterations, rec.fallback
@@ -192,6 +202,8 @@ def simulate(
         "weighted": weighted, "exchange": exchange, "pinning": b if leader_fn else None,
         "leader": None if leader_fn is None else (repr(leader) if callable(leader) else np.asarray(leader)),
         "channel": None if channel is None else channel.describe(), "seed": seed, "tol": tol,
+        "disturbance": None if disturbance is None else repr(disturbance),
+        "estimate_disturbance": estimate_disturbance,
     }  # fmt: skip
     return SimulationResult(X, U, dU, gidx, times, status.astype(str), iters.astype(int), fallback, T,
                             leader_traj, meta)  # fmt: skip
@@ -225,6 +237,15 @@ def _leader_function(leader: object, n: int) -> Callable[[float], np.ndarray]:
     return lambda t: state
 
 
+def _disturbance(fn: Callable | None, t: float, x: np.ndarray, N: int, m: int) -> np.ndarray:
+    if fn is None:
+        return np.zeros((N, m))
+    d = np.asarray(fn(t, x.copy()), dtype=float)
+    if d.shape != (N, m) or not np.all(np.isfinite(d)):
+        raise DimensionError(f"disturbance(t, x) must return a finite array of shape ({N}, {m}), got shape {d.shape}")
+    return d
+
+
 def _make_batch(mpc: CondensedMPC) -> Any:
     from solvers import BatchedQP
 
@@ -232,7 +253,7 @@ def _make_batch(mpc: CondensedMPC) -> Any:
 
 
 def _decide_batched(
-    agents: list[Agent], inboxes: list[dict], leader_msg: StateMessage | None, batch: Any
+    agents: list[Agent], inboxes: list[dict], leader_msg: StateMessage | None, batch: Any, dist: np.ndarray
 ) -> list[StepRecord]:
     mpc = agents[0].controller
     vecs = [a.problem(a.reference(inboxes[i], leader_msg)) for i, a in enumerate(agents)]
@@ -249,5 +270,5 @@ def _decide_batched(
         found = st in ("solved", "solved_inaccurate") and bool(np.all(np.isfinite(z)))
         info = SolveInfo(st, per_agent_time, int(iterations[i]) if iterations.size == len(agents) else 0, found,
                          "batched", float("nan"), z, z[mpc.n_w:])  # fmt: skip
-        records.append(agent.commit(z[: mpc.n_w].reshape(mpc.Hu, mpc.m), info))
+        records.append(agent.commit(z[: mpc.n_w].reshape(mpc.Hu, mpc.m), info, dist[i]))
     return records

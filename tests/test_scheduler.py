@@ -211,3 +211,30 @@ def test_batched_needs_shared_controller():
     mpc = [dmpc.CondensedMPC(models.single_integrator(0.1), Hp=3, Hu=2, u_bounds=(-1, 1)) for _ in range(4)]
     with pytest.raises(ParameterError, match="solver='batched' needs one controller shared by all agents"):
         dmpc.simulate(mpc, thesis_topology(), X0_SI, steps=2, solver="batched")
+
+
+def test_constant_disturbance_offset_and_its_removal():
+    """A constant matched disturbance leaves a tracking offset unless the agents estimate it.
+
+    The thesis credits the Delta-u cost with integral action (3.3.2). With state feedback and no
+    disturbance model neither form is offset-free. With the one-step disturbance estimate the
+    incremental form is; the positional form is not, because its cost penalises the input level
+    that must cancel the disturbance.
+    """
+    d = lambda t, x: np.full((4, 1), 0.5)  # noqa: E731
+    kw = {"leader": [1.0], "pinning": [1.0, 0, 0, 0], "steps": 600, "disturbance": d}
+    final = {}
+    for form in ("incremental", "positional"):
+        mpc = dmpc.CondensedMPC(models.single_integrator(0.1), Hp=10, Hu=3, form=form)
+        for est in (False, True):
+            run = dmpc.simulate(mpc, graphs.chain(4), X0_SI, estimate_disturbance=est, **kw)
+            final[form, est] = run.tracking_error()[-20:]
+    assert final["incremental", False].min() > 0.1
+    assert final["incremental", True].max() < 1e-6
+    assert final["positional", False].min() > 0.1 and final["positional", True].min() > 0.1
+
+
+def test_disturbance_shape_is_checked():
+    mpc = dmpc.CondensedMPC(models.single_integrator(0.1), Hp=3, Hu=2)
+    with pytest.raises(DimensionError, match=r"disturbance\(t, x\) must return a finite array of shape \(4, 1\)"):
+        dmpc.simulate(mpc, thesis_topology(), X0_SI, steps=2, disturbance=lambda t, x: np.zeros(4))

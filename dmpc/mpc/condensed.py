@@ -164,11 +164,14 @@ class CondensedMPC:
     # ------------------------------------------------------------------ construction
     def _build(self) -> None:
         A, B, n, m, Hp, Hu = self.model.A, self.model.B, self.n, self.m, self.Hp, self.Hu
+        # Effect on X of an input held constant over the horizon (a matched constant disturbance).
+        self._held_input = incremental_matrices(A, B, Hp, 1)[1]
         if self.form == "incremental":
             self.Px, self.Pu, self.Pd = incremental_matrices(A, B, Hp, Hu)
         else:
             self.Px, self.Pd = positional_matrices(A, B, Hp, Hu)
             self.Pu = np.zeros((n * Hp, m))
+
         Qs = [self.Q] * Hp
         if self.Qf is not None:
             Qs[-1] = self.Qf
@@ -201,15 +204,18 @@ class CondensedMPC:
         self.nz = nw + ns
         E = np.kron(np.ones((Hp, 1)), np.eye(n)[:, soft_dims])  # (n*Hp, ns)
         rows: list[np.ndarray] = []
+        # Each block: (label, lower, upper, gain on x, gain on u_prev, gain on the disturbance estimate);
+        # the bounds of a step are lower/upper - (Kx x + Ku u_prev + Kd d_hat).
         blocks: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
-        # Each block: (label, rows C_w|C_s, lo_const, hi_const, lo_gain_state, lo_gain_uprev) — see _bound_vectors.
 
         def add(label, Cw, Cs, lo, hi, Kx, Ku):
             keep = np.isfinite(lo) | np.isfinite(hi)
             if not np.any(keep):
                 return
             rows.append(np.hstack([Cw[keep], Cs[keep]]))
-            blocks.append((label, lo[keep], hi[keep], Kx[keep], Ku[keep], np.flatnonzero(keep)))
+            # A disturbance estimate acts like a held extra input on the predicted states only.
+            Kd = self._held_input[keep] if label.startswith("x") else np.zeros((int(keep.sum()), m))
+            blocks.append((label, lo[keep], hi[keep], Kx[keep], Ku[keep], Kd))
 
         zeros_s = np.zeros((nw, ns))
         if self.form == "incremental":
@@ -245,6 +251,7 @@ class CondensedMPC:
         self._hi_const = np.concatenate([b[2] for b in blocks]) if blocks else np.zeros(0)
         self._Kx = np.vstack([b[3] for b in blocks]) if blocks else np.zeros((0, n))
         self._Ku = np.vstack([b[4] for b in blocks]) if blocks else np.zeros((0, m))
+        self._Kd = np.vstack([b[5] for b in blocks]) if blocks else np.zeros((0, m))
         P = np.zeros((self.nz, self.nz))
         P[:nw, :nw] = H
         P[nw:, nw:] = 2.0 * 1e-3 * self.soft_penalty * np.eye(ns)
@@ -272,14 +279,25 @@ class CondensedMPC:
             raise ParameterError("ref must be finite")
         return r
 
-    def vectors(self, x: np.ndarray, u_prev: np.ndarray, Rf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Return ``(q, l, u)`` for validated ``x`` (n,), ``u_prev`` (m,), ``Rf`` (n*Hp,)."""
+    def vectors(
+        self, x: np.ndarray, u_prev: np.ndarray, Rf: np.ndarray, d_hat: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return ``(q, l, u)`` for validated ``x`` (n,), ``u_prev`` (m,), ``Rf`` (n*Hp,).
+
+        ``d_hat`` (m,) is an estimate of a constant matched input disturbance
+        (``x+ = A x + B (u + d)``); it shifts the predicted states, not the
+        input bounds (offset-free tracking).
+        """
         free = self.Px @ x + self.Pu @ u_prev - Rf
+        if d_hat is not None:
+            free = free + self._held_input @ d_hat
         q_w = self._F @ free
         if self._G_S is not None:
             q_w = q_w + self._G_S @ u_prev
         q = np.concatenate([q_w, self._q_slack])
         offset = self._Kx @ x + self._Ku @ u_prev
+        if d_hat is not None:
+            offset = offset + self._Kd @ d_hat
         return q, self._lo_const - offset, self._hi_const - offset
 
     def qp(self, x: object, u_prev: object, ref: object) -> solvers.QP:
