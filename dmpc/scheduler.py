@@ -40,6 +40,7 @@ def simulate(
     solver_settings: dict[str, Any] | None = None,
     leader: LeaderSpec = None,
     pinning: object = None,
+    leader_preview: bool = True,
     weighted: bool = False,
     channel: Channel | None = None,
     exchange: str = "state",
@@ -78,6 +79,10 @@ def simulate(
         states.
     pinning : array_like, shape (N,), optional
         ``b_i >= 0``, required with ``leader``.
+    leader_preview : bool
+        With a leader trajectory, send pinned followers the leader's next
+        ``Hp`` states (default); ``False`` sends only its current state (the
+        information the thesis's fixed-time observers get).
     weighted : bool
         Use ``a_ij`` as reference weights (otherwise the thesis's (3.14):
         every in-neighbour counts once).
@@ -172,7 +177,7 @@ def simulate(
         gidx[k] = topo.index(k)
         leader_msg = None
         if leader_fn is not None:
-            future = np.array([leader_fn((k + l) * T) for l in range(1, Hp + 1)])
+            future = np.array([leader_fn((k + l) * T) for l in range(1, Hp + 1)]) if leader_preview else None
             leader_traj[k] = leader_fn(t)
             leader_msg = StateMessage.from_arrays(LEADER, k, leader_traj[k], future, t)
         inboxes = []
@@ -199,7 +204,7 @@ def simulate(
         else controllers[0].describe(),
         "topology": topo.describe(),
         "x0": x0, "u0": u0, "steps": steps, "T": T, "solver": solver, "solver_settings": solver_settings or {},
-        "weighted": weighted, "exchange": exchange, "pinning": b if leader_fn else None,
+        "weighted": weighted, "exchange": exchange, "leader_preview": leader_preview, "pinning": b if leader_fn else None,
         "leader": None if leader_fn is None else (repr(leader) if callable(leader) else np.asarray(leader)),
         "channel": None if channel is None else channel.describe(), "seed": seed, "tol": tol,
         "disturbance": None if disturbance is None else repr(disturbance),
