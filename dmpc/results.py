@@ -141,7 +141,7 @@ class SimulationResult:
         return out
 
     def solver_failures(self) -> int:
-        """Number of (step, agent) solves whose plan was replaced by the fallback."""
+        """Return the number of (step, agent) solves whose plan was replaced by the fallback."""
         return int(np.sum(self.fallback))
 
     def summary(self, tol: float | None = None, components: object = None) -> dict[str, Any]:

@@ -149,8 +149,17 @@ def simulate(
     if batched and len({id(c) for c in controllers}) != 1:
         raise ParameterError("solver='batched' needs one controller shared by all agents")
     agents = [
-        Agent(i, controllers[i], x0[i], u0[i], solver=solver, solver_settings=solver_settings, pinning=b[i],
-              exchange=exchange, estimate_disturbance=estimate_disturbance)
+        Agent(
+            i,
+            controllers[i],
+            x0[i],
+            u0[i],
+            solver=solver,
+            solver_settings=solver_settings,
+            pinning=b[i],
+            exchange=exchange,
+            estimate_disturbance=estimate_disturbance,
+        )
         for i in range(N)
     ]
     batch = _make_batch(controllers[0]) if batched else None
@@ -204,7 +213,8 @@ def simulate(
         else controllers[0].describe(),
         "topology": topo.describe(),
         "x0": x0, "u0": u0, "steps": steps, "T": T, "solver": solver, "solver_settings": solver_settings or {},
-        "weighted": weighted, "exchange": exchange, "leader_preview": leader_preview, "pinning": b if leader_fn else None,
+        "weighted": weighted, "exchange": exchange, "leader_preview": leader_preview,
+        "pinning": b if leader_fn else None,
         "leader": None if leader_fn is None else (repr(leader) if callable(leader) else np.asarray(leader)),
         "channel": None if channel is None else channel.describe(), "seed": seed, "tol": tol,
         "disturbance": None if disturbance is None else repr(disturbance),
@@ -226,9 +236,8 @@ def _controllers(controller: object, N: int) -> list[CondensedMPC]:
     ref = ctrls[0]
     for i, c in enumerate(ctrls[1:], start=1):
         if (c.n, c.m, c.model.T) != (ref.n, ref.m, ref.model.T):
-            raise DimensionError(
-                f"controller[{i}] has (n, m, T) = {(c.n, c.m, c.model.T)}, controller[0] has {(ref.n, ref.m, ref.model.T)}"
-            )
+            got, want = (c.n, c.m, c.model.T), (ref.n, ref.m, ref.model.T)
+            raise DimensionError(f"controller[{i}] has (n, m, T) = {got}, controller[0] has {want}")
     return ctrls
 
 

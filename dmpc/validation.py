@@ -53,7 +53,8 @@ def as_array(name: str, value: object, shape: Shape, *, finite: bool = True) -> 
     if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
         raise DimensionError(f"{name} must have shape {_shape_text(shape)}, got shape {arr.shape}")
     if finite and not np.all(np.isfinite(arr)):
-        raise ParameterError(f"{name} must be finite, got non-finite entries at {np.argwhere(~np.isfinite(arr))[:3].tolist()}")
+        where = np.argwhere(~np.isfinite(arr))[:3].tolist()
+        raise ParameterError(f"{name} must be finite, got non-finite entries at {where}")
     return arr
 
 

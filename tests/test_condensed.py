@@ -5,11 +5,11 @@ import pytest
 import qpsolvers
 import scipy.linalg
 import scipy.sparse
+from tolerances import FIRST_MOVE, LQR_GAIN
 
 import dmpc
 from dmpc import models
 from dmpc.errors import DimensionError, InfeasibleBoundsError, ParameterError
-from tolerances import FIRST_MOVE, LQR_GAIN
 
 
 def sparse_first_move(model, Hp, Hu, Q, R, x, u_prev, ref, form, u_bounds=None, du_bounds=None, x_bounds=None):
@@ -190,7 +190,7 @@ def test_time_varying_reference_shape():
 def test_soft_state_bounds_keep_infeasible_start_solvable():
     mpc = dmpc.CondensedMPC(models.double_integrator(0.1), Hp=10, Hu=3, u_bounds=(-1, 1),
                             x_bounds=([-5, -1], [5, 1]))  # fmt: skip
-    plan, info = mpc.solve([8.0, 3.0], [0.0], [0.0, 0.0])  # starts outside the state box
+    _, info = mpc.solve([8.0, 3.0], [0.0], [0.0, 0.0])  # starts outside the state box
     assert info.found
     assert info.slack.max() > 0.1  # the violation is carried by the slack
     hard = dmpc.CondensedMPC(models.double_integrator(0.1), Hp=10, Hu=3, u_bounds=(-1, 1),
@@ -246,5 +246,5 @@ def test_solve_validation(args, error, match):
 
 
 def test_model_type_checked():
-    with pytest.raises(ParameterError, match="model must be a dmpc.models.LinearModel, got ndarray"):
+    with pytest.raises(ParameterError, match=r"model must be a dmpc\.models\.LinearModel, got ndarray"):
         dmpc.CondensedMPC(np.eye(2), Hp=3, Hu=2)

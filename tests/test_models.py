@@ -52,8 +52,16 @@ def test_model_is_frozen_and_read_only():
 @pytest.mark.parametrize(
     ("kwargs", "error", "match"),
     [
-        ({"A": np.ones((2, 3)), "B": np.ones((2, 1)), "T": 0.1}, DimensionError, r"A must be square \(n, n\), got shape \(2, 3\)"),
-        ({"A": np.eye(2), "B": np.ones((3, 1)), "T": 0.1}, DimensionError, r"B must have shape \(2, any\), got shape \(3, 1\)"),
+        (
+            {"A": np.ones((2, 3)), "B": np.ones((2, 1)), "T": 0.1},
+            DimensionError,
+            r"A must be square \(n, n\), got shape \(2, 3\)",
+        ),
+        (
+            {"A": np.eye(2), "B": np.ones((3, 1)), "T": 0.1},
+            DimensionError,
+            r"B must have shape \(2, any\), got shape \(3, 1\)",
+        ),
         ({"A": [[np.nan]], "B": [[1.0]], "T": 0.1}, ParameterError, "A must be finite"),
         ({"A": np.eye(1), "B": [[1.0]], "T": 0.0}, ParameterError, r"T must be > 0"),
     ],

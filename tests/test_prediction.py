@@ -3,10 +3,10 @@
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from tolerances import ALGEBRA
 
 import dmpc
 from dmpc import models
-from tolerances import ALGEBRA
 
 
 @st.composite
@@ -43,7 +43,9 @@ def test_incremental_matrices_match_rollout(problem):
     expected = rollout(model, x, inputs, Hp)
     got = mpc.Px @ x + mpc.Pu @ u_prev + mpc.Pd @ dU.reshape(-1)
     np.testing.assert_allclose(got, expected, atol=ALGEBRA * (1 + np.abs(expected).max()))
-    np.testing.assert_allclose(mpc.predict(x, u_prev, dU).reshape(-1), expected, atol=1e-8 * (1 + np.abs(expected).max()))
+    np.testing.assert_allclose(
+        mpc.predict(x, u_prev, dU).reshape(-1), expected, atol=1e-8 * (1 + np.abs(expected).max())
+    )
 
 
 @settings(max_examples=60, deadline=None)

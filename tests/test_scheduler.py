@@ -2,13 +2,13 @@
 
 import numpy as np
 import pytest
+from tolerances import FEASIBILITY
 
 import dmpc
 import solvers
 from dmpc import graphs, models
 from dmpc.errors import DimensionError, GraphError, ParameterError
 from solvers.base import FAILED, SOLVED, Solution
-from tolerances import FEASIBILITY
 
 X0_SI = [[50.0], [-35.0], [60.0], [-200.0]]
 X0_DI = [[10.0, 0.0], [0.0, 0.0], [-2.0, 0.0], [6.0, 0.0]]
