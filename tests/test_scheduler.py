@@ -168,6 +168,7 @@ def test_save_and_load_round_trip(tmp_path):
     for name in ("x", "u", "du", "graph_index", "solve_time", "iterations", "fallback", "status"):
         np.testing.assert_array_equal(getattr(back, name), getattr(res, name))
     assert back.T == res.T and back.meta["seed"] == 3 and back.meta["controller"]["Hp"] == 5
+    assert back.meta["controller"]["Q"] == [[1.0, 0.0], [0.0, 1.0]]  # numbers stay numbers in meta.json
     assert back.consensus_time(0.5, [0]) == res.consensus_time(0.5, [0])
     import json
 
