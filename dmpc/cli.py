@@ -1,0 +1,297 @@
+"""The ``dmpc`` command line.
+
+::
+
+    dmpc list                                   # scenarios, descriptions, references
+    dmpc run thesis-ch3-compare                 # data, metadata, PNGs, summary.csv -> results/NAME
+    dmpc run thesis-ch3-di --set steps=300 --set "Hp=[3,9]" --out /tmp/di --no-figures
+    dmpc bench ...                              # forwarded to ``python -m solvers.bench``
+
+Exit codes: 0 success, 1 runtime failure, 2 usage error (unknown scenario,
+bad ``--set``, bad option).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import csv
+import importlib
+import importlib.util
+import inspect
+import math
+import re
+import runpy
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from .errors import DMPCError
+
+__all__ = ["main", "parse_override"]
+
+_SUMMARY_COLUMNS = (
+    "label", "tol", "consensus_time_s", "input_energy", "peak_abs_u", "median_solve_us", "fallbacks", "max_violation",
+)  # fmt: skip
+
+
+class UsageError(Exception):
+    """A command-line usage error (exit code 2)."""
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Parse one ``--set key=value``; the value is a Python literal when it parses as one.
+
+    Parameters
+    ----------
+    text : str
+        ``"steps=100"``, ``"Hp=[3,6]"``, ``"Hp=3,6"`` (a tuple), ``"solver=daqp"``.
+
+    Returns
+    -------
+    (str, object)
+        The key and the parsed value (``int``, ``float``, ``list``, ``None``... or the raw string).
+
+    Raises
+    ------
+    UsageError
+        If ``text`` has no ``=`` or an empty key.
+    """
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    if not sep or not key.isidentifier():
+        raise UsageError(f"--set expects key=value with a Python identifier as key, got {text!r}")
+    value = value.strip()
+    if value.lower() in ("none", "null"):
+        return key, None
+    if value.lower() in ("true", "false"):
+        return key, value.lower() == "true"
+    try:
+        return key, ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        return key, value
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dmpc",
+        description="Distributed MPC of robot teams: run the named scenarios and the solver benchmark.",
+        epilog="Every `dmpc run NAME` is `dmpc.scenarios.run(NAME, **overrides)` in Python.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    sub.add_parser("list", help="list the scenarios with descriptions and references")
+    run = sub.add_parser(
+        "run",
+        help="run a scenario and write data, metadata, figures and summary.csv",
+        description="Run scenario NAME, save every result under DIR/<label>/, figures as PNG under DIR, "
+        "DIR/summary.csv, and print the summary table with the consensus tolerance used.",
+    )
+    run.add_argument("name", metavar="NAME", help="scenario name (see `dmpc list`)")
+    run.add_argument("--out", metavar="DIR", type=Path, default=None, help="output directory (default results/NAME)")
+    run.add_argument(
+        "--set",
+        dest="overrides",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="scenario override, repeatable; VALUE is a Python literal (e.g. steps=300, 'Hp=[3,6]', Q=2.0)",
+    )
+    run.add_argument("--format", choices=("csv", "parquet"), default="csv", help="table format of saved arrays")
+    run.add_argument("--no-figures", action="store_true", help="do not draw PNG figures")
+    run.add_argument("--dpi", type=int, default=120, help="resolution of the PNG figures (default 120)")
+    sub.add_parser(
+        "bench",
+        help="solver benchmark (forwards every argument to `python -m solvers.bench`)",
+        add_help=False,
+    )
+    return parser
+
+
+# ---------------------------------------------------------------------------- list
+def _cmd_list() -> int:
+    from . import scenarios
+
+    rows = [(s.name, s.description, s.reference) for s in (scenarios.get(n) for n in scenarios.names())]
+    if not rows:
+        print("no scenarios registered")
+        return 0
+    width = max(len(r[0]) for r in rows)
+    for name, description, reference in rows:
+        print(f"{name:<{width}}  {description}")
+        if reference:
+            print(f"{'':<{width}}  reproduces: {reference}")
+    return 0
+
+
+# ---------------------------------------------------------------------------- run
+def _safe_name(label: str) -> str:
+    name = re.sub(r"[^A-Za-z0-9._=+-]+", "_", str(label)).strip("._")
+    return name or "result"
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        if math.isinf(value):
+            return "inf"
+        return f"{value:.4g}"
+    return str(value)
+
+
+def _accepts(fn: Any, name: str) -> bool:
+    """Whether callable ``fn`` takes a keyword argument ``name``."""
+    try:
+        params = inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        return False
+    return name in params or any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+
+
+def _summary_row(result: Any) -> dict[str, Any]:
+    meta = getattr(result, "meta", {}) or {}
+    components = meta.get("consensus_components")
+    if components is not None and _accepts(result.summary, "components"):
+        row = dict(result.summary(components=components))
+    else:
+        row = dict(result.summary())
+    extra = meta.get("summary_extra") or {}
+    if isinstance(extra, dict):
+        row.update(extra)
+    return row
+
+
+def _print_table(rows: list[dict[str, Any]], columns: Sequence[str]) -> None:
+    cells = [[_fmt(r.get(c, "")) for c in columns] for r in rows]
+    numeric = [all(isinstance(r.get(c), (int, float)) for r in rows) for c in columns]
+    widths = [max(len(c), *(len(row[k]) for row in cells)) for k, c in enumerate(columns)]
+
+    def line(values: Sequence[str]) -> str:
+        parts = [v.rjust(w) if num else v.ljust(w) for v, w, num in zip(values, widths, numeric, strict=True)]
+        return "  ".join(parts).rstrip()
+
+    print(line(list(columns)))
+    print(line(["-" * w for w in widths]))
+    for row in cells:
+        print(line(row))
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from . import scenarios
+
+    if args.name not in scenarios.names():
+        raise UsageError(f"unknown scenario {args.name!r}; known scenarios: {', '.join(scenarios.names())}")
+    overrides = dict(parse_override(text) for text in args.overrides)
+    scenario = scenarios.get(args.name)
+    try:
+        results = scenario.run(**overrides)
+    except (TypeError, ValueError) as exc:
+        if overrides:
+            raise UsageError(f"scenario {args.name!r} rejected the overrides {overrides}: {exc}") from exc
+        raise
+    out = Path(args.out) if args.out is not None else Path("results") / args.name
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for label, result in results.items():
+        target = out / _safe_name(label)
+        if _accepts(result.save, "fmt"):
+            result.save(target, fmt=args.format)
+        elif args.format != "csv":
+            raise UsageError(f"{type(result).__name__} results of {args.name!r} can only be saved as csv")
+        else:
+            result.save(target)
+        row = _summary_row(result)
+        row["label"] = row.get("label") or label
+        rows.append(row)
+    columns = list(_SUMMARY_COLUMNS) + sorted({k for r in rows for k in r} - set(_SUMMARY_COLUMNS))
+    with open(out / "summary.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: _fmt(v) if isinstance(v, float) and math.isinf(v) else v for k, v in row.items()})
+    figures: list[Path] = []
+    if not args.no_figures:
+        if scenario.figures:
+            figs = scenario.figures(results)
+        else:
+            figs = {_safe_name(k): r.plot() for k, r in results.items() if hasattr(r, "plot")}
+        for fname, fig in figs.items():
+            path = out / f"{_safe_name(fname)}.png"
+            fig.savefig(path, dpi=args.dpi)
+            figures.append(path)
+    print(f"scenario {args.name}: {len(results)} result(s) -> {out}")
+    metas = [getattr(r, "meta", {}) or {} for r in results.values()]
+    rule = next((m["tolerance_rule"] for m in metas if m.get("tolerance_rule")), None)
+    tracked = any(getattr(r, "leader", None) is not None for r in results.values())
+    measure = "the tracking error max_i ||x_i - x_0||" if tracked else "the spread max_ij ||x_i - x_j||"
+    print(f"consensus time: first time after which {measure} stays <= tol" + (f"; tol = {rule}" if rule else ""))
+    _print_table(rows, [c for c in columns if any(c in r for r in rows)])
+    if figures:
+        print("figures: " + ", ".join(p.name for p in figures))
+    return 0
+
+
+# ---------------------------------------------------------------------------- bench
+def _cmd_bench(argv: list[str]) -> int:
+    try:
+        module = importlib.import_module("solvers.bench")
+    except ImportError as exc:
+        print(f"dmpc bench: the benchmark harness solvers.bench is not available ({exc})", file=sys.stderr)
+        return 1
+    fn = getattr(module, "main", None)
+    if fn is None and importlib.util.find_spec("solvers.bench.__main__") is not None:
+        saved = sys.argv
+        sys.argv = ["dmpc bench", *argv]
+        try:
+            runpy.run_module("solvers.bench", run_name="__main__", alter_sys=False)
+        except SystemExit as exc:
+            return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        finally:
+            sys.argv = saved
+        return 0
+    if fn is None:
+        print("dmpc bench: solvers.bench has no command-line entry point (main or __main__) yet", file=sys.stderr)
+        return 1
+    try:
+        code = fn(argv)
+    except SystemExit as exc:
+        code = exc.code
+    return code if isinstance(code, int) else (0 if code is None else 1)
+
+
+# ---------------------------------------------------------------------------- entry point
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``dmpc`` command line.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Arguments without the program name (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit code: 0 success, 1 runtime failure, 2 usage error.
+    """
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    if args_list and args_list[0] == "bench":
+        return _cmd_bench(args_list[1:])
+    parser = _parser()
+    try:
+        args = parser.parse_args(args_list)
+    except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
+        return exc.code if isinstance(exc.code, int) else 2
+    try:
+        if args.command == "list":
+            return _cmd_list()
+        return _cmd_run(args)
+    except UsageError as exc:
+        print(f"dmpc: error: {exc}", file=sys.stderr)
+        return 2
+    except (DMPCError, ValueError, OSError) as exc:
+        print(f"dmpc: error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
