@@ -1,0 +1,705 @@
+"""Nonlinear MPC of one unicycle with CasADi and IPOPT (SPEC section 7).
+
+The optimal control problem solved at every step, from the measured pose
+``x(k)``, over the horizon ``N`` (predictions indexed ``1..N``)::
+
+    min   sum_{l=1}^{N-1} |X_l - r_l|_Q^2 + |X_N - r_N|_Qf^2
+        + sum_{l=0}^{N-1} |U_l - u_ref,l|_R^2 + |U_l - U_{l-1}|_S^2      (U_{-1} = u(k-1))
+        + c sum_{l=1}^{N-1} |p_l - p^own_l|^2                                (optional)
+        + rho_1 sum s + rho_2 sum s^2
+    s.t.  X_0 = x(k),  X_{l+1} = F_RK4(X_l, U_l)
+          v_min <= v_l <= v_max,  omega_min <= omega_l <= omega_max
+          dv_min <= v_l - v_{l-1} <= dv_max  (and the same for omega; optional)
+          a_j (|p_l - q_{j,l}|^2 - (d_min + margin)^2) + s_{l,j} >= 0,  s >= 0   (optional)
+
+``r`` are the reference poses (built by the agent from its neighbours'
+messages and the formation offsets), ``q_j`` the predicted positions of the
+neighbours ``j`` (``a_j = 1`` for the slots in use, 0 otherwise).  The
+collision constraint is soft: the slack ``s`` (m^2) is penalised with an L1
+weight (an exact penalty once it exceeds the constraint multipliers) plus a
+small quadratic one, so the NLP is always feasible.
+
+With ``shooting="multiple"`` the decision vector holds ``X`` and ``U``
+(dynamics as equality constraints); with ``shooting="single"`` only ``U``
+(the states are the RK4 rollout).  The NLP is built once, with the current
+pose, the previous input, the references, the neighbours' paths and the
+agent's own broadcast path (``p^own``, consistency term) as parameters, and
+re-solved every step; a warm start is the previous primal and
+dual solution shifted by one stage (:meth:`UnicycleNMPC.shift`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..errors import DimensionError, ParameterError
+from ..validation import as_array, as_bounds, positive_float, positive_int
+from .unicycle import OMEGA_MAX, V_HARDWARE_MAX, V_SAFE, casadi_rk4, rk4_step, rollout
+
+__all__ = ["NMPCInfo", "NMPCSettings", "NMPCSolution", "UnicycleNMPC"]
+
+#: IPOPT return statuses accepted as a usable solution.
+ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+#: Options passed to ``nlpsol`` itself (everything else goes to IPOPT).
+_NLPSOL_KEYS = {"print_time", "expand", "verbose", "record_time", "error_on_fail", "calc_lam_p", "calc_lam_x"}
+
+_IPOPT_DEFAULTS: dict[str, Any] = {
+    "ipopt.print_level": 0,
+    "ipopt.sb": "yes",
+    "print_time": False,
+    "ipopt.max_iter": 200,
+    "ipopt.tol": 1e-6,
+    "ipopt.acceptable_tol": 1e-4,
+    "ipopt.acceptable_iter": 5,
+}
+
+_IPOPT_WARM: dict[str, Any] = {
+    "ipopt.warm_start_init_point": "yes",
+    "ipopt.warm_start_bound_push": 1e-6,
+    "ipopt.warm_start_slack_bound_push": 1e-6,
+    "ipopt.warm_start_mult_bound_push": 1e-6,
+    "ipopt.mu_init": 1e-4,
+}
+
+
+def _weight(name: str, value: object, size: int, default: np.ndarray) -> np.ndarray:
+    """Return a symmetric PSD weight matrix from ``None``, a diagonal (size,) or a (size, size) array."""
+    if value is None:
+        return default.copy()
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(size, float(arr))
+    if arr.shape == (size,):
+        arr = np.diag(arr)
+    if arr.shape != (size, size):
+        raise DimensionError(
+            f"{name} must be None, a scalar, shape ({size},) or ({size}, {size}), got shape {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ParameterError(f"{name} must be finite")
+    if not np.allclose(arr, arr.T):
+        raise ParameterError(f"{name} must be symmetric")
+    if np.linalg.eigvalsh(arr).min() < -1e-12:
+        raise ParameterError(f"{name} must be positive semidefinite")
+    return arr
+
+
+def _input_box(name: str, value: object, hard: float | None) -> tuple[float, float]:
+    """Validate a scalar bound ``b`` (-> ``(-b, b)``) or a ``(lower, upper)`` pair with ``lower < 0 < upper``."""
+    if value is None:
+        raise ParameterError(f"{name} is required (a bound b > 0 or a (lower, upper) pair)")
+    if np.ndim(value) == 0:
+        b = positive_float(name, value)
+        lo, hi = -b, b
+    else:
+        box = as_bounds(name, value, 1)
+        assert box is not None
+        lo, hi = float(box[0][0]), float(box[1][0])
+    if not hi > 0:
+        raise ParameterError(f"{name}: the upper bound must be > 0, got {hi:g}")
+    if not lo < hi or not np.isfinite(lo) or not np.isfinite(hi):
+        raise ParameterError(f"{name} must be a finite pair with lower < upper, got ({lo:g}, {hi:g})")
+    if lo > 0:
+        raise ParameterError(f"{name}: the lower bound must be <= 0 (zero input must be admissible), got {lo:g}")
+    if hard is not None and max(abs(lo), abs(hi)) > hard:
+        raise ParameterError(f"{name} exceeds the hardware limit {hard:g}: got ({lo:g}, {hi:g})")
+    return lo, hi
+
+
+def _rate_box(name: str, value: object) -> tuple[float, float] | None:
+    """Validate an optional per-step increment bound (symmetric scalar or pair containing 0)."""
+    if value is None:
+        return None
+    if np.ndim(value) == 0:
+        b = positive_float(name, value)
+        return -b, b
+    box = as_bounds(name, value, 1)
+    assert box is not None
+    lo, hi = float(box[0][0]), float(box[1][0])
+    if not (lo <= 0 <= hi) or lo == hi:
+        raise ParameterError(f"{name} must contain 0 strictly inside or on its edge, got ({lo:g}, {hi:g})")
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class NMPCSettings:
+    """Validated settings of :class:`UnicycleNMPC` (see its parameters).
+
+    Weights are stored as (3, 3) / (2, 2) arrays, bounds as ``(lower, upper)``
+    floats; rate bounds are increments per sampling step.
+    """
+
+    T: float = 0.1
+    N: int = 20
+    Q: Any = None
+    R: Any = None
+    Qf: Any = None
+    S: Any = None
+    v_bounds: Any = V_SAFE
+    omega_bounds: Any = OMEGA_MAX
+    dv_bounds: Any = None
+    domega_bounds: Any = None
+    shooting: str = "multiple"
+    collision_radius: float | None = None
+    max_neighbors: int = 4
+    collision_margin: float = 0.05
+    slack_weight: float = 1e3
+    substeps: int = 1
+    solver_options: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        put(self, "T", positive_float("T", self.T))
+        put(self, "N", positive_int("N", self.N, minimum=2))
+        put(self, "Q", _weight("Q", self.Q, 3, np.diag([10.0, 10.0, 1.0])))
+        put(self, "R", _weight("R", self.R, 2, np.diag([0.5, 0.1])))
+        put(self, "Qf", _weight("Qf", self.Qf, 3, 5.0 * self.Q))
+        put(self, "S", _weight("S", self.S, 2, np.diag([0.5, 1.0])))
+        put(self, "v_bounds", _input_box("v_bounds", self.v_bounds, V_HARDWARE_MAX))
+        put(self, "omega_bounds", _input_box("omega_bounds", self.omega_bounds, None))
+        put(self, "dv_bounds", _rate_box("dv_bounds", self.dv_bounds))
+        put(self, "domega_bounds", _rate_box("domega_bounds", self.domega_bounds))
+        if self.shooting not in ("multiple", "single"):
+            raise ParameterError(f"shooting must be 'multiple' or 'single', got {self.shooting!r}")
+        if self.collision_radius is not None:
+            put(self, "collision_radius", positive_float("collision_radius", self.collision_radius))
+        put(self, "max_neighbors", positive_int("max_neighbors", self.max_neighbors, minimum=1))
+        put(self, "collision_margin", positive_float("collision_margin", self.collision_margin, strict=False))
+        put(self, "slack_weight", positive_float("slack_weight", self.slack_weight))
+        put(self, "substeps", positive_int("substeps", self.substeps))
+        if not isinstance(self.solver_options, Mapping):
+            raise ParameterError(f"solver_options must be a mapping, got {type(self.solver_options).__name__}")
+        put(self, "solver_options", dict(self.solver_options))
+
+    @property
+    def u_lower(self) -> np.ndarray:
+        """``(v_min, omega_min)``."""
+        return np.array([self.v_bounds[0], self.omega_bounds[0]])
+
+    @property
+    def u_upper(self) -> np.ndarray:
+        """``(v_max, omega_max)``."""
+        return np.array([self.v_bounds[1], self.omega_bounds[1]])
+
+    @property
+    def rate_bounded(self) -> bool:
+        """Whether any increment bound is set."""
+        return self.dv_bounds is not None or self.domega_bounds is not None
+
+    @property
+    def du_lower(self) -> np.ndarray:
+        """Lower increment bounds per step (``-inf`` when unbounded)."""
+        return np.array([-np.inf if b is None else b[0] for b in (self.dv_bounds, self.domega_bounds)])
+
+    @property
+    def du_upper(self) -> np.ndarray:
+        """Upper increment bounds per step (``inf`` when unbounded)."""
+        return np.array([np.inf if b is None else b[1] for b in (self.dv_bounds, self.domega_bounds)])
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-able description (bounds in the ``u_bounds``/``du_bounds`` form of the result checks)."""
+        return {
+            "type": "UnicycleNMPC",
+            "T": self.T,
+            "N": self.N,
+            "Q": self.Q.tolist(),
+            "R": self.R.tolist(),
+            "Qf": self.Qf.tolist(),
+            "S": self.S.tolist(),
+            "u_bounds": [self.u_lower.tolist(), self.u_upper.tolist()],
+            "du_bounds": [self.du_lower.tolist(), self.du_upper.tolist()] if self.rate_bounded else None,
+            "x_bounds": None,
+            "shooting": self.shooting,
+            "collision_radius": self.collision_radius,
+            "max_neighbors": self.max_neighbors,
+            "collision_margin": self.collision_margin,
+            "slack_weight": self.slack_weight,
+            "substeps": self.substeps,
+            "solver_options": {k: v for k, v in self.solver_options.items()},
+        }
+
+
+@dataclass(frozen=True)
+class NMPCSolution:
+    """Primal-dual point of the NLP, in stage-major layout (used as a warm start).
+
+    Attributes
+    ----------
+    X : numpy.ndarray, shape (N+1, 3)
+        Predicted poses ``X_0..X_N``.
+    U : numpy.ndarray, shape (N, 2)
+        Inputs ``U_0..U_{N-1}``.
+    slack : numpy.ndarray, shape (N, M)
+        Collision slacks (M = 0 without avoidance).
+    lam_x : numpy.ndarray or None
+        Multipliers of the variable bounds (solver layout).
+    lam_g : numpy.ndarray or None
+        Multipliers of the constraints (solver layout).
+    """
+
+    X: np.ndarray
+    U: np.ndarray
+    slack: np.ndarray
+    lam_x: np.ndarray | None = None
+    lam_g: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class NMPCInfo:
+    """Outcome of one :meth:`UnicycleNMPC.solve`.
+
+    Attributes
+    ----------
+    status : str
+        IPOPT return status (``"exception: ..."`` if the call raised).
+    success : bool
+        Whether the status is accepted and the solution finite.
+    solve_time : float
+        Wall-clock seconds of the solver call.
+    iterations : int
+        IPOPT iterations.
+    cost : float
+        Optimal objective value (``nan`` on exceptions).
+    predicted : numpy.ndarray, shape (N+1, 3)
+        Predicted poses ``X_0..X_N``: the shooting states (multiple shooting,
+        equal to the RK4 rollout of the plan up to the solver tolerance) or the
+        rollout itself (single shooting).
+    max_slack : float
+        Largest collision slack (m^2); 0 when the avoidance constraints hold.
+    warm : bool
+        Whether the solve was warm-started.
+    solution : NMPCSolution
+        The primal-dual point, for the next warm start.
+    """
+
+    status: str
+    success: bool
+    solve_time: float
+    iterations: int
+    cost: float
+    predicted: np.ndarray
+    max_slack: float
+    warm: bool
+    solution: NMPCSolution
+
+
+class UnicycleNMPC:
+    """Nonlinear MPC of a unicycle, built once with CasADi ``nlpsol`` (IPOPT) and re-solved each step.
+
+    Parameters
+    ----------
+    T : float
+        Sampling period, seconds (Minilab: 0.1).
+    N : int
+        Horizon (>= 2 steps).
+    Q, R, Qf : array_like, optional
+        Stage weights of the pose error (3, 3) (default ``diag(10, 10, 1)``),
+        of the input error ``u - u_ref`` (2, 2) (default ``diag(0.5, 0.1)``),
+        and the terminal pose weight (default ``5 Q``).  A (3,) / (2,)
+        vector means a diagonal matrix.
+    v_bounds : float or (float, float)
+        ``|v| <= b`` or ``(v_min, v_max)`` in m/s; ``v_max > 0``, ``v_min <= 0``
+        and both within the Minilab hardware limit 1.5 m/s (default 0.8).
+    omega_bounds : float or (float, float)
+        Same for ``omega`` in rad/s (default 2.0, see
+        :data:`~dmpc.nmpc.unicycle.OMEGA_MAX`).
+    dv_bounds, domega_bounds : float or (float, float), optional
+        Bounds on the increments ``v(k) - v(k-1)`` (m/s per step) and
+        ``omega(k) - omega(k-1)`` (rad/s per step); none by default.
+    shooting : {"multiple", "single"}
+        Transcription (see the module docstring).
+    collision_radius : float, optional
+        The minimum distance ``d_min`` (m) between robot centres; enables the
+        soft avoidance constraints against up to ``max_neighbors`` neighbours.
+    solver_options : dict, optional
+        IPOPT options (``"max_iter"`` or ``"ipopt.max_iter"``) and ``nlpsol``
+        options (``"print_time"``, ...), merged over the defaults.
+    S : array_like, optional
+        Weight (2, 2) of the input increments (default ``diag(0.5, 1.0)``).
+    max_neighbors : int
+        Number of neighbour slots of the avoidance constraints (default 4).
+    collision_margin : float
+        Added to ``d_min`` in the predicted constraints (m, default 0.05): the
+        neighbours' predictions are one step old (Jacobi update), so the
+        realised distance can fall slightly below the planned one.
+    slack_weight : float
+        L1 weight ``rho_1`` of the slack (``rho_2 = rho_1 / 10``), default 1e3.
+    substeps : int
+        RK4 steps per sampling period in the prediction model (default 1).
+
+    Raises
+    ------
+    ParameterError, DimensionError
+        Invalid settings (the message names the parameter).
+    ImportError
+        CasADi is not installed (``pip install 'dmpc[nmpc]'``).
+    """
+
+    def __init__(
+        self,
+        T: float = 0.1,
+        N: int = 20,
+        Q: object = None,
+        R: object = None,
+        Qf: object = None,
+        v_bounds: object = V_SAFE,
+        omega_bounds: object = OMEGA_MAX,
+        dv_bounds: object = None,
+        domega_bounds: object = None,
+        shooting: str = "multiple",
+        collision_radius: float | None = None,
+        solver_options: Mapping[str, Any] | None = None,
+        *,
+        S: object = None,
+        max_neighbors: int = 4,
+        collision_margin: float = 0.05,
+        slack_weight: float = 1e3,
+        substeps: int = 1,
+    ) -> None:
+        self.settings = NMPCSettings(
+            T, N, Q, R, Qf, S, v_bounds, omega_bounds, dv_bounds, domega_bounds, shooting, collision_radius,
+            max_neighbors, collision_margin, slack_weight, substeps, solver_options or {},
+        )  # fmt: skip
+        try:
+            import casadi  # noqa: F401
+        except ImportError as exc:  # pragma: no cover - depends on the environment
+            raise ImportError("UnicycleNMPC needs CasADi: pip install 'dmpc[nmpc]'") from exc
+        self._build()
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def T(self) -> float:
+        """Sampling period, seconds."""
+        return self.settings.T
+
+    @property
+    def N(self) -> int:
+        """Horizon length."""
+        return self.settings.N
+
+    @property
+    def M(self) -> int:
+        """Neighbour slots of the avoidance constraints (0 without avoidance)."""
+        return self.settings.max_neighbors if self.settings.collision_radius is not None else 0
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-able description of the settings."""
+        return self.settings.describe()
+
+    # ------------------------------------------------------------------ NLP construction
+    def _build(self) -> None:
+        import casadi as ca
+
+        s = self.settings
+        N, M = s.N, self.M
+        F = casadi_rk4(s.T, s.substeps)
+        self._F = F
+        multiple = s.shooting == "multiple"
+        nX = 3 * (N + 1) if multiple else 0
+        nU, nS = 2 * N, M * N
+        self._offsets = (0, nX, nX + nU, nX + nU + nS)
+        w = ca.SX.sym("w", nX + nU + nS)
+        U = [w[nX + 2 * k : nX + 2 * k + 2] for k in range(N)]
+        slack = [[w[nX + nU + k * M + j] for j in range(M)] for k in range(N)]
+
+        p_x0 = ca.SX.sym("x0", 3)
+        p_uprev = ca.SX.sym("u_prev", 2)
+        p_ref = ca.SX.sym("ref", 3 * N)  # (N, 3) C order
+        p_uref = ca.SX.sym("u_ref", 2 * N)  # (N, 2) C order
+        p_nb = ca.SX.sym("nb", 2 * M * N)  # (M, N, 2) C order
+        p_act = ca.SX.sym("active", M)
+        p_own = ca.SX.sym("own_plan", 2 * N)  # (N, 2) C order: positions this agent broadcast
+        p_cw = ca.SX.sym("consistency", 1)
+        p = ca.vertcat(p_x0, p_uprev, p_ref, p_uref, p_nb, p_act, p_own, p_cw)
+        self._np = int(p.numel())
+
+        g: list[Any] = []
+        lbg: list[np.ndarray] = []
+        ubg: list[np.ndarray] = []
+        blocks: list[tuple[str, int, int]] = []  # (name, stages, rows)
+
+        if multiple:
+            X = [w[3 * k : 3 * k + 3] for k in range(N + 1)]
+            g.append(X[0] - p_x0)
+            lbg.append(np.zeros(3))
+            ubg.append(np.zeros(3))
+            blocks.append(("init", 1, 3))
+            for k in range(N):
+                g.append(X[k + 1] - F(X[k], U[k]))
+            lbg.append(np.zeros(3 * N))
+            ubg.append(np.zeros(3 * N))
+            blocks.append(("dynamics", N, 3))
+        else:
+            X = [p_x0]
+            for k in range(N):
+                X.append(F(X[k], U[k]))
+
+        if s.rate_bounded:
+            for k in range(N):
+                g.append(U[k] - (p_uprev if k == 0 else U[k - 1]))
+            lbg.append(np.tile(s.du_lower, N))
+            ubg.append(np.tile(s.du_upper, N))
+            blocks.append(("rate", N, 2))
+
+        if M:
+            d2 = (s.collision_radius + s.collision_margin) ** 2
+            for k in range(N):
+                for j in range(M):
+                    base = 2 * (j * N + k)
+                    dx = X[k + 1][0] - p_nb[base]
+                    dy = X[k + 1][1] - p_nb[base + 1]
+                    g.append(p_act[j] * (dx**2 + dy**2 - d2) + slack[k][j])
+            lbg.append(np.zeros(M * N))
+            ubg.append(np.full(M * N, np.inf))
+            blocks.append(("collision", N, M))
+
+        Q, R, Qf, Sw = (ca.DM(a) for a in (s.Q, s.R, s.Qf, s.S))
+        J = 0
+        for k in range(1, N + 1):
+            e = X[k] - p_ref[3 * (k - 1) : 3 * k]
+            J += ca.bilin(Qf if k == N else Q, e, e)
+        for k in range(N):
+            du = U[k] - p_uref[2 * k : 2 * k + 2]
+            dd = U[k] - (p_uprev if k == 0 else U[k - 1])
+            J += ca.bilin(R, du, du) + ca.bilin(Sw, dd, dd)
+        for k in range(1, N):
+            dp = X[k][:2] - p_own[2 * (k - 1) : 2 * k]
+            J += p_cw * ca.sumsqr(dp)
+        if M:
+            sv = w[nX + nU :]
+            J += s.slack_weight * ca.sum1(sv) + 0.1 * s.slack_weight * ca.sumsqr(sv)
+
+        gg = ca.vertcat(*g) if g else ca.SX(0, 1)
+        self._lbg = np.concatenate(lbg) if lbg else np.zeros(0)
+        self._ubg = np.concatenate(ubg) if ubg else np.zeros(0)
+        self._blocks = blocks
+        lbx = np.concatenate([np.full(nX, -np.inf), np.tile(s.u_lower, N), np.zeros(nS)])
+        ubx = np.concatenate([np.full(nX, np.inf), np.tile(s.u_upper, N), np.full(nS, np.inf)])
+        self._lbx, self._ubx = lbx, ubx
+        nlp = {"x": w, "p": p, "f": J, "g": gg}
+        opts = dict(_IPOPT_DEFAULTS)
+        for key, val in s.solver_options.items():
+            opts[key if key in _NLPSOL_KEYS or key.startswith("ipopt.") else f"ipopt.{key}"] = val
+        self._cold = ca.nlpsol("nmpc_cold", "ipopt", nlp, opts)
+        self._warm = ca.nlpsol("nmpc_warm", "ipopt", nlp, {**opts, **_IPOPT_WARM, **_user_warm(s.solver_options)})
+        self._traj = ca.Function("trajectory", [w, p], [ca.horzcat(*X).T])
+
+    # ------------------------------------------------------------------ parameters
+    def _parameters(
+        self,
+        x: np.ndarray,
+        reference: object,
+        u_prev: object,
+        u_ref: object,
+        neighbors: object,
+        own_plan: object = None,
+        consistency: float = 0.0,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        N, M = self.N, self.M
+        x = as_array("x", x, (3,))
+        ref = as_array("reference", reference, (None,) if np.ndim(reference) == 1 else (N, 3))
+        if ref.ndim == 1:
+            ref = np.tile(as_array("reference", ref, (3,)), (N, 1))
+        up = np.zeros(2) if u_prev is None else as_array("u_prev", u_prev, (2,))
+        ur = np.zeros((N, 2)) if u_ref is None else as_array("u_ref", u_ref, (N, 2))
+        nb = np.zeros((M, N, 2))
+        act = np.zeros(M)
+        if neighbors is not None and M:
+            q = np.asarray(neighbors, dtype=float)
+            if q.ndim == 2:
+                q = as_array("neighbors", q, (None, 2))[:, None, :].repeat(N, axis=1)
+            q = as_array("neighbors", q, (None, N, 2))
+            if q.shape[0] > M:
+                raise DimensionError(
+                    f"neighbors has {q.shape[0]} robots, the controller was built for max_neighbors={M}"
+                )
+            nb[: q.shape[0]] = q
+            act[: q.shape[0]] = 1.0
+        elif neighbors is not None:
+            as_array("neighbors", neighbors, (None,) * np.ndim(neighbors))
+        own = np.zeros((N, 2)) if own_plan is None else as_array("own_plan", own_plan, (N, 2))
+        cw = 0.0 if own_plan is None else positive_float("consistency", consistency, strict=False)
+        p = np.concatenate([x, up, ref.reshape(-1), ur.reshape(-1), nb.reshape(-1), act, own.reshape(-1), [cw]])
+        return p, x
+
+    def initial_guess(self, x: object) -> NMPCSolution:
+        """Cold start: the pose held over the horizon, zero inputs and slacks."""
+        x = as_array("x", x, (3,))
+        return NMPCSolution(np.tile(x, (self.N + 1, 1)), np.zeros((self.N, 2)), np.zeros((self.N, self.M)))
+
+    def guess_from_inputs(self, x: object, U: object) -> NMPCSolution:
+        """Primal guess (no multipliers) from inputs ``U`` (N, 2): their RK4 rollout from pose ``x``."""
+        x = as_array("x", x, (3,))
+        U = np.clip(as_array("U", U, (self.N, 2)), self.settings.u_lower, self.settings.u_upper)
+        X = np.vstack([x[None, :], rollout(x, U, self.T, self.settings.substeps)])
+        return NMPCSolution(X, U, np.zeros((self.N, self.M)))
+
+    def _pack(self, sol: NMPCSolution) -> np.ndarray:
+        parts = [sol.X.reshape(-1)] if self.settings.shooting == "multiple" else []
+        return np.concatenate([*parts, sol.U.reshape(-1), sol.slack.reshape(-1)])
+
+    def _unpack(
+        self, wv: np.ndarray, p: np.ndarray, lam_x: np.ndarray | None, lam_g: np.ndarray | None
+    ) -> NMPCSolution:
+        o = self._offsets
+        U = wv[o[1] : o[2]].reshape(self.N, 2)
+        slack = wv[o[2] : o[3]].reshape(self.N, self.M)
+        # Multiple shooting: the state variables; single shooting: the RK4 rollout of U.
+        X = np.asarray(self._traj(wv, p)).reshape(self.N + 1, 3)
+        return NMPCSolution(X, U, slack, lam_x, lam_g)
+
+    # ------------------------------------------------------------------ warm start
+    def shift(self, solution: NMPCSolution, x: object = None) -> NMPCSolution:
+        """Shift a solution by one stage (the warm start of the next step).
+
+        ``U`` loses its first input and repeats its last; ``X`` loses its first
+        pose and appends the RK4 step of the last pose under the last input (its
+        first pose is replaced by ``x`` when given); slacks and the multipliers
+        of each constraint block are shifted the same way.
+
+        Parameters
+        ----------
+        solution : NMPCSolution
+            A previous solution of this controller.
+        x : array_like, shape (3,), optional
+            The newly measured pose.
+
+        Returns
+        -------
+        NMPCSolution
+        """
+        U = np.vstack([solution.U[1:], solution.U[-1:]])
+        last = rk4_step(solution.X[-1], solution.U[-1], self.T, self.settings.substeps)
+        X = np.vstack([solution.X[1:], last[None, :]])
+        if x is not None:
+            X[0] = as_array("x", x, (3,))
+        slack = np.vstack([solution.slack[1:], solution.slack[-1:]]) if self.M else solution.slack
+        lam_x = lam_g = None
+        if solution.lam_x is not None:
+            o = self._offsets
+            parts = []
+            if self.settings.shooting == "multiple":
+                parts.append(_shift_rows(solution.lam_x[o[0] : o[1]].reshape(self.N + 1, 3)))
+            parts.append(_shift_rows(solution.lam_x[o[1] : o[2]].reshape(self.N, 2)))
+            parts.append(_shift_rows(solution.lam_x[o[2] : o[3]].reshape(self.N, self.M)))
+            lam_x = np.concatenate([q.reshape(-1) for q in parts])
+        if solution.lam_g is not None:
+            out, pos = [], 0
+            for _, stages, rows in self._blocks:
+                block = solution.lam_g[pos : pos + stages * rows].reshape(stages, rows)
+                out.append(_shift_rows(block) if stages > 1 else block)
+                pos += stages * rows
+            lam_g = np.concatenate([b.reshape(-1) for b in out]) if out else np.zeros(0)
+        return NMPCSolution(X, U, slack, lam_x, lam_g)
+
+    # ------------------------------------------------------------------ solve
+    def solve(
+        self,
+        x: object,
+        reference: object,
+        *,
+        u_prev: object = None,
+        u_ref: object = None,
+        neighbors: object = None,
+        warm_start: NMPCSolution | None = None,
+        own_plan: object = None,
+        consistency: float = 0.0,
+    ) -> tuple[np.ndarray, NMPCInfo]:
+        """Solve the NLP from pose ``x``.
+
+        Parameters
+        ----------
+        x : array_like, shape (3,)
+            Measured pose ``(x, y, theta)``.
+        reference : array_like, shape (3,) or (N, 3)
+            Reference poses for the predictions ``1..N`` (a single pose is held).
+            Headings are compared without wrapping: align them to ``x`` first.
+        u_prev : array_like, shape (2,), optional
+            Input applied at the previous step (rate bounds and weight ``S``); zero by default.
+        u_ref : array_like, shape (N, 2), optional
+            Input reference (feedforward) of the weight ``R``; zero by default.
+        neighbors : array_like, shape (M', N, 2) or (M', 2), optional
+            Predicted (or current, held) positions of ``M' <= max_neighbors``
+            neighbours at the prediction times ``1..N``; used with ``collision_radius``.
+        warm_start : NMPCSolution, optional
+            Initial primal (and dual) point, usually ``shift(previous solution, x)``;
+            a cold start (pose held, zero inputs) otherwise.
+        own_plan : array_like, shape (N, 2), optional
+            Positions this agent predicted (and broadcast) for the times ``1..N``;
+            with ``consistency > 0`` the deviation of ``p_1..p_{N-1}`` from them is
+            penalised, which keeps what the neighbours were told reliable.
+        consistency : float
+            Weight of that term (1/m^2; 0 disables it).
+
+        Returns
+        -------
+        plan : numpy.ndarray, shape (N, 2)
+            Optimal inputs ``(v, omega)`` for ``k..k+N-1`` (apply the first).
+        info : NMPCInfo
+            Status, solve time, iterations, predicted poses and the warm-start point.
+
+        Raises
+        ------
+        DimensionError, ParameterError
+            Wrong shapes or non-finite values (the message names the parameter).
+        """
+        p, x = self._parameters(x, reference, u_prev, u_ref, neighbors, own_plan, consistency)
+        guess = warm_start if warm_start is not None else self.initial_guess(x)
+        if guess.X.shape != (self.N + 1, 3) or guess.U.shape != (self.N, 2) or guess.slack.shape != (self.N, self.M):
+            raise DimensionError("warm_start does not match this controller's horizon and neighbour slots")
+        w0 = self._pack(guess)
+        args: dict[str, Any] = {"x0": w0, "p": p, "lbx": self._lbx, "ubx": self._ubx}
+        args.update(lbg=self._lbg, ubg=self._ubg)
+        warm = warm_start is not None and warm_start.lam_g is not None and warm_start.lam_x is not None
+        if warm:
+            args["lam_x0"] = warm_start.lam_x
+            args["lam_g0"] = warm_start.lam_g
+        solver = self._warm if warm else self._cold
+        t0 = time.perf_counter()
+        try:
+            res = solver(**args)
+            elapsed = time.perf_counter() - t0
+            stats = solver.stats()
+            status = str(stats.get("return_status", "unknown"))
+            iterations = int(stats.get("iter_count", 0))
+            wv = np.asarray(res["x"]).reshape(-1)
+            lam_x = np.asarray(res["lam_x"]).reshape(-1)
+            lam_g = np.asarray(res["lam_g"]).reshape(-1)
+            cost = float(res["f"])
+        except RuntimeError as exc:  # IPOPT aborted (e.g. evaluation error)
+            elapsed = time.perf_counter() - t0
+            status, iterations, cost = f"exception: {exc}", 0, float("nan")
+            wv, lam_x, lam_g = w0, None, None
+        finite = bool(np.all(np.isfinite(wv)))
+        if not finite:
+            wv, lam_x, lam_g = w0, None, None
+        sol = self._unpack(wv, p, lam_x, lam_g)
+        success = status in ACCEPTED and finite
+        plan = np.clip(sol.U, self.settings.u_lower, self.settings.u_upper)
+        predicted = sol.X.copy()
+        max_slack = float(sol.slack.max()) if sol.slack.size else 0.0
+        info = NMPCInfo(status, success, elapsed, iterations, cost, predicted, max_slack, warm, sol)
+        return plan, info
+
+
+def _shift_rows(a: np.ndarray) -> np.ndarray:
+    """Drop the first row of ``a`` and repeat the last one."""
+    if a.shape[0] == 0 or a.size == 0:
+        return a
+    return np.vstack([a[1:], a[-1:]])
+
+
+def _user_warm(options: Mapping[str, Any]) -> dict[str, Any]:
+    """User options that override the warm-start defaults (same key normalisation)."""
+    out = {}
+    for key, val in options.items():
+        full = key if key in _NLPSOL_KEYS or key.startswith("ipopt.") else f"ipopt.{key}"
+        if full in _IPOPT_WARM:
+            out[full] = val
+    return out

@@ -1,0 +1,371 @@
+"""Scenarios for the CasADi NMPC of unicycles (SPEC section 7).
+
+* ``nmpc-unicycle-formation`` -- four Minilab-type robots (10 Hz, ``|v| <= 0.8 m/s``)
+  reach a leader-follower formation behind a virtual leader driving straight at
+  0.3 m/s; their paths to their slots cross, so the avoidance constraints are
+  exercised.  Variants ``avoidance`` and ``no-avoidance`` (same run without the
+  constraints: the robots collide).
+* ``nmpc-vs-fixedtime-unicycle`` -- one robot tracks the line-plus-circle
+  reference of thesis 5.4.1 from ``(-2, -2, 0)``, with the NMPC and (when
+  :mod:`dmpc.fixedtime` is importable) the fixed-time tracker of the thesis at
+  10 Hz with the same speed cap; settling time, peak ``|v|``, ``|omega|``,
+  input energy and the minimum distance to the reference.  Variant
+  ``nmpc-team``: four NMPC robots follow the same reference in formation with
+  avoidance (minimum inter-robot distance).
+
+CasADi is imported only when a scenario runs (``pip install 'dmpc[nmpc]'``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from ..errors import ParameterError
+from .registry import register
+
+__all__ = ["formation_graph", "line_circle_pose", "run_compare", "run_formation"]
+
+
+def _params(name: str, defaults: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    unknown = set(overrides) - set(defaults)
+    if unknown:
+        raise ParameterError(f"{name}: unknown override(s) {sorted(unknown)}; known: {sorted(defaults)}")
+    out = {**defaults, **overrides}
+    v = out.get("variants")
+    if isinstance(v, str):
+        out["variants"] = [v]
+    bad = [x for x in out.get("variants", []) if x not in defaults["variants"]]
+    if bad:
+        raise ParameterError(f"{name}: unknown variant(s) {bad}; known: {defaults['variants']}")
+    return out
+
+
+def _controller(p: Mapping[str, Any], radius: float | None, max_neighbors: int = 3) -> Any:
+    from ..nmpc import UnicycleNMPC
+
+    return UnicycleNMPC(
+        T=p["T"], N=p["N"], v_bounds=p["v_max"], omega_bounds=p["omega_max"], dv_bounds=p["dv_max"],
+        domega_bounds=p["domega_max"], shooting=p["shooting"], collision_radius=radius, max_neighbors=max_neighbors,
+    )  # fmt: skip
+
+
+# ----------------------------------------------------------------------------- formation
+#: Initial poses (x, y, theta) of the formation scenario: robots 1 and 2 must swap sides,
+#: robot 4 must overtake robot 3.
+FORMATION_X0 = ((-1.5, -1.2, 0.3), (-1.5, 1.2, -0.3), (-2.2, 0.0, 0.0), (-3.2, 0.05, 0.0))
+#: Formation offsets (world frame, m) from the leader.
+FORMATION_OFFSETS = ((0.0, 0.8), (0.0, -0.8), (-0.8, 0.0), (0.8, 0.0))
+
+
+def formation_graph() -> tuple[np.ndarray, np.ndarray]:
+    """Return the communication graph ``a[i, j]`` (i hears j) and the pinning of the formation scenario.
+
+    Robots 1 and 2 hear the leader and each other; robots 3 and 4 hear robots 1 and 2.
+    """
+    a = np.zeros((4, 4))
+    a[0, 1] = a[1, 0] = 1.0
+    a[2, [0, 1]] = 1.0
+    a[3, [0, 1]] = 1.0
+    return a, np.array([1.0, 1.0, 0.0, 0.0])
+
+
+def figures_formation(results: Mapping[str, Any]) -> dict[str, Any]:
+    """Paths of every variant, the minimum distance over time, and the inputs of the first variant."""
+    from matplotlib.figure import Figure
+
+    from ..nmpc.fleet import plot_paths
+
+    figs: dict[str, Any] = {}
+    fig = Figure(figsize=(6 * len(results), 4.5), constrained_layout=True)
+    axes = np.atleast_1d(fig.subplots(1, len(results)))
+    for ax, (label, r) in zip(axes, results.items(), strict=True):
+        plot_paths(r, ax)
+        ax.set_title(f"{label}: min distance {np.min(r.min_distance):.2f} m")
+    figs["nmpc_formation_paths"] = fig
+    fig = Figure(figsize=(8, 3.5), constrained_layout=True)
+    ax = fig.subplots()
+    d_min = None
+    for label, r in results.items():
+        ax.plot(r.t, r.min_distance, lw=1.2, label=label)
+        d_min = d_min or r.meta.get("d_min")
+    if d_min:
+        ax.axhline(d_min, color="tab:red", ls="--", lw=1, label="d_min")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("min distance between robots (m)")
+    ax.legend()
+    figs["nmpc_formation_distance"] = fig
+    first = next(iter(results.values()))
+    figs["nmpc_formation_inputs"] = first.plot()
+    return figs
+
+
+@register(
+    "nmpc-unicycle-formation",
+    "NMPC (CasADi/IPOPT): 4 Minilab unicycles reach a leader-follower formation on crossing paths, avoidance on/off",
+    figures=figures_formation,
+    reference="SPEC section 7 (thesis perspective: DMPC of unicycles, collision avoidance)",
+)
+def run_formation(**overrides: Any) -> dict[str, Any]:
+    """Four robots reach a leader-follower formation behind a leader driving straight.
+
+    Parameters
+    ----------
+    **overrides
+        ``steps`` (250), ``T`` (0.1 s), ``N`` (20), ``d_min`` (0.5 m),
+        ``v_max`` (0.8 m/s), ``omega_max`` (2.0 rad/s), ``dv_max`` (0.1 m/s per
+        step, i.e. 1 m/s^2), ``domega_max`` (0.4 rad/s per step), ``consistency``
+        (5 m^-2, weight of the deviation from the broadcast path), ``v_leader`` (0.3 m/s),
+        ``shooting`` ("multiple"), ``tol`` (0.05 m, formation settling),
+        ``x0`` ((4, 3) poses), ``offsets`` ((4, 2)), ``progress`` (bar, default:
+        on a terminal), ``variants`` (subset of
+        ``avoidance``, ``no-avoidance``; default both).
+
+    Returns
+    -------
+    dict of str to UnicycleFleetResult
+        One result per variant; ``meta`` records every parameter and ``d_min``.
+    """
+    from ..nmpc import simulate_unicycles
+
+    p = _params(
+        "nmpc-unicycle-formation",
+        {"steps": 250, "T": 0.1, "N": 20, "d_min": 0.5, "v_max": 0.8, "omega_max": 2.0, "v_leader": 0.3,
+         "dv_max": 0.1, "domega_max": 0.4, "consistency": 5.0,
+         "shooting": "multiple", "tol": 0.05, "x0": FORMATION_X0, "offsets": FORMATION_OFFSETS,
+         "progress": None, "variants": ["avoidance", "no-avoidance"]},
+        overrides,
+    )  # fmt: skip
+    adj, pin = formation_graph()
+    v_leader = float(p["v_leader"])
+
+    def leader(t: float) -> np.ndarray:
+        return np.array([v_leader * t, 0.0, 0.0])
+
+    out: dict[str, Any] = {}
+    for variant in p["variants"]:
+        radius = float(p["d_min"]) if variant == "avoidance" else None
+        res = simulate_unicycles(
+            _controller(p, radius), adj, np.asarray(p["x0"], dtype=float), int(p["steps"]), leader=leader,
+            pinning=pin, offsets=np.asarray(p["offsets"], dtype=float), collision_graph="all",
+            consistency=float(p["consistency"]), progress=p["progress"],
+            label=f"nmpc formation, {variant}", tol=float(p["tol"]),
+        )  # fmt: skip
+        res.meta.update(
+            scenario="nmpc-unicycle-formation", variant=variant, d_min=float(p["d_min"]), v_leader=v_leader,
+            leader_description=f"(v_leader t, 0, 0), v_leader = {v_leader} m/s",
+            collided=bool(np.min(res.min_distance) < float(p["d_min"])),
+            settling_time_measured=res.settling_time(float(p["tol"])),
+        )  # fmt: skip
+        out[variant] = res
+    return out
+
+
+# ----------------------------------------------------------------------------- comparison
+def line_circle_pose(
+    t_final: float,
+    v: float = 0.3,
+    radius: float = 1.0,
+    t_line: float = 6.0,
+    t_ramp: float = 1.0,
+    dt: float = 1e-3,
+) -> Any:
+    """Return the pose ``t -> (x, y, theta)`` of the line-plus-circle reference (thesis Fig. 5.13).
+
+    From the origin with heading 0: straight at ``v`` for ``t_line`` seconds,
+    then ``omega`` rises along a cosine ramp over ``t_ramp`` to ``v / radius``
+    and the reference circles.  Integrated with RK4 on a ``dt`` grid and
+    interpolated linearly (headings are not wrapped).
+
+    Returns
+    -------
+    callable
+        ``pose(t) -> numpy.ndarray (3,)``; ``t`` is clipped to ``[0, t_final + 5]``.
+    """
+    from ..nmpc.unicycle import rk4_step
+
+    w_c = v / radius
+
+    def omega(t: float) -> float:
+        s = min(max((t - t_line) / t_ramp, 0.0), 1.0)
+        return w_c * 0.5 * (1 - np.cos(np.pi * s))
+
+    n = int(np.ceil((t_final + 5.0) / dt)) + 1
+    grid = np.arange(n) * dt
+    poses = np.zeros((n, 3))
+    for k in range(n - 1):
+        # Midpoint value of the (smooth) omega over the small step.
+        poses[k + 1] = rk4_step(poses[k], np.array([v, omega(grid[k] + dt / 2)]), dt)
+
+    def pose(t: float) -> np.ndarray:
+        tt = float(np.clip(t, 0.0, grid[-1]))
+        return np.array([np.interp(tt, grid, poses[:, c]) for c in range(3)])
+
+    return pose
+
+
+def _settling(t: np.ndarray, err: np.ndarray, tol: float) -> float:
+    above = np.flatnonzero(err > tol)
+    if above.size == 0:
+        return 0.0
+    k = int(above[-1]) + 1
+    return float("inf") if k >= t.size else float(t[k])
+
+
+def _metrics(t: np.ndarray, err: np.ndarray, v: np.ndarray, w: np.ndarray, dt: float, tol: float) -> dict[str, float]:
+    """Return the common comparison measures (inputs held over ``dt``: energy ``sum (v^2 + omega^2) dt``)."""
+    return {
+        "tol_m": tol,
+        "position_settling_time_s": _settling(t, err, tol),
+        "final_position_error_m": float(err[-1]),
+        "peak_abs_v": float(np.nanmax(np.abs(v))),
+        "peak_abs_omega": float(np.nanmax(np.abs(w))),
+        "input_energy": float(np.nansum(v**2 + w**2) * dt),
+        "min_distance_to_reference_m": float(np.min(err)),
+    }
+
+
+#: Formation offsets (world frame, m) of the team variant of the comparison.
+TEAM_OFFSETS = ((0.0, 1.0), (0.0, -1.0), (-1.0, 0.0), (1.0, 0.0))
+#: Initial poses of the team variant: each robot starts in the mirrored slot around (-2, -2).
+TEAM_X0 = ((-2.0, -3.0, 0.0), (-2.0, -1.0, 0.0), (-1.0, -2.0, 0.0), (-3.0, -2.0, 0.0))
+
+
+def figures_compare(results: Mapping[str, Any]) -> dict[str, Any]:
+    """x-y paths, position error and inputs of the NMPC and the fixed-time tracker."""
+    from matplotlib.figure import Figure
+
+    figs: dict[str, Any] = {}
+    if "nmpc-team" in results:
+        figs["nmpc_team_line_circle"] = results["nmpc-team"].plot()
+    if "nmpc" not in results:
+        return figs
+    nm = results["nmpc"]
+    ft = {k: r for k, r in results.items() if k.startswith("fixed-time")}
+    fig = Figure(figsize=(12, 6), constrained_layout=True)
+    grid = fig.add_gridspec(3, 2, width_ratios=[1.1, 1])
+    ax = fig.add_subplot(grid[:, 0])
+    ax.plot(nm.leader[:, 0], nm.leader[:, 1], "k--", lw=1.2, label="reference", zorder=5)
+    ax.plot(nm.x[:, 0, 0], nm.x[:, 0, 1], lw=1.5, label="NMPC")
+    for label, r in ft.items():
+        pose = r.extra["pose"][:, 0, :]
+        ax.plot(pose[:, 0], pose[:, 1], lw=1.2, label=label)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(fontsize=8)
+    a_err, a_v, a_w = (fig.add_subplot(grid[r, 1]) for r in range(3))
+    a_err.plot(nm.t, nm.formation_error(), label="NMPC")
+    a_v.step(nm.t[:-1], nm.u[:, 0, 0], where="post", label="NMPC")
+    a_w.step(nm.t[:-1], nm.u[:, 0, 1], where="post", label="NMPC")
+    for label, r in ft.items():
+        a_err.plot(r.t, r.extra["position_error"], label=label)
+        a_v.plot(r.t, r.extra["v"][:, 0], lw=1, label=label)
+        a_w.plot(r.t, r.extra["omega"][:, 0], lw=1, label=label)
+    a_err.set_ylabel("position error (m)")
+    a_v.set_ylabel("v (m/s)")
+    a_w.set_ylabel("omega (rad/s)")
+    a_w.set_xlabel("t (s)")
+    a_err.legend(fontsize=8)
+    fig.suptitle("line-plus-circle tracking at 10 Hz, |v| <= 0.8 m/s")
+    figs["nmpc_vs_fixedtime"] = fig
+    return figs
+
+
+@register(
+    "nmpc-vs-fixedtime-unicycle",
+    "NMPC vs fixed-time tracker: one Minilab on the line-plus-circle path of thesis 5.4.1 at 10 Hz",
+    figures=figures_compare,
+    reference="thesis section 5.4.1 (Figs. 5.13-5.15) with the NMPC of SPEC section 7",
+)
+def run_compare(**overrides: Any) -> dict[str, Any]:
+    """Track the line-plus-circle reference with the NMPC and the fixed-time tracker.
+
+    Parameters
+    ----------
+    **overrides
+        ``t_final`` (20 s), ``T`` (0.1 s), ``N`` (20), ``v_max`` (0.8 m/s),
+        ``omega_max`` (2.0 rad/s), ``dv_max`` (0.1 m/s per step), ``domega_max``
+        (0.4 rad/s per step), ``pose0`` ((-2, -2, 0)), ``v_ref`` (0.3 m/s),
+        ``radius`` (1 m), ``t_line`` (6 s), ``shooting`` ("multiple"),
+        ``tol`` (0.05 m, position settling), ``d_min`` (0.5 m) and ``consistency``
+        (5 m^-2) of the team variant, ``progress``, ``variants`` (subset of
+        ``nmpc``, ``fixed-time``, ``nmpc-team``; default all).
+
+    Returns
+    -------
+    dict
+        ``"nmpc"``: UnicycleFleetResult; ``"fixed-time-10Hz-saturated"``: the
+        FixedTimeResult of the thesis tracker (absent when :mod:`dmpc.fixedtime`
+        cannot be imported); ``"nmpc-team"``: four robots following the same
+        reference in the offsets :data:`TEAM_OFFSETS` with avoidance, from the
+        poses :data:`TEAM_X0` (every robot starts in another robot's slot).
+        Every result's ``meta["comparison"]`` holds the common measures of all
+        controllers (``min_inter_robot_distance_m`` for the team).
+    """
+    from ..nmpc import simulate_unicycles
+
+    p = _params(
+        "nmpc-vs-fixedtime-unicycle",
+        {"t_final": 20.0, "T": 0.1, "N": 20, "v_max": 0.8, "omega_max": 2.0, "pose0": (-2.0, -2.0, 0.0),
+         "dv_max": 0.1, "domega_max": 0.4,
+         "v_ref": 0.3, "radius": 1.0, "t_line": 6.0, "shooting": "multiple", "tol": 0.05,
+         "d_min": 0.5, "consistency": 5.0, "progress": None, "variants": ["nmpc", "fixed-time", "nmpc-team"]},
+        overrides,
+    )  # fmt: skip
+    t_final, T, tol = float(p["t_final"]), float(p["T"]), float(p["tol"])
+    steps = round(t_final / T)
+    ref = line_circle_pose(t_final, p["v_ref"], p["radius"], p["t_line"])
+    out: dict[str, Any] = {}
+    table: dict[str, dict[str, float]] = {}
+    if "nmpc" in p["variants"]:
+        res = simulate_unicycles(
+            _controller(p, None, 1), np.zeros((1, 1)), np.asarray(p["pose0"], dtype=float)[None, :], steps,
+            leader=ref, pinning=[1.0], label="nmpc line-plus-circle", tol=tol, progress=p["progress"],
+        )  # fmt: skip
+        err = res.formation_error()
+        table["nmpc"] = _metrics(res.t, err, res.u[:, 0, 0], res.u[:, 0, 1], T, tol)
+        table["nmpc"]["median_solve_ms"] = float(np.median(res.solve_time) * 1e3)
+        res.meta.update(
+            scenario="nmpc-vs-fixedtime-unicycle", reference={k: p[k] for k in ("v_ref", "radius", "t_line")}
+        )
+        out["nmpc"] = res
+    if "fixed-time" in p["variants"]:
+        try:
+            from .fixedtime_unicycle import run_ch5
+        except ImportError as exc:  # the comparator is optional
+            for r in out.values():
+                r.meta["fixedtime_unavailable"] = str(exc)
+        else:
+            ft = run_ch5(
+                t_final=t_final, sample_period=T, v_max=p["v_max"], pose0=list(p["pose0"]), v_ref=p["v_ref"],
+                radius=p["radius"], t_line=p["t_line"], tol=tol, variants=["10Hz-saturated"],
+            )["10Hz-saturated"]  # fmt: skip
+            err = ft.extra["position_error"]
+            v, w = ft.extra["v"][:, 0], ft.extra["omega"][:, 0]
+            # The fixed-time run is recorded on a fine grid: energy with its own step.
+            dt = float(np.median(np.diff(ft.t)))
+            table["fixed-time-10Hz-saturated"] = _metrics(ft.t, err, v, w, dt, tol)
+            ref_poses = np.array([ref(t) for t in ft.t])
+            ft.meta["reference_mismatch_m"] = float(
+                np.max(np.linalg.norm(ref_poses[:, :2] - ft.extra["leader_pose"][:, :2], axis=1))
+            )
+            out["fixed-time-10Hz-saturated"] = ft
+    if "nmpc-team" in p["variants"]:
+        adj, pin = formation_graph()
+        res = simulate_unicycles(
+            _controller(p, float(p["d_min"])), adj, np.asarray(TEAM_X0), steps, leader=ref, pinning=pin,
+            offsets=np.asarray(TEAM_OFFSETS), consistency=float(p["consistency"]), label="nmpc team line-plus-circle",
+            tol=tol, progress=p["progress"],
+        )  # fmt: skip
+        row = _metrics(res.t, res.formation_error(), res.u[:, :, 0], res.u[:, :, 1], T, tol)
+        row["min_inter_robot_distance_m"] = float(np.min(res.min_distance))
+        row["median_solve_ms"] = float(np.median(res.solve_time) * 1e3)
+        table["nmpc-team"] = row
+        res.meta.update(scenario="nmpc-vs-fixedtime-unicycle", d_min=float(p["d_min"]))
+        out["nmpc-team"] = res
+    for r in out.values():
+        r.meta["comparison"] = table
+    return out
