@@ -140,7 +140,7 @@ class Agent:
         """Return this step's QP vectors ``(q, l, u)`` for reference ``ref``."""
         mpc = self.controller
         d_hat = self.d_hat if self.estimate_disturbance else None
-        return mpc.vectors(self.x, self.u_prev, mpc.reference_vector(ref), d_hat)
+        return mpc.step_vectors(self.x, self.u_prev, np.asarray(ref, dtype=float), d_hat)
 
     def decide(
         self,

@@ -281,7 +281,7 @@ def _decide_batched(
     for i, agent in enumerate(agents):
         z = sol.z[i]
         st = str(sol.status[i])
-        found = st in ("solved", "solved_inaccurate") and bool(np.all(np.isfinite(z)))
+        found = bool(sol.found[i]) and bool(np.all(np.isfinite(z)))
         info = SolveInfo(st, per_agent_time, int(iterations[i]) if iterations.size == len(agents) else 0, found,
                          "batched", float("nan"), z, z[mpc.n_w:])  # fmt: skip
         records.append(agent.commit(z[: mpc.n_w].reshape(mpc.Hu, mpc.m), info, dist[i]))

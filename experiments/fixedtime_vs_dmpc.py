@@ -251,9 +251,12 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
     )
     lines = [head, "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        sat = "yes" if r["saturated"] else "no"
         if not np.isfinite(r["steady_band"]):
-            lines.append(f"| {r['method']} | {r['variant']} | {'yes' if r['saturated'] else 'no'} | diverged | diverged | "
-                         f"{r['settling_bound_s']:.2f} | diverged | - | - |")  # fmt: skip
+            bound = f"{r['settling_bound_s']:.2f}"
+            lines.append(
+                f"| {r['method']} | {r['variant']} | {sat} | diverged | diverged | {bound} | diverged | - | - |"
+            )
             continue
         lines.append(
             f"| {r['method']} | {r['variant']} | {'yes' if r['saturated'] else 'no'} | {r['settling_time_s']:.2f} | "

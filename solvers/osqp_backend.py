@@ -1,11 +1,16 @@
 """OSQP backend: set up once, then ``update(q, l, u)`` and warm-started ``solve``.
 
-The default settings are tighter than OSQP's own (``eps_abs = eps_rel = 1e-3``,
-no polishing): the condensed MPC QP is dense and ill-conditioned at long
-horizons, and OSQP's defaults leave first-move errors of 1e-3..1e-1 there.
-With ``eps = 1e-7`` and solution polishing the first move matches an
-active-set reference to better than 1e-6 on the thesis scenarios (see
-``docs/benchmarks/``).
+Defaults (measured on the recorded DMPC test sets, ``docs/benchmarks/``):
+OSQP's own defaults (``eps = 1e-3``, no polishing) leave first-move errors of
+1e-3..1 on the condensed QP, which is dense and ill-conditioned at long
+horizons.  Tightening ``eps`` alone is slow (``eps = 1e-7`` doubles the median
+iterations and still fails on Hp = 60).  The backend therefore runs OSQP at
+``eps = 1e-5`` with polishing, and *checks* the result: when OSQP's polish
+did not succeed, it solves the dense KKT system of the active set that OSQP's
+multipliers indicate and accepts it only if the KKT conditions hold (to
+1e-9); if they do not, it re-solves warm-started at ``fallback_eps`` and tries
+again.  Accepted points are exact to rounding; ``extras["verified"]`` says
+whether the returned point passed the check.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import time
 from typing import Any
 
 import numpy as np
+import scipy.linalg
 import scipy.sparse as sp
 
 from .base import FAILED, INFEASIBLE, MAX_ITER, SOLVED, SOLVED_INACCURATE, Solution, failed_solution, finalize
@@ -21,12 +27,13 @@ from .registry import BackendInfo, register
 
 #: Default settings of the ``osqp`` backend.
 DEFAULT_SETTINGS: dict[str, Any] = {
-    "eps_abs": 1e-7,
-    "eps_rel": 1e-7,
+    "eps_abs": 1e-5,
+    "eps_rel": 1e-5,
     "eps_prim_inf": 1e-6,
     "eps_dual_inf": 1e-6,
     "max_iter": 20000,
-    "polishing": True,
+    # OSQP 1.1 prints a line on every polish without active set (osqp/osqp#785); exact_polish repairs instead.
+    "polishing": False,
     "polish_refine_iter": 5,
     "warm_starting": True,
     "verbose": False,
@@ -47,24 +54,43 @@ _STATUS = {
 class OSQPBackend:
     """Persistent OSQP workspace.
 
+    OSQP 1.1 prints "Polishing not needed - no active set detected" on every
+    solve without active constraints even with ``verbose=False``
+    (osqp/osqp#785); that line is OSQP's, not an error.
+
     Parameters
     ----------
+    exact_polish : bool, optional
+        Verify and, when OSQP's polish failed, repair the solution by a dense
+        KKT solve on OSQP's active set (default ``True``; ``False`` returns
+        OSQP's answer untouched).
+    fallback_eps : float, optional
+        ``eps_abs = eps_rel`` of the warm-started re-solve when the first
+        answer does not pass the KKT check.
     **settings
         OSQP settings overriding :data:`DEFAULT_SETTINGS` (e.g. ``eps_abs``).
     """
 
     name = "osqp"
 
-    def __init__(self, **settings: Any):
+    def __init__(self, exact_polish: bool = True, fallback_eps: float = 1e-8, **settings: Any):
         self.settings = {**DEFAULT_SETTINGS, **settings}
+        self.exact_polish = bool(exact_polish)
+        self.fallback_eps = float(fallback_eps)
+        self._Pd: np.ndarray | None = None
+        self._Cd: np.ndarray | None = None
         self._solver: Any = None
         self._P: sp.csc_matrix | None = None
         self._C: sp.csc_matrix | None = None
 
     def setup(self, P: np.ndarray, C: np.ndarray) -> None:
         """Store ``P`` (upper triangle, sparse) and ``C``; OSQP is set up on the first solve."""
-        self._P = sp.csc_matrix(np.triu(np.asarray(P, dtype=float)))
-        self._C = sp.csc_matrix(np.asarray(C, dtype=float))
+        self._Pd = np.asarray(P, dtype=float)
+        self._Cd = np.asarray(C, dtype=float)
+        Pinv = scipy.linalg.cho_solve(scipy.linalg.cho_factor(self._Pd), np.eye(self._Pd.shape[0]))
+        self._Pinv = 0.5 * (Pinv + Pinv.T)  # dense and small: one product beats a factor-solve call
+        self._P = sp.csc_matrix(np.triu(self._Pd))
+        self._C = sp.csc_matrix(self._Cd)
         self._solver = None
 
     def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, warm: bool = True) -> Solution:
@@ -86,22 +112,102 @@ class OSQPBackend:
                 if not (warm and self.settings.get("warm_starting", True)):
                     self._solver.warm_start(x=np.zeros(nz), y=np.zeros(nc))
             res = self._solver.solve(raise_error=False)
+            x, y, iters, t_in = res.x, res.y, int(res.info.iter), res.info.solve_time + res.info.polish_time
+            verified = None
+            if self.exact_polish and int(res.info.status_val) in (1, 2):
+                qv = np.asarray(q, dtype=float)
+                x, y, verified = self._check_or_polish(qv, l, u, res.x, res.y, int(res.info.status_polish))
+                if not verified:  # tighten, re-solve warm-started, check again
+                    tight = self.fallback_eps
+                    self._solver.update_settings(eps_abs=tight, eps_rel=tight)
+                    res = self._solver.solve(raise_error=False)
+                    self._solver.update_settings(eps_abs=self.settings["eps_abs"], eps_rel=self.settings["eps_rel"])
+                    iters += int(res.info.iter)
+                    t_in += res.info.solve_time + res.info.polish_time
+                    x, y = res.x, res.y
+                    if int(res.info.status_val) in (1, 2):
+                        x, y, verified = self._check_or_polish(qv, l, u, res.x, res.y, int(res.info.status_polish))
         except Exception as exc:  # a solver that throws is a recorded failure, never a crash
             return failed_solution(nz, nc, FAILED, error=repr(exc))
         wall = time.perf_counter() - start
         status = _STATUS.get(int(res.info.status_val), FAILED)
-        extras: dict[str, Any] = {"osqp_status": res.info.status, "wall_time": wall}
+        extras: dict[str, Any] = {"osqp_status": res.info.status, "wall_time": wall, "verified": verified}
         if status == INFEASIBLE and res.prim_inf_cert is not None:
             extras["certificate"] = np.array(res.prim_inf_cert)
         sol = Solution(
-            z=np.array(res.x, dtype=float),
-            y=np.array(res.y, dtype=float),
+            z=np.array(x, dtype=float),
+            y=np.array(y, dtype=float),
             status=status,
-            iterations=int(res.info.iter),
-            solve_time=float(res.info.solve_time + res.info.polish_time),
+            iterations=iters,
+            solve_time=float(t_in),
             extras=extras,
         )
         return finalize(sol)
+
+    def _check_or_polish(
+        self, q: np.ndarray, l: np.ndarray, u: np.ndarray, x: np.ndarray, y: np.ndarray, polish: int
+    ) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Accept OSQP's successful polish; otherwise repair by an exact solve on OSQP's active set.
+
+        ``polish`` is OSQP's ``status_polish``: 1 success, 2 no active set
+        (the unconstrained minimiser is tried), 0 / -1 not performed / failed.
+        """
+        if polish == 1 and self._kkt_ok(q, l, u, x, y):  # OSQP can report a bad polish as successful
+            return x, y, True
+        if polish == 2:
+            z = -(self._Pinv @ q)
+            cz = self._Cd @ z
+            tol = 1e-9 * (1.0 + np.abs(cz))
+            if np.all(cz <= u + tol) and np.all(cz >= l - tol):
+                return z, np.zeros_like(y), True
+        return self._kkt_polish(q, l, u, x, y)
+
+    def _kkt_ok(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, x: np.ndarray, y: np.ndarray) -> bool:
+        """Whether ``(x, y)`` is primal feasible and stationary to 1e-9 (relative)."""
+        cz = self._Cd @ x
+        tol = 1e-9 * (1.0 + np.abs(cz))
+        if not (np.all(cz <= u + tol) and np.all(cz >= l - tol)):
+            return False
+        r = self._Pd @ x + q + self._Cd.T @ y
+        return bool(np.max(np.abs(r), initial=0.0) <= 1e-9 * (1.0 + np.max(np.abs(q), initial=0.0)))
+
+    def _kkt_polish(
+        self, q: np.ndarray, l: np.ndarray, u: np.ndarray, x: np.ndarray, y: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Solve the KKT system of the active set OSQP's ``y`` (nc,) indicates; return ``(z, y, verified)``.
+
+        Rows count as active when their multiplier is clearly non-zero and
+        ``Cz`` is near the bound.  The candidate is accepted only when it is
+        primal feasible and its multipliers have the right signs.
+        """
+        P, C = self._Pd, self._Cd
+        nz = P.shape[0]
+        ymax = max(1.0, float(np.max(np.abs(y)))) if y.size else 1.0
+        cz = C @ x
+        near_u = np.abs(cz - u) <= 1e-4 * (1.0 + np.abs(u))
+        near_l = np.abs(cz - l) <= 1e-4 * (1.0 + np.abs(l))
+        up = (y > 1e-7 * ymax) & near_u
+        lo = (y < -1e-7 * ymax) & near_l & ~up
+        rows = np.flatnonzero(up | lo)
+        k = rows.size
+        b = np.where(up[rows], u[rows], l[rows])
+        K = np.zeros((nz + k, nz + k))
+        K[:nz, :nz] = P
+        K[:nz, nz:] = C[rows].T
+        K[nz:, :nz] = C[rows]
+        try:
+            sol = np.linalg.solve(K, np.concatenate([-q, b]))
+        except np.linalg.LinAlgError:
+            return x, y, False
+        z, lam = sol[:nz], sol[nz:]
+        czz = C @ z
+        ok = bool(np.all(czz <= u + 1e-9 * (1.0 + np.abs(czz))) and np.all(czz >= l - 1e-9 * (1.0 + np.abs(czz))))
+        ok = ok and bool(np.all(np.where(up[rows], lam, -lam) >= -1e-9 * ymax)) and bool(np.all(np.isfinite(z)))
+        if not ok:
+            return x, y, False
+        yy = np.zeros_like(y)
+        yy[rows] = lam
+        return z, yy, True
 
 
 register(BackendInfo("osqp", OSQPBackend, ("osqp",), "", "OSQP (ADMM), native, set up once, warm-started"))

@@ -239,3 +239,18 @@ def test_disturbance_shape_is_checked():
     mpc = dmpc.CondensedMPC(models.single_integrator(0.1), Hp=3, Hu=2)
     with pytest.raises(DimensionError, match=r"disturbance\(t, x\) must return a finite array of shape \(4, 1\)"):
         dmpc.simulate(mpc, thesis_topology(), X0_SI, steps=2, disturbance=lambda t, x: np.zeros(4))
+
+
+def test_batched_fleet_solver_reproduces_per_agent_daqp():
+    mpc = dmpc.CondensedMPC(
+        models.double_integrator(0.1, dim=2), Hp=10, Hu=5, u_bounds=(-0.5, 0.5), du_bounds=(-0.1, 0.1)
+    )
+    rng = np.random.default_rng(4)
+    x0 = np.hstack([rng.uniform(-10, 10, size=(12, 2)), np.zeros((12, 2))])
+    topo = graphs.random_switching([graphs.ring(12), graphs.chain(12), graphs.star(12, 3)], seed=2)
+    batched = dmpc.simulate(mpc, topo, x0, steps=60, solver="batched")
+    daqp = dmpc.simulate(mpc, topo, x0, steps=60, solver="daqp")
+    assert not batched.fallback.any()
+    np.testing.assert_allclose(batched.u, daqp.u, atol=1e-8)
+    np.testing.assert_allclose(batched.x, daqp.x, atol=1e-8)
+    assert np.abs(batched.u).max() > 0.49  # bounds were active along the run

@@ -259,12 +259,31 @@ class CondensedMPC:
         self._q_slack = np.full(ns, self.soft_penalty)
         self.row_labels = tuple(lbl for b in blocks for lbl in [b[0]] * b[1].size)
         check_hessian(self.P, "P (the QP Hessian built from Q, R, the model and horizons)")
+        self._build_step_maps()
 
     # ------------------------------------------------------------------ per-step data
     def _check_inputs(self, x: object, u_prev: object, ref: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        x = as_array("x", x, (self.n,))
-        u_prev = np.zeros(self.m) if u_prev is None else as_array("u_prev", u_prev, (self.m,))
-        return x, u_prev, self.reference_vector(ref)
+        """Validate ``(x, u_prev, ref)``; return ``x``, ``u_prev`` and ``ref`` as (n,) or (Hp, n) arrays.
+
+        The common case (right shapes, finite values) costs a few array
+        checks; the detailed validators run only to word the error.
+        """
+        xa = np.asarray(x, dtype=float)
+        ua = np.zeros(self.m) if u_prev is None else np.asarray(u_prev, dtype=float)
+        ra = np.asarray(ref, dtype=float)
+        if (
+            xa.shape == (self.n,)
+            and ua.shape == (self.m,)
+            and (ra.shape == (self.n,) or ra.shape == (self.Hp, self.n))
+            and np.isfinite(xa).all()
+            and np.isfinite(ua).all()
+            and np.isfinite(ra).all()
+        ):
+            return xa, ua, ra
+        xa = as_array("x", x, (self.n,))
+        ua = np.zeros(self.m) if u_prev is None else as_array("u_prev", u_prev, (self.m,))
+        self.reference_vector(ref)  # raises with the reason
+        return xa, ua, ra  # pragma: no cover - reference_vector raised
 
     def reference_vector(self, ref: object) -> np.ndarray:
         """Return the stacked reference ``Rf`` (n*Hp,) from ``ref`` of shape (n,) or (Hp, n)."""
@@ -288,16 +307,57 @@ class CondensedMPC:
         (``x+ = A x + B (u + d)``); it shifts the predicted states, not the
         input bounds (offset-free tracking).
         """
-        free = self.Px @ x + self.Pu @ u_prev - Rf
-        if d_hat is not None:
-            free = free + self._held_input @ d_hat
-        q_w = self._F @ free
-        if self._G_S is not None:
-            q_w = q_w + self._G_S @ u_prev
-        q = np.concatenate([q_w, self._q_slack])
-        offset = self._Kx @ x + self._Ku @ u_prev
-        if d_hat is not None:
-            offset = offset + self._Kd @ d_hat
+        d = self._zero_m if d_hat is None else d_hat
+        return self._split(self._M_traj @ np.concatenate([x, u_prev, d, Rf]))
+
+    def step_vectors(
+        self, x: np.ndarray, u_prev: np.ndarray, ref: np.ndarray, d_hat: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return ``(q, l, u)`` for validated inputs with ``ref`` of shape (n,) or (Hp, n) (the hot path)."""
+        d = self._zero_m if d_hat is None else d_hat
+        if ref.ndim == 1:
+            return self._split(self._M_const @ np.concatenate([x, u_prev, d, ref]))
+        return self._split(self._M_traj @ np.concatenate([x, u_prev, d, ref.reshape(-1)]))
+
+    def batch_vectors(
+        self, x: np.ndarray, u_prev: np.ndarray, ref: np.ndarray, d_hat: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return the stacked ``q`` (N, nz), ``l`` and ``u`` (N, nc) of N agents sharing this controller.
+
+        Parameters
+        ----------
+        x : numpy.ndarray, shape (N, n)
+        u_prev : numpy.ndarray, shape (N, m)
+        ref : numpy.ndarray, shape (N, n) or (N, Hp, n)
+        d_hat : numpy.ndarray, shape (N, m), optional
+        """
+        N = x.shape[0]
+        d = np.zeros((N, self.m)) if d_hat is None else d_hat
+        M = self._M_const if ref.ndim == 2 else self._M_traj
+        out = np.hstack([x, u_prev, d, ref.reshape(N, -1)]) @ M.T
+        q = np.empty((N, self.nz))
+        q[:, : self.n_w] = out[:, : self.n_w]
+        q[:, self.n_w :] = self._q_slack
+        offset = out[:, self.n_w :]
+        return q, self._lo_const - offset, self._hi_const - offset
+
+    def _build_step_maps(self) -> None:
+        """Stack every per-step product into one matrix: ``[q_w; offset] = M [x; u_prev; d_hat; ref]``."""
+        n, m, Hp, nc = self.n, self.m, self.Hp, self.nc
+        Fu = self._F @ self.Pu + (0.0 if self._G_S is None else self._G_S)
+        top = [self._F @ self.Px, Fu, self._F @ self._held_input]
+        bottom = [self._Kx, self._Ku, self._Kd]
+        self._M_traj = np.vstack([np.hstack([*top, -self._F]), np.hstack([*bottom, np.zeros((nc, n * Hp))])])
+        tile = np.kron(np.ones((Hp, 1)), np.eye(n))
+        self._M_const = np.vstack([np.hstack([*top, -self._F @ tile]), np.hstack([*bottom, np.zeros((nc, n))])])
+        self._zero_m = np.zeros(m)
+
+    def _split(self, out: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        nw = self.n_w
+        q = np.empty(self.nz)
+        q[:nw] = out[:nw]
+        q[nw:] = self._q_slack
+        offset = out[nw:]
         return q, self._lo_const - offset, self._hi_const - offset
 
     def qp(self, x: object, u_prev: object, ref: object) -> solvers.QP:
@@ -318,8 +378,8 @@ class CondensedMPC:
         solvers.QP
             Dense QP; ``z[: m*Hu]`` is ``dU`` (or ``U``), the rest slacks.
         """
-        x, u_prev, Rf = self._check_inputs(x, u_prev, ref)
-        q, lo, hi = self.vectors(x, u_prev, Rf)
+        x, u_prev, r = self._check_inputs(x, u_prev, ref)
+        q, lo, hi = self.step_vectors(x, u_prev, r)
         return solvers.QP(self.P, q, self.C, lo, hi, name=f"{self.form}-Hp{self.Hp}-Hu{self.Hu}")
 
     @property
@@ -441,10 +501,8 @@ class MPCWorkspace:
 
     def solve(self, x: object, u_prev: object, ref: object, warm: bool = True) -> tuple[np.ndarray, SolveInfo]:
         """Validate inputs, solve, and return ``(plan (Hu, m), SolveInfo)``; see :meth:`CondensedMPC.solve`."""
-        mpc = self.mpc
-        x, u_prev, Rf = mpc._check_inputs(x, u_prev, ref)
-        q, lo, hi = mpc.vectors(x, u_prev, Rf)
-        return self.solve_vectors(q, lo, hi, warm=warm)
+        x, u_prev, r = self.mpc._check_inputs(x, u_prev, ref)
+        return self.solve_vectors(*self.mpc.step_vectors(x, u_prev, r), warm=warm)
 
     def solve_vectors(
         self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, warm: bool = True
@@ -453,7 +511,7 @@ class MPCWorkspace:
         mpc = self.mpc
         sol: Solution = self.backend.solve(q, lo, hi, warm=warm)
         z = sol.z
-        objective = float(0.5 * z @ mpc.P @ z + q @ z) if sol.found else float("nan")
+        objective = float(z @ (0.5 * (mpc.P @ z) + q)) if sol.found else float("nan")
         info = SolveInfo(
             status=sol.status,
             solve_time=sol.solve_time,

@@ -1,0 +1,243 @@
+"""Fleet benchmark: one QP shape, N agents; per-agent loops versus :class:`~solvers.batched.BatchedQP`.
+
+The fleet is the chapter 3 consensus scenario scaled up: N planar double
+integrators (``dim = 2``) with bounds on ``u`` and ``du``, initial positions
+spread like the thesis's (10, 0, -2, 6) but over N agents, and a fixed
+random in-neighbour set of 1-3 agents each.  The closed loop is run once
+(exactly, with BatchedQP) and the per-step QP vectors recorded; every method
+then replays the same sequence of steps in order, so warm starts see the
+same history.
+"""
+
+from __future__ import annotations
+
+import time
+import tracemalloc
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..batched import BatchedQP
+from .runs import random_neighbours, references
+
+
+@dataclass
+class FleetSequence:
+    """Recorded fleet QPs: ``q[k]`` (N, nz), ``l[k]``, ``u[k]`` (N, nc) and the states behind them.
+
+    ``x[k]`` (N, n), ``u_prev[k]`` (N, m) and ``ref[k]`` (N, n) are the inputs of
+    ``CondensedMPC.qp`` that produce step k's vectors.
+    """
+
+    mpc: Any
+    q: list[np.ndarray]
+    l: list[np.ndarray]
+    u: list[np.ndarray]
+    x: list[np.ndarray] = field(default_factory=list)
+    u_prev: list[np.ndarray] = field(default_factory=list)
+    ref: list[np.ndarray] = field(default_factory=list)
+
+    @property
+    def N(self) -> int:
+        """Number of agents."""
+        return self.q[0].shape[0]
+
+
+def fleet_controller(Hp: int = 10, Hu: int = 5) -> Any:
+    """Return the fleet's shared controller: 2D double integrator, ``|u| <= 1``, ``|du| <= 0.2``."""
+    from dmpc import models
+    from dmpc.mpc.condensed import CondensedMPC
+
+    return CondensedMPC(models.double_integrator(0.1, 2), Hp, Hu, u_bounds=(-1.0, 1.0), du_bounds=(-0.2, 0.2))
+
+
+def record_fleet(N: int, steps: int, Hp: int = 10, Hu: int = 5, seed: int = 0, warmup: int = 0) -> FleetSequence:
+    """Run the fleet's closed loop and record the QP vectors of ``steps`` steps after ``warmup`` steps.
+
+    Parameters
+    ----------
+    N : int
+        Number of agents.
+    steps, warmup : int
+        Recorded steps, and unrecorded steps run before them.
+    Hp, Hu : int
+        Horizons.
+    seed : int
+        Seed of the initial states and neighbour sets.
+    """
+    rng = np.random.default_rng(seed)
+    mpc = fleet_controller(Hp, Hu)
+    neighbours = random_neighbours(N, rng)
+    x = np.zeros((N, 4))
+    x[:, :2] = rng.uniform(-2.0, 10.0, size=(N, 2))  # the thesis's positions span [-2, 10]
+    u_prev = np.zeros((N, 2))
+    bq = BatchedQP(mpc.P, mpc.C)
+    out = FleetSequence(mpc, [], [], [])
+    for k in range(warmup + steps):
+        ref = references(x, neighbours)
+        q, l, u = fleet_vectors(mpc, x, u_prev, ref)
+        if k >= warmup:
+            out.q.append(q)
+            out.l.append(l)
+            out.u.append(u)
+            out.x.append(x.copy())
+            out.u_prev.append(u_prev.copy())
+            out.ref.append(ref.copy())
+        sol = bq.solve(q, l, u)
+        du = np.where(sol.found[:, None], sol.z[:, :2], 0.0)
+        u_prev = u_prev + du
+        x = x @ mpc.model.A.T + u_prev @ mpc.model.B.T
+    return out
+
+
+def fleet_vectors(mpc: Any, x: np.ndarray, u_prev: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Return the stacked ``q`` (N, nz), ``l``, ``u`` (N, nc) of N agents (vectorised ``mpc.vectors``)."""
+    return mpc.batch_vectors(x, u_prev, ref)
+
+
+# ---------------------------------------------------------------- methods
+def run_batched(seq: FleetSequence) -> tuple[list[float], np.ndarray, dict]:
+    """Replay with BatchedQP; return per-step wall times, the last step's z (N, nz) and the stats."""
+    bq = BatchedQP(seq.mpc.P, seq.mpc.C)
+    times, sol = [], None
+    for q, l, u in zip(seq.q, seq.l, seq.u):
+        t0 = time.perf_counter()
+        sol = bq.solve(q, l, u)
+        times.append(time.perf_counter() - t0)
+    return times, sol.z, sol.stats
+
+
+def run_daqp_loop(seq: FleetSequence) -> tuple[list[float], np.ndarray]:
+    """Replay with one native ``daqp.Model`` per agent (update + solve, working set kept)."""
+    import daqp
+
+    P, C = seq.mpc.P, seq.mpc.C
+    models = []
+    for i in range(seq.N):
+        d = daqp.Model()
+        d.setup(P, seq.q[0][i], C, seq.u[0][i], seq.l[0][i])
+        d.settings = {"primal_tol": 1e-9}
+        models.append(d)
+    times, Z = [], np.empty((seq.N, P.shape[0]))
+    for q, l, u in zip(seq.q, seq.l, seq.u):
+        t0 = time.perf_counter()
+        for i, d in enumerate(models):
+            d.update(f=q[i], bupper=u[i], blower=l[i])
+            Z[i] = d.solve()[0]
+        times.append(time.perf_counter() - t0)
+    return times, Z
+
+
+def run_osqp_loop(seq: FleetSequence, settings: dict | None = None) -> tuple[list[float], np.ndarray]:
+    """Replay with one native OSQP object per agent (update + warm-started solve)."""
+    import osqp
+    import scipy.sparse as sp
+
+    from ..osqp_backend import DEFAULT_SETTINGS
+
+    cfg = {**DEFAULT_SETTINGS, **(settings or {})}
+    P = sp.csc_matrix(np.triu(seq.mpc.P))
+    C = sp.csc_matrix(seq.mpc.C)
+    solvers_ = []
+    for i in range(seq.N):
+        s = osqp.OSQP()
+        s.setup(P, seq.q[0][i], C, seq.l[0][i], seq.u[0][i], **cfg)
+        solvers_.append(s)
+    times, Z = [], np.empty((seq.N, P.shape[0]))
+    for q, l, u in zip(seq.q, seq.l, seq.u):
+        t0 = time.perf_counter()
+        for i, s in enumerate(solvers_):
+            s.update(q=q[i], l=l[i], u=u[i])
+            Z[i] = s.solve(raise_error=False).x
+        times.append(time.perf_counter() - t0)
+    return times, Z
+
+
+def peak_memory_batched(seq: FleetSequence) -> int:
+    """Return the peak traced memory (bytes) of building BatchedQP and solving the steps of ``seq``."""
+    tracemalloc.start()
+    try:
+        run_batched(seq)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    return int(peak)
+
+
+def fleet_benchmark(
+    N: int, Hp: int = 10, Hu: int = 5, steps: int = 5, warmup: int = 15, osqp_loop: bool = True, seed: int = 0
+) -> dict[str, Any]:
+    """Time one fleet step per method, side by side (interleaved step by step), and check the answers.
+
+    Returns medians over ``steps`` steps (ms), the speed-up ratios of
+    BatchedQP, and the largest difference to the DAQP loop's solutions.
+    """
+    import daqp
+    import osqp
+    import scipy.sparse as sp
+
+    from ..osqp_backend import DEFAULT_SETTINGS
+
+    seq = record_fleet(N, steps, Hp=Hp, Hu=Hu, seed=seed, warmup=warmup)
+    P, C = seq.mpc.P, seq.mpc.C
+    bq = BatchedQP(P, C)
+    bq.solve(seq.q[0], seq.l[0], seq.u[0])  # prime the agents' active sets like a running loop
+    models = []
+    for i in range(N):
+        d = daqp.Model()
+        d.setup(P, seq.q[0][i], C, seq.u[0][i], seq.l[0][i])
+        d.settings = {"primal_tol": 1e-9}
+        d.solve()
+        models.append(d)
+    osqps = []
+    if osqp_loop:
+        Ps, Cs = sp.csc_matrix(np.triu(P)), sp.csc_matrix(C)
+        cfg = {**DEFAULT_SETTINGS}
+        for i in range(N):
+            s = osqp.OSQP()
+            s.setup(Ps, seq.q[0][i], Cs, seq.l[0][i], seq.u[0][i], **cfg)
+            s.solve(raise_error=False)
+            osqps.append(s)
+    tb, td, to, err_b, err_o = [], [], [], 0.0, 0.0
+    cb, cd, co = [], [], []  # CPU time of this process: robust to other load on a shared machine
+    stats: dict = {}
+    nz = P.shape[0]
+    wall, cpu = time.perf_counter, time.process_time
+    for k in range(1, steps):
+        q, l, u = seq.q[k], seq.l[k], seq.u[k]
+        c0, t0 = cpu(), wall()
+        sol = bq.solve(q, l, u)
+        c1, t1 = cpu(), wall()
+        Zd = np.empty((N, nz))
+        for i, d in enumerate(models):
+            d.update(f=q[i], bupper=u[i], blower=l[i])
+            Zd[i] = d.solve()[0]
+        c2, t2 = cpu(), wall()
+        tb.append(t1 - t0)
+        td.append(t2 - t1)
+        cb.append(c1 - c0)
+        cd.append(c2 - c1)
+        if osqp_loop:
+            Zo = np.empty((N, nz))
+            c3, t3 = cpu(), wall()
+            for i, s in enumerate(osqps):
+                s.update(q=q[i], l=l[i], u=u[i])
+                Zo[i] = s.solve(raise_error=False).x
+            to.append(wall() - t3)
+            co.append(cpu() - c3)
+            err_o = max(err_o, float(np.nanmax(np.abs(Zo - Zd))))
+        err_b = max(err_b, float(np.max(np.abs(sol.z - Zd))))
+        stats = sol.stats
+
+    def med(v: list[float]) -> float:
+        return float(np.median(v)) if v else float("nan")
+
+    return {
+        "N": N, "Hp": Hp, "Hu": Hu, "steps": steps - 1,
+        "batched_ms": med(tb) * 1e3, "daqp_loop_ms": med(td) * 1e3, "osqp_loop_ms": med(to) * 1e3,
+        "batched_cpu_ms": med(cb) * 1e3, "daqp_loop_cpu_ms": med(cd) * 1e3, "osqp_loop_cpu_ms": med(co) * 1e3,
+        "speedup_vs_daqp": med(td) / med(tb), "speedup_vs_osqp": med(to) / med(tb),
+        "cpu_speedup_vs_daqp": med(cd) / med(cb), "cpu_speedup_vs_osqp": med(co) / med(cb),
+        "max_diff_batched_vs_daqp": err_b, "max_diff_osqp_vs_daqp": err_o, **{f"last_{k}": v for k, v in stats.items()},
+    }  # fmt: skip

@@ -1,0 +1,127 @@
+"""DAQP backend: a persistent ``daqp.Model``, updated and warm-started from its working set.
+
+DAQP is a dual active-set solver for dense QPs.  It keeps its working set
+between solves, so on a slowly changing MPC sequence most steps take one or
+two iterations.  The working set of the last solve is exposed as
+:attr:`DAQPBackend.active` and a given one can be imposed with
+:meth:`DAQPBackend.solve_from` (used by :class:`solvers.batched.BatchedQP`
+to warm-start each agent with its own previous active set).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from .base import FAILED, INFEASIBLE, MAX_ITER, SOLVED, Solution, failed_solution, finalize
+from .registry import BackendInfo, register
+
+#: Default settings of the ``daqp`` backend (DAQP's own defaults except where noted).
+DEFAULT_SETTINGS: dict[str, Any] = {
+    "primal_tol": 1e-9,  # DAQP default 1e-6; tighter keeps solutions exact to ~1e-9
+    "iter_limit": 10000,
+}
+
+#: DAQP sense flags used for warm starts: active upper bound, active lower bound.
+SENSE_UPPER = 1
+SENSE_LOWER = 3
+
+_STATUS = {1: SOLVED, 2: SOLVED, -1: INFEASIBLE, -2: FAILED, -3: FAILED, -4: MAX_ITER, -5: FAILED, -6: FAILED}
+
+
+def sense_from_duals(y: np.ndarray) -> np.ndarray:
+    """Return DAQP's ``sense`` array (int32, (nc,)) encoding the active set of multipliers ``y`` (nc,).
+
+    Positive multipliers mark active upper bounds, negative ones active lower bounds.
+    """
+    s = np.zeros(y.shape[0], dtype=np.int32)
+    s[y > 0] = SENSE_UPPER
+    s[y < 0] = SENSE_LOWER
+    return s
+
+
+class DAQPBackend:
+    """Persistent DAQP workspace with working-set warm start.
+
+    Parameters
+    ----------
+    **settings
+        DAQP settings overriding :data:`DEFAULT_SETTINGS` (e.g. ``primal_tol``).
+    """
+
+    name = "daqp"
+
+    def __init__(self, **settings: Any):
+        self.settings = {**DEFAULT_SETTINGS, **settings}
+        self._model: Any = None
+        self._P: np.ndarray | None = None
+        self._C: np.ndarray | None = None
+        self._cold: np.ndarray | None = None
+        self._lam: np.ndarray | None = None
+
+    def setup(self, P: np.ndarray, C: np.ndarray) -> None:
+        """Store ``P`` (nz, nz) and ``C`` (nc, nz); the DAQP model is created on the first solve."""
+        self._P = np.ascontiguousarray(P, dtype=float)
+        self._C = np.ascontiguousarray(C, dtype=float)
+        self._cold = np.zeros(self._C.shape[0], dtype=np.int32)
+        self._model = None
+        self._lam = None
+
+    @property
+    def active(self) -> np.ndarray | None:
+        """Signed active set of the last successful solve as a DAQP ``sense`` array (nc,), or ``None``."""
+        return None if self._lam is None else sense_from_duals(self._lam)
+
+    def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, warm: bool = True) -> Solution:
+        """Update ``q`` (nz,), ``l``, ``u`` (nc,) and solve, from the last working set when ``warm``."""
+        return self.solve_from(q, l, u, None if warm else self._cold)
+
+    def solve_from(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, sense: np.ndarray | None) -> Solution:
+        """Solve starting from the working set ``sense`` (int32 (nc,), see :func:`sense_from_duals`).
+
+        ``sense=None`` keeps DAQP's working set from the previous solve.
+        """
+        import daqp
+
+        if self._P is None or self._C is None:
+            raise RuntimeError("DAQPBackend.solve called before setup")
+        start = time.perf_counter()
+        try:
+            if self._model is None:
+                self._model = daqp.Model()
+                flag, _ = self._model.setup(self._P, q, self._C, u, l, sense)
+                if flag < 0:
+                    nc, nz = self._C.shape
+                    return failed_solution(nz, nc, FAILED, daqp_exitflag=int(flag), reason="setup failed")
+                self._model.settings = dict(self.settings)
+            elif sense is None:
+                self._model.update(f=q, bupper=u, blower=l)
+            else:
+                self._model.update(f=q, bupper=u, blower=l, sense=np.asarray(sense, dtype=np.int32))
+            x, _, flag, info = self._model.solve()
+        except Exception as exc:  # a solver that throws is a recorded failure, never a crash
+            nc, nz = self._C.shape
+            return failed_solution(nz, nc, FAILED, error=repr(exc))
+        wall = time.perf_counter() - start
+        if flag == 1 or flag == 2:  # fast path: DAQP's exact solution is always finite
+            self._lam = y = info["lam"]
+            return Solution(x, y, SOLVED, info["iterations"], info["solve_time"], True,
+                            {"daqp_exitflag": flag, "wall_time": wall})  # fmt: skip
+        nc, nz = self._C.shape
+        self._lam = None
+        sol = Solution(
+            z=np.full(nz, np.nan),
+            y=np.full(nc, np.nan),
+            status=_STATUS.get(int(flag), FAILED),
+            iterations=int(info["iterations"]),
+            solve_time=float(info["solve_time"]),
+            extras={"daqp_exitflag": int(flag), "wall_time": wall},
+        )
+        return finalize(sol)
+
+
+register(
+    BackendInfo("daqp", DAQPBackend, ("daqp",), "", "DAQP (dual active set), native model, working-set warm start")
+)

@@ -1,0 +1,273 @@
+"""Backends ``"qpsolvers:<name>"``: every solver that qpsolvers wraps, behind the backend protocol.
+
+The conversion of ``l <= Cz <= u`` to qpsolvers' ``G z <= h, A z = b`` is
+prepared once in :meth:`QpsolversBackend.setup`; each solve only selects
+cached row sets and fills ``h`` and ``b``.  Only the ``qpsolvers.solve_problem``
+call is timed as ``solve_time``; ``extras["wall_time"]`` includes the
+conversion.
+
+Degenerate rows.  The condensed Delta-u QP contains identical rows: with
+``Hu >= 1`` the first row of the ``du`` block and the first row of the ``u``
+block are both ``e_1'`` (``u(k) = u(k-1) + du(k)``).  When both become active
+the active constraints are linearly dependent and quadprog reports the
+problem as inconsistent.  :func:`merge_rows` groups identical rows once;
+each solve keeps the tightest lower and upper bound of every group and maps
+the group's multiplier back to the row that holds the binding bound.  Rows
+with ``l == u`` become equalities (a pair of opposite active inequalities is
+degenerate too).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from .base import FAILED, INFEASIBLE, SOLVED, Solution, failed_solution, finalize
+from .registry import BackendInfo, register, register_resolver
+
+PREFIX = "qpsolvers:"
+
+#: Module each qpsolvers backend imports (used for the "installed" check).
+MODULES: dict[str, str] = {
+    "clarabel": "clarabel",
+    "cvxopt": "cvxopt",
+    "daqp": "daqp",
+    "ecos": "ecos",
+    "gurobi": "gurobipy",
+    "highs": "highspy",
+    "hpipm": "hpipm_python",
+    "jaxopt_osqp": "jaxopt",
+    "kvxopt": "kvxopt",
+    "mosek": "mosek",
+    "osqp": "osqp",
+    "piqp": "piqp",
+    "proxqp": "proxsuite",
+    "qpalm": "qpalm",
+    "qpax": "qpax",
+    "qpoases": "qpoases",
+    "qpswift": "qpSWIFT",
+    "quadprog": "quadprog",
+    "scs": "scs",
+    "sip": "sip_python",
+}
+
+
+def tolerance_settings(solver: str, eps_abs: float, eps_rel: float = 0.0) -> dict[str, Any]:
+    """Return qpsolvers keyword settings asking ``solver`` for residuals below ``eps_abs``.
+
+    Parameters
+    ----------
+    solver : str
+        qpsolvers name (``"osqp"``, ``"clarabel"``...).
+    eps_abs, eps_rel : float
+        Absolute and relative tolerance on primal residual, dual residual and
+        duality gap (the qpbenchmark convention).
+
+    Returns
+    -------
+    dict
+        Settings for ``qpsolvers.solve_problem``; empty for solvers without
+        tolerances (quadprog is a direct method).
+    """
+    table: dict[str, dict[str, Any]] = {
+        "clarabel": {"tol_feas": eps_abs, "tol_gap_abs": eps_abs, "tol_gap_rel": eps_rel},
+        "daqp": {"primal_tol": eps_abs, "dual_tol": eps_abs},
+        "highs": {"dual_feasibility_tolerance": eps_abs, "primal_feasibility_tolerance": eps_abs},
+        "osqp": {"eps_abs": eps_abs, "eps_rel": eps_rel, "polishing": True},
+        "piqp": {
+            "eps_abs": eps_abs,
+            "eps_rel": eps_rel,
+            "eps_duality_gap_abs": eps_abs,
+            "eps_duality_gap_rel": eps_rel,
+        },
+        "proxqp": {
+            "eps_abs": eps_abs,
+            "eps_rel": eps_rel,
+            "eps_duality_gap_abs": eps_abs,
+            "eps_duality_gap_rel": eps_rel,
+        },
+        "scs": {"eps_abs": eps_abs, "eps_rel": eps_rel},
+    }
+    return dict(table.get(solver, {}))
+
+
+def merge_rows(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Group identical rows of ``C``.
+
+    Parameters
+    ----------
+    C : numpy.ndarray, shape (nc, nz)
+
+    Returns
+    -------
+    unique : numpy.ndarray, shape (ng, nz)
+        One representative row per group, in order of first appearance.
+    group : numpy.ndarray of int, shape (nc,)
+        ``group[i]`` is the index in ``unique`` of row ``i``.
+    """
+    if C.shape[0] == 0:
+        return C.copy(), np.zeros(0, dtype=int)
+    _, first, inverse = np.unique(C, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    order = np.argsort(first)  # renumber groups by first appearance
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    group = rank[inverse]
+    return C[np.sort(first)], group
+
+
+class QpsolversBackend:
+    """One qpsolvers solver as a persistent workspace.
+
+    qpsolvers builds a new solver object every call (no warm start across
+    steps), so ``warm`` is ignored; the point of this backend is comparison
+    and robustness, not speed in the loop.
+
+    Parameters
+    ----------
+    solver : str
+        qpsolvers name, e.g. ``"quadprog"``.
+    **settings
+        Solver keyword settings passed to ``qpsolvers.solve_problem``.
+    """
+
+    def __init__(self, solver: str, **settings: Any):
+        self.solver = solver
+        self.name = PREFIX + solver
+        self.settings = {"verbose": False, **settings}
+        self._P: Any = None
+        self._sparse = False
+        self._unique = np.zeros((0, 0))
+        self._group = np.zeros(0, dtype=int)
+        self._nc = 0
+        self._cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def setup(self, P: np.ndarray, C: np.ndarray) -> None:
+        """Store ``P`` (nz, nz) and group the identical rows of ``C`` (nc, nz)."""
+        import qpsolvers
+
+        self._sparse = self.solver in qpsolvers.sparse_solvers and self.solver not in qpsolvers.dense_solvers
+        P = np.ascontiguousarray(P, dtype=float)
+        self._P = sp.csc_matrix(P) if self._sparse else P
+        C = np.asarray(C, dtype=float)
+        self._nc = C.shape[0]
+        self._unique, self._group = merge_rows(C)
+        self._cache = {}
+
+    def _structure(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Return cached ``(G, A, up_rows, lo_rows, eq_rows)`` for the finiteness / equality pattern."""
+        up, dn, eq = np.isfinite(hi), np.isfinite(lo), lo == hi
+        up, dn = up & ~eq, dn & ~eq
+        key = np.concatenate([up, dn, eq]).tobytes()
+        hit = self._cache.get(key)
+        if hit is None:
+            U = self._unique
+            iu, il, ie = np.flatnonzero(up), np.flatnonzero(dn), np.flatnonzero(eq)
+            G = np.vstack([U[iu], -U[il]]) if iu.size + il.size else None
+            A = U[ie] if ie.size else None
+            if self._sparse:
+                G = None if G is None else sp.csc_matrix(G)
+                A = None if A is None else sp.csc_matrix(A)
+            hit = (G, A, iu, il, ie)
+            self._cache[key] = hit
+        return hit
+
+    def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, warm: bool = True) -> Solution:
+        """Solve for ``q`` (nz,), ``l``, ``u`` (nc,); ``warm`` is ignored."""
+        import qpsolvers
+
+        if self._P is None:
+            raise RuntimeError("QpsolversBackend.solve called before setup")
+        wall0 = time.perf_counter()
+        nz, nc = self._P.shape[0], self._nc
+        q = np.asarray(q, dtype=float)
+        l = np.asarray(l, dtype=float)
+        u = np.asarray(u, dtype=float)
+        ng = self._unique.shape[0]
+        lo = np.full(ng, -np.inf)
+        hi = np.full(ng, np.inf)
+        np.maximum.at(lo, self._group, l)
+        np.minimum.at(hi, self._group, u)
+        if np.any(lo > hi):  # identical rows with disjoint bounds: infeasible without a solver call
+            return failed_solution(nz, nc, INFEASIBLE, reason="identical constraint rows with disjoint bounds")
+        G, A, iu, il, ie = self._structure(lo, hi)
+        h = np.concatenate([hi[iu], -lo[il]]) if G is not None else None
+        b = lo[ie] if A is not None else None
+        problem = qpsolvers.Problem(self._P, q, G, h, A, b)
+        start = time.perf_counter()
+        try:
+            res = qpsolvers.solve_problem(problem, solver=self.solver, **self.settings)
+        except Exception as exc:  # a solver that throws is a recorded failure, never a crash
+            return failed_solution(nz, nc, FAILED, error=repr(exc))
+        elapsed = time.perf_counter() - start
+        if not res.found or res.x is None:
+            status = INFEASIBLE if _says_infeasible(res) else FAILED
+            return failed_solution(nz, nc, status, solve_time=elapsed)
+        yg = np.zeros(ng)
+        if G is not None and res.z is not None:
+            zi = np.asarray(res.z, dtype=float)
+            yg[iu] += zi[: iu.size]
+            yg[il] -= zi[iu.size :]
+        if A is not None and res.y is not None:
+            yg[ie] += np.asarray(res.y, dtype=float)
+        y = self._scatter_duals(yg, l, u, lo, hi)
+        sol = Solution(
+            z=np.array(res.x, dtype=float),
+            y=y,
+            status=SOLVED,
+            iterations=0,
+            solve_time=elapsed,
+            extras={"wall_time": time.perf_counter() - wall0},
+        )
+        return finalize(sol)
+
+    def _scatter_duals(
+        self, yg: np.ndarray, l: np.ndarray, u: np.ndarray, lo: np.ndarray, hi: np.ndarray
+    ) -> np.ndarray:
+        """Give each group's multiplier to the first row holding the group's binding bound."""
+        y = np.zeros(self._nc)
+        if self._nc == 0:
+            return y
+        g = self._group
+        for side, binding in ((yg > 0, u == hi[g]), (yg < 0, l == lo[g])):
+            rows = np.flatnonzero(side[g] & binding)
+            groups, first = np.unique(g[rows], return_index=True)
+            y[rows[first]] = yg[groups]
+        return y
+
+
+def _says_infeasible(res: Any) -> bool:
+    """Best-effort reading of an infeasibility verdict from a qpsolvers result's extras."""
+    text = " ".join(str(v) for v in (res.extras or {}).values()).lower()
+    return "infeas" in text or "inconsistent" in text
+
+
+def _resolve(name: str) -> BackendInfo | None:
+    if not name.startswith(PREFIX):
+        return None
+    solver = name[len(PREFIX) :]
+    module = MODULES.get(solver, solver)
+
+    def factory(**settings: Any) -> QpsolversBackend:
+        return QpsolversBackend(solver, **settings)
+
+    return BackendInfo(
+        name, factory, ("qpsolvers", module), "solvers", f"{solver} through qpsolvers (cold, no warm start)"
+    )
+
+
+def names() -> list[str]:
+    """Return ``"qpsolvers:<name>"`` for every solver qpsolvers reports as installed."""
+    try:
+        import qpsolvers
+    except ImportError:
+        return []
+    return [PREFIX + s for s in sorted(qpsolvers.available_solvers)]
+
+
+register_resolver(_resolve)
+for _solver in MODULES:  # static entries so that ``solvers.available()`` lists the installed ones
+    register(_resolve(PREFIX + _solver))  # type: ignore[arg-type]
