@@ -127,10 +127,16 @@ class OSQPBackend:
                     x, y = res.x, res.y
                     if int(res.info.status_val) in (1, 2):
                         x, y, verified = self._check_or_polish(qv, l, u, res.x, res.y, int(res.info.status_polish))
+            if self.exact_polish and int(res.info.status_val) == 7:
+                # Iteration limit: OSQP's iterate often already identifies the active set; a verified
+                # KKT point is the exact optimum, whatever the ADMM residuals say.
+                x, y, verified = self._kkt_polish(np.asarray(q, dtype=float), l, u, res.x, res.y)
         except Exception as exc:  # a solver that throws is a recorded failure, never a crash
             return failed_solution(nz, nc, FAILED, error=repr(exc))
         wall = time.perf_counter() - start
         status = _STATUS.get(int(res.info.status_val), FAILED)
+        if verified and status == MAX_ITER:
+            status = SOLVED
         extras: dict[str, Any] = {"osqp_status": res.info.status, "wall_time": wall, "verified": verified}
         if status == INFEASIBLE and res.prim_inf_cert is not None:
             extras["certificate"] = np.array(res.prim_inf_cert)
