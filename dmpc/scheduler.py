@@ -282,7 +282,7 @@ def _decide_batched(
         z = sol.z[i]
         st = str(sol.status[i])
         found = bool(sol.found[i]) and bool(np.all(np.isfinite(z)))
-        info = SolveInfo(st, per_agent_time, int(iterations[i]) if iterations.size == len(agents) else 0, found,
-                         "batched", float("nan"), z, z[mpc.n_w:])  # fmt: skip
+        its = int(iterations[i]) if iterations.size == len(agents) else 0
+        info = SolveInfo(st, per_agent_time, its, found, "batched", z, z[mpc.n_w :])
         records.append(agent.commit(z[: mpc.n_w].reshape(mpc.Hu, mpc.m), info, dist[i]))
     return records

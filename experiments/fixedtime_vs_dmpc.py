@@ -27,7 +27,7 @@ Each is run unconstrained and with the Minilab's velocity cap
 
 Usage::
 
-    python experiments/fixedtime_vs_dmpc.py [--out DIR] [--t-final 20] [--quick]
+    python experiments/fixedtime_vs_dmpc.py [--out DIR] [--t-final 20] [--quick] [--disturbance 0.1]
 """
 
 from __future__ import annotations
@@ -272,7 +272,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("results/fixedtime_vs_dmpc"))
     parser.add_argument("--t-final", type=float, default=20.0)
     parser.add_argument("--quick", action="store_true", help="fewer variants, for CI")
+    parser.add_argument("--disturbance", type=float, default=TASK["disturbance_amplitude"], help="amplitude (m/s)")
     args = parser.parse_args(argv)
+    TASK["disturbance_amplitude"] = args.disturbance
     runs = run_comparison(args.t_final, args.quick)
     save(runs, args.out, args.t_final)
     print(markdown_table([r["row"] for r in runs]))

@@ -47,7 +47,7 @@ class SolveInfo:
     backend : str
         Name of the backend that produced it (``"explicit"`` for unconstrained problems).
     objective : float
-        QP objective ``0.5 z'Pz + q'z`` (NaN when not found).
+        QP objective ``0.5 z'Pz + q'z`` (NaN when not found), computed on first access.
     z : numpy.ndarray, shape (nz,)
         Full decision vector, slacks included.
     slack : numpy.ndarray, shape (n_slack,)
@@ -61,10 +61,18 @@ class SolveInfo:
     iterations: int
     found: bool
     backend: str
-    objective: float
     z: np.ndarray
     slack: np.ndarray
     extras: dict[str, Any] = field(default_factory=dict)
+    qp_data: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def objective(self) -> float:
+        """QP objective ``0.5 z'Pz + q'z`` of the returned point (NaN when not found)."""
+        if not self.found or self.qp_data is None:
+            return float("nan")
+        P, q = self.qp_data
+        return float(self.z @ (0.5 * (P @ self.z) + q))
 
 
 class CondensedMPC:
@@ -314,10 +322,16 @@ class CondensedMPC:
         self, x: np.ndarray, u_prev: np.ndarray, ref: np.ndarray, d_hat: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return ``(q, l, u)`` for validated inputs with ``ref`` of shape (n,) or (Hp, n) (the hot path)."""
-        d = self._zero_m if d_hat is None else d_hat
         if ref.ndim == 1:
-            return self._split(self._M_const @ np.concatenate([x, u_prev, d, ref]))
-        return self._split(self._M_traj @ np.concatenate([x, u_prev, d, ref.reshape(-1)]))
+            v, M = self._v_const, self._M_const
+        else:
+            v, M, ref = self._v_traj, self._M_traj, ref.reshape(-1)
+        n, m = self.n, self.m
+        v[:n] = x
+        v[n : n + m] = u_prev
+        v[n + m : n + 2 * m] = 0.0 if d_hat is None else d_hat
+        v[n + 2 * m :] = ref
+        return self._split(M @ v)
 
     def batch_vectors(
         self, x: np.ndarray, u_prev: np.ndarray, ref: np.ndarray, d_hat: np.ndarray | None = None
@@ -351,6 +365,8 @@ class CondensedMPC:
         tile = np.kron(np.ones((Hp, 1)), np.eye(n))
         self._M_const = np.vstack([np.hstack([*top, -self._F @ tile]), np.hstack([*bottom, np.zeros((nc, n))])])
         self._zero_m = np.zeros(m)
+        self._v_const = np.zeros(self._M_const.shape[1])  # work buffers of step_vectors
+        self._v_traj = np.zeros(self._M_traj.shape[1])
 
     def _split(self, out: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         nw = self.n_w
@@ -511,19 +527,10 @@ class MPCWorkspace:
         mpc = self.mpc
         sol: Solution = self.backend.solve(q, lo, hi, warm=warm)
         z = sol.z
-        objective = float(z @ (0.5 * (mpc.P @ z) + q)) if sol.found else float("nan")
-        info = SolveInfo(
-            status=sol.status,
-            solve_time=sol.solve_time,
-            iterations=sol.iterations,
-            found=sol.found,
-            backend=self.backend.name,
-            objective=objective,
-            z=z,
-            slack=z[mpc.n_w :],
-            extras=sol.extras,
-        )
-        return z[: mpc.n_w].reshape(mpc.Hu, mpc.m), info
+        nw = mpc.n_w
+        info = SolveInfo(sol.status, sol.solve_time, sol.iterations, sol.found, self.backend.name, z, z[nw:],
+                         sol.extras, (mpc.P, q))  # fmt: skip
+        return z[:nw].reshape(mpc.Hu, mpc.m), info
 
 
 def _blkdiag(mats: list[np.ndarray]) -> np.ndarray:
