@@ -59,6 +59,17 @@ def to_jsonable(value: Any) -> Any:
     return repr(value)
 
 
+def restore_nonfinite(value: Any) -> Any:
+    """Inverse of :func:`to_jsonable` for non-finite floats: ``"inf"``, ``"-inf"``, ``"nan"`` back to floats."""
+    if isinstance(value, str) and value in ("inf", "-inf", "nan"):
+        return float(value)
+    if isinstance(value, dict):
+        return {k: restore_nonfinite(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [restore_nonfinite(v) for v in value]
+    return value
+
+
 def _parquet_available() -> bool:
     try:
         import pyarrow  # noqa: F401
@@ -137,10 +148,12 @@ def load_arrays(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, Any]
     arrays : dict of str to numpy.ndarray
         The arrays, with their original shapes and dtypes.
     doc : dict
-        The parsed ``meta.json`` (keys ``kind``, ``meta``, ``versions``, ``seed``).
+        The parsed ``meta.json`` (keys ``kind``, ``meta``, ``versions``, ``seed``); non-finite
+        floats in ``meta`` (stored as ``"inf"``, ``"-inf"``, ``"nan"``) are restored.
     """
     root = Path(path)
     doc = json.loads((root / "meta.json").read_text())
+    doc["meta"] = restore_nonfinite(doc.get("meta", {}))
     arrays: dict[str, np.ndarray] = {}
     for name, info in doc["arrays"].items():
         shape = tuple(info["shape"])

@@ -228,17 +228,6 @@ def chattering_rows() -> list[dict[str, Any]]:
     return rows
 
 
-def _numeric(value: Any) -> Any:
-    """Wrap Python floats as numpy floats so :func:`dmpc.io.to_jsonable` writes them as numbers."""
-    if isinstance(value, float) and not isinstance(value, np.floating):
-        return np.float64(value)
-    if isinstance(value, dict):
-        return {k: _numeric(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_numeric(v) for v in value]
-    return value
-
-
 def _fmt(v: float) -> str:
     if not np.isfinite(v):
         return "inf"
@@ -401,7 +390,7 @@ def main(argv: list[str] | None = None) -> int:
         "wall_time_s": wall,
         "versions": versions(),
     }
-    (args.out / "montecarlo_meta.json").write_text(json.dumps(to_jsonable(_numeric(meta)), indent=2))
+    (args.out / "montecarlo_meta.json").write_text(json.dumps(to_jsonable(meta), indent=2))
     print(table)
     print(worst_lines)
     print(chat_table)

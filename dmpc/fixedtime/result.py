@@ -62,28 +62,6 @@ def settling_time_of(t: np.ndarray, err: np.ndarray, tol: float) -> float:
     return float(t[0]) if idx.size == 0 else float(t[idx[-1] + 1])
 
 
-def _float64_leaves(value: Any) -> Any:
-    """Wrap Python floats as ``numpy.float64`` so :func:`dmpc.io.to_jsonable` keeps them numeric."""
-    if isinstance(value, float) and not isinstance(value, np.floating):
-        return np.float64(value)
-    if isinstance(value, dict):
-        return {k: _float64_leaves(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_float64_leaves(v) for v in value]
-    return value
-
-
-def _restore_floats(value: Any) -> Any:
-    """Turn the strings ``"inf"``, ``"-inf"``, ``"nan"`` written for non-finite floats back into floats."""
-    if isinstance(value, str) and value in ("inf", "-inf", "nan"):
-        return float(value)
-    if isinstance(value, dict):
-        return {k: _restore_floats(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_restore_floats(v) for v in value]
-    return value
-
-
 @dataclass
 class FixedTimeResult:
     """Trajectories of one fixed-time leader-follower simulation (see module docstring).
@@ -217,10 +195,9 @@ class FixedTimeResult:
         Path
             The directory written; :func:`load` reads it back.
         """
-        meta = _float64_leaves(self.meta)
         arrays = {"t": self.t, "x": self.x, "x_leader": self.x_leader, "x_hat": self.x_hat, "u": self.u}
         arrays.update({f"extra__{k}": v for k, v in self.extra.items()})
-        return save_arrays(path, arrays, kind=_KIND, meta=meta, seed=self.meta.get("seed"), fmt=fmt)
+        return save_arrays(path, arrays, kind=_KIND, meta=self.meta, seed=self.meta.get("seed"), fmt=fmt)
 
     # ------------------------------------------------------------------- plots
     def plot(self, title: str | None = None) -> Any:
@@ -292,6 +269,6 @@ def load(path: str | Path) -> FixedTimeResult:
         x_leader=arrays["x_leader"],
         x_hat=arrays["x_hat"],
         u=arrays["u"],
-        meta=_restore_floats(dict(doc.get("meta", {}))),
+        meta=dict(doc.get("meta", {})),
         extra=extra,
     )
