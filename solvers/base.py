@@ -21,7 +21,7 @@ FAILED = "failed"
 STATUSES = (SOLVED, SOLVED_INACCURATE, INFEASIBLE, MAX_ITER, FAILED)
 
 
-@dataclass
+@dataclass(slots=True)
 class Solution:
     """Result of one QP solve.
 

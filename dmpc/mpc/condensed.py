@@ -12,6 +12,7 @@ term so that ``P`` stays positive definite).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,7 +31,7 @@ from .weights import weight_matrix
 FORMS = ("incremental", "positional")
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class SolveInfo:
     """What a solve returned besides the plan.
 
@@ -283,9 +284,8 @@ class CondensedMPC:
             xa.shape == (self.n,)
             and ua.shape == (self.m,)
             and (ra.shape == (self.n,) or ra.shape == (self.Hp, self.n))
-            and np.isfinite(xa).all()
-            and np.isfinite(ua).all()
-            and np.isfinite(ra).all()
+            # one finiteness test for all three (NaN/inf propagate; an overflow only takes the slow path)
+            and math.isfinite(xa @ xa + ua @ ua + ra.reshape(-1) @ ra.reshape(-1))
         ):
             return xa, ua, ra
         xa = as_array("x", x, (self.n,))
