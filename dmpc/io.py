@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from .errors import ParameterError
+
 _PACKAGES = ("dmpc", "numpy", "scipy", "osqp", "qpsolvers", "daqp", "casadi", "eclipse-zenoh")
 
 
@@ -110,9 +112,9 @@ def save_arrays(
         The directory written.
     """
     if fmt not in ("csv", "parquet"):
-        raise ValueError(f"fmt must be 'csv' or 'parquet', got {fmt!r}")
+        raise ParameterError(f"fmt must be 'csv' or 'parquet', got {fmt!r}")
     if fmt == "parquet" and not _parquet_available():
-        raise ValueError("fmt='parquet' needs pyarrow: pip install 'dmpc[parquet]'")
+        raise ParameterError("fmt='parquet' needs pyarrow: pip install 'dmpc[parquet]'")
     out = Path(path)
     out.mkdir(parents=True, exist_ok=True)
     index: dict[str, Any] = {}

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import ParameterError
 from ..io import load_arrays, save_arrays
 
 __all__ = ["FixedTimeResult", "load", "settling_time_of"]
@@ -261,7 +262,7 @@ def load(path: str | Path) -> FixedTimeResult:
     """
     arrays, doc = load_arrays(path)
     if doc.get("kind") != _KIND:
-        raise ValueError(f"path {str(path)!r} holds a {doc.get('kind')!r}, not a {_KIND}")
+        raise ParameterError(f"path {str(path)!r} holds a {doc.get('kind')!r}, not a {_KIND}")
     extra = {k[len("extra__") :]: v for k, v in arrays.items() if k.startswith("extra__")}
     return FixedTimeResult(
         t=arrays["t"],

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from .. import graphs, models
+from ..errors import ParameterError
 from ..messages import LEADER
 from ..mpc.condensed import CondensedMPC
 from ..results import SimulationResult
@@ -124,13 +125,13 @@ def _leader_spec(leader: object, n: int) -> dict[str, Any]:
     if callable(leader):
         module, name = getattr(leader, "__module__", None), getattr(leader, "__qualname__", "")
         if not module or "<" in name or "." in name or module == "__main__":
-            raise ValueError(
+            raise ParameterError(
                 "a leader function must be an importable module-level function (each process imports it), "
                 f"got {leader!r}"
             )
         first = np.asarray(leader(0.0), dtype=float)
         if first.shape != (n,) or not np.all(np.isfinite(first)):
-            raise ValueError(f"leader(t) must return a finite array of shape ({n},), got shape {first.shape}")
+            raise ParameterError(f"leader(t) must return a finite array of shape ({n},), got shape {first.shape}")
         return {"kind": "function", "ref": f"{module}:{name}"}
     return {"kind": "constant", "state": as_array("leader", leader, (n,)).tolist()}
 
@@ -141,7 +142,9 @@ def _faults(faults: Mapping[int, Mapping[str, Any]] | None, N: int) -> dict[int,
         i = positive_int("faults agent", agent, minimum=0, maximum=N - 1)
         unknown = set(fault) - {"crash_at", "stall_at", "stall_seconds"}
         if unknown:
-            raise ValueError(f"faults[{i}] has unknown keys {sorted(unknown)}; use crash_at, stall_at, stall_seconds")
+            raise ParameterError(
+                f"faults[{i}] has unknown keys {sorted(unknown)}; use crash_at, stall_at, stall_seconds"
+            )
         out[i] = dict(fault)
     return out
 
@@ -250,11 +253,11 @@ def run_fleet(
         If a member without an injected fault failed (its log is quoted).
     """
     if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        raise ParameterError(f"mode must be one of {MODES}, got {mode!r}")
     if mode == "async" and not (period and period > 0):
-        raise ValueError(f"mode='async' needs a positive period, got {period!r}")
+        raise ParameterError(f"mode='async' needs a positive period, got {period!r}")
     if exchange not in ("state", "plan"):
-        raise ValueError(f"exchange must be 'state' or 'plan', got {exchange!r}")
+        raise ParameterError(f"exchange must be 'state' or 'plan', got {exchange!r}")
     topo = graphs.as_topology(topology)
     N = topo.n_agents
     spec = spec_of(controller_spec) if isinstance(controller_spec, CondensedMPC) else dict(controller_spec)
@@ -265,9 +268,9 @@ def run_fleet(
     u0 = np.zeros((N, m)) if u0 is None else as_array("u0", u0, (N, m))
     b = np.zeros(N) if pinning is None else graphs.validate_pinning(pinning, N)
     if (leader is None) != (pinning is None):
-        raise ValueError("leader= and pinning= go together")
+        raise ParameterError("leader= and pinning= go together")
     if leader is not None and not np.any(b > 0):
-        raise ValueError("pinning must pin at least one follower to the leader (some b_i > 0)")
+        raise ParameterError("pinning must pin at least one follower to the leader (some b_i > 0)")
     lead_spec = None if leader is None else _leader_spec(leader, n)
     fault_cfg = _faults(faults, N)
     base_port = free_port_block(N + 1, host) if base_port is None else int(base_port)

@@ -43,6 +43,7 @@ import numpy as np
 
 from .. import graphs, models
 from ..agent import Agent
+from ..errors import ParameterError
 from ..messages import LEADER, StateMessage
 from ..mpc.condensed import CondensedMPC
 from .zenoh_transport import HOST, Received, ZenohTransport
@@ -98,7 +99,7 @@ def build_controller(spec: Mapping[str, Any]) -> CondensedMPC:
     if "kind" in model_spec:
         kind = model_spec.pop("kind")
         if kind not in ("single_integrator", "double_integrator"):
-            raise ValueError(f"model kind must be 'single_integrator' or 'double_integrator', got {kind!r}")
+            raise ParameterError(f"model kind must be 'single_integrator' or 'double_integrator', got {kind!r}")
         model = getattr(models, kind)(**model_spec)
     else:
         model = models.LinearModel(np.asarray(model_spec["A"], float), np.asarray(model_spec["B"], float),
@@ -129,7 +130,7 @@ def leader_function(spec: Mapping[str, Any]) -> Callable[[float], np.ndarray]:
         module, _, name = str(spec["ref"]).partition(":")
         fn = getattr(importlib.import_module(module), name)
         return lambda t: np.atleast_1d(np.asarray(fn(t), dtype=float))
-    raise ValueError(f"leader spec kind must be 'constant' or 'function', got {kind!r}")
+    raise ParameterError(f"leader spec kind must be 'constant' or 'function', got {kind!r}")
 
 
 # ---------------------------------------------------------------------- configs
@@ -216,11 +217,11 @@ class NodeConfig:
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+            raise ParameterError(f"mode must be one of {MODES}, got {self.mode!r}")
         if self.mode == "async" and not (self.period and self.period > 0):
-            raise ValueError(f"mode='async' needs a positive period (seconds per step), got {self.period!r}")
+            raise ParameterError(f"mode='async' needs a positive period (seconds per step), got {self.period!r}")
         if not 0 <= self.agent < self.n_agents:
-            raise ValueError(f"agent must be in 0..{self.n_agents - 1}, got {self.agent}")
+            raise ParameterError(f"agent must be in 0..{self.n_agents - 1}, got {self.agent}")
 
     def to_dict(self) -> dict[str, Any]:
         """Return a JSON-able dict."""

@@ -41,6 +41,7 @@ try:
 except ImportError as exc:  # pragma: no cover - depends on the installed extras
     raise ImportError("dmpc.runtime needs Eclipse Zenoh: pip install 'dmpc[runtime]' (eclipse-zenoh)") from exc
 
+from ..errors import ParameterError
 from ..messages import LEADER, StateMessage
 
 __all__ = [
@@ -236,7 +237,7 @@ class ZenohTransport:
         self.sources = tuple(int(s) for s in sources)
         self.members = tuple(int(m) for m in members)
         if self.member not in self.members:
-            raise ValueError(f"member {self.member} is not in members {self.members}")
+            raise ParameterError(f"member {self.member} is not in members {self.members}")
         self.others = tuple(m for m in self.members if m != self.member)
         self.history = max(1, int(history))
         self._cond = threading.Condition()
