@@ -197,9 +197,11 @@ def _markdown(env, quick, set_rows, n_qps, summary, rows, head, over, thesis, fl
     L.append("- ProxQP 0.8 (through qpsolvers) declares the soft-state QPs of `di-active` primal infeasible, also "
              "when called directly on qpsolvers' `G, h`; they are feasible (DAQP, quadprog, Clarabel agree).\n"
              "- OSQP 1.1 prints \"Polishing not needed - no active set detected\" on stdout on every solve without "
-             "an active constraint even with `verbose=False` (osqp/osqp#785); the harness silences fd 1.\n"
-             "- OSQP can report a polish as successful that is not (osqp/osqp#790); the `osqp` backend re-checks "
-             "the KKT conditions.\n")  # fmt: skip
+             "an active constraint when polishing is on, even with `verbose=False` (osqp/osqp#785); the `osqp` "
+             "backend therefore turns OSQP's polishing off and repairs the answer with its own KKT solve, and the "
+             "harness silences fd 1 for the native polishing rows.\n"
+             "- OSQP can report a polish as successful that is not (osqp/osqp#790); the `osqp` backend checks "
+             "the KKT conditions of every point it returns as solved.\n")  # fmt: skip
     L.append("\nRaw data: `data/results.csv.gz` (one row per solve), `summary.csv`, `headline.csv`, "
              "`overhead.csv`, `fleet.csv`.\n")  # fmt: skip
     return "\n".join(L)
