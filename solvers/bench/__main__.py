@@ -201,7 +201,7 @@ def _markdown(env, quick, set_rows, n_qps, summary, rows, head, over, thesis, fl
              "backend therefore turns OSQP's polishing off and repairs the answer with its own KKT solve, and the "
              "harness silences fd 1 for the native polishing rows.\n"
              "- OSQP can report a polish as successful that is not (osqp/osqp#790); the `osqp` backend checks "
-             "the KKT conditions of every point it returns as solved.\n")  # fmt: skip
+             "the KKT conditions of OSQP's answers and records the outcome in `extras[\"verified\"]`.\n")  # fmt: skip
     L.append("\nRaw data: `data/results.csv.gz` (one row per solve), `summary.csv`, `headline.csv`, "
              "`overhead.csv`, `fleet.csv`.\n")  # fmt: skip
     return "\n".join(L)
