@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -54,6 +54,11 @@ class SimulationResult:
     T: float
     leader: np.ndarray | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+
+    #: ``kind`` written to ``meta.json``; subclasses with their own loader override it.
+    _KIND: ClassVar[str] = "SimulationResult"
+    #: Names of the extra per-run arrays a subclass adds; saved beside the common ones.
+    _EXTRA_ARRAYS: ClassVar[tuple[str, ...]] = ()
 
     # ------------------------------------------------------------------ shape helpers
     @property
@@ -166,11 +171,11 @@ class SimulationResult:
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | Path, fmt: str = "csv") -> Path:
         """Write arrays (CSV, or Parquet with ``fmt="parquet"``) and ``meta.json`` to directory ``path``."""
-        arrays = {name: getattr(self, name) for name in _ARRAYS}
+        arrays = {name: getattr(self, name) for name in (*_ARRAYS, *self._EXTRA_ARRAYS)}
         if self.leader is not None:
             arrays["leader"] = self.leader
         meta = {**self.meta, "T": self.T}
-        return io.save_arrays(path, arrays, kind="SimulationResult", meta=meta, seed=self.meta.get("seed"), fmt=fmt)
+        return io.save_arrays(path, arrays, kind=self._KIND, meta=meta, seed=self.meta.get("seed"), fmt=fmt)
 
     def plot(self, **kwargs: Any) -> Any:
         """Draw the thesis-style figure (states and inputs per agent over time); see :func:`dmpc.plotting.plot_run`."""

@@ -315,7 +315,8 @@ class UnicycleFleetResult(SimulationResult):
     slack: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     offsets: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
 
-    _EXTRA = ("min_distance", "reference", "slack", "offsets")
+    _KIND = "UnicycleFleetResult"
+    _EXTRA_ARRAYS = ("min_distance", "reference", "slack", "offsets")
 
     def formation_error(self) -> np.ndarray:
         """``max_i ||p_i - (p_0 + delta_i)||`` per step (steps+1,), m; needs a leader."""
@@ -362,15 +363,6 @@ class UnicycleFleetResult(SimulationResult):
             fallbacks=self.solver_failures(),
         )
         return row
-
-    def save(self, path: str | Path, fmt: str = "csv") -> Path:
-        """Write the arrays and ``meta.json`` to directory ``path`` (see :func:`dmpc.io.save_arrays`)."""
-        names = ("x", "u", "du", "graph_index", "solve_time", "status", "iterations", "fallback", *self._EXTRA)
-        arrays = {n: getattr(self, n) for n in names}
-        if self.leader is not None:
-            arrays["leader"] = self.leader
-        meta = {**self.meta, "T": self.T}
-        return io.save_arrays(path, arrays, kind="UnicycleFleetResult", meta=meta, seed=self.meta.get("seed"), fmt=fmt)
 
     def plot(self, **kwargs: Any) -> Any:
         """Figure with the x-y paths (left) and ``v``, ``omega`` and the minimum distance over time (right)."""

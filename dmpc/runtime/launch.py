@@ -82,6 +82,8 @@ class RuntimeResult(SimulationResult):
     timed_out: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), dtype=bool))
     completed: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
 
+    _EXTRA_ARRAYS = (*_EXTRA, "completed")
+
     def age_histogram(self) -> dict[int | str, int]:
         """Count the states used by age in steps (``"none"``: nothing had arrived)."""
         ages = self.age_steps[~np.isnan(self.age_steps)]
@@ -107,17 +109,6 @@ class RuntimeResult(SimulationResult):
             out[f"{name}_median_ms"] = float(np.median(vals) * 1e3) if vals.size else float("nan")
             out[f"{name}_p95_ms"] = float(np.percentile(vals, 95) * 1e3) if vals.size else float("nan")
         return out
-
-    def save(self, path: str | Path, fmt: str = "csv") -> Path:
-        """Write the run as :meth:`SimulationResult.save` does, plus the communication arrays."""
-        from .. import io
-
-        names = ("x", "u", "du", "graph_index", "solve_time", "status", "iterations", "fallback", *_EXTRA, "completed")
-        arrays = {name: getattr(self, name) for name in names}
-        if self.leader is not None:
-            arrays["leader"] = self.leader
-        meta = {**self.meta, "T": self.T}
-        return io.save_arrays(path, arrays, kind="SimulationResult", meta=meta, seed=self.meta.get("seed"), fmt=fmt)
 
 
 # ---------------------------------------------------------------------- helpers
