@@ -12,6 +12,10 @@ Usage::
 
     python benchmarks/nmpc_rti.py                      # 200 steps, prints the table
     python benchmarks/nmpc_rti.py --steps 400 --out results/nmpc_rti.json
+    python benchmarks/nmpc_rti.py --methods rti --repeat 3   # RTI only, three closed loops
+
+With ``--methods rti`` the script times whichever ``dmpc`` is imported, so two versions of the package can
+be compared side by side by alternating runs with ``PYTHONPATH`` pointing at either.
 """
 
 from __future__ import annotations
@@ -74,20 +78,30 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--steps", type=int, default=200, help="closed-loop steps per method (default 200)")
     p.add_argument("--out", type=Path, default=None, help="JSON file to write (refuses to overwrite)")
+    p.add_argument("--methods", default="rti,ipopt,rti", help="comma-separated run order (default rti,ipopt,rti)")
+    p.add_argument("--repeat", type=int, default=1, help="repeat the run order this many times (default 1)")
     args = p.parse_args(argv)
     if args.steps < 2:
         p.error("--steps must be at least 2")
     if args.out is not None and args.out.exists():
         p.error(f"{args.out} exists; choose another --out")
-    runs = [run(m, args.steps) for m in ("rti", "ipopt", "rti")]
+    order = [m.strip() for m in args.methods.split(",") if m.strip()] * args.repeat
+    if not order or any(m not in ("rti", "ipopt") for m in order):
+        p.error(f"--methods takes rti and ipopt, got {args.methods!r}")
+    loadavg = Path("/proc/loadavg")
+    load_before = loadavg.read_text().split()[:3] if loadavg.exists() else None
+    runs = [run(m, args.steps) for m in order]
+    load = loadavg.read_text().split()[:3] if loadavg.exists() else None
     for r in runs:
         print(", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in r.items()))
-    ratio = runs[1]["median_wall_ms"] / min(runs[0]["median_wall_ms"], runs[2]["median_wall_ms"])
-    print(f"median wall time per step, ipopt / rti: {ratio:.1f}x")
+    print(f"load average before {load_before}, after {load}")
+    med = {m: min(r["median_wall_ms"] for r in runs if r["method"] == m) for m in set(order)}
+    ratio = med["ipopt"] / med["rti"] if len(med) == 2 else None
+    if ratio is not None:
+        print(f"median wall time per step, ipopt / rti: {ratio:.1f}x")
     if args.out is not None:
-        load = Path("/proc/loadavg").read_text().split()[:3] if Path("/proc/loadavg").exists() else None
         meta = {"Hp": HP, "T": T, "steps": args.steps, "runs": runs, "ratio_ipopt_to_rti": ratio,
-                "loadavg": load, "versions": versions()}  # fmt: skip
+                "loadavg_before": load_before, "loadavg": load, "versions": versions()}  # fmt: skip
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(to_jsonable(meta), indent=2))
     return 0

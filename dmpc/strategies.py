@@ -3,10 +3,12 @@
 The loop hands the strategy the acting agents and their inboxes and gets one
 :class:`~dmpc.agent.Decision` per agent.  :class:`PerAgent` (the default) lets
 every agent solve its own problem with its own workspace, which is what each
-process of the runtime does.  :class:`Batched` solves the QPs of many agents
+process of the runtime does.  :class:`Batched` solves the problems of many agents
 sharing one :class:`~dmpc.controllers.mpc.CondensedMPC` in one
-:class:`solvers.BatchedQP` call: the same decisions (exact active-set
-solutions), computed as array operations over the fleet.
+:class:`solvers.BatchedQP` call, or of many unicycles sharing one RTI
+:class:`~dmpc.controllers.nmpc.UnicycleNMPC` in one fleet RTI step
+(:mod:`dmpc.controllers.nmpc.fleet`): the same decisions, computed as array
+operations over the fleet.
 """
 
 from __future__ import annotations
@@ -56,18 +58,31 @@ class PerAgent:
 
 
 class Batched:
-    """Agents sharing one :class:`~dmpc.controllers.mpc.CondensedMPC` solve their QPs in one batched call.
+    """Agents sharing one controller solve their problems in one batched call.
 
-    The per-step vectors ``q``, ``l``, ``u`` of the whole fleet are built as
-    array operations (:meth:`~dmpc.controllers.mpc.CondensedMPC.batch_vectors`)
-    and solved by :class:`solvers.BatchedQP` (exact, infeasible members flagged
-    individually); an agent whose member failed applies its own fallback.
+    Two fleets are served:
+
+    * one shared :class:`~dmpc.controllers.mpc.CondensedMPC`: the per-step
+      vectors ``q``, ``l``, ``u`` of the whole fleet are built as array
+      operations (:meth:`~dmpc.controllers.mpc.CondensedMPC.batch_vectors`)
+      and solved by :class:`solvers.BatchedQP` (exact, infeasible members
+      flagged individually);
+    * one shared :class:`~dmpc.controllers.nmpc.UnicycleNMPC` with
+      ``method="rti"`` (no avoidance constraints): the fleet RTI step of
+      :class:`~dmpc.controllers.nmpc.fleet.FleetRTI` (all linearisations in one
+      CasADi call, the condensed QPs built over the agent axis and solved in
+      one call of the fleet kernel), the per-agent RTI decisions up to rounding.
+
+    A controller may also provide its own fleet step: a method
+    ``batch_decider()`` returning an object with ``decide(agents, inboxes) ->
+    list[Decision]`` (and optionally ``describe()``).  In every case an agent
+    whose member failed applies its own fallback.
 
     Parameters
     ----------
     **settings
         Keyword settings of :class:`solvers.BatchedQP` (``max_rounds``, ``primal_tol``,
-        ``daqp_settings``...), checked here.
+        ``daqp_settings``...), checked here; a fleet step of another kind refuses them.
     """
 
     def __init__(self, **settings: Any) -> None:
@@ -77,22 +92,36 @@ class Batched:
         self.settings = check("batched", settings, BATCHED_SCHEMA)
         self._qp: Any = None
         self._mpc: Any = None
+        self._fleet: Any = None
 
     def bind(self, agents: Sequence[Agent]) -> None:
-        """Require one shared CondensedMPC; set up the batched solver once."""
+        """Require one shared controller with a fleet step; set it up once."""
         from solvers import BatchedQP
 
         from .controllers.mpc import CondensedMPC
 
+        self._fleet = self._mpc = self._qp = None
         ctrls = {id(a.controller) for a in agents}
-        mpc = agents[0].controller if agents else None
-        if len(ctrls) != 1 or not isinstance(mpc, CondensedMPC):
-            raise ParameterError("solver='batched' (the Batched strategy) needs one CondensedMPC shared by all agents")
-        self._mpc = mpc
-        self._qp = BatchedQP(mpc.P, mpc.C, **self.settings)
+        ctrl = agents[0].controller if agents else None
+        shared = len(ctrls) == 1
+        if shared and ctrl is not None and not isinstance(ctrl, CondensedMPC):
+            fleet = self._fleet_step(ctrl)
+            if fleet is not None:
+                if self.settings:
+                    raise ParameterError(f"solver='batched' with a {type(ctrl).__name__} takes no BatchedQP settings "
+                                         f"(solver_settings), got {sorted(self.settings)}")  # fmt: skip
+                self._fleet = fleet
+                return
+        if not shared or not isinstance(ctrl, CondensedMPC):
+            raise ParameterError("solver='batched' (the Batched strategy) needs one CondensedMPC shared by all agents, "
+                                 "or one shared UnicycleNMPC with method='rti' (no collision_radius)")  # fmt: skip
+        self._mpc = ctrl
+        self._qp = BatchedQP(ctrl.P, ctrl.C, **self.settings)
 
     def decide(self, agents: Sequence[Agent], inboxes: Sequence[Inbox]) -> list[Decision]:
-        """Solve every acting agent's QP in one call."""
+        """Solve every acting agent's problem in one call."""
+        if self._fleet is not None:
+            return list(self._fleet.decide(agents, inboxes))
         mpc = self._mpc
         refs = [mpc.reference(a, inbox) for a, inbox in zip(agents, inboxes)]
         n_agents = len(agents)
@@ -120,9 +149,36 @@ class Batched:
             out.append(agent.settle(refs[i], plan, info))
         return out
 
+    @property
+    def fleet(self) -> Any:
+        """The controller's fleet step in use (e.g. a :class:`~dmpc.controllers.nmpc.fleet.FleetRTI`), else ``None``."""
+        return self._fleet
+
+    @staticmethod
+    def _fleet_step(ctrl: Any) -> Any:
+        """Return the fleet step of a shared controller (its ``batch_decider()``, or the fleet RTI), or ``None``."""
+        hook = getattr(ctrl, "batch_decider", None)
+        if callable(hook):
+            return hook()
+        from .controllers.nmpc.controller import UnicycleNMPC
+
+        if isinstance(ctrl, UnicycleNMPC) and ctrl.settings.method == "rti":
+            from .controllers.nmpc.fleet import FleetRTI
+
+            return FleetRTI(ctrl)  # raises ParameterError (naming collision_radius) with avoidance constraints
+        return None
+
     def describe(self) -> dict[str, Any]:
-        """JSON-able description."""
-        return {"type": "Batched", "solver": "solvers.BatchedQP", "settings": dict(self.settings)}
+        """JSON-able description (what ran: the batched QP solver, or the controller's fleet step)."""
+        if self._fleet is not None:
+            describe = getattr(self._fleet, "describe", None)
+            fleet = describe() if callable(describe) else {"type": type(self._fleet).__name__}
+            return {"type": "Batched", "solver": type(self._fleet).__module__ + "." + type(self._fleet).__name__,
+                    "fleet": fleet, "settings": {}}  # fmt: skip
+        out = {"type": "Batched", "solver": "solvers.BatchedQP", "settings": dict(self.settings)}
+        if self._qp is not None:
+            out["engine"] = self._qp.engine  # "kernel" (compiled, solvers.kernel) or "numpy"
+        return out
 
 
 class ExchangeRounds:

@@ -20,6 +20,10 @@ whole team at once, with every step vectorised over agents:
 5. the few that are left go to DAQP, warm-started from their previous working
    set.  An infeasible agent is flagged there, alone.
 
+That is the ``engine="numpy"`` path.  The default engine, where numba is available, is the
+compiled kernel of :mod:`solvers.kernel` (a warm-started dual active-set method per agent, in
+one compiled loop), with the same acceptance rule and the same answers.
+
 Exactness: for a strictly convex QP the KKT conditions are necessary and
 sufficient and their solution is unique.  A candidate signed active set
 gives, by an exact linear solve, ``z`` and ``y`` with stationarity
@@ -41,6 +45,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
+from . import kernel
 from .base import FAILED, INFEASIBLE, MAX_ITER, SOLVED, Solution
 from .daqp_backend import DEFAULT_SETTINGS as DAQP_SETTINGS
 from .errors import QPError
@@ -118,6 +123,12 @@ class BatchedQP:
         Absolute acceptance tolerances of a candidate on ``l <= Cz <= u`` and on the multiplier signs.
     daqp_settings : dict, optional
         Settings of the DAQP fallback.
+    engine : {"auto", "kernel", "numpy"}
+        ``"kernel"``: the compiled dual active-set kernel of :mod:`solvers.kernel` (one compiled loop
+        over the agents, warm-started working sets; ``max_rounds``, ``min_yield``,
+        ``max_batch_active`` and ``daqp_settings`` then do not apply); ``"numpy"``: the vectorised
+        enumeration described above, with DAQP for the rest; ``"auto"`` (default): the kernel when
+        numba is available.  :attr:`engine` says which one runs.
 
     Notes
     -----
@@ -136,6 +147,7 @@ class BatchedQP:
         primal_tol: float = 1e-9,
         dual_tol: float = 1e-10,
         daqp_settings: dict[str, Any] | None = None,
+        engine: str = "auto",
     ):
         self.P = check_hessian(P)
         self.C = check_constraints(C, self.P.shape[0])
@@ -174,12 +186,23 @@ class BatchedQP:
         self._reg_eye = reg  # used only when a batch holds an exactly singular (dependent) active set
         self._daqp_settings = check("BatchedQP daqp_settings", daqp_settings or {}, daqp_schema())
         self._model: Any = None
+        if engine not in ENGINES:
+            raise QPError(f"engine must be one of {ENGINES}, got {engine!r}")
+        if engine == "kernel" and not kernel.AVAILABLE:
+            raise QPError("engine='kernel' needs numba, which is not available here; use engine='auto' or 'numpy'")
+        #: ``"kernel"`` (the compiled dual active-set kernel, :mod:`solvers.kernel`) or ``"numpy"``
+        #: (enumeration + DAQP).
+        self.engine = "kernel" if engine == "auto" and kernel.AVAILABLE else ("numpy" if engine == "auto" else engine)
+        self._kernel = None
+        if self.engine == "kernel":
+            self._kernel = kernel.SharedKernel(self.P, self.C, primal_tol=self.primal_tol)
         self.reset()
 
     def reset(self, N: int = 0) -> None:
         """Forget every agent's previous active set."""
         self._N = N
         self._act = np.zeros((N, self.ng), dtype=np.int8)  # +1 upper, -1 lower, 0 inactive
+        self._work = np.zeros((N, self.nc), dtype=np.int8)  # the kernel's working sets (original rows)
         self._stall: list[np.ndarray] = []
 
     # ------------------------------------------------------------------ checks
@@ -192,14 +215,9 @@ class BatchedQP:
         N = q.shape[0]
         if l.shape != (N, self.nc) or u.shape != (N, self.nc):
             raise QPError(f"l and u must have shape ({N}, {self.nc}), got {l.shape} and {u.shape}")
-        if not np.all(np.isfinite(q)):
+        if not np.isfinite(q).all():
             raise QPError("q must be finite")
-        if np.isnan(l).any() or np.isnan(u).any():
-            raise QPError("l and u must not contain NaN")
-        bad = np.argwhere(l > u)
-        if bad.size:
-            i, j = (int(v) for v in bad[0])
-            raise QPError(f"l must not exceed u: agent {i}, row {j}: l = {l[i, j]:g} > u = {u[i, j]:g}")
+        kernel.check_bounds(l, u, ("l", "u"), "agent")
         return q, l, u
 
     def _merged_bounds(self, l: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -296,6 +314,8 @@ class BatchedQP:
         N = q.shape[0]
         if N != self._N:
             self.reset(N)
+        if self._kernel is not None:
+            return self._solve_kernel(q, l, u, start)
         lo, hi = self._merged_bounds(l, u)
         hi_t = hi + self.primal_tol
         lo_t = lo - self.primal_tol
@@ -381,6 +401,27 @@ class BatchedQP:
                 n_inf = int(np.sum(bf == -1))
         stats.update(fallbacks=len(leftover), infeasible=int(n_inf))
         return BatchedSolution(Z, Y, status, status == SOLVED, iters, method, time.perf_counter() - start, stats)
+
+    def _solve_kernel(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, start: float) -> BatchedSolution:
+        """All members in one call of the compiled kernel, warm-started from their working sets."""
+        N = q.shape[0]
+        Z = np.empty((N, self.nz))
+        Y = np.empty((N, self.nc))
+        code = np.empty(N, dtype=np.int64)
+        iters = np.zeros(N, dtype=np.int64)
+        warm = self._work.any(axis=1)
+        self._kernel.solve_unchecked(np.ascontiguousarray(q), np.ascontiguousarray(l), np.ascontiguousarray(u),
+                                     self._work, Z, Y, code, iters)  # fmt: skip
+        status = kernel.STATUS_NAMES[code].astype("<U17")
+        found = code == 0
+        active = self._work.any(axis=1)
+        method = np.where(iters > 0, ENUMERATED, np.where(active & warm, WARM_SET, UNCONSTRAINED)).astype(np.int8)
+        stats = {
+            "unconstrained": int(np.sum(found & (method == UNCONSTRAINED))),
+            "warm_hits": int(np.sum(found & (method == WARM_SET))), "enumerated": int(np.sum(found & (iters > 0))),
+            "rounds": 0, "fallbacks": 0, "infeasible": int(np.sum(code == 1)),
+        }  # fmt: skip
+        return BatchedSolution(Z, Y, status, found, iters, method, time.perf_counter() - start, stats)
 
     def _daqp_model(self, q: np.ndarray, l: np.ndarray, u: np.ndarray) -> Any:
         """Return the persistent DAQP model of the fallback (set up on first use)."""
@@ -497,11 +538,14 @@ class BatchedBackend:
         return sol
 
 
+#: Engines of :class:`BatchedQP`: ``"auto"`` takes the compiled kernel when numba is available.
+ENGINES = ("auto", "kernel", "numpy")
+
 #: Settings of the ``batched`` backend (the keyword arguments of :class:`BatchedQP`).
 BATCHED_SCHEMA = {
     "max_rounds": Setting("int", 0), "min_yield": Setting("float", 0.0, 1.0), "max_batch_active": Setting("int", 0),
     "primal_tol": Setting("float", 0.0, strict_low=True), "dual_tol": Setting("float", 0.0, strict_low=True),
-    "daqp_settings": Setting("mapping"),
+    "daqp_settings": Setting("mapping"), "engine": Setting("str", choices=ENGINES),
 }  # fmt: skip
 
 register(BackendInfo("batched", BatchedBackend, ("daqp",), "", "partial enumeration over cached active sets + DAQP"))

@@ -10,6 +10,7 @@ to warm-start each agent with its own previous active set).
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -76,8 +77,29 @@ class DAQPBackend:
         return None if self._lam is None else sense_from_duals(self._lam)
 
     def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, warm: bool = True) -> Solution:
-        """Update ``q`` (nz,), ``l``, ``u`` (nc,) and solve, from the last working set when ``warm``."""
-        return self.solve_from(q, l, u, None if warm else self._cold)
+        """Update ``q`` (nz,), ``l``, ``u`` (nc,) and solve, from the last working set when ``warm``.
+
+        The warm-started step after the first is the hot path: one ``Model.update`` with the three
+        vectors, one ``Model.solve``, and the answer is trusted only on exit flag 1 or 2 with a finite
+        ``z`` (DAQP reports flag 1 with a NaN ``z`` for a NaN ``q``); anything else is decided by
+        :meth:`solve_from`'s full handling.
+        """
+        model = self._model
+        if model is None or not warm:
+            return self.solve_from(q, l, u, None if warm else self._cold)
+        start = time.perf_counter()
+        try:
+            model.update(f=q, bupper=u, blower=l)
+            x, _, flag, info = model.solve()
+        except Exception as exc:  # a solver that throws is a recorded failure, never a crash
+            nc, nz = self._C.shape  # type: ignore[union-attr]
+            return failed_solution(nz, nc, FAILED, error=repr(exc))
+        wall = time.perf_counter() - start
+        if (flag == 1 or flag == 2) and math.isfinite(x.dot(x)):  # an overflowing square only takes the slow path
+            self._lam = y = info["lam"]
+            return Solution(x, y, SOLVED, info["iterations"], info["solve_time"], True,
+                            {"daqp_exitflag": flag, "wall_time": wall})  # fmt: skip
+        return self._unsolved(x, flag, info, wall)
 
     def solve_from(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, sense: np.ndarray | None) -> Solution:
         """Solve starting from the working set ``sense`` (int32 (nc,), see :func:`sense_from_duals`).
@@ -106,20 +128,35 @@ class DAQPBackend:
             nc, nz = self._C.shape
             return failed_solution(nz, nc, FAILED, error=repr(exc))
         wall = time.perf_counter() - start
-        if flag == 1 or flag == 2:  # fast path: DAQP's exact solution is always finite
+        if (flag == 1 or flag == 2) and math.isfinite(x.dot(x)):
             self._lam = y = info["lam"]
             return Solution(x, y, SOLVED, info["iterations"], info["solve_time"], True,
                             {"daqp_exitflag": flag, "wall_time": wall})  # fmt: skip
-        nc, nz = self._C.shape
+        return self._unsolved(x, flag, info, wall)
+
+    def _unsolved(self, x: np.ndarray, flag: int, info: dict[str, Any], wall: float) -> Solution:
+        """Return the result of a solve whose flag is not 1 or 2, or whose ``z`` (nz,) did not square finitely.
+
+        A solved flag with a finite ``z`` whose square overflowed is kept; a non-finite
+        ``z`` is a failure (never a number counted as success).
+        """
+        nc, nz = self._C.shape  # type: ignore[union-attr]
+        if (flag == 1 or flag == 2) and bool(np.all(np.isfinite(x))):
+            self._lam = y = info["lam"]
+            return Solution(x, y, SOLVED, info["iterations"], info["solve_time"], True,
+                            {"daqp_exitflag": flag, "wall_time": wall})  # fmt: skip
         self._lam = None
+        solved = flag == 1 or flag == 2
         sol = Solution(
             z=np.full(nz, np.nan),
             y=np.full(nc, np.nan),
-            status=_STATUS.get(int(flag), FAILED),
+            status=FAILED if solved else _STATUS.get(int(flag), FAILED),
             iterations=int(info["iterations"]),
             solve_time=float(info["solve_time"]),
             extras={"daqp_exitflag": int(flag), "wall_time": wall},
         )
+        if solved:
+            sol.extras["reason"] = "non-finite solution"
         return finalize(sol)
 
 

@@ -15,12 +15,14 @@ whether the returned point passed the check.
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
+from scipy.linalg.lapack import dposv as _dposv
 
 from .base import FAILED, INFEASIBLE, MAX_ITER, SOLVED, SOLVED_INACCURATE, Solution, failed_solution, finalize
 from .registry import BackendInfo, register
@@ -89,6 +91,7 @@ class OSQPBackend:
         self.exact_polish = bool(exact_polish)
         self.fallback_eps = float(fallback_eps)
         self.feasibility_tol = float(feasibility_tol)
+        self._warm_default = bool(self.settings.get("warm_starting", True))
         self._Pd: np.ndarray | None = None
         self._Cd: np.ndarray | None = None
         self._solver: Any = None
@@ -104,31 +107,100 @@ class OSQPBackend:
         self._P = sp.csc_matrix(np.triu(self._Pd))
         self._C = sp.csc_matrix(self._Cd)
         self._solver = None
+        self._build_repair_maps()
+
+    def _build_repair_maps(self) -> None:
+        """Precompute what the per-step repair needs: ``C P^-1``, ``C P^-1 C'`` and the groups of identical rows."""
+        import osqp
+
+        from .qpsolvers_backend import merge_rows
+
+        Pinv, C = self._Pinv, self._Cd
+        self._infty = float(osqp.constant("OSQP_INFTY"))
+        self._CPinv = C @ Pinv  # (nc, nz); row i is (P^-1 c_i)'
+        self._CdT = np.ascontiguousarray(C.T)
+        S = self._CPinv @ C.T
+        self._S = 0.5 * (S + S.T)  # (nc, nc): the range-space KKT matrix of any active set is a block of it
+        _, group = merge_rows(C)
+        self._group = group
+        self._in_group = np.bincount(group, minlength=group.size + 1)[group] > 1 if group.size else np.zeros(0, bool)
 
     def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, warm: bool = True) -> Solution:
-        """Update the vectors of the workspace and solve."""
+        """Update the vectors of the workspace and solve.
+
+        Hot path (a warm-started step after the first, ``exact_polish``): one
+        ``update`` and one ``solve`` of the OSQP object (which clips the
+        bounds at ``OSQP_INFTY`` itself), then :meth:`_fast_repair`; when that
+        returns a verified point it is the answer, otherwise the general
+        handling below decides (null-space repair, tighter re-solve, bound
+        check), exactly as without the hot path.
+        """
+        solver = self._solver
+        if solver is None or not (warm and self._warm_default and self.exact_polish):
+            return self._solve_general(q, l, u, warm)
+        start = time.perf_counter()
+        q = np.asarray(q, dtype=float)
+        l = np.asarray(l, dtype=float)
+        u = np.asarray(u, dtype=float)
+        tried = False
+        try:
+            solver.update(q=q, l=l, u=u)
+            res = solver.solve(raise_error=False)
+            info = res.info
+            sv = info.status_val
+            if (sv == 1 or sv == 2) and info.status_polish not in (1, 2):
+                tried = True
+                fast = self._fast_repair(q, l, u, res.x, res.y)
+                if fast is not None:
+                    extras = {"osqp_status": info.status, "wall_time": time.perf_counter() - start, "verified": True}
+                    return Solution(fast[0], fast[1], _STATUS[sv], int(info.iter),
+                                    float(info.solve_time + info.polish_time), True, extras)  # fmt: skip
+        except Exception as exc:  # a solver that throws is a recorded failure, never a crash
+            nz, nc = self._Pd.shape[0], self._Cd.shape[0]  # type: ignore[union-attr]
+            return failed_solution(nz, nc, FAILED, error=repr(exc))
+        l = np.maximum(l, -self._infty)
+        u = np.minimum(u, self._infty)
+        return self._conclude(q, l, u, res, start, fast_tried=tried)
+
+    def _solve_general(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, warm: bool) -> Solution:
+        """Set up (first call) or update, solve, and conclude with the general handling."""
         import osqp
 
         if self._P is None or self._C is None:
             raise RuntimeError("OSQPBackend.solve called before setup")
         nz, nc = self._P.shape[0], self._C.shape[0]
-        l = np.maximum(np.asarray(l, dtype=float), -osqp.constant("OSQP_INFTY"))
-        u = np.minimum(np.asarray(u, dtype=float), osqp.constant("OSQP_INFTY"))
+        q = np.asarray(q, dtype=float)
+        l = np.maximum(np.asarray(l, dtype=float), -self._infty)
+        u = np.minimum(np.asarray(u, dtype=float), self._infty)
         start = time.perf_counter()
         try:
             if self._solver is None:
                 self._solver = osqp.OSQP()
-                self._solver.setup(self._P, np.asarray(q, dtype=float), self._C, l, u, **self.settings)
+                self._solver.setup(self._P, q, self._C, l, u, **self.settings)
             else:
-                self._solver.update(q=np.asarray(q, dtype=float), l=l, u=u)
-                if not (warm and self.settings.get("warm_starting", True)):
+                self._solver.update(q=q, l=l, u=u)
+                if not (warm and self._warm_default):
                     self._solver.warm_start(x=np.zeros(nz), y=np.zeros(nc))
             res = self._solver.solve(raise_error=False)
+        except Exception as exc:  # a solver that throws is a recorded failure, never a crash
+            return failed_solution(nz, nc, FAILED, error=repr(exc))
+        return self._conclude(q, l, u, res, start, fast_tried=False)
+
+    def _conclude(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, res: Any, start: float,
+                  fast_tried: bool) -> Solution:  # fmt: skip
+        """Check / repair OSQP's result ``res`` for ``q`` (nz,), clipped ``l``, ``u`` (nc,) and return the solution.
+
+        ``fast_tried``: :meth:`_fast_repair` already refused this result (the repair goes straight to
+        the null-space method).
+        """
+        nz, nc = self._P.shape[0], self._C.shape[0]  # type: ignore[union-attr]
+        repair = self._kkt_polish if fast_tried else self._repair
+        try:
             x, y, iters, t_in = res.x, res.y, int(res.info.iter), res.info.solve_time + res.info.polish_time
             verified = None
             if self.exact_polish and int(res.info.status_val) in (1, 2):
-                qv = np.asarray(q, dtype=float)
-                x, y, verified = self._check_or_polish(qv, l, u, res.x, res.y, int(res.info.status_polish))
+                qv = q
+                x, y, verified = self._check_or_polish(qv, l, u, res.x, res.y, int(res.info.status_polish), repair)
                 if not verified:  # tighten, re-solve warm-started, check again
                     tight = self.fallback_eps
                     self._solver.update_settings(eps_abs=tight, eps_rel=tight)
@@ -142,7 +214,7 @@ class OSQPBackend:
             if self.exact_polish and int(res.info.status_val) == 7:
                 # Iteration limit: OSQP's iterate often already identifies the active set; a verified
                 # KKT point is the exact optimum, whatever the ADMM residuals say.
-                x, y, verified = self._kkt_polish(np.asarray(q, dtype=float), l, u, res.x, res.y)
+                x, y, verified = self._repair(q, l, u, res.x, res.y)
         except Exception as exc:  # a solver that throws is a recorded failure, never a crash
             return failed_solution(nz, nc, FAILED, error=repr(exc))
         wall = time.perf_counter() - start
@@ -171,12 +243,20 @@ class OSQPBackend:
         return finalize(sol)
 
     def _check_or_polish(
-        self, q: np.ndarray, l: np.ndarray, u: np.ndarray, x: np.ndarray, y: np.ndarray, polish: int
+        self,
+        q: np.ndarray,
+        l: np.ndarray,
+        u: np.ndarray,
+        x: np.ndarray,
+        y: np.ndarray,
+        polish: int,
+        repair: Any = None,
     ) -> tuple[np.ndarray, np.ndarray, bool]:
         """Accept OSQP's successful polish; otherwise repair by an exact solve on OSQP's active set.
 
         ``polish`` is OSQP's ``status_polish``: 1 success, 2 no active set
         (the unconstrained minimiser is tried), 0 / -1 not performed / failed.
+        ``repair`` (default :meth:`_repair`) computes the exact point otherwise.
         """
         if polish == 1 and self._kkt_ok(q, l, u, x, y):  # OSQP can report a bad polish as successful
             return x, y, True
@@ -186,7 +266,83 @@ class OSQPBackend:
             tol = 1e-9 * (1.0 + np.abs(cz))
             if np.all(cz <= u + tol) and np.all(cz >= l - tol):
                 return z, np.zeros_like(y), True
+        return (repair or self._repair)(q, l, u, x, y)
+
+    def _repair(
+        self, q: np.ndarray, l: np.ndarray, u: np.ndarray, x: np.ndarray, y: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Exact point on the active set OSQP's ``(x, y)`` indicate: :meth:`_fast_repair`, else :meth:`_kkt_polish`."""
+        if x is not None and y is not None:
+            fast = self._fast_repair(q, l, u, x, y)
+            if fast is not None:
+                return fast[0], fast[1], True
         return self._kkt_polish(q, l, u, x, y)
+
+    def _fast_repair(
+        self, q: np.ndarray, l: np.ndarray, u: np.ndarray, x: np.ndarray, y: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Return the verified KKT point ``(z (nz,), y (nc,))`` of the active set OSQP's ``y`` shows, or ``None``.
+
+        Rows whose multiplier is clearly non-zero (``|y_i| > 1e-7 max(1, |y|)``)
+        are held at the bound their sign says.  With ``g = q + C'y`` the point
+        is ``z = -P^-1 g`` and the multipliers of the active rows ``A`` solve
+        ``(A P^-1 A') t = (A P^-1) q + b``, ``y_A = -t``; the matrices are blocks
+        of ``C P^-1 C'`` and ``C P^-1``, precomputed at setup, and the small
+        system is solved by one Cholesky factorisation (LAPACK ``dposv``).
+
+        The point is returned only when it is the optimum to 1e-9: finite,
+        stationary (``|Pz + g| <= 1e-9 (1 + |q|)``), feasible and on the bound of
+        every active row (``1e-9 (1 + |Cz|)`` per row), with multipliers of the
+        bound's sign: the KKT conditions of the strictly convex QP, the same
+        acceptance as :meth:`_kkt_ok` plus the signs.  ``None`` (a singular
+        block, identical rows both active, rounding when ``q`` is huge, an
+        active set OSQP has not found yet) leaves the decision to
+        :meth:`_kkt_polish`.  Identical active rows with the same bound are
+        kept once (the first carries the multiplier); identical rows active
+        at different bounds also go to :meth:`_kkt_polish`.
+        """
+        nc = y.shape[0]
+        ay = np.abs(y)
+        ymax = float(ay.max()) if nc else 0.0
+        ymax = 1.0 if ymax < 1.0 else ymax
+        rows = np.flatnonzero(ay > 1e-7 * ymax)
+        k = rows.size
+        if k:
+            yr = y[rows]
+            upper = yr > 0
+            b = np.where(upper, u[rows], l[rows])
+            groups = self._group[rows].tolist()
+            if len(set(groups)) < k:
+                # Identical rows active at the same bound (a u and a du box on the first move): keep the first,
+                # it carries their summed multiplier (as _kkt_polish does).
+                keep = _first_of_pairs(groups, b.tolist())
+                if keep is None:
+                    return None
+                rows, upper, b = rows[keep], upper[keep], b[keep]
+            _, t, info = _dposv(self._S[rows[:, None], rows], self._CPinv[rows] @ q + b)
+            if info != 0:
+                return None
+            if not np.all(np.where(upper, -t, t) >= -1e-9 * ymax):  # multipliers y_A = -t of the bound's sign
+                return None
+            yy = np.zeros(nc)
+            yy[rows] = -t
+            g = q + self._CdT @ yy
+        else:
+            yy = np.zeros(nc)
+            g = q
+        z = -(self._Pinv @ g)
+        if not math.isfinite(z.dot(z)):
+            return None
+        r = self._Pd @ z + g
+        if not float(np.abs(r).max()) <= 1e-9 * (1.0 + float(np.abs(q).max())):
+            return None
+        cz = self._Cd @ z
+        tol = 1e-9 * (1.0 + np.abs(cz))
+        if not np.all(np.maximum(cz - u, l - cz) <= tol):
+            return None
+        if rows.size and not np.all(np.abs(cz[rows] - b) <= tol[rows]):
+            return None
+        return z, yy
 
     def _kkt_ok(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, x: np.ndarray, y: np.ndarray) -> bool:
         """Whether ``(x, y)`` is primal feasible, stationary to 1e-9 (relative) and complementary.
@@ -245,6 +401,19 @@ class OSQPBackend:
         yy = np.zeros_like(y)
         yy[rows] = lam
         return z, yy, True
+
+
+def _first_of_pairs(groups: list[int], bounds: list[float]) -> list[int] | None:
+    """Return the position of the first row of each group of identical rows; ``None`` if a group has two bounds."""
+    seen: dict[int, float] = {}
+    keep = []
+    for k, (g, b) in enumerate(zip(groups, bounds)):
+        if g not in seen:
+            seen[g] = b
+            keep.append(k)
+        elif seen[g] != b:
+            return None
+    return keep
 
 
 def _equality_qp(P: np.ndarray, q: np.ndarray, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

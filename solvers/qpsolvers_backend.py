@@ -10,10 +10,13 @@ Degenerate rows.  The condensed Delta-u QP contains identical rows: with
 ``Hu >= 1`` the first row of the ``du`` block and the first row of the ``u``
 block are both ``e_1'`` (``u(k) = u(k-1) + du(k)``).  When both become active
 the active constraints are linearly dependent and quadprog reports the
-problem as inconsistent.  :func:`merge_rows` groups identical rows once;
-each solve keeps the tightest lower and upper bound of every group and maps
-the group's multiplier back to the row that holds the binding bound.  Rows
-with ``l == u`` become equalities (a pair of opposite active inequalities is
+problem as inconsistent.  :func:`merge_rows` groups identical rows once, in
+:meth:`QpsolversBackend.setup`, which also precomputes the index maps: each
+solve gathers the tightest lower and upper bound of every group with one
+indexed read (a padded group-by-row index table), fills ``h`` and ``b`` of the
+cached row structure in preallocated arrays, and maps the group's multiplier
+back to the row that holds the binding bound with the same table.  Rows with
+``l == u`` become equalities (a pair of opposite active inequalities is
 degenerate too).
 """
 
@@ -176,7 +179,10 @@ class QpsolversBackend:
         self._unique = np.zeros((0, 0))
         self._group = np.zeros(0, dtype=int)
         self._nc = 0
-        self._cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._table = np.zeros((0, 1), dtype=int)
+        self._lext = np.zeros(1)
+        self._hext = np.zeros(1)
+        self._cache: dict[bytes, tuple[Any, ...]] = {}
 
     def setup(self, P: np.ndarray, C: np.ndarray) -> None:
         """Store ``P`` (nz, nz) and group the identical rows of ``C`` (nc, nz)."""
@@ -186,17 +192,33 @@ class QpsolversBackend:
         P = np.ascontiguousarray(P, dtype=float)
         self._P = sp.csc_matrix(P) if self._sparse else P
         C = np.asarray(C, dtype=float)
-        self._nc = C.shape[0]
+        nc = self._nc = C.shape[0]
         self._unique, self._group = merge_rows(C)
+        # Index table (ng, kmax): the rows of each group in order, padded with nc, the index of a neutral
+        # entry (-inf for the lower bounds, +inf for the upper ones) in the extended bound buffers.
+        ng = self._unique.shape[0]
+        sizes = np.bincount(self._group, minlength=ng) if nc else np.zeros(0, dtype=int)
+        table = np.full((ng, int(sizes.max(initial=1))), nc, dtype=np.intp)
+        order = np.argsort(self._group, kind="stable")
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]) if ng else np.zeros(0, dtype=int)
+        col = np.arange(nc) - np.repeat(starts, sizes)
+        table[self._group[order], col] = order
+        self._table = table
+        self._single = table[:, 0] if table.shape[1] == 1 else None  # no identical rows: a plain gather
+        self._lext = np.full(nc + 1, -np.inf)
+        self._hext = np.full(nc + 1, np.inf)
         self._cache = {}
 
-    def _structure(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Return cached ``(G, A, up_rows, lo_rows, eq_rows)`` for the finiteness / equality pattern."""
-        up, dn, eq = np.isfinite(hi), np.isfinite(lo), lo == hi
-        up, dn = up & ~eq, dn & ~eq
-        key = np.concatenate([up, dn, eq]).tobytes()
+    def _structure(self, lo: np.ndarray, hi: np.ndarray) -> tuple[Any, ...]:
+        """Return cached ``(G, A, up_rows, lo_rows, eq_rows, h, b)`` for the finiteness / equality pattern.
+
+        ``h`` and ``b`` are the pattern's preallocated right-hand sides, filled by :meth:`solve`.
+        """
+        eq = lo == hi
+        key = np.concatenate([np.isfinite(hi), np.isfinite(lo), eq]).tobytes()
         hit = self._cache.get(key)
         if hit is None:
+            up, dn = np.isfinite(hi) & ~eq, np.isfinite(lo) & ~eq
             U = self._unique
             iu, il, ie = np.flatnonzero(up), np.flatnonzero(dn), np.flatnonzero(eq)
             G = np.vstack([U[iu], -U[il]]) if iu.size + il.size else None
@@ -204,7 +226,7 @@ class QpsolversBackend:
             if self._sparse:
                 G = None if G is None else sp.csc_matrix(G)
                 A = None if A is None else sp.csc_matrix(A)
-            hit = (G, A, iu, il, ie)
+            hit = (G, A, iu, il, ie, np.empty(iu.size + il.size), np.empty(ie.size))
             self._cache[key] = hit
         return hit
 
@@ -220,15 +242,19 @@ class QpsolversBackend:
         l = np.asarray(l, dtype=float)
         u = np.asarray(u, dtype=float)
         ng = self._unique.shape[0]
-        lo = np.full(ng, -np.inf)
-        hi = np.full(ng, np.inf)
-        np.maximum.at(lo, self._group, l)
-        np.minimum.at(hi, self._group, u)
+        lo, hi = self._group_bounds(l, u)
         if np.any(lo > hi):  # identical rows with disjoint bounds: infeasible without a solver call
             return failed_solution(nz, nc, INFEASIBLE, reason="identical constraint rows with disjoint bounds")
-        G, A, iu, il, ie = self._structure(lo, hi)
-        h = np.concatenate([hi[iu], -lo[il]]) if G is not None else None
-        b = lo[ie] if A is not None else None
+        G, A, iu, il, ie, h, b = self._structure(lo, hi)
+        if G is not None:
+            np.take(hi, iu, out=h[: iu.size])
+            np.negative(lo[il], out=h[iu.size :])
+        else:
+            h = None
+        if A is not None:
+            np.take(lo, ie, out=b)
+        else:
+            b = None
         problem = qpsolvers.Problem(self._P, q, G, h, A, b)
         start = time.perf_counter()
         try:
@@ -257,18 +283,34 @@ class QpsolversBackend:
         )
         return finalize(sol)
 
+    def _group_bounds(self, l: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return the tightest lower and upper bound (ng,) of every group of identical rows from ``l``, ``u`` (nc,)."""
+        if self._single is not None:  # every group is one row: a plain gather
+            return l[self._single], u[self._single]
+        nc = self._nc
+        self._lext[:nc] = l
+        self._hext[:nc] = u
+        return self._lext[self._table].max(axis=1), self._hext[self._table].min(axis=1)
+
     def _scatter_duals(
         self, yg: np.ndarray, l: np.ndarray, u: np.ndarray, lo: np.ndarray, hi: np.ndarray
     ) -> np.ndarray:
         """Give each group's multiplier to the first row holding the group's binding bound."""
-        y = np.zeros(self._nc)
-        if self._nc == 0:
+        nc = self._nc
+        y = np.zeros(nc)
+        if nc == 0:
             return y
-        g = self._group
-        for side, binding in ((yg > 0, u == hi[g]), (yg < 0, l == lo[g])):
-            rows = np.flatnonzero(side[g] & binding)
-            groups, first = np.unique(g[rows], return_index=True)
-            y[rows[first]] = yg[groups]
+        if self._single is not None:
+            y[self._single] = yg
+            return y
+        table = self._table
+        ar = np.arange(table.shape[0])
+        self._lext[:nc] = l
+        self._hext[:nc] = u
+        for side, ext, bound in ((yg > 0, self._hext, hi), (yg < 0, self._lext, lo)):
+            # first row of each group (in row order) that holds the group's binding bound
+            first = table[ar, np.argmax(ext[table] == bound[:, None], axis=1)]
+            y[first[side]] = yg[side]
         return y
 
 

@@ -372,6 +372,7 @@ class _Attacker:
         self.captured: list[bytes] = []
         self.payloads = payloads
         self.sent = 0
+        self.max_peers = 0  # the most members it was linked to at once
         self._stop = threading.Event()
         self._sub = self.session.declare_subscriber("fleet/**", self._on)
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -386,6 +387,7 @@ class _Attacker:
 
     def _run(self) -> None:
         while not self._stop.is_set():
+            self.max_peers = max(self.max_peers, len(self.session.info.peers_zid()))
             for key, payload in self.payloads(self):
                 self.session.put(key, payload)
                 self.sent += 1
@@ -474,6 +476,84 @@ def test_outsiders_cannot_read_or_steer_and_an_insider_cannot_speak_for_another(
     assert sum(res.meta["recorder"]["refused"].values()) > 0  # the recorder checks everything too
     print("\nrefusals per agent:", json.dumps(refused), "\nrecorder:", res.meta["recorder"]["refused"],
           "\nsent: plain", plain.sent, "tls", tls.sent, "insider", inside.sent)  # fmt: skip
+
+
+@fleet
+def test_an_outsider_with_a_fleet_certificate_but_not_the_message_key_is_refused_and_counted(tmp_path):
+    # The outsider holds agent 1's TLS certificate and key (copied off a robot, say), so it gets a link to every
+    # member and access control lets it publish on fleet/1/**; it does not hold the fleet's HMAC key.
+    path = _si_fleet(tmp_path, "hmac", steps=60)
+    path.write_text(path.read_text().replace("step_window = 100", 'step_window = 100\nauth = "hmac"'))
+    _cli("fleet", "keys", str(path))
+    fl = load_fleet(path)
+    assert fl.secured and fl.auth == "hmac"
+    from dmpc.runtime.security import HmacAuthenticator
+
+    forge = HmacAuthenticator(os.urandom(32))  # a key of its own: the envelope is well formed, the tag is wrong
+    k1 = "fleet/1/state"
+
+    def forged(att):
+        step = att.sent % 60  # plausible steps, inside every step window
+        msg = StateMessage.from_arrays(1, step, np.array([1e6]))
+        return [(k1, forge.seal("1", k1, msg.to_bytes())),
+                ("fleet/0/state", forge.seal("0", "fleet/0/state", StateMessage.from_arrays(0, step, np.array([1e6]))
+                                             .to_bytes()))]  # fmt: skip
+
+    outsider = _Attacker(session_config(None, list(fl.endpoints.values()),
+                                        tls=Credentials(fl.keys, "1").tls_config()), forged)  # fmt: skip
+    try:
+        out = tmp_path / "run"
+        _cli("fleet", "up", str(path), "--out", str(out))
+    finally:
+        outsider.close()
+    res = dmpc.load(out / "record")
+    assert outsider.max_peers >= 4 and outsider.sent > 50  # it did reach the members, and kept sending all along
+    ref = fl.simulate()
+    assert np.array_equal(res.x, ref.x) and np.array_equal(res.u, ref.u)  # the clean run, bit for bit
+    refused = res.meta["runtime"]["refused"]
+    # Agents 0, 2 and 3 hear agent 1: every forgery on fleet/1/state was refused as unauthenticated, and only that.
+    for agent in ("0", "2", "3"):
+        assert set(refused[agent]) == {"unauthenticated"} and refused[agent]["unauthenticated"] > 10, refused
+    assert refused["1"] == {}  # agent 1 hears 0 and 2: the forgeries "as agent 0" never passed access control
+    per_step = res.extras["refused"]
+    col = REFUSALS.index("unauthenticated")
+    assert np.nansum(per_step[:, [0, 2, 3], col]) > 0 and np.nansum(per_step) == np.nansum(per_step[..., col])
+    assert set(res.meta["recorder"]["refused"]) == {"unauthenticated"}  # the recorder refused them too
+    print("\nrefused per agent:", json.dumps(refused), "recorder:", res.meta["recorder"]["refused"],
+          "sent:", outsider.sent)  # fmt: skip
+
+
+@fleet
+def test_fleet_up_merges_an_agents_own_record_when_the_recorder_missed_it(tmp_path, monkeypatch):
+    # The recorder drops everything agent 1 sends after the start handshake, and agent 2's steps 5..14 (the
+    # intermittent defect, made deterministic); the launcher fills both from the agents' own record files.
+    from dmpc.runtime.recorder import DROP_ENV
+
+    monkeypatch.setenv(DROP_ENV, "1,2:5:15")
+    path = _si_fleet(tmp_path, "merge", steps=30)
+    out = tmp_path / "run"
+    proc = _cli("fleet", "up", str(path), "--out", str(out))
+    assert "RuntimeWarning" not in proc.stderr, proc.stderr  # nothing is missing after the merge
+    assert "completed [30, 30, 30, 30]" in proc.stdout and "merged from the agents' own record files" in proc.stdout
+    # The recorder really heard nothing of agent 1 and missed agent 2's steps 5..14 ...
+    journal = [json.loads(line) for line in (out / "journal.jsonl").read_text().splitlines()]
+    steps_of = {i: sorted(json.loads(e["record"]).get("k", -1) for e in journal if e.get("from") == i
+                          and json.loads(e["record"])["kind"] == "step") for i in range(4)}  # fmt: skip
+    assert steps_of[1] == [] and not any(e["state"]["agent"] == 1 for e in journal if "state" in e)
+    assert steps_of[2] == [k for k in range(30) if not 5 <= k < 15]
+    # ... and the result is the whole run all the same: the simulation's, bit for bit.
+    res = dmpc.load(out / "record")
+    ref = load_fleet(path).simulate()
+    assert np.array_equal(res.x, ref.x) and np.array_equal(res.u, ref.u) and np.array_equal(res.status, ref.status)
+    ages = res.extras["age_steps"]
+    assert np.all(ages[~np.isnan(ages)] == 0) and res.age_histogram() == {0: 90}  # their statistics too
+    runtime = res.meta["runtime"]
+    # (Under heavy load the recorder may also miss another agent for real: that one is merged too.)
+    merged, ranges = runtime["merged_from_agent_files"], runtime["merged_steps"]
+    assert merged["1"] == 30 and merged["2"] == 10 and ranges["1"] == [[0, 30]] and ranges["2"] == [[5, 15]]
+    assert res.extras["completed"].tolist() == [30] * 4 and runtime["stopped"] == {}
+    assert res.meta["recorder"]["unrecorded"] == {} and "unrecorded_agents" not in runtime
+    assert len(set(runtime["pids"])) == 4 and None not in runtime["t_ready"]  # agent 1's, from its own file
 
 
 # ----------------------------------------------------------------------------- faults
@@ -584,7 +664,9 @@ def test_a_restarted_agent_rejoins_and_a_restarted_recorder_marks_its_gap(tmp_pa
     assert rejoined > killed_at
     alive = res.extras["alive"]
     stop = int(np.flatnonzero(~alive[:, 3])[0]) - 1  # its last state before the outage
-    assert killed_at <= stop <= killed_at + 1  # the checkpoint is written just after the step record
+    # The checkpoint is written just after the step record is published; a SIGKILL right then may take that
+    # record along, still in the transmit queue (seen once in a loaded run: stop = killed_at - 1).
+    assert killed_at - 1 <= stop <= killed_at + 1
     assert not alive[stop + 1 : rejoined, 3].any() and alive[rejoined, 3] and alive[-1, 3]
     np.testing.assert_array_equal(res.x[rejoined, 3], saved["x"])  # resumed from its saved state
     # The recorder's gap: marked, and nothing else lost.

@@ -125,9 +125,13 @@ def test_dropout_and_rejoin_leave_a_gap_and_the_rest_keeps_running():
 
 # ----------------------------------------------------------------------------- fallbacks
 def test_a_run_that_mostly_falls_back_warns_and_says_so():
-    mpc = _si(u_bounds=(-1, 1), solver_settings={"osqp": {"max_iter": 1}})
+    # DAQP stopped after one iteration: every constrained solve ends at the limit and falls back.  (OSQP with
+    # max_iter = 1 no longer does: its answer is repaired on its active-set guess and kept when the KKT check
+    # passes, which it then does for most steps; those answers are exact.)
+    mpc = _si(u_bounds=(-1, 1), solver_settings={"daqp": {"iter_limit": 1}})
     with pytest.warns(dmpc.FallbackWarning, match="fell back"):
-        res = dmpc.simulate(mpc, TOPO, X0, 40)
+        res = dmpc.simulate(mpc, TOPO, X0, 40, solver="daqp")
+    assert (res.status == "max_iter").all()
     row = res.summary()
     assert row["fallback_share"] > 0.5 and "fell back" in row["note"]
     with pytest.raises(ParameterError, match="fallback_warning is a share"):

@@ -286,6 +286,45 @@ def test_sync_fleet_with_formation_and_leader_process_matches_simulate(setup):
     assert np.all(leader_age[:, [0, 3]] == 0) and np.all(np.isnan(leader_age[:, [1, 2]]))
 
 
+@fleet
+def test_what_the_recorder_missed_is_merged_from_the_agents_own_records(setup, tmp_path, monkeypatch):
+    from dmpc.runtime.launch import _check_recorded
+    from dmpc.runtime.recorder import DROP_ENV, RecordBuilder, _replay, merge_agent_files
+    from dmpc.scheduler import build_team
+
+    mpc, topo = setup
+    # The recorder drops everything of agent 0 after the start handshake and agent 2's steps 5..14.
+    monkeypatch.setenv(DROP_ENV, "0,2:5:15")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # nothing is missing after the merge: no warning
+        res = run_fleet(mpc, topo, X0, 20, mode="sync", timeout=5.0, workdir=tmp_path, **FAST)
+    _assert_same_run(res, dmpc.simulate(mpc, topo, X0, 20))  # states, inputs, statuses: the whole run
+    assert res.extras["completed"].tolist() == [20] * 4 and res.meta["runtime"]["stopped"] == {}
+    merged, ranges = res.meta["runtime"]["merged_from_agent_files"], res.meta["runtime"]["merged_steps"]
+    # (Under heavy load the recorder may also miss another agent for real: that one is merged too.)
+    assert merged["0"] == 20 and merged["2"] == 10 and ranges["0"] == [[0, 20]] and ranges["2"] == [[5, 15]]
+    assert res.meta["recorder"]["unrecorded"] == {} and not np.any(res.status == "unrecorded")
+    used = res.extras["age_steps"][~np.isnan(res.extras["age_steps"])]
+    assert used.size == sum(int((topo.adjacency(k) > 0).sum()) for k in range(20)) and np.all(used == 0)
+    saved = dmpc.load(tmp_path / "recorder" / "record")  # the merged result replaced the recorder's
+    assert np.array_equal(saved.x, res.x) and saved.meta["runtime"]["merged_from_agent_files"] == merged
+    # Without agent 0's file (an agent killed before it could write it), agent 0 is still missing, and said so.
+    team = build_team(mpc, topo, X0)
+    journal = tmp_path / "recorder" / "journal.jsonl"
+    heard = RecordBuilder(team, 20)
+    _replay(journal, heard)
+    recorder_only = heard.result(dict(res.meta))  # what the recorder saved: none of agent 0, a gap in agent 2
+    assert np.all(recorder_only.status[:, 0] == "lost") and np.all(recorder_only.status[5:15, 2] == "unrecorded")
+    files = {0: tmp_path / "missing.npz", **{i: tmp_path / f"agent_{i}.npz" for i in (1, 2, 3)}}
+    partial, again = merge_agent_files(recorder_only, team, journal, files)
+    assert again["2"] == 10 and "0" not in again and partial.extras["completed"].tolist() == [0, 20, 20, 20]
+    assert np.all(np.isnan(partial.x[1:, 0])) and np.array_equal(partial.x[:, 1:], res.x[:, 1:])
+    assert np.all(partial.status[:, 0] == "lost") and partial.meta["runtime"]["stopped"] == {"0": 0}
+    with pytest.warns(RuntimeWarning, match=r"agents \[0\] ran to the end.*only \{0: 0\} of their 20 steps"):
+        _check_recorded(partial, [True] * 4)
+    assert partial.meta["runtime"]["unrecorded_agents"] == [0]
+
+
 # ----------------------------------------------------------------------------- faults
 @fleet
 def test_async_fleet_keeps_running_when_one_agent_stalls_and_one_dies(setup, async_faulty):

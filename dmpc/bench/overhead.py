@@ -24,7 +24,7 @@ from ..controllers.mpc import CondensedMPC
 __all__ = ["controller_of", "wrapper_overhead"]
 
 #: Ratio targets (wrapper / native) per solver.
-TARGETS = {"daqp": 3.0, "osqp": 1.5}
+TARGETS = {"daqp": 1.5, "osqp": 1.5}
 
 
 def controller_of(rec: Recording) -> CondensedMPC:
@@ -111,7 +111,13 @@ def wrapper_overhead(rec: Recording, repeats: int = 3, solvers_: tuple[str, ...]
 
 
 def _attribute(mpc: CondensedMPC, rec: Recording, solver: str, reps: int = 300) -> dict[str, float]:
-    """Median microseconds of the wrapper's parts on the last QP: input checks, QP vectors, backend solve."""
+    """Median microseconds of the wrapper's parts on the last QP: input checks, QP vectors, backend solve.
+
+    The hot path checks the inputs and builds the vectors in one step
+    (:meth:`~dmpc.controllers.mpc.workspace.MPCWorkspace._fast_vectors`):
+    ``vectors_us`` is its matrix-vector product, ``check_inputs_us`` the rest
+    of it (shape tests, the copy into the buffer, the finiteness test).
+    """
     ws = mpc.workspace(solver)
     x, up, ref = rec.x[-1], rec.u_prev[-1], rec.reference[-1]
 
@@ -123,11 +129,16 @@ def _attribute(mpc: CondensedMPC, rec: Recording, solver: str, reps: int = 300) 
             ts.append(time.perf_counter() - t0)
         return float(np.median(ts) * 1e6)
 
-    xv, uv, rv = mpc._check_inputs(x, up, ref)
-    q, lo, hi = mpc.step_vectors(xv, uv, rv)
+    vectors = ws._fast_vectors(x, up, ref)
+    if vectors is None:
+        raise ValueError(f"recording {rec.name!r}: its last inputs do not take the hot path")
+    q, lo, hi = vectors
+    M, v = ws._fast[np.asarray(ref).ndim][:2]
+    front = clock(lambda: ws._fast_vectors(x, up, ref))
+    product = clock(lambda: M.dot(v))
     return {
-        "check_inputs_us": clock(lambda: mpc._check_inputs(x, up, ref)),
-        "vectors_us": clock(lambda: mpc.step_vectors(xv, uv, rv)),
+        "check_inputs_us": max(front - product, 0.0),
+        "vectors_us": product,
         "backend_solve_us": clock(lambda: ws.backend.solve(q, lo, hi)),
         "solve_vectors_us": clock(lambda: ws.solve_vectors(q, lo, hi)),
     }

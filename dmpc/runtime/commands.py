@@ -86,6 +86,9 @@ def fleet_command(args: argparse.Namespace) -> int:
     runtime = res.meta.get("runtime", {})
     if runtime.get("stopped"):
         print("stopped early:", json.dumps(runtime["stopped"]))
+    if runtime.get("merged_from_agent_files"):
+        print("steps the recorder missed, merged from the agents' own record files:",
+              json.dumps(runtime["merged_from_agent_files"]))  # fmt: skip
     if "age_steps" not in res.extras:
         print("dmpc fleet up: the recorder holds no step record of any agent; see the logs", file=sys.stderr)
         return 1

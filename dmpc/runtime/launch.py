@@ -407,6 +407,9 @@ estimate_disturbance, max_age, label, seed, tol
             else np.asarray(collision_graph).tolist()}  # fmt: skip
     sup = Supervisor(wd)
     names = [f"agent_{i}" for i in range(N)] + (["leader"] if team.leader is not None else [])
+    files = {i: wd / f"agent_{i}.npz" for i in range(N)}  # each agent's own record, for what the recorder misses
+    for path in files.values():
+        path.unlink(missing_ok=True)  # an earlier run's, in a reused workdir
     injected = {f"agent_{i}" for i, f in fault_cfg.items() if "crash_at" in f}
     t_launch = time.time()
     try:
@@ -414,7 +417,7 @@ estimate_disturbance, max_age, label, seed, tol
             rec_cfg = MemberConfig(role="recorder", member=RECORDER, out=str(wd / "recorder"), meta=meta, **common)
             sup.spawn("recorder", _member_cmd(python, rec_cfg, wd, "recorder"))
             for i in range(N):
-                cfg = MemberConfig(role="agent", member=i, **common, **fault_cfg.get(i, {}))
+                cfg = MemberConfig(role="agent", member=i, record=str(files[i]), **common, **fault_cfg.get(i, {}))
                 sup.spawn(f"agent_{i}", _member_cmd(python, cfg, wd, f"agent_{i}"))
             if team.leader is not None:
                 sup.spawn("leader", _member_cmd(python, MemberConfig(role="leader", member=LEADER, **common), wd,
@@ -433,7 +436,8 @@ estimate_disturbance, max_age, label, seed, tol
         if not record.exists():
             raise RuntimeError(f"the recorder saved no result (exit code {sup.procs['recorder'].returncode}); "
                                f"end of its log:\n{sup.log('recorder')}")  # fmt: skip
-        res = load(record)
+        res = _merge(load(record), team, wd / "recorder" / "journal.jsonl", files, t_launch,
+                     None if own_dir else record)  # fmt: skip
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -450,21 +454,42 @@ estimate_disturbance, max_age, label, seed, tol
     return res
 
 
-def _check_recorded(res: SimulationResult, finished: Sequence[bool]) -> None:
-    """Warn when an agent ran to its end (exit code 0) but the recorder holds fewer of its steps.
+def _merge(res: SimulationResult, team: Team, journal: Path, files: Mapping[int, Path], t_launch: float,
+           save_to: Path | None) -> SimulationResult:  # fmt: skip
+    """Fill what the recorder missed from the agents' own record files of this launch; re-save when it did.
 
-    Seldom, on a heavily loaded machine, the recorder has heard an agent in the start handshake and then
-    none of its states or records (cause not found yet); the result then shows that agent stopped at the
-    last step the recorder holds, which would be wrong.  ``meta["runtime"]["unrecorded_agents"]`` lists them.
+    A file older than the launch (an earlier run's) is not used.
+    """
+    from .recorder import merge_agent_files
+
+    fresh = {i: p for i, p in files.items() if p.exists() and p.stat().st_mtime >= t_launch - 1.0}
+    merged_res, merged = merge_agent_files(res, team, journal, fresh)
+    if merged and save_to is not None:
+        merged_res.save(save_to, overwrite=True)
+    return merged_res
+
+
+def _check_recorded(res: SimulationResult, finished: Sequence[bool]) -> None:
+    """Warn when an agent ran to its end (exit code 0) but the result still lacks some of its steps.
+
+    The launcher has already merged the agents' own record files (:func:`_merge`) for whatever the recorder
+    did not hear, so this happens only when an agent's file is missing too (not written, or unreadable).
+    ``meta["runtime"]["unrecorded_agents"]`` lists the agents whose result stops short of the end.
     """
     completed = res.extras["completed"]
     steps = len(res.status)
     short = [i for i, done in enumerate(finished) if done and int(completed[i]) < steps]
+    holes = [i for i, done in enumerate(finished) if done and i not in short and bool(np.any(
+             np.asarray(res.status)[:, i] == "unrecorded"))]  # fmt: skip
     if short:
         res.meta.setdefault("runtime", {})["unrecorded_agents"] = short
         held = {i: int(completed[i]) for i in short}
-        warnings.warn(f"agents {short} ran to the end, but the recorder holds only {held} of their {steps} steps: "
-                      "their messages did not reach it (their logs and state files have the rest)", RuntimeWarning,
+        warnings.warn(f"agents {short} ran to the end, but the result holds only {held} of their {steps} steps: "
+                      "neither the recorder nor their own record files have the rest", RuntimeWarning,
+                      stacklevel=3)  # fmt: skip
+    if holes:
+        warnings.warn(f"agents {holes} ran to the end, but steps of theirs are unrecorded (status 'unrecorded'): "
+                      "neither the recorder nor their own record files have them", RuntimeWarning,
                       stacklevel=3)  # fmt: skip
 
 
@@ -530,6 +555,9 @@ def fleet_up(
     logs = outdir / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     (outdir / "state").mkdir(exist_ok=True)
+    files = {i: outdir / "state" / f"agent-{i}.npz" for i in range(fleet.team.N)}  # each agent's own record
+    for own in files.values():
+        own.unlink(missing_ok=True)  # an earlier run's (with overwrite)
     if run_timeout is None:
         per_step = (fleet.period or 0.0) + (fleet.timeout if fleet.mode == "lockstep" else 0.0)
         run_timeout = fleet.start_timeout + fleet.finish_timeout + fleet.steps * per_step + 60.0
@@ -546,7 +574,8 @@ def fleet_up(
                                *(["--overwrite"] if overwrite else [])])  # fmt: skip
         for i in range(fleet.team.N):
             sup.spawn(member_label(i), [*base, "agent", file, "--id", str(i), *over, "--checkpoint",
-                                        str(outdir / "state" / f"agent-{i}.json")])  # fmt: skip
+                                        str(outdir / "state" / f"agent-{i}.json"),
+                                        "--record", str(files[i])])  # fmt: skip
         if fleet.team.leader is not None:
             sup.spawn("leader", [*base, "agent", file, "--id", "leader", *over])
         try:
@@ -570,7 +599,7 @@ def fleet_up(
     if not (outdir / "record").exists():
         raise RuntimeError(f"the recorder saved no result (exit code {codes.get('recorder')}); end of its log:\n"
                            f"{sup.log('recorder')}")  # fmt: skip
-    res = load(outdir / "record")
+    res = _merge(load(outdir / "record"), fleet.team, outdir / "journal.jsonl", files, t_launch, outdir / "record")
     _check_recorded(res, [on_time and codes.get(member_label(i)) == 0 for i in range(fleet.team.N)])
     return res
 

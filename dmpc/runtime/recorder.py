@@ -26,6 +26,13 @@ A fleet that stopped before the end (every agent interrupted, or lost) is
 saved with the steps it reached, the last step any agent completed
 (``meta["runtime"]["planned_steps"]`` keeps the planned number).
 
+Every agent also writes its own record at the end of its run (``MemberConfig.record``, an
+``.npz``; :func:`~dmpc.runtime.node.run_agent`).  :func:`merge_agent_files` (what
+:func:`~dmpc.runtime.launch.run_fleet` and ``dmpc fleet up`` call once every member has exited) rebuilds
+the result from the recorder's journal and fills every step the recorder did not hear (a whole agent,
+or a gap) from that agent's own file; ``meta["runtime"]["merged_from_agent_files"]`` says how many
+steps of which agent came from there.
+
 An agent that stopped (killed) has the status ``"lost"`` after its last step,
 ``extras["completed"][i]`` is the step it stopped at (it ran steps
 ``0..completed-1``), and ``meta["runtime"]["stopped"]`` says the same.  An
@@ -41,6 +48,7 @@ import os
 import shutil
 import threading
 import time
+import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -54,10 +62,41 @@ from ..scheduler import Team, run_meta, team_result
 from ..transports.zenoh import RECORDER, REFUSALS, Received, member_name, zenoh_version
 from .node import MemberConfig, _Stop, build_member_team, leader_from_spec, make_transport
 
-__all__ = ["RecordBuilder", "run_recorder", "write_mcap"]
+__all__ = ["DROP_ENV", "RecordBuilder", "agent_file_records", "merge_agent_files", "run_recorder", "write_mcap"]
 
 _KINDS = ("start", "step", "end")
 _PERIOD = 0.05
+#: Fault injection for tests: ``DMPC_RECORDER_DROP="1,2:10:20"`` makes the recorder drop every state and
+#: record of agent 1, and those of agent 2 for steps ``10 <= k < 20`` (as if it had not heard them).
+DROP_ENV = "DMPC_RECORDER_DROP"
+
+
+def _drop_rules(text: str | None) -> dict[int, tuple[int, int] | None]:
+    """Parse :data:`DROP_ENV`: ``{agent: (first, stop) or None for everything}``."""
+    rules: dict[int, tuple[int, int] | None] = {}
+    for item in (text or "").replace(" ", "").split(","):
+        if not item:
+            continue
+        parts = item.split(":")
+        try:
+            if len(parts) == 1:
+                rules[int(parts[0])] = None
+            elif len(parts) == 3:
+                rules[int(parts[0])] = (int(parts[1]), int(parts[2]))
+            else:
+                raise ValueError
+        except ValueError:
+            raise ParameterError(f"{DROP_ENV} must be a comma-separated list of AGENT or AGENT:FIRST:STOP, "
+                                 f"got {text!r}") from None  # fmt: skip
+    return rules
+
+
+def _dropped(rules: Mapping[int, tuple[int, int] | None], agent: int, step: int | None) -> bool:
+    """Whether the recorder drops a message of ``agent`` about ``step`` (``None``: a start or end record)."""
+    if agent not in rules:
+        return False
+    window = rules[agent]
+    return window is None or (step is not None and window[0] <= step < window[1])
 
 
 class RecordBuilder:
@@ -314,6 +353,154 @@ def write_mcap(journal: str | Path, path: str | Path) -> Path:
     return target
 
 
+def agent_file_records(path: str | Path) -> tuple[dict[str, Any], list[dict[str, Any]], dict[str, Any]]:
+    """Return an agent's own record file as the records it published: ``(start, steps, end)``.
+
+    Parameters
+    ----------
+    path : path
+        The ``.npz`` an agent writes at the end of its run (:func:`~dmpc.runtime.node.run_agent`, ``record=``).
+
+    Returns
+    -------
+    start : dict
+        The start record (``kind="start"``, ``k`` its first step, ``x``, ``y``, ``pid``, handshake times).
+    steps : list of dict
+        One step record per step it ran (``kind="step"``, ``k``, ``x``, ``y``, ``u``, ``du``, ``status``,
+        ``solve_time``, ``iterations``, ``fallback``, ``extras``, ``alive``), exactly what it published.
+    end : dict
+        The end record (``completed``, ``t_end``, ``received``, ``refused`` per reason).
+    """
+    with np.load(Path(path), allow_pickle=False) as z:
+        data = {name: z[name] for name in z.files}
+    first, done = int(data["first_step"]), int(data["completed"])
+    ran = len(data["status"])
+    extras = {name[len("extras.") :]: v for name, v in data.items() if name.startswith("extras.")}
+    alive = extras.pop("alive", None)
+    start = {"kind": "start", "k": first, "x": data["x"][0, 0].tolist(), "y": data["y"][0, 0].tolist(),
+             "resumed": first > 0, "pid": int(data["pid"]), "t_open": float(data["t_open"]),
+             "t_ready": float(data["t_ready"]), "t0": float(data["t0"])}  # fmt: skip
+    rows = []
+    for j in range(ran):
+        rows.append({
+            "kind": "step", "k": first + j, "g": int(data["graph_index"][j]), "x": data["x"][j + 1, 0].tolist(),
+            "y": data["y"][j + 1, 0].tolist(), "u": data["u"][j, 0].tolist(), "du": data["du"][j, 0].tolist(),
+            "status": str(data["status"][j, 0]), "solve_time": float(data["solve_time"][j, 0]),
+            "iterations": int(data["iterations"][j, 0]), "fallback": bool(data["fallback"][j, 0]),
+            "extras": {name: v[j, 0].tolist() for name, v in extras.items()},
+            "alive": True if alive is None else bool(alive[j + 1, 0]),
+        })  # fmt: skip
+    refused = np.nansum(extras["refused"][:, 0], axis=0) if "refused" in extras and ran else np.zeros(len(REFUSALS))
+    end = {"kind": "end", "completed": done, "t_end": float(data["t_end"]),
+           "received": int(data["messages_received"]),
+           "refused": {r: int(c) for r, c in zip(REFUSALS, refused) if c}}  # fmt: skip
+    return start, rows, end
+
+
+#: What reading an agent's record file may raise when it is not a complete one.
+_UNREADABLE = (OSError, ValueError, KeyError, IndexError, zipfile.BadZipFile)
+
+
+def _ranges(steps: list[int]) -> list[list[int]]:
+    """Return sorted steps as half-open ranges ``[[first, stop], ...]``."""
+    out: list[list[int]] = []
+    for k in sorted(steps):
+        if out and out[-1][1] == k:
+            out[-1][1] = k + 1
+        else:
+            out.append([k, k + 1])
+    return out
+
+
+def merge_agent_files(
+    result: SimulationResult, team: Team, journal: str | Path, files: Mapping[int, str | Path]
+) -> tuple[SimulationResult, dict[str, int]]:
+    """Fill what the recorder did not hear from the agents' own record files.
+
+    The recorder's result is rebuilt from its journal (what it heard, exactly as it assembled it), and
+    every step of an agent that the journal lacks (every step, when the recorder never heard the agent
+    after the start handshake; or a gap) is added from that agent's own end-of-run file
+    (:func:`agent_file_records`): the records the agent published, so the merged result is the one the
+    recorder would have saved had it heard everything.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The recorder's result (``dmpc.load(<out>/record)``); its metadata is kept.
+    team : Team
+        The fleet's team.
+    journal : path
+        The recorder's ``journal.jsonl``.
+    files : mapping of int to path
+        ``{agent: its .npz}``; missing files (an agent killed before the end) are skipped.
+
+    Returns
+    -------
+    result : SimulationResult
+        ``result`` itself when nothing was missing, else the merged result, with
+        ``meta["runtime"]["merged_from_agent_files"]`` (``{agent name: steps taken from its file}``),
+        ``meta["runtime"]["merged_steps"]`` (``{agent name: [[first, stop], ...]}``), and
+        ``meta["recorder"]["unrecorded"]``, ``meta["runtime"]["stopped"]`` as they are after the merge.
+    merged : dict of str to int
+        ``{agent name: steps taken from its file}`` (empty when nothing was missing).
+    """
+    files = {i: Path(path) for i, path in files.items() if Path(path).exists()}
+    if not any(_missing(result, i, path) for i, path in files.items()):
+        return result, {}  # the recorder heard every step the files hold (or no file is readable): nothing to do
+    meta = json.loads(json.dumps(result.meta, default=_jsonable))
+    runtime = meta.setdefault("runtime", {})
+    builder = RecordBuilder(team, int(runtime.get("planned_steps", len(result.status))))
+    if Path(journal).exists():
+        _replay(Path(journal), builder)
+    merged: dict[str, list[int]] = {}
+    for i, path in sorted(files.items()):
+        try:
+            start, rows, end = agent_file_records(path)
+        except _UNREADABLE:
+            continue  # not a complete record file: what it would have given stays missing (and is reported)
+        added = [row["k"] for row in rows if row["k"] not in builder.rows[i] and
+                 builder.add(i, json.dumps(row), end["t_end"]) is None]  # fmt: skip
+        if not added:
+            continue
+        merged[member_name(i)] = added
+        if not builder.starts[i]:
+            builder.add(i, json.dumps(start), start["t_ready"])
+        if not builder.ended() >= {i}:
+            builder.add(i, json.dumps(end), end["t_end"])
+    if not merged:
+        return result, {}
+    planned = builder.truncate()
+    runtime.pop("planned_steps", None)
+    if planned is not None:
+        runtime["planned_steps"] = planned
+    meta["steps"] = builder.steps
+    runtime.update(builder.runtime())
+    runtime["merged_from_agent_files"] = {name: len(ks) for name, ks in merged.items()}
+    runtime["merged_steps"] = {name: _ranges(ks) for name, ks in merged.items()}
+    meta.setdefault("recorder", {})["unrecorded"] = builder.gaps()
+    return builder.result(meta), {name: len(ks) for name, ks in merged.items()}
+
+
+def _missing(result: SimulationResult, agent: int, path: Path) -> bool:
+    """Whether ``result`` lacks a step that agent ``agent``'s own file holds (a step it ran, lost or unrecorded)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            first, done = int(z["first_step"]), int(z["completed"])
+    except _UNREADABLE:
+        return False
+    status = np.asarray(result.status)
+    if done > status.shape[0]:
+        return True
+    return bool(np.isin(status[first:done, agent], ("lost", "unrecorded")).any())
+
+
+def _jsonable(value: Any) -> Any:
+    """``json.dumps`` default for the metadata of a loaded result (numpy arrays and scalars)."""
+    if isinstance(value, np.ndarray | np.generic):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON-able")
+
+
 def _meta(team: Team, cfg: MemberConfig, builder: RecordBuilder, transport_desc: dict[str, Any],
           gaps: list[list[float]], refused: Mapping[str, int]) -> dict[str, Any]:  # fmt: skip
     options = dict(cfg.meta)
@@ -403,8 +590,18 @@ def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
         journal.write(json.dumps(entry, separators=(",", ":")) + "\n")
         journal.flush()
 
+    drop = _drop_rules(os.environ.get(DROP_ENV))
+
     def on_record(sender: int, body: bytes, recv_time: float) -> None:
         text = body.decode("utf-8", errors="replace")
+        if drop and sender in drop:
+            try:
+                doc = json.loads(text)
+                k = doc.get("k") if doc.get("kind") == "step" else None
+            except (ValueError, AttributeError):
+                k = None
+            if _dropped(drop, sender, k if isinstance(k, int) else None):
+                return
         with lock:
             why = builder.add(sender, text, recv_time)
             if why is None:
@@ -415,6 +612,8 @@ def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
             transport_box[0].count_refused(why)
 
     def on_state(rec: Received) -> None:
+        if drop and _dropped(drop, rec.message.agent, rec.message.step - 1):  # x(k + 1) is step k's outcome
+            return
         with lock:
             builder.add_state(rec.message)
             if rec.message.agent != LEADER:

@@ -376,6 +376,10 @@ def session_config(
     # closed when the peer's lease (10 s without a word) runs out.
     cfg.insert_json5("transport/link/tx/queue/size/data", "16")
     cfg.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close", "60000000")
+    # No shared-memory transport between processes of one machine: under load a receiver was seen to hold one
+    # peer's data on that path for a whole run (hellos delivered, states not; 9 of 63 loaded runs with it on,
+    # 0 of 30 with it off).  The messages are a few hundred bytes: TCP/TLS loses nothing measurable.
+    cfg.insert_json5("transport/shared_memory/enabled", "false")
     if tls:
         cfg.insert_json5("transport/link/tls", json.dumps(dict(tls)))
         cfg.insert_json5("transport/link/protocols", '["tls"]')

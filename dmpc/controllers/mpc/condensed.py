@@ -429,9 +429,10 @@ class CondensedMPC:
             ``dU`` (incremental form) or ``U`` (positional form).
         info : SolveInfo
         """
-        if solver not in self._workspaces:
-            self._workspaces[solver] = self.workspace(solver)
-        return self._workspaces[solver].solve(x, u_prev, ref, warm=warm)
+        ws = self._workspaces.get(solver)
+        if ws is None:
+            ws = self._workspaces[solver] = self.workspace(solver)
+        return ws.solve(x, u_prev, ref, warm=warm)
 
     def unconstrained_gain(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return the first-move gains of the unconstrained problem.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -111,6 +112,36 @@ class MPCWorkspace:
         self.d_hat = np.zeros(mpc.m)
         self._backend: Any = checked if mpc.constrained else None
         self._ready = False
+        self._build_fast_path()
+
+    def _build_fast_path(self) -> None:
+        """Precompute the per-call maps of :meth:`solve`: one product gives ``[q; l; u]``.
+
+        ``M [x; u_prev; 0; ref; 1]`` stacks ``q`` (nz), ``l`` and ``u`` (nc):
+        the last column holds the constant parts (the slack cost and the
+        bounds, ``±inf`` for an open side).  One matrix for a constant
+        reference (n,), one for a trajectory (Hp, n); each with its own input
+        buffer whose last entry is the constant 1.
+        """
+        mpc = self.mpc
+        n, m, nz, nc, nw = mpc.n, mpc.m, mpc.nz, mpc.nc, mpc.n_w
+        self._fast: dict[int, tuple[np.ndarray, ...]] = {}
+        for ndim, M in ((1, mpc._M_const), (2, mpc._M_traj)):
+            cols = M.shape[1]
+            big = np.zeros((nz + 2 * nc, cols + 1))
+            big[:nw, :cols] = M[:nw]
+            big[nw:nz, cols] = mpc._q_slack
+            big[nz : nz + nc, :cols] = -M[nw:]
+            big[nz : nz + nc, cols] = mpc._lo_const
+            big[nz + nc : nz + 2 * nc, :cols] = -M[nw:]
+            big[nz + nc : nz + 2 * nc, cols] = mpc._hi_const
+            v = np.zeros(cols + 1)
+            v[-1] = 1.0
+            ref_view = v[n + 2 * m : cols] if ndim == 1 else v[n + 2 * m : cols].reshape(mpc.Hp, n)
+            self._fast[ndim] = (big, v, v[:n], v[n : n + m], ref_view)
+        self._sx, self._su_shape, self._sr = (n,), (m,), {1: (n,), 2: (mpc.Hp, n)}
+        self._sq, self._sl, self._su = slice(0, nz), slice(nz, nz + nc), slice(nz + nc, nz + 2 * nc)
+        self._nw, self._plan_shape = nw, (mpc.Hu, m)
 
     @property
     def backend(self) -> Any:
@@ -128,19 +159,61 @@ class MPCWorkspace:
         return self.d_hat if self.estimate_disturbance else self.mpc._zero_m
 
     def solve(self, x: object, u_prev: object, ref: object, warm: bool = True) -> tuple[np.ndarray, SolveInfo]:
-        """Validate inputs, solve, and return ``(plan (Hu, m), SolveInfo)``; see :meth:`CondensedMPC.solve`."""
-        x, u_prev, r = self.mpc._check_inputs(x, u_prev, ref)
-        return self.solve_vectors(*self.mpc.step_vectors(x, u_prev, r), warm=warm)
+        """Validate inputs, solve, and return ``(plan (Hu, m), SolveInfo)``; see :meth:`CondensedMPC.solve`.
+
+        The hot path (numeric arrays of the right shapes, finite values)
+        checks the shapes by comparing ``.shape`` tuples, copies the inputs
+        into a preallocated buffer, tests their finiteness with one dot product
+        of that buffer and builds ``q``, ``l``, ``u`` with one matrix-vector
+        product; anything else goes through the detailed validators, which
+        raise a named error (or accept, e.g. lists, and take the general path).
+        """
+        vectors = self._fast_vectors(x, u_prev, ref)
+        if vectors is None:
+            xa, ua, r = self.mpc._check_inputs(x, u_prev, ref)
+            vectors = self.mpc.step_vectors(xa, ua, r)
+        q, lo, hi = vectors
+        backend = self._backend if self._ready else self.backend
+        sol: Solution = backend.solve(q, lo, hi, warm=warm)
+        z = sol.z
+        nw = self._nw
+        info = SolveInfo(sol.status, sol.solve_time, sol.iterations, sol.found, backend.name, z, z[nw:], sol.extras,
+                         vectors, self.mpc.P)  # fmt: skip
+        return z[:nw].reshape(self._plan_shape), info
+
+    def _fast_vectors(self, x: object, u_prev: object, ref: object) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Return ``(q, l, u)`` for well-formed finite inputs, ``None`` when the validators must look at them.
+
+        Arrays (any numeric dtype) of the expected shapes are copied into the
+        buffer as they are; anything else (a list, a wrong shape, a value that
+        does not convert to float, a non-finite entry) returns ``None``.
+        """
+        try:
+            ndim = ref.ndim  # type: ignore[attr-defined]
+            fast = self._fast.get(ndim)
+            if fast is None or ref.shape != self._sr[ndim]:  # type: ignore[attr-defined]
+                return None
+            if x.shape != self._sx or u_prev.shape != self._su_shape:  # type: ignore[attr-defined]
+                return None
+            M, v, vx, vu, vr = fast
+            vx[:] = x
+            vu[:] = u_prev
+            vr[...] = ref  # the d_hat entries stay 0: like step_vectors(x, u_prev, ref), solve() predicts without it
+        except (AttributeError, TypeError, ValueError):  # not an array, or not numeric: the validators word it
+            return None
+        if not math.isfinite(v.dot(v)):  # NaN / inf in an input (or an overflowing square): the validators decide
+            return None
+        out = M.dot(v)
+        return out[self._sq], out[self._sl], out[self._su]
 
     def solve_vectors(
         self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, warm: bool = True
     ) -> tuple[np.ndarray, SolveInfo]:
         """Solve from precomputed QP vectors (no validation)."""
-        mpc = self.mpc
-        backend = self.backend
+        backend = self._backend if self._ready else self.backend
         sol: Solution = backend.solve(q, lo, hi, warm=warm)
         z = sol.z
-        nw = mpc.n_w
+        nw = self._nw
         info = SolveInfo(sol.status, sol.solve_time, sol.iterations, sol.found, backend.name, z, z[nw:], sol.extras,
-                         (q, lo, hi), mpc.P)  # fmt: skip
-        return z[:nw].reshape(mpc.Hu, mpc.m), info
+                         (q, lo, hi), self.mpc.P)  # fmt: skip
+        return z[:nw].reshape(self._plan_shape), info

@@ -559,6 +559,7 @@ class UnicycleNMPC:
         p_cw = ca.SX.sym("consistency", 1)
         p = ca.vertcat(p_x0, p_uprev, p_ref, p_uref, p_nb, p_act, p_own, p_cw)
         self._np = int(p.numel())
+        self._poffsets = tuple(int(v) for v in np.cumsum([0, 3, 2, 3 * Hp, 2 * Hp, 2 * M * Hp, M, 2 * Hp, 1]))
 
         g: list[Any] = []
         lbg: list[np.ndarray] = []
@@ -647,6 +648,9 @@ class UnicycleNMPC:
         own_plan: object = None,
         consistency: float = 0.0,
     ) -> tuple[np.ndarray, np.ndarray]:
+        fast = self._parameters_fast(x, reference, u_prev, u_ref, neighbors, own_plan, consistency)
+        if fast is not None:
+            return fast
         Hp, M = self.Hp, self.M
         x = as_array("x", x, (3,))
         ref = as_array("reference", reference, (None,) if np.ndim(reference) == 1 else (Hp, 3))
@@ -673,6 +677,50 @@ class UnicycleNMPC:
         cw = 0.0 if own_plan is None else positive_float("consistency", consistency, strict=False)
         p = np.concatenate([x, up, ref.reshape(-1), ur.reshape(-1), nb.reshape(-1), act, own.reshape(-1), [cw]])
         return p, x
+
+    def _parameters_fast(
+        self,
+        x: object,
+        reference: object,
+        u_prev: object,
+        u_ref: object,
+        neighbors: object,
+        own_plan: object,
+        consistency: float,
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Return the parameter vector of :meth:`_parameters` for float arrays of the exact shapes, else ``None``.
+
+        The common case of a closed loop (pose (3,), reference (Hp, 3), previous input (2,), feedforward
+        (Hp, 2), no neighbours, optional own plan (Hp, 2)): the blocks are written into one new vector
+        and checked for finiteness at once.  Anything else (other shapes or types, neighbours, a
+        non-finite entry) returns ``None`` and the validating path builds the vector, raising the error
+        that names the parameter.
+        """
+        Hp = self.Hp
+        if neighbors is not None or not (_plain(x, (3,)) and _plain(reference, (Hp, 3))):
+            return None
+        o = self._poffsets
+        p = np.zeros(self._np)
+        p[0:3] = x
+        p[o[2] : o[3]] = reference.reshape(-1)
+        if u_prev is not None:
+            if not _plain(u_prev, (2,)):
+                return None
+            p[3:5] = u_prev
+        if u_ref is not None:
+            if not _plain(u_ref, (Hp, 2)):
+                return None
+            p[o[3] : o[4]] = u_ref.reshape(-1)
+        if own_plan is not None:
+            if not _plain(own_plan, (Hp, 2)) or type(consistency) not in (float, int):
+                return None
+            if not consistency >= 0:
+                return None
+            p[o[6] : o[7]] = own_plan.reshape(-1)
+            p[o[7]] = consistency
+        if not np.isfinite(p).all():
+            return None
+        return p, p[0:3]
 
     def initial_guess(self, x: object) -> NMPCSolution:
         """Cold start: the pose held over the horizon, zero inputs and slacks."""
@@ -720,17 +768,20 @@ class UnicycleNMPC:
         -------
         NMPCSolution
         """
-        U = np.vstack([solution.U[1:], solution.U[-1:]])
+        U = _shift_rows(solution.U)
         if self._rti is not None:  # the same RK4 step in scalar arithmetic (fast path of the RTI mode)
             from .rti import rk4_pose
 
             last = rk4_pose(solution.X[-1], solution.U[-1], self.T, self.settings.substeps)
         else:
             last = rk4_step(solution.X[-1], solution.U[-1], self.T, self.settings.substeps)
-        X = np.vstack([solution.X[1:], last[None, :]])
+        Xs = solution.X
+        X = np.empty(Xs.shape)
+        X[:-1] = Xs[1:]
+        X[-1] = last
         if x is not None:
-            X[0] = as_array("x", x, (3,))
-        slack = np.vstack([solution.slack[1:], solution.slack[-1:]]) if self.M else solution.slack
+            X[0] = x if _plain(x, (3,)) and np.isfinite(x).all() else as_array("x", x, (3,))
+        slack = _shift_rows(solution.slack) if self.M else solution.slack
         lam_x = lam_g = None
         if solution.lam_x is not None:
             o = self._offsets
@@ -853,11 +904,19 @@ class UnicycleNMPC:
         return r.U.copy(), info
 
 
+def _plain(a: object, shape: tuple[int, ...]) -> bool:
+    """Whether ``a`` is a float64 ``numpy.ndarray`` of exactly ``shape`` (no conversion needed)."""
+    return type(a) is np.ndarray and a.shape == shape and a.dtype == np.float64
+
+
 def _shift_rows(a: np.ndarray) -> np.ndarray:
     """Drop the first row of ``a`` and repeat the last one."""
     if a.shape[0] == 0 or a.size == 0:
         return a
-    return np.vstack([a[1:], a[-1:]])
+    out = np.empty(a.shape)
+    out[:-1] = a[1:]
+    out[-1] = a[-1]
+    return out
 
 
 def _user_warm(options: Mapping[str, Any]) -> dict[str, Any]:

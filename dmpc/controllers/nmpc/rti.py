@@ -297,7 +297,7 @@ class RTISolver:
         return all(np.allclose(x.full(), y.full(), rtol=1e-12, atol=1e-12) for x, y in zip(ra, rb, strict=True))
 
     def _constants(self) -> None:
-        s, Hp = self.settings, self.Hp
+        s, Hp, M = self.settings, self.Hp, self.M
         nU = 2 * Hp
         Wq = np.stack([s.Qf if k == Hp - 1 else s.Q for k in range(Hp)])  # weights of X_1..X_Hp, (Hp, 3, 3)
         self.Wq = Wq
@@ -321,6 +321,22 @@ class RTISolver:
         self.u_hi = np.tile(s.u_upper, Hp)
         self.rho1 = s.slack_weight
         self.rho2 = 0.1 * s.slack_weight
+        # Everything below is derived once so that a sample does no re-assembly of constants.
+        #: Offsets of the blocks of the controller's parameter vector (see ``solve``).
+        self._offsets = tuple(int(v) for v in np.cumsum([0, 3, 2, 3 * Hp, 2 * Hp, 2 * M * Hp, M, 2 * Hp, 1]))
+        #: Diagonals of the weights when they are diagonal (the default), else ``None`` (dense products).
+        self._wd = _diagonal(self.Wfull)
+        self._rd = _diagonal(Rt)
+        self._sd = _diagonal(St)
+        self._Wu2 = 2.0 * self.Wu
+        self._rate_all = self.rate_rows.size == nU
+        self._n_rate = int(self.rate_rows.size)
+        #: The general constraint rows without avoidance (rate rows), C-contiguous as DAQP takes them.
+        self._A_rate = np.ascontiguousarray(self.Drate)
+        self._no_act = np.zeros(0, dtype=np.intp)
+        self._q_empty = np.zeros((Hp, 0))
+        self._u_lower = np.array(s.u_lower)
+        self._u_upper = np.array(s.u_upper)
 
     # ------------------------------------------------------------------ one call
     def solve(self, p: np.ndarray, guess: NMPCSolution, cold: bool) -> RTIStep:
@@ -342,41 +358,44 @@ class RTISolver:
         RTIStep
         """
         Hp, M = self.Hp, self.M
-        o = np.cumsum([0, 3, 2, 3 * Hp, 2 * Hp, 2 * M * Hp, M, 2 * Hp, 1])
+        o = self._offsets
         x0, up = p[o[0] : o[1]], p[o[1] : o[2]]
         ref = p[o[2] : o[3]]
         ur = p[o[3] : o[4]]
-        nb = p[o[4] : o[5]].reshape(M, Hp, 2)
-        act = np.flatnonzero(p[o[5] : o[6]] > 0)
         own = p[o[6] : o[7]].reshape(Hp, 2)
         cw = float(p[o[7]])
         # What does not change over the iterations: neighbours (Hp, 2M), the cost's linear terms.
-        q = nb.transpose(1, 0, 2).reshape(Hp, 2 * M)
-        b = self.Wfull @ ref
+        if M:
+            act = np.flatnonzero(p[o[5] : o[6]] > 0)
+            q = p[o[4] : o[5]].reshape(M, Hp, 2).transpose(1, 0, 2).reshape(Hp, 2 * M)
+        else:
+            act, q = self._no_act, self._q_empty
+        b = self._wd * ref if self._wd is not None else self.Wfull @ ref
         Wc = None
         if cw > 0:
             target = np.zeros((Hp, 3))
             target[:, :2] = own
             Wc = cw * self.cmask
             b += Wc * target.reshape(-1)
-        fu0 = -2.0 * (self.Rt @ ur)
+        fu0 = (-2.0 * self._rd) * ur if self._rd is not None else -2.0 * (self.Rt @ ur)
         fu0[:2] -= 2.0 * (self.settings.S @ up)  # from |U_0 - u(k-1)|_S^2
         X, U, S = guess.X, guess.U, guess.slack
-        totals = [0, 0.0, 0.0, 0.0]
+        n_it = 0
+        qp_time = qp_wall = lin_time = 0.0
         steps = 0
         while True:
-            out = self._step(x0, up, fu0, q, act, b, Wc, X, U, S)
+            X, U, slack, status, timing, norm = self._step(x0, up, fu0, q, act, b, Wc, X, U, S)
             steps += 1
-            for i in range(4):
-                totals[i] += out[4][i]
-            X, U, slack, status = out[0], out[1], out[2], out[3]
+            n_it += timing[0]
+            qp_time += timing[1]
+            qp_wall += timing[2]
+            lin_time += timing[3]
             S = slack
-            norm = out[5]
             if status != "rti_solved" or not cold or norm < COLD_TOL or steps >= COLD_ITERATIONS:
                 break
         ok = status == "rti_solved"
         cost = self.cost(X, U, slack, ref, ur, up, own, cw) if ok else float("nan")
-        return RTIStep(X, U, slack, status, ok, steps, int(totals[0]), totals[1], totals[2], totals[3], norm, cost)
+        return RTIStep(X, U, slack, status, ok, steps, int(n_it), qp_time, qp_wall, lin_time, norm, cost)
 
     def _step(
         self,
@@ -401,84 +420,103 @@ class RTISolver:
             self._roll_u[:] = Ub
             self._reval()
             Xb = np.vstack([x0[None, :], self._roll_x])
-        if not (np.all(np.isfinite(Xb)) and np.all(np.isfinite(Ub))):
+        if not (np.isfinite(Xb).all() and np.isfinite(Ub).all()):
             return Xb, Ub, np.zeros((Hp, M)), "rti_nonfinite", (0, 0.0, 0.0, 0.0), float("nan")
         stage_in = self._in
         stage_in[:, :3] = Xb[:-1]
         stage_in[:, 3:5] = Ub
         stage_in[:, 5:8] = Xb[1:]
-        stage_in[:, 8:] = q
-        self._dx0[:] = x0 - Xb[0]
+        if M:
+            stage_in[:, 8:] = q
+        np.subtract(x0, Xb[0], out=self._dx0)
         self._eval()
         lin = self._out
-        Gt = self._G  # G transposed, (nU + 1, 3 Hp)
+        Gs = self._G[:nU]  # G transposed, (nU, 3 Hp): row i = the states' sensitivity to dU_i
+        c = self._G[nU]  # dX at dU = 0, (3 Hp,)
         t_lin = time.perf_counter() - t0
-        Gf = Gt[:nU].T  # (3 Hp, nU)
-        c = Gt[nU]  # dX at dU = 0, (3 Hp,)
         a = Xb[1:].reshape(-1) + c  # states at dU = 0
-        W = self.Wfull if Wc is None else self.Wfull + np.diag(Wc)
-        WG = W @ Gf
-        Hu = Gf.T @ WG
-        Hu += self.Wu
-        Hu *= 2.0
         Ub_f = Ub.reshape(-1)
-        fu = 2.0 * (Gf.T @ (W @ a - b) + self.Wu @ Ub_f) + fu0
-        DU = self.D @ Ub_f
+        # Condensed Hessian 2 (G' W G + Wu) and gradient 2 (G' (W a - b) + Wu Ub) + fu0.
+        if self._wd is not None:  # diagonal W: G' W G = (G' diag(w)) G without the dense W
+            w = self._wd if Wc is None else self._wd + Wc
+            GW = Gs * (2.0 * w)
+            Hu = GW @ Gs.T
+            fu = GW @ a
+            fu -= Gs @ (2.0 * b)
+        else:
+            W = self.Wfull if Wc is None else self.Wfull + np.diag(Wc)
+            WG = W @ Gs.T
+            Hu = 2.0 * (Gs @ WG)
+            fu = 2.0 * (Gs @ (W @ a - b))
+        Hu += self._Wu2
+        fu += self._Wu2 @ Ub_f
+        fu += fu0
+        # D Ub - (u(k-1), 0, ...): the increments of the linearisation point.
+        DU = Ub_f.copy()
+        DU[2:] -= Ub_f[:-2]
         DU[:2] -= up
+        if not self._rate_all:
+            DU = DU[self.rate_rows]
         na = act.size
         nS = Hp * na
         nz = nU + nS
-        rows: list[np.ndarray] = []
-        lo: list[np.ndarray] = []
-        hi: list[np.ndarray] = []
-        if self.rate_rows.size:
-            rows.append(np.hstack([self.Drate, np.zeros((self.rate_rows.size, nS))]))
-            lo.append(self.du_lo - DU[self.rate_rows])
-            hi.append(self.du_hi - DU[self.rate_rows])
+        nr = self._n_rate
+        # Bounds: [input boxes (simple bounds, nU); slacks (simple, nS); rate rows (nr); avoidance rows (nS)].
+        bl = np.empty(nz + nr + nS)
+        bu = np.empty(nz + nr + nS)
+        np.subtract(self.u_lo, Ub_f, out=bl[:nU])
+        np.subtract(self.u_hi, Ub_f, out=bu[:nU])
+        np.subtract(self.du_lo, DU, out=bl[nz : nz + nr])
+        np.subtract(self.du_hi, DU, out=bu[nz : nz + nr])
+        z0 = np.zeros(nz)
         if na:
+            bl[nU:nz] = 0.0
+            bu[nU:nz] = np.inf
             h = lin[:, 18 : 18 + M][:, act]  # (Hp, na)
             Hz = lin[:, 18 + M :].reshape(Hp, M, 2)[:, act, :]  # (Hp, na, 2)
-            Gp = Gt[:nU].T.reshape(Hp, 3, nU)[:, :2, :]  # position rows of G, (Hp, 2, nU)
+            Gp = Gs.T.reshape(Hp, 3, nU)[:, :2, :]  # position rows of G, (Hp, 2, nU)
             Cu = (Hz @ Gp).reshape(nS, nU)  # (Hp, na, nU)
             cconst = h + np.einsum("kjd,kd->kj", Hz, c.reshape(Hp, 3)[:, :2])
-            rows.append(np.hstack([Cu, np.eye(nS)]))
-            lo.append(-cconst.reshape(-1))
-            hi.append(np.full(nS, np.inf))
+            Amat = np.zeros((nr + nS, nz))
+            Amat[:nr, :nU] = self._A_rate
+            Amat[nr:, :nU] = Cu
+            Amat[nr:, nU:] = np.eye(nS)
+            bl[nz + nr :] = -cconst.reshape(-1)
+            bu[nz + nr :] = np.inf
             H = np.zeros((nz, nz))
             H[:nU, :nU] = Hu
             H[nU:, nU:] = 2.0 * self.rho2 * np.eye(nS)
-            f = np.concatenate([fu, np.full(nS, self.rho1)])
-        else:
-            H, f = Hu, fu
-        Amat = np.vstack(rows) if rows else np.zeros((0, nz))
-        bl = np.concatenate([self.u_lo - Ub_f, np.zeros(nS), *lo])
-        bu = np.concatenate([self.u_hi - Ub_f, np.full(nS, np.inf), *hi])
-        # Warm start of DAQP's working set: the constraints nearly active at dU = 0 (those active at the
-        # previous solution, shifted) with the warm start's slacks.
-        z0 = np.zeros(nz)
-        if na:
+            f = np.empty(nz)
+            f[:nU] = fu
+            f[nU:] = self.rho1
+            # Warm start of DAQP's working set: the constraints nearly active at dU = 0 (those active at the
+            # previous solution, shifted) with the warm start's slacks.
             z0[nU:] = S0[:, act].reshape(-1)
+        else:
+            H, f, Amat = Hu, fu, self._A_rate
         t1 = time.perf_counter()
         try:
-            z, _, flag, info = daqp.solve(
-                H, f, np.ascontiguousarray(Amat), bu, bl, None, primal_start=z0, **QP_SETTINGS
-            )
+            z, _, flag, info = daqp.solve(H, f, Amat, bu, bl, None, primal_start=z0, **QP_SETTINGS)
         except Exception:  # a solver that throws is a failed solve, never a crash
             z, flag, info = np.full(nz, np.nan), -99, {"iterations": 0, "solve_time": 0.0}
         t_qp = time.perf_counter() - t1
         timing = (int(info.get("iterations", 0)), float(info.get("solve_time", 0.0)), t_qp, t_lin)
-        if flag not in (1, 2) or not np.all(np.isfinite(z)):
+        if flag not in (1, 2) or not np.isfinite(z).all():
             status = "rti_qp_" + _QP_STATUS.get(int(flag), "failed")
             return Xb, Ub, np.zeros((Hp, M)), status, timing, float("nan")
         dU = z[:nU]
         X = np.empty((Hp + 1, 3))
         X[0] = x0
-        X[1:] = (a + Gf @ dU).reshape(Hp, 3)
-        U = np.clip(Ub + dU.reshape(Hp, 2), self.settings.u_lower, self.settings.u_upper)
+        Xf = X[1:].reshape(-1)
+        np.dot(dU, Gs, out=Xf)
+        Xf += a
+        U = Ub + dU.reshape(Hp, 2)
+        np.minimum(U, self._u_upper, out=U)
+        np.maximum(U, self._u_lower, out=U)
         slack = np.zeros((Hp, M))
         if na:
             slack[:, act] = np.maximum(z[nU:].reshape(Hp, na), 0.0)
-        return X, U, slack, "rti_solved", timing, float(np.max(np.abs(dU)))
+        return X, U, slack, "rti_solved", timing, float(np.abs(dU).max())
 
     def cost(
         self,
@@ -493,14 +531,23 @@ class RTISolver:
     ) -> float:
         """Return the NLP cost of the point ``(X (Hp+1, 3), U (Hp, 2), slack (Hp, M))``; see the controller."""
         e = X[1:].reshape(-1) - ref
-        J = float(e @ (self.Wfull @ e))
-        du = U.reshape(-1) - ur
-        dd = self.D @ U.reshape(-1)
+        J = float(e @ (self._wd * e)) if self._wd is not None else float(e @ (self.Wfull @ e))
+        Uf = U.reshape(-1)
+        du = Uf - ur
+        dd = Uf.copy()
+        dd[2:] -= Uf[:-2]
         dd[:2] -= up
-        J += float(du @ (self.Rt @ du) + dd @ (self.St @ dd))
+        J += float(du @ (self._rd * du)) if self._rd is not None else float(du @ (self.Rt @ du))
+        J += float(dd @ (self._sd * dd)) if self._sd is not None else float(dd @ (self.St @ dd))
         if cw > 0:
             ep = X[1 : self.Hp, :2] - own[: self.Hp - 1]
             J += cw * float(np.sum(ep * ep))
         if slack.size:
             J += self.rho1 * float(slack.sum()) + self.rho2 * float(np.sum(slack**2))
         return J
+
+
+def _diagonal(a: np.ndarray) -> np.ndarray | None:
+    """Return the diagonal of the square matrix ``a`` when its off-diagonal entries are all zero, else ``None``."""
+    d = np.diag(a).copy()
+    return d if np.array_equal(a, np.diag(d)) else None

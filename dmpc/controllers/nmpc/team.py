@@ -176,15 +176,23 @@ def _poses_reference(ctrl: UnicycleNMPC, agent: Agent, inbox: Inbox) -> np.ndarr
 
 def input_reference(ctrl: UnicycleNMPC, x: np.ndarray, ref: np.ndarray) -> np.ndarray | None:
     """Feedforward ``(v, omega)`` (Hp, 2) implied by the reference path, clipped to the bounds."""
-    if not ctrl.settings.feedforward:
-        return None
-    path = np.vstack([x[None, :], ref])
-    d = np.diff(path, axis=0)[1:] / ctrl.T  # differences along the reference, (Hp-1, 3)
-    d = np.vstack([d[:1], d])
-    th = ref[:, 2]
-    v = d[:, 0] * np.cos(th) + d[:, 1] * np.sin(th)
     s = ctrl.settings
-    return np.clip(np.column_stack([v, d[:, 2]]), s.u_lower, s.u_upper)
+    if not s.feedforward:
+        return None
+    Hp = ref.shape[0]
+    d = np.empty((Hp, 3))  # differences along the reference over T; the first repeats the second
+    if Hp > 1:
+        np.subtract(ref[1:], ref[:-1], out=d[1:])
+        d[0] = d[1]
+    else:
+        d[:] = 0.0
+    d /= ctrl.T
+    th = ref[:, 2]
+    out = np.empty((Hp, 2))
+    np.multiply(d[:, 0], np.cos(th), out=out[:, 0])
+    out[:, 0] += d[:, 1] * np.sin(th)
+    out[:, 1] = d[:, 2]
+    return np.clip(out, s.u_lower, s.u_upper, out=out)
 
 
 def decide(ctrl: UnicycleNMPC, agent: Agent, reference: NMPCReference) -> tuple[NMPCPlan | None, StepInfo]:

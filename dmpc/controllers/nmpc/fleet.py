@@ -1,0 +1,709 @@
+"""Fleet real-time iteration: the RTI steps of many unicycles sharing one controller, in one call per step.
+
+:class:`FleetRTI` runs, for ``N`` agents sharing one
+:class:`~dmpc.controllers.nmpc.UnicycleNMPC` with ``method="rti"``, the
+Gauss-Newton step of :mod:`~dmpc.controllers.nmpc.rti` for all of them at
+once:
+
+1. **linearisation**: the per-agent function of the RTI mode (the RK4 stage
+   Jacobians mapped over the ``Hp`` stages plus the condensing recursion,
+   giving the condensed prediction ``G`` (3 Hp, 2 Hp + 1) of each agent) is
+   mapped once more over the agents (``Function.map(N, "serial")``), code
+   generated and compiled through :func:`~dmpc.controllers.nmpc.rti.compile_function`
+   when a C compiler is found (interpreted otherwise), and called once through
+   CasADi's buffer interface;
+2. **QP building**: the condensed Hessians ``2 (G' W G + W_u)`` (N, 2 Hp, 2 Hp),
+   gradients (N, 2 Hp) and bounds (N, m) of all agents as batched numpy
+   products over the agent axis (no Python loop per agent);
+3. **solve**: the N QPs in one call of the fleet kernel
+   ``solvers.kernel.solve_batch`` (the input boxes and the rate rows form one
+   constraint matrix shared by the fleet), warm-started from each agent's
+   previous working set, shifted by one stage.
+
+In the team loop (:meth:`FleetRTI.decide`) the references, shifts and feedforward of the agents
+are computed for the fleet too (each distinct message read once, sums over the edges).
+
+Every agent's result is the one ``UnicycleNMPC.solve`` (RTI) computes for that
+agent alone, up to rounding (the QPs are strictly convex, so their solutions are
+unique).  A cold start (no warm start) repeats the step, for the agents still
+iterating only, until the input step is below
+:data:`~dmpc.controllers.nmpc.rti.COLD_TOL` or after
+:data:`~dmpc.controllers.nmpc.rti.COLD_ITERATIONS` steps, as the per-agent mode.
+
+Avoidance constraints (``collision_radius``) are not supported by the fleet step
+(:class:`~dmpc.errors.ParameterError`): they need per-agent constraint matrices
+padded to the neighbour slots and the restarts of the team mode.
+
+A member whose data are not finite (pose, reference, previous input, warm
+start) is reported failed (``"rti_nonfinite"``) and left out of the solver
+call; a member whose QP fails is reported ``"rti_qp_<status>"``; the others are
+unaffected.  In the team loop (:class:`~dmpc.strategies.Batched`) each failed
+member applies its own fallback.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from collections.abc import Hashable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ...errors import DimensionError, ParameterError
+from ...validation import as_array
+from .rti import COLD_ITERATIONS, COLD_TOL, compile_function
+from .unicycle import casadi_rk4, rk4_step
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ...agent import Agent, Decision
+    from ..contract import Inbox
+    from .controller import NMPCSolution, UnicycleNMPC
+
+__all__ = ["FleetRTI", "FleetStep", "kernel_solver"]
+
+#: Kernel statuses -> statuses of the RTI mode (``"rti_qp_<status>"``).
+_SOLVED = "solved"
+
+
+def kernel_solver(kernel: str = "auto") -> tuple[Any, str]:
+    """Return ``(solve, name)``: :func:`solvers.kernel.solve_batch` on the compiled kernel, or on its DAQP loop.
+
+    ``kernel="auto"``: the compiled kernel when numba is available, the DAQP loop otherwise;
+    ``"daqp-loop"``: the loop (one ``daqp.solve`` per agent).
+    """
+    from solvers.kernel import AVAILABLE, solve_batch
+
+    if kernel not in ("auto", "daqp-loop"):
+        raise ParameterError(f"kernel must be 'auto' or 'daqp-loop', got {kernel!r}")
+    if kernel == "daqp-loop" or not AVAILABLE:
+        return functools.partial(solve_batch, engine="daqp-loop"), "daqp loop (one daqp.solve per agent)"
+    return functools.partial(solve_batch, engine="numba"), "solvers.kernel.solve_batch"
+
+
+@dataclass(frozen=True)
+class FleetStep:
+    """Outcome of one :meth:`FleetRTI.solve` for N agents.
+
+    Attributes
+    ----------
+    X : numpy.ndarray, shape (N, Hp+1, 3)
+        New state iterates (the linearisation point for failed members).
+    U : numpy.ndarray, shape (N, Hp, 2)
+        New inputs (the linearisation point for failed members).
+    status : list of str
+        ``"rti_solved"``, ``"rti_qp_<kernel status>"`` or ``"rti_nonfinite"`` per agent.
+    success : numpy.ndarray of bool, shape (N,)
+    steps : numpy.ndarray of int, shape (N,)
+        Gauss-Newton steps taken (1 when warm-started).
+    qp_iterations : numpy.ndarray of int, shape (N,)
+        Kernel iterations, summed over the steps.
+    step_norm : numpy.ndarray, shape (N,)
+        Inf-norm of each agent's last input step (NaN when failed).
+    cost : numpy.ndarray, shape (N,)
+        NLP cost at the new iterate (NaN when failed).
+    timing : dict of str to float
+        Wall seconds of the whole call: ``lin`` (argument filling + the one CasADi call, per
+        Gauss-Newton step, summed), ``build`` (batched QP assembly and the update of the iterates),
+        ``kernel`` (the kernel calls), ``total``; and ``sweeps`` (Gauss-Newton sweeps over the fleet).
+    """
+
+    X: np.ndarray
+    U: np.ndarray
+    status: list[str]
+    success: np.ndarray
+    steps: np.ndarray
+    qp_iterations: np.ndarray
+    step_norm: np.ndarray
+    cost: np.ndarray
+    timing: dict[str, float]
+
+
+class FleetRTI:
+    """The RTI step of N unicycles sharing one ``UnicycleNMPC(method="rti")``, in one call.
+
+    Parameters
+    ----------
+    controller : UnicycleNMPC
+        The shared controller (``method="rti"``, no ``collision_radius``).
+    compile : bool or "auto"
+        Code-generate and compile the per-agent linearisation function (``"auto"``: when a
+        C compiler is found; checked against the interpreted function once).
+    cache : pathlib.Path, optional
+        Cache directory of the compiled function (default :func:`~dmpc.controllers.nmpc.rti.cache_dir`).
+    parallel : {"serial", "thread"}
+        CasADi map evaluation over the agents (``"thread"`` uses CasADi's thread pool).
+    kernel : {"auto", "daqp-loop"}
+        QP solver of the fleet: ``solvers.kernel.solve_batch`` (``"auto"``, when importable) or one
+        ``daqp.solve`` per agent (``"daqp-loop"``, the reference; also the fallback without the kernel).
+
+    Raises
+    ------
+    ParameterError
+        Not a ``UnicycleNMPC`` with ``method="rti"``, or avoidance constraints are enabled.
+    """
+
+    def __init__(
+        self, controller: UnicycleNMPC, compile: bool | str = "auto", cache: Path | None = None,
+        parallel: str = "serial", kernel: str = "auto",
+    ) -> None:  # fmt: skip
+        import casadi as ca
+
+        from .controller import UnicycleNMPC
+
+        if not isinstance(controller, UnicycleNMPC) or controller.settings.method != "rti":
+            raise ParameterError("FleetRTI needs a UnicycleNMPC with method='rti'")
+        if controller.M:
+            raise ParameterError(
+                "the fleet RTI step does not support avoidance constraints: build the UnicycleNMPC without "
+                "collision_radius, or run the team per agent (strategy='per-agent')"
+            )
+        if parallel not in ("serial", "thread"):
+            raise ParameterError(f"parallel must be 'serial' or 'thread', got {parallel!r}")
+        self.ctrl = controller
+        s = self.settings = controller.settings
+        self.Hp = Hp = s.Hp
+        self.nU = nU = 2 * Hp
+        self.single = s.shooting == "single"
+        self.parallel = parallel
+        # The per-agent linearisation of the RTI mode without avoidance slots: stage (Xb_k, Ub_k, Xb_{k+1})
+        # -> (F, A, B); the condensing recursion on top gives G (3 Hp, nU + 1) (dX_{k+1} in [dU; 1]).
+        F = casadi_rk4(s.T, s.substeps)
+        x = ca.SX.sym("x", 3)
+        u = ca.SX.sym("u", 2)
+        fx = F(x, u)
+        stage = ca.Function("fleet_stage", [ca.vertcat(x, u)], [ca.densify(ca.vertcat(fx, ca.vec(ca.jacobian(fx, x).T),
+                            ca.vec(ca.jacobian(fx, u).T)))])  # fmt: skip
+        S_in = ca.SX.sym("stage_in", 8, Hp)
+        dx0 = ca.SX.sym("dx0", 3)
+        lin = stage.map(Hp)(S_in[:5, :])
+        blocks = []
+        prev = ca.horzcat(ca.SX(3, nU), dx0)
+        for k in range(Hp):
+            Ak = ca.reshape(lin[3:12, k], 3, 3).T
+            Bk = ca.reshape(lin[12:18, k], 2, 3).T
+            cur = Ak @ prev + ca.horzcat(ca.SX(3, 2 * k), Bk, ca.SX(3, nU - 2 * k - 2), lin[0:3, k] - S_in[5:8, k])
+            blocks.append(cur)
+            prev = cur
+        interpreted = ca.Function(f"dmpc_fleet_lin_h{Hp}", [S_in, dx0], [ca.densify(ca.vertcat(*blocks))])
+        self.interpreted = interpreted
+        self.agent_function = interpreted
+        self.compiled = False
+        if compile:
+            fun = compile_function(interpreted, cache)
+            if fun is not None and _same(fun, interpreted):
+                self.agent_function = fun
+                self.compiled = True
+        self._maps: dict[int, tuple[Any, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.solve_batch, self.kernel = kernel_solver(kernel)
+        self._constants()
+        #: Working sets of the last kernel call per agent key (warm start of the next call, shifted).
+        self._working: dict[Hashable, np.ndarray] = {}
+        #: Timing of the last :meth:`decide` (s): ``prepare``, ``lin``, ``build``, ``kernel``, ``finish``, ``total``.
+        self.last_timing: dict[str, float] = {}
+
+    # ------------------------------------------------------------------ set-up
+    def _constants(self) -> None:
+        """Set the matrices of the RTI mode that do not change (see ``RTISolver._constants``)."""
+        s, Hp, nU = self.settings, self.Hp, self.nU
+        Wfull = np.zeros((3 * Hp, 3 * Hp))
+        for k in range(Hp):
+            Wfull[3 * k : 3 * k + 3, 3 * k : 3 * k + 3] = s.Qf if k == Hp - 1 else s.Q
+        self.Wfull = Wfull
+        D = np.eye(nU) - np.eye(nU, k=-2)  # (D U)_l = U_l - U_{l-1}
+        self.D = D
+        self.Rt = np.kron(np.eye(Hp), s.R)
+        self.St = np.kron(np.eye(Hp), s.S)
+        self.Wu = self.Rt + D.T @ self.St @ D
+        mask = np.zeros((Hp, 3))
+        mask[: Hp - 1, :2] = 1.0  # consistency term on the positions of X_1..X_{Hp-1}
+        self.cmask = mask.reshape(-1)
+        rate = np.tile(np.isfinite(s.du_lower) | np.isfinite(s.du_upper), Hp)
+        self.rate_rows = np.flatnonzero(rate)
+        self.du_lo = np.tile(s.du_lower, Hp)[self.rate_rows]
+        self.du_hi = np.tile(s.du_upper, Hp)[self.rate_rows]
+        self.u_lo = np.tile(s.u_lower, Hp)
+        self.u_hi = np.tile(s.u_upper, Hp)
+        #: The constraint matrix shared by the fleet: input boxes (identity) then the rate rows, (m, nU).
+        self.A = np.vstack([np.eye(nU), D[self.rate_rows]])
+        self.m = self.A.shape[0]
+        # Row shift of a working set by one stage: rows of each block are stage-major.
+        per_stage_rate = int(np.count_nonzero(np.isfinite(s.du_lower) | np.isfinite(s.du_upper)))
+        idx = []
+        for start, per in ((0, 2), (nU, per_stage_rate)):
+            size = per * Hp
+            rows = np.arange(start, start + size)
+            if size:
+                rows = np.concatenate([rows[per:], rows[size - per :]])
+            idx.append(rows)
+        self._shift_rows = np.concatenate(idx).astype(int)
+
+    def _mapped(self, n: int) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray]:
+        """Return the linearisation mapped over at least ``n`` agents with its bound arrays (cached per size).
+
+        A size seen before is reused exactly; a smaller one (the agents still iterating a cold start) reuses
+        the smallest cached map that is large enough (the caller pads the extra rows), so a cold start
+        builds no new map per sweep.
+        """
+        got = self._maps.get(n)
+        if got is None:
+            larger = [k for k in self._maps if k > n]
+            if larger:
+                return self._maps[min(larger)]
+            Hp, nU = self.Hp, self.nU
+            fun = self.agent_function.map(n, self.parallel)
+            # numpy (a, b) in C order is the column-major (b, a) layout of CasADi.
+            inp = np.zeros((n, Hp, 8))
+            dx0 = np.zeros((n, 3))
+            Gt = np.zeros((n, nU + 1, 3 * Hp))  # G transposed per agent
+            buf, ev = fun.buffer()
+            buf.set_arg(0, memoryview(inp.reshape(-1)))
+            buf.set_arg(1, memoryview(dx0.reshape(-1)))
+            buf.set_res(0, memoryview(Gt.reshape(-1)))
+            got = ((buf, ev), inp, dx0, Gt)
+            if len(self._maps) >= 8:  # many different fleet sizes: keep the cache small
+                self._maps.clear()
+            self._maps[n] = got
+        return got
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-able description: what the fleet step runs."""
+        return {"type": "FleetRTI", "linearisation": "casadi map over agents (" + self.parallel + ")",
+                "compiled": self.compiled, "kernel": self.kernel, "Hp": self.Hp,
+                "shooting": self.settings.shooting}  # fmt: skip
+
+    # ------------------------------------------------------------------ one fleet call
+    def solve(
+        self,
+        x: np.ndarray,
+        reference: np.ndarray,
+        u_prev: np.ndarray | None = None,
+        u_ref: np.ndarray | None = None,
+        warm_start: Sequence[NMPCSolution | None] | None = None,
+        own_plan: np.ndarray | None = None,
+        consistency: np.ndarray | float = 0.0,
+        keys: Sequence[Hashable] | None = None,
+    ) -> FleetStep:
+        """Run the RTI step of N agents: what ``UnicycleNMPC.solve`` (RTI) returns for each, in one call.
+
+        Parameters
+        ----------
+        x : numpy.ndarray, shape (N, 3)
+            Measured poses.
+        reference : numpy.ndarray, shape (N, Hp, 3)
+            Reference poses of every agent.
+        u_prev : numpy.ndarray, shape (N, 2), optional
+            Previous inputs (zero by default).
+        u_ref : numpy.ndarray, shape (N, Hp, 2), optional
+            Input references (zero by default).
+        warm_start : sequence of N NMPCSolution or None, optional
+            Linearisation points (``None``: a cold start for that agent, iterated to convergence).
+        own_plan : numpy.ndarray, shape (N, Hp, 2), optional
+            Broadcast positions of the consistency term (used where ``consistency > 0``).
+        consistency : float or numpy.ndarray, shape (N,)
+            Consistency weights (0 disables the term for that agent).
+        keys : sequence of N hashables, optional
+            Agent identities: the kernel's working set of each is kept and, shifted by one stage,
+            warm-starts its next call (none kept without keys).
+
+        Returns
+        -------
+        FleetStep
+        """
+        t_start = time.perf_counter()
+        Hp = self.Hp
+        s = self.settings
+        # Shapes are checked; non-finite values are not refused here (those members fail alone, below).
+        x = as_array("x", x, (None, 3), finite=False)
+        N = x.shape[0]
+        ref = as_array("reference", reference, (N, Hp, 3), finite=False)
+        up = np.zeros((N, 2)) if u_prev is None else as_array("u_prev", u_prev, (N, 2), finite=False)
+        ur = np.zeros((N, Hp, 2)) if u_ref is None else as_array("u_ref", u_ref, (N, Hp, 2), finite=False)
+        if np.ndim(consistency) == 0:
+            cw = np.full(N, float(consistency))  # type: ignore[arg-type]
+        else:
+            cw = as_array("consistency", consistency, (N,), finite=False).copy()
+        own = np.zeros((N, Hp, 2)) if own_plan is None else as_array("own_plan", own_plan, (N, Hp, 2), finite=False)
+        if own_plan is None:
+            cw[:] = 0.0
+        warm = [None] * N if warm_start is None else list(warm_start)
+        if len(warm) != N:
+            raise DimensionError(f"warm_start must hold {N} entries (one per agent), got {len(warm)}")
+        for i, w in enumerate(warm):
+            if w is not None and (np.shape(w.X) != (Hp + 1, 3) or np.shape(w.U) != (Hp, 2)):
+                raise DimensionError(f"warm_start[{i}] does not match the controller's horizon Hp = {Hp}")
+        cold = np.array([w is None for w in warm], dtype=bool)
+        X = np.repeat(x[:, None, :], Hp + 1, axis=1)  # cold start: the pose held, zero inputs
+        U = np.zeros((N, Hp, 2))
+        for i, w in enumerate(warm):
+            if w is not None:
+                X[i], U[i] = w.X, w.U
+        status = ["rti_nonfinite"] * N
+        ok = np.zeros(N, dtype=bool)
+        steps = np.zeros(N, dtype=int)
+        qp_its = np.zeros(N, dtype=int)
+        norm = np.full(N, np.nan)
+        # Members with non-finite data are failed, alone.
+        data_ok = (np.isfinite(x).all(1) & np.isfinite(ref).reshape(N, -1).all(1) & np.isfinite(up).all(1)
+                   & np.isfinite(ur).reshape(N, -1).all(1) & np.isfinite(cw) & (cw >= 0)
+                   & np.isfinite(own).reshape(N, -1).all(1))  # fmt: skip
+        # The linear terms that do not change over the iterations.
+        b = ref.reshape(N, -1) @ self.Wfull  # W symmetric: (W r)' = r' W
+        target = np.zeros((N, Hp, 3))
+        target[:, :, :2] = own
+        Wc = cw[:, None] * self.cmask  # (N, 3 Hp)
+        b += Wc * target.reshape(N, -1)
+        fu0 = -2.0 * (ur.reshape(N, -1) @ self.Rt)
+        fu0[:, :2] -= 2.0 * (up @ s.S)  # from |U_0 - u(k-1)|_S^2 (S, R symmetric)
+        timing = {"lin": 0.0, "build": 0.0, "kernel": 0.0, "sweeps": 0.0}
+        working = None
+        if keys is not None:
+            keys = list(keys)
+            if len(keys) != N:
+                raise DimensionError(f"keys must hold {N} entries (one per agent), got {len(keys)}")
+            working = np.zeros((N, self.m), dtype=np.int8)
+            for i, key in enumerate(keys):
+                w = self._working.get(key)
+                if w is not None and not cold[i]:
+                    working[i] = w[self._shift_rows]
+        active = np.flatnonzero(data_ok)
+        while active.size:
+            res = self._step(active, x, up, fu0, b, Wc, X, U, working, timing)
+            steps[active] += 1
+            timing["sweeps"] += 1
+            good, new_norm, its, stat = res
+            qp_its[active] += its
+            for j, i in enumerate(active):
+                status[i] = stat[j]
+            ok[active] = good
+            norm[active] = new_norm
+            more = good & cold[active] & (new_norm >= COLD_TOL) & (steps[active] < COLD_ITERATIONS)
+            active = active[more]
+        t1 = time.perf_counter()
+        cost = np.full(N, np.nan)
+        if ok.any():
+            cost[ok] = self._cost(X[ok], U[ok], ref[ok], ur[ok], up[ok], own[ok], cw[ok])
+        norm[~ok] = np.nan
+        if keys is not None and working is not None:
+            for i, key in enumerate(keys):
+                if ok[i]:
+                    self._working[key] = working[i].copy()
+                else:
+                    self._working.pop(key, None)
+        timing["build"] += time.perf_counter() - t1
+        timing["total"] = time.perf_counter() - t_start
+        return FleetStep(X, U, status, ok, steps, qp_its, norm, cost, timing)
+
+    def _step(
+        self,
+        idx: np.ndarray,
+        x: np.ndarray,
+        up: np.ndarray,
+        fu0: np.ndarray,
+        b: np.ndarray,
+        Wc: np.ndarray,
+        X: np.ndarray,
+        U: np.ndarray,
+        working: np.ndarray | None,
+        timing: dict[str, float],
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
+        """One Gauss-Newton step of the agents ``idx``: update ``X``, ``U`` (and ``working``) in place where solved.
+
+        Returns ``(solved (n,), step inf-norm (n,), kernel iterations (n,), statuses)``.
+        """
+        Hp, nU = self.Hp, self.nU
+        t0 = time.perf_counter()
+        n = idx.size
+        x0 = x[idx]
+        Ub = U[idx]
+        if self.single:
+            Xb = np.empty((n, Hp + 1, 3))
+            Xb[:, 0] = x0
+            for k in range(Hp):
+                Xb[:, k + 1] = rk4_step(Xb[:, k], Ub[:, k], self.settings.T, self.settings.substeps)
+        else:
+            Xb = X[idx]
+        good = np.isfinite(Xb).reshape(n, -1).all(1) & np.isfinite(Ub).reshape(n, -1).all(1)
+        status = ["rti_nonfinite"] * n
+        norm = np.full(n, np.nan)
+        its = np.zeros(n, dtype=int)
+        sel = np.flatnonzero(good)
+        if sel.size == 0:
+            return good, norm, its, status
+        if sel.size < n:
+            Xb, Ub, x0 = Xb[sel], Ub[sel], x0[sel]
+        rows = idx[sel]
+        ns = sel.size
+        (_, ev), inp_all, dx0_all, Gt_all = self._mapped(ns)
+        inp, dx0, Gt = inp_all[:ns], dx0_all[:ns], Gt_all[:ns]
+        inp[:, :, 0:3] = Xb[:, :-1]
+        inp[:, :, 3:5] = Ub
+        inp[:, :, 5:8] = Xb[:, 1:]
+        np.subtract(x0, Xb[:, 0], out=dx0)
+        if inp_all.shape[0] > ns:  # padding rows of a larger map: any finite data (the first agent's)
+            inp_all[ns:] = inp[0]
+            dx0_all[ns:] = dx0[0]
+        ev()
+        t1 = time.perf_counter()
+        timing["lin"] += t1 - t0
+        # Batched condensing: GfT = G' (ns, nU, 3 Hp), c = dX at dU = 0 (ns, 3 Hp).
+        GfT = Gt[:, :nU, :]
+        c = Gt[:, nU, :]
+        a = Xb[:, 1:].reshape(ns, -1) + c  # states at dU = 0
+        Wc_s = Wc[rows]
+        # (G' W) per agent; W is block diagonal (Q per stage, Qf last): products with the 3 x 3 blocks.
+        Gr = GfT.reshape(ns, nU, Hp, 3)
+        GW4 = Gr @ self.settings.Q
+        GW4[:, :, -1, :] = Gr[:, :, -1, :] @ self.settings.Qf
+        GW = GW4.reshape(ns, nU, 3 * Hp)
+        has_cw = bool(np.any(Wc_s))
+        if has_cw:
+            GW += GfT * Wc_s[:, None, :]
+        H = GW @ np.ascontiguousarray(GfT.transpose(0, 2, 1))
+        H += self.Wu
+        H *= 2.0
+        Ub_f = Ub.reshape(ns, -1)
+        r = a @ self.Wfull - b[rows]
+        if has_cw:
+            r += Wc_s * a
+        f = 2.0 * (np.matmul(GfT, r[:, :, None])[:, :, 0] + Ub_f @ self.Wu) + fu0[rows]
+        DU = Ub_f @ self.D.T
+        DU[:, :2] -= up[rows]
+        DUr = DU[:, self.rate_rows]
+        lo = np.concatenate([self.u_lo - Ub_f, self.du_lo - DUr], axis=1)
+        hi = np.concatenate([self.u_hi - Ub_f, self.du_hi - DUr], axis=1)
+        t2 = time.perf_counter()
+        timing["build"] += t2 - t1
+        w0 = None if working is None else working[rows]
+        try:
+            sol = self.solve_batch(H, f, self.A, lo, hi, working=w0)
+            z = np.asarray(sol.z, dtype=float).reshape(ns, nU)
+            found = np.asarray(sol.found, dtype=bool).reshape(ns) & np.isfinite(z).all(1)
+            kstat = [str(v) for v in np.asarray(sol.status).reshape(ns)]
+            kits = np.asarray(sol.iterations, dtype=int).reshape(ns)
+            kwork = np.asarray(sol.working, dtype=np.int8).reshape(ns, self.m)
+        except Exception:  # a kernel that throws fails the members of this call, never the run
+            z = np.full((ns, nU), np.nan)
+            found = np.zeros(ns, dtype=bool)
+            kstat, kits, kwork = ["failed"] * ns, np.zeros(ns, dtype=int), None
+        t3 = time.perf_counter()
+        timing["kernel"] += t3 - t2
+        its[sel] = kits
+        for j, i in enumerate(sel):
+            status[i] = "rti_solved" if found[j] else "rti_qp_" + (kstat[j] if kstat[j] != _SOLVED else "failed")
+        good[sel] = found
+        fs = np.flatnonzero(found)
+        if fs.size:
+            dU = z[fs]
+            rows_f = rows[fs]
+            Xn = np.empty((fs.size, Hp + 1, 3))
+            Xn[:, 0] = x0[fs]
+            G_f = GfT if fs.size == ns else GfT[fs]
+            Xn[:, 1:] = (a[fs] + np.einsum("in,inj->ij", dU, G_f)).reshape(fs.size, Hp, 3)
+            X[rows_f] = Xn
+            U[rows_f] = np.clip(Ub[fs] + dU.reshape(fs.size, Hp, 2), self.settings.u_lower, self.settings.u_upper)
+            norm[sel[fs]] = np.max(np.abs(dU), axis=1)
+            if working is not None and kwork is not None:
+                working[rows_f] = kwork[fs]
+        timing["build"] += time.perf_counter() - t3
+        return good, norm, its, status
+
+    def _cost(
+        self, X: np.ndarray, U: np.ndarray, ref: np.ndarray, ur: np.ndarray, up: np.ndarray, own: np.ndarray,
+        cw: np.ndarray,
+    ) -> np.ndarray:  # fmt: skip
+        """NLP cost (n,) of the points ``X (n, Hp+1, 3)``, ``U (n, Hp, 2)`` (see ``RTISolver.cost``)."""
+        n = X.shape[0]
+        e = X[:, 1:].reshape(n, -1) - ref.reshape(n, -1)
+        J = np.einsum("ij,ij->i", e @ self.Wfull, e)
+        Uf = U.reshape(n, -1)
+        du = Uf - ur.reshape(n, -1)
+        dd = Uf @ self.D.T
+        dd[:, :2] -= up
+        J += np.einsum("ij,ij->i", du @ self.Rt, du) + np.einsum("ij,ij->i", dd @ self.St, dd)
+        ep = X[:, 1 : self.Hp, :2] - own[:, : self.Hp - 1]
+        J += cw * np.sum(ep * ep, axis=(1, 2))
+        return J
+
+    # ------------------------------------------------------------------ the team loop
+    def decide(self, agents: Sequence[Agent], inboxes: Sequence[Inbox]) -> list[Decision]:
+        """Return the decisions of the acting agents (the per-agent RTI decisions, computed as one fleet call).
+
+        Each agent's reference is the one ``controller.reference`` builds from its inbox (computed for the
+        fleet by :meth:`_references`); its warm start is its
+        shifted previous solution (when ``warm_start``), its feedforward the input implied by the
+        reference path; its workspace keeps the new solution (or the shifted point on a failure), and a
+        failed member applies its own fallback (:meth:`~dmpc.agent.Agent.settle`).
+        """
+        from ..contract import StepInfo
+        from .controller import NMPCInfo, NMPCSolution
+        from .team import NMPCPlan, NMPCReference
+
+        t0 = time.perf_counter()
+        ctrl, s, Hp = self.ctrl, self.settings, self.Hp
+        n = len(agents)
+        x = np.array([a.x for a in agents], dtype=float).reshape(n, 3)
+        R = self._references(agents, inboxes, x)
+        refs = [NMPCReference(R[i]) for i in range(n)]
+        up = np.array([a.u_prev for a in agents], dtype=float).reshape(n, 2)
+        prev = [a.workspace.solution if s.warm_start else None for a in agents]
+        warm = self._shift(prev, x)
+        ur = self._input_reference(x, R) if s.feedforward else None
+        own = None
+        cw = np.zeros(n)
+        if s.consistency > 0:
+            own = np.zeros((n, Hp, 2))
+            for i, a in enumerate(agents):
+                if a.plan is not None:
+                    own[i] = a.plan.states[:, :2]
+                    cw[i] = s.consistency
+        t1 = time.perf_counter()
+        res = self.solve(x, R, up, ur, warm, own, cw, keys=[a.id for a in agents])
+        t2 = time.perf_counter()
+        per_agent = (t2 - t1) / max(n, 1)
+        empty = np.zeros((Hp, 0))
+        out = []
+        for i, agent in enumerate(agents):
+            ok = bool(res.success[i])
+            Ui = res.U[i].copy() if ok else (warm[i].U if warm[i] is not None else np.zeros((Hp, 2)))
+            Xi = res.X[i] if ok else (warm[i].X if warm[i] is not None else np.repeat(x[i : i + 1], Hp + 1, 0))
+            sol = NMPCSolution(Xi, Ui, empty)
+            details = {"qp_iterations": int(res.qp_iterations[i]), "step_norm": float(res.step_norm[i]),
+                       "compiled": self.compiled, "fleet": True}  # fmt: skip
+            info = NMPCInfo(res.status[i], ok, per_agent, int(res.steps[i]), float(res.cost[i]), Xi.copy(), 0.0,
+                            warm[i] is not None, sol, details)  # fmt: skip
+            agent.workspace.solution = sol if ok else warm[i]
+            extras = {"reference": R[i, 0].copy(), "slack": 0.0}
+            step = StepInfo(info.status, ok, per_agent, info.iterations, extras, info)
+            out.append(agent.settle(refs[i], NMPCPlan(ctrl, agent.x, Ui) if ok else None, step))
+        t3 = time.perf_counter()
+        self.last_timing = {"prepare": t1 - t0, "lin": res.timing["lin"], "build": res.timing["build"],
+                            "kernel": res.timing["kernel"], "finish": t3 - t2, "total": t3 - t0,
+                            "sweeps": res.timing["sweeps"]}  # fmt: skip
+        return out
+
+    def _references(self, agents: Sequence[Agent], inboxes: Sequence[Inbox], x: np.ndarray) -> np.ndarray:
+        """``controller.reference(agent, inbox).poses`` of every agent (n, Hp, 3), combined over the fleet.
+
+        Each distinct message (a neighbour's broadcast, heard by several agents, or the leader's) is read
+        once (``team._positions`` / ``team._poses``); the weighted averages of positions and of heading
+        vectors are sums over the edges (``numpy.add.at``), the headings' unwrapping and alignment are
+        array operations.  Without avoidance slots (``M = 0``) there are no obstacles and no keep-right
+        shift, so this is the whole of the per-agent reference.
+        """
+        from .team import POSE_KINDS, _poses, _positions
+
+        Hp = self.Hp
+        n = len(agents)
+        cols: dict[int, int] = {}
+        P: list[np.ndarray] = []  # positions (Hp, 2) per message
+        C: list[np.ndarray] = []  # heading vectors (Hp, 2) per message, zero when the sender has none
+        pose: list[bool] = []
+        e_row: list[int] = []
+        e_col: list[int] = []
+        e_w: list[float] = []
+        e_off: list[Any] = []
+        zero = np.zeros(2)
+
+        def column(msg: Any, leader: bool) -> int:
+            key = id(msg)
+            j = cols.get(key)
+            if j is None:
+                if leader:
+                    traj = _poses(msg, Hp) if msg.state_array.size == 3 else None
+                    P.append(traj[:, :2] if traj is not None else _positions(msg, Hp))
+                    has = traj is not None
+                    th = traj[:, 2] if has else None
+                else:
+                    P.append(_positions(msg, Hp))
+                    has = msg.kind in POSE_KINDS
+                    th = _poses(msg, Hp)[:, 2] if has else None
+                C.append(np.column_stack([np.cos(th), np.sin(th)]) if has else np.zeros((Hp, 2)))
+                pose.append(has)
+                j = cols[key] = len(P) - 1
+            return j
+
+        own_off = np.zeros((n, 2))
+        for i, (agent, inbox) in enumerate(zip(agents, inboxes)):
+            offsets = agent.offsets
+            for j, (a_ij, msg) in inbox.neighbors.items():
+                e_row.append(i)
+                e_col.append(column(msg, False))
+                e_w.append(float(a_ij))
+                e_off.append(zero if offsets is None else offsets[j])
+            leader = inbox.leader
+            if leader is not None and agent.pinning > 0:
+                # The leader is keyed apart from the neighbours (its message object is never one of theirs).
+                e_row.append(i)
+                e_col.append(column(leader, True))
+                e_w.append(float(agent.pinning))
+                e_off.append(zero)
+            if offsets is not None:
+                own_off[i] = offsets[agent.id]
+        pos = np.zeros((n, Hp, 2))
+        cs = np.zeros((n, Hp, 2))
+        total = np.zeros(n)
+        headings = np.zeros(n, dtype=bool)
+        if e_row:
+            rows = np.asarray(e_row)
+            ci = np.asarray(e_col)
+            w = np.asarray(e_w)
+            Pa, Ca = np.asarray(P)[ci], np.asarray(C)[ci]
+            np.add.at(pos, rows, w[:, None, None] * (Pa - np.asarray(e_off, dtype=float)[:, None, :]))
+            np.add.at(cs, rows, w[:, None, None] * Ca)
+            total = np.bincount(rows, weights=w, minlength=n)
+            headings[rows[np.asarray(pose)[ci]]] = True
+        R = np.empty((n, Hp, 3))
+        heard = total != 0.0
+        R[heard, :, :2] = pos[heard] / total[heard, None, None] + own_off[heard, None, :]
+        if np.any(heard & headings):
+            k = heard & headings
+            th = np.unwrap(np.arctan2(cs[k, :, 1], cs[k, :, 0]), axis=1)
+            R[k, :, 2] = th - 2 * np.pi * np.round((th[:, :1] - x[k, 2:3]) / (2 * np.pi))
+        for i in np.flatnonzero(~(heard & headings)):  # alone, or no unicycle among the sources: own headings
+            a = agents[i]
+            own = a.plan.states if a.plan is not None else np.tile(a.x, (Hp, 1))
+            if heard[i]:
+                R[i, :, 2] = own[:, 2]
+            else:
+                R[i] = own
+        return R
+
+    def _shift(self, prev: Sequence[NMPCSolution | None], x: np.ndarray) -> list[NMPCSolution | None]:
+        """``controller.shift(solution, x)`` of every agent that has a solution, as array operations."""
+        from .controller import NMPCSolution
+
+        have = [i for i, p in enumerate(prev) if p is not None]
+        out: list[NMPCSolution | None] = [None] * len(prev)
+        if not have:
+            return out
+        Xs = np.array([prev[i].X for i in have])  # type: ignore[union-attr]
+        Us = np.array([prev[i].U for i in have])  # type: ignore[union-attr]
+        U = np.concatenate([Us[:, 1:], Us[:, -1:]], axis=1)
+        last = rk4_step(Xs[:, -1], Us[:, -1], self.settings.T, self.settings.substeps)
+        X = np.concatenate([Xs[:, 1:], last[:, None, :]], axis=1)
+        X[:, 0] = x[have]
+        empty = np.zeros((self.Hp, 0))
+        for j, i in enumerate(have):
+            out[i] = NMPCSolution(X[j], U[j], empty)
+        return out
+
+    def _input_reference(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """``team.input_reference`` of every agent (n, Hp, 2), as array operations."""
+        s = self.settings
+        path = np.concatenate([x[:, None, :], ref], axis=1)
+        d = np.diff(path, axis=1)[:, 1:] / s.T  # (n, Hp-1, 3)
+        d = np.concatenate([d[:, :1], d], axis=1)
+        th = ref[:, :, 2]
+        v = d[:, :, 0] * np.cos(th) + d[:, :, 1] * np.sin(th)
+        return np.clip(np.stack([v, d[:, :, 2]], axis=2), s.u_lower, s.u_upper)
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Whether two functions agree on a random argument (the compiled one against the interpreted one)."""
+    rng = np.random.default_rng(0)
+    args = [rng.uniform(-1, 1, (a.size1_in(i), a.size2_in(i))) for i in range(a.n_in())]
+    ra, rb = a.call(args), b.call(args)
+    return all(np.allclose(p.full(), q.full(), rtol=1e-12, atol=1e-12) for p, q in zip(ra, rb, strict=True))

@@ -1,0 +1,239 @@
+"""Tests of the fleet RTI step (:mod:`dmpc.controllers.nmpc.fleet`) and its use by the Batched strategy.
+
+Reference: the per-agent real-time iteration, ``UnicycleNMPC(method="rti").solve`` called for each
+agent alone (one DAQP call per Gauss-Newton step), and the per-agent team loop (``dmpc.simulate``
+without ``solver="batched"``).  The QPs are strictly convex, so both must agree to rounding.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import dmpc
+from dmpc import graphs
+from dmpc.errors import DimensionError, ParameterError
+
+pytest.importorskip("casadi")
+pytest.importorskip("daqp")
+
+from dmpc import UnicycleNMPC
+from dmpc.controllers.nmpc import fleet as fleet_mod
+from dmpc.controllers.nmpc.controller import NMPCSolution
+from dmpc.controllers.nmpc.fleet import FleetRTI
+from dmpc.controllers.nmpc.team import input_reference
+from dmpc.scenarios.nmpc_unicycle import line_circle_pose
+
+pytestmark = pytest.mark.filterwarnings("ignore::dmpc.errors.NoSpanningTreeWarning")
+
+#: Settings of the tracking problem (the scenarios' rate bounds).
+KW = dict(T=0.1, dv_bounds=0.1, domega_bounds=0.4, method="rti")
+TOL = 1e-8
+
+
+def _problems(c: UnicycleNMPC, N: int, seed: int) -> dict:
+    """Random poses, references ahead of them, previous inputs and feedforward of N agents."""
+    rng = np.random.default_rng(seed)
+    Hp = c.Hp
+    x = np.column_stack([rng.uniform(-2, 2, (N, 2)), rng.uniform(-np.pi, np.pi, N)])
+    ahead = np.cumsum(np.full((Hp, 1), 0.04), axis=0) * np.array([[1.0, 0.3, 0.0]])
+    ref = x[:, None, :] + rng.uniform(-0.5, 0.5, (N, 1, 3)) + ahead[None]
+    up = rng.uniform(-0.2, 0.2, (N, 2))
+    ur = np.array([input_reference(c, x[i], ref[i]) for i in range(N)])
+    return dict(x=x, ref=ref, up=up, ur=ur)
+
+
+def _per_agent(c: UnicycleNMPC, x, ref, up, ur, warm=None, own=None, cw=None) -> list:
+    out = []
+    for i in range(x.shape[0]):
+        w = None if warm is None else warm[i]
+        o = None if own is None or cw is None or cw[i] == 0 else own[i]
+        out.append(c.solve(x[i], ref[i], u_prev=up[i], u_ref=ur[i], warm_start=w, own_plan=o,
+                           consistency=0.0 if o is None else float(cw[i])))  # fmt: skip
+    return out
+
+
+# ----------------------------------------------------------------------------- one fleet call
+@pytest.mark.parametrize("shooting", ["multiple", "single"])
+def test_one_fleet_step_equals_the_per_agent_rti(shooting: str) -> None:
+    c = UnicycleNMPC(Hp=12, shooting=shooting, **KW)
+    fl = FleetRTI(c)
+    p = _problems(c, 5, seed=3)
+    # Cold start: every agent iterates to convergence (its own number of Gauss-Newton steps).
+    cold = fl.solve(p["x"], p["ref"], p["up"], p["ur"])
+    ref = _per_agent(c, p["x"], p["ref"], p["up"], p["ur"])
+    assert cold.success.all()
+    for i, (U, info) in enumerate(ref):
+        assert info.success and cold.status[i] == info.status == "rti_solved"
+        assert cold.steps[i] == info.iterations
+        assert np.abs(cold.U[i] - U).max() < TOL
+        assert np.abs(cold.X[i] - info.solution.X).max() < TOL
+        assert cold.cost[i] == pytest.approx(info.cost, rel=1e-10)
+    assert len(set(cold.steps.tolist())) > 1  # the agents stop at different iterations
+    # Warm start from the shifted solutions, a perturbed pose, and the consistency term for some agents.
+    rng = np.random.default_rng(5)
+    x1 = p["x"] + rng.uniform(-0.05, 0.05, p["x"].shape)
+    warm = [c.shift(info.solution, x1[i]) for i, (_, info) in enumerate(ref)]
+    own = rng.uniform(-2, 2, (5, c.Hp, 2))
+    cw = np.array([0.0, 5.0, 5.0, 0.0, 1.0])
+    got = fl.solve(x1, p["ref"], p["up"], p["ur"], warm, own, cw, keys=range(5))
+    want = _per_agent(c, x1, p["ref"], p["up"], p["ur"], warm, own, cw)
+    for i, (U, info) in enumerate(want):
+        assert got.success[i] and info.success and got.steps[i] == info.iterations == 1
+        assert np.abs(got.U[i] - U).max() < TOL
+        assert np.abs(got.X[i] - info.solution.X).max() < TOL
+        assert got.cost[i] == pytest.approx(info.cost, rel=1e-10)
+        assert got.step_norm[i] == pytest.approx(info.details["step_norm"], abs=TOL)
+    # The kernel's warm start (working sets kept per key) changes nothing but the speed.
+    again = fl.solve(x1, p["ref"], p["up"], p["ur"], warm, own, cw, keys=range(5))
+    assert np.abs(again.U - got.U).max() < TOL
+
+
+def test_the_daqp_loop_kernel_gives_the_same_step() -> None:
+    c = UnicycleNMPC(Hp=10, **KW)
+    p = _problems(c, 4, seed=8)
+    a = FleetRTI(c).solve(p["x"], p["ref"], p["up"], p["ur"])
+    loop = FleetRTI(c, kernel="daqp-loop")
+    assert loop.describe()["kernel"].startswith("daqp loop")
+    b = loop.solve(p["x"], p["ref"], p["up"], p["ur"])
+    assert a.success.all() and b.success.all()
+    assert np.abs(a.U - b.U).max() < TOL
+
+
+def test_nonfinite_and_infeasible_members_fail_alone() -> None:
+    c = UnicycleNMPC(Hp=8, **KW)
+    fl = FleetRTI(c)
+    p = _problems(c, 5, seed=11)
+    sols = [info.solution for _, info in _per_agent(c, p["x"], p["ref"], p["up"], p["ur"])]
+    warm = [c.shift(s, p["x"][i]) for i, s in enumerate(sols)]
+    x, up = p["x"].copy(), p["up"].copy()
+    x[1, 0] = np.nan  # a non-finite pose
+    warm[2] = NMPCSolution(np.full((9, 3), np.nan), np.zeros((8, 2)), np.zeros((8, 0)))  # a non-finite warm start
+    up[3] = [1.2, 0.0]  # v(k-1) = 1.2 > v_max + dv_max: no admissible first input
+    got = fl.solve(x, p["ref"], up, p["ur"], warm)
+    assert got.status[1] == got.status[2] == "rti_nonfinite"
+    assert got.status[3] == "rti_qp_infeasible"
+    # The per-agent mode reports the same for the members it can take (it refuses a non-finite pose).
+    assert c.solve(x[3], p["ref"][3], u_prev=up[3], u_ref=p["ur"][3], warm_start=warm[3])[1].status == got.status[3]
+    assert c.solve(x[2], p["ref"][2], u_prev=up[2], u_ref=p["ur"][2], warm_start=warm[2])[1].status == got.status[2]
+    assert got.success.tolist() == [True, False, False, False, True]
+    assert np.isnan(got.cost[1:4]).all()
+    for i in (0, 4):
+        U, _ = c.solve(x[i], p["ref"][i], u_prev=up[i], u_ref=p["ur"][i], warm_start=warm[i])
+        assert np.abs(got.U[i] - U).max() < TOL
+
+
+def test_a_kernel_that_throws_fails_the_members_not_the_call(monkeypatch) -> None:
+    c = UnicycleNMPC(Hp=6, **KW)
+    fl = FleetRTI(c)
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("kernel crashed")
+
+    monkeypatch.setattr(fl, "solve_batch", broken)
+    p = _problems(c, 3, seed=2)
+    got = fl.solve(p["x"], p["ref"], p["up"], p["ur"])
+    assert not got.success.any() and set(got.status) == {"rti_qp_failed"}
+
+
+def test_avoidance_and_other_controllers_are_refused_by_name() -> None:
+    with pytest.raises(ParameterError, match="collision_radius"):
+        FleetRTI(UnicycleNMPC(Hp=6, collision_radius=0.3, **KW))
+    with pytest.raises(ParameterError, match="method='rti'"):
+        FleetRTI(UnicycleNMPC(Hp=6))
+    with pytest.raises(ParameterError, match="kernel"):
+        FleetRTI(UnicycleNMPC(Hp=6, **KW), kernel="osqp")
+    x0 = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    with pytest.raises(ParameterError, match="collision_radius"):
+        dmpc.simulate(UnicycleNMPC(Hp=6, collision_radius=0.3, **KW), graphs.ring(2), x0, 2, solver="batched")
+    with pytest.raises(ParameterError, match="needs one CondensedMPC"):  # IPOPT: no fleet step
+        dmpc.simulate(UnicycleNMPC(Hp=6), graphs.ring(2), x0, 2, solver="batched")
+    with pytest.raises(ParameterError, match="takes no BatchedQP settings"):
+        dmpc.simulate(UnicycleNMPC(Hp=6, **KW), graphs.ring(2), x0, 2, solver="batched",
+                      solver_settings={"max_rounds": 2})  # fmt: skip
+
+
+# ----------------------------------------------------------------------------- the team loop
+N_TEAM = 5
+
+
+def _team(solver: str | None, steps: int, u0=None, alone: bool = False) -> dmpc.SimulationResult:
+    """Five unicycles in a line formation on the line-plus-circle path (thesis 5.4.1), ring graph, all pinned.
+
+    ``alone``: agent 4 hears nobody and is not pinned (its reference is its own predicted path).
+    """
+    c = UnicycleNMPC(Hp=10, consistency=5.0, **KW)
+    offsets = np.column_stack([np.zeros(N_TEAM), np.linspace(-1.0, 1.0, N_TEAM)])
+    x0 = np.column_stack([-1.0 - 0.3 * np.arange(N_TEAM), np.linspace(-1.5, 1.5, N_TEAM), np.zeros(N_TEAM)])
+    adj, pin = np.array(graphs.ring(N_TEAM), dtype=float), np.ones(N_TEAM)
+    if alone:
+        adj[4], pin[4] = 0.0, 0.0
+    return dmpc.simulate(c, adj, x0, steps, u0=u0, leader=line_circle_pose(10.0), pinning=pin, offsets=offsets,
+                         solver=solver)  # fmt: skip
+
+
+def _bounds_hold(run: dmpc.SimulationResult) -> None:
+    u = np.asarray(run.u)
+    du = np.diff(u, axis=0)
+    assert np.all(np.abs(u[..., 0]) <= 0.8 + 1e-9) and np.all(np.abs(u[..., 1]) <= 2.0 + 1e-9)
+    assert np.all(np.abs(du[..., 0]) <= 0.1 + 1e-8) and np.all(np.abs(du[..., 1]) <= 0.4 + 1e-8)
+
+
+@pytest.mark.slow
+def test_batched_team_equals_the_per_agent_rti_team() -> None:
+    per, fleet = _team(None, 40), _team("batched", 40)
+    assert not per.fallback.any() and not fleet.fallback.any()
+    assert np.abs(np.asarray(fleet.x) - np.asarray(per.x)).max() < TOL
+    assert np.abs(np.asarray(fleet.u) - np.asarray(per.u)).max() < TOL
+    _bounds_hold(fleet)
+    assert np.abs(np.diff(np.asarray(fleet.u)[..., 0], axis=0)).max() == pytest.approx(0.1, abs=1e-9)  # rate active
+    desc = fleet.meta["strategy"]
+    assert desc["type"] == "Batched" and desc["solver"].endswith("FleetRTI")
+    assert desc["fleet"]["type"] == "FleetRTI" and "kernel" in desc["fleet"]
+    assert per.meta["strategy"]["type"] == "PerAgent"
+
+
+@pytest.mark.slow
+def test_a_failed_member_falls_back_alone_in_the_team() -> None:
+    # Agent 2 starts with v(-1) = 1.2 > v_max + dv_max: its first QP is infeasible, it applies its fallback
+    # (a stop within the rate bounds); the others solve.  Same in both loops.  Agent 4 hears nobody (its
+    # reference is its own path).
+    u0 = np.zeros((N_TEAM, 2))
+    u0[2] = [1.2, 0.0]
+    per, fleet = _team(None, 15, u0=u0, alone=True), _team("batched", 15, u0=u0, alone=True)
+    fb = np.asarray(fleet.fallback)
+    assert fb[0].tolist() == [False, False, True, False, False] and not fb[1:].any()
+    assert np.array_equal(fb, np.asarray(per.fallback))
+    assert np.abs(np.asarray(fleet.u) - np.asarray(per.u)).max() < TOL
+    assert np.abs(np.asarray(fleet.x) - np.asarray(per.x)).max() < TOL
+    assert np.asarray(fleet.u)[0, 2, 0] == pytest.approx(0.8)  # the fallback: 1.2 - 0.1, clipped to v_max
+
+
+def test_fleet_step_reports_its_split() -> None:
+    c = UnicycleNMPC(Hp=8, **KW)
+    fl = FleetRTI(c)
+    p = _problems(c, 3, seed=1)
+    got = fl.solve(p["x"], p["ref"], p["up"], p["ur"])
+    t = got.timing
+    assert t["sweeps"] == got.steps.max()
+    assert 0 < t["lin"] and 0 < t["build"] and 0 < t["kernel"]
+    assert t["lin"] + t["build"] + t["kernel"] <= t["total"] + 1e-9
+    with pytest.raises(fleet_mod.ParameterError, match="parallel"):
+        FleetRTI(c, parallel="gpu")
+
+
+def test_wrong_shapes_are_refused_by_name() -> None:
+    c = UnicycleNMPC(Hp=6, **KW)
+    fl = FleetRTI(c)
+    p = _problems(c, 3, seed=4)
+    with pytest.raises(DimensionError, match="reference"):
+        fl.solve(p["x"], p["ref"][:, :5], p["up"])
+    with pytest.raises(DimensionError, match="u_prev"):
+        fl.solve(p["x"], p["ref"], p["up"][:2])
+    with pytest.raises(DimensionError, match="warm_start"):
+        fl.solve(p["x"], p["ref"], p["up"], warm_start=[None, None])
+    bad = NMPCSolution(np.zeros((5, 3)), np.zeros((4, 2)), np.zeros((4, 0)))
+    with pytest.raises(DimensionError, match=r"warm_start\[1\]"):
+        fl.solve(p["x"], p["ref"], p["up"], warm_start=[None, bad, None])
+    with pytest.raises(DimensionError, match="keys"):
+        fl.solve(p["x"], p["ref"], p["up"], keys=[0, 1])
