@@ -156,17 +156,9 @@ class Batched:
 
     @staticmethod
     def _fleet_step(ctrl: Any) -> Any:
-        """Return the fleet step of a shared controller (its ``batch_decider()``, or the fleet RTI), or ``None``."""
+        """Return the fleet step of a shared controller (its ``batch_decider()``), or ``None``."""
         hook = getattr(ctrl, "batch_decider", None)
-        if callable(hook):
-            return hook()
-        from .controllers.nmpc.controller import UnicycleNMPC
-
-        if isinstance(ctrl, UnicycleNMPC) and ctrl.settings.method == "rti":
-            from .controllers.nmpc.fleet import FleetRTI
-
-            return FleetRTI(ctrl)  # raises ParameterError (naming collision_radius) with avoidance constraints
-        return None
+        return hook() if callable(hook) else None
 
     def describe(self) -> dict[str, Any]:
         """JSON-able description (what ran: the batched QP solver, or the controller's fleet step)."""

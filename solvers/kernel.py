@@ -383,7 +383,10 @@ def _shared_batch(Hinv, AHi, K, A, f, lo, hi, work, Z, Y, status, iters, primal_
 
 
 def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_tol, max_iter):  # pragma: no cover
-    """Members with their own ``H[i]`` and ``A[i]`` (rows of ``K`` computed on demand)."""
+    """Members with their own ``H[i]`` and ``A[i]`` (rows of ``K`` computed on demand).
+
+    ``H`` (N or 1, n, n) and ``A`` (N or 1, m, n): a leading size of 1 is shared by every member (no copies).
+    """
     N, n = f.shape
     m = A.shape[1]
     have = np.zeros(m, dtype=np.bool_)
@@ -391,8 +394,8 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
     L = np.zeros((n, n))
     W, S, G, R, lam, lstar, g, t, Az, col, z0, Az0 = _scratch(n, m)
     for i in range(N):
-        Ai = A[i]
-        if not _chol(H[i], n, L, 0):
+        Ai = A[0] if A.shape[0] == 1 else A[i]
+        if not _chol(H[0] if H.shape[0] == 1 else H[i], n, L, 0):
             status[i] = _FAILED
             iters[i] = 0
             _fail(Z, Y, work, i)
@@ -477,7 +480,14 @@ def check_bounds(lo: np.ndarray, hi: np.ndarray, names: tuple[str, str] = ("lo",
     raise QPError(f"{a} must not exceed {b}: {member} {i}, row {j}: {a} = {lo[i, j]:g} > {b} = {hi[i, j]:g}")
 
 
-def _result(Z, Y, code, iters, working, start, engine, warm_hits):
+def _outputs(N: int, n: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Output arrays of one call: ``z`` (N, n), ``y`` (N, m), status codes and iterations (N,)."""
+    return np.empty((N, n)), np.empty((N, m)), np.empty(N, dtype=np.int64), np.zeros(N, dtype=np.int64)
+
+
+def _result(Z, Y, code, iters, working, warm_in, start, engine):
+    """Return the :class:`KernelSolution` of a call (a warm hit: solved, with its warm set kept unchanged)."""
+    warm_hits = np.sum((code == _SOLVED) & (iters == 0) & np.all(warm_in == working, axis=1))
     status = STATUS_NAMES[code]
     stats = {str(name): int(np.sum(code == c)) for c, name in enumerate(STATUS_NAMES)}
     stats["warm_hits"] = int(warm_hits)
@@ -533,22 +543,15 @@ def solve_batch(
     max_iter = 10 * (n + m) if max_iter is None else int(max_iter)
     engine = _engine(engine)
     warm_in = working.copy()
-    Z = np.empty((N, n))
-    Y = np.empty((N, m))
-    code = np.empty(N, dtype=np.int64)
-    iters = np.zeros(N, dtype=np.int64)
-    if engine == "numba":
-        if H.ndim == 2 and A.ndim == 2:
-            kern = SharedKernel(H, A, primal_tol=primal_tol, max_iter=max_iter)
-            return kern.solve(f, lo, hi, working, _start=start)
-        Hb = np.broadcast_to(H, (N, n, n)) if H.ndim == 2 else H
-        Ab = np.ascontiguousarray(np.broadcast_to(A, (N, m, n))) if A.ndim == 2 else A
-        _member_batch(np.ascontiguousarray(Hb), Ab, f, lo, hi, working, Z, Y, code, iters, primal_tol, DEP_TOL,
-                      max_iter)  # fmt: skip
-    else:
-        _daqp_loop(H, f, A, lo, hi, working, Z, Y, code, iters, primal_tol)
-    hits = np.sum((code == _SOLVED) & (iters == 0) & np.all(warm_in == working, axis=1))
-    return _result(Z, Y, code, iters, working, start, engine, hits)
+    out = _outputs(N, n, m)
+    if engine == "daqp-loop":
+        _daqp_loop(H, f, A, lo, hi, working, *out, primal_tol)
+    elif H.ndim == 2 and A.ndim == 2:  # both shared: factorise once for the whole fleet
+        SharedKernel(H, A, primal_tol=primal_tol, max_iter=max_iter).solve_unchecked(f, lo, hi, working, *out)
+    else:  # a shared H or A enters with a leading size of 1
+        _member_batch(H if H.ndim == 3 else H[None], A if A.ndim == 3 else A[None], f, lo, hi, working, *out,
+                      primal_tol, DEP_TOL, max_iter)  # fmt: skip
+    return _result(*out, working, warm_in, start, engine)
 
 
 #: Relative Schur-complement pivot below which a new row counts as linearly dependent on the working set.
@@ -607,22 +610,14 @@ class SharedKernel:
         self.primal_tol = float(primal_tol)
         self.max_iter = 10 * (n + self.m) if max_iter is None else int(max_iter)
 
-    def solve(
-        self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray, working: np.ndarray | None = None, *, _start=None
-    ) -> KernelSolution:
+    def solve(self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray, working: np.ndarray | None = None) -> KernelSolution:
         """Solve the members' QPs; ``f`` (N, n), ``lo`` and ``hi`` (N, m), ``working`` (N, m) int8 or None."""
-        start = time.perf_counter() if _start is None else _start
+        start = time.perf_counter()
         _, f, _, lo, hi, working = _check_batch(self.H, f, self.A, lo, hi, working)
-        N = f.shape[0]
         warm_in = working.copy()
-        Z = np.empty((N, self.n))
-        Y = np.empty((N, self.m))
-        code = np.empty(N, dtype=np.int64)
-        iters = np.zeros(N, dtype=np.int64)
-        _shared_batch(self.Hinv, self.AHi, self.K, self.A, f, lo, hi, working, Z, Y, code, iters, self.primal_tol,
-                      DEP_TOL, self.max_iter)  # fmt: skip
-        hits = np.sum((code == _SOLVED) & (iters == 0) & np.all(warm_in == working, axis=1))
-        return _result(Z, Y, code, iters, working, start, "numba", hits)
+        out = _outputs(f.shape[0], self.n, self.m)
+        self.solve_unchecked(f, lo, hi, working, *out)
+        return _result(*out, working, warm_in, start, "numba")
 
     def solve_unchecked(self, f, lo, hi, working, Z, Y, code, iters) -> None:
         """Solve into preallocated outputs without validation (callers that validated their inputs once)."""

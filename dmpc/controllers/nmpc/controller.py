@@ -468,6 +468,19 @@ class UnicycleNMPC:
         """JSON-able description of the settings (:func:`dmpc.controllers.build` inverts it)."""
         return self.settings.describe()
 
+    def batch_decider(self) -> Any:
+        """Return the fleet step of agents sharing this controller (:class:`~dmpc.strategies.Batched`).
+
+        The RTI mode has one (:class:`~dmpc.controllers.nmpc.fleet.FleetRTI`, which raises
+        :class:`~dmpc.errors.ParameterError` naming ``collision_radius`` with avoidance constraints); the
+        IPOPT mode has none (``None``).
+        """
+        if self.settings.method != "rti":
+            return None
+        from .fleet import FleetRTI
+
+        return FleetRTI(self)
+
     # ------------------------------------------------------------------ the Controller contract
     kind = "unicycle-nmpc"
     n = 3

@@ -5,13 +5,13 @@
 Gauss-Newton step of :mod:`~dmpc.controllers.nmpc.rti` for all of them at
 once:
 
-1. **linearisation**: the per-agent function of the RTI mode (the RK4 stage
-   Jacobians mapped over the ``Hp`` stages plus the condensing recursion,
-   giving the condensed prediction ``G`` (3 Hp, 2 Hp + 1) of each agent) is
-   mapped once more over the agents (``Function.map(N, "serial")``), code
-   generated and compiled through :func:`~dmpc.controllers.nmpc.rti.compile_function`
-   when a C compiler is found (interpreted otherwise), and called once through
-   CasADi's buffer interface;
+1. **linearisation**: the per-agent function of the RTI mode
+   (:class:`~dmpc.controllers.nmpc.rti.RTISolver`'s: the RK4 stage Jacobians
+   mapped over the ``Hp`` stages plus the condensing recursion, giving the
+   condensed prediction ``G`` (3 Hp, 2 Hp + 1) of each agent; compiled when a
+   C compiler is found, interpreted otherwise) is mapped once more over the
+   agents (``Function.map(N, "serial")``) and called once through CasADi's
+   buffer interface;
 2. **QP building**: the condensed Hessians ``2 (G' W G + W_u)`` (N, 2 Hp, 2 Hp),
    gradients (N, 2 Hp) and bounds (N, m) of all agents as batched numpy
    products over the agent axis (no Python loop per agent);
@@ -54,8 +54,8 @@ import numpy as np
 
 from ...errors import DimensionError, ParameterError
 from ...validation import as_array
-from .rti import COLD_ITERATIONS, COLD_TOL, compile_function
-from .unicycle import casadi_rk4, rk4_step
+from .rti import COLD_ITERATIONS, COLD_TOL, RTISolver
+from .unicycle import rk4_step
 
 if TYPE_CHECKING:  # pragma: no cover
     from ...agent import Agent, Decision
@@ -149,7 +149,6 @@ class FleetRTI:
         self, controller: UnicycleNMPC, compile: bool | str = "auto", cache: Path | None = None,
         parallel: str = "serial", kernel: str = "auto",
     ) -> None:  # fmt: skip
-        import casadi as ca
 
         from .controller import UnicycleNMPC
 
@@ -164,38 +163,17 @@ class FleetRTI:
             raise ParameterError(f"parallel must be 'serial' or 'thread', got {parallel!r}")
         self.ctrl = controller
         s = self.settings = controller.settings
-        self.Hp = Hp = s.Hp
-        self.nU = nU = 2 * Hp
+        self.Hp = s.Hp
+        self.nU = 2 * s.Hp
         self.single = s.shooting == "single"
         self.parallel = parallel
-        # The per-agent linearisation of the RTI mode without avoidance slots: stage (Xb_k, Ub_k, Xb_{k+1})
-        # -> (F, A, B); the condensing recursion on top gives G (3 Hp, nU + 1) (dX_{k+1} in [dU; 1]).
-        F = casadi_rk4(s.T, s.substeps)
-        x = ca.SX.sym("x", 3)
-        u = ca.SX.sym("u", 2)
-        fx = F(x, u)
-        stage = ca.Function("fleet_stage", [ca.vertcat(x, u)], [ca.densify(ca.vertcat(fx, ca.vec(ca.jacobian(fx, x).T),
-                            ca.vec(ca.jacobian(fx, u).T)))])  # fmt: skip
-        S_in = ca.SX.sym("stage_in", 8, Hp)
-        dx0 = ca.SX.sym("dx0", 3)
-        lin = stage.map(Hp)(S_in[:5, :])
-        blocks = []
-        prev = ca.horzcat(ca.SX(3, nU), dx0)
-        for k in range(Hp):
-            Ak = ca.reshape(lin[3:12, k], 3, 3).T
-            Bk = ca.reshape(lin[12:18, k], 2, 3).T
-            cur = Ak @ prev + ca.horzcat(ca.SX(3, 2 * k), Bk, ca.SX(3, nU - 2 * k - 2), lin[0:3, k] - S_in[5:8, k])
-            blocks.append(cur)
-            prev = cur
-        interpreted = ca.Function(f"dmpc_fleet_lin_h{Hp}", [S_in, dx0], [ca.densify(ca.vertcat(*blocks))])
-        self.interpreted = interpreted
-        self.agent_function = interpreted
-        self.compiled = False
-        if compile:
-            fun = compile_function(interpreted, cache)
-            if fun is not None and _same(fun, interpreted):
-                self.agent_function = fun
-                self.compiled = True
+        # The RTI machinery of one agent without avoidance slots (M = 0): its linearisation function
+        # (stage (Xb_k, Ub_k, Xb_{k+1}) mapped over the horizon plus the condensing recursion: lin (18, Hp),
+        # G (3 Hp, nU + 1)), compiled or interpreted, and the QP's constant matrices; mapped over the agents here.
+        self.rti = RTISolver(s, 0, compile=compile, cache=cache)
+        self.interpreted = self.rti.interpreted
+        self.agent_function = self.rti.linearize
+        self.compiled = self.rti.compiled
         self._maps: dict[int, tuple[Any, np.ndarray, np.ndarray, np.ndarray]] = {}
         self.solve_batch, self.kernel = kernel_solver(kernel)
         self._constants()
@@ -206,26 +184,12 @@ class FleetRTI:
 
     # ------------------------------------------------------------------ set-up
     def _constants(self) -> None:
-        """Set the matrices of the RTI mode that do not change (see ``RTISolver._constants``)."""
-        s, Hp, nU = self.settings, self.Hp, self.nU
-        Wfull = np.zeros((3 * Hp, 3 * Hp))
-        for k in range(Hp):
-            Wfull[3 * k : 3 * k + 3, 3 * k : 3 * k + 3] = s.Qf if k == Hp - 1 else s.Q
-        self.Wfull = Wfull
-        D = np.eye(nU) - np.eye(nU, k=-2)  # (D U)_l = U_l - U_{l-1}
-        self.D = D
-        self.Rt = np.kron(np.eye(Hp), s.R)
-        self.St = np.kron(np.eye(Hp), s.S)
-        self.Wu = self.Rt + D.T @ self.St @ D
-        mask = np.zeros((Hp, 3))
-        mask[: Hp - 1, :2] = 1.0  # consistency term on the positions of X_1..X_{Hp-1}
-        self.cmask = mask.reshape(-1)
-        rate = np.tile(np.isfinite(s.du_lower) | np.isfinite(s.du_upper), Hp)
-        self.rate_rows = np.flatnonzero(rate)
-        self.du_lo = np.tile(s.du_lower, Hp)[self.rate_rows]
-        self.du_hi = np.tile(s.du_upper, Hp)[self.rate_rows]
-        self.u_lo = np.tile(s.u_lower, Hp)
-        self.u_hi = np.tile(s.u_upper, Hp)
+        """Set the matrices that do not change: the RTI mode's (from :class:`RTISolver`) and the fleet's."""
+        s, Hp, nU, rti = self.settings, self.Hp, self.nU, self.rti
+        self.Wfull, self.D, self.Rt, self.St, self.Wu, self.cmask = rti.Wfull, rti.D, rti.Rt, rti.St, rti.Wu, rti.cmask
+        self.rate_rows, self.du_lo, self.du_hi, self.u_lo, self.u_hi = (rti.rate_rows, rti.du_lo, rti.du_hi, rti.u_lo,
+                                                                        rti.u_hi)  # fmt: skip
+        D = self.D
         #: The constraint matrix shared by the fleet: input boxes (identity) then the rate rows, (m, nU).
         self.A = np.vstack([np.eye(nU), D[self.rate_rows]])
         self.m = self.A.shape[0]
@@ -257,12 +221,14 @@ class FleetRTI:
             # numpy (a, b) in C order is the column-major (b, a) layout of CasADi.
             inp = np.zeros((n, Hp, 8))
             dx0 = np.zeros((n, 3))
+            lin = np.zeros((n, Hp, self.rti.n_out))  # the stage linearisations (not used: G holds them condensed)
             Gt = np.zeros((n, nU + 1, 3 * Hp))  # G transposed per agent
             buf, ev = fun.buffer()
             buf.set_arg(0, memoryview(inp.reshape(-1)))
             buf.set_arg(1, memoryview(dx0.reshape(-1)))
-            buf.set_res(0, memoryview(Gt.reshape(-1)))
-            got = ((buf, ev), inp, dx0, Gt)
+            buf.set_res(0, memoryview(lin.reshape(-1)))
+            buf.set_res(1, memoryview(Gt.reshape(-1)))
+            got = ((buf, ev, lin), inp, dx0, Gt)
             if len(self._maps) >= 8:  # many different fleet sizes: keep the cache small
                 self._maps.clear()
             self._maps[n] = got
@@ -436,7 +402,7 @@ class FleetRTI:
             Xb, Ub, x0 = Xb[sel], Ub[sel], x0[sel]
         rows = idx[sel]
         ns = sel.size
-        (_, ev), inp_all, dx0_all, Gt_all = self._mapped(ns)
+        (_, ev, _), inp_all, dx0_all, Gt_all = self._mapped(ns)
         inp, dx0, Gt = inp_all[:ns], dx0_all[:ns], Gt_all[:ns]
         inp[:, :, 0:3] = Xb[:, :-1]
         inp[:, :, 3:5] = Ub
@@ -699,11 +665,3 @@ class FleetRTI:
         th = ref[:, :, 2]
         v = d[:, :, 0] * np.cos(th) + d[:, :, 1] * np.sin(th)
         return np.clip(np.stack([v, d[:, :, 2]], axis=2), s.u_lower, s.u_upper)
-
-
-def _same(a: Any, b: Any) -> bool:
-    """Whether two functions agree on a random argument (the compiled one against the interpreted one)."""
-    rng = np.random.default_rng(0)
-    args = [rng.uniform(-1, 1, (a.size1_in(i), a.size2_in(i))) for i in range(a.n_in())]
-    ra, rb = a.call(args), b.call(args)
-    return all(np.allclose(p.full(), q.full(), rtol=1e-12, atol=1e-12) for p, q in zip(ra, rb, strict=True))
