@@ -290,15 +290,38 @@ def test_a_type_the_bag_defines_otherwise_is_not_taken_for_dmpc_s(tmp_path):
 # ------------------------------------------------------------------ safety of the files
 def test_an_existing_bag_is_kept_unless_overwrite(tmp_path):
     first = _write(tmp_path / "b", _run_messages(steps=2))
-    with pytest.raises(BagError, match=r"exists .*overwrite=True"):
+    with pytest.raises(BagError, match=r"holds a bag already .*overwrite=True"):
         BagWriter(first)
     assert len(list(read_bag(first))) == len(_run_messages(steps=2))
     _write(first, _run_messages(steps=3), overwrite=True)
     assert len(list(read_bag(first))) == len(_run_messages(steps=3))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["b"]  # no temporary folder left
     (tmp_path / "file").write_text("x")
-    with pytest.raises(BagError, match="exists \\(a file\\)"):
+    with pytest.raises(BagError, match="is a file, not a folder"):
         BagWriter(tmp_path / "file", overwrite=True)
+
+
+def test_a_bag_goes_into_a_run_folder_beside_the_record(tmp_path):
+    """DIR holds the bag (metadata.yaml + storage) and DIR/record; writing or replacing the bag keeps the rest."""
+    run = tmp_path / "run"
+    (run / "record").mkdir(parents=True)
+    (run / "record" / "meta.json").write_text("{}")
+    _write(run, _run_messages(steps=2))
+    assert sorted(p.name for p in run.iterdir()) == ["metadata.yaml", "record", "run.mcap"]
+    assert len(list(read_bag(run))) == len(_run_messages(steps=2))
+    with AnyReader([run]) as reader:
+        assert reader.message_count == len(_run_messages(steps=2))
+    with pytest.raises(BagError, match="holds a bag already"):
+        BagWriter(run)
+    # a bag of ros2 bag record's naming there before is replaced whole
+    (run / "run_0.mcap").write_bytes(b"old")
+    meta = (run / "metadata.yaml").read_text().replace("- run.mcap", "- run_0.mcap")
+    (run / "metadata.yaml").write_text(meta)
+    _write(run, _run_messages(steps=3), overwrite=True)
+    assert sorted(p.name for p in run.iterdir()) == ["metadata.yaml", "record", "run.mcap"]
+    assert (run / "record" / "meta.json").read_text() == "{}"
+    assert len(list(read_bag(run))) == len(_run_messages(steps=3))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
 
 def test_an_interrupted_recording_leaves_nothing_at_the_target(tmp_path):
@@ -318,7 +341,7 @@ def test_an_interrupted_recording_leaves_nothing_at_the_target(tmp_path):
 def test_a_target_that_appears_meanwhile_is_not_overwritten_and_the_bag_is_kept(tmp_path):
     bag = BagWriter(tmp_path / "b")
     bag.write("/r/cmd_vel", msgs.twist(0.1, 0.0), T0)
-    (tmp_path / "b").mkdir()
+    _write(tmp_path / "b", _run_messages(steps=1))  # another writer finished first
     with pytest.raises(BagError, match="finished bag is kept at") as info:
         bag.close()
     kept = Path(str(info.value).rsplit("kept at ", 1)[1])

@@ -11,10 +11,13 @@ writes the CDR bytes it is given as they are (a message object is serialised
 once).
 
 Writing is atomic, as dmpc saves results (:mod:`dmpc.io`): the bag is written
-into a hidden sibling folder (``.NAME.writing-XXXXXXXX``) and renamed to
-``NAME`` when it is closed, so an interrupted recording never leaves a
-half-written bag under the target's name; an existing target is replaced only
-with ``overwrite=True``.
+into a hidden sibling folder (``.NAME.writing-XXXXXXXX``) and moved into place
+when it is closed, so an interrupted recording never leaves a half-written bag
+under the target's name.  The target folder may exist and hold other files (a
+run's ``DIR`` holds the bag and ``DIR/record``): the bag's files
+(``NAME.mcap``, then ``metadata.yaml``, which makes it a bag) are moved into it
+and nothing else is touched; a bag already there is replaced only with
+``overwrite=True``.
 
 :func:`read_bag` reads a rosbag2 (MCAP or SQLite 3 storage, any version rosbags
 reads: dmpc's bags and those of ``ros2 bag record`` on Humble, Jazzy and later)
@@ -43,6 +46,7 @@ try:
     from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
     from rosbags.rosbag2 import ReaderError, StoragePlugin, Writer, WriterError
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    from ruamel.yaml import YAML, YAMLError  # rosbags' own YAML library
 except ImportError as exc:  # pragma: no cover - the ros2 extra is missing
     raise ImportError("dmpc.ros2.bag needs rosbags: pip install 'dmpc[ros2]'") from exc
 
@@ -111,16 +115,18 @@ class BagWriter:
     Parameters
     ----------
     path : str or Path
-        The bag's folder (created at :meth:`close`; its parent must exist).
+        The bag's folder: created at :meth:`close` (its parent must exist), or an existing folder that the
+        bag's two files (``<name>.mcap``, ``metadata.yaml``) are added to.
     overwrite : bool
-        Replace an existing ``path`` (at :meth:`close`); otherwise an existing ``path`` is refused.
+        Replace a bag that ``path`` holds already (its ``metadata.yaml`` and storage files; other files stay).
     custom_data : mapping of str to str, optional
         Written to the metadata's ``custom_data`` (e.g. ``{"dmpc.run_id": ...}``).
 
     Raises
     ------
     BagError
-        ``path`` exists and ``overwrite`` is false, or its parent is not a directory.
+        ``path`` is a file, holds a bag (or a file of the bag's names) and ``overwrite`` is false, or its parent
+        is not a directory.
 
     Examples
     --------
@@ -156,10 +162,19 @@ class BagWriter:
         self._open = True
         self.message_count = 0
 
+    def _names(self) -> tuple[str, str]:
+        """Return the bag's files: its storage, then ``metadata.yaml``."""
+        return f"{self.path.name}.mcap", "metadata.yaml"
+
     def _check_target(self) -> None:
-        if self.path.exists() and not (self.overwrite and self.path.is_dir()):
-            what = "a file" if not self.path.is_dir() else "a folder"
-            raise BagError(f"{self.path} exists ({what}); pass overwrite=True to replace it, or choose another path")
+        if self.path.exists() and not self.path.is_dir():
+            raise BagError(f"{self.path} exists and is a file, not a folder for a bag")
+        if self.overwrite or not self.path.is_dir():
+            return
+        taken = [name for name in self._names() if (self.path / name).exists()]
+        if taken:
+            raise BagError(f"{self.path} holds a bag already ({', '.join(taken)}); pass overwrite=True to replace "
+                           "it, or choose another path")  # fmt: skip
 
     def add_topic(self, topic: str, msgtype: type, qos: QoS | None = None) -> None:
         """Record ``topic`` with messages of ``msgtype`` (a :mod:`dmpc.ros2.msgs` class), offered with ``qos``.
@@ -261,13 +276,15 @@ class BagWriter:
         return self.path
 
     def _move_into_place(self, built: Path) -> None:
-        if self.path.exists():
-            old = self.path.parent / f".{self.path.name}.old-{uuid.uuid4().hex[:8]}"
-            os.replace(self.path, old)
+        if not self.path.exists():
             os.replace(built, self.path)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(built, self.path)
+            return
+        old = _storage_files(self.path)
+        for name in self._names():  # metadata.yaml last: the folder is a (new) bag from that rename on
+            os.replace(built / name, self.path / name)
+        for name in old - set(self._names()):  # a replaced bag's other storage files
+            if (self.path / name).is_file():
+                (self.path / name).unlink()
 
     def abort(self) -> None:
         """Drop the bag: nothing is written at ``path`` (idempotent)."""
@@ -285,6 +302,19 @@ class BagWriter:
             self.close()
         else:
             self.abort()
+
+
+def _storage_files(folder: Path) -> set[str]:
+    """Return the storage files the bag in ``folder`` lists in its ``metadata.yaml`` (none without one)."""
+    meta = folder / "metadata.yaml"
+    if not meta.is_file():
+        return set()
+    try:
+        info = YAML(typ="safe").load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+        names = {str(name) for name in info.get("relative_file_paths", [])}
+    except (YAMLError, KeyError, TypeError, AttributeError, OSError):
+        return set()
+    return {name for name in names if "/" not in name and name not in ("", ".", "..")}
 
 
 # ---------------------------------------------------------------------- reading
