@@ -11,6 +11,7 @@
     dmpc fleet record FILE --out DIR            # the recorder alone
     dmpc fleet keys FILE                        # the fleet's credentials
     dmpc agent FILE --id K                      # one agent of a fleet file (what a robot runs)
+    dmpc ros2 up FLEET --steps N --out DIR --sim   # a ROS 2 fleet (docs/ros2.md): robot, agent, record, up
 
 Exit codes: 0 success, 1 runtime failure, 2 usage error (unknown scenario,
 bad ``--set``, bad option).
@@ -129,6 +130,9 @@ def _parser() -> argparse.ArgumentParser:
         add_help=False,
     )
     _fleet_parsers(sub)
+    from .ros2.commands import add_parsers
+
+    add_parsers(sub)
     return parser
 
 
@@ -359,6 +363,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_show(args.name)
         if args.command in ("fleet", "agent"):
             return _cmd_fleet(args)
+        if args.command == "ros2":
+            from .ros2.commands import ros2_command
+
+            return ros2_command(args)
         return _cmd_run(args)
     except UsageError as exc:
         print(f"dmpc: error: {exc}", file=sys.stderr)

@@ -54,6 +54,10 @@ Schema (every key is checked; unknown keys are refused with their name)::
     auth = "ed25519"              # message authenticator: "ed25519" (per agent) or "hmac" (fleet key)
     step_window = 100             # refuse messages more than this many steps from the receiver's own
 
+    [ros2]                        # optional: the fleet drives ROS 2 robots (`dmpc ros2 ...`); its keys, and the
+    domain = 0                    # members' `namespace`, `remap`, `twist_stamped`, `odom_origin` (and the leader's
+                                  # `x0`), are documented in dmpc.ros2.fleet; a ROS 2 fleet needs no `endpoint`
+
 Defaults: the leader listens on agent 0's host at the agents' highest port + 1,
 the recorder at + 2.  :func:`load_fleet` validates the whole team with
 :func:`~dmpc.scheduler.build_team` before anything starts, so a fleet file that
@@ -76,6 +80,7 @@ from ..controllers import build
 from ..errors import DMPCError, ParameterError
 from ..messages import LEADER
 from ..results import SimulationResult
+from ..ros2.fleet import LEADER_KEYS, MEMBER_KEYS, Ros2Settings, parse_ros2
 from ..scheduler import Team, build_team
 from ..transports.zenoh import RECORDER, is_loopback, member_from_name, member_name, split_endpoint
 from .node import MemberConfig, UnicycleLeader, team_spec
@@ -93,9 +98,10 @@ FLEET_MODES = {"lockstep": "sync", "free": "async"}
 
 _TOP = {"name", "description", "steps", "mode", "rate", "timeout", "max_age", "start_timeout", "finish_timeout",
         "exchange", "weighted", "leader_preview", "solver", "solver_settings", "collision_graph",
-        "estimate_disturbance", "topology", "controllers", "agents", "leader", "recorder", "security"}  # fmt: skip
-_AGENT = {"controller", "x0", "u0", "offset", "pinning", "endpoint", "id"}
-_LEADER = {"kind", "value", "ref", "v", "omega", "pose", "endpoint"}
+        "estimate_disturbance", "topology", "controllers", "agents", "leader", "recorder", "security",
+        "ros2"}  # fmt: skip
+_AGENT = {"controller", "x0", "u0", "offset", "pinning", "endpoint", "id"} | MEMBER_KEYS
+_LEADER = {"kind", "value", "ref", "v", "omega", "pose", "endpoint"} | LEADER_KEYS
 _RECORDER = {"endpoint", "mcap", "required"}
 _SECURITY = {"enabled", "keys", "auth", "step_window"}
 _TOPOLOGY = {"kind", "graphs", "library", "dwell", "indices", "after", "seed"}
@@ -168,6 +174,8 @@ class Fleet:
     controllers: list[Any] = field(default_factory=list)
     topology: Any = None
     x0: list[list[float]] = field(default_factory=list)
+    #: The ``[ros2]`` table and the members' ROS 2 keys (:mod:`dmpc.ros2.fleet`); ``None`` without one.
+    ros2: Ros2Settings | None = None
 
     @property
     def period(self) -> float | None:
@@ -214,6 +222,9 @@ class Fleet:
         ParameterError
             If ``member`` is not a member of this fleet.
         """
+        if not self.endpoints:
+            raise ParameterError(f"fleet {self.name!r} names no Zenoh endpoints ([[agents]] endpoint = 'host:port'): "
+                                 "run it on ROS 2 (`dmpc ros2 agent`, `dmpc ros2 up`) or give every agent one")
         m = member if isinstance(member, int) else member_from_name(str(member))
         if m is None or m not in self.members():
             lead = ", leader" if self.team.leader is not None else ""
@@ -368,19 +379,23 @@ def load_fleet(path: str | Path, *, mode: str | None = None, steps: int | None =
         u0.append(a.get("u0"))
         offsets.append(a.get("offset"))
         pinning.append(float(a.get("pinning", 0.0)))
-        if "endpoint" not in a:
+        if "endpoint" in a:
+            split_endpoint(a["endpoint"])
+            endpoints[str(i)] = str(a["endpoint"])
+        elif "ros2" not in doc:  # a ROS 2 fleet's members meet on DDS topics: Zenoh endpoints are optional
             raise ParameterError(f"{w}.endpoint ('host:port' it listens on) is required")
-        split_endpoint(a["endpoint"])
-        endpoints[str(i)] = str(a["endpoint"])
-    host0 = split_endpoint(endpoints["0"])[0]
-    top_port = max(split_endpoint(e)[1] for e in endpoints.values())
+    if endpoints and len(endpoints) != N:
+        raise ParameterError(f"{where}: give every agent an endpoint or none (agents {sorted(endpoints)} have one)")
     lead_table = doc.get("leader")
     leader = _leader(f"{where}: leader", lead_table) if lead_table else None
-    if leader is not None:
-        endpoints["leader"] = str(lead_table.get("endpoint", f"{host0}:{top_port + 1}"))
     rec = doc.get("recorder", {})
     _unknown(f"{where}: recorder", rec, _RECORDER)
-    endpoints["recorder"] = str(rec.get("endpoint", f"{host0}:{top_port + 2}"))
+    if endpoints:
+        host0 = split_endpoint(endpoints["0"])[0]
+        top_port = max(split_endpoint(e)[1] for e in endpoints.values())
+        if leader is not None:
+            endpoints["leader"] = str(lead_table.get("endpoint", f"{host0}:{top_port + 1}"))
+        endpoints["recorder"] = str(rec.get("endpoint", f"{host0}:{top_port + 2}"))
     for e in endpoints.values():
         split_endpoint(e)
     if len(set(endpoints.values())) != len(endpoints):
@@ -442,6 +457,10 @@ def load_fleet(path: str | Path, *, mode: str | None = None, steps: int | None =
         warnings.warn(f"{where}: security is off although members {outside} listen outside loopback: anyone on "
                       "the network can read and steer this fleet", stacklevel=2)  # fmt: skip
     secured = have_keys and enabled is not False
+    ros2 = None
+    if "ros2" in doc:
+        pose = tuple(float(c) for c in leader.pose) if isinstance(leader, UnicycleLeader) else None
+        ros2 = parse_ros2(where, doc["ros2"], agents, lead_table, pose)  # type: ignore[arg-type]
     window = int(_number(f"{where}: security.step_window", sec.get("step_window", 100), integer=True))
     return Fleet(
         path=file, name=name, team=team, spec=spec, steps=nsteps, mode=fmode, rate=rate,
@@ -450,7 +469,7 @@ def load_fleet(path: str | Path, *, mode: str | None = None, steps: int | None =
         finish_timeout=float(_number("finish_timeout", doc.get("finish_timeout", 2.0), positive=False)),
         endpoints=endpoints, recorder_required=bool(rec.get("required", True)), mcap=bool(rec.get("mcap", False)),
         keys=keys, auth=auth, secured=secured, step_window=window, options=options, controllers=ctrls,
-        topology=topology, x0=x0,
+        topology=topology, x0=x0, ros2=ros2,
     )  # fmt: skip
 
 
