@@ -37,7 +37,8 @@ from .errors import (
 from .messages import LEADER, StateMessage
 from .models import LinearModel
 from .plants import Plant
-from .results import SimulationResult, load
+from .results import SimulationResult
+from .results import load as _load_result
 from .scheduler import simulate
 from .transports import Channel, InProcessBus, Transport
 
@@ -76,6 +77,43 @@ __all__ = [
     "models",
     "simulate",
 ]
+
+def load(path: Any, fleet: Any = None) -> SimulationResult:
+    """Read a run back: a result saved by :meth:`SimulationResult.save`, or a ROS 2 run's rosbag2.
+
+    Parameters
+    ----------
+    path : str or Path
+        A result directory (``meta.json`` and its tables, :func:`dmpc.results.load`), or a rosbag2
+        folder (``metadata.yaml``: dmpc's recorder's, or ``ros2 bag record`` on the robots).
+    fleet : str, Path or Fleet, optional
+        The fleet file of the run; required for a bag (:func:`dmpc.ros2.bagresult.load_bag`).
+
+    Returns
+    -------
+    SimulationResult
+        Of the class registered for the run's kind.
+
+    Raises
+    ------
+    ResultFileError
+        A result directory that is missing, incomplete or altered.
+    ParameterError
+        A bag without ``fleet=``.
+    """
+    from pathlib import Path
+
+    folder = Path(path)
+    if (folder / "metadata.yaml").is_file() and not (folder / "meta.json").is_file():
+        if fleet is None:
+            raise ParameterError(f"{folder} is a rosbag2: give its fleet file, dmpc.load(path, fleet=FILE)")
+        from .ros2.bagresult import load_bag
+
+        return load_bag(folder, fleet)
+    if fleet is not None:
+        raise ParameterError(f"fleet= is for rosbag2 folders; {folder} is not one (it has no metadata.yaml)")
+    return _load_result(folder)
+
 
 #: Subpackages imported on first access (``dmpc.scenarios`` registers every scenario, ``dmpc.runtime`` needs Zenoh).
 _LAZY = ("scenarios", "fixedtime", "runtime", "plotting", "metrics", "controllers", "plants", "transports", "bench")

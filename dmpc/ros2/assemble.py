@@ -21,6 +21,7 @@ against the leader's measured trajectory.
 from __future__ import annotations
 
 import json
+import math
 from collections import Counter
 from typing import Any
 
@@ -112,6 +113,13 @@ class RunAssembler:
         self.records += 1
         self.heard_at[int(msg.agent)] = recv
         return True
+
+    def grid_origin(self, period: float) -> float | None:
+        """Return the run's grid origin ``t0`` (wall s) from the leader's stamps (``None`` without them)."""
+        if not self.leader_stamps:
+            return None
+        k = min(self.leader_stamps)
+        return period * math.floor((self.leader_stamps[k] - k * period) / period + 1e-6)
 
     def completed(self) -> list[int]:
         """Per agent, the step it has reached (its last recorded step + 1)."""

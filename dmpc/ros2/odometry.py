@@ -123,10 +123,17 @@ class OdometryFeed:
         World pose of the odometry frame.
     max_skew : float
         Seconds a stamp may be ahead of this machine's clock.
+    history : int, optional
+        Accepted samples kept (``None``: all, as when a bag is replayed through :meth:`feed`).
+
+    Notes
+    -----
+    With ``wire=None`` the feed subscribes to nothing: :meth:`feed` gives it the messages (a bag's).
     """
 
-    def __init__(self, wire: Wire, topic: str, *, odom_frame: str = "odom", base_frame: str = "base_link",
-                 origin: tuple[float, float, float] | None = None, max_skew: float = 0.1):  # fmt: skip
+    def __init__(self, wire: Wire | None, topic: str, *, odom_frame: str = "odom", base_frame: str = "base_link",
+                 origin: tuple[float, float, float] | None = None, max_skew: float = 0.1,
+                 history: int | None = HISTORY):  # fmt: skip
         if not (isinstance(max_skew, int | float) and max_skew > 0):
             raise ParameterError(f"max_skew must be a positive number of seconds, got {max_skew!r}")
         self.topic = topic
@@ -137,15 +144,26 @@ class OdometryFeed:
         self.refused: Counter[str] = Counter()
         self.received = 0
         self._cond = threading.Condition()
-        self._samples: deque[OdometrySample] = deque(maxlen=HISTORY)
+        self._samples: deque[OdometrySample] = deque(maxlen=history)
         self._last_stamp: int | None = None
         self._interrupted = False
-        self._sub = wire.subscribe(topic, Odometry, self._on_odom, SENSOR)
+        self._sub = None if wire is None else wire.subscribe(topic, Odometry, self._on_odom, SENSOR)
 
     # ------------------------------------------------------------------ intake (the wire's thread)
     def _refuse(self, reason: str) -> None:
         with self._cond:
             self.refused[reason] += 1
+
+    def feed(self, msg: Any, recv: float) -> bool:
+        """Take one odometry message received at wall time ``recv`` (s); return whether it was accepted."""
+        before = len(self._samples), self._last_stamp
+        self._on_odom(msg, recv)
+        return (len(self._samples), self._last_stamp) != before
+
+    def samples(self) -> list[OdometrySample]:
+        """Return the accepted samples kept, oldest first."""
+        with self._cond:
+            return list(self._samples)
 
     def _on_odom(self, msg: Odometry, recv: float) -> None:
         self.received += 1
@@ -263,7 +281,8 @@ class OdometryFeed:
 
     def close(self) -> None:
         """Unsubscribe."""
-        self._sub.close()
+        if self._sub is not None:
+            self._sub.close()
 
     def describe(self) -> dict[str, Any]:
         """JSON-able description."""

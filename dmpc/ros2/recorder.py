@@ -180,7 +180,8 @@ def run_recorder(fleet: Any, out: str | Path, *, run_id: str | None = None, step
     with lock:
         planned = assembler.builder.truncate()
         runtime = {"middleware": wire.describe()["middleware"], "mode": "free", "period": period,
-                   "run_id": assembler.run_id, "steps_heard": assembler.completed(),
+                   "run_id": assembler.run_id, "t0": assembler.grid_origin(period),
+                   "steps_heard": assembler.completed(),
                    "wall_seconds": time.time() - t_start}  # fmt: skip
         if planned is not None:
             runtime["planned_steps"] = planned
