@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -32,13 +33,37 @@ def _wrap(a):
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
+def _pause(robots, after, seconds, window):
+    """Stop minilab2's odometry once minilab1 has had ``after`` commands, for ``seconds``; note when."""
+    while len(robots["minilab1"].received()) < after:
+        time.sleep(0.01)
+    window.append(time.time())
+    robots["minilab2"].odometry_on.clear()
+    time.sleep(seconds)
+    robots["minilab2"].odometry_on.set()
+    window.append(time.time())
+
+
 def test_foreign_robots_reach_the_chapter5_formation_and_their_odometry_is_the_state(participant, types, tmp_out):
     robots = _robots(participant, types)
+    window = []
+    pauser = threading.Thread(target=_pause, args=(robots, 50, 1.5, window), daemon=True)
+    pauser.start()
     try:
-        res = ros2_up(CH5, steps=120, out=tmp_out / "run", say=lambda *_: None)
+        res = ros2_up(CH5, steps=150, out=tmp_out / "run", say=lambda *_: None)
     finally:
         for r in robots.values():
             r.stop()
+    # minilab2's odometry stopped for 1.5 s: it got zero Twists within the watchdog's timeout, while
+    # minilab1 went on being commanded at the fleet's rate (a stale robot blocks nobody).
+    t_pause, t_resume = window
+    quiet = [(v, w) for t, v, w in robots["minilab2"].received() if t_pause + 0.9 < t < t_resume]
+    assert quiet and all(c == (0.0, 0.0) for c in quiet), quiet[:5]
+    busy = [(v, w) for t, v, w in robots["minilab1"].received() if t_pause + 0.9 < t < t_resume]
+    assert len(busy) >= 0.6 * 10 * (t_resume - t_pause - 0.9) and any(c != (0.0, 0.0) for c in busy)
+    ages = res.extras["age_steps"][:, 0, 1]  # how old agent 1's newest state was when agent 0 decided
+    assert np.nanmax(ages) > res.meta["max_age"]  # ... beyond max_age: no longer used
+    assert np.nansum(res.extras["watchdog"][:, 1]) >= 3 and np.nansum(res.extras["watchdog"][:, 0]) == 0
     # Commands arrived at every robot, the last ones zero (the members' halt).
     for ns, robot in robots.items():
         cmds = robot.received()
