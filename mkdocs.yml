@@ -85,6 +85,7 @@ nav:
       - Fixed-time consensus: fixedtime.md
       - Fixed-time unicycles: fixedtime_unicycle.md
       - Decentralised runtime: runtime.md
+      - ROS 2 robots: ros2.md
   - Results:
       - Reproducing thesis chapter 3: reproduction.md
       - Horizon sweep: horizon_sweep.md
@@ -116,5 +117,6 @@ nav:
       - Results, metrics, I/O: reference/results.md
       - Scenarios: reference/scenarios.md
       - Runtime: reference/runtime.md
+      - ROS 2: reference/ros2.md
       - Fixed-time protocols: reference/fixedtime.md
       - Solvers: reference/solvers.md

@@ -40,7 +40,12 @@ def add_parsers(sub: Any) -> None:
     rsub.required = True
     robot = rsub.add_parser("robot", help="a simulated robot speaking ROS 2 as a base: /NAME/cmd_vel in, "
                                           "/NAME/odom and /NAME/pose2d out")  # fmt: skip
-    robot.add_argument("name", metavar="NAME", help="its namespace (e.g. minilab1)")
+    robot.add_argument(
+        "name",
+        metavar="NAME",
+        nargs="+",
+        help="its namespace (e.g. minilab1); several names run several robots in one process",
+    )
     robot.add_argument("--x0", type=_pose, default=None, help="world pose at the start, X,Y,THETA (default 0,0,0)")
     robot.add_argument("--physics", choices=("kinematic", "mujoco"), default="kinematic",
                        help="exact unicycle (default) or the Minilab in MuJoCo")  # fmt: skip
@@ -103,10 +108,16 @@ def _stop_on_signals() -> Any:
 
 def _robot(args: argparse.Namespace) -> int:
     from .discovery import LOOPBACK
-    from .robot import SimRobot
+    from .robot import SimRobot, run_robots
 
-    domain, discovery, frames, member = args.domain, LOOPBACK if args.loopback else None, {}, None
+    names = [n.strip("/") for n in args.name]
+    if len(names) > 1 and (args.x0 is not None or args.odom_origin is not None):
+        print("dmpc ros2 robot: --x0 and --odom-origin are for one robot; several take theirs from --fleet",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    domain, discovery, frames = args.domain, LOOPBACK if args.loopback else None, {}
     v_max, omega_max = args.v_max, args.omega_max
+    members: dict[str, Any] = {}
     if args.fleet is not None:
         from ..runtime.fleetfile import load_fleet
 
@@ -114,13 +125,12 @@ def _robot(args: argparse.Namespace) -> int:
         if settings is None:
             print(f"dmpc ros2 robot: {args.fleet} has no [ros2] table", file=sys.stderr)
             return 2
-        found = [m for m in settings.members() if m.namespace == args.name.strip("/")]
-        if not found:
-            names = [m.namespace for m in settings.members()]
-            print(f"dmpc ros2 robot: no member of {args.fleet} has namespace {args.name!r} (members: {names})",
-                  file=sys.stderr)  # fmt: skip
+        members = {m.namespace: m for m in settings.members()}
+        unknown = [n for n in names if n not in members]
+        if unknown:
+            print(f"dmpc ros2 robot: no member of {args.fleet} has namespace {unknown[0]!r} (members: "
+                  f"{sorted(members)})", file=sys.stderr)  # fmt: skip
             return 2
-        member = found[0]
         domain = settings.domain if domain is None else domain
         discovery = settings.discovery if discovery is None else discovery
         frames = {"odom_frame": settings.odom_frame, "base_frame": settings.base_frame}
@@ -129,21 +139,22 @@ def _robot(args: argparse.Namespace) -> int:
     from .dds import DdsWire
 
     stop = _stop_on_signals()
-    x0 = args.x0 if args.x0 is not None else (member.x0 if member is not None else (0.0, 0.0, 0.0))
-    with DdsWire(domain, discovery, name=f"robot-{args.name}") as wire:
-        robot = SimRobot(wire, args.name.strip("/"), x0, physics=args.physics, rate=args.rate,
-                         v_max=0.8 if v_max is None else v_max, omega_max=2.0 if omega_max is None else omega_max,
-                         cmd_timeout=args.cmd_timeout,
-                         odom_origin=args.odom_origin or (member.odom_origin if member else None),
-                         twist_stamped=args.twist_stamped or (member.twist_stamped if member else False),
-                         drive=args.drive, cmd_vel=member.cmd_vel if member else None,
-                         odom=member.odom if member else None, **frames)  # fmt: skip
-        print(
-            f"dmpc ros2 robot {args.name}: {robot.topics['cmd_vel']} -> {robot.topics['odom']}, "
-            f"{robot.topics['pose2d']} at {args.rate:g} Hz on domain {wire.domain} ({args.physics})",
-            flush=True,
-        )
-        robot.run(stop, args.duration)
+    with DdsWire(domain, discovery, name=f"robot-{names[0]}") as wire:
+        robots = []
+        for name in names:
+            member = members.get(name)
+            x0 = args.x0 if args.x0 is not None else (member.x0 if member is not None else (0.0, 0.0, 0.0))
+            robots.append(SimRobot(
+                wire, name, x0, physics=args.physics, rate=args.rate,
+                v_max=0.8 if v_max is None else v_max, omega_max=2.0 if omega_max is None else omega_max,
+                cmd_timeout=args.cmd_timeout, odom_origin=args.odom_origin or (member.odom_origin if member else None),
+                twist_stamped=args.twist_stamped or (member.twist_stamped if member else False), drive=args.drive,
+                cmd_vel=member.cmd_vel if member else None, odom=member.odom if member else None, **frames,
+            ))  # fmt: skip
+            r = robots[-1]
+            print(f"dmpc ros2 robot {name}: {r.topics['cmd_vel']} -> {r.topics['odom']}, {r.topics['pose2d']} at "
+                  f"{args.rate:g} Hz on domain {wire.domain} ({args.physics})", flush=True)  # fmt: skip
+        run_robots(robots, stop, args.duration)
     return 0
 
 
@@ -198,6 +209,10 @@ def ros2_command(args: argparse.Namespace) -> int:
         return 2
     print(f"dmpc ros2 agent {args.member}: completed step {info.get('completed')}"
           f"{' (stopped)' if info.get('stopped') else ''}")  # fmt: skip
+    lat = (info.get("plant") or {}).get("latency") or {}
+    if lat.get("count"):
+        print(f"dmpc ros2 agent {args.member}: odometry-in to cmd_vel-out over {lat['count']} steps: p50 "
+              f"{lat['p50'] * 1e3:.2f} ms, p99 {lat['p99'] * 1e3:.2f} ms, max {lat['max'] * 1e3:.2f} ms")  # fmt: skip
     return 0
 
 

@@ -19,7 +19,8 @@ and the Zenoh runtime, for its one agent, with the ROS 2 transport
 The leader is a message source with a robot: it drives its robot along its
 reference with a tracking law (:class:`TrackingLaw`, feedforward plus
 feedback) and publishes the leader's message of each step with its measured
-state (and the reference's preview as its plan).
+state and, as its plan, its own prediction (the law and the unicycle rolled
+out from the measured state over the preview).
 
 Timing is the Zenoh runtime's free-running mode (its pacing, ``_Stop`` and
 step records are reused from :mod:`dmpc.runtime.node`): a common wall-clock
@@ -43,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from ..controllers.nmpc.unicycle import exact_step
 from ..errors import DMPCError, ParameterError
 from ..messages import LEADER
 from ..runtime.node import _last_row, _sleep_until, _Stop, member_sources, shapes
@@ -103,6 +105,21 @@ class TrackingLaw:
         et = math.atan2(math.sin(ref[2] - pose[2]), math.cos(ref[2] - pose[2]))
         return np.array([v_ref * math.cos(et) + self.kx * ex, omega_ref + v_ref * (self.ky * ey + self.ktheta *
                                                                                        math.sin(et))])  # fmt: skip
+
+    def predict(self, pose: np.ndarray, reference: Any, k: int, T: float, steps: int, v_max: float,
+                omega_max: float) -> np.ndarray | None:  # fmt: skip
+        """Return the leader's own prediction ``(steps, 3)``: this law and the unicycle from ``pose`` at step ``k``.
+
+        What the leader will do, from where it is (not its reference): its followers' preview.
+        """
+        if steps == 0:
+            return None
+        out, x = [], np.asarray(pose, dtype=float)
+        for j in range(steps):
+            u = self(x, reference((k + j) * T), reference((k + j + 1) * T), T)
+            x = exact_step(x, np.clip(u, [-v_max, -omega_max], [v_max, omega_max]), T)
+            out.append(x)
+        return np.array(out)
 
 
 def fleet_period(team: Team, settings: Ros2Settings, rate: float | None) -> float:
@@ -307,9 +324,10 @@ def run_leader(fleet: Any, *, run_id: str | None = None, start: str | None = Non
                law: TrackingLaw | None = None) -> dict[str, Any]:  # fmt: skip
     """Run the leader of a ROS 2 fleet: drive its robot along its reference and publish its messages.
 
-    The message of step ``k`` is the team's leader message (``Team.leader_message(k)``: the reference's
-    preview as its plan) with the robot's measured state and output, stamped with its odometry's
-    sample time.  Parameters as :func:`run_agent` (``run_id`` is made up when ``None``).
+    The message of step ``k`` is the team's leader message (``Team.leader_message(k)``) with the robot's
+    measured state and output, stamped with its odometry's sample time, and as its plan the leader's own
+    prediction from there (:meth:`TrackingLaw.predict`).  Parameters as :func:`run_agent` (``run_id`` is
+    made up when ``None``).
 
     Raises
     ------
@@ -352,11 +370,15 @@ def run_leader(fleet: Any, *, run_id: str | None = None, start: str | None = Non
             def publish(k: int, x: np.ndarray) -> None:
                 msg = team.leader_message(k)
                 assert msg is not None
-                # The measured heading on the reference's branch (its plan's headings are the reference's).
+                # The measured heading on the reference's branch (the reference's headings are continuous).
                 ref_th = msg.state[2]
                 x = np.array([x[0], x[1], ref_th + math.remainder(float(x[2]) - ref_th, 2.0 * math.pi)])
+                plan = law.predict(x, team.leader, k, period, len(msg.plan or ()), settings.v_max, settings.omega_max)
                 transport.publish(replace(msg, state=tuple(float(v) for v in x), time=t0 + k * period,
-                                          output=None if out is None else tuple(float(v) for v in out(x))))  # fmt: skip
+                                          output=None if out is None else tuple(float(v) for v in out(x)),
+                                          plan=None if plan is None else tuple(tuple(map(float, r)) for r in plan),
+                                          output_plan=None if plan is None or out is None else
+                                          tuple(tuple(map(float, out(r))) for r in plan)))  # fmt: skip
 
             if stop:
                 return {"completed": 0, "stopped": True}

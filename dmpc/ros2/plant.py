@@ -103,6 +103,8 @@ class RobotPlant:
         self._tripped = False
         self._refused_seen = 0
         self._stats: dict[str, Any] = {}
+        #: Seconds from the arrival of each step's odometry sample to its command going out.
+        self.latencies: list[float] = []
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -227,8 +229,11 @@ class RobotPlant:
             raise DimensionError(f"RobotPlant drives one robot, got {len(x)} states and {len(u)} inputs")
         recv = self._stats.get("odom_recv", math.nan)
         sent = self.command(u[0], x[0])
+        latency = sent["sent_at"] - recv
+        if math.isfinite(latency):
+            self.latencies.append(latency)
         step_stats = {"command": sent["command"], "clamped": float(sent["clamped"]),
-                      "watchdog": float(sent["watchdog"]), "odom_latency": sent["sent_at"] - recv}  # fmt: skip
+                      "watchdog": float(sent["watchdog"]), "odom_latency": latency}  # fmt: skip
         x_next = self.sample(t + dt, fallback=x[0])
         self._stats = {**step_stats, **self._stats}
         return [x_next]
@@ -263,10 +268,19 @@ class RobotPlant:
                 self._send(np.zeros(3))
             self._halted = True
 
+    def latency(self) -> dict[str, float]:
+        """Return the odometry-in to cmd_vel-out latency so far: ``count``, ``p50``, ``p99``, ``max`` (s)."""
+        lat = np.array(self.latencies)
+        if not lat.size:
+            return {"count": 0, "p50": math.nan, "p99": math.nan, "max": math.nan}
+        return {"count": int(lat.size), "p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
+                "max": float(lat.max())}  # fmt: skip
+
     def describe(self) -> dict[str, Any]:
         """JSON-able description (``result.meta["plant"]``)."""
         return {"type": "RobotPlant", "member": self.member.describe(), "body": self.body.describe(),
                 "period": self.period, "v_max": self.v_max, "omega_max": self.omega_max, "watchdog": self.timeout,
                 "commands": "TwistStamped" if self.member.twist_stamped else "Twist",
                 "odometry": self.feed.describe(), "sent": self.sent, "zeros": self.zeros, "clamped": self.clamped,
-                "nonfinite_commands": self.nonfinite_commands, "watchdog_trips": self.watchdog_trips}  # fmt: skip
+                "nonfinite_commands": self.nonfinite_commands, "watchdog_trips": self.watchdog_trips,
+                "latency": self.latency()}  # fmt: skip

@@ -39,7 +39,7 @@ from .msgs.names import topic_name
 from .msgs.nav import Odometry
 from .wire import COMMANDS, Wire
 
-__all__ = ["DRIVES", "PHYSICS", "SimRobot"]
+__all__ = ["DRIVES", "PHYSICS", "SimRobot", "run_robots"]
 
 #: Physics of a simulated robot.
 PHYSICS = ("kinematic", "mujoco")
@@ -179,28 +179,8 @@ class SimRobot:
         self._pose_pub.publish(Pose2D(x=float(p[0]), y=float(p[1]), theta=float(p[2])))
 
     def run(self, stop: threading.Event | Any, duration: float | None = None) -> int:
-        """Run in real time until ``stop`` is set (or for ``duration`` s); return the odometry samples published.
-
-        Each period it advances the physics by one period with the command in force and publishes
-        the odometry stamped with the wall time; a late loop advances several periods at once.
-        """
-        flag = getattr(stop, "flag", stop)
-        t_start = time.time()
-        n = published = 0
-        self.publish(time.time_ns())
-        while not flag.is_set() and (duration is None or time.time() - t_start < duration):
-            n += 1
-            delay = t_start + n * self.period - time.time()
-            if delay > 0 and flag.wait(delay):
-                break
-            now = time.time()
-            while t_start + n * self.period <= now - self.period:  # behind: catch up in simulated time
-                self.advance(self.command(now))
-                n += 1
-            self.advance(self.command(now))
-            self.publish(time.time_ns())
-            published += 1
-        return published
+        """Run in real time until ``stop`` is set (or for ``duration`` s); return the odometry samples published."""
+        return run_robots([self], stop, duration)
 
     def describe(self) -> dict[str, Any]:
         """JSON-able description."""
@@ -208,3 +188,43 @@ class SimRobot:
                 "rate": self.rate, "v_max": self.v_max, "omega_max": self.omega_max, "cmd_timeout": self.cmd_timeout,
                 "odom_origin": None if self.origin is None else list(self.origin), "topics": self.topics,
                 "frames": [self.odom_frame, self.base_frame]}  # fmt: skip
+
+
+def run_robots(robots: list[SimRobot], stop: threading.Event | Any, duration: float | None = None) -> int:
+    """Run simulated robots of one rate in real time on one clock; return the odometry samples published.
+
+    Each period every robot advances its physics by one period with the command in force and publishes
+    its odometry stamped with the wall time (a loop that fell behind advances several periods at once),
+    until ``stop`` (an ``Event``, or a ``_Stop``) is set or ``duration`` seconds have passed.  Several robots
+    in one process (one participant) cost far less than one process each: what a 20-robot benchmark needs.
+
+    Raises
+    ------
+    ParameterError
+        The robots do not share one rate.
+    """
+    if len({r.period for r in robots}) > 1:
+        raise ParameterError("robots run together on one clock must have one rate")
+    flag = getattr(stop, "flag", stop)
+    period = robots[0].period
+    t_start = time.time()
+    n = published = 0
+    for r in robots:
+        r.publish(time.time_ns())
+    while not flag.is_set() and (duration is None or time.time() - t_start < duration):
+        n += 1
+        delay = t_start + n * period - time.time()
+        if delay > 0 and flag.wait(delay):
+            break
+        now = time.time()
+        behind = 0
+        while t_start + (n + behind) * period <= now - period:  # behind: catch up in simulated time
+            behind += 1
+        n += behind
+        for r in robots:
+            cmd = r.command(now)
+            for _ in range(behind + 1):
+                r.advance(cmd)
+            r.publish(time.time_ns())
+            published += 1
+    return published

@@ -20,6 +20,13 @@ receive time and information age, and refuses (counting per reason in
 :meth:`Ros2Transport.collect` is free-running: it never waits, and gives each
 source's newest message (robots step on a common wall-clock grid; a message
 of the same step that is not there yet is the previous one, age 1).  A
+message of an earlier step ``j < k`` that carries a plan is given with its
+plan (and output plan) advanced to step ``k``: rows ``k - j`` on, the last row
+held, so that row 0 is the sender's prediction of ``k + 1``, as for a message
+of step ``k``; its step, state and the recorded ages are its own (``max_age``
+still counts from its step).  Without this, a reference built from the
+plan of a message one step old lags by one step (on the chapter 5 circle,
+about ``v T = 2 cm``).  A
 member whose own state is stale (its plant says so) does not broadcast it as
 the state of a new step: its neighbours keep its last good message, whose age
 then grows until ``max_age`` drops it.
@@ -33,7 +40,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -76,6 +83,21 @@ class Heard:
     stamp: float
     seq: int
     run_id: str
+
+
+def _advanced(msg: StateMessage, step: int) -> StateMessage:
+    """Return ``msg`` with its plans advanced from its step to ``step`` (module docstring); itself when current."""
+    shift = int(step) - int(msg.step)
+    if shift <= 0 or (msg.plan is None and msg.output_plan is None):
+        return msg
+
+    def advance(rows: tuple[tuple[float, ...], ...] | None) -> tuple[tuple[float, ...], ...] | None:
+        if not rows:
+            return rows
+        H = len(rows)
+        return tuple(rows[min(shift + r, H - 1)] for r in range(H))
+
+    return replace(msg, plan=advance(msg.plan), output_plan=advance(msg.output_plan))
 
 
 def _finite(msg: StateMessage) -> bool:
@@ -306,7 +328,7 @@ class Ros2Transport:
                     else:
                         age_seconds[j] = np.inf
                 if got is not None:
-                    out[j] = got.message
+                    out[j] = _advanced(got.message, step)
             refused = np.array([self._refused_since[r] for r in REFUSALS], dtype=float)
             self._refused_since.clear()
         self._stats[int(receiver)] = {"age_steps": age_steps, "age_seconds": age_seconds, "transit": transit,

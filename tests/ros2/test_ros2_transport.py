@@ -118,3 +118,25 @@ def test_publishing_without_a_run_identity_is_refused(domain):
             tr.publish(StateMessage.from_arrays(0, 0, [0.0, 0.0, 0.0]))
     finally:
         wire.close()
+
+
+def test_an_older_message_is_given_with_its_plan_advanced_to_the_step_and_its_own_age(domain, participant, types):
+    AgentState = types["dmpc_msgs/msg/AgentState"]
+    writer = DataWriter(participant, Topic(participant, "rt/minilab3/dmpc/state", AgentState), qos=qos(True))
+    wire = DdsWire(domain, name="agent-0")
+    try:
+        tr = Ros2Transport(wire, 0, TOPICS, [LEADER], N=2, run_id="run-A")
+        _wait(lambda: wire.matched(TOPICS[LEADER]) > 0)
+        msg = _state(types, "run-A", LEADER, 4, 1, [0.0, 0.0, 0.0], time.time_ns())
+        rows = [[0.1 * r, 1.0 + r, 2.0 + r] for r in range(5)]  # x(5..9) predicted at step 4
+        msg.horizon, msg.plan = 5, [v for row in rows for v in row]
+        writer.write(msg)
+        _wait(lambda: tr.received == 1)
+        now = tr.collect(0, [LEADER], 4)[LEADER]
+        assert [list(r) for r in now.plan] == rows  # current: as sent
+        later = tr.collect(0, [LEADER], 6)[LEADER]
+        assert [list(r) for r in later.plan] == rows[2:] + [rows[-1]] * 2  # x(7..9), then the last held
+        assert later.step == 4 and later.state == (0.0, 0.0, 0.0)
+        assert tr.stats(0)["leader_age"] == 2
+    finally:
+        wire.close()
