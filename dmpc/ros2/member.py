@@ -217,6 +217,15 @@ def _ready(path: str | Path | None, **fields: Any) -> None:
         write_json(path, {"pid": os.getpid(), "t": time.time(), **fields})
 
 
+def _close(plant: RobotPlant | None, transport: Ros2Transport | None, wire: Any) -> None:
+    """End a member on every way out: the robot's last commands are zero Twists, then the wire closes."""
+    if plant is not None:
+        plant.halt()
+    if transport is not None:
+        transport.close()
+    wire.close()
+
+
 def run_agent(fleet: Any, i: int, *, run_id: str | None = None, start: str | None = None, steps: int | None = None,
               ready: str | Path | None = None, stop: _Stop | None = None) -> dict[str, Any]:  # fmt: skip
     """Run agent ``i`` of a ROS 2 fleet on its robot until the last step (or a stop).
@@ -312,11 +321,7 @@ def run_agent(fleet: Any, i: int, *, run_id: str | None = None, start: str | Non
         return {"first": first, "completed": completed, "stopped": bool(stop), "plant": plant.describe(),
                 "transport": transport.describe()}  # fmt: skip
     finally:
-        if plant is not None:
-            plant.halt()
-        if transport is not None:
-            transport.close()
-        wire.close()
+        _close(plant, transport, wire)
 
 
 def run_leader(fleet: Any, *, run_id: str | None = None, start: str | None = None, steps: int | None = None,
@@ -397,8 +402,4 @@ def run_leader(fleet: Any, *, run_id: str | None = None, start: str | None = Non
         return {"completed": completed, "stopped": bool(stop), "run_id": transport.run_id,
                 "plant": plant.describe()}  # fmt: skip
     finally:
-        if plant is not None:
-            plant.halt()
-        if transport is not None:
-            transport.close()
-        wire.close()
+        _close(plant, transport, wire)

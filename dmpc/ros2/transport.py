@@ -298,14 +298,9 @@ class Ros2Transport:
     def wait_any(self, sources: Iterable[int], timeout: float) -> dict[int, Heard]:
         """Wait (at most ``timeout`` s) until one of ``sources`` was heard; return the newest of each heard."""
         wanted = tuple(sources)
-        deadline = time.monotonic() + timeout
         with self._cond:
-            while True:
-                heard = {s: self._newest[s] for s in wanted if s in self._newest}
-                remaining = deadline - time.monotonic()
-                if heard or remaining <= 0:
-                    return heard
-                self._cond.wait(min(remaining, 0.1))
+            self._cond.wait_for(lambda: any(s in self._newest for s in wanted), max(0.0, timeout))
+            return {s: self._newest[s] for s in wanted if s in self._newest}
 
     def collect(self, receiver: int, sources: Iterable[int], step: int) -> dict[int, StateMessage]:
         """Return ``{source: newest message}`` for ``receiver`` at ``step`` (never waits); record the ages."""
