@@ -20,6 +20,7 @@ and versions go into the output with the numbers.
 Usage::
 
     python benchmarks/ros2_latency.py --out results/ros2_latency.json                 # both cases
+    python benchmarks/ros2_latency.py --report docs/benchmarks     # the committed numbers and report section
     python benchmarks/ros2_latency.py --cases fleet3 --steps 300
 """
 
@@ -134,6 +135,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cases", default="fleet3,fleet20", help="comma-separated: fleet3, fleet20")
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--out", type=Path, default=None, help="write the numbers as JSON here")
+    parser.add_argument(
+        "--report",
+        type=Path,
+        default=None,
+        help="a benchmark report directory (docs/benchmarks): write ros2/latency.json there and put "
+        "the section and target row into its README.md",
+    )
     args = parser.parse_args(argv)
     os.environ.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randint(1, 200)))
     machine = {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
@@ -159,6 +167,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(doc, indent=2, default=str))
+    if args.report is not None:
+        from dmpc.bench.ros2 import splice_report
+
+        (args.report / "ros2").mkdir(parents=True, exist_ok=True)
+        (args.report / "ros2" / "latency.json").write_text(json.dumps(doc, indent=2, default=str))
+        splice_report(args.report / "README.md", json.loads(json.dumps(doc, default=str)))
     return 0
 
 

@@ -152,7 +152,10 @@ def dmpc_tables(
     section, rows = thesis_report(thesis)
     sections.append(section)
     targets += rows
-    return sections, targets
+    from .ros2 import ros2_section_from
+
+    more, rows = ros2_section_from(Path(out) / "ros2" / "latency.json")  # measured by benchmarks/ros2_latency.py
+    return sections + more, targets + rows
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -35,7 +35,6 @@ working set warm-started from the constraints active at the warm start.
 from __future__ import annotations
 
 import hashlib
-import math
 import os
 import shutil
 import subprocess
@@ -47,7 +46,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .unicycle import casadi_rk4
+from .unicycle import casadi_rk4, rk4_pose
 
 if TYPE_CHECKING:  # pragma: no cover
     from .controller import NMPCSettings, NMPCSolution
@@ -65,27 +64,6 @@ _QP_STATUS = {1: "solved", 2: "solved", -1: "infeasible", -2: "cycling", -3: "un
 COLD_ITERATIONS = 30
 #: Input step (inf-norm) below which the cold-start iteration stops.
 COLD_TOL = 1e-8
-
-
-def rk4_pose(x: np.ndarray, u: np.ndarray, T: float, substeps: int = 1) -> np.ndarray:
-    """Return :func:`~dmpc.controllers.nmpc.unicycle.rk4_step` of one pose (3,) under one input (2,), in scalar math.
-
-    The same arithmetic as the array version, without its per-call array overhead (used by the shift of
-    the RTI mode, on the critical path of every sample).
-    """
-    px, py, th = float(x[0]), float(x[1]), float(x[2])
-    v, w = float(u[0]), float(u[1])
-    h = float(T) / int(substeps)
-    for _ in range(int(substeps)):
-        c1, s1 = v * math.cos(th), v * math.sin(th)
-        t2 = th + h / 2 * w
-        c2, s2 = v * math.cos(t2), v * math.sin(t2)
-        c4, s4 = v * math.cos(th + h * w), v * math.sin(th + h * w)
-        # k3 has the heading of k2 (theta' = omega does not depend on the state).
-        px = px + h / 6 * (c1 + 4 * c2 + c4)
-        py = py + h / 6 * (s1 + 4 * s2 + s4)
-        th = th + h * w
-    return np.array([px, py, th])
 
 
 def cache_dir() -> Path:

@@ -14,6 +14,7 @@ Only numpy is needed here; :func:`casadi_rk4` imports CasADi when called.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -27,6 +28,7 @@ __all__ = [
     "V_SAFE",
     "casadi_rk4",
     "exact_step",
+    "rk4_pose",
     "rk4_step",
     "rollout",
     "unicycle_rhs",
@@ -129,6 +131,27 @@ def exact_step(x: np.ndarray, u: np.ndarray, T: float) -> np.ndarray:
     return np.stack([x[..., 0] + dx, x[..., 1] + dy, th + dth], axis=-1)
 
 
+def rk4_pose(x: np.ndarray, u: np.ndarray, T: float, substeps: int = 1) -> np.ndarray:
+    """Return :func:`rk4_step` of one pose (3,) under one input (2,), in scalar math.
+
+    The same arithmetic as the array version, without its per-call array overhead (used by the shift of
+    the RTI mode and by :func:`rollout`, on the critical path of every sample).
+    """
+    px, py, th = float(x[0]), float(x[1]), float(x[2])
+    v, w = float(u[0]), float(u[1])
+    h = float(T) / int(substeps)
+    for _ in range(int(substeps)):
+        c1, s1 = v * math.cos(th), v * math.sin(th)
+        t2 = th + h / 2 * w
+        c2, s2 = v * math.cos(t2), v * math.sin(t2)
+        c4, s4 = v * math.cos(th + h * w), v * math.sin(th + h * w)
+        # k3 has the heading of k2 (theta' = omega does not depend on the state).
+        px = px + h / 6 * (c1 + 4 * c2 + c4)
+        py = py + h / 6 * (s1 + 4 * s2 + s4)
+        th = th + h * w
+    return np.array([px, py, th])
+
+
 def rollout(x0: np.ndarray, u: np.ndarray, T: float, substeps: int = 1, exact: bool = False) -> np.ndarray:
     """Predict the poses ``x(1..K)`` from ``x0`` (3,) under inputs ``u`` (K, 2).
 
@@ -142,7 +165,7 @@ def rollout(x0: np.ndarray, u: np.ndarray, T: float, substeps: int = 1, exact: b
     out = np.empty((u.shape[0], 3))
     x = x0
     for k in range(u.shape[0]):
-        x = exact_step(x, u[k], T) if exact else rk4_step(x, u[k], T, substeps)
+        x = exact_step(x, u[k], T) if exact else rk4_pose(x, u[k], T, substeps)
         out[k] = x
     return out
 
