@@ -293,10 +293,10 @@ def run_agent(fleet: Any, i: int, *, run_id: str | None = None, start: str | Non
                 if not heard:
                     raise StartTimeout("the run's identity is unknown: give --run-id, or start the leader")
             first = _first_step(t0, period)
-            plant.start(t0)
             _sleep_until(t0 + first * period, stop)
             if stop:
                 return {"first": first, "completed": first, "stopped": True}
+            plant.start(t0)  # the watchdog from the first step on (no command was sent before)
             agent.x = plant.sample(first * period)
             sched = Scheduler(team, transport, local=[i], publish_leader=False, plant=plant)
             transport.publish(agent.message(first, first * period))
@@ -369,8 +369,8 @@ def run_leader(fleet: Any, *, run_id: str | None = None, start: str | None = Non
             if given_id is not None:
                 transport.run_id = given_id
             first = _first_step(t0, period)
-            plant.start(t0)
             _sleep_until(t0 + first * period, stop)
+            plant.start(t0)  # the watchdog from the first step on (no command was sent before)
 
             def publish(k: int, x: np.ndarray) -> None:
                 msg = team.leader_message(k)
