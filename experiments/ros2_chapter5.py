@@ -38,6 +38,8 @@ FLEET = ROOT / "experiments" / "fleets" / "minilab-ros2.toml"
 
 def summary(res) -> dict:
     """Return the numbers of a run: formation error, latency per agent, message ages."""
+    from dmpc.io import versions
+
     err = res.tracking_error()
     lat = res.extras["odom_latency"]
     out = {
@@ -57,7 +59,7 @@ def summary(res) -> dict:
         "watchdog_steps": int(np.nansum(res.extras["watchdog"])),
         "odometry_refused": int(np.nansum(res.extras["odom_refused"])),
         "run_id": res.meta.get("runtime", {}).get("run_id"),
-        "versions": res.meta.get("versions"),
+        "versions": versions(),
     }
     return out
 

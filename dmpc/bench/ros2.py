@@ -41,7 +41,9 @@ def ros2_report(doc: dict[str, Any]) -> tuple[tuple[str, str], list[str]]:
         'write (`extras["odom_latency"]` of the recorded result; the leader, which runs a tracking law, reports '
         "its own at exit). Everything runs on this machine, one process per agent, the leader and the recorder, "
         "Cyclone DDS on loopback, a fleet at 10 Hz, with the other jobs of the shared machine going on: its load "
-        f"average is given with each case. Machine: {machine.get('cpu', '?')}, {machine.get('cores', '?')} cores, "
+        "average is given with each case, before and after (20 robots are 22 Python processes on the 2 cores, "
+        "which load the machine themselves: their tail is the time an agent waits for a core). "
+        f"Machine: {machine.get('cpu', '?')}, {machine.get('cores', '?')} cores, "
         f"Python {machine.get('python', '?')}. Measured by `benchmarks/ros2_latency.py` (not a timed test); "
         "numbers in `ros2/latency.json`.\n\n"
     )

@@ -92,14 +92,18 @@ def load_bag(path: str | Path, fleet: Any) -> SimulationResult:
 
 
 def _meta(fl: Any, steps: int, extra: Mapping[str, Any], **runtime: Any) -> dict[str, Any]:
+    from .recorder import robots_plant
+
     team = fl.team
-    return run_meta(team, label=fl.name, steps=steps, solver=fl.spec.get("solver"),
+    meta = run_meta(team, label=fl.name, steps=steps, solver=fl.spec.get("solver"),
                     solver_settings=dict(fl.spec.get("solver_settings") or {}), exchange=fl.spec.get("exchange"),
                     strategy={"type": "PerAgent"}, leader=repr(team.leader) if team.leader is not None else None,
                     channel=None, transport={"type": "Ros2Transport", "from": "bag"}, seed=None, tol=None,
                     disturbance=None, estimate_disturbance=False,
                     collision_graph=fl.spec.get("collision_graph"), runtime={"mode": "free", **runtime},
                     ros2=fl.ros2.describe(), fleet=str(fl.path) if fl.path else None, **extra)  # fmt: skip
+    meta["plant"] = robots_plant(fl.ros2)
+    return meta
 
 
 def _from_records(path: Path, fl: Any, topics: Mapping[str, Any], extra: Mapping[str, Any]) -> SimulationResult:

@@ -209,6 +209,9 @@ def ros2_command(args: argparse.Namespace) -> int:
         return 2
     print(f"dmpc ros2 agent {args.member}: completed step {info.get('completed')}"
           f"{' (stopped)' if info.get('stopped') else ''}")  # fmt: skip
+    refused = ((info.get("plant") or {}).get("odometry") or {}).get("refused")
+    if refused:
+        print(f"dmpc ros2 agent {args.member}: odometry refused: {refused}")
     lat = (info.get("plant") or {}).get("latency") or {}
     if lat.get("count"):
         print(f"dmpc ros2 agent {args.member}: odometry-in to cmd_vel-out over {lat['count']} steps: p50 "

@@ -18,7 +18,8 @@ Safety, as on a real robot
   whose own odometry is stale sends zero too;
 - :meth:`RobotPlant.halt` (end of run, ``SIGINT``/``SIGTERM``) stops the
   watchdog and sends zero Twists last: nothing else is sent after them;
-- refused odometry is counted per reason and never used.
+- refused odometry is counted per reason and never used (``odom_refused`` in the step record: the count since
+  the start of the run).
 
 Commands are ``geometry_msgs/Twist`` on ``cmd_vel`` (``TwistStamped`` when the
 member asks), with ROS 2's default QoS: reliable, volatile, keep-last 10.
@@ -101,7 +102,6 @@ class RobotPlant:
         self.nonfinite_commands = 0
         self.watchdog_trips = 0
         self._tripped = False
-        self._refused_seen = 0
         self._stats: dict[str, Any] = {}
         #: Seconds from the arrival of each step's odometry sample to its command going out.
         self.latencies: list[float] = []
@@ -208,11 +208,9 @@ class RobotPlant:
         else:
             raise ParameterError(f"no odometry on {self.member.odom} to start from")
         self.samples[k] = (s.stamp_ns if s is not None else -1, bool(fresh))
-        refused = self.feed.refused_total()
         self._stats = {"odom_age": now - s.stamp if s is not None else math.inf, "odom_fresh": float(fresh),
-                       "odom_refused": float(refused - self._refused_seen), "odom_recv": s.recv if s else math.nan,
+                       "odom_refused": float(self.feed.refused_total()), "odom_recv": s.recv if s else math.nan,
                        "odom_stamp": s.stamp if s else math.nan, "odom_lateness": now - grid}  # fmt: skip
-        self._refused_seen = refused
         return x
 
     def step(self, t: float, dt: float, x: Sequence[np.ndarray], u: Sequence[np.ndarray]) -> list[np.ndarray]:

@@ -38,7 +38,7 @@ from .msgs.nav import Odometry
 from .transport import RECORDS
 from .wire import SENSOR, STATE
 
-__all__ = ["BagSink", "run_recorder", "topics_of"]
+__all__ = ["BagSink", "robots_plant", "run_recorder", "topics_of"]
 
 
 class BagSink(Protocol):
@@ -59,6 +59,13 @@ class BagSink(Protocol):
     def abort(self) -> None:
         """Drop the bag."""
         ...
+
+
+def robots_plant(settings: Ros2Settings) -> dict[str, Any]:
+    """Return ``meta["plant"]`` of a ROS 2 run: the robots (not a model), with their limits and frames."""
+    return {"type": "RobotPlant", "robots": [m.describe() for m in settings.agents], "v_max": settings.v_max,
+            "omega_max": settings.omega_max, "watchdog": settings.watchdog,
+            "frames": [settings.odom_frame, settings.base_frame]}  # fmt: skip
 
 
 def topics_of(settings: Ros2Settings) -> list[tuple[str, type, Any]]:
@@ -193,5 +200,6 @@ def run_recorder(fleet: Any, out: str | Path, *, run_id: str | None = None, step
                         disturbance=None, estimate_disturbance=False, collision_graph=fleet.spec.get("collision_graph"),
                         runtime=runtime, ros2=settings.describe(), fleet=str(fleet.path) if fleet.path else None,
                         recorder={"messages": dict(counts), "bag": str(outdir)})  # fmt: skip
+        meta["plant"] = robots_plant(settings)
         result = assembler.result(meta)
     return result.save(outdir / "record", overwrite=overwrite)
