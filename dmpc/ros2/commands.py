@@ -46,7 +46,12 @@ def add_parsers(sub: Any) -> None:
         nargs="+",
         help="its namespace (e.g. minilab1); several names run several robots in one process",
     )
-    robot.add_argument("--x0", type=_pose, default=None, help="world pose at the start, X,Y,THETA (default 0,0,0)")
+    robot.add_argument(
+        "--x0",
+        type=_pose,
+        default=None,
+        help="world pose at the start, X,Y,THETA (default 0,0,0; write --x0=-1,2,0 when X < 0)",
+    )
     robot.add_argument("--physics", choices=("kinematic", "mujoco"), default="kinematic",
                        help="exact unicycle (default) or the Minilab in MuJoCo")  # fmt: skip
     robot.add_argument("--rate", type=float, default=50.0, help="odometry rate, Hz (default 50)")
@@ -65,7 +70,8 @@ def add_parsers(sub: Any) -> None:
         "--odom-origin",
         type=_pose,
         default=None,
-        help="world pose of its odometry frame, X,Y,THETA (default: odometry poses are world poses)",
+        help="world pose of its odometry frame, X,Y,THETA (default: odometry poses are world poses; write "
+        "--odom-origin=-1,2,0 when X < 0)",
     )
     robot.add_argument("--twist-stamped", action="store_true", help="take geometry_msgs/TwistStamped commands")
     robot.add_argument("--drive", choices=("diff", "omni"), default="diff", help="differential or omnidirectional")
@@ -118,6 +124,7 @@ def _robot(args: argparse.Namespace) -> int:
     domain, discovery, frames = args.domain, LOOPBACK if args.loopback else None, {}
     v_max, omega_max = args.v_max, args.omega_max
     members: dict[str, Any] = {}
+    settings = None
     if args.fleet is not None:
         from ..runtime.fleetfile import load_fleet
 
@@ -136,10 +143,16 @@ def _robot(args: argparse.Namespace) -> int:
         frames = {"odom_frame": settings.odom_frame, "base_frame": settings.base_frame}
         v_max = settings.v_max if v_max is None else v_max
         omega_max = settings.omega_max if omega_max is None else omega_max
+    from dataclasses import replace
+
     from .dds import DdsWire
+    from .member import open_wire
 
     stop = _stop_on_signals()
-    with DdsWire(domain, discovery, name=f"robot-{names[0]}") as wire:
+    name = f"robot-{names[0]}"
+    wire = (open_wire(replace(settings, domain=domain, discovery=discovery), name) if settings is not None
+            else DdsWire(domain, discovery, name=name))  # fmt: skip
+    with wire:
         robots = []
         for name in names:
             member = members.get(name)
@@ -162,8 +175,11 @@ def ros2_command(args: argparse.Namespace) -> int:
     """Run ``dmpc ros2 robot | agent | record | up``."""
     try:
         import cyclonedds  # noqa: F401
+        import rosbags  # noqa: F401
+        import zenoh  # noqa: F401  (the members reuse the runtime's loop pieces, which import it)
     except ImportError as exc:
-        print(f"dmpc ros2: needs the ros2 extra (pip install 'dmpc[ros2]'): {exc}", file=sys.stderr)
+        print(f"dmpc ros2: needs the ros2 and runtime extras (pip install 'dmpc[ros2,runtime]'): {exc}",
+              file=sys.stderr)  # fmt: skip
         return 1
     if args.ros2_command == "robot":
         return _robot(args)
