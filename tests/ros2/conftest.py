@@ -16,7 +16,7 @@ import pytest
 pytest.importorskip("cyclonedds")
 pytest.importorskip("rosbags")
 
-from foreign import LOOPBACK_XML, foreign_types  # noqa: E402
+from foreign import LOOPBACK_XML, foreign_types
 
 ROOT = Path(__file__).resolve().parents[2]
 CH5 = ROOT / "experiments" / "fleets" / "minilab-ros2.toml"

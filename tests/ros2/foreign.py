@@ -23,7 +23,6 @@ import types as pytypes
 from pathlib import Path
 
 from cyclonedds.core import Policy, Qos
-from cyclonedds.domain import DomainParticipant
 from cyclonedds.idl import IdlStruct
 from cyclonedds.idl import annotations as annotate
 from cyclonedds.idl import types as idl
