@@ -18,6 +18,10 @@ the :class:`Ros2Settings` of ``fleet.ros2``::
     interface = "wlan0"        # network interface (name or address)
     peers = ["192.168.1.11"]   # unicast peers, for networks that drop multicast
     multicast = true
+    # middleware = "zenoh"     # robots on rmw_zenoh or behind zenoh-bridge-ros2dds, instead of DDS:
+    # [ros2.zenoh]
+    # connect = ["192.168.1.10:7447"]   # the Zenoh router(s) every member connects to (rmw_zenohd, the bridge)
+    # route = "rmw_zenoh"      # or "bridge"; bridge_namespace = "/robot1" for a bridge with a namespace
 
     [[agents]]
     namespace = "minilab1"     # its robot's topics: /minilab1/odom, /minilab1/cmd_vel, /minilab1/dmpc/state
@@ -46,17 +50,53 @@ from ..errors import ParameterError
 from .discovery import Discovery, check_domain
 from .msgs.names import topic_name
 
-__all__ = ["LEADER_KEYS", "MEMBER_KEYS", "ROS2_KEYS", "Member", "Ros2Settings", "parse_ros2"]
+__all__ = [
+    "LEADER_KEYS",
+    "MEMBER_KEYS",
+    "MIDDLEWARES",
+    "ROS2_KEYS",
+    "Member",
+    "Ros2Settings",
+    "ZenohRoute",
+    "parse_ros2",
+]
 
 #: Keys of the ``[ros2]`` table.
 ROS2_KEYS = {"domain", "v_max", "omega_max", "odom_frame", "base_frame", "rate", "watchdog", "start_timeout",
-             "max_skew", "discovery"}  # fmt: skip
+             "max_skew", "discovery", "middleware", "zenoh"}  # fmt: skip
+#: Middlewares a ROS 2 fleet runs on: DDS (Cyclone DDS) or Zenoh (:mod:`dmpc.ros2.zenoh_wire`).
+MIDDLEWARES = ("dds", "zenoh")
 #: ROS 2 keys of an ``[[agents]]`` table.
 MEMBER_KEYS = {"namespace", "remap", "twist_stamped", "odom_origin"}
 #: ROS 2 keys of the ``[leader]`` table.
 LEADER_KEYS = {"namespace", "x0", "remap", "twist_stamped", "odom_origin"}
 _REMAP = {"cmd_vel", "odom"}
 _DISCOVERY = {"interface", "peers", "multicast", "max_participants"}
+_ZENOH = {"connect", "listen", "route", "bridge_namespace"}
+
+
+@dataclass(frozen=True)
+class ZenohRoute:
+    """How the members reach the robots over Zenoh (``[ros2.zenoh]``).
+
+    Attributes
+    ----------
+    connect : tuple of str
+        ``"host:port"`` of the Zenoh router(s) every member connects to (the robots' ``rmw_zenohd``, or a
+        ``zenoh-bridge-ros2dds``).
+    route : {"rmw_zenoh", "bridge"}
+        The robots' side (:class:`dmpc.ros2.zenoh_wire.ZenohWire`).
+    bridge_namespace : str
+        The bridge's namespace (``"/"``: none).
+    """
+
+    connect: tuple[str, ...]
+    route: str = "rmw_zenoh"
+    bridge_namespace: str = "/"
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-able description."""
+        return {"connect": list(self.connect), "route": self.route, "bridge_namespace": self.bridge_namespace}
 
 
 @dataclass(frozen=True)
@@ -128,6 +168,10 @@ class Ros2Settings:
         Seconds an odometry stamp may be ahead of the receiver's clock.
     discovery : Discovery, optional
         DDS discovery settings (``None``: Cyclone's defaults or ``CYCLONEDDS_URI``).
+    middleware : {"dds", "zenoh"}
+        What the members speak: DDS (ROS 2's default) or Zenoh (``rmw_zenoh``, the bridge).
+    zenoh : ZenohRoute, optional
+        The Zenoh endpoints and route (with ``middleware = "zenoh"``).
     """
 
     agents: tuple[Member, ...]
@@ -142,6 +186,8 @@ class Ros2Settings:
     start_timeout: float = 10.0
     max_skew: float = 0.1
     discovery: Discovery | None = None
+    middleware: str = "dds"
+    zenoh: ZenohRoute | None = None
 
     def members(self) -> list[Member]:
         """Every member's robot: the agents, then the leader."""
@@ -153,6 +199,7 @@ class Ros2Settings:
                 "odom_frame": self.odom_frame, "base_frame": self.base_frame, "rate": self.rate,
                 "watchdog": self.watchdog, "start_timeout": self.start_timeout, "max_skew": self.max_skew,
                 "discovery": None if self.discovery is None else self.discovery.describe(),
+                "middleware": self.middleware, "zenoh": None if self.zenoh is None else self.zenoh.describe(),
                 "members": [m.describe() for m in self.members()]}  # fmt: skip
 
 
@@ -210,6 +257,31 @@ def _member(where: str, name: str, table: Mapping[str, Any], x0: tuple[float, fl
                   record=topic_name(ns, "dmpc/record"), x0=x0,
                   odom_origin=None if origin is None else _pose(f"{where}.odom_origin", origin),
                   twist_stamped=stamped)  # fmt: skip
+
+
+def _zenoh(where: str, table: Any, required: bool) -> ZenohRoute | None:
+    if table is None:
+        if required:
+            raise ParameterError(f"{where}: middleware = 'zenoh' needs a [ros2.zenoh] table with connect = "
+                                 "['host:port', ...] (the robots' Zenoh router)")  # fmt: skip
+        return None
+    if not isinstance(table, Mapping):
+        raise ParameterError(f"{where} must be a table (connect, route, bridge_namespace)")
+    bad = sorted(set(table) - _ZENOH)
+    if bad:
+        raise ParameterError(f"{where} has unknown keys {bad}; known: {sorted(_ZENOH)}")
+    connect = table.get("connect")
+    ok = isinstance(connect, list) and connect and all(isinstance(c, str) and c.rpartition(":")[2].isdigit()
+                                                        for c in connect)  # fmt: skip
+    if not ok:
+        raise ParameterError(f"{where}.connect must be a list of 'host:port' endpoints, got {connect!r}")
+    route = table.get("route", "rmw_zenoh")
+    if route not in ("rmw_zenoh", "bridge"):
+        raise ParameterError(f"{where}.route must be 'rmw_zenoh' or 'bridge', got {route!r}")
+    ns = table.get("bridge_namespace", "/")
+    if not isinstance(ns, str):
+        raise ParameterError(f"{where}.bridge_namespace must be a string, got {ns!r}")
+    return ZenohRoute(tuple(connect), route, ns)
 
 
 def _start_pose(where: str, x0: Sequence[float]) -> tuple[float, float, float]:
@@ -297,8 +369,12 @@ def parse_ros2(
         discovery = Discovery(interface=disc.get("interface"), peers=tuple(disc.get("peers", ())),
                               multicast=disc.get("multicast"),
                               max_participants=disc.get("max_participants", 100))  # fmt: skip
+    middleware = table.get("middleware", "dds")
+    if middleware not in MIDDLEWARES:
+        raise ParameterError(f"{w}.middleware must be one of {MIDDLEWARES}, got {middleware!r}")
+    zenoh = _zenoh(f"{w}.zenoh", table.get("zenoh"), required=middleware == "zenoh")
     return Ros2Settings(
-        agents=tuple(members), leader=lead, domain=domain,
+        agents=tuple(members), leader=lead, domain=domain, middleware=middleware, zenoh=zenoh,
         v_max=_positive(f"{w}.v_max", table.get("v_max", 0.8)),
         omega_max=_positive(f"{w}.omega_max", table.get("omega_max", 2.0)),
         odom_frame=_frame(f"{w}.odom_frame", table.get("odom_frame", "odom")),

@@ -138,7 +138,20 @@ def fleet_period(team: Team, settings: Ros2Settings, rate: float | None) -> floa
 
 
 def open_wire(settings: Ros2Settings, name: str) -> Any:
-    """Open this member's DDS wire on the fleet's domain (``ROS_DOMAIN_ID`` when the file names none)."""
+    """Open this member's wire on the fleet's domain (``ROS_DOMAIN_ID`` when the file names none).
+
+    DDS (:class:`~dmpc.ros2.dds.DdsWire`) by default; with ``[ros2] middleware = "zenoh"`` a
+    :class:`~dmpc.ros2.zenoh_wire.ZenohWire` to the routers of ``[ros2.zenoh]``.
+    """
+    if settings.middleware == "zenoh" and settings.zenoh is not None:
+        from .discovery import domain_from_env
+        from .zenoh_wire import ZenohWire
+
+        z = settings.zenoh
+        domain = settings.domain if settings.domain is not None else domain_from_env()
+        node = "dmpc_" + "".join(c if c.isalnum() else "_" for c in name)
+        return ZenohWire(list(z.connect), route=z.route, domain=domain, bridge_namespace=z.bridge_namespace,
+                         node_name=node)  # fmt: skip
     from .dds import DdsWire
 
     return DdsWire(settings.domain, settings.discovery, name=name)

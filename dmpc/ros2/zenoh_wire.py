@@ -69,8 +69,28 @@ __all__ = ["REFUSALS", "ROUTES", "ZenohPublisher", "ZenohSubscription", "ZenohWi
 
 #: The two ways to reach ROS 2 robots over Zenoh.
 ROUTES = ("rmw_zenoh", "bridge")
+#: How a wire joins the robots' Zenoh network (:class:`ZenohWire`'s ``mode``).
+MODES = ("client", "peer")
+#: Seconds a client wire waits at start for one of its endpoints (the robots' router) to answer.
+CLIENT_TIMEOUT_S = 10.0
 #: Why a received sample was not delivered.
 REFUSALS = ("attachment", "type", "type_hash", "undecodable", "callback")
+
+
+def _wire_config(mode: str, listen: str | None, connect: Sequence[str]) -> zenoh.Config:
+    """Return the session configuration of a wire: the project's (:func:`session_config`), as a client or a peer.
+
+    A client keeps retrying its endpoints in the background (a router that starts later is still reached); a
+    peer connects to the routers and peers the gossip announces, like rmw_zenoh's nodes.
+    """
+    cfg = session_config(listen, connect)
+    if mode == "client":
+        cfg.insert_json5("mode", '"client"')
+        # A client's session opens once it reaches one of its endpoints: wait for it up to CLIENT_TIMEOUT_S.
+        cfg.insert_json5("connect/timeout_ms", str(int(CLIENT_TIMEOUT_S * 1000)))
+    else:
+        cfg.insert_json5("scouting/gossip/autoconnect", '["router", "peer"]')
+    return cfg
 
 
 def _message_class(msgtype: object) -> type:
@@ -211,8 +231,14 @@ class ZenohWire:
     connect : sequence of str
         ``"host:port"`` endpoints to connect to: the robots' ``rmw_zenohd`` router (port 7447 by default) or
         their bridge's listening endpoint.
+    mode : {"client", "peer"}
+        ``"client"`` (default): every sample goes through the endpoints of ``connect`` (the robots' router
+        routes it to their nodes; a Zenoh 1.x router does not broker data between two *peers* that are not
+        connected to each other, measured: 0 of 20 samples, against 20 of 20 for clients). ``"peer"``:
+        a peer that also listens on ``listen`` and connects to the peers the router's gossip announces, as
+        rmw_zenoh's own nodes do.
     listen : str, optional
-        ``"host:port"`` to listen on as well (other peers may then connect to this process).
+        ``"host:port"`` to listen on (``mode="peer"`` only; other peers may then connect to this process).
     route : {"rmw_zenoh", "bridge"}
         The robots' side: ROS 2 on ``rmw_zenoh``, or ROS 2 on DDS behind ``zenoh-bridge-ros2dds``.
     domain : int
@@ -234,6 +260,7 @@ class ZenohWire:
         self,
         connect: Sequence[str],
         *,
+        mode: str = "client",
         listen: str | None = None,
         route: str = "rmw_zenoh",
         domain: int = 0,
@@ -246,14 +273,18 @@ class ZenohWire:
         if isinstance(connect, str):
             raise ParameterError(f"connect must be a sequence of 'host:port' endpoints, got the string {connect!r}")
         self.route, self.domain = route, check_domain(domain)
-        self.connect, self.listen = [str(c) for c in connect], listen
+        if mode not in MODES:
+            raise ParameterError(f"mode must be one of {MODES}, got {mode!r}")
+        if mode == "client" and listen is not None:
+            raise ParameterError("listen= needs mode='peer' (a Zenoh client listens nowhere)")
+        self.mode, self.connect, self.listen = mode, [str(c) for c in connect], listen
         self.bridge_namespace = "/" if bridge_namespace in ("", "/") else validate_topic_name(bridge_namespace)
         self.node_name = validate_topic_name(node_name)[1:]
         if "/" in self.node_name:
             raise ParameterError(f"node_name must be one name without '/', got {node_name!r}")
         self.node_namespace = "/" if node_namespace in ("", "/") else validate_topic_name(node_namespace)
         try:
-            self.session = zenoh.open(session_config(listen, self.connect))
+            self.session = zenoh.open(_wire_config(mode, listen, self.connect))
         except (zenoh.ZError, ValueError) as exc:
             raise WireError(f"Zenoh could not open a session (connect={self.connect}, listen={listen}): {exc}") from exc
         self.zid = str(self.session.info.zid())
@@ -344,7 +375,7 @@ class ZenohWire:
         node = f"{self.node_namespace.rstrip('/')}/{self.node_name}" if self.route == "rmw_zenoh" else None
         namespace = self.bridge_namespace if self.route == "bridge" else None
         return {"middleware": "zenoh", "zenoh": zenoh_version(), "route": self.route, "domain": self.domain,
-                "connect": list(self.connect), "listen": self.listen, "zid": self.zid, "bridge_namespace": namespace,
+                "mode": self.mode, "connect": list(self.connect), "listen": self.listen, "zid": self.zid, "bridge_namespace": namespace,
                 "node": node}  # fmt: skip
 
     def close(self) -> None:
