@@ -375,8 +375,8 @@ class ZenohWire:
         node = f"{self.node_namespace.rstrip('/')}/{self.node_name}" if self.route == "rmw_zenoh" else None
         namespace = self.bridge_namespace if self.route == "bridge" else None
         return {"middleware": "zenoh", "zenoh": zenoh_version(), "route": self.route, "domain": self.domain,
-                "mode": self.mode, "connect": list(self.connect), "listen": self.listen, "zid": self.zid, "bridge_namespace": namespace,
-                "node": node}  # fmt: skip
+                "mode": self.mode, "connect": list(self.connect), "listen": self.listen, "zid": self.zid,
+                "bridge_namespace": namespace, "node": node}  # fmt: skip
 
     def close(self) -> None:
         """Close every publisher and subscription, the node's token and the session (idempotent)."""
