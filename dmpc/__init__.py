@@ -78,6 +78,7 @@ __all__ = [
     "simulate",
 ]
 
+
 def load(path: Any, fleet: Any = None) -> SimulationResult:
     """Read a run back: a result saved by :meth:`SimulationResult.save`, or a ROS 2 run's rosbag2.
 

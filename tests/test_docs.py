@@ -20,8 +20,15 @@ def _blocks(path: Path) -> list[str]:
 
 WITH_CODE = [p for p in FILES if _blocks(p)]
 #: Optional extras a page's code needs: (text in the code, module) -> skipped without it.
-NEEDS = (("dmpc.runtime", "zenoh"), ("UnicycleNMPC", "casadi"), ("nmpc", "casadi"), ("MuJoCoPlant", "mujoco"),
-         ("dmpc.ros2", "cyclonedds"), ("dmpc.ros2", "rosbags"), ("ZenohWire", "zenoh"))
+NEEDS = (
+    ("dmpc.runtime", "zenoh"),
+    ("UnicycleNMPC", "casadi"),
+    ("nmpc", "casadi"),
+    ("MuJoCoPlant", "mujoco"),
+    ("dmpc.ros2", "cyclonedds"),
+    ("dmpc.ros2", "rosbags"),
+    ("ZenohWire", "zenoh"),
+)
 
 
 @pytest.mark.slow

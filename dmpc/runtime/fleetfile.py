@@ -223,8 +223,10 @@ class Fleet:
             If ``member`` is not a member of this fleet.
         """
         if not self.endpoints:
-            raise ParameterError(f"fleet {self.name!r} names no Zenoh endpoints ([[agents]] endpoint = 'host:port'): "
-                                 "run it on ROS 2 (`dmpc ros2 agent`, `dmpc ros2 up`) or give every agent one")
+            raise ParameterError(
+                f"fleet {self.name!r} names no Zenoh endpoints ([[agents]] endpoint = 'host:port'): "
+                "run it on ROS 2 (`dmpc ros2 agent`, `dmpc ros2 up`) or give every agent one"
+            )
         m = member if isinstance(member, int) else member_from_name(str(member))
         if m is None or m not in self.members():
             lead = ", leader" if self.team.leader is not None else ""

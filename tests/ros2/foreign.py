@@ -178,8 +178,10 @@ class ForeignRobot:
         header = t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=stamp_ns // 10**9,
                                                                                  nanosec=stamp_ns % 10**9),
                                           frame_id=frame or self.odom_frame)  # fmt: skip
-        pose = t["geometry_msgs/msg/Pose"](position=t["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
-                                           orientation=t["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw))
+        pose = t["geometry_msgs/msg/Pose"](
+            position=t["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
+            orientation=t["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
+        )
         msg = self.Odometry(header=header, child_frame_id=child or self.base_frame)
         msg.pose.pose = pose
         msg.twist.twist.linear.x, msg.twist.twist.angular.z = float(self.cmd[0]), float(self.cmd[1])

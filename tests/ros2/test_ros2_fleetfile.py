@@ -47,7 +47,12 @@ def test_ros2_keys_remaps_origins_and_defaults(tmp_path):
     s = _fleet(tmp_path, text).ros2
     a = s.agents[0]
     assert (a.namespace, a.cmd_vel, a.odom, a.twist_stamped, a.odom_origin) == (
-        "minilab1", "/safety/cmd", "/minilab1/odometry/filtered", True, (-1.0, -1.0, 0.0))
+        "minilab1",
+        "/safety/cmd",
+        "/minilab1/odometry/filtered",
+        True,
+        (-1.0, -1.0, 0.0),
+    )
     assert s.domain == 42 and s.rate == 10.0
 
 
@@ -67,7 +72,7 @@ def test_ros2_keys_remaps_origins_and_defaults(tmp_path):
         ('namespace = "minilab1"', 'namespace = "minilab1"\ntwist_stamped = 1', r"twist_stamped must be true"),
         ('interface = "lo"', "interface = 3", r"discovery interface must be a non-empty string"),
         ("multicast = false", 'multicast = "no"', r"discovery multicast must be true, false"),
-        ("interface = \"lo\"", "interface = \"lo\"\nports = 1", r"discovery has unknown keys \[.ports.\]"),
+        ('interface = "lo"', 'interface = "lo"\nports = 1', r"discovery has unknown keys \[.ports.\]"),
         ("[leader]\n", "[leader]\nx0 = [0.0]\n", r"leader.x0 must be a pose"),
     ],
 )
