@@ -20,6 +20,13 @@ class ParameterError(DMPCError, ValueError):
     """A parameter is out of its admissible range (sign, bounds, finiteness...)."""
 
 
+class ParameterTypeError(ParameterError, TypeError):
+    """A parameter has the wrong type (a string where a number is wanted, a path that is not a path).
+
+    Both a :class:`ParameterError` (so a ``ValueError``) and a ``TypeError``.
+    """
+
+
 class GraphError(DMPCError, ValueError):
     """An adjacency matrix or topology violates its structural requirements."""
 
@@ -39,6 +46,18 @@ class SolverFailure(DMPCError, RuntimeError):
         super().__init__(message)
         self.problem = problem
         self.result = result
+
+
+class ResultFileError(DMPCError, OSError):
+    """A saved result is missing, incomplete, altered or inconsistent, or cannot be written (naming the file)."""
+
+
+class SaveConflictError(ResultFileError, FileExistsError):
+    """A save was refused because its target is taken.
+
+    Another save into the same directory is in progress, or the directory already holds a result (or other
+    files) and ``overwrite`` was not given.
+    """
 
 
 class DMPCWarning(UserWarning):

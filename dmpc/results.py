@@ -32,7 +32,7 @@ field              shape                  meaning
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -459,30 +459,53 @@ def load(path: str | Path) -> SimulationResult:
         The directory is missing, incomplete or altered (see :func:`dmpc.io.load_arrays`).
     """
     arrays, doc = io.load_arrays(path)
+    meta_file = Path(path) / "meta.json"
     kind = doc.get("kind")
     if not isinstance(kind, str):
-        raise io.ResultFileError(f"{path}: meta.json names no result kind")
+        raise io.ResultFileError(f"{meta_file} names no result kind")
     required = ("t", "y", "status", "solve_time", "iterations", "fallback", "graph_index")
     missing = [f for f in required if f not in arrays]
     if missing:
         raise io.ResultFileError(f"{path}: the result has no {', '.join(missing)} table(s)")
     cls = result_class(kind)
-    T = io.require_positive(doc, "T", Path(path) / "meta.json")
+    T = io.require_positive(doc, "T", meta_file)
     meta = dict(doc["meta"])
     meta.pop("T")
     fields: dict[str, Any] = {name: arrays.pop(name, None) for name in _FIELDS}
-    states = sorted((int(k[2:]), v) for k, v in arrays.items() if k.startswith("x."))
-    inputs = sorted((int(k[2:]), v) for k, v in arrays.items() if k.startswith("u."))
+    try:
+        states = sorted((int(k[2:]), v) for k, v in arrays.items() if k.startswith("x."))
+        inputs = sorted((int(k[2:]), v) for k, v in arrays.items() if k.startswith("u."))
+    except ValueError:
+        raise io.ResultFileError(f"{meta_file}: a per-agent table is not named x.<agent> or u.<agent>") from None
     extras = {k[len("extras.") :]: v for k, v in arrays.items() if k.startswith("extras.")}
-    return cls(
-        **fields,
-        T=T,
-        meta=meta,
-        extras=extras,
-        kind=kind,
-        agent_states=tuple(v for _, v in states) or None,
-        agent_inputs=tuple(v for _, v in inputs) or None,
-    )
+    agent_states = tuple(v for _, v in states) or None
+    agent_inputs = tuple(v for _, v in inputs) or None
+    _check_fit(fields, agent_states, agent_inputs, Path(path))
+    return cls(**fields, T=T, meta=meta, extras=extras, kind=kind, agent_states=agent_states,
+               agent_inputs=agent_inputs)  # fmt: skip
+
+
+def _check_fit(fields: Mapping[str, Any], states: Sequence[np.ndarray] | None, inputs: Sequence[np.ndarray] | None,
+               path: Path) -> None:  # fmt: skip
+    """Refuse loaded tables that do not fit together as one run (K samples, N agents): a consistent tampering."""
+    t, y = fields["t"], fields["y"]
+    problems = []
+    if t.ndim != 1 or t.shape[0] < 1 or y.ndim != 3 or y.shape[0] != t.shape[0]:
+        problems.append(f"t {t.shape} and y {y.shape} are not (K,) and (K, N, p)")
+    else:
+        K, N = y.shape[:2]
+        want = {"status": (K - 1, N), "solve_time": (K - 1, N), "iterations": (K - 1, N), "fallback": (K - 1, N),
+                "graph_index": (K - 1,)}  # fmt: skip
+        problems += [f"{k} {fields[k].shape} is not {w}" for k, w in want.items() if fields[k].shape != w]
+        for name, lead in (("x", (K, N)), ("u", (K - 1, N)), ("du", (K - 1, N)), ("leader", (K,))):
+            arr = fields.get(name)
+            if arr is not None and (arr.ndim != len(lead) + 1 or arr.shape[: len(lead)] != lead):
+                problems.append(f"{name} {arr.shape} does not start with {lead}")
+        for name, per, rows in (("x", states, K), ("u", inputs, K - 1)):
+            if per is not None and (len(per) != N or any(a.ndim != 2 or a.shape[0] != rows for a in per)):
+                problems.append(f"the per-agent {name} tables are not {N} tables of {rows} rows")
+    if problems:
+        raise io.ResultFileError(f"{path}: the tables do not fit together as one run: {'; '.join(problems)}")
 
 
 # ---------------------------------------------------------------------------- summary tables
