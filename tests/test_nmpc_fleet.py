@@ -79,7 +79,8 @@ def test_one_fleet_step_equals_the_per_agent_rti(shooting: str) -> None:
     got = fl.solve(x1, p["ref"], p["up"], p["ur"], warm, own, cw, keys=range(5))
     want = _per_agent(c, x1, p["ref"], p["up"], p["ur"], warm, own, cw)
     for i, (U, info) in enumerate(want):
-        assert got.success[i] and info.success and got.steps[i] == info.iterations == 1
+        assert got.success[i] and info.success and got.steps[i] == info.iterations
+        assert got.status[i] == info.status == "rti_solved"
         assert np.abs(got.U[i] - U).max() < TOL
         assert np.abs(got.X[i] - info.solution.X).max() < TOL
         assert got.cost[i] == pytest.approx(info.cost, rel=1e-10)
@@ -111,13 +112,21 @@ def test_nonfinite_and_infeasible_members_fail_alone() -> None:
     warm[2] = NMPCSolution(np.full((9, 3), np.nan), np.zeros((8, 2)), np.zeros((8, 0)))  # a non-finite warm start
     up[3] = [1.2, 0.0]  # v(k-1) = 1.2 > v_max + dv_max: no admissible first input
     got = fl.solve(x, p["ref"], up, p["ur"], warm)
-    assert got.status[1] == got.status[2] == "rti_nonfinite"
-    assert got.status[3] == "rti_qp_infeasible"
+    assert got.status[1] == "rti_nonfinite"
+    # The broken warm start and the infeasible QP go to the IPOPT fallback: from a cold start it solves the
+    # first, and fails on the second; the statuses say what happened.
+    assert got.status[2] == "rti_fallback_ipopt" and got.details[2]["rti_status"] == "rti_nonfinite"
+    assert got.status[3] == "rti_fallback_ipopt_failed" and got.details[3]["rti_status"] == "rti_qp_infeasible"
     # The per-agent mode reports the same for the members it can take (it refuses a non-finite pose).
     assert c.solve(x[3], p["ref"][3], u_prev=up[3], u_ref=p["ur"][3], warm_start=warm[3])[1].status == got.status[3]
     assert c.solve(x[2], p["ref"][2], u_prev=up[2], u_ref=p["ur"][2], warm_start=warm[2])[1].status == got.status[2]
-    assert got.success.tolist() == [True, False, False, False, True]
-    assert np.isnan(got.cost[1:4]).all()
+    assert got.success.tolist() == [True, False, True, False, True]
+    assert np.isnan(got.cost[[1, 3]]).all() and np.isfinite(got.cost[[0, 2, 4]]).all()
+    # Without the fallback, the iteration's own statuses.
+    c0 = UnicycleNMPC(Hp=8, solver_options={"dmpc.fallback": "none"}, **KW)
+    got0 = FleetRTI(c0).solve(x, p["ref"], up, p["ur"], warm)
+    assert got0.status[1:4] == ["rti_nonfinite", "rti_nonfinite", "rti_qp_infeasible"]
+    assert got0.success.tolist() == [True, False, False, False, True]
     for i in (0, 4):
         U, _ = c.solve(x[i], p["ref"][i], u_prev=up[i], u_ref=p["ur"][i], warm_start=warm[i])
         assert np.abs(got.U[i] - U).max() < TOL
@@ -133,6 +142,12 @@ def test_a_kernel_that_throws_fails_the_members_not_the_call(monkeypatch) -> Non
     monkeypatch.setattr(fl, "solve_batch", broken)
     p = _problems(c, 3, seed=2)
     got = fl.solve(p["x"], p["ref"], p["up"], p["ur"])
+    # Every member falls back to IPOPT (and says so); without the fallback, every member fails.
+    assert got.success.all() and set(got.status) == {"rti_fallback_ipopt"}
+    assert {d["rti_status"] for d in got.details} == {"rti_qp_failed"}
+    fl0 = FleetRTI(UnicycleNMPC(Hp=6, solver_options={"dmpc.fallback": "none"}, **KW))
+    monkeypatch.setattr(fl0, "solve_batch", broken)
+    got = fl0.solve(p["x"], p["ref"], p["up"], p["ur"])
     assert not got.success.any() and set(got.status) == {"rti_qp_failed"}
 
 
@@ -186,7 +201,7 @@ def test_batched_team_equals_the_per_agent_rti_team() -> None:
     assert np.abs(np.asarray(fleet.x) - np.asarray(per.x)).max() < TOL
     assert np.abs(np.asarray(fleet.u) - np.asarray(per.u)).max() < TOL
     _bounds_hold(fleet)
-    assert np.abs(np.diff(np.asarray(fleet.u)[..., 0], axis=0)).max() == pytest.approx(0.1, abs=1e-9)  # rate active
+    assert np.abs(np.diff(np.asarray(fleet.u)[..., 0], axis=0)).max() == pytest.approx(0.1, abs=1e-8)  # rate active
     desc = fleet.meta["strategy"]
     assert desc["type"] == "Batched" and desc["solver"].endswith("FleetRTI")
     assert desc["fleet"]["type"] == "FleetRTI" and "kernel" in desc["fleet"]

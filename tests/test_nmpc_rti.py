@@ -53,7 +53,7 @@ def test_compiled_and_interpreted_linearisations_agree(tmp_path, monkeypatch) ->
     built = rti.RTISolver(s, 2, compile=True, cache=tmp_path)
     if not built.compiled:  # pragma: no cover - depends on the machine
         pytest.skip("no working C compiler")
-    assert len(list(tmp_path.glob("*.so"))) == 1
+    assert len(list(tmp_path.glob("dmpc_rti_lin*.so"))) == 1
     rng = np.random.default_rng(1)
     args = (rng.uniform(-2, 2, (plain.n_in, 6)), rng.uniform(-1, 1, 3))
     for got, want in zip(built.linearize(*args), plain.linearize(*args), strict=True):
@@ -69,7 +69,7 @@ def test_compiled_and_interpreted_linearisations_agree(tmp_path, monkeypatch) ->
         G[:, -1] += lin[0:3, k] - args[0][5:8, k]
         assert np.allclose(plain.linearize(*args)[1].full()[3 * k : 3 * k + 3], G, atol=1e-12)
     again = rti.RTISolver(s, 2, compile=True, cache=tmp_path)  # cache hit: nothing new compiled
-    assert again.compiled and len(list(tmp_path.glob("*.so"))) == 1
+    assert again.compiled and len(list(tmp_path.glob("dmpc_rti_lin*.so"))) == 1
     # No compiler on the path: the interpreted function is used.
     monkeypatch.setattr(rti.shutil, "which", lambda name: None)
     assert rti.compile_function(plain.interpreted, tmp_path / "other") is None
@@ -103,9 +103,9 @@ def test_iterated_rti_converges_to_the_ipopt_solution() -> None:
     ip = _ctrl("ipopt", pb["Hp"], solver_options={"tol": 1e-10})
     U_ip, i_ip = ip.solve(pb["x"], pb["ref"], u_prev=pb["u_prev"], neighbors=pb["nb"])
     assert i_ip.success and i_ip.max_slack < 1e-6
-    c = _ctrl("rti", pb["Hp"])
+    c = _ctrl("rti", pb["Hp"], solver_options={"dmpc.step_tol": 1e-9})
     U, info = c.solve(pb["x"], pb["ref"], u_prev=pb["u_prev"], neighbors=pb["nb"])  # cold: iterated
-    assert info.success and info.iterations > 1 and info.details["step_norm"] < rti.COLD_TOL
+    assert info.status == "rti_solved" and info.iterations > 1 and info.details["step_norm"] < 1e-9
     assert np.allclose(U, U_ip, atol=1e-5)
     # IPOPT's slacks end at -1e-8 (interior point), worth -1e3 * 36 * 1e-8 in the cost.
     assert info.cost == pytest.approx(i_ip.cost, rel=1e-5)
@@ -233,9 +233,10 @@ def test_condensed_qp_equals_an_independent_sparse_formulation() -> None:
     Xb = np.vstack([pb["x"] + [0.02, -0.01, 0.05], uni.rollout(pb["x"], Ub, c.T) + rng.normal(0, 0.02, (pb["Hp"], 3))])
     own = pb["ref"][:, :2] - 0.03
     guess = NMPCSolution(Xb, Ub, np.zeros((pb["Hp"], 3)))
-    U, info = c.solve(pb["x"], pb["ref"], u_prev=pb["u_prev"], neighbors=pb["nb"], warm_start=guess, own_plan=own,
-                      consistency=3.0)  # fmt: skip
-    assert info.success and info.iterations == 1
+    p, _ = c._parameters(pb["x"], pb["ref"], pb["u_prev"], None, pb["nb"], own, 3.0)
+    step = c._rti.gauss_newton_step(p, guess)  # one QP from the guess (what every iteration builds on)
+    assert step.ok[0] and step.status == ["rti_solved"]
+    U = step.U[0]
     U_ref = _sparse_qp(c, pb, Xb, Ub, own, 3.0)
     assert np.abs(U - U_ref).max() < 1e-6
     # The speed-rate bound is active (the test exercises the general rows of the QP).
@@ -244,18 +245,29 @@ def test_condensed_qp_equals_an_independent_sparse_formulation() -> None:
 
 
 def test_infeasible_qp_is_a_failed_solve() -> None:
+    # v(k-1) = 1.2 > v_max + dv_max: no admissible first input.  RTI's QP is infeasible, the IPOPT fallback
+    # fails too, and the status says both.
     c = UnicycleNMPC(Hp=8, v_bounds=0.8, dv_bounds=0.1, method="rti")
-    # v(k-1) = 1.2 > v_max + dv_max: no admissible first input.
     _, info = c.solve([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], u_prev=[1.2, 0.0])
-    assert not info.success and info.status.startswith("rti_qp_")
+    assert not info.success and info.status == "rti_fallback_ipopt_failed"
+    assert info.details["rti_status"] == "rti_qp_infeasible" and info.details["fallback"] == "ipopt"
     assert np.isnan(info.cost)
+    # Without the fallback: the QP's own status.
+    c = UnicycleNMPC(Hp=8, v_bounds=0.8, dv_bounds=0.1, method="rti", solver_options={"dmpc.fallback": "none"})
+    _, info = c.solve([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], u_prev=[1.2, 0.0])
+    assert not info.success and info.status == "rti_qp_infeasible" and np.isnan(info.cost)
 
 
-def test_nonfinite_warm_start_is_a_failed_solve() -> None:
-    c = UnicycleNMPC(Hp=8, method="rti")
+def test_nonfinite_warm_start_is_a_failed_rti_solve() -> None:
     bad = NMPCSolution(np.full((9, 3), np.nan), np.zeros((8, 2)), np.zeros((8, 0)))
+    c = UnicycleNMPC(Hp=8, method="rti", solver_options={"dmpc.fallback": "none"})
     _, info = c.solve([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], warm_start=bad)
     assert not info.success and info.status == "rti_nonfinite"
+    # With the default fallback, IPOPT solves from a cold start and the status says so.
+    c = UnicycleNMPC(Hp=8, method="rti")
+    U, info = c.solve([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], warm_start=bad)
+    assert info.success and info.status == "rti_fallback_ipopt" and info.details["rti_status"] == "rti_nonfinite"
+    assert np.isfinite(U).all() and np.isfinite(info.cost)
 
 
 # ----------------------------------------------------------------------------- closed loop
@@ -276,7 +288,7 @@ def _track(method: str, steps: int, jump: tuple[int, np.ndarray] | None = None, 
         warm = c.shift(sol, x) if sol is not None else None
         U, info = c.solve(x, r, u_prev=up, u_ref=input_reference(c, x, r), warm_start=warm)
         ok.append(info.success)
-        norms.append(info.details.get("step_norm", 0.0))
+        norms.append(info.details.get("first_step_norm", 0.0))
         sol = info.solution if info.success else warm
         u = U[0] if info.success else np.clip(up, c.settings.u_lower, c.settings.u_upper)
         up = u
@@ -285,7 +297,7 @@ def _track(method: str, steps: int, jump: tuple[int, np.ndarray] | None = None, 
         us.append(u)
     X, U = np.array(xs), np.array(us)
     err = np.linalg.norm(X[:, :2] - ref_all[: steps + 1, :2], axis=1)
-    return dict(x=X, u=U, ok=np.array(ok), err=err, step=np.array(norms), ctrl=c)
+    return dict(x=X, u=U, ok=np.array(ok), err=err, first=np.array(norms), ctrl=c)
 
 
 def _bounds_hold(run: dict) -> None:
@@ -330,7 +342,7 @@ def test_large_pose_jump_recovers() -> None:
     rt = _track("rti", 120, jump)
     assert rt["ok"].all() and np.all(np.isfinite(rt["x"]))
     _bounds_hold(rt)
-    assert rt["step"][60] > 0.1  # the step after the jump is large: the linearisation point was far off
+    assert rt["first"][60] > 0.1  # the first step after the jump is large: the linearisation point was far off
     assert rt["err"][61] > 0.5 and rt["err"][-1] < 0.05
 
 

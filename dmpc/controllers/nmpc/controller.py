@@ -39,9 +39,15 @@ import numpy as np
 
 from ...errors import DimensionError, ParameterError
 from ...validation import as_array, as_bounds, positive_float, positive_int
+from .objective import avoidance_residuals, objective, parameter_offsets, parameter_symbols
+from .options import check_solver_options, dmpc_options
 from .unicycle import OMEGA_MAX, V_HARDWARE_MAX, V_SAFE, casadi_rk4, rk4_step, rollout
 
 __all__ = ["NMPCInfo", "NMPCSettings", "NMPCSolution", "UnicycleNMPC"]
+
+#: Largest violation of the input and rate bounds a successful plan may have (IPOPT relaxes its bounds by
+#: ``bound_relax_factor = 1e-8``; the QPs of the RTI mode meet them to 1e-9).
+BOUND_TOL = 1e-7
 
 #: IPOPT return statuses accepted as a usable solution.
 ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -197,6 +203,27 @@ class NMPCSettings:
         put(self, "keep_right_range", positive_float("keep_right_range", self.keep_right_range))
         if self.method not in METHODS:
             raise ParameterError(f"method must be one of {METHODS}, got {self.method!r}")
+        put(self, "_dmpc", dmpc_options(self.solver_options))
+
+    @property
+    def step_tol(self) -> float:
+        """Largest inf-norm of the last RTI input step of a solved plan (``solver_options["dmpc.step_tol"]``)."""
+        return self._dmpc["step_tol"]  # type: ignore[attr-defined]
+
+    @property
+    def defect_tol(self) -> float:
+        """Largest gap between a plan's states and its rollout, m and rad (``"dmpc.defect_tol"``)."""
+        return self._dmpc["defect_tol"]  # type: ignore[attr-defined]
+
+    @property
+    def max_iter(self) -> int:
+        """Gauss-Newton QPs per RTI solve (``"dmpc.max_iter"``)."""
+        return self._dmpc["max_iter"]  # type: ignore[attr-defined]
+
+    @property
+    def fallback(self) -> str:
+        """What an unsolved RTI solve turns to: ``"ipopt"`` or ``"none"`` (``"dmpc.fallback"``)."""
+        return self._dmpc["fallback"]  # type: ignore[attr-defined]
 
     @property
     def u_lower(self) -> np.ndarray:
@@ -287,33 +314,46 @@ class NMPCSolution:
 class NMPCInfo:
     """Outcome of one :meth:`UnicycleNMPC.solve`.
 
+    Every field is checked, not copied from the solver: the plan is the solver's inputs clipped to the
+    bounds; ``predicted``, ``max_slack`` and ``cost`` are those of the plan's RK4 rollout from the
+    measured pose; ``success`` holds only when the solver's own residuals prove the plan (see
+    ``status``).
+
     Attributes
     ----------
     status : str
-        IPOPT return status (``"exception: ..."`` if the call raised).
+        IPOPT mode: IPOPT's return status (``"exception: ..."`` if the call raised), or
+        ``"ipopt_inconsistent_plan"`` / ``"ipopt_bounds_violated"`` when IPOPT accepted a point whose
+        states are more than ``dmpc.defect_tol`` from the rollout of its inputs, or whose inputs break a
+        bound by more than :data:`BOUND_TOL`.  RTI mode: ``"rti_solved"`` (the step norm and the dynamics
+        defect of the last QP within ``dmpc.step_tol`` / ``dmpc.defect_tol``), ``"rti_fallback_ipopt"``
+        / ``"rti_fallback_ipopt_failed"`` (the iteration did not get there within ``dmpc.max_iter`` QPs,
+        or a QP failed, and IPOPT solved / did not solve the NLP from the best iterate), or with
+        ``dmpc.fallback = "none"`` the iteration's reason (``"rti_max_iter"``,
+        ``"rti_line_search_failed"``, ``"rti_qp_<status>"``, ``"rti_nonfinite"``).
     success : bool
-        Whether the status is accepted and the solution finite.
+        Whether the plan may be applied: an accepted status, a finite point, the checks above.
     solve_time : float
-        Wall-clock seconds of the solver call.
+        Wall-clock seconds of the solver call(s) (RTI and its IPOPT fallback together).
     iterations : int
-        IPOPT iterations.
+        IPOPT iterations, or RTI QPs (plus IPOPT's iterations after a fallback).
     cost : float
-        Optimal objective value (``nan`` on exceptions).
+        True cost of the plan: the NLP cost of its rollout, slacks eliminated (NaN unless ``success``).
     predicted : numpy.ndarray, shape (Hp+1, 3)
-        Predicted poses ``X_0..X_N``: the shooting states (multiple shooting,
-        equal to the RK4 rollout of the plan up to the solver tolerance) or the
-        rollout itself (single shooting).
+        Predicted poses ``X_0..X_N``: the RK4 rollout of the plan from the measured pose.
     max_slack : float
-        Largest collision slack (m^2); 0 when the avoidance constraints hold.
+        Largest avoidance slack of the rollout (m^2); 0 when the avoidance constraints hold.
     warm : bool
         Whether the solve was warm-started.
     solution : NMPCSolution
         The primal-dual point, for the next warm start.
     details : dict
-        ``method="rti"`` only: ``qp_time`` (DAQP's own timer, s), ``qp_wall``
-        (wall time of the DAQP calls, s), ``lin_time`` (linearisation calls, s),
-        ``qp_iterations``, ``step_norm`` (inf-norm of the last input step) and
-        ``compiled`` (whether the linearisation is the compiled function).
+        ``defect`` (states to rollout, m and rad) in both modes; IPOPT mode: ``ipopt_status``,
+        ``bound_violation``.  RTI mode: ``qp_time`` (DAQP's own timer, s), ``qp_wall`` (wall time of
+        the DAQP calls, s), ``lin_time`` (linearisation calls, s), ``qp_iterations``, ``step_norm``
+        (inf-norm of the last input step), ``first_step_norm``, ``rti_status``, ``rti_steps``,
+        ``compiled`` and ``fallback`` (``None`` or ``"ipopt"``, then ``ipopt_status``,
+        ``ipopt_iterations``, ``ipopt_time``).
     """
 
     status: str
@@ -562,34 +602,27 @@ class UnicycleNMPC:
         U = [w[nX + 2 * k : nX + 2 * k + 2] for k in range(Hp)]
         slack = [[w[nX + nU + k * M + j] for j in range(M)] for k in range(Hp)]
 
-        p_x0 = ca.SX.sym("x0", 3)
-        p_uprev = ca.SX.sym("u_prev", 2)
-        p_ref = ca.SX.sym("ref", 3 * Hp)  # (Hp, 3) C order
-        p_uref = ca.SX.sym("u_ref", 2 * Hp)  # (Hp, 2) C order
-        p_nb = ca.SX.sym("nb", 2 * M * Hp)  # (M, Hp, 2) C order
-        p_act = ca.SX.sym("active", M)
-        p_own = ca.SX.sym("own_plan", 2 * Hp)  # (Hp, 2) C order: positions this agent broadcast
-        p_cw = ca.SX.sym("consistency", 1)
-        p = ca.vertcat(p_x0, p_uprev, p_ref, p_uref, p_nb, p_act, p_own, p_cw)
+        p, blocks = parameter_symbols(Hp, M)
+        p_x0, p_uprev = blocks["x0"], blocks["u_prev"]
         self._np = int(p.numel())
-        self._poffsets = tuple(int(v) for v in np.cumsum([0, 3, 2, 3 * Hp, 2 * Hp, 2 * M * Hp, M, 2 * Hp, 1]))
+        self._poffsets = parameter_offsets(Hp, M)
 
         g: list[Any] = []
         lbg: list[np.ndarray] = []
         ubg: list[np.ndarray] = []
-        blocks: list[tuple[str, int, int]] = []  # (name, stages, rows)
+        blocks_g: list[tuple[str, int, int]] = []  # (name, stages, rows)
 
         if multiple:
             X = [w[3 * k : 3 * k + 3] for k in range(Hp + 1)]
             g.append(X[0] - p_x0)
             lbg.append(np.zeros(3))
             ubg.append(np.zeros(3))
-            blocks.append(("init", 1, 3))
+            blocks_g.append(("init", 1, 3))
             for k in range(Hp):
                 g.append(X[k + 1] - F(X[k], U[k]))
             lbg.append(np.zeros(3 * Hp))
             ubg.append(np.zeros(3 * Hp))
-            blocks.append(("dynamics", Hp, 3))
+            blocks_g.append(("dynamics", Hp, 3))
         else:
             X = [p_x0]
             for k in range(Hp):
@@ -600,50 +633,43 @@ class UnicycleNMPC:
                 g.append(U[k] - (p_uprev if k == 0 else U[k - 1]))
             lbg.append(np.tile(s.du_lower, Hp))
             ubg.append(np.tile(s.du_upper, Hp))
-            blocks.append(("rate", Hp, 2))
+            blocks_g.append(("rate", Hp, 2))
 
         if M:
-            d2 = (s.collision_radius + s.collision_margin) ** 2
-            for k in range(Hp):
-                for j in range(M):
-                    base = 2 * (j * Hp + k)
-                    dx = X[k + 1][0] - p_nb[base]
-                    dy = X[k + 1][1] - p_nb[base + 1]
-                    g.append(p_act[j] * (dx**2 + dy**2 - d2) + slack[k][j])
+            for k, row in enumerate(avoidance_residuals(s, M, X, blocks)):
+                for j, h in enumerate(row):
+                    g.append(h + slack[k][j])
             lbg.append(np.zeros(M * Hp))
             ubg.append(np.full(M * Hp, np.inf))
-            blocks.append(("collision", Hp, M))
+            blocks_g.append(("collision", Hp, M))
 
-        Q, R, Qf, Sw = (ca.DM(a) for a in (s.Q, s.R, s.Qf, s.S))
-        J = 0
-        for k in range(1, Hp + 1):
-            e = X[k] - p_ref[3 * (k - 1) : 3 * k]
-            J += ca.bilin(Qf if k == Hp else Q, e, e)
-        for k in range(Hp):
-            du = U[k] - p_uref[2 * k : 2 * k + 2]
-            dd = U[k] - (p_uprev if k == 0 else U[k - 1])
-            J += ca.bilin(R, du, du) + ca.bilin(Sw, dd, dd)
-        for k in range(1, Hp):
-            dp = X[k][:2] - p_own[2 * (k - 1) : 2 * k]
-            J += p_cw * ca.sumsqr(dp)
-        if M:
-            sv = w[nX + nU :]
-            J += s.slack_weight * ca.sum1(sv) + 0.1 * s.slack_weight * ca.sumsqr(sv)
+        J = objective(s, X, U, slack, blocks)
 
         gg = ca.vertcat(*g) if g else ca.SX(0, 1)
         self._lbg = np.concatenate(lbg) if lbg else np.zeros(0)
         self._ubg = np.concatenate(ubg) if ubg else np.zeros(0)
-        self._blocks = blocks
+        self._blocks = blocks_g
         lbx = np.concatenate([np.full(nX, -np.inf), np.tile(s.u_lower, Hp), np.zeros(nS)])
         ubx = np.concatenate([np.full(nX, np.inf), np.tile(s.u_upper, Hp), np.full(nS, np.inf)])
         self._lbx, self._ubx = lbx, ubx
         nlp = {"x": w, "p": p, "f": J, "g": gg}
-        opts = dict(_IPOPT_DEFAULTS)
-        for key, val in s.solver_options.items():
-            opts[key if key in _NLPSOL_KEYS or key.startswith("ipopt.") else f"ipopt.{key}"] = val
-        self._cold = ca.nlpsol("nmpc_cold", "ipopt", nlp, opts)
-        self._warm = ca.nlpsol("nmpc_warm", "ipopt", nlp, {**opts, **_IPOPT_WARM, **_user_warm(s.solver_options)})
+        user = check_solver_options(s.solver_options, _NLPSOL_KEYS)
+        opts = {**_IPOPT_DEFAULTS, **user}
+        warm_opts = {**opts, **_IPOPT_WARM, **{k: v for k, v in user.items() if k in _IPOPT_WARM}}
+        try:
+            self._cold = ca.nlpsol("nmpc_cold", "ipopt", nlp, opts)
+            self._warm = ca.nlpsol("nmpc_warm", "ipopt", nlp, warm_opts)
+        except RuntimeError as exc:  # an option CasADi or IPOPT refuses that the checks above let through
+            raise ParameterError(f"solver_options {dict(s.solver_options)!r} were refused by CasADi/IPOPT: "
+                                 f"{_last_line(exc)}") from exc  # fmt: skip
+        if user:
+            _probe(ca, opts)
         self._traj = ca.Function("trajectory", [w, p], [ca.horzcat(*X).T])
+        from .objective import true_cost_function, weight_values
+
+        #: Rollout, true cost and slacks of a plan (the check of every solution; see :mod:`.objective`).
+        self._true = true_cost_function(s, M)
+        self._weights = weight_values(s)
         self._rti = None
         if s.method == "rti":
             from .rti import RTISolver
@@ -870,6 +896,18 @@ class UnicycleNMPC:
             raise DimensionError("warm_start does not match this controller's horizon and neighbour slots")
         if self._rti is not None:
             return self._solve_rti(p, guess, warm_start is None)
+        return self._solve_ipopt(p, guess, warm_start)
+
+    def _solve_ipopt(
+        self, p: np.ndarray, guess: NMPCSolution, warm_start: NMPCSolution | None
+    ) -> tuple[np.ndarray, NMPCInfo]:
+        """Solve the NLP with IPOPT from ``guess`` (with its multipliers when ``warm_start`` has them); check the plan.
+
+        The plan is IPOPT's inputs clipped to the bounds; its predicted states, slacks and cost are those
+        of its rollout (:meth:`evaluate`), and it is successful only if IPOPT's status is accepted, the
+        point finite and its states within ``defect_tol`` of the rollout (``"ipopt_inconsistent_plan"``
+        otherwise).
+        """
         w0 = self._pack(guess)
         args: dict[str, Any] = {"x0": w0, "p": p, "lbx": self._lbx, "ubx": self._ubx}
         args.update(lbg=self._lbg, ubg=self._ubg)
@@ -888,33 +926,110 @@ class UnicycleNMPC:
             wv = np.asarray(res["x"]).reshape(-1)
             lam_x = np.asarray(res["lam_x"]).reshape(-1)
             lam_g = np.asarray(res["lam_g"]).reshape(-1)
-            cost = float(res["f"])
         except RuntimeError as exc:  # IPOPT aborted (e.g. evaluation error)
             elapsed = time.perf_counter() - t0
-            status, iterations, cost = f"exception: {exc}", 0, float("nan")
+            status, iterations = f"exception: {exc}", 0
             wv, lam_x, lam_g = w0, None, None
         finite = bool(np.all(np.isfinite(wv)))
         if not finite:
             wv, lam_x, lam_g = w0, None, None
         sol = self._unpack(wv, p, lam_x, lam_g)
-        success = status in ACCEPTED and finite
         plan = np.clip(sol.U, self.settings.u_lower, self.settings.u_upper)
-        predicted = sol.X.copy()
-        max_slack = float(sol.slack.max()) if sol.slack.size else 0.0
-        info = NMPCInfo(status, success, elapsed, iterations, cost, predicted, max_slack, warm, sol)
+        X, cost, slack = self.evaluate(p, plan)
+        defect = float(np.max(np.abs(sol.X[1:] - X[1:]))) if finite else float("nan")
+        violation = self.bound_violation(plan, p[3:5])
+        consistent = defect <= self.settings.defect_tol
+        success = status in ACCEPTED and finite and np.isfinite(cost) and consistent and violation <= BOUND_TOL
+        details = {"defect": defect, "bound_violation": violation, "ipopt_status": status}
+        if status in ACCEPTED and finite and not success:
+            status = "ipopt_inconsistent_plan" if not consistent else "ipopt_bounds_violated"
+        max_slack = float(slack.max()) if slack.size else 0.0
+        sol = NMPCSolution(X if success else sol.X, plan if success else sol.U, slack if success else sol.slack,
+                           sol.lam_x, sol.lam_g)  # fmt: skip
+        info = NMPCInfo(status, bool(success), elapsed, iterations, cost if success else float("nan"), X, max_slack,
+                        warm, sol, details)  # fmt: skip
         return plan, info
 
+    def bound_violation(self, U: np.ndarray, u_prev: np.ndarray) -> float:
+        """Return the largest violation of the input boxes and rate bounds by inputs ``U`` (Hp, 2) after ``u_prev``."""
+        s = self.settings
+        v = max(float(np.max(s.u_lower - U)), float(np.max(U - s.u_upper)), 0.0)
+        if s.rate_bounded:
+            d = np.diff(np.vstack([np.reshape(u_prev, (1, 2)), U]), axis=0)
+            v = max(v, float(np.max(s.du_lower - d)), float(np.max(d - s.du_upper)))
+        return v if np.isfinite(U).all() else float("nan")
+
+    def evaluate(self, p: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+        """Return the rollout (Hp+1, 3), true cost and slacks (Hp, M) of inputs ``U`` (Hp, 2) for parameters ``p``.
+
+        The rollout is the RK4 prediction model from the pose in ``p``; the cost is the NLP's with the
+        avoidance slacks eliminated (:func:`~dmpc.controllers.nmpc.objective.true_cost_function`).
+        """
+        if self._rti is not None:
+            return self._rti.evaluate(p, U)
+        Xr, J, S = self._true(np.ascontiguousarray(U).T, p, self._weights)
+        X = np.vstack([p[None, :3], np.asarray(Xr).T])
+        return X, float(J), np.asarray(S).T.reshape(self.Hp, self.M)
+
     def _solve_rti(self, p: np.ndarray, guess: NMPCSolution, cold: bool) -> tuple[np.ndarray, NMPCInfo]:
-        """One real-time iteration from ``guess`` (see :mod:`.rti`); a failed QP is a failed solve."""
+        """Run the RTI iteration from ``guess`` (see :mod:`.rti`, :mod:`.sqp`); unsolved, fall back to IPOPT."""
         t0 = time.perf_counter()
         r = self._rti.solve(p, guess, cold)
         elapsed = time.perf_counter() - t0
         sol = NMPCSolution(r.X, r.U, r.slack)
-        max_slack = float(r.slack.max()) if r.slack.size else 0.0
         details = {"qp_time": r.qp_time, "qp_wall": r.qp_wall, "lin_time": r.lin_time, "qp_iterations": r.qp_iterations,
-                   "step_norm": r.step_norm, "compiled": self._rti.compiled}  # fmt: skip
-        info = NMPCInfo(r.status, r.success, elapsed, r.steps, r.cost, r.X.copy(), max_slack, not cold, sol, details)
-        return r.U.copy(), info
+                   "step_norm": r.step_norm, "first_step_norm": r.first_step_norm, "defect": r.defect,
+                   "rti_status": r.status, "rti_steps": r.steps, "compiled": self._rti.compiled,
+                   "fallback": None}  # fmt: skip
+        if r.success or self.settings.fallback == "none":
+            max_slack = float(r.slack.max()) if r.slack.size and r.success else 0.0
+            info = NMPCInfo(r.status, r.success, elapsed, r.steps, r.cost, r.X.copy(), max_slack, not cold, sol,
+                            details)  # fmt: skip
+            return r.U.copy(), info
+        return self._fallback(p, sol if np.isfinite(r.X).all() and np.isfinite(r.U).all() else None, cold, elapsed,
+                              r.steps, details)  # fmt: skip
+
+    def _fallback(
+        self, p: np.ndarray, start: NMPCSolution | None, cold: bool, elapsed: float, steps: int, details: dict[str, Any]
+    ) -> tuple[np.ndarray, NMPCInfo]:
+        """IPOPT from ``start`` (the best RTI point; a cold start when ``None``) after an unsolved RTI solve.
+
+        The status says so: ``"rti_fallback_ipopt"`` (IPOPT solved it) or ``"rti_fallback_ipopt_failed"``;
+        ``details`` gains ``fallback = "ipopt"``, IPOPT's status, iterations and time.
+        """
+        guess = start if start is not None else self.initial_guess(p[:3])
+        U, ii = self._solve_ipopt(p, guess, None)
+        details = {**details, "fallback": "ipopt", "ipopt_status": ii.details.get("ipopt_status", ii.status),
+                   "ipopt_iterations": ii.iterations, "ipopt_time": ii.solve_time,
+                   "defect": ii.details["defect"]}  # fmt: skip
+        status = "rti_fallback_ipopt" if ii.success else "rti_fallback_ipopt_failed"
+        info = NMPCInfo(status, ii.success, elapsed + ii.solve_time, steps + ii.iterations, ii.cost, ii.predicted,
+                        ii.max_slack, not cold, ii.solution, details)  # fmt: skip
+        return U, info
+
+
+def _last_line(exc: BaseException) -> str:
+    """Return the last non-empty line of an exception's message (CasADi's carry a call trace before it)."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    return lines[-1] if lines else type(exc).__name__
+
+
+def _probe(ca: Any, opts: Mapping[str, Any]) -> None:
+    """Solve a one-variable NLP with ``opts`` and refuse the options if IPOPT cannot start with them.
+
+    IPOPT refuses some settings only when it starts (a linear solver whose library is missing gives
+    ``Invalid_Option``).
+    """
+    x = ca.SX.sym("x")
+    try:
+        probe = ca.nlpsol("nmpc_probe", "ipopt", {"x": x, "f": (x - 1) ** 2}, dict(opts))
+        probe(x0=0.0)
+        status = str(probe.stats().get("return_status", ""))
+    except RuntimeError as exc:
+        raise ParameterError(f"solver_options {dict(opts)!r} were refused by IPOPT: {_last_line(exc)}") from exc
+    if status == "Invalid_Option":
+        raise ParameterError(f"IPOPT cannot run with these solver_options (status Invalid_Option; e.g. a "
+                             f"linear_solver whose library is not installed): {dict(opts)!r}")  # fmt: skip
 
 
 def _plain(a: object, shape: tuple[int, ...]) -> bool:
@@ -929,14 +1044,4 @@ def _shift_rows(a: np.ndarray) -> np.ndarray:
     out = np.empty(a.shape)
     out[:-1] = a[1:]
     out[-1] = a[-1]
-    return out
-
-
-def _user_warm(options: Mapping[str, Any]) -> dict[str, Any]:
-    """User options that override the warm-start defaults (same key normalisation)."""
-    out = {}
-    for key, val in options.items():
-        full = key if key in _NLPSOL_KEYS or key.startswith("ipopt.") else f"ipopt.{key}"
-        if full in _IPOPT_WARM:
-            out[full] = val
     return out

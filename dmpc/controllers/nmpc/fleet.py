@@ -25,20 +25,23 @@ are computed for the fleet too (each distinct message read once, sums over the e
 
 Every agent's result is the one ``UnicycleNMPC.solve`` (RTI) computes for that
 agent alone, up to rounding (the QPs are strictly convex, so their solutions are
-unique).  A cold start (no warm start) repeats the step, for the agents still
-iterating only, until the input step is below
-:data:`~dmpc.controllers.nmpc.rti.COLD_TOL` or after
-:data:`~dmpc.controllers.nmpc.rti.COLD_ITERATIONS` steps, as the per-agent mode.
+unique): the same iteration (:func:`~dmpc.controllers.nmpc.sqp.iterate`, for the
+agents still iterating only), the same status rule (step norm and dynamics defect
+within the tolerances, the plan's states and cost those of its rollout, evaluated
+by the same true-cost function mapped over the agents) and the same fallback: a
+member the iteration does not solve is solved by the controller's IPOPT from its
+best iterate, and says so (``"rti_fallback_ipopt"``).
 
 Avoidance constraints (``collision_radius``) are not supported by the fleet step
 (:class:`~dmpc.errors.ParameterError`): they need per-agent constraint matrices
 padded to the neighbour slots and the restarts of the team mode.
 
-A member whose data are not finite (pose, reference, previous input, warm
-start) is reported failed (``"rti_nonfinite"``) and left out of the solver
-call; a member whose QP fails is reported ``"rti_qp_<status>"``; the others are
-unaffected.  In the team loop (:class:`~dmpc.strategies.Batched`) each failed
-member applies its own fallback.
+A member whose data are not finite (pose, reference, previous input) is
+reported failed (``"rti_nonfinite"``) and left out of the solver call; a member
+whose warm start is not finite or whose QP fails goes to the fallback like one
+that does not converge (``"rti_qp_<status>"`` / ``"rti_nonfinite"`` with
+``dmpc.fallback = "none"``); the others are unaffected.  In the team loop
+(:class:`~dmpc.strategies.Batched`) each failed member applies its own fallback.
 """
 
 from __future__ import annotations
@@ -46,7 +49,7 @@ from __future__ import annotations
 import functools
 import time
 from collections.abc import Hashable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -54,7 +57,8 @@ import numpy as np
 
 from ...errors import DimensionError, ParameterError
 from ...validation import as_array
-from .rti import COLD_ITERATIONS, COLD_TOL, RTISolver
+from .rti import RTISolver
+from .sqp import Linearised, iterate
 from .unicycle import rk4_step
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -66,6 +70,37 @@ __all__ = ["FleetRTI", "FleetStep", "kernel_solver"]
 
 #: Kernel statuses -> statuses of the RTI mode (``"rti_qp_<status>"``).
 _SOLVED = "solved"
+
+
+class _FleetProblem:
+    """The fleet's members as :func:`~dmpc.controllers.nmpc.sqp.iterate` sees them (batch index -> member)."""
+
+    def __init__(self, fleet, members, x, up, fu0, b, Wc, ref, ur, own, cw, P, working, timing) -> None:  # type: ignore[no-untyped-def]
+        self.fleet, self.members = fleet, members
+        self.x, self.up, self.fu0, self.b, self.Wc = x, up, fu0, b, Wc
+        self.ref, self.ur, self.own, self.cw, self.P = ref, ur, own, cw, P
+        self.working, self.timing = working, timing
+
+    def step(self, idx: np.ndarray, X: np.ndarray, U: np.ndarray, S: np.ndarray) -> Linearised:
+        fl, rows = self.fleet, self.members[idx]
+        ok, status, Xl, Un, norm, its = fl._step(rows, self.x, self.up, self.fu0, self.b, self.Wc, X, U,
+                                                 self.working, self.timing)  # fmt: skip
+        model = np.full(idx.size, np.nan)
+        if ok.any():
+            r = rows[ok]
+            model[ok] = fl._cost(Xl[ok], Un[ok], self.ref[r], self.ur[r], self.up[r], self.own[r], self.cw[r])
+        return Linearised(ok, status, Xl, Un, norm, model, its)
+
+    def evaluate(self, idx: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t0 = time.perf_counter()
+        rows = self.members[idx]
+        Xr, J = self.fleet._evaluate(self.P[rows], U)
+        X = np.concatenate([self.x[rows][:, None, :], Xr], axis=1)
+        self.timing["eval"] += time.perf_counter() - t0
+        return X, J, np.zeros((idx.size, self.fleet.Hp, 0))
+
+    def feasible(self, idx: np.ndarray, U: np.ndarray) -> np.ndarray:
+        return self.fleet.rti.feasible(U, self.up[self.members[idx]])
 
 
 def kernel_solver(kernel: str = "auto") -> tuple[Any, str]:
@@ -94,7 +129,9 @@ class FleetStep:
     U : numpy.ndarray, shape (N, Hp, 2)
         New inputs (the linearisation point for failed members).
     status : list of str
-        ``"rti_solved"``, ``"rti_qp_<kernel status>"`` or ``"rti_nonfinite"`` per agent.
+        Per agent, the status of the per-agent mode: ``"rti_solved"``, ``"rti_fallback_ipopt"``,
+        ``"rti_fallback_ipopt_failed"``, or (fallback ``"none"``, or data not finite) ``"rti_max_iter"``,
+        ``"rti_line_search_failed"``, ``"rti_qp_<kernel status>"``, ``"rti_nonfinite"``.
     success : numpy.ndarray of bool, shape (N,)
     steps : numpy.ndarray of int, shape (N,)
         Gauss-Newton steps taken (1 when warm-started).
@@ -103,11 +140,19 @@ class FleetStep:
     step_norm : numpy.ndarray, shape (N,)
         Inf-norm of each agent's last input step (NaN when failed).
     cost : numpy.ndarray, shape (N,)
-        NLP cost at the new iterate (NaN when failed).
+        True cost of each plan (the NLP cost of the rollout of its inputs; NaN when failed).
     timing : dict of str to float
         Wall seconds of the whole call: ``lin`` (argument filling + the one CasADi call, per
         Gauss-Newton step, summed), ``build`` (batched QP assembly and the update of the iterates),
-        ``kernel`` (the kernel calls), ``total``; and ``sweeps`` (Gauss-Newton sweeps over the fleet).
+        ``kernel`` (the kernel calls), ``eval`` (rollouts and true costs of the iterates),
+        ``fallback`` (IPOPT solves of members the iteration did not solve), ``total``; and ``sweeps``
+        (Gauss-Newton sweeps over the fleet).
+    details : list of dict
+        Per member, what ``NMPCInfo.details`` of the per-agent mode holds: ``step_norm``,
+        ``first_step_norm``, ``defect``, ``rti_status``, ``rti_steps``, ``fallback`` (and IPOPT's status,
+        iterations and time for a member that fell back).
+    infos : dict of int to NMPCInfo
+        The IPOPT results of the members that fell back (by index).
     """
 
     X: np.ndarray
@@ -119,6 +164,8 @@ class FleetStep:
     step_norm: np.ndarray
     cost: np.ndarray
     timing: dict[str, float]
+    details: list[dict[str, Any]] = field(default_factory=list)
+    infos: dict[int, Any] = field(default_factory=dict)
 
 
 class FleetRTI:
@@ -175,6 +222,7 @@ class FleetRTI:
         self.agent_function = self.rti.linearize
         self.compiled = self.rti.compiled
         self._maps: dict[int, tuple[Any, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._evals: dict[int, tuple[Any, ...]] = {}
         self.solve_batch, self.kernel = kernel_solver(kernel)
         self._constants()
         #: Working sets of the last kernel call per agent key (warm start of the next call, shifted).
@@ -278,6 +326,8 @@ class FleetRTI:
         -------
         FleetStep
         """
+        from .controller import NMPCSolution as NMPCSol
+
         t_start = time.perf_counter()
         Hp = self.Hp
         s = self.settings
@@ -306,11 +356,6 @@ class FleetRTI:
         for i, w in enumerate(warm):
             if w is not None:
                 X[i], U[i] = w.X, w.U
-        status = ["rti_nonfinite"] * N
-        ok = np.zeros(N, dtype=bool)
-        steps = np.zeros(N, dtype=int)
-        qp_its = np.zeros(N, dtype=int)
-        norm = np.full(N, np.nan)
         # Members with non-finite data are failed, alone.
         data_ok = (np.isfinite(x).all(1) & np.isfinite(ref).reshape(N, -1).all(1) & np.isfinite(up).all(1)
                    & np.isfinite(ur).reshape(N, -1).all(1) & np.isfinite(cw) & (cw >= 0)
@@ -323,7 +368,7 @@ class FleetRTI:
         b += Wc * target.reshape(N, -1)
         fu0 = -2.0 * (ur.reshape(N, -1) @ self.Rt)
         fu0[:, :2] -= 2.0 * (up @ s.S)  # from |U_0 - u(k-1)|_S^2 (S, R symmetric)
-        timing = {"lin": 0.0, "build": 0.0, "kernel": 0.0, "sweeps": 0.0}
+        timing = {"lin": 0.0, "build": 0.0, "kernel": 0.0, "eval": 0.0, "fallback": 0.0, "sweeps": 0.0}
         working = None
         if keys is not None:
             keys = list(keys)
@@ -334,33 +379,58 @@ class FleetRTI:
                 w = self._working.get(key)
                 if w is not None and not cold[i]:
                     working[i] = w[self._shift_rows]
-        active = np.flatnonzero(data_ok)
-        while active.size:
-            res = self._step(active, x, up, fu0, b, Wc, X, U, working, timing)
-            steps[active] += 1
-            timing["sweeps"] += 1
-            good, new_norm, its, stat = res
-            qp_its[active] += its
-            for j, i in enumerate(active):
-                status[i] = stat[j]
-            ok[active] = good
-            norm[active] = new_norm
-            more = good & cold[active] & (new_norm >= COLD_TOL) & (steps[active] < COLD_ITERATIONS)
-            active = active[more]
+        # The parameter vectors of the members (the controller's layout; no avoidance slots).
+        P = np.zeros((N, self.ctrl._np))
+        o = self.ctrl._poffsets
+        P[:, 0:3], P[:, 3:5] = x, up
+        P[:, o[2] : o[3]] = ref.reshape(N, -1)
+        P[:, o[3] : o[4]] = ur.reshape(N, -1)
+        P[:, o[6] : o[7]] = own.reshape(N, -1)
+        P[:, o[7]] = cw
+        members = np.flatnonzero(data_ok)
+        problem = _FleetProblem(self, members, x, up, fu0, b, Wc, ref, ur, own, cw, P, working, timing)
+        status = ["rti_nonfinite"] * N
+        ok = np.zeros(N, dtype=bool)
+        steps = np.zeros(N, dtype=int)
+        qp_its = np.zeros(N, dtype=int)
+        norm, first, defect, cost = (np.full(N, np.nan) for _ in range(4))
+        if members.size:
+            out = iterate(problem, X[members], U[members], np.zeros((members.size, Hp, 0)), self.single,
+                          self.rti.tolerances)  # fmt: skip
+            X[members], U[members] = out.X, out.U
+            for j, i in enumerate(members):
+                status[i] = out.status[j]
+            ok[members], steps[members], qp_its[members] = out.success, out.steps, out.qp_iterations
+            norm[members], first[members], defect[members] = out.norm, out.first_norm, out.defect
+            cost[members] = out.cost
+            timing["sweeps"] = float(out.steps.max()) if out.steps.size else 0.0
+        details: list[dict[str, Any]] = [
+            {"step_norm": float(norm[i]), "first_step_norm": float(first[i]), "defect": float(defect[i]),
+             "rti_status": status[i], "rti_steps": int(steps[i]), "fallback": None} for i in range(N)
+        ]  # fmt: skip
         t1 = time.perf_counter()
-        cost = np.full(N, np.nan)
-        if ok.any():
-            cost[ok] = self._cost(X[ok], U[ok], ref[ok], ur[ok], up[ok], own[ok], cw[ok])
-        norm[~ok] = np.nan
         if keys is not None and working is not None:
             for i, key in enumerate(keys):
                 if ok[i]:
                     self._working[key] = working[i].copy()
                 else:
                     self._working.pop(key, None)
-        timing["build"] += time.perf_counter() - t1
+        # Members the iteration did not solve: the controller's fallback (IPOPT), as the per-agent mode.
+        infos: dict[int, Any] = {}
+        if s.fallback == "ipopt":
+            for i in members[~ok[members]]:
+                start = None
+                if np.isfinite(X[i]).all() and np.isfinite(U[i]).all():
+                    start = NMPCSol(X[i], U[i], np.zeros((Hp, 0)))
+                _, info = self.ctrl._fallback(P[i], start, bool(cold[i]), 0.0, int(steps[i]), details[i])
+                infos[int(i)] = info
+                status[i], ok[i], cost[i], details[i] = info.status, info.success, info.cost, dict(info.details)
+                X[i], U[i] = info.solution.X, info.solution.U
+        timing["fallback"] = time.perf_counter() - t1
+        cost[~ok] = np.nan
+        norm[~ok] = np.nan
         timing["total"] = time.perf_counter() - t_start
-        return FleetStep(X, U, status, ok, steps, qp_its, norm, cost, timing)
+        return FleetStep(X, U, status, ok, steps, qp_its, norm, cost, timing, details, infos)
 
     def _step(
         self,
@@ -370,34 +440,34 @@ class FleetRTI:
         fu0: np.ndarray,
         b: np.ndarray,
         Wc: np.ndarray,
-        X: np.ndarray,
-        U: np.ndarray,
+        Xb: np.ndarray,
+        Ub: np.ndarray,
         working: np.ndarray | None,
         timing: dict[str, float],
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
-        """One Gauss-Newton step of the agents ``idx``: update ``X``, ``U`` (and ``working``) in place where solved.
+    ) -> tuple[np.ndarray, list[str], np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One Gauss-Newton QP of the members ``idx`` linearised at ``(Xb, Ub)`` (n, Hp+1, 3), (n, Hp, 2).
 
-        Returns ``(solved (n,), step inf-norm (n,), kernel iterations (n,), statuses)``.
+        Returns ``(solved (n,), statuses, predicted states (n, Hp+1, 3), inputs (n, Hp, 2), step inf-norms (n,),
+        kernel iterations (n,))``; the kernel's working sets (``working``) are updated where solved.
         """
         Hp, nU = self.Hp, self.nU
         t0 = time.perf_counter()
         n = idx.size
         x0 = x[idx]
-        Ub = U[idx]
         if self.single:
             Xb = np.empty((n, Hp + 1, 3))
             Xb[:, 0] = x0
             for k in range(Hp):
                 Xb[:, k + 1] = rk4_step(Xb[:, k], Ub[:, k], self.settings.T, self.settings.substeps)
-        else:
-            Xb = X[idx]
+        Xl = Xb.copy()
+        Un = Ub.copy()
         good = np.isfinite(Xb).reshape(n, -1).all(1) & np.isfinite(Ub).reshape(n, -1).all(1)
         status = ["rti_nonfinite"] * n
         norm = np.full(n, np.nan)
         its = np.zeros(n, dtype=int)
         sel = np.flatnonzero(good)
         if sel.size == 0:
-            return good, norm, its, status
+            return good, status, Xl, Un, norm, its
         if sel.size < n:
             Xb, Ub, x0 = Xb[sel], Ub[sel], x0[sel]
         rows = idx[sel]
@@ -463,18 +533,54 @@ class FleetRTI:
         fs = np.flatnonzero(found)
         if fs.size:
             dU = z[fs]
-            rows_f = rows[fs]
-            Xn = np.empty((fs.size, Hp + 1, 3))
-            Xn[:, 0] = x0[fs]
             G_f = GfT if fs.size == ns else GfT[fs]
-            Xn[:, 1:] = (a[fs] + np.einsum("in,inj->ij", dU, G_f)).reshape(fs.size, Hp, 3)
-            X[rows_f] = Xn
-            U[rows_f] = np.clip(Ub[fs] + dU.reshape(fs.size, Hp, 2), self.settings.u_lower, self.settings.u_upper)
+            Xl[sel[fs], 0] = x0[fs]
+            Xl[sel[fs], 1:] = (a[fs] + np.einsum("in,inj->ij", dU, G_f)).reshape(fs.size, Hp, 3)
+            Un[sel[fs]] = np.clip(Ub[fs] + dU.reshape(fs.size, Hp, 2), self.settings.u_lower, self.settings.u_upper)
             norm[sel[fs]] = np.max(np.abs(dU), axis=1)
             if working is not None and kwork is not None:
-                working[rows_f] = kwork[fs]
+                working[rows[fs]] = kwork[fs]
         timing["build"] += time.perf_counter() - t3
-        return good, norm, its, status
+        return good, status, Xl, Un, norm, its
+
+    def _evaluate(self, P: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rollouts (k, Hp, 3) and true costs (k,) of inputs ``U`` (k, Hp, 2) for the parameter rows ``P`` (k, n_p).
+
+        The controller's true-cost function (:func:`~dmpc.controllers.nmpc.objective.true_cost_function`,
+        the one the per-agent mode evaluates) mapped over the members in one call.
+        """
+        k = U.shape[0]
+        ev, Ub, Pb, Xb, Jb = self._evaluator(k)
+        Ub[:k], Pb[:k] = U, P
+        if Ub.shape[0] > k:
+            Ub[k:], Pb[k:] = U[0], P[0]
+        ev()
+        return Xb[:k].copy(), Jb[:k].copy()
+
+    def _evaluator(self, n: int) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Return the true-cost function mapped over at least ``n`` members with its bound arrays (cached per size)."""
+        got = self._evals.get(n)
+        if got is None:
+            larger = [k for k in self._evals if k > n]
+            if larger:
+                return self._evals[min(larger)][:5]
+            fun = self.rti.true_cost.map(n, self.parallel)
+            Ub = np.zeros((n, self.Hp, 2))
+            Pb = np.zeros((n, self.ctrl._np))
+            W = np.tile(self.rti.weights, (n, 1))
+            Xb = np.zeros((n, self.Hp, 3))
+            Jb = np.zeros(n)
+            Sb = np.zeros(0)
+            buf, ev = fun.buffer()
+            for i, arr in enumerate((Ub, Pb, W)):
+                buf.set_arg(i, memoryview(arr.reshape(-1)))
+            for i, arr in enumerate((Xb, Jb, Sb)):
+                buf.set_res(i, memoryview(arr.reshape(-1)))
+            got = (ev, Ub, Pb, Xb, Jb, W, Sb, buf)  # W, Sb, buf: kept alive with the buffers bound to them
+            if len(self._evals) >= 8:
+                self._evals.clear()
+            self._evals[n] = got
+        return got[:5]
 
     def _cost(
         self, X: np.ndarray, U: np.ndarray, ref: np.ndarray, ur: np.ndarray, up: np.ndarray, own: np.ndarray,
@@ -528,25 +634,29 @@ class FleetRTI:
         t1 = time.perf_counter()
         res = self.solve(x, R, up, ur, warm, own, cw, keys=[a.id for a in agents])
         t2 = time.perf_counter()
-        per_agent = (t2 - t1) / max(n, 1)
+        # The fleet call's time split evenly; a member that fell back to IPOPT also carries its own IPOPT time.
+        per_agent = max(t2 - t1 - res.timing.get("fallback", 0.0), 0.0) / max(n, 1)
         empty = np.zeros((Hp, 0))
         out = []
         for i, agent in enumerate(agents):
             ok = bool(res.success[i])
             Ui = res.U[i].copy() if ok else (warm[i].U if warm[i] is not None else np.zeros((Hp, 2)))
             Xi = res.X[i] if ok else (warm[i].X if warm[i] is not None else np.repeat(x[i : i + 1], Hp + 1, 0))
-            sol = NMPCSolution(Xi, Ui, empty)
-            details = {"qp_iterations": int(res.qp_iterations[i]), "step_norm": float(res.step_norm[i]),
+            fell = res.infos.get(i)
+            sol = fell.solution if (fell is not None and ok) else NMPCSolution(Xi, Ui, empty)
+            details = {**(res.details[i] if res.details else {}), "qp_iterations": int(res.qp_iterations[i]),
                        "compiled": self.compiled, "fleet": True}  # fmt: skip
-            info = NMPCInfo(res.status[i], ok, per_agent, int(res.steps[i]), float(res.cost[i]), Xi.copy(), 0.0,
-                            warm[i] is not None, sol, details)  # fmt: skip
+            t_i = per_agent + (fell.solve_time if fell is not None else 0.0)
+            info = NMPCInfo(res.status[i], ok, t_i, int(res.steps[i]) if fell is None else fell.iterations,
+                            float(res.cost[i]), Xi.copy(), 0.0, warm[i] is not None, sol, details)  # fmt: skip
             agent.workspace.solution = sol if ok else warm[i]
             extras = {"reference": R[i, 0].copy(), "slack": 0.0}
-            step = StepInfo(info.status, ok, per_agent, info.iterations, extras, info)
+            step = StepInfo(info.status, ok, t_i, info.iterations, extras, info)
             out.append(agent.settle(refs[i], NMPCPlan(ctrl, agent.x, Ui) if ok else None, step))
         t3 = time.perf_counter()
         self.last_timing = {"prepare": t1 - t0, "lin": res.timing["lin"], "build": res.timing["build"],
-                            "kernel": res.timing["kernel"], "finish": t3 - t2, "total": t3 - t0,
+                            "kernel": res.timing["kernel"], "eval": res.timing["eval"],
+                            "fallback": res.timing["fallback"], "finish": t3 - t2, "total": t3 - t0,
                             "sweeps": res.timing["sweeps"]}  # fmt: skip
         return out
 

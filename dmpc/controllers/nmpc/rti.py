@@ -30,6 +30,11 @@ interpreted function otherwise, and called through CasADi's buffer interface
 eliminated) is built with numpy and solved by DAQP with the input boxes as
 simple bounds and the rate and avoidance rows as general constraints, its
 working set warm-started from the constraints active at the warm start.
+
+When a solve is "solved" is decided by :mod:`~dmpc.controllers.nmpc.sqp`: the step norm and the
+dynamics defect of the last QP below their tolerances, the plan's states and cost recomputed on the
+rollout of its inputs; a solve that does not get there within its budget is globalised (true-cost
+line search) and, failing that, reported unsolved (the controller then falls back to IPOPT).
 """
 
 from __future__ import annotations
@@ -47,6 +52,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .objective import true_cost_function, weight_values
+from .sqp import Linearised, Tolerances, iterate
 from .unicycle import casadi_rk4
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -60,11 +67,6 @@ QP_SETTINGS: dict[str, Any] = {"primal_tol": 1e-9, "iter_limit": 2000}
 #: DAQP exit flags -> status suffix.
 _QP_STATUS = {1: "solved", 2: "solved", -1: "infeasible", -2: "cycling", -3: "unbounded", -4: "max_iter",
               -5: "nonconvex", -6: "overdetermined"}  # fmt: skip
-
-#: Largest number of Gauss-Newton steps of a cold start (no warm start given).
-COLD_ITERATIONS = 30
-#: Input step (inf-norm) below which the cold-start iteration stops.
-COLD_TOL = 1e-8
 
 
 def rk4_pose(x: np.ndarray, u: np.ndarray, T: float, substeps: int = 1) -> np.ndarray:
@@ -147,22 +149,24 @@ def compile_function(fun: Any, directory: Path | None = None) -> Any | None:
 
 @dataclass(frozen=True)
 class RTIStep:
-    """Outcome of one RTI call (one or, on a cold start, several Gauss-Newton steps).
+    """Outcome of one RTI call (the Gauss-Newton QPs of :func:`~dmpc.controllers.nmpc.sqp.iterate`).
 
     Attributes
     ----------
     X : numpy.ndarray, shape (Hp+1, 3)
-        New state iterate ``Xb + dX`` (``X_0`` is the measured pose).
+        The RK4 rollout of ``U`` from the measured pose ``X_0`` (when solved; the last accepted point
+        otherwise).
     U : numpy.ndarray, shape (Hp, 2)
-        New inputs ``Ub + dU``.
+        The plan's inputs.
     slack : numpy.ndarray, shape (Hp, M)
-        Avoidance slacks (zero in inactive slots).
+        Avoidance slacks of the rollout, ``max(0, -h)`` (zero in inactive slots).
     status : str
-        ``"rti_solved"`` or ``"rti_qp_<daqp status>"`` / ``"rti_nonfinite"``.
+        ``"rti_solved"``, or why not: ``"rti_max_iter"``, ``"rti_line_search_failed"``,
+        ``"rti_qp_<daqp status>"``, ``"rti_nonfinite"``.
     success : bool
-        Whether the QP was solved and the iterate is finite.
+        Whether the step norm and the dynamics defect of the last QP are within the tolerances.
     steps : int
-        Gauss-Newton steps taken (1 when warm-started).
+        Gauss-Newton QPs solved (1 for a warm start that meets the tolerances at once).
     qp_iterations : int
         DAQP iterations, summed over the steps.
     qp_time : float
@@ -172,9 +176,13 @@ class RTIStep:
     lin_time : float
         Wall time of the linearisation function calls, seconds, summed.
     step_norm : float
-        Inf-norm of the last input step ``dU``.
+        Inf-norm of the last input step ``dU`` (m/s, rad/s).
     cost : float
-        NLP cost at the new iterate.
+        True cost of the plan (NLP cost of the rollout of ``U``, slacks eliminated); NaN when not solved.
+    defect : float
+        Inf-norm of the gap between the last QP's predicted states and the rollout of its inputs (m, rad).
+    first_step_norm : float
+        Inf-norm of the first QP's input step.
     """
 
     X: np.ndarray
@@ -189,6 +197,8 @@ class RTIStep:
     lin_time: float
     step_norm: float
     cost: float
+    defect: float = float("nan")
+    first_step_norm: float = float("nan")
 
 
 class RTISolver:
@@ -238,6 +248,7 @@ class RTISolver:
             [ca.densify(ca.vertcat(fx, ca.vec(A.T), ca.vec(B.T), h, ca.vec(Hz.T)))],
         )
         self.n_in = 8 + 2 * M
+        self.n_p = 3 + 2 + 3 * Hp + 2 * Hp + 2 * M * Hp + M + 2 * Hp + 1
         self.n_out = 18 + 3 * M
         #: The horizon's linearisation: the stage function mapped over the Hp stages, (n_in, Hp) -> (n_out, Hp).
         self.mapped = stage.map(f"dmpc_rti_map_h{Hp}_m{M}", "serial", Hp, [], [])
@@ -267,6 +278,16 @@ class RTISolver:
                 self.linearize = fun
                 self.compiled = True
         self.rollout = F.mapaccum("rti_rollout", Hp) if self.single else None
+        #: ``f(U, p, w) -> (X, J, S)``: rollout, true cost and slacks of a plan (the status checks, the line search).
+        self.true_cost = true_cost_function(s, M)
+        self.true_cost_compiled = False
+        if compile:
+            fun = compile_function(self.true_cost, cache)
+            if fun is not None and self._same(fun, self.true_cost):
+                self.true_cost = fun
+                self.true_cost_compiled = True
+        self.weights = weight_values(s)
+        self.tolerances = Tolerances(s.step_tol, s.defect_tol, s.max_iter)
         # Persistent argument/result arrays bound to the function's buffers: a call copies nothing.
         # numpy (a, b) in C order is the column-major (b, a) layout of CasADi.
         self._in = np.zeros((Hp, self.n_in))
@@ -278,6 +299,17 @@ class RTISolver:
         self._buf.set_arg(1, memoryview(self._dx0))
         self._buf.set_res(0, memoryview(self._out.reshape(-1)))
         self._buf.set_res(1, memoryview(self._G.reshape(-1)))
+        self._tc_U = np.zeros((Hp, 2))
+        self._tc_p = np.zeros(self.n_p)
+        self._tc_X = np.zeros((Hp, 3))
+        self._tc_J = np.zeros(1)
+        self._tc_S = np.zeros((Hp, M))
+        self._tc_w = self.weights.copy()
+        self._tbuf, self._teval = self.true_cost.buffer()
+        for i, arr in enumerate((self._tc_U, self._tc_p, self._tc_w)):
+            self._tbuf.set_arg(i, memoryview(arr.reshape(-1)))
+        for i, arr in enumerate((self._tc_X, self._tc_J, self._tc_S)):
+            self._tbuf.set_res(i, memoryview(arr.reshape(-1)))
         if self.single:
             self._roll_x0 = np.zeros(3)
             self._roll_u = np.zeros((Hp, 2))
@@ -340,7 +372,7 @@ class RTISolver:
 
     # ------------------------------------------------------------------ one call
     def solve(self, p: np.ndarray, guess: NMPCSolution, cold: bool) -> RTIStep:
-        """Run one Gauss-Newton step from ``guess`` (or, when ``cold``, iterate up to :data:`COLD_ITERATIONS`).
+        """Iterate the Gauss-Newton QPs from ``guess`` until the tolerances hold or the budget is spent.
 
         Parameters
         ----------
@@ -348,15 +380,32 @@ class RTISolver:
             The NLP parameter vector of the controller (pose, previous input,
             references, neighbours, activity flags, own plan, consistency weight).
         guess : NMPCSolution
-            Linearisation point (the shifted previous solution).
+            Linearisation point (the shifted previous solution, or the cold start).
         cold : bool
-            Whether ``guess`` is a cold start (then the step is repeated until
-            the input step is below :data:`COLD_TOL`).
+            Whether ``guess`` is a cold start (informative: the rule is the same, see
+            :mod:`~dmpc.controllers.nmpc.sqp`).
 
         Returns
         -------
         RTIStep
         """
+        problem = self._problem(p)
+        out = iterate(problem, guess.X[None], guess.U[None], guess.slack[None], self.single, self.tolerances)
+        t = problem.timing
+        return RTIStep(out.X[0], out.U[0], out.S[0], out.status[0], bool(out.success[0]), int(out.steps[0]),
+                       int(out.qp_iterations[0]), t[1], t[2], t[3], float(out.norm[0]), float(out.cost[0]),
+                       float(out.defect[0]), float(out.first_norm[0]))  # fmt: skip
+
+    def gauss_newton_step(self, p: np.ndarray, guess: NMPCSolution) -> Linearised:
+        """Return one Gauss-Newton QP step from ``guess`` (no acceptance rule: what the iteration builds on).
+
+        ``X`` of the result are the states the QP predicts (linearised dynamics), ``U`` the inputs after
+        the full step; a batch of one member (:class:`~dmpc.controllers.nmpc.sqp.Linearised`).
+        """
+        return self._problem(p).step(np.zeros(1, dtype=int), guess.X[None], guess.U[None], guess.slack[None])
+
+    def _problem(self, p: np.ndarray) -> _AgentProblem:
+        """Return the agent's problem for the parameters ``p`` (what does not change over the iterations, once)."""
         Hp, M = self.Hp, self.M
         o = self._offsets
         x0, up = p[o[0] : o[1]], p[o[1] : o[2]]
@@ -364,7 +413,7 @@ class RTISolver:
         ur = p[o[3] : o[4]]
         own = p[o[6] : o[7]].reshape(Hp, 2)
         cw = float(p[o[7]])
-        # What does not change over the iterations: neighbours (Hp, 2M), the cost's linear terms.
+        # Neighbours (Hp, 2M), the cost's linear terms.
         if M:
             act = np.flatnonzero(p[o[5] : o[6]] > 0)
             q = p[o[4] : o[5]].reshape(M, Hp, 2).transpose(1, 0, 2).reshape(Hp, 2 * M)
@@ -379,23 +428,21 @@ class RTISolver:
             b += Wc * target.reshape(-1)
         fu0 = (-2.0 * self._rd) * ur if self._rd is not None else -2.0 * (self.Rt @ ur)
         fu0[:2] -= 2.0 * (self.settings.S @ up)  # from |U_0 - u(k-1)|_S^2
-        X, U, S = guess.X, guess.U, guess.slack
-        n_it = 0
-        qp_time = qp_wall = lin_time = 0.0
-        steps = 0
-        while True:
-            X, U, slack, status, timing, norm = self._step(x0, up, fu0, q, act, b, Wc, X, U, S)
-            steps += 1
-            n_it += timing[0]
-            qp_time += timing[1]
-            qp_wall += timing[2]
-            lin_time += timing[3]
-            S = slack
-            if status != "rti_solved" or not cold or norm < COLD_TOL or steps >= COLD_ITERATIONS:
-                break
-        ok = status == "rti_solved"
-        cost = self.cost(X, U, slack, ref, ur, up, own, cw) if ok else float("nan")
-        return RTIStep(X, U, slack, status, ok, steps, int(n_it), qp_time, qp_wall, lin_time, norm, cost)
+        return _AgentProblem(self, p, x0, up, fu0, q, act, b, Wc, ref, ur, own, cw)
+
+    def evaluate(self, p: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+        """Return the rollout ``X`` (Hp+1, 3), the true cost and the slacks (Hp, M) of inputs ``U`` (Hp, 2).
+
+        The compiled (or interpreted) :func:`~dmpc.controllers.nmpc.objective.true_cost_function` of the
+        controller, called through its buffers; ``p`` is the controller's parameter vector.
+        """
+        self._tc_U[:] = U
+        self._tc_p[:] = p
+        self._teval()
+        X = np.empty((self.Hp + 1, 3))
+        X[0] = p[:3]
+        X[1:] = self._tc_X
+        return X, float(self._tc_J[0]), self._tc_S.copy()
 
     def _step(
         self,
@@ -518,6 +565,16 @@ class RTISolver:
             slack[:, act] = np.maximum(z[nU:].reshape(Hp, na), 0.0)
         return X, U, slack, "rti_solved", timing, float(np.abs(dU).max())
 
+    def feasible(self, U: np.ndarray, up: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+        """Whether inputs ``U`` (k, Hp, 2) meet the input boxes and the rate bounds from ``up`` (k, 2), to ``tol``."""
+        s = self.settings
+        box = np.all((U >= s.u_lower - tol) & (U <= s.u_upper + tol), axis=(1, 2))
+        if self._n_rate == 0:
+            return box
+        d = np.diff(np.concatenate([up[:, None, :], U], axis=1), axis=1)
+        rate = np.all((d >= s.du_lower - tol) & (d <= s.du_upper + tol), axis=(1, 2))
+        return box & rate
+
     def cost(
         self,
         X: np.ndarray,
@@ -545,6 +602,43 @@ class RTISolver:
         if slack.size:
             J += self.rho1 * float(slack.sum()) + self.rho2 * float(np.sum(slack**2))
         return J
+
+
+class _AgentProblem:
+    """One agent's problem as :func:`~dmpc.controllers.nmpc.sqp.iterate` sees it (a batch of one member)."""
+
+    __slots__ = ("args", "b", "cw", "fu0", "own", "p", "ref", "solver", "timing", "up", "ur", "x0")
+
+    def __init__(self, solver: RTISolver, p, x0, up, fu0, q, act, b, Wc, ref, ur, own, cw) -> None:  # type: ignore[no-untyped-def]
+        self.solver, self.p, self.x0, self.up = solver, p, x0, up
+        self.args = (fu0, q, act, b, Wc)
+        self.ref, self.ur, self.own, self.cw = ref, ur, own, cw
+        #: Summed (qp iterations, qp_time, qp_wall, lin_time).
+        self.timing = [0, 0.0, 0.0, 0.0]
+
+    def step(self, idx: np.ndarray, X: np.ndarray, U: np.ndarray, S: np.ndarray) -> Linearised:
+        sv = self.solver
+        fu0, q, act, b, Wc = self.args
+        Xl, Un, slack, status, timing, norm = sv._step(self.x0, self.up, fu0, q, act, b, Wc, X[0], U[0], S[0])
+        for i in range(4):
+            self.timing[i] += timing[i]
+        ok = status == "rti_solved"
+        model = sv.cost(Xl, Un, slack, self.ref, self.ur, self.up, self.own, self.cw) if ok else float("nan")
+        return Linearised(np.array([ok]), [status], Xl[None], Un[None], np.array([norm]), np.array([model]),
+                          np.array([int(timing[0])]))  # fmt: skip
+
+    def evaluate(self, idx: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        k = U.shape[0]
+        sv = self.solver
+        X = np.empty((k, sv.Hp + 1, 3))
+        J = np.empty(k)
+        S = np.empty((k, sv.Hp, sv.M))
+        for i in range(k):
+            X[i], J[i], S[i] = sv.evaluate(self.p, U[i])
+        return X, J, S
+
+    def feasible(self, idx: np.ndarray, U: np.ndarray) -> np.ndarray:
+        return self.solver.feasible(U, self.up[None])
 
 
 def _diagonal(a: np.ndarray) -> np.ndarray | None:
