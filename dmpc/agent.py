@@ -15,8 +15,9 @@ from typing import Any
 import numpy as np
 
 from .controllers.contract import Controller, Inbox, Plan, StepInfo
+from .errors import DimensionError, ParameterTypeError
 from .messages import StateMessage
-from .validation import as_array
+from .validation import as_array, choice, positive_float, positive_int
 
 __all__ = ["Agent", "Decision", "StepRecord"]
 
@@ -126,14 +127,20 @@ class Agent:
         period: int = 1,
         **options: Any,
     ):
-        self.id = int(agent_id)
+        self.id = positive_int("agent_id", agent_id, minimum=0)
+        if not isinstance(controller, Controller):
+            raise ParameterTypeError(f"controller must implement dmpc.Controller, got {type(controller).__name__}")
         self.controller = controller
         self.x = as_array(f"x0[{agent_id}]", x0, (controller.n,)).copy()
         self.u_prev = np.zeros(controller.m) if u0 is None else as_array(f"u0[{agent_id}]", u0, (controller.m,)).copy()
-        self.pinning = float(pinning)
+        self.pinning = positive_float("pinning", pinning, strict=False)
+        if offsets is not None:
+            offsets = as_array("offsets", offsets, (None, controller.p))
+            if offsets.shape[0] <= self.id:
+                raise DimensionError(f"offsets must have a row for agent {self.id}, got shape {offsets.shape}")
         self.offsets = offsets
-        self.exchange = controller.exchange if exchange is None else exchange
-        self.period = int(period)
+        self.exchange = controller.exchange if exchange is None else choice("exchange", exchange, ("state", "plan"))
+        self.period = positive_int("period", period)
         self.plan: Plan | None = None
         self.workspace = controller.workspace(**options)
 

@@ -7,6 +7,8 @@ either.  Messages name the parameter, what was given and what was expected.
 
 from __future__ import annotations
 
+from solvers.errors import SolverNotFound
+
 
 class DMPCError(Exception):
     """Base class of every exception raised by :mod:`dmpc`."""
@@ -25,6 +27,10 @@ class ParameterTypeError(ParameterError, TypeError):
 
     Both a :class:`ParameterError` (so a ``ValueError``) and a ``TypeError``.
     """
+
+
+class UnknownSolverError(ParameterError, SolverNotFound):
+    """A solver backend that is unknown or not installed was asked for (also a :class:`solvers.SolverNotFound`)."""
 
 
 class GraphError(DMPCError, ValueError):

@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ParameterError, ParameterTypeError, ResultFileError, SaveConflictError
+from .validation import choice
 
 __all__ = [
     "FORMAT",
@@ -273,8 +274,7 @@ def save_arrays(
     ParameterError
         Bad ``fmt``, array names or array dtypes (``ParameterTypeError`` for a ``path`` that is not a path).
     """
-    if fmt not in ("csv", "parquet"):
-        raise ParameterError(f"fmt must be 'csv' or 'parquet', got {fmt!r}")
+    choice("fmt", fmt, ("csv", "parquet"), pair=True)
     if fmt == "parquet" and not _parquet_available():
         raise ParameterError("fmt='parquet' needs pyarrow: pip install 'dmpc[parquet]'")
     if not isinstance(kind, str) or not isinstance(meta, Mapping):

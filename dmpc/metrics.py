@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
-from .errors import ParameterError
+from .errors import ParameterError, ParameterTypeError
 
 __all__ = [
     "PAIRWISE_MAX_N",
@@ -38,10 +38,12 @@ __all__ = [
 
 
 def _check_tol(tol: float) -> float:
+    if isinstance(tol, (str, bytes, bool, np.bool_)):
+        raise ParameterTypeError(f"tol must be a positive finite number, got {tol!r}")
     try:
         value = float(tol)
-    except (TypeError, ValueError):
-        raise ParameterError(f"tol must be a positive finite number, got {tol!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise ParameterTypeError(f"tol must be a positive finite number, got {tol!r}") from None
     if not np.isfinite(value) or value <= 0:
         raise ParameterError(f"tol must be positive and finite, got {tol}")
     return value

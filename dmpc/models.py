@@ -14,7 +14,11 @@ import numpy as np
 import scipy.linalg
 
 from .errors import DimensionError, ParameterError
-from .validation import as_array, positive_float, positive_int
+from .validation import as_array, choice, numbers, positive_float, positive_int
+from .validation import names as text_names
+
+#: Largest ``dim`` of the integrator models (their matrices are dense).
+MAX_DIM = 1000
 
 
 @dataclass(frozen=True)
@@ -68,14 +72,14 @@ class LinearModel:
         A = as_array("A", self.A, (None, None))
         if A.shape[0] != A.shape[1]:
             raise DimensionError(f"A must be square (n, n), got shape {A.shape}")
-        B = np.asarray(self.B, dtype=float)
+        B = numbers("B", self.B, f"({A.shape[0]}, m)")
         if B.ndim == 1:
             B = B.reshape(-1, 1)
         B = as_array("B", B, (A.shape[0], None))
         if B.shape[1] < 1:
             raise DimensionError(f"B must have at least one column, got shape {B.shape}")
         n = A.shape[0]
-        C = np.eye(n) if self.C is None else np.asarray(self.C, dtype=float)
+        C = np.eye(n) if self.C is None else numbers("C", self.C, f"(p, {n})")
         if C.ndim == 1:
             C = C.reshape(1, -1)
         C = as_array("C", C, (None, n))
@@ -86,16 +90,12 @@ class LinearModel:
         Ac = Bc = None
         if self.Ac is not None:
             Ac = as_array("Ac", self.Ac, (n, n))
-            Bc = as_array("Bc", np.asarray(self.Bc, dtype=float).reshape(n, -1), (n, B.shape[1]))
+            Bc = numbers("Bc", self.Bc, f"({n}, {B.shape[1]})")
+            Bc = as_array("Bc", Bc.reshape(n, -1) if Bc.size == n * B.shape[1] else Bc, (n, B.shape[1]))
             Ac.setflags(write=False)
             Bc.setflags(write=False)
-        if self.method not in ("zoh", "euler"):
-            raise ParameterError(f"method must be 'zoh' or 'euler', got {self.method!r}")
-        names = None
-        if self.state_names is not None:
-            names = tuple(str(v) for v in self.state_names)
-            if len(names) != n:
-                raise DimensionError(f"state_names must name the {n} states, got {len(names)} names")
+        choice("method", self.method, ("zoh", "euler"), pair=True)
+        names = None if self.state_names is None else text_names("state_names", self.state_names, n)
         for arr in (A, B, C):
             arr.setflags(write=False)
         put = object.__setattr__
@@ -108,10 +108,7 @@ class LinearModel:
         for field_name, size in (("state_units", n), ("input_units", B.shape[1])):
             value = getattr(self, field_name)
             if value is not None:
-                value = tuple(str(v) for v in value)
-                if len(value) != size:
-                    raise DimensionError(f"{field_name} must give {size} units, got {len(value)}")
-                put(self, field_name, value)
+                put(self, field_name, text_names(field_name, value, size))
         put(self, "T", positive_float("T", self.T))
 
     @property
@@ -211,9 +208,10 @@ def discretize(
     Ac = as_array("Ac", Ac, (None, None))
     if Ac.shape[0] != Ac.shape[1]:
         raise DimensionError(f"Ac must be square (n, n), got shape {Ac.shape}")
-    Bc = np.asarray(Bc, dtype=float)
+    Bc = numbers("Bc", Bc, f"({Ac.shape[0]}, m)")
     Bc = as_array("Bc", Bc.reshape(-1, 1) if Bc.ndim == 1 else Bc, (Ac.shape[0], None))
     n, m = Bc.shape
+    choice("method", method, ("zoh", "euler"), pair=True)
     if method == "zoh":
         block = np.zeros((n + m, n + m))
         block[:n, :n] = Ac * T
@@ -221,10 +219,8 @@ def discretize(
         E = scipy.linalg.expm(block)
         return LinearModel(E[:n, :n], E[:n, n:], T, C, Ac, Bc, "zoh", state_names, state_units,
                            input_units)  # type: ignore[arg-type]  # fmt: skip
-    if method == "euler":
-        return LinearModel(np.eye(n) + T * Ac, T * Bc, T, C, Ac, Bc, "euler", state_names, state_units,
-                           input_units)  # type: ignore[arg-type]  # fmt: skip
-    raise ParameterError(f"method must be 'zoh' or 'euler', got {method!r}")
+    return LinearModel(np.eye(n) + T * Ac, T * Bc, T, C, Ac, Bc, "euler", state_names, state_units,
+                       input_units)  # type: ignore[arg-type]  # fmt: skip
 
 
 def single_integrator(T: float = 0.1, dim: int = 1) -> LinearModel:
@@ -242,7 +238,7 @@ def single_integrator(T: float = 0.1, dim: int = 1) -> LinearModel:
     LinearModel
         State ``(p_1..p_dim)``, output the positions (the whole state).
     """
-    dim = positive_int("dim", dim)
+    dim = positive_int("dim", dim, maximum=MAX_DIM)
     names = tuple(f"p_{i + 1}" for i in range(dim))
     return discretize(np.zeros((dim, dim)), np.eye(dim), T, "zoh", state_names=names, state_units=("m",) * dim,
                       input_units=("m/s",) * dim)  # fmt: skip
@@ -260,9 +256,8 @@ def double_integrator(T: float = 0.1, dim: int = 1, output: str = "position") ->
     forward difference, but ``B[0] = T^2/2`` is the exact zero-order hold
     (forward difference would give ``B[0] = 0``).
     """
-    dim = positive_int("dim", dim)
-    if output not in ("position", "state"):
-        raise ParameterError(f"output must be 'position' or 'state', got {output!r}")
+    dim = positive_int("dim", dim, maximum=MAX_DIM)
+    choice("output", output, ("position", "state"), pair=True)
     Ac = np.zeros((2 * dim, 2 * dim))
     Ac[:dim, dim:] = np.eye(dim)
     Bc = np.vstack([np.zeros((dim, dim)), np.eye(dim)])

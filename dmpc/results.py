@@ -40,7 +40,8 @@ from typing import Any, TypeVar
 import numpy as np
 
 from . import io, metrics
-from .errors import ParameterError
+from .errors import ParameterError, ParameterTypeError
+from .validation import choice, positive_float
 
 __all__ = [
     "SUMMARY_KINDS",
@@ -59,6 +60,19 @@ R = TypeVar("R", bound="type[SimulationResult]")
 
 #: Array fields saved for every result (``None`` ones are skipped).
 _FIELDS = ("t", "y", "x", "u", "du", "status", "solve_time", "iterations", "fallback", "graph_index", "leader")
+
+
+def _components(value: object, n: int) -> np.ndarray:
+    """Validate state component indices: an int or a non-empty sequence of ints in ``0..n-1``."""
+    items = value.tolist() if isinstance(value, np.ndarray) else value
+    items = [items] if isinstance(items, (int, np.integer)) else items
+    if isinstance(items, (str, bytes)) or not isinstance(items, (list, tuple)) or not items or not all(
+            isinstance(i, (int, np.integer)) and not isinstance(i, bool) for i in items):  # fmt: skip
+        raise ParameterTypeError(f"components must be an int or a non-empty sequence of ints, got {value!r}")
+    idx = np.array([int(i) for i in items], dtype=object)
+    if any(i < 0 or i >= n for i in idx):
+        raise ParameterError(f"components must index the {n} state components (0..{n - 1}), got {value!r}")
+    return idx.astype(int)
 
 
 def register_result(kind: str) -> Callable[[R], R]:
@@ -159,10 +173,7 @@ class SimulationResult:
             return self.y if self.offsets is None else self.y - self.offsets[None]
         if self.x is None:
             raise ParameterError("components= indexes the states of a homogeneous team; this team's n differ")
-        idx = np.atleast_1d(np.asarray(components, dtype=int))
-        if idx.size == 0 or idx.min() < 0 or idx.max() >= self.x.shape[2]:
-            raise ParameterError(f"components must index the {self.x.shape[2]} state components, got {components!r}")
-        return self.x[:, :, idx]
+        return self.x[:, :, _components(components, self.x.shape[2])]
 
     # ------------------------------------------------------------------ consensus measures
     def spread(self, components: object = None) -> np.ndarray:
@@ -179,7 +190,7 @@ class SimulationResult:
             raise ParameterError("tracking_error needs a leader-follower run (leader=...)")
         if components is None:
             return metrics.tracking_error(self._select(None), self.leader_output, self.alive)
-        idx = np.atleast_1d(components)
+        idx = _components(components, self.x.shape[2] if self.x is not None else 0)
         if self.leader.shape[1] != (self.x.shape[2] if self.x is not None else -1):
             raise ParameterError("components= needs a leader given in state space; use the outputs (no components)")
         return metrics.tracking_error(self._select(components), self.leader[:, idx], self.alive)
@@ -199,8 +210,7 @@ class SimulationResult:
         if measure is None:
             measure = "tracking" if self.leader is not None else "spread"
         signals = {"spread": self.spread, "disagreement": self.disagreement, "tracking": self.tracking_error}
-        if measure not in signals:
-            raise ParameterError(f"measure must be one of {sorted(signals)}, got {measure!r}")
+        choice("measure", measure, sorted(signals))
         return metrics.settling_time(self.t, signals[measure](components), tol)
 
     def consensus_time(self, tol: float, components: object = None, measure: str = "spread") -> float:
@@ -288,7 +298,7 @@ class SimulationResult:
         """
         if components is None:
             components = self.meta.get("consensus_components")
-        tol = self.default_tol() if tol is None else float(tol)
+        tol = self.default_tol() if tol is None else positive_float("tol", tol)
         solve = self.solve_time[np.isfinite(self.solve_time)]
         return {
             "label": self.meta.get("label", ""),

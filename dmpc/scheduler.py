@@ -16,7 +16,6 @@ per process, over Zenoh: runtime equals simulate by construction.
 
 from __future__ import annotations
 
-import math
 import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
@@ -28,7 +27,7 @@ from tqdm.auto import tqdm
 
 from . import graphs
 from .agent import Agent, Decision, StepRecord
-from .controllers.contract import Controller, Inbox
+from .controllers.contract import NONFINITE_STATUS, Controller, Inbox
 from .errors import (
     BudgetExceeded,
     DimensionError,
@@ -37,13 +36,14 @@ from .errors import (
     NonFiniteError,
     NoSpanningTreeWarning,
     ParameterError,
+    ParameterTypeError,
 )
 from .messages import LEADER, StateMessage
 from .plants.base import AgentPlants, Plant, check_states
 from .results import SimulationResult, result_class
 from .strategies import Batched, TeamStrategy, make_strategy
 from .transports.inprocess import Channel, InProcessBus
-from .validation import as_array, positive_float, positive_int
+from .validation import MAX_MAGNITUDE, as_array, choice, flag, in_range, numbers, positive_float, positive_int
 
 __all__ = ["Hook", "Scheduler", "Team", "build_team", "simulate"]
 
@@ -139,16 +139,29 @@ def _per_agent(name: str, value: object, sizes: Sequence[int], default: float | 
 
 
 def _leader_function(leader: object, sizes: set[int]) -> Callable[[float], np.ndarray]:
+    """Return ``t -> leader value`` checked at every call: numbers, of the shape it had at ``t = 0``.
+
+    A value that is not finite at a later ``t`` is left to the non-finite policy (it stops the run).
+    """
+    want = " or ".join(f"({s},)" for s in sorted(sizes))
+
     def check(value: object, what: str) -> np.ndarray:
-        arr = np.asarray(value, dtype=float)
+        arr = numbers(what, value, want)
         if arr.ndim != 1 or arr.shape[0] not in sizes or not np.all(np.isfinite(arr)):
-            want = " or ".join(f"({s},)" for s in sorted(sizes))
             raise DimensionError(f"{what} must be a finite array of shape {want}, got {arr!r}")
         return arr
 
     if callable(leader):
-        check(leader(0.0), "leader(t)")
-        return lambda t: np.asarray(leader(t), dtype=float)
+        shape = check(leader(0.0), "leader(t)").shape
+
+        def value(t: float) -> np.ndarray:
+            arr = numbers(f"leader(t) at t = {t:g} s", leader(t), want)
+            if arr.shape != shape:
+                raise DimensionError(f"leader(t) returned shape {arr.shape} at t = {t:g} s but {shape} at t = 0: the "
+                                     "leader's value must keep one shape")  # fmt: skip
+            return arr
+
+        return value
     state = check(leader, "leader")
     return lambda t: state
 
@@ -221,10 +234,11 @@ def build_team(
         raise DimensionError(f"every agent must share the output the team agrees on; output sizes p = {sorted(ps)}")
     p = ps.pop()
     dt, ticks = _periods(ctrls)
-    if exchange is not None and exchange not in EXCHANGES:
-        raise ParameterError(
-            f"exchange must be one of {EXCHANGES} or None (each controller's default), got {exchange!r}"
-        )
+    if exchange is not None:
+        choice("exchange", exchange, EXCHANGES)
+    _check_solver_options(solver, solver_settings)
+    leader_preview, weighted = flag("leader_preview", leader_preview), flag("weighted", weighted)
+    estimate_disturbance = flag("estimate_disturbance", estimate_disturbance)
     xs = _per_agent("x0", x0, [c.n for c in ctrls])
     us = _per_agent("u0", u0, [c.m for c in ctrls], default=0.0)
     off = None if offsets is None else as_array("offsets", offsets, (N, p)).copy()
@@ -268,8 +282,7 @@ def build_team(
         raise ParameterError("disturbance=(t, x) -> (N, m) needs agents of one state and input size; use a plant")
     if max_age is not None:
         max_age = positive_int("max_age", max_age, minimum=0)
-    if on_nonfinite not in NONFINITE:
-        raise ParameterError(f"on_nonfinite must be one of {NONFINITE}, got {on_nonfinite!r}")
+    choice("on_nonfinite", on_nonfinite, NONFINITE)
     gaps = _dropout(dropout, N)
     options = {"solver": solver, "solver_settings": solver_settings, "estimate_disturbance": estimate_disturbance}
     agents = [
@@ -287,6 +300,26 @@ def build_team(
                 coll, disturbance, max_age, plant, on_nonfinite, gaps)  # fmt: skip
 
 
+def _check_solver_options(solver: object, solver_settings: object) -> None:
+    """Refuse a ``solver`` that is not a name and ``solver_settings`` that are not a mapping of setting names."""
+    if solver is not None and not isinstance(solver, str):
+        raise ParameterTypeError(f"solver must be a backend name (str) or None, got {solver!r}")
+    if solver_settings is not None and not (isinstance(solver_settings, Mapping)
+                                            and all(isinstance(k, str) for k in solver_settings)):  # fmt: skip
+        raise ParameterTypeError(f"solver_settings must be a mapping of setting names to values, got "
+                                 f"{solver_settings!r}")  # fmt: skip
+
+
+def _hooks(hooks: object) -> list[Hook]:
+    """Validate ``hooks``: a sequence of callables ``hook(step, agent, decision)``."""
+    if callable(hooks) or isinstance(hooks, (str, bytes)) or not isinstance(hooks, Sequence):
+        raise ParameterTypeError(f"hooks must be a sequence of callables hook(step, agent, decision), got {hooks!r}")
+    bad = [i for i, h in enumerate(hooks) if not callable(h)]
+    if bad:
+        raise ParameterTypeError(f"hooks[{bad[0]}] is not callable: {hooks[bad[0]]!r}")
+    return list(hooks)
+
+
 def _dropout(value: Mapping[int, object] | None, N: int) -> dict[int, tuple[int, int | None]]:
     """Validate ``{agent: step}`` (leaves for good) or ``{agent: (leave, rejoin)}``."""
     out: dict[int, tuple[int, int | None]] = {}
@@ -296,6 +329,8 @@ def _dropout(value: Mapping[int, object] | None, N: int) -> dict[int, tuple[int,
         raise ParameterError(f"dropout must map agents to a step or a (leave, rejoin) pair, got {value!r}")
     for agent, gap in value.items():
         i = positive_int("dropout agent", agent, minimum=0, maximum=N - 1)
+        if isinstance(gap, (tuple, list)) and len(gap) not in (1, 2):
+            raise ParameterError(f"dropout[{i}] must be a step or a (leave, rejoin) pair, got {gap!r}")
         leave, rejoin = (gap, None) if not isinstance(gap, (tuple, list)) else (*tuple(gap), None)[:2]
         leave = positive_int(f"dropout[{i}] leave step", leave, minimum=0)
         if rejoin is not None:
@@ -419,8 +454,9 @@ class Scheduler:
     def _exclude(self, agent: Agent, k: int, what: str) -> None:
         """Apply the non-finite policy to ``agent`` at step ``k``: stop the run, or take the agent out of the team."""
         if self.team.on_nonfinite == "raise":
-            raise NonFiniteError(f"{what} of agent {agent.id} is not finite at step {k} (t = {k * self.team.dt:g} s); "
-                                 "the run stopped (on_nonfinite='exclude' takes the agent out of the team instead)",
+            raise NonFiniteError(f"{what} of agent {agent.id} is not finite at step {k} (t = {k * self.team.dt:g} s; "
+                                 f"NaN, infinite or beyond {MAX_MAGNITUDE:g}); the run stopped (on_nonfinite="
+                                 "'exclude' takes the agent out of the team instead)",
                                  agent=agent.id, step=k)  # fmt: skip
         self.excluded[agent.id] = (k, what)
         self.record.excluded_ids.add(agent.id)
@@ -436,19 +472,25 @@ class Scheduler:
                 a.plan = None  # back from a dropout: the old plan is stale
         acting = [a for a in present if k % a.period == 0]
         decisions = self.strategy.decide(acting, [self.inbox(a, g, k, t) for a in acting]) if acting else []
+        for agent, decision in zip(acting, decisions):
+            if decision.info.status == NONFINITE_STATUS:
+                self._exclude(agent, k, "the solver's input (its reference or QP data overflowed)")
         for hook in self.hooks:
             for agent, decision in zip(acting, decisions):
                 hook(k, agent, decision)
         by_id = {a.id: d for a, d in zip(acting, decisions)}
-        u = [by_id[a.id].plan.first_input if a.id in by_id else a.u_prev for a in self.agents]
+        excluded = self.excluded
+        u = [_zero(a) if a.id in excluded else by_id[a.id].plan.first_input if a.id in by_id else a.u_prev
+             for a in self.agents]  # fmt: skip
         applied = u
         if team.disturbance is not None:
             d = _disturbance(team.disturbance, t, np.array([a.x for a in self.agents]), len(self.agents),
                              self.agents[0].controller.m)  # fmt: skip
             for agent, di in zip(self.agents, d):
-                if not np.all(np.isfinite(di)) and self.in_team(agent, k):
+                if not in_range(di) and self.in_team(agent, k):
                     self._exclude(agent, k, "the disturbance")
-            applied = [np.asarray(ui, dtype=float) + np.nan_to_num(di) for ui, di in zip(u, d)]
+            applied = [ui if a.id in excluded else np.asarray(ui, dtype=float) + di
+                       for a, ui, di in zip(self.agents, u, d)]  # fmt: skip
         x_next = check_states("plant.step", self.plant.step(t, team.dt, [a.x for a in self.agents], applied),
                               [a.controller.n for a in self.agents])  # fmt: skip
         records: list[StepRecord | None] = []
@@ -456,7 +498,7 @@ class Scheduler:
             if not self.in_team(agent, k):
                 records.append(None)  # out of the team: its state is frozen, nothing is recorded
                 continue
-            if not np.all(np.isfinite(xn)):
+            if not in_range(xn) or not _output_in_range(agent.controller, xn):
                 self._exclude(agent, k, "the next state")
                 records.append(None)
                 continue
@@ -479,7 +521,8 @@ class Scheduler:
         msg = self.team.leader_message(k)
         if msg is not None and not _finite_message(msg):
             raise NonFiniteError(f"leader(t) is not finite at step {k} (t = {k * self.team.dt:g} s, or in its "
-                                 "preview): the run stopped", step=k)  # fmt: skip
+                                 f"preview; NaN, infinite or beyond {MAX_MAGNITUDE:g}): the run stopped",
+                                 step=k)  # fmt: skip
         self.transport.publish(msg)
 
     def run(self, steps: int, progress: bool | None = None, label: str = "", max_wall_s: float | None = None) -> None:
@@ -512,16 +555,26 @@ class Scheduler:
 
 
 def _disturbance(fn: Callable, t: float, x: np.ndarray, N: int, m: int) -> np.ndarray:
-    d = np.asarray(fn(t, x.copy()), dtype=float)
+    d = numbers(f"disturbance(t, x) at t = {t:g} s", fn(t, x.copy()), f"({N}, {m})")
     if d.shape != (N, m):
         raise DimensionError(f"disturbance(t, x) must return an array of shape ({N}, {m}), got shape {d.shape}")
     return d
 
 
 def _finite_message(msg: StateMessage) -> bool:
-    """Whether every number a message carries is finite."""
+    """Whether every number a message carries is finite and within :data:`~dmpc.validation.MAX_MAGNITUDE`."""
     values = [msg.state, msg.output or (), *(msg.plan or ()), *(msg.output_plan or ()), *msg.extras.values()]
-    return all(math.isfinite(v) for row in values for v in row)
+    return all(-MAX_MAGNITUDE <= v <= MAX_MAGNITUDE for row in values for v in row)
+
+
+def _zero(agent: Agent) -> np.ndarray:
+    """Return the input of an agent out of the team: zero (the plant's answer for it is not used)."""
+    return np.zeros(agent.controller.m)
+
+
+def _output_in_range(ctrl: Controller, x: np.ndarray) -> bool:
+    """Whether the shared output of a state in range is in range too (``C`` may scale it up)."""
+    return bool(getattr(ctrl, "output_is_state", False)) or in_range(np.asarray(ctrl.output(x), dtype=float))
 
 
 # ----------------------------------------------------------------------------- the record
@@ -874,6 +927,14 @@ def simulate(
         The run took longer than ``max_wall_s``.
     """
     steps = positive_int("steps", steps)
+    _check_solver_options(solver, solver_settings)
+    if progress is not None:
+        progress = flag("progress", progress)
+    if not isinstance(label, str):
+        raise ParameterTypeError(f"label must be a str, got {label!r}")
+    hooks = _hooks(hooks)
+    if seed is not None:
+        seed = positive_int("seed", seed, minimum=0)
     if tol is not None:
         tol = positive_float("tol", tol)
     if max_wall_s is not None:

@@ -19,7 +19,8 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from .agent import Agent, Decision
-from .controllers.contract import Inbox, StepInfo
+from .controllers.contract import NONFINITE_STATUS, Inbox, StepInfo
+from .controllers.mpc.workspace import usable_qp_vectors
 from .errors import ParameterError
 
 __all__ = ["Batched", "ExchangeRounds", "PerAgent", "TeamStrategy", "make_strategy"]
@@ -136,16 +137,22 @@ class Batched:
             if rows:
                 R = np.array([refs[i] for i in rows])
                 q[rows], lo[rows], hi[rows] = mpc.batch_vectors(X[rows], U[rows], R, D[rows])
-        sol = self._qp.solve(q, lo, hi)
+        rows = np.flatnonzero(usable_qp_vectors(q, lo, hi))
+        sol = self._qp.solve(q[rows], lo[rows], hi[rows]) if rows.size else None
         per_agent_time = float(getattr(sol, "solve_time", 0.0)) / max(n_agents, 1)
-        iterations = np.asarray(getattr(sol, "iterations", np.zeros(n_agents)), dtype=int).reshape(-1)
+        iterations = np.asarray(getattr(sol, "iterations", np.zeros(rows.size)), dtype=int).reshape(-1)
+        row_of = {int(i): r for r, i in enumerate(rows)}
         out = []
         for i, agent in enumerate(agents):
-            z = sol.z[i]
-            ok = bool(sol.found[i]) and bool(np.all(np.isfinite(z)))
-            its = int(iterations[i]) if iterations.size == n_agents else 0
+            r = row_of.get(i)
+            if r is None:  # its vectors overflowed: not in the batch, the loop applies its non-finite policy
+                out.append(agent.settle(refs[i], None, StepInfo(NONFINITE_STATUS, False)))
+                continue
+            z = sol.z[r]
+            ok = bool(sol.found[r]) and bool(np.all(np.isfinite(z)))
+            its = int(iterations[r]) if iterations.size == rows.size else 0
             plan = mpc.plan(agent.x, agent.u_prev, z[: mpc.n_w].reshape(mpc.Hu, mpc.m)) if ok else None
-            info = StepInfo(str(sol.status[i]), ok, per_agent_time, its)
+            info = StepInfo(str(sol.status[r]), ok, per_agent_time, its)
             out.append(agent.settle(refs[i], plan, info))
         return out
 
@@ -233,9 +240,9 @@ def _with_values(inbox: Inbox, values: dict[int, dict[str, np.ndarray]]) -> Inbo
 
 def make_strategy(strategy: TeamStrategy | str | None) -> TeamStrategy:
     """Return the strategy for ``strategy`` (an object, ``"per-agent"``, ``"batched"`` or ``None`` = per agent)."""
-    if strategy is None or strategy == "per-agent":
+    if strategy is None or (isinstance(strategy, str) and strategy == "per-agent"):
         return PerAgent()
-    if strategy == "batched":
+    if isinstance(strategy, str) and strategy == "batched":
         return Batched()
     if isinstance(strategy, str) or not callable(getattr(strategy, "decide", None)):
         raise ParameterError(f"strategy must be 'per-agent', 'batched' or a TeamStrategy, got {strategy!r}")

@@ -42,7 +42,7 @@ import sys
 import time
 import uuid
 import warnings
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
@@ -50,17 +50,34 @@ from typing import Any, TypeVar
 
 from tqdm.auto import tqdm
 
-from .errors import DMPCError, ParameterError
-from .validation import positive_int
+from .errors import DMPCError, DMPCWarning, ParameterError, ParameterTypeError
+from .validation import flag, positive_int
 
-__all__ = ["StudyError", "add_arguments", "default_workers", "options", "run"]
+__all__ = ["StudyError", "StudyWarning", "add_arguments", "default_workers", "options", "run"]
 
 T = TypeVar("T")
 R = TypeVar("R")
 
 
 class StudyError(DMPCError, RuntimeError):
-    """A study lost tasks: their workers kept dying after every retry."""
+    """A study could not finish: tasks whose workers kept dying, a cluster that did not start or answer.
+
+    Attributes
+    ----------
+    results : dict of int to object
+        The results of the tasks that did finish, by task index (what a re-run need not compute again).
+    lost : list of int
+        The indices of the tasks without a result.
+    """
+
+    def __init__(self, message: str, *, results: dict[int, Any] | None = None, lost: Sequence[int] = ()):
+        super().__init__(message)
+        self.results = dict(results or {})
+        self.lost = list(lost)
+
+
+class StudyWarning(DMPCWarning):
+    """A study recovered from a fault (a cluster started again after a worker died at its start)."""
 
 
 def default_workers() -> int:
@@ -142,7 +159,17 @@ def run(
     ImportError
         ``dask=`` without the ``dask`` extra.
     """
+    if not callable(fn):
+        raise ParameterTypeError(f"fn must be a callable fn(task) -> result, got {fn!r}")
+    if isinstance(tasks, (str, bytes)) or not isinstance(tasks, Iterable):
+        raise ParameterTypeError(f"tasks must be a sequence of task specs, got {type(tasks).__name__}")
     tasks = list(tasks)
+    if progress is not None:
+        progress = flag("progress", progress)
+    if not isinstance(desc, str):
+        raise ParameterTypeError(f"desc must be a str, got {desc!r}")
+    if report is not None and not isinstance(report, dict):
+        raise ParameterTypeError(f"report must be a dict to fill (or None), got {type(report).__name__}")
     retries = positive_int("retries", retries, minimum=0)
     chunksize = positive_int("chunksize", chunksize)
     if workers is not None:
@@ -204,7 +231,8 @@ def _run_pool(fn: Callable[[T], R], chunks: list[list[T]], workers: int, retries
             lost = sum(len(chunks[c]) for c in pending)
             if rebuilds > retries:
                 raise StudyError(f"{lost} task(s) lost: a worker process died {rebuilds} times (retries={retries}); "
-                                 "first lost tasks: " + repr(chunks[pending[0]][:3]))  # fmt: skip
+                                 "first lost tasks: " + repr(chunks[pending[0]][:3]) + "; the finished tasks' "
+                                 "results are in the error's .results", **_partial(chunks, results))  # fmt: skip
             info["resubmitted"] += lost
             bar.write(f"a worker process died: resubmitting {lost} task(s) (retry {rebuilds} of {retries})")
     return [results[c] for c in range(len(chunks))]
@@ -236,8 +264,7 @@ def _client(dask: Any, workers: int | None, retries: int, info: dict[str, Any]) 
         with dask_core.config.set({"distributed.scheduler.allowed-failures": retries}), warnings.catch_warnings():
             # No dashboard; the scheduler's small HTTP server (health checks) moves to a free port, say nothing.
             warnings.filterwarnings("ignore", message="Port .* is already in use")
-            cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                               dashboard_address=None, silence_logs=40)  # fmt: skip
+            cluster = _local_cluster(distributed, n, retries)
             try:
                 with distributed.Client(cluster) as client:
                     info.update(backend="dask", address="local", workers=n)
@@ -245,9 +272,43 @@ def _client(dask: Any, workers: int | None, retries: int, info: dict[str, Any]) 
             finally:
                 cluster.close()
         return
-    with distributed.Client(dask, timeout="30s") as client:
+    client = _connect(distributed, dask)
+    with client:
         info.update(backend="dask", address=dask, workers=len(client.scheduler_info()["workers"]))
         yield client
+
+
+def _local_cluster(distributed: Any, n: int, retries: int) -> Any:
+    """Start a LocalCluster of ``n`` workers, starting again (up to ``retries`` times) when a worker dies meanwhile.
+
+    A worker process that dies while the cluster starts makes :class:`distributed.LocalCluster` raise
+    (``Nanny failed to start``); the cluster it was part of is closed by Dask, and a new one is started.
+    """
+    for attempt in range(retries + 1):
+        try:
+            return distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                                            silence_logs=40)  # fmt: skip
+        except Exception as exc:  # a worker died at start (RuntimeError), a timeout, a port taken...
+            if attempt == retries:
+                raise StudyError(f"the local Dask cluster of {n} worker(s) did not start in {retries + 1} "
+                                 f"attempt(s) (retries={retries}): {type(exc).__name__}: {exc}") from exc  # fmt: skip
+            warnings.warn(f"the local Dask cluster did not start ({type(exc).__name__}: {exc}); starting it again "
+                          f"(attempt {attempt + 2} of {retries + 1})", StudyWarning, 2)  # fmt: skip
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _connect(distributed: Any, address: str) -> Any:
+    """Connect to the scheduler at ``address`` within Dask's connect timeout (``distributed.comm.timeouts.connect``)."""
+    try:
+        return distributed.Client(address)
+    except (ValueError, TypeError) as exc:  # an address Dask cannot parse
+        raise ParameterError(f"dask={address!r} is not a scheduler address Dask can use ({exc})") from exc
+    except (OSError, TimeoutError) as exc:
+        import dask as dask_core
+
+        timeout = dask_core.config.get("distributed.comm.timeouts.connect")
+        raise StudyError(f"no Dask scheduler answered at {address} within {timeout} "
+                         f"(distributed.comm.timeouts.connect): {exc}") from exc  # fmt: skip
 
 
 def _installed(module_name: str) -> bool:
@@ -312,7 +373,8 @@ def _run_dask(fn: Callable[[T], R], chunks: list[list[T]], dask: Any, workers: i
                 attempts[c] += 1
                 if attempts[c] > retries:
                     raise StudyError(f"{len(chunks[c])} task(s) lost: their Dask workers died more than {retries} "
-                                     f"times in a row; tasks {chunks[c][:3]!r}") from None  # fmt: skip
+                                     f"times in a row; tasks {chunks[c][:3]!r}; the finished tasks' results are "
+                                     "in the error's .results", **_partial(chunks, results)) from None  # fmt: skip
                 info["resubmitted"] += len(chunks[c])
                 bar.write(f"a Dask worker died under {len(chunks[c])} task(s): resubmitting them")
                 again = submit(c)
@@ -320,12 +382,30 @@ def _run_dask(fn: Callable[[T], R], chunks: list[list[T]], dask: Any, workers: i
                 queue.add(again)
                 continue
             except BaseException as exc:
+                if fut.status != "error":  # not the task's own exception: the cluster lost it (a scheduler gone...)
+                    raise StudyError(f"the Dask cluster lost {len(chunks[c])} task(s) ({type(exc).__name__}: {exc}); "
+                                     "the finished tasks' results are in the error's .results",
+                                     **_partial(chunks, results)) from exc  # fmt: skip
                 _annotate(exc, fn, chunks[c])
                 raise
             results[c] = out
             bar.update(len(out))
             fut.release()
     return [results[c] for c in range(len(chunks))]
+
+
+def _partial(chunks: list[list[Any]], results: dict[int, list[Any]]) -> dict[str, Any]:
+    """Return the ``results`` and ``lost`` of a :class:`StudyError`: per task index, from the finished chunks."""
+    done: dict[int, Any] = {}
+    lost: list[int] = []
+    start = 0
+    for c, chunk in enumerate(chunks):
+        if c in results:
+            done.update({start + j: r for j, r in enumerate(results[c])})
+        else:
+            lost.extend(range(start, start + len(chunk)))
+        start += len(chunk)
+    return {"results": done, "lost": lost}
 
 
 # ----------------------------------------------------------------------------- command line

@@ -11,9 +11,31 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .errors import DimensionError, InfeasibleBoundsError, ParameterError
+from .errors import DimensionError, InfeasibleBoundsError, ParameterError, ParameterTypeError
 
 Shape = Sequence[int | None]
+
+#: Largest magnitude the NaN policy counts as a number.  Beyond it a square overflows (1e150 ** 2 = 1e300,
+#: within a few decades of the largest float64), so a quadratic cost, a distance or a consensus measure of
+#: the value would be infinite or NaN: such a value is treated as non-finite.
+MAX_MAGNITUDE = 1e150
+
+
+def in_range(values: np.ndarray) -> bool:
+    """Whether every entry of ``values`` is finite and at most :data:`MAX_MAGNITUDE` in magnitude.
+
+    Parameters
+    ----------
+    values : numpy.ndarray
+        Float array of any shape (an empty array is in range).
+
+    Returns
+    -------
+    bool
+        ``False`` for NaN, infinite or overflowing entries: the test of the NaN policy of
+        :func:`dmpc.simulate` (``on_nonfinite``).
+    """
+    return bool(np.abs(values).max(initial=0.0) <= MAX_MAGNITUDE)
 
 
 def _shape_text(shape: Shape) -> str:
@@ -44,18 +66,83 @@ def as_array(name: str, value: object, shape: Shape, *, finite: bool = True) -> 
     DimensionError
         If the shape differs from ``shape``.
     ParameterError
-        If ``finite`` and the array has non-finite entries.
+        If ``finite`` and the array has non-finite entries or entries beyond :data:`MAX_MAGNITUDE`.
     """
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ParameterError(f"{name} must be a numeric array of shape {_shape_text(shape)}, got {value!r}") from exc
+    arr = numbers(name, value, _shape_text(shape))
     if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
         raise DimensionError(f"{name} must have shape {_shape_text(shape)}, got shape {arr.shape}")
-    if finite and not np.all(np.isfinite(arr)):
-        where = np.argwhere(~np.isfinite(arr))[:3].tolist()
-        raise ParameterError(f"{name} must be finite, got non-finite entries at {where}")
+    if finite and not in_range(arr):
+        if not np.all(np.isfinite(arr)):
+            where = np.argwhere(~np.isfinite(arr))[:3].tolist()
+            raise ParameterError(f"{name} must be finite, got non-finite entries at {where}")
+        where = np.argwhere(np.abs(arr) > MAX_MAGNITUDE)[:3].tolist()
+        raise ParameterError(f"{name} must be at most {MAX_MAGNITUDE:g} in magnitude (beyond it a square "
+                             f"overflows), got entries beyond it at {where}")  # fmt: skip
     return arr
+
+
+def numbers(name: str, value: object, shape: str) -> np.ndarray:
+    """``value`` as a float array: numbers (bool, integers, floats) only, never text or complex numbers.
+
+    Raises :class:`ParameterTypeError` for what is not numbers, :class:`DimensionError` for a ragged
+    nesting and :class:`ParameterError` for an integer too large for a float.
+    """
+    wrong = f"{name} must be a numeric array of shape {shape}, got {_short(value)}"
+    if isinstance(value, (str, bytes, dict, set)) or value is None:
+        raise ParameterTypeError(wrong)
+    try:
+        arr = np.asarray(value)
+    except ValueError as exc:  # a ragged nesting
+        raise DimensionError(f"{name} must be a numeric array of shape {shape}, got a ragged nesting "
+                             f"{_short(value)}") from exc  # fmt: skip
+    except (TypeError, OverflowError) as exc:
+        raise ParameterTypeError(wrong) from exc
+    if arr.dtype.kind in "biuf":
+        return arr.astype(float, copy=False)
+    if arr.dtype.kind != "O":  # text, bytes, complex numbers, dates
+        raise ParameterTypeError(wrong)
+    try:
+        return arr.astype(float)
+    except OverflowError as exc:
+        raise ParameterError(f"{name} must hold float64 numbers, got {_short(value)} (too large)") from exc
+    except (TypeError, ValueError) as exc:
+        raise ParameterTypeError(wrong) from exc
+
+
+def choice(name: str, value: object, options: Sequence[str], *, pair: bool = False) -> str:
+    """Validate a string option: one of ``options`` (a :class:`ParameterTypeError` for a value that is not a str).
+
+    The message says ``one of ('a', 'b', 'c')``, or ``'a' or 'b'`` for two options with ``pair``.
+    """
+    wanted = f"{options[0]!r} or {options[1]!r}" if pair and len(options) == 2 else f"one of {tuple(options)}"
+    if not isinstance(value, str):
+        raise ParameterTypeError(f"{name} must be {wanted}, got {_short(value)}")
+    if value not in options:
+        raise ParameterError(f"{name} must be {wanted}, got {value!r}")
+    return value
+
+
+def flag(name: str, value: object) -> bool:
+    """Validate a boolean option (``True``/``False``, numpy booleans included)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ParameterTypeError(f"{name} must be True or False, got {_short(value)}")
+    return bool(value)
+
+
+def names(name: str, value: object, size: int) -> tuple[str, ...]:
+    """Validate ``size`` names (or units): a sequence of str, not a str itself."""
+    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or \
+            not all(isinstance(v, str) for v in value):  # fmt: skip
+        raise ParameterTypeError(f"{name} must be a sequence of {size} str, got {_short(value)}")
+    if len(value) != size:
+        raise DimensionError(f"{name} must give {size} entries, got {len(value)}")
+    return tuple(value)
+
+
+def _short(value: object) -> str:
+    """``repr(value)`` cut to 80 characters."""
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
 
 
 def as_vector_or_scalar(name: str, value: object, size: int) -> np.ndarray:
@@ -63,7 +150,7 @@ def as_vector_or_scalar(name: str, value: object, size: int) -> np.ndarray:
 
     Infinite entries are allowed (they mean "unbounded"); NaN is not.
     """
-    arr = np.asarray(value, dtype=float)
+    arr = numbers(name, value, f"() or ({size},)")
     if arr.ndim == 0:
         arr = np.full(size, float(arr))
     if arr.shape != (size,):
@@ -117,8 +204,8 @@ def as_bounds(name: str, value: object, size: int) -> tuple[np.ndarray, np.ndarr
 
 def positive_int(name: str, value: object, *, minimum: int = 1, maximum: int | None = None) -> int:
     """Validate an integer in ``[minimum, maximum]``."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ParameterError(f"{name} must be an integer, got {value!r}")
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise ParameterTypeError(f"{name} must be an integer, got {_short(value)}")
     v = int(value)
     if v < minimum or (maximum is not None and v > maximum):
         rng = f"{minimum}..{maximum}" if maximum is not None else f">= {minimum}"
@@ -128,10 +215,12 @@ def positive_int(name: str, value: object, *, minimum: int = 1, maximum: int | N
 
 def positive_float(name: str, value: object, *, strict: bool = True) -> float:
     """Validate a finite positive (or non-negative when ``strict=False``) float."""
+    if isinstance(value, (str, bytes, bool, np.bool_)) or value is None:
+        raise ParameterTypeError(f"{name} must be a number, got {_short(value)}")
     try:
         v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        raise ParameterError(f"{name} must be a number, got {value!r}") from exc
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise ParameterTypeError(f"{name} must be a number, got {_short(value)}") from exc
     if not np.isfinite(v) or (v <= 0 if strict else v < 0):
         raise ParameterError(f"{name} must be {'> 0' if strict else '>= 0'} and finite, got {v:g}")
     return v

@@ -37,7 +37,11 @@ if TYPE_CHECKING:  # pragma: no cover
     from ..messages import StateMessage
     from ..plants.base import AgentPlant
 
-__all__ = ["Controller", "Inbox", "Plan", "StepInfo"]
+__all__ = ["NONFINITE_STATUS", "Controller", "Inbox", "Plan", "StepInfo"]
+
+#: The status of a decision whose own inputs were not finite or overflowed (a reference, a QP vector):
+#: the loop applies its non-finite policy (``on_nonfinite``) to the agent instead of a silent fallback.
+NONFINITE_STATUS = "non-finite input"
 
 
 @runtime_checkable
@@ -85,7 +89,8 @@ class StepInfo:
     Attributes
     ----------
     status : str
-        Solver status (``"solved"``, ``"max_iter"``, ``"Solve_Succeeded"``...).
+        Solver status (``"solved"``, ``"max_iter"``, ``"Solve_Succeeded"``...); :data:`NONFINITE_STATUS`
+        when the problem's own data overflowed (the loop then applies its non-finite policy).
     success : bool
         Whether the plan is usable; ``False`` makes the agent apply its fallback.
     solve_time : float

@@ -98,9 +98,9 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import BudgetExceeded, NonFiniteError, ParameterError
+from ..errors import BudgetExceeded, NonFiniteError, ParameterError, ParameterTypeError
 from ..plants.ode import SampledODE, SubstepPlant, rk4_step, substeps_of
-from ..validation import as_array, positive_float, positive_int
+from ..validation import as_array, choice, numbers, positive_float, positive_int
 from .result import FixedTimeResult
 
 __all__ = [
@@ -126,6 +126,10 @@ _SCHEMES = ("implicit", "explicit")
 DEFAULT_STEP_FACTOR = 20
 #: ... plus this many (the small steps that cross large initial states).
 DEFAULT_STEP_SLACK = 100_000
+
+
+#: Most steps (or recorded samples) of one run: a longer one is refused before it starts.
+MAX_SAMPLES = 10**8
 
 
 def default_max_steps(t_final: float, dt: float) -> int:
@@ -387,7 +391,7 @@ def _leader_rk4(system: FixedTimeSystem, t: float, h: float, x0: np.ndarray, lea
 
 
 def _check_callable_output(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
+    arr = numbers(f"{name}(...)", value, str(shape))
     if arr.shape != shape:
         try:
             arr = np.broadcast_to(arr, shape).astype(float)
@@ -498,30 +502,23 @@ def simulate(
         The run took more than ``max_steps`` integrator steps or ``max_wall_s``
         seconds of wall-clock time.
     """
-    if scheme not in _SCHEMES:
-        raise ParameterError(f"scheme must be one of {_SCHEMES}, got {scheme!r}")
+    choice("scheme", scheme, _SCHEMES)
+    for name, fn in (("leader_input", leader_input), ("disturbance", disturbance)):
+        if fn is not None and not callable(fn):
+            raise ParameterTypeError(f"{name} must be a callable (or None), got {fn!r}")
     N, n, m = system.N, system.n, system.m
-    try:
-        x0_arr = np.array(x0, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ParameterError(f"x0 must be a numeric array of shape ({N}, {n}), got {x0!r}") from exc
+    x0_arr = numbers("x0", x0, f"({N}, {n})")
     if n == 1 and x0_arr.shape == (N,):
         x0_arr = x0_arr[:, None]
     x = as_array("x0", x0_arr, (N, n)).copy()
-    try:
-        lx = np.array(leader_x0, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ParameterError(f"leader_x0 must be a numeric array of shape ({n},), got {leader_x0!r}") from exc
+    lx = numbers("leader_x0", leader_x0, f"({n},)")
     if n == 1 and lx.ndim == 0:
         lx = lx.reshape(1)
     xl = as_array("leader_x0", lx, (n,)).copy()
     if xhat0 is None:
         xh = system.default_xhat0(x, xl).astype(float).copy()
     else:
-        try:
-            xh_arr = np.array(xhat0, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ParameterError(f"xhat0 must be a numeric array of shape ({N}, {n}), got {xhat0!r}") from exc
+        xh_arr = numbers("xhat0", xhat0, f"({N}, {n})")
         if n == 1 and xh_arr.shape == (N,):
             xh_arr = xh_arr[:, None]
         xh = as_array("xhat0", xh_arr, (N, n)).copy()
@@ -548,11 +545,16 @@ def simulate(
         raise ParameterError(f"max_steps applies to the continuous mode (adaptive steps); a sampled run has "
                              f"floor(t_final / sample_period) samples, got max_steps = {max_steps!r}")  # fmt: skip
     if sample_period is not None:
+        if t_final / sample_period > MAX_SAMPLES:
+            raise ParameterError(f"t_final = {t_final:g} s is more than {MAX_SAMPLES:g} samples of {sample_period:g} s")
         default = int(system.exchange_rounds) if scheme == "implicit" else 1
         rounds = positive_int("rounds", default if rounds is None else rounds)
     if sample_period is None:
         dt = positive_float("dt", 1e-3 if dt is None else dt)
         record_dt = positive_float("record_dt", 0.01 if record_dt is None else record_dt)
+        if t_final / record_dt > MAX_SAMPLES or t_final / dt > MAX_SAMPLES:
+            raise ParameterError(f"t_final = {t_final:g} s with dt = {dt:g} s and record_dt = {record_dt:g} s is more "
+                                 f"than {MAX_SAMPLES:g} steps or samples")  # fmt: skip
         max_rel_change = positive_float("max_rel_change", max_rel_change)
         min_dt = positive_float("min_dt", min_dt)
         if min_dt > dt:

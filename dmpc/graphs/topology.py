@@ -38,8 +38,8 @@ import networkx as nx
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import NoSpanningTreeWarning, ParameterError
-from ..validation import positive_int
+from ..errors import NoSpanningTreeWarning, ParameterError, ParameterTypeError
+from ..validation import choice, positive_int
 from .adjacency import _reach, _receivers, _roots, validate_pinning, validate_sparse_adjacencies
 
 __all__ = [
@@ -542,9 +542,7 @@ class ScheduleTopology(Topology):
     def __init__(self, mats: Sequence[object], indices: Sequence[int], after: Literal["hold", "cycle"] = "hold"):
         super().__init__(mats)
         self.schedule_indices = self._validate_indices(indices)
-        if after not in ("hold", "cycle"):
-            raise ParameterError(f"after must be 'hold' or 'cycle', got {after!r}")
-        self.after = after
+        self.after = choice("after", after, ("hold", "cycle"), pair=True)
         self._warn_missing_trees()
 
     def _validate_indices(self, indices: Sequence[int]) -> tuple[int, ...]:
@@ -740,7 +738,10 @@ def _one_graph(value: object) -> bool:
         return True
     if isinstance(value, (list, tuple)) and value and (sp.issparse(value[0]) or isinstance(value[0], nx.Graph)):
         return False
-    return np.ndim(value) == 2
+    try:
+        return np.ndim(value) == 2
+    except ValueError:  # a ragged nesting (matrices of several sizes): a sequence, whose members are then checked
+        return False
 
 
 def as_topology(value: object) -> Topology:
@@ -789,6 +790,8 @@ def from_description(description: dict[str, Any]) -> Topology:
     ParameterError
         If ``kind`` is unknown, a required key is missing or an edge list is invalid.
     """
+    if not isinstance(description, dict):
+        raise ParameterTypeError(f"description must be a dict (Topology.describe()), got {type(description).__name__}")
     try:
         kind = description["kind"]
         mats = [_graph_from_description(m) for m in description["graphs"]]
@@ -800,6 +803,6 @@ def from_description(description: dict[str, Any]) -> Topology:
             return schedule(mats, description["indices"], after=description["after"])
         if kind == "random":
             return random_switching(mats, seed=description["seed"], dwell=description["dwell"])
-    except (KeyError, TypeError) as exc:
+    except (KeyError, TypeError, IndexError) as exc:
         raise ParameterError(f"description is not a topology description: missing or bad key {exc}") from exc
     raise ParameterError(f"description['kind'] must be 'fixed', 'periodic', 'schedule' or 'random', got {kind!r}")

@@ -16,14 +16,16 @@ physics engine enter; the controllers never see it.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from ..errors import DimensionError, ParameterError
+from ..errors import DimensionError, ParameterError, ParameterTypeError
+from ..validation import flag, numbers, positive_float
 
-__all__ = ["AgentPlant", "AgentPlants", "Plant"]
+__all__ = ["AgentPlant", "AgentPlants", "Plant", "agent_step_arrays", "step_length", "team_step_arrays"]
 
 
 @runtime_checkable
@@ -92,8 +94,10 @@ class AgentPlants:
     """
 
     def __init__(self, plants: Sequence[AgentPlant], vectorize: bool = False):
+        if not isinstance(plants, Sequence) or isinstance(plants, (str, bytes)):
+            raise ParameterTypeError(f"plants must be a sequence of agent plants, got {type(plants).__name__}")
         self.plants = list(plants)
-        self.vectorize = bool(vectorize)
+        self.vectorize = flag("vectorize", vectorize)
         groups: dict[int, list[int]] = {}
         for i, p in enumerate(self.plants):
             if not callable(getattr(p, "step", None)):
@@ -103,6 +107,7 @@ class AgentPlants:
 
     def step(self, t: float, dt: float, x: Sequence[np.ndarray], u: Sequence[np.ndarray]) -> list[np.ndarray]:
         """Advance every agent (see :meth:`Plant.step`)."""
+        x, u = team_step_arrays(x, u, len(self.plants))
         if not self.vectorize:
             return [np.asarray(p.step(t, dt, xi, ui), dtype=float) for p, xi, ui in zip(self.plants, x, u)]
         out: list[np.ndarray] = [None] * len(self.plants)  # type: ignore[list-item]
@@ -133,3 +138,51 @@ def check_states(name: str, states: Sequence[np.ndarray], sizes: Sequence[int]) 
             raise DimensionError(f"{name} returned a state of shape {arr.shape} for agent {i}, expected ({n},)")
         out.append(arr)
     return out
+
+
+def step_length(dt: object) -> float:
+    """Validate a plant step's ``dt``: a positive finite number of seconds (a float passes at no cost)."""
+    if type(dt) is float and 0.0 < dt < math.inf:
+        return dt
+    return positive_float("dt", dt)
+
+
+def agent_step_arrays(x: object, u: object, n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Validate one agent plant call: ``x`` (n,) and ``u`` (m,), or stacks (K, n) and (K, m).
+
+    Float arrays of the right shapes (what the loop passes) are returned as they are; anything else is
+    converted or refused with a named error.  Values are not checked: a plant propagates NaN, and the
+    loop's non-finite policy decides.
+    """
+    if type(x) is np.ndarray and type(u) is np.ndarray and x.dtype == np.float64 and u.dtype == np.float64 \
+            and x.ndim == u.ndim and x.shape[-1:] == (n,) and u.shape[-1:] == (m,) and x.shape[:-1] == u.shape[:-1] \
+            and x.ndim <= 2:  # fmt: skip
+        return x, u
+    xa = numbers("x", x, f"({n},) or (K, {n})")
+    ua = numbers("u", u, f"({m},) or (K, {m})")
+    if xa.ndim not in (1, 2) or xa.shape[-1] != n:
+        raise DimensionError(f"x must have shape ({n},) or (K, {n}), got shape {xa.shape}")
+    if ua.shape != (*xa.shape[:-1], m):
+        raise DimensionError(f"u must have shape {(*xa.shape[:-1], m)} to go with x of shape {xa.shape}, got "
+                             f"shape {ua.shape}")  # fmt: skip
+    return xa, ua
+
+
+def team_step_arrays(x: object, u: object, N: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Validate one team plant call: ``N`` state vectors and ``N`` input vectors (float arrays, any sizes)."""
+    rows = []
+    for name, value in (("x", x), ("u", u)):
+        if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)):
+            raise ParameterTypeError(f"{name} must be a sequence of {N} vectors (one per agent), got {value!r}")
+        if len(value) != N:
+            raise DimensionError(f"{name} must hold one vector per agent ({N}), got {len(value)}")
+        rows.append([v if type(v) is np.ndarray and v.dtype == np.float64 and v.ndim == 1
+                     else _vector(f"{name}[{i}]", v) for i, v in enumerate(value)])  # fmt: skip
+    return rows[0], rows[1]
+
+
+def _vector(name: str, value: object) -> np.ndarray:
+    arr = numbers(name, value, "(size,)")
+    if arr.ndim != 1:
+        raise DimensionError(f"{name} must be a vector, got shape {arr.shape}")
+    return arr

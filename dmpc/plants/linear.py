@@ -8,6 +8,7 @@ import numpy as np
 
 from ..errors import ParameterError
 from ..models import LinearModel, discretize
+from .base import agent_step_arrays, step_length
 
 __all__ = ["LinearPlant"]
 
@@ -51,7 +52,8 @@ class LinearPlant:
 
     def step(self, t: float, dt: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Return ``A x + B u`` for ``x`` (n,) or (K, n) and ``u`` (m,) or (K, m)."""
-        A, B = self._matrices(dt)
+        x, u = agent_step_arrays(x, u, self.n, self.m)
+        A, B = self._matrices(step_length(dt))
         if np.ndim(x) == 1:
             return A @ x + B @ u
         return x @ A.T + u @ B.T

@@ -175,9 +175,12 @@ class MinilabParams:
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
                 raise ParameterError(f"{f.name} must be a number, got {value!r}")
-            value = float(value)
+            try:
+                value = float(value)
+            except OverflowError:
+                value = math.inf
             if not math.isfinite(value):
-                raise ParameterError(f"{f.name} must be finite, got {value!r}")
+                raise ParameterError(f"{f.name} must be finite, got {getattr(self, f.name)!r}")
             if value < 0 or (value == 0 and f.name not in nonnegative):
                 kind = "non-negative" if f.name in nonnegative else "positive"
                 raise ParameterError(f"{f.name} must be {kind}, got {value!r}")

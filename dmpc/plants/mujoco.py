@@ -47,9 +47,10 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DimensionError, ParameterError
+from ..errors import DimensionError, NonFiniteError, ParameterError, ParameterTypeError
 from ..fixedtime.chained import chained_to_pose, pose_to_chained
-from ..validation import positive_float
+from ..validation import choice, numbers, positive_float, positive_int
+from .base import step_length, team_step_arrays
 from .minilab import MinilabParams, minilab_mjcf, wheel_speeds
 
 __all__ = ["FEEDBACK", "ChainedPosePlant", "MuJoCoPlant", "quat_yaw"]
@@ -60,6 +61,26 @@ FEEDBACK = ("odometry", "truth")
 ODOMETRY_EVERY = 10
 #: Where :class:`ChainedPosePlant` takes the chained state's ``omega`` from.
 OMEGA_SOURCES = ("command", "measured")
+
+
+#: Most robots in one world, and most physics steps per call (or per settling at a reset).
+MAX_ROBOTS = 10_000
+MAX_SUBSTEPS = 10**7
+#: Largest start position (m) and heading (rad) a robot is placed at.
+MAX_POSITION = 1e6
+MAX_HEADING = 1e6
+#: Interpenetration (m) of two robots' bodies at their start poses above which the start is refused.
+OVERLAP_TOLERANCE = 1e-4
+
+
+def _time(t: object) -> float:
+    """Return ``t`` as a finite time in seconds, or raise a named error."""
+    if isinstance(t, (bool, np.bool_)) or not isinstance(t, (int, float, np.integer, np.floating)):
+        raise ParameterTypeError(f"t must be a time in seconds (a number), got {t!r}")
+    value = float(t) if abs(t) < 1e300 else math.inf
+    if not math.isfinite(value):
+        raise ParameterError(f"t must be a finite time, got {t!r}")
+    return value
 
 
 def quat_yaw(quat: np.ndarray) -> np.ndarray:
@@ -140,8 +161,7 @@ class MuJoCoPlant:
         seed: int | None = None,
         settle: float = 0.2,
     ) -> None:
-        if isinstance(n_robots, bool) or not isinstance(n_robots, (int, np.integer)) or n_robots < 1:
-            raise ParameterError(f"n_robots must be a positive integer, got {n_robots!r}")
+        n_robots = positive_int("n_robots", n_robots, maximum=MAX_ROBOTS)
         self.params = MinilabParams() if params is None else params
         if not isinstance(self.params, MinilabParams):
             raise ParameterError(f"params must be a MinilabParams, got {type(self.params).__name__}")
@@ -151,19 +171,23 @@ class MuJoCoPlant:
         if control_period is not None:
             self.control_period = positive_float("control_period", control_period)
             self.substeps(self.control_period, "control_period")
-        if feedback not in FEEDBACK:
-            raise ParameterError(f"feedback must be one of {FEEDBACK}, got {feedback!r}")
-        self.feedback = feedback
+        self.feedback = choice("feedback", feedback, FEEDBACK)
         if encoder_cpr is not None and (isinstance(encoder_cpr, bool) or not isinstance(encoder_cpr, (int, np.integer))
                                         or encoder_cpr < 1):  # fmt: skip
             raise ParameterError(f"encoder_cpr must be a positive integer or None, got {encoder_cpr!r}")
         self.encoder_cpr = None if encoder_cpr is None else int(encoder_cpr)
-        noise = np.broadcast_to(np.asarray(pose_noise, dtype=float), (3,)).copy()
+        noise = numbers("pose_noise", pose_noise, "() or (3,)")
+        if noise.shape not in ((), (3,)):
+            raise DimensionError(f"pose_noise must be a scalar or (3,) (m, m, rad), got shape {noise.shape}")
+        noise = np.broadcast_to(noise, (3,)).copy()
         if not np.all(np.isfinite(noise)) or np.any(noise < 0):
             raise ParameterError(f"pose_noise must be non-negative (m, m, rad), got {pose_noise!r}")
         self.pose_noise = noise
-        self.seed = seed
+        self.seed = None if seed is None else positive_int("seed", seed, minimum=0)
         self.settle = positive_float("settle", settle, strict=False)
+        if self.settle / self.timestep > MAX_SUBSTEPS:
+            raise ParameterError(f"settle = {self.settle:g} s would be {self.settle / self.timestep:.3g} physics steps "
+                                 f"(at most {MAX_SUBSTEPS:g})")  # fmt: skip
         mj = _mujoco()
         self._mj = mj
         start = np.column_stack([np.zeros(self.N), 2.0 * np.arange(self.N), np.zeros(self.N)])
@@ -208,9 +232,13 @@ class MuJoCoPlant:
             ``dt`` shorter than the physics ``timestep`` (a command rate above the
             physics rate) or not an integer multiple of it (named ``name``).
         """
+        dt = positive_float(name, dt)
         if dt < self.timestep * (1 - 1e-9):
             raise ParameterError(f"{name} = {dt:g} s is shorter than the physics timestep {self.timestep:g} s: "
                                  "the command rate must not exceed the physics rate")  # fmt: skip
+        if dt / self.timestep > MAX_SUBSTEPS:
+            raise ParameterError(f"{name} = {dt:g} s would be {dt / self.timestep:.3g} physics steps of "
+                                 f"{self.timestep:g} s (at most {MAX_SUBSTEPS:g} per call)")  # fmt: skip
         n = round(dt / self.timestep)
         if abs(n * self.timestep - dt) > 1e-9 * max(dt, 1.0):
             raise ParameterError(f"{name} = {dt:g} s is not an integer multiple of the physics timestep "
@@ -222,15 +250,21 @@ class MuJoCoPlant:
 
         Clears the record, the servo integrators and the odometry (which starts at ``poses``).
         """
-        arr = np.array([np.asarray(p, dtype=float).reshape(-1) for p in poses]) if not isinstance(poses, np.ndarray) \
-            else np.asarray(poses, dtype=float)  # fmt: skip
+        arr = self._rows("poses", poses, 3)
         if arr.shape != (self.N, 3):
             raise DimensionError(f"poses must have shape ({self.N}, 3), got shape {arr.shape}")
         if not np.all(np.isfinite(arr)):
             raise ParameterError("poses must be finite to place the robots")
+        far = np.flatnonzero((np.abs(arr[:, :2]) > MAX_POSITION).any(axis=1) | (np.abs(arr[:, 2]) > MAX_HEADING))
+        if far.size:
+            i = int(far[0])
+            raise ParameterError(f"robot {i} cannot be placed at {arr[i].tolist()}: positions must be within "
+                                 f"{MAX_POSITION:g} m and headings within {MAX_HEADING:g} rad (beyond, MuJoCo's "
+                                 "contacts and the heading's unwrapping lose their precision)")  # fmt: skip
         mj, m, d = self._mj, self.model, self.data
         mj.mj_resetData(m, d)
         self._place(arr, z=self.params.wheel_radius)
+        self._refuse_overlaps(arr)
         self._integral = np.zeros((self.N, 2))
         settle_steps = round(self.settle / self.timestep)
         for _ in range(settle_steps):  # held at zero wheel speed while the contacts settle
@@ -246,6 +280,38 @@ class MuJoCoPlant:
         self._rng = np.random.default_rng(self.seed)
         self._records = {"true_pose": [arr.copy()]}
         self._t = float(t)
+
+    def _refuse_overlaps(self, poses: np.ndarray) -> None:
+        """Refuse start poses at which two robots' bodies interpenetrate (MuJoCo's contact list, at placement)."""
+        d = self.data
+        for c in d.contact[: d.ncon]:
+            ra, rb = int(self.geom_robot[c.geom[0]]), int(self.geom_robot[c.geom[1]])
+            if ra >= 0 and rb >= 0 and ra != rb and c.dist < -OVERLAP_TOLERANCE:
+                i, j = sorted((ra, rb))
+                raise ParameterError(f"robots {i} and {j} overlap at their start poses {poses[i].tolist()} and "
+                                     f"{poses[j].tolist()} (bodies interpenetrating by {-c.dist:.3g} m)")  # fmt: skip
+
+    def _check_stable(self, before: np.ndarray) -> None:
+        """Raise when MuJoCo met a NaN, infinite or huge value during the last steps (it then resets the world)."""
+        mj, d = self._mj, self.data
+        kinds = (mj.mjtWarning.mjWARN_BADQPOS, mj.mjtWarning.mjWARN_BADQVEL, mj.mjtWarning.mjWARN_BADQACC)
+        for kind, count in zip(kinds, before):
+            if d.warning[int(kind)].number > count:
+                dof = int(d.warning[int(kind)].lastinfo)
+                body = int(self.model.dof_bodyid[dof]) if 0 <= dof < self.model.nv else -1
+                names = {f"robot{i}{part}": i for i in range(self.N) for part in ("", "_left_wheel", "_right_wheel")}
+                robot = names.get(self._mj.mj_id2name(self.model, mj.mjtObj.mjOBJ_BODY, body) or "", None)
+                start = "" if self._t is None else f" in the step from t = {self._t:g} s"
+                raise NonFiniteError(f"the physics diverged{start}: MuJoCo met a NaN, infinite or huge value "
+                                     f"({kind.name} at DOF {dof}, robot {robot}) and reset the world, so no robot's "
+                                     "pose is known after it", agent=robot)  # fmt: skip
+
+    def _warnings(self) -> np.ndarray:
+        """MuJoCo's counts of bad positions, velocities and accelerations so far."""
+        mj, d = self._mj, self.data
+        return np.array([d.warning[int(k)].number for k in (mj.mjtWarning.mjWARN_BADQPOS,
+                                                              mj.mjtWarning.mjWARN_BADQVEL,
+                                                              mj.mjtWarning.mjWARN_BADQACC)])  # fmt: skip
 
     def _place(self, poses: np.ndarray, z: object, keep_tilt: bool = False) -> None:
         """Write the root poses (position, yaw; roll and pitch kept when ``keep_tilt``), zero every velocity."""
@@ -335,6 +401,7 @@ class MuJoCoPlant:
     def _advance(self, w_ref: np.ndarray, n: int) -> None:
         """``n`` physics steps with the set-points ``w_ref`` held; one record row."""
         mj, m, d, p = self._mj, self.model, self.data, self.params
+        before = self._warnings()
         r = p.wheel_radius
         peak = np.zeros((self.N, 2))
         sat = np.zeros((self.N, 2))
@@ -362,6 +429,7 @@ class MuJoCoPlant:
                     contacts += touch | touch.T
             if (j + 1) % ODOMETRY_EVERY == 0 or j == n - 1:
                 self._odometry()
+        self._check_stable(before)
         true = self.true_poses()
         rec = self._records
         for key, value in (("true_pose", true), ("wheel_torque_peak", peak), ("wheel_torque_saturated", sat / n),
@@ -415,14 +483,14 @@ class MuJoCoPlant:
         ParameterError
             ``dt`` shorter than the physics timestep or not a multiple of it.
         """
-        if len(x) != self.N or len(u) != self.N:
-            raise DimensionError(f"this world holds {self.N} robots, got {len(x)} states and {len(u)} inputs")
-        U = np.array([np.asarray(ui, dtype=float).reshape(-1) for ui in u])
-        if U.shape != (self.N, 2):
-            raise DimensionError(f"inputs must be (v, omega) per robot, shape ({self.N}, 2), got {U.shape}")
-        n = self.substeps(float(dt))
-        if self._t is None or abs(float(t) - self._t) > 1e-9 * max(1.0, abs(float(t))):
-            self.reset(x, t)
+        X, U = self._rows("x", x, 3), self._rows("u", u, 2)
+        if X.shape != (self.N, 3) or U.shape != (self.N, 2):
+            raise DimensionError(f"this world holds {self.N} robots: x must be {self.N} poses (3,) and u {self.N} "
+                                 f"commands (v, omega), got shapes {X.shape} and {U.shape}")  # fmt: skip
+        n = self.substeps(dt)
+        t = _time(t)
+        if self._t is None or abs(t - self._t) > 1e-9 * max(1.0, abs(t)):
+            self.reset(X, t)
         U = np.where(np.isfinite(U), U, 0.0)  # a robot never receives a non-finite command
         limit = self.params.wheel_speed_limit
         w_ref = np.clip(wheel_speeds(U[:, 0], U[:, 1], self.params), -limit, limit)
@@ -432,6 +500,19 @@ class MuJoCoPlant:
         if np.any(self.pose_noise > 0):
             poses = poses + self._rng.normal(0.0, 1.0, poses.shape) * self.pose_noise
         return [row.copy() for row in poses]
+
+    def _rows(self, name: str, value: object, size: int) -> np.ndarray:
+        """``value`` (one vector per robot) as an (N, size) float array, or a named error."""
+        if isinstance(value, np.ndarray) and value.dtype == np.float64 and value.ndim == 2:
+            return value
+        if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)):
+            raise ParameterTypeError(f"{name} must be {self.N} vectors ({size},), one per robot, got {value!r}")
+        rows = [numbers(f"{name}[{i}]", v, f"({size},)").reshape(-1) for i, v in enumerate(value)]
+        if not rows:
+            return np.zeros((0, size))
+        if len({r.size for r in rows}) > 1:
+            raise DimensionError(f"{name} must be {self.N} vectors ({size},), got sizes {[r.size for r in rows]}")
+        return np.array(rows, dtype=float).reshape(len(rows), -1)
 
     def describe(self) -> dict[str, Any]:
         """JSON-able description: ``plant = "mujoco"``, the physics settings and every model parameter."""
@@ -505,6 +586,8 @@ class MuJoCoPlant:
         DimensionError
             The record does not match the result (another run's plant).
         """
+        if not all(hasattr(result, a) for a in ("steps", "N", "extras", "meta")):
+            raise ParameterTypeError(f"result must be a SimulationResult, got {type(result).__name__}")
         rec = self.record()
         steps = rec.get("wheel_torque_peak", np.zeros((0,))).shape[0]
         if steps != result.steps or result.N != self.N:
@@ -577,16 +660,14 @@ class ChainedPosePlant:
     def __init__(
         self, pose_plant: Any, v_max: float | None = None, lateral_offsets: object = None, omega: str = "measured"
     ) -> None:
-        if omega not in OMEGA_SOURCES:
-            raise ParameterError(f"omega must be one of {OMEGA_SOURCES}, got {omega!r}")
-        self.omega = omega
+        self.omega = choice("omega", omega, OMEGA_SOURCES)
         if not callable(getattr(pose_plant, "step", None)):
             raise ParameterError(f"pose_plant must have a step(t, dt, x, u) method, got {type(pose_plant).__name__}")
         self.pose_plant = pose_plant
         self.v_max = None if v_max is None else positive_float("v_max", v_max)
         self.lateral_offsets = None
         if lateral_offsets is not None:
-            off = np.asarray(lateral_offsets, dtype=float).reshape(-1)
+            off = numbers("lateral_offsets", lateral_offsets, "(N,)").reshape(-1)
             if not np.all(np.isfinite(off)):
                 raise ParameterError(f"lateral_offsets must be finite, got {lateral_offsets!r}")
             self.lateral_offsets = off
@@ -600,8 +681,11 @@ class ChainedPosePlant:
 
     def step(self, t: float, dt: float, x: Sequence[np.ndarray], u: Sequence[np.ndarray]) -> list[np.ndarray]:
         """Return the chained states at ``t + dt`` (see the class docstring); ``x`` (4,) and ``u`` (2,) per robot."""
-        Z = np.array([np.asarray(xi, dtype=float).reshape(4) for xi in x])
-        U = np.array([np.asarray(ui, dtype=float).reshape(2) for ui in u])
+        xs, us = team_step_arrays(x, u, len(x) if isinstance(x, (Sequence, np.ndarray)) else -1)
+        if any(r.shape != (4,) for r in xs) or any(r.shape != (2,) for r in us):
+            raise DimensionError("x must be chained states (4,) and u chained inputs (2,), one per robot")
+        Z, U = np.array(xs).reshape(-1, 4), np.array(us).reshape(-1, 2)
+        dt = step_length(dt)
         N = Z.shape[0]
         b = self._offsets(N)
         bad = ~(np.all(np.isfinite(Z), axis=1) & np.all(np.isfinite(U), axis=1))

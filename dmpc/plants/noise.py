@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import DimensionError, ParameterError
-from ..validation import positive_int
+from ..validation import numbers, positive_int
 from .base import check_states
 
 __all__ = ["NoisyPlant"]
@@ -57,10 +57,7 @@ class NoisyPlant:
         if hasattr(plant, "n") and hasattr(plant, "m"):
             plant = _Shared(plant)  # one agent plant for every agent
         self.plant = plant
-        try:
-            s = np.asarray(sigma, dtype=float)
-        except (TypeError, ValueError):
-            raise ParameterError(f"sigma must be a standard deviation >= 0 (scalar or (n,)), got {sigma!r}") from None
+        s = numbers("sigma (a standard deviation >= 0)", sigma, "() or (n,)")
         if s.ndim > 1 or s.size == 0 or not np.all(np.isfinite(s)) or np.any(s < 0):
             raise ParameterError(f"sigma must be finite and >= 0, a scalar or shape (n,), got {sigma!r}")
         self.sigma = s.copy()

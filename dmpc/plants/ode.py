@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import DimensionError, ParameterError
-from ..validation import positive_float, positive_int
+from ..validation import numbers, positive_float, positive_int
 
 __all__ = ["SampledODE", "SubstepPlant", "rk4_step"]
 
@@ -55,9 +55,17 @@ def rk4_step(f: Callable[[float, np.ndarray], np.ndarray], t: float, h: float, x
     return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
+#: Most substeps of one step (a longer step is refused, not run for hours).
+MAX_SUBSTEPS = 10**7
+
+
 def substeps_of(period: float, dt: float) -> int:
     """Return the number of substeps of at most ``dt`` in a step of ``period`` seconds (at least 1)."""
-    return max(1, int(np.ceil(period / dt - 1e-9)))
+    ratio = period / dt
+    if not ratio <= MAX_SUBSTEPS:
+        raise ParameterError(f"a step of {period:g} s in substeps of at most {dt:g} s would take {ratio:.3g} "
+                             f"substeps (at most {MAX_SUBSTEPS:g})")  # fmt: skip
+    return max(1, int(np.ceil(ratio - 1e-9)))
 
 
 class SubstepPlant:
@@ -106,7 +114,7 @@ class SubstepPlant:
         N = X.shape[0]
         if self.disturbance is None:
             return np.zeros((N, self.m))
-        d = np.asarray(self.disturbance(t, X.copy()), dtype=float)
+        d = numbers(f"disturbance(t, x) at t = {t:g} s", self.disturbance(t, X.copy()), f"({N}, {self.m})")
         if d.shape != (N, self.m):
             try:
                 d = np.broadcast_to(d, (N, self.m)).astype(float)
@@ -162,7 +170,7 @@ class SampledODE:
     def __init__(self, f: Callable[[float, np.ndarray], np.ndarray], x0: object, period: float, dt: float):
         if not callable(f):
             raise ParameterError(f"f must be a callable (t, x) -> dx, got {f!r}")
-        x = np.array(x0, dtype=float).reshape(-1)
+        x = numbers("x0", x0, "(n,)").reshape(-1).copy()
         if not np.all(np.isfinite(x)):
             raise ParameterError(f"x0 must be finite, got {x.tolist()}")
         self.f = f

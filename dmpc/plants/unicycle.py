@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 
 from ..controllers.nmpc.unicycle import exact_step
+from .base import agent_step_arrays, step_length
 
 __all__ = ["UnicyclePlant"]
 
@@ -23,7 +24,8 @@ class UnicyclePlant:
 
     def step(self, t: float, dt: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Return the poses after ``dt`` seconds; ``x`` (3,) or (K, 3), ``u`` (2,) or (K, 2)."""
-        return exact_step(x, u, dt)
+        x, u = agent_step_arrays(x, u, 3, 2)
+        return exact_step(x, u, step_length(dt))
 
     def describe(self) -> dict[str, Any]:
         """JSON-able description."""

@@ -72,7 +72,7 @@ def _save_at_barrier(run, target: str, overwrite: bool, barrier, queue, k: int) 
         queue.put((k, "ok", ""))
     except SaveConflictError as exc:
         queue.put((k, "conflict", str(exc)))
-    except BaseException as exc:  # noqa: BLE001 - reported to the test, which fails on it
+    except BaseException as exc:  # reported to the test, which fails on it
         queue.put((k, "raw", f"{type(exc).__name__}: {exc}"))
 
 
@@ -147,7 +147,7 @@ def test_a_save_while_another_holds_the_lock_is_refused_at_once(runs, tmp_path, 
     def save_inside(out, given, overwrite):
         if not inner:
             inner["done"] = True
-            with pytest.raises(SaveConflictError, match="another save into .* is in progress"):
+            with pytest.raises(SaveConflictError, match=r"another save into .* is in progress"):
                 runs[1].save(tmp_path / "r", overwrite=True)
         return real(out, given, overwrite)
 
@@ -199,7 +199,7 @@ def test_link_loops_are_refused(runs, tmp_path):
 def test_overwrite_never_replaces_files_that_are_not_a_result(runs, tmp_path):
     (tmp_path / "home").mkdir()
     (tmp_path / "home" / "notes.txt").write_text("precious")
-    with pytest.raises(SaveConflictError, match="not a saved result .* even with overwrite=True"):
+    with pytest.raises(SaveConflictError, match=r"not a saved result .* even with overwrite=True"):
         runs[0].save(tmp_path / "home", overwrite=True)
     assert (tmp_path / "home" / "notes.txt").read_text() == "precious"
     (tmp_path / "empty").mkdir()
@@ -230,7 +230,7 @@ def test_a_read_only_parent_is_a_named_error(runs, tmp_path):
     (tmp_path / "ro").mkdir()
     (tmp_path / "ro").chmod(0o555)
     try:
-        with pytest.raises(ResultFileError, match="cannot save the result to .*ro/r: Permission denied"):
+        with pytest.raises(ResultFileError, match=r"cannot save the result to .*ro/r: Permission denied"):
             runs[0].save(tmp_path / "ro" / "r")
     finally:
         (tmp_path / "ro").chmod(0o755)
@@ -248,7 +248,7 @@ def test_a_parent_that_refuses_writes_is_a_named_error(runs, tmp_path, monkeypat
 
     monkeypatch.setattr(os, "open", lambda path, flags, *a, **k: refuse(path) or real_open(path, flags, *a, **k))
     monkeypatch.setattr(os, "mkdir", lambda path, *a, **k: refuse(path) or real_mkdir(path, *a, **k))
-    with pytest.raises(ResultFileError, match="cannot save the result to .*ro/r: Permission denied"):
+    with pytest.raises(ResultFileError, match=r"cannot save the result to .*ro/r: Permission denied"):
         runs[0].save(parent / "r")
     monkeypatch.undo()
     assert _leftovers(parent) == []
@@ -434,7 +434,7 @@ def test_a_consistently_rehashed_but_edited_save_is_refused(runs, tmp_path, edit
 def test_a_meta_json_that_is_not_ours_is_refused_naming_it(runs, tmp_path, content):
     path = runs[0].save(tmp_path / "r")
     (path / "meta.json").write_bytes(content)
-    with pytest.raises(ResultFileError, match="meta.json"):
+    with pytest.raises(ResultFileError, match=r"meta\.json"):
         dmpc.load(path)
 
 

@@ -19,11 +19,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 import solvers
+from solvers.errors import QPError
 from solvers.qp import check_hessian
 
-from ...errors import ParameterError
+from ...errors import ParameterError, ParameterTypeError
 from ...models import LinearModel
-from ...validation import as_array, as_bounds, positive_float, positive_int
+from ...validation import MAX_MAGNITUDE, as_array, as_bounds, choice, flag, positive_float, positive_int
 from ..contract import Inbox, StepInfo
 from .plan import LinearPlan
 from .prediction import cumulative_sum_matrix, difference_matrix, incremental_matrices, positional_matrices
@@ -124,8 +125,7 @@ class CondensedMPC:
     ):
         if not isinstance(model, LinearModel):
             raise ParameterError(f"model must be a dmpc.models.LinearModel, got {type(model).__name__}")
-        if form not in FORMS:
-            raise ParameterError(f"form must be one of {FORMS}, got {form!r}")
+        choice("form", form, FORMS)
         self.model = model
         self.form = form
         self.Hp = positive_int("Hp", Hp, minimum=1)
@@ -141,9 +141,12 @@ class CondensedMPC:
         self.u_bounds = as_bounds("u_bounds", u_bounds, m)
         self.du_bounds = as_bounds("du_bounds", du_bounds, m)
         self.x_bounds = as_bounds("x_bounds", x_bounds, n)
-        self.soft_state = bool(soft_state)
+        self.soft_state = flag("soft_state", soft_state)
         self.soft_penalty = positive_float("soft_penalty", soft_penalty)
-        self.solver_settings = dict(solver_settings or {})
+        if self.soft_penalty > MAX_MAGNITUDE:
+            raise ParameterError(f"soft_penalty must be at most {MAX_MAGNITUDE:g}, got {self.soft_penalty:g}")
+        self.solver_settings = _solver_settings(solver_settings)
+        _check_size(model, self.Hp, self.Hu)
         self._build()
         self.p = model.p
         self.T = model.T
@@ -250,7 +253,10 @@ class CondensedMPC:
         self.P = 0.5 * (P + P.T)
         self._q_slack = np.full(ns, self.soft_penalty)
         self.row_labels = tuple(lbl for b in blocks for lbl in [b[0]] * b[1].size)
-        check_hessian(self.P, "P (the QP Hessian built from Q, R, the model and horizons)")
+        try:
+            check_hessian(self.P, "P (the QP Hessian built from Q, R, the model and horizons)")
+        except QPError as exc:
+            raise ParameterError(f"{exc} (check Q, R, S and the model's scale)") from exc
         self._build_step_maps()
 
     # ------------------------------------------------------------------ per-step data
@@ -260,9 +266,12 @@ class CondensedMPC:
         The common case (right shapes, finite values) costs a few array
         checks; the detailed validators run only to word the error.
         """
-        xa = np.asarray(x, dtype=float)
-        ua = np.zeros(self.m) if u_prev is None else np.asarray(u_prev, dtype=float)
-        ra = np.asarray(ref, dtype=float)
+        try:
+            xa = np.asarray(x, dtype=float)
+            ua = np.zeros(self.m) if u_prev is None else np.asarray(u_prev, dtype=float)
+            ra = np.asarray(ref, dtype=float)
+        except (TypeError, ValueError, OverflowError):  # not numbers: the validators word it
+            xa = ua = ra = np.zeros(0)
         if (
             xa.shape == (self.n,)
             and ua.shape == (self.m,)
@@ -273,12 +282,13 @@ class CondensedMPC:
             return xa, ua, ra
         xa = as_array("x", x, (self.n,))
         ua = np.zeros(self.m) if u_prev is None else as_array("u_prev", u_prev, (self.m,))
-        self.reference_vector(ref)  # raises with the reason
-        return xa, ua, ra  # pragma: no cover - reference_vector raised
+        ra = as_array("ref", ref, (None,) * np.ndim(np.asarray(ref, dtype=object)))
+        self.reference_vector(ra)  # raises with the reason when the shape is wrong
+        return xa, ua, ra
 
     def reference_vector(self, ref: object) -> np.ndarray:
         """Return the stacked reference ``Rf`` (n*Hp,) from ``ref`` of shape (n,) or (Hp, n)."""
-        r = np.asarray(ref, dtype=float)
+        r = as_array("ref", ref, (None,) * np.ndim(np.asarray(ref, dtype=object)), finite=False)
         if r.shape == (self.n,):
             r = np.tile(r, self.Hp)
         elif r.shape == (self.Hp, self.n):
@@ -429,6 +439,8 @@ class CondensedMPC:
             ``dU`` (incremental form) or ``U`` (positional form).
         info : SolveInfo
         """
+        if not isinstance(solver, str):
+            raise ParameterTypeError(f"solver must be a backend name (str), got {solver!r}")
         ws = self._workspaces.get(solver)
         if ws is None:
             ws = self._workspaces[solver] = self.workspace(solver)
@@ -595,6 +607,29 @@ class CondensedMPC:
             f"CondensedMPC(form={self.form!r}, n={self.n}, m={self.m}, Hp={self.Hp}, Hu={self.Hu}, "
             f"nz={self.nz}, nc={self.nc})"
         )
+
+
+def _solver_settings(value: object) -> dict[str, dict[str, Any]]:
+    """Validate ``solver_settings``: a mapping of backend name to a mapping of its settings."""
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping) or not all(isinstance(k, str) and isinstance(v, Mapping)
+                                                 for k, v in value.items()):  # fmt: skip
+        raise ParameterTypeError("solver_settings must map backend names to mappings of their settings "
+                                 f"(e.g. {{'osqp': {{'eps_abs': 1e-6}}}}), got {value!r}")  # fmt: skip
+    return {k: dict(v) for k, v in value.items()}
+
+
+#: Largest condensed prediction matrix (entries) a CondensedMPC builds: 2**27 float64 entries (1 GiB).
+MAX_ENTRIES = 1 << 27
+
+
+def _check_size(model: LinearModel, Hp: int, Hu: int) -> None:
+    """Refuse horizons whose condensed matrices would not fit in memory (1 GiB per matrix)."""
+    entries = model.n * Hp * max(model.m * Hu, model.n)
+    if entries > MAX_ENTRIES:
+        raise ParameterError(f"Hp = {Hp}, Hu = {Hu} with n = {model.n}, m = {model.m}: the condensed prediction "
+                             f"matrices would hold {entries:.3g} entries each (at most {MAX_ENTRIES:.3g})")  # fmt: skip
 
 
 def _steady_state_map(model: LinearModel) -> np.ndarray:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...errors import DimensionError, ParameterError
+from ...validation import MAX_MAGNITUDE, numbers
 
 
 def weight_matrix(name: str, value: object, size: int, *, definite: bool) -> np.ndarray:
@@ -31,7 +32,7 @@ def weight_matrix(name: str, value: object, size: int, *, definite: bool) -> np.
     """
     if value is None:
         return np.eye(size)
-    W = np.asarray(value, dtype=float)
+    W = numbers(name, value, f"() or ({size},) or ({size}, {size})")
     if W.ndim == 0:
         W = float(W) * np.eye(size)
     elif W.ndim == 1:
@@ -42,6 +43,8 @@ def weight_matrix(name: str, value: object, size: int, *, definite: bool) -> np.
         raise DimensionError(f"{name} must be a scalar, ({size},) or ({size}, {size}), got shape {W.shape}")
     if not np.all(np.isfinite(W)):
         raise ParameterError(f"{name} must be finite")
+    if np.abs(W).max(initial=0.0) > MAX_MAGNITUDE:
+        raise ParameterError(f"{name} has entries beyond {MAX_MAGNITUDE:g}: the QP built from it would overflow")
     if not np.allclose(W, W.T, atol=1e-12 * max(1.0, np.abs(W).max())):
         raise ParameterError(f"{name} must be symmetric")
     lam = float(np.linalg.eigvalsh(W)[0]) if size else 1.0

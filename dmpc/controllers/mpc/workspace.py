@@ -11,13 +11,15 @@ import numpy as np
 
 import solvers
 from solvers.base import Solution
+from solvers.errors import BackendMisuse, SettingsError, SolverNotFound
 
-from ...errors import ParameterError
+from ...errors import ParameterError, ParameterTypeError, UnknownSolverError
+from ..contract import NONFINITE_STATUS
 
 if TYPE_CHECKING:  # pragma: no cover
     from .condensed import CondensedMPC
 
-__all__ = ["MPCWorkspace", "SolveInfo"]
+__all__ = ["MPCWorkspace", "SolveInfo", "usable_qp_vectors"]
 
 #: Backend of a workspace created without ``solver=``.
 DEFAULT_SOLVER = "osqp"
@@ -99,15 +101,23 @@ class MPCWorkspace:
         self.mpc = mpc
         requested = DEFAULT_SOLVER if solver is None else solver
         if not isinstance(requested, str):
-            raise ParameterError(f"solver must be a backend name (str), got {requested!r}")
-        if solver_settings is not None and not isinstance(solver_settings, Mapping):
-            raise ParameterError(f"solver_settings must be a mapping, got {type(solver_settings).__name__}")
+            raise ParameterTypeError(f"solver must be a backend name (str), got {requested!r}")
+        if solver_settings is not None and not (isinstance(solver_settings, Mapping)
+                                                and all(isinstance(k, str) for k in solver_settings)):  # fmt: skip
+            raise ParameterTypeError(f"solver_settings must be a mapping of setting names, got {solver_settings!r}")
         self.requested = requested
         self.solver = requested if mpc.constrained else "explicit"
         self.settings = {**mpc.solver_settings.get(requested, {}), **dict(solver_settings or {})}
         # An unknown backend, a missing package or a bad setting is refused now, not at the first solve
         # (also when the problem is unconstrained and the exact gain will solve it).
-        checked = solvers.make(requested, **self.settings)
+        try:
+            checked = solvers.make(requested, **self.settings)
+        except SolverNotFound as exc:
+            raise UnknownSolverError(str(exc)) from exc
+        except (SettingsError, BackendMisuse, ValueError, OverflowError) as exc:
+            raise ParameterError(f"solver={requested!r} with settings {self.settings}: {exc}") from exc
+        except TypeError as exc:  # a setting of the wrong type that the backend's constructor refused
+            raise ParameterTypeError(f"solver={requested!r}: a setting has the wrong type ({exc})") from exc
         self.estimate_disturbance = bool(estimate_disturbance)
         self.d_hat = np.zeros(mpc.m)
         self._backend: Any = checked if mpc.constrained else None
@@ -172,14 +182,7 @@ class MPCWorkspace:
         if vectors is None:
             xa, ua, r = self.mpc._check_inputs(x, u_prev, ref)
             vectors = self.mpc.step_vectors(xa, ua, r)
-        q, lo, hi = vectors
-        backend = self._backend if self._ready else self.backend
-        sol: Solution = backend.solve(q, lo, hi, warm=warm)
-        z = sol.z
-        nw = self._nw
-        info = SolveInfo(sol.status, sol.solve_time, sol.iterations, sol.found, backend.name, z, z[nw:], sol.extras,
-                         vectors, self.mpc.P)  # fmt: skip
-        return z[:nw].reshape(self._plan_shape), info
+        return self.solve_vectors(*vectors, warm=warm)
 
     def _fast_vectors(self, x: object, u_prev: object, ref: object) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """Return ``(q, l, u)`` for well-formed finite inputs, ``None`` when the validators must look at them.
@@ -209,11 +212,49 @@ class MPCWorkspace:
     def solve_vectors(
         self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, warm: bool = True
     ) -> tuple[np.ndarray, SolveInfo]:
-        """Solve from precomputed QP vectors (no validation)."""
+        """Solve from precomputed QP vectors.
+
+        Vectors that overflowed (a NaN anywhere, an infinite cost entry, a lower bound at ``+inf`` or an
+        upper bound at ``-inf``) are not handed to the backend: the answer is a failed solve of status
+        :data:`~dmpc.controllers.contract.NONFINITE_STATUS`, so that the loop applies its non-finite
+        policy.  A backend that raises is a failed solve too (status ``"error: <exception>"``, the
+        exception in ``extras["exception"]``): the agent falls back and the run goes on.
+        """
         backend = self._backend if self._ready else self.backend
-        sol: Solution = backend.solve(q, lo, hi, warm=warm)
+        if not usable_qp_vectors(q, lo, hi):
+            return self._failed(NONFINITE_STATUS, backend.name, (q, lo, hi), {})
+        try:
+            sol: Solution = backend.solve(q, lo, hi, warm=warm)
+        except Exception as exc:  # a solver failure is recorded, never a crash of the run
+            return self._failed(f"error: {type(exc).__name__}", backend.name, (q, lo, hi), {"exception": repr(exc)})
         z = sol.z
         nw = self._nw
         info = SolveInfo(sol.status, sol.solve_time, sol.iterations, sol.found, backend.name, z, z[nw:], sol.extras,
                          (q, lo, hi), self.mpc.P)  # fmt: skip
         return z[:nw].reshape(self._plan_shape), info
+
+    def _failed(self, status: str, backend: str, vectors: tuple[np.ndarray, np.ndarray, np.ndarray],
+                extras: dict[str, Any]) -> tuple[np.ndarray, SolveInfo]:  # fmt: skip
+        """Return a failed solve: NaN plan and decision vector, the given status."""
+        z = np.full(self.mpc.nz, np.nan)
+        info = SolveInfo(status, 0.0, 0, False, backend, z, z[self._nw :], extras, vectors, self.mpc.P)
+        return z[: self._nw].reshape(self._plan_shape), info
+
+
+def usable_qp_vectors(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> Any:
+    """Whether QP vectors can be handed to a backend: finite cost, bounds without NaN and no impossible infinity.
+
+    Parameters
+    ----------
+    q : numpy.ndarray, shape (..., nz)
+    lo, hi : numpy.ndarray, shape (..., nc)
+        One problem's vectors, or stacks of them (one answer per leading index).
+
+    Returns
+    -------
+    bool or numpy.ndarray of bool
+    """
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(q).all(axis=-1) & ~(np.isnan(lo) | (lo == np.inf)).any(axis=-1) \
+            & ~(np.isnan(hi) | (hi == -np.inf)).any(axis=-1)  # fmt: skip
+    return bool(ok) if np.ndim(ok) == 0 else ok
