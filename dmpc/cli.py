@@ -133,10 +133,22 @@ def _parser() -> argparse.ArgumentParser:
 
 
 # ---------------------------------------------------------------------------- fleet, agent
-def _fleet_common(p: argparse.ArgumentParser) -> None:
+def _fleet_endpoints(p: argparse.ArgumentParser, *, auto: bool = False) -> None:
+    p.add_argument("--port-base", default=None, metavar="PORT" + ("|auto" if auto else ""),
+                   help="move every member's port: agent i on PORT+i, then the leader and the recorder"
+                   + ("; auto: a block free on every host" if auto else ""))  # fmt: skip
+    p.add_argument("--endpoint", action="append", default=[], metavar="NAME=HOST:PORT",
+                   help="move one member (NAME: an agent index, leader or recorder); repeat for more")  # fmt: skip
+
+
+def _fleet_common(p: argparse.ArgumentParser, *, auto: bool = False) -> None:
     p.add_argument("file", metavar="FILE", type=Path, help="fleet file (TOML; see docs/runtime.md)")
     p.add_argument("--mode", choices=("lockstep", "free"), default=None, help="override the file's timing mode")
     p.add_argument("--steps", type=int, default=None, help="override the file's number of steps")
+    _fleet_endpoints(p, auto=auto)
+    p.add_argument("--run", default=None, metavar="ID",
+                   help="the run's identity (fleet up: a fresh one; a member alone: its checkpoint's or journal's, "
+                   "else agent 0's)")  # fmt: skip
 
 
 def _fleet_parsers(sub: Any) -> None:
@@ -145,7 +157,7 @@ def _fleet_parsers(sub: Any) -> None:
     fsub = fleet.add_subparsers(dest="fleet_command", metavar="ACTION")
     fsub.required = True
     up = fsub.add_parser("up", help="start every agent of FILE and a recorder on this machine, until the end")
-    _fleet_common(up)
+    _fleet_common(up, auto=True)
     up.add_argument("--out", type=Path, default=None, help="output directory (default results/fleets/NAME)")
     up.add_argument("--overwrite", action="store_true", help="replace an earlier run in --out")
     up.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
@@ -156,6 +168,7 @@ def _fleet_parsers(sub: Any) -> None:
     rec.add_argument("--overwrite", action="store_true", help="replace a finished run in --out")
     keys = fsub.add_parser("keys", help="create the fleet's certificates and keys (next to FILE by default)")
     keys.add_argument("file", metavar="FILE", type=Path, help="fleet file")
+    _fleet_endpoints(keys)
     keys.add_argument("--out", type=Path, default=None, help="credentials directory (default: [security] keys)")
     keys.add_argument("--overwrite", action="store_true", help="replace existing credentials")
     agent = sub.add_parser("agent", help="run one agent (or the leader) of a fleet file: what a robot runs")
@@ -168,11 +181,24 @@ def _fleet_parsers(sub: Any) -> None:
 
 def _cmd_fleet(args: argparse.Namespace) -> int:
     try:
-        from .runtime.commands import agent_command, fleet_command
+        from .runtime.commands import agent_command, fast_exit, fleet_command, is_program
     except ImportError as exc:
         print(f"dmpc {args.command}: needs the runtime extra (pip install 'dmpc[runtime]'): {exc}", file=sys.stderr)
         return 1
-    return fleet_command(args) if args.command == "fleet" else agent_command(args)
+    try:
+        code = fleet_command(args) if args.command == "fleet" else agent_command(args)
+    except (DMPCError, ValueError, OSError) as exc:
+        if not is_program():
+            raise
+        print(f"dmpc: error: {exc}", file=sys.stderr)
+        code = 1
+    except KeyboardInterrupt:
+        if not is_program():
+            raise
+        code = 130
+    if is_program():
+        fast_exit(code)  # every file is written and closed: skip the interpreter's teardown (seconds under load)
+    return code
 
 
 # ---------------------------------------------------------------------------- list

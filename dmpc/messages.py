@@ -5,9 +5,10 @@ serialised with :meth:`StateMessage.to_bytes`, over a network middleware.
 An agent learns about the others only from these records.
 
 Over a network every payload travels in an :class:`Envelope`: a versioned
-wrapper that names the sender and the key expression it was published on,
-and carries an authenticator over both and the body (computed and checked
-by :mod:`dmpc.runtime.security`; this module holds no cryptography).
+wrapper that names the run it belongs to, the sender and the key expression it
+was published on, and carries an authenticator over all of them and the body
+(computed and checked by :mod:`dmpc.runtime.security`; this module holds no
+cryptography).
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ LEADER = -1
 __all__ = ["ENVELOPE_VERSION", "LEADER", "Envelope", "EnvelopeError", "StateMessage"]
 
 #: Version of the :class:`Envelope` format written by this code (receivers refuse any other).
-ENVELOPE_VERSION = 1
+#: Version 2 added the run identity (:attr:`Envelope.run`).
+ENVELOPE_VERSION = 2
 
 
 def _vector(values: object) -> tuple[float, ...]:
@@ -167,7 +169,7 @@ class EnvelopeError(ValueError):
 
 @dataclass(frozen=True)
 class Envelope:
-    """A payload as it travels over the network: versioned, bound to its sender and key expression.
+    """A payload as it travels over the network: versioned, bound to its run, its sender and key expression.
 
     Attributes
     ----------
@@ -184,6 +186,9 @@ class Envelope:
         Authenticator algorithm: ``"ed25519"``, ``"hmac-sha256"`` or ``"none"``.
     tag : bytes
         The authenticator over :meth:`signed_bytes` (empty with ``"none"``).
+    run : str
+        The identity of the run it belongs to (``""``: a session without one); receivers of a
+        run take no other run's payloads.
     """
 
     version: int
@@ -192,17 +197,18 @@ class Envelope:
     body: bytes
     alg: str = "none"
     tag: bytes = b""
+    run: str = ""
 
     def signed_bytes(self) -> bytes:
-        """Return the bytes the authenticator covers: version, algorithm, sender, key expression and body."""
-        head = f"dmpc-envelope\n{self.version}\n{self.alg}\n{self.sender}\n{self.key}\n".encode()
+        """Return the bytes the authenticator covers: version, algorithm, run, sender, key expression and body."""
+        head = f"dmpc-envelope\n{self.version}\n{self.alg}\n{self.run}\n{self.sender}\n{self.key}\n".encode()
         return head + self.body
 
     def to_bytes(self) -> bytes:
         """Serialise to UTF-8 JSON (the body and tag base64-encoded)."""
-        return json.dumps({"v": self.version, "sender": self.sender, "key": self.key, "alg": self.alg,
-                           "body": base64.b64encode(self.body).decode(), "tag": base64.b64encode(self.tag).decode()},
-                          separators=(",", ":")).encode()  # fmt: skip
+        return json.dumps({"v": self.version, "run": self.run, "sender": self.sender, "key": self.key,
+                           "alg": self.alg, "body": base64.b64encode(self.body).decode(),
+                           "tag": base64.b64encode(self.tag).decode()}, separators=(",", ":")).encode()  # fmt: skip
 
     @classmethod
     def from_bytes(cls, payload: bytes) -> Envelope:
@@ -220,11 +226,11 @@ class Envelope:
             version = data["v"]
             if not isinstance(version, int) or isinstance(version, bool):
                 raise TypeError("version is not an integer")
-            fields = [data[k] for k in ("sender", "key", "alg", "body", "tag")]
+            fields = [data[k] for k in ("sender", "key", "alg", "body", "tag")] + [data.get("run", "")]
             if not all(isinstance(f, str) for f in fields):
                 raise TypeError("a field is not a string")
-            sender, key, alg, body, tag = fields
+            sender, key, alg, body, tag, run = fields
             return cls(version, sender, key, base64.b64decode(body, validate=True), alg,
-                       base64.b64decode(tag, validate=True))  # fmt: skip
+                       base64.b64decode(tag, validate=True), run)  # fmt: skip
         except (ValueError, KeyError, TypeError) as exc:
             raise EnvelopeError(f"not a dmpc envelope: {exc}") from None

@@ -164,7 +164,7 @@ def _wait_progress(out: Path, step: int, timeout: float = 90.0, agent: str | Non
 # ----------------------------------------------------------------------------- fleet files
 def test_fleet_files_validate_and_name_what_is_wrong(tmp_path):
     si = load_fleet(FLEETS / "thesis-ch3-si.toml")
-    assert si.team.N == 4 and si.mode == "lockstep" and si.steps == 200 and not si.secured
+    assert si.team.N == 4 and si.mode == "lockstep" and si.steps == 200 and si.secured  # secured by default
     assert [a.controller.Hp for a in si.team.agents] == [6] * 4 and si.team.agents[0].controller.Hu == 2
     uni = load_fleet(FLEETS / "unicycle-leader-follower.toml")
     assert uni.team.leader is not None and uni.mode == "free" and uni.period == pytest.approx(0.1)
@@ -177,15 +177,16 @@ def test_fleet_files_validate_and_name_what_is_wrong(tmp_path):
     bad.write_text((FLEETS / "thesis-ch3-si.toml").read_text().replace('mode = "lockstep"', 'mode = "sometimes"'))
     with pytest.raises(dmpc.ParameterError, match="mode"):
         load_fleet(bad)
-    # Outside loopback a fleet must be secured: without credentials it is refused.
+    # Every fleet is secured, outside loopback too; its file loads before its credentials exist (`dmpc fleet keys`
+    # and `dmpc fleet up` create them from it), and running a member without them is refused (tests/adversarial).
     outside = tmp_path / "outside.toml"
     outside.write_text((FLEETS / "thesis-ch3-si.toml").read_text().replace("127.0.0.1:17402", "192.0.2.10:17402"))
-    with pytest.raises(dmpc.ParameterError, match="fleet keys"):
-        load_fleet(outside)
-    create_keys(tmp_path / "outside.keys", {str(i): "127.0.0.1" for i in range(4)} | {"recorder": "127.0.0.1"})
-    assert load_fleet(outside).secured  # once its credentials exist
+    fl = load_fleet(outside)
+    assert fl.secured and not fl.has_keys and fl.keys == tmp_path / "thesis-ch3-si.keys"
+    create_keys(fl.keys, fl.hosts(), fleet=fl.name)
+    assert load_fleet(outside).has_keys  # once its credentials exist
     with pytest.raises(dmpc.ParameterError, match="already holds"):
-        create_keys(tmp_path / "outside.keys", {"0": "127.0.0.1"})
+        create_keys(fl.keys, {"0": "127.0.0.1"})
 
 
 @fleet
@@ -372,6 +373,7 @@ class _Attacker:
         self.captured: list[bytes] = []
         self.payloads = payloads
         self.sent = 0
+        self.run = None  # the run's identity, read off the first envelope it hears (an insider reads everything)
         self.max_peers = 0  # the most members it was linked to at once
         self._stop = threading.Event()
         self._sub = self.session.declare_subscriber("fleet/**", self._on)
@@ -380,6 +382,11 @@ class _Attacker:
 
     def _on(self, sample) -> None:
         key = str(sample.key_expr)
+        if self.run is None:
+            try:
+                self.run = Envelope.from_bytes(sample.payload.to_bytes()).run or None
+            except ValueError:
+                pass
         if key.startswith(("fleet/2/", "fleet/3/", "fleet/recorder/")) or key.endswith("/record"):
             self.heard.append(key)  # keys this attacker never publishes on itself
         if key == "fleet/1/state" and not self.captured and self.genuine(sample.payload.to_bytes()):
@@ -430,14 +437,19 @@ def test_outsiders_cannot_read_or_steer_and_an_insider_cannot_speak_for_another(
     k1 = "fleet/1/state"
 
     def insider_payloads(att):
+        if att.run is None:
+            return []  # it learns the run's identity from the first message it hears
+        run = att.run
+        own = json.dumps({**body, "agent": 1}).encode()
         bad = [
-            ("fleet/0/state", sign.seal("0", "fleet/0/state", spoof.to_bytes())),  # as agent 0: access control
-            (k1, sign.seal("1", k1, spoof.to_bytes())),  # payload says agent 0: sender_mismatch
-            (k1, sign.seal("1", k1, json.dumps({**body, "agent": 1, "state": [1.0, 2.0]}).encode())),  # wrong_length
-            (k1, sign.seal("1", k1, json.dumps({**body, "agent": 1, "state": [float("nan")]}).encode())),  # nonfinite
-            (k1, sign.seal("1", k1, json.dumps({**body, "agent": 1, "step": 10**12}).encode())),  # step_window
-            (k1, Envelope(ENVELOPE_VERSION + 1, "1", k1, spoof.to_bytes()).to_bytes()),  # unknown_version
-            (k1, PlainAuthenticator().seal("1", k1, spoof.to_bytes())),  # unauthenticated
+            ("fleet/0/state", sign.seal("0", "fleet/0/state", spoof.to_bytes(), run)),  # as agent 0: access control
+            (k1, sign.seal("1", k1, spoof.to_bytes(), run)),  # payload says agent 0: sender_mismatch
+            (k1, sign.seal("1", k1, own, "an-earlier-run")),  # signed, but of another run: other_run
+            (k1, sign.seal("1", k1, json.dumps({**body, "agent": 1, "state": [1.0, 2.0]}).encode(), run)),  # length
+            (k1, sign.seal("1", k1, json.dumps({**body, "agent": 1, "state": [float("nan")]}).encode(), run)),  # nan
+            (k1, sign.seal("1", k1, json.dumps({**body, "agent": 1, "step": 10**12}).encode(), run)),  # step_window
+            (k1, Envelope(ENVELOPE_VERSION + 1, "1", k1, spoof.to_bytes(), run=run).to_bytes()),  # unknown_version
+            (k1, PlainAuthenticator().seal("1", k1, spoof.to_bytes(), run)),  # unauthenticated
             (k1, b"garbage"),  # undecodable
         ]
         return bad + [(k1, p) for p in att.captured]  # replayed
@@ -465,7 +477,7 @@ def test_outsiders_cannot_read_or_steer_and_an_insider_cannot_speak_for_another(
     refused = res.meta["runtime"]["refused"]
     # Agents 0, 2 and 3 hear agent 1: every forged message on fleet/1/state was refused and counted, per reason.
     for agent in ("0", "2", "3"):
-        for reason in ("sender_mismatch", "wrong_length", "nonfinite", "step_window", "unknown_version",
+        for reason in ("sender_mismatch", "other_run", "wrong_length", "nonfinite", "step_window", "unknown_version",
                        "unauthenticated", "undecodable", "replayed"):  # fmt: skip
             assert refused[agent].get(reason, 0) > 0, (agent, reason, refused[agent])
     # Agent 1 hears agents 0 and 2 only: the insider's messages as agent 0 never reached it (access control),
@@ -493,11 +505,13 @@ def test_an_outsider_with_a_fleet_certificate_but_not_the_message_key_is_refused
     k1 = "fleet/1/state"
 
     def forged(att):
+        if att.run is None:
+            return []  # it reads the run's identity off the traffic first (its certificate lets it subscribe)
         step = att.sent % 60  # plausible steps, inside every step window
         msg = StateMessage.from_arrays(1, step, np.array([1e6]))
-        return [(k1, forge.seal("1", k1, msg.to_bytes())),
+        return [(k1, forge.seal("1", k1, msg.to_bytes(), att.run)),
                 ("fleet/0/state", forge.seal("0", "fleet/0/state", StateMessage.from_arrays(0, step, np.array([1e6]))
-                                             .to_bytes()))]  # fmt: skip
+                                             .to_bytes(), att.run))]  # fmt: skip
 
     outsider = _Attacker(session_config(None, list(fl.endpoints.values()),
                                         tls=Credentials(fl.keys, "1").tls_config()), forged)  # fmt: skip
@@ -554,6 +568,25 @@ def test_fleet_up_merges_an_agents_own_record_when_the_recorder_missed_it(tmp_pa
     assert res.extras["completed"].tolist() == [30] * 4 and runtime["stopped"] == {}
     assert res.meta["recorder"]["unrecorded"] == {} and "unrecorded_agents" not in runtime
     assert len(set(runtime["pids"])) == 4 and None not in runtime["t_ready"]  # agent 1's, from its own file
+
+
+def _mcap_steps(path: Path) -> tuple[dict[str, dict[int, list[float]]], dict[str, list[list[int]]]]:
+    """Return ``({agent: {k: x}}, gaps)``: the step records of an MCAP file and its ``gaps`` metadata record."""
+    from mcap.reader import make_reader
+
+    steps: dict[str, dict[int, list[float]]] = {}
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        for _, channel, message in reader.iter_messages():
+            if channel.topic.endswith("/record"):
+                rec = json.loads(message.data)
+                if rec["kind"] == "step":
+                    agent = channel.topic.split("/")[1]
+                    assert rec["k"] not in steps.setdefault(agent, {}), "a step recorded twice"
+                    steps[agent][rec["k"]] = rec["x"]
+        fh.seek(0)
+        meta = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}
+    return steps, {agent: json.loads(v) for agent, v in meta["gaps"].items()}
 
 
 # ----------------------------------------------------------------------------- faults
@@ -633,6 +666,8 @@ def test_ctrl_c_stops_fleet_up_cleanly_and_the_recorder_keeps_what_it_had(tmp_pa
 def test_a_restarted_agent_rejoins_and_a_restarted_recorder_marks_its_gap(tmp_path):
     steps = 500  # 25 s at 20 Hz: a restarted process takes several seconds to start on a loaded machine
     path = _si_fleet(tmp_path, "restart", steps=steps, mode="free", rate=20.0)
+    path.write_text(path.read_text().replace("mcap = false", "mcap = true"))
+    _cli("fleet", "keys", str(path))  # members started one by one use the fleet's credentials; none mints its own
     out, state = tmp_path / "run", tmp_path / "state"
     state.mkdir()
     procs = {"recorder": _popen("fleet", "record", str(path), "--out", str(out))}
@@ -685,3 +720,13 @@ def test_a_restarted_agent_rejoins_and_a_restarted_recorder_marks_its_gap(tmp_pa
     # The survivors kept consensus among themselves while agent 3 was away, and with it after it came back.
     spread = np.ptp(res.x[-1, :, 0])
     assert spread < 0.05 * np.ptp(res.x[0, :, 0])
+    # run.mcap holds exactly the step records of the result (read with the mcap package's reader), and its
+    # metadata record "gaps" lists, per member, the steps nobody recorded.
+    steps_in, gaps = _mcap_steps(out / "run.mcap")
+    for i in range(4):
+        recorded = np.flatnonzero(~np.isin(res.status[:, i], ("unrecorded", "lost")))
+        assert sorted(steps_in[str(i)]) == recorded.tolist()
+        for k, x in steps_in[str(i)].items():
+            assert x == res.x[k + 1, i].tolist()
+        expected = np.flatnonzero(res.status[:, i] == "unrecorded")
+        assert [k for a, b in gaps[str(i)] for k in range(a, b)] == expected.tolist() == missing[i]

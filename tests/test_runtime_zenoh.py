@@ -289,7 +289,7 @@ def test_sync_fleet_with_formation_and_leader_process_matches_simulate(setup):
 @fleet
 def test_what_the_recorder_missed_is_merged_from_the_agents_own_records(setup, tmp_path, monkeypatch):
     from dmpc.runtime.launch import _check_recorded
-    from dmpc.runtime.recorder import DROP_ENV, RecordBuilder, _replay, merge_agent_files
+    from dmpc.runtime.recorder import DROP_ENV, Journal, RecordBuilder, merge_agent_files
     from dmpc.scheduler import build_team
 
     mpc, topo = setup
@@ -312,7 +312,7 @@ def test_what_the_recorder_missed_is_merged_from_the_agents_own_records(setup, t
     team = build_team(mpc, topo, X0)
     journal = tmp_path / "recorder" / "journal.jsonl"
     heard = RecordBuilder(team, 20)
-    _replay(journal, heard)
+    Journal(journal).replay(heard)
     recorder_only = heard.result(dict(res.meta))  # what the recorder saved: none of agent 0, a gap in agent 2
     assert np.all(recorder_only.status[:, 0] == "lost") and np.all(recorder_only.status[5:15, 2] == "unrecorded")
     files = {0: tmp_path / "missing.npz", **{i: tmp_path / f"agent_{i}.npz" for i in (1, 2, 3)}}

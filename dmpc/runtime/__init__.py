@@ -18,11 +18,22 @@ construction, for every controller kind.
   writes the run in the standard result format (and MCAP);
 - :mod:`~dmpc.runtime.fleetfile`: fleet files (TOML), what ``dmpc agent`` and
   ``dmpc fleet`` run (:mod:`~dmpc.runtime.commands`);
-- :mod:`~dmpc.runtime.security`: per-fleet certificates, message
+- :mod:`~dmpc.runtime.security`: per-fleet certificates, their checks, message
   authenticators and Zenoh access control;
+- :mod:`~dmpc.runtime.preflight`: what is checked before a fleet or a member
+  starts (free endpoints, usable credentials);
+- :mod:`~dmpc.runtime.supervisor`: the launcher's child processes, their start
+  and their bounded stop;
 - :mod:`~dmpc.runtime.launch`: :func:`run_fleet` and :func:`fleet_up` start
   one OS process per member, and a recorder; ``python -m dmpc.runtime`` on
   the command line.
+
+Errors: :class:`CredentialError` (credentials missing, partial, of another
+fleet, expired, not private), :class:`EndpointInUseError` (an endpoint is
+taken), :class:`CheckpointError` (a checkpoint that cannot be resumed from),
+:class:`FleetError` (a member failed), :class:`TransportTimeout` (a handshake
+ran out): each a :class:`~dmpc.errors.DMPCError` that names the member and the
+file or endpoint.
 
 Needs the ``runtime`` extra (``pip install 'dmpc[runtime]'``).
 """
@@ -32,20 +43,25 @@ from __future__ import annotations
 from ..transports.zenoh import (
     RECORDER,
     REFUSALS,
+    EndpointInUseError,
     Received,
+    TransportError,
     TransportTimeout,
     ZenohTransport,
     free_port_block,
+    new_run_id,
     state_topic,
 )
 from .fleetfile import Fleet, load_fleet
 from .launch import COMMUNICATION, fleet_up, main, run_fleet
 from .node import (
+    CheckpointError,
     MemberConfig,
     UnicycleLeader,
     build_member_team,
     leader_from_spec,
     leader_spec,
+    load_checkpoint,
     member_sources,
     run_agent,
     run_leader,
@@ -53,28 +69,37 @@ from .node import (
     team_spec,
 )
 from .recorder import RecordBuilder, run_recorder
-from .security import create_keys
+from .security import CredentialError, check_credentials, create_keys
+from .supervisor import FleetError
 
 __all__ = [
     "COMMUNICATION",
     "RECORDER",
     "REFUSALS",
+    "CheckpointError",
+    "CredentialError",
+    "EndpointInUseError",
     "Fleet",
+    "FleetError",
     "MemberConfig",
     "Received",
     "RecordBuilder",
+    "TransportError",
     "TransportTimeout",
     "UnicycleLeader",
     "ZenohTransport",
     "build_member_team",
+    "check_credentials",
     "create_keys",
     "fleet_up",
     "free_port_block",
     "leader_from_spec",
     "leader_spec",
+    "load_checkpoint",
     "load_fleet",
     "main",
     "member_sources",
+    "new_run_id",
     "run_agent",
     "run_fleet",
     "run_leader",

@@ -1,39 +1,42 @@
 """Fleet files: one TOML file describes a fleet of robots, what every ``dmpc agent`` and the recorder run.
 
-Schema (every key is checked; unknown keys are refused with their name)::
+Schema (every key is checked once, here, for its type and range; unknown keys are refused with their name)::
 
-    name = "thesis-ch3-si"        # the fleet's name (labels, certificates)
+    name = "thesis-ch3-si"        # the fleet's name (labels, certificates, output and key folders): letters,
+                                  # digits, '.', '_', '-' (no path)
     description = "..."           # optional
-    steps = 200                   # steps of a run (``--steps`` overrides)
+    steps = 200                   # steps of a run (``--steps`` overrides), 1..10**9
     mode = "lockstep"             # "lockstep" (wait for each step's messages) or "free" (free-running at `rate`)
-    rate = 10.0                   # Hz: the step rate when free-running (lockstep runs as fast as messages allow)
-    timeout = 2.0                 # lockstep: seconds to wait for a step's messages, then use the newest
+    rate = 10.0                   # Hz, (0, 1000]: the step rate when free-running (lockstep runs as fast as
+                                  # messages allow)
+    timeout = 2.0                 # lockstep: seconds (0, 3600] to wait for a step's messages, then use the newest
     max_age = 3                   # messages older than this many steps are not used (and not waited for)
-    start_timeout = 30.0          # seconds for the start handshake (and for a restarted agent to rejoin)
-    finish_timeout = 2.0          # seconds an agent waits for the others (and the recorder) at the end
+    start_timeout = 30.0          # seconds (0, 86400] for the start handshake (and for a restarted agent to rejoin)
+    finish_timeout = 2.0          # seconds [0, 3600] an agent waits for the others (and the recorder) at the end
+    insecure = false              # true: run without credentials (warned at start, stored in the record)
     # team options of dmpc.simulate: exchange, weighted, leader_preview, solver, solver_settings,
     # collision_graph ("all", "communication" or a matrix), estimate_disturbance
 
     [topology]                    # who hears whom: a[i][j] > 0 iff agent i receives from agent j
     kind = "periodic"             # "fixed", "periodic", "schedule" or "random" (dmpc.graphs)
-    graphs = [[[0, 0], [1, 0]], [[0, 1], [0, 0]]]   # adjacency matrices, or instead:
+    graphs = [[[0, 0], [1, 0]], [[0, 1], [0, 0]]]   # N x N adjacency matrices (one matrix for "fixed"), or:
     library = "thesis_ch3_switching"                 # a function of dmpc.graphs (called with N if it takes it)
     dwell = 1                     # periodic, random: steps each graph is held
     indices = [0, 1, 1]           # schedule: graph index per step; after = "hold" | "cycle"
     seed = 0                      # random
 
     [controllers.NAME]            # one table per controller: the spec dmpc.controllers.build takes
-    type = "CondensedMPC"         # or "UnicycleNMPC", with that class's parameters
+    type = "CondensedMPC"         # or "UnicycleNMPC", with that class's parameters (Hp, Hu at most 1000)
     Hp = 6
     Hu = 2
     model = { kind = "single_integrator", T = 0.1 }
 
     [[agents]]                    # one table per agent, agent i is the i-th
     controller = "NAME"
-    x0 = [50.0]                   # initial state
-    u0 = [0.0]                    # optional: input before the first step
-    offset = [0.5, 0.0]           # optional: formation offset on the shared output
-    pinning = 1.0                 # optional (with a leader): weight of the leader in its reference
+    x0 = [50.0]                   # initial state (n finite numbers)
+    u0 = [0.0]                    # optional: input before the first step (m)
+    offset = [0.5, 0.0]           # optional: formation offset on the shared output (p)
+    pinning = 1.0                 # optional (with a leader): weight >= 0 of the leader in its reference
     endpoint = "127.0.0.2:7447"   # host:port it listens on (the robot's address)
 
     [leader]                      # optional
@@ -49,24 +52,34 @@ Schema (every key is checked; unknown keys are refused with their name)::
     required = true               # agents wait for the recorder in the start handshake
 
     [security]
-    enabled = "auto"              # "auto": on once credentials exist, and required outside loopback; true; false
-    keys = "NAME.keys"            # credentials directory, relative to this file (`dmpc fleet keys FILE` creates it)
+    keys = "NAME.keys"            # credentials directory, relative to this file (`dmpc fleet up` creates it when
+                                  # there is none; `dmpc fleet keys FILE` does on its own)
     auth = "ed25519"              # message authenticator: "ed25519" (per agent) or "hmac" (fleet key)
     step_window = 100             # refuse messages more than this many steps from the receiver's own
+    insecure = false              # the same as the top-level key (give it in one place)
+    enabled = "auto"              # older spelling: "auto" or true (secured), false (= insecure = true)
 
 Defaults: the leader listens on agent 0's host at the agents' highest port + 1,
-the recorder at + 2.  :func:`load_fleet` validates the whole team with
+the recorder at + 2.  A fleet is secured unless the file says ``insecure = true``:
+its members need their credentials (:mod:`~dmpc.runtime.security`).
+
+Each table has its own table of known keys (:data:`SCHEMA`: a :class:`Key`, with a typed check, per key),
+so a new key is one entry.  :func:`load_fleet` then validates the whole team with
 :func:`~dmpc.scheduler.build_team` before anything starts, so a fleet file that
 ``dmpc agent`` accepts is a team that :func:`dmpc.simulate` runs too
-(:meth:`Fleet.simulate`).
+(:meth:`Fleet.simulate`).  Every error is a :class:`~dmpc.errors.ParameterError`
+that names the file and the key.
 """
 
 from __future__ import annotations
 
 import inspect
+import ipaddress
+import math
+import re
 import sys
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -77,8 +90,8 @@ from ..errors import DMPCError, ParameterError
 from ..messages import LEADER
 from ..results import SimulationResult
 from ..scheduler import Team, build_team
-from ..transports.zenoh import RECORDER, is_loopback, member_from_name, member_name, split_endpoint
-from .node import MemberConfig, UnicycleLeader, team_spec
+from ..transports.zenoh import RECORDER, describe_member, member_from_name, split_endpoint
+from .node import MemberConfig, UnicycleLeader, check_spec, team_spec
 from .security import AUTH, MANIFEST
 
 if sys.version_info >= (3, 11):
@@ -86,27 +99,290 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-__all__ = ["FLEET_MODES", "Fleet", "load_fleet"]
+__all__ = ["FLEET_MODES", "MAX_HORIZON", "MAX_RATE", "SCHEMA", "Fleet", "Key", "load_fleet", "member_label"]
 
 #: Timing modes of a fleet file: ``mode`` of the transport they select.
 FLEET_MODES = {"lockstep": "sync", "free": "async"}
-
-_TOP = {"name", "description", "steps", "mode", "rate", "timeout", "max_age", "start_timeout", "finish_timeout",
-        "exchange", "weighted", "leader_preview", "solver", "solver_settings", "collision_graph",
-        "estimate_disturbance", "topology", "controllers", "agents", "leader", "recorder", "security"}  # fmt: skip
-_AGENT = {"controller", "x0", "u0", "offset", "pinning", "endpoint", "id"}
-_LEADER = {"kind", "value", "ref", "v", "omega", "pose", "endpoint"}
-_RECORDER = {"endpoint", "mcap", "required"}
-_SECURITY = {"enabled", "keys", "auth", "step_window"}
-_TOPOLOGY = {"kind", "graphs", "library", "dwell", "indices", "after", "seed"}
-
-
-def _unknown(where: str, table: Mapping[str, Any], known: set[str]) -> None:
-    extra = sorted(set(table) - known)
-    if extra:
-        raise ParameterError(f"{where} has unknown keys {extra}; known: {sorted(known)}")
+#: Highest free-running rate a fleet file may ask for (Hz): a step takes 1 to 5 ms on loopback.
+MAX_RATE = 1000.0
+#: Longest horizon (``Hp``, ``Hu``) a fleet file's controller may have.
+MAX_HORIZON = 1000
+_MAX_FILE = 16 * 1024 * 1024
+_MAX_STEPS = 10**9
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+_HOSTNAME = re.compile(
+    r"(?=.{1,253}$)[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*"
+)
+_REQUIRED = object()
 
 
+# ---------------------------------------------------------------------- typed checks
+Check = Callable[[str, Any], Any]
+
+
+@dataclass(frozen=True)
+class Key:
+    """One key of a fleet-file table: its typed check and its default.
+
+    Attributes
+    ----------
+    check : callable
+        ``check(where, value) -> value``: returns the value (normalised) or raises a
+        :class:`~dmpc.errors.ParameterError` that names ``where`` (the file and the key).
+    default : object
+        The value when the key is absent (``_REQUIRED``: the key must be given).
+    """
+
+    check: Check
+    default: Any = None
+
+    @property
+    def required(self) -> bool:
+        """Whether the key must be given."""
+        return self.default is _REQUIRED
+
+
+def _kind(value: Any) -> str:
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, dict):
+        return "a table"
+    if isinstance(value, list):
+        return f"an array of length {len(value)}"
+    return f"{type(value).__name__} {value!r}"[:80]
+
+
+def _fail(where: str, wanted: str, value: Any) -> ParameterError:
+    return ParameterError(f"{where} must be {wanted}, got {_kind(value)}")
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def integer(lo: int, hi: int) -> Check:
+    """Return a check: an integer in ``lo..hi``."""
+
+    def check(where: str, value: Any) -> int:
+        if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+            raise _fail(where, f"an integer in {lo}..{hi}", value)
+        return int(value)
+
+    return check
+
+
+def real(lo: float, hi: float, *, lo_open: bool = False) -> Check:
+    """Return a check: a finite number in ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``)."""
+    interval = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
+
+    def check(where: str, value: Any) -> float:
+        if not _number(value) or not math.isfinite(value) or value > hi or value < lo or (lo_open and value == lo):
+            raise _fail(where, f"a finite number in {interval}", value)
+        return float(value)
+
+    return check
+
+
+def boolean(where: str, value: Any) -> bool:
+    """Check ``true`` or ``false``."""
+    if not isinstance(value, bool):
+        raise _fail(where, "true or false", value)
+    return value
+
+
+def string(where: str, value: Any) -> str:
+    """Check a non-empty string without control characters."""
+    if not isinstance(value, str) or not value or any(ord(c) < 32 for c in value):
+        raise _fail(where, "a non-empty string (no control characters)", value)
+    return value
+
+
+def text(where: str, value: Any) -> str:
+    """Check any string (free text)."""
+    if not isinstance(value, str):
+        raise _fail(where, "a string", value)
+    return value
+
+
+def safe_name(where: str, value: Any) -> str:
+    """Check a name that is safe as a file name: letters, digits, ``.``, ``_``, ``-``; no path, at most 64."""
+    if not isinstance(value, str) or not _NAME.fullmatch(value) or ".." in value:
+        raise _fail(where, "1 to 64 letters, digits, '.', '_' or '-', starting with a letter or digit, without '..' "
+                    "(it names folders)", value)  # fmt: skip
+    return value
+
+
+def choice(*options: Any) -> Check:
+    """Return a check: one of ``options``."""
+
+    def check(where: str, value: Any) -> Any:
+        if not any(type(value) is type(o) and value == o for o in options):
+            shown = ", ".join(str(o).lower() if isinstance(o, bool) else repr(o) for o in options)
+            raise _fail(where, f"one of {shown}", value)
+        return value
+
+    return check
+
+
+def vector(length: int | None = None, *, lo: float = -math.inf, hi: float = math.inf, max_len: int = 10_000) -> Check:
+    """Return a check: an array of finite numbers (``length`` of them, else 1 to ``max_len``) in ``[lo, hi]``."""
+
+    def check(where: str, value: Any) -> list[float]:
+        size = f"{length} " if length is not None else ""
+        if not isinstance(value, list) or not (len(value) == length if length is not None else 0 < len(value) <=
+                                                max_len):  # fmt: skip
+            raise _fail(where, f"an array of {size}finite numbers", value)
+        for v in value:
+            if not _number(v) or not math.isfinite(v) or not lo <= v <= hi:
+                raise ParameterError(f"{where} must hold finite numbers{'' if lo == -math.inf else f' >= {lo:g}'}, "
+                                     f"got {_kind(v)} in {_kind(value)}")  # fmt: skip
+        return [float(v) for v in value]
+
+    return check
+
+
+def endpoint(where: str, value: Any) -> str:
+    """``"host:port"``: an IP address or a host name, a port in 1..65535."""
+    if not isinstance(value, str):
+        raise _fail(where, "'host:port' (a string)", value)
+    try:
+        host, _ = split_endpoint(value)
+    except ParameterError:
+        raise _fail(where, "'host:port' with a port in 1..65535", value) from None
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        if not _HOSTNAME.fullmatch(host):
+            raise _fail(where, "'host:port' with an IP address or a host name", value) from None
+    return value
+
+
+def table(where: str, value: Any) -> dict[str, Any]:
+    """Check a TOML table."""
+    if not isinstance(value, dict):
+        raise _fail(where, "a table", value)
+    return value
+
+
+def matrix(N: int) -> Check:
+    """Return a check: an ``N`` x ``N`` array of finite numbers >= 0."""
+
+    def check(where: str, value: Any) -> list[list[float]]:
+        if (
+            not isinstance(value, list)
+            or len(value) != N
+            or not all(isinstance(r, list) and len(r) == N for r in value)
+        ):
+            raise _fail(where, f"an {N} x {N} matrix (an array of {N} arrays of {N} numbers)", value)
+        return [vector(N, lo=0.0)(f"{where}[{i}]", r) for i, r in enumerate(value)]
+
+    return check
+
+
+# ---------------------------------------------------------------------- schema
+def _horizons(where: str, value: Any) -> dict[str, Any]:
+    spec = table(where, value)
+    if "type" not in spec:
+        raise ParameterError(f"{where}.type (the controller class, e.g. 'CondensedMPC') is required")
+    string(f"{where}.type", spec["type"])
+    for key in ("Hp", "Hu"):
+        if key in spec:
+            integer(1, MAX_HORIZON)(f"{where}.{key}", spec[key])
+    return spec
+
+
+#: Known keys of each table of a fleet file (``""`` is the top level), each with its check and default.
+#: ``[controllers.NAME]`` tables are checked by :func:`dmpc.controllers.build` (horizons here).
+SCHEMA: dict[str, dict[str, Key]] = {
+    "": {
+        "name": Key(safe_name),
+        "description": Key(text, ""),
+        "steps": Key(integer(1, _MAX_STEPS), 100),
+        "mode": Key(choice(*FLEET_MODES), "lockstep"),
+        "rate": Key(real(0.0, MAX_RATE, lo_open=True)),
+        "timeout": Key(real(0.0, 3600.0, lo_open=True), 2.0),
+        "max_age": Key(integer(0, _MAX_STEPS)),
+        "start_timeout": Key(real(0.0, 86400.0, lo_open=True), 30.0),
+        "finish_timeout": Key(real(0.0, 3600.0), 2.0),
+        "insecure": Key(boolean),
+        "exchange": Key(choice("state", "plan")),
+        "weighted": Key(boolean),
+        "leader_preview": Key(boolean),
+        "solver": Key(string),
+        "solver_settings": Key(table),
+        "collision_graph": Key(lambda where, v: v),  # "all", "communication" or a matrix: checked with N
+        "estimate_disturbance": Key(boolean),
+        "topology": Key(table, _REQUIRED),
+        "controllers": Key(table, _REQUIRED),
+        "agents": Key(lambda where, v: v, _REQUIRED),  # an array of tables: checked per agent
+        "leader": Key(table),
+        "recorder": Key(table, {}),
+        "security": Key(table, {}),
+    },
+    "agents": {
+        "controller": Key(string, _REQUIRED),
+        "x0": Key(vector(), _REQUIRED),
+        "u0": Key(vector()),
+        "offset": Key(vector()),
+        "pinning": Key(real(0.0, 1e12), 0.0),
+        "endpoint": Key(endpoint, _REQUIRED),
+        "id": Key(integer(0, 10**6)),
+    },
+    "topology": {
+        "kind": Key(choice("fixed", "periodic", "schedule", "random"), "fixed"),
+        "graphs": Key(lambda where, v: v),  # matrices: checked with N
+        "library": Key(string),
+        "dwell": Key(integer(1, 10**6), 1),
+        "indices": Key(lambda where, v: v),  # graph indices: checked with the number of graphs
+        "after": Key(choice("hold", "cycle"), "hold"),
+        "seed": Key(integer(0, 2**63 - 1), 0),
+    },
+    "leader": {
+        "kind": Key(choice("constant", "function", "unicycle"), "constant"),
+        "value": Key(vector()),
+        "ref": Key(string),
+        "v": Key(real(-100.0, 100.0)),
+        "omega": Key(real(-100.0, 100.0), 0.0),
+        "pose": Key(vector(3), [0.0, 0.0, 0.0]),
+        "endpoint": Key(endpoint),
+    },
+    "recorder": {
+        "endpoint": Key(endpoint),
+        "mcap": Key(boolean, False),
+        "required": Key(boolean, True),
+    },
+    "security": {
+        "enabled": Key(choice("auto", True, False), "auto"),
+        "keys": Key(string),
+        "auth": Key(choice(*AUTH), "ed25519"),
+        "step_window": Key(integer(1, _MAX_STEPS), 100),
+        "insecure": Key(boolean),
+    },
+}
+
+
+def _read(where: str, doc: Any, section: str) -> dict[str, Any]:
+    """Check a table against ``SCHEMA[section]``: unknown keys refused, each value checked, defaults filled."""
+    schema = SCHEMA[section]
+    label = where.removesuffix(": ")
+    if not isinstance(doc, dict):
+        raise _fail(label, "a table", doc)
+    unknown = sorted(set(doc) - set(schema))
+    if unknown:
+        raise ParameterError(f"{label} has unknown keys {unknown}; known: {sorted(schema)}")
+    out: dict[str, Any] = {}
+    for key, spec in schema.items():
+        name = f"{where}.{key}" if where and not where.endswith(": ") else f"{where}{key}"
+        if key in doc:
+            out[key] = spec.check(name, doc[key])
+        elif spec.required:
+            raise ParameterError(f"{name} is required")
+        else:
+            out[key] = spec.default
+    return out
+
+
+# ---------------------------------------------------------------------- the fleet
 @dataclass
 class Fleet:
     """A fleet file, validated: the team, the endpoints, the timing and the security of every member.
@@ -116,7 +392,7 @@ class Fleet:
     path : Path or None
         The file it was read from.
     name : str
-        The fleet's name.
+        The fleet's name (a safe file name).
     team : Team
         The validated team (:func:`~dmpc.scheduler.build_team`).
     spec : dict
@@ -140,7 +416,8 @@ class Fleet:
     auth : str
         Message authenticator (``"ed25519"`` or ``"hmac"``).
     secured : bool
-        Whether the fleet runs with its credentials (TLS, access control, authenticators).
+        Whether the fleet runs with its credentials (TLS, access control, authenticators): always,
+        unless the file says ``insecure = true``.
     step_window : int
         Refusal window around a receiver's own step.
     options : dict
@@ -170,6 +447,16 @@ class Fleet:
     x0: list[list[float]] = field(default_factory=list)
 
     @property
+    def insecure(self) -> bool:
+        """The file asks to run without credentials (``insecure = true``)."""
+        return not self.secured
+
+    @property
+    def has_keys(self) -> bool:
+        """Whether the credentials directory holds a manifest."""
+        return (self.keys / MANIFEST).exists()
+
+    @property
     def period(self) -> float | None:
         """Seconds per step when free-running (``1 / rate``); ``None`` in lockstep (as fast as the messages allow)."""
         return None if self.rate is None or self.mode != "free" else 1.0 / self.rate
@@ -191,6 +478,8 @@ class Fleet:
         out: str | Path | None = None,
         record: str | Path | None = None,
         overwrite: bool = False,
+        run: str | None = None,
+        parent: int | None = None,
     ) -> MemberConfig:
         """Return the configuration of one member (what ``dmpc agent FILE --id K`` runs).
 
@@ -208,20 +497,24 @@ class Fleet:
             An agent's own ``.npz`` record.
         overwrite : bool
             The recorder replaces an earlier run in ``out``.
+        run : str, optional
+            The run's identity (``None``: from the checkpoint or journal, else agent 0's).
+        parent : int, optional
+            The launcher's process id: the member stops when that process is gone.
 
         Raises
         ------
         ParameterError
             If ``member`` is not a member of this fleet.
         """
-        m = member if isinstance(member, int) else member_from_name(str(member))
+        m = member if isinstance(member, int) and not isinstance(member, bool) else member_from_name(str(member))
         if m is None or m not in self.members():
             lead = ", leader" if self.team.leader is not None else ""
             raise ParameterError(
                 f"--id must be an agent index in 0..{self.team.N - 1}{lead} or recorder, got {member!r}"
             )
         role = "leader" if m == LEADER else "recorder" if m == RECORDER else "agent"
-        security = {"keys": str(self.keys), "auth": self.auth} if self.secured else None
+        security = {"keys": str(self.keys), "auth": self.auth, "fleet": self.name} if self.secured else None
         meta = {"label": self.name, "fleet": str(self.path) if self.path else None, **self.meta_options()}
         return MemberConfig(
             role=role, member=m, team=self.spec, steps=self.steps, endpoints=dict(self.endpoints),
@@ -229,7 +522,7 @@ class Fleet:
             finish_timeout=self.finish_timeout, recorder=self.recorder_required or m == RECORDER, security=security,
             step_window=self.step_window, checkpoint=None if checkpoint is None else str(checkpoint), resume=resume,
             out=None if out is None else str(out), record=None if record is None else str(record), mcap=self.mcap,
-            overwrite=overwrite, meta=meta,
+            overwrite=overwrite, meta=meta, run=run, parent=parent,
         )  # fmt: skip
 
     def meta_options(self) -> dict[str, Any]:
@@ -245,78 +538,172 @@ class Fleet:
                         **self.options, progress=False, label=self.name)  # fmt: skip
 
 
-def _number(where: str, value: Any, *, integer: bool = False, positive: bool = True) -> Any:
-    ok = isinstance(value, int) if integer else isinstance(value, int | float)
-    if not ok or isinstance(value, bool) or (positive and value <= 0):
-        kind = "an integer" if integer else "a number"
-        raise ParameterError(f"{where} must be {kind}{' > 0' if positive else ''}, got {value!r}")
-    return value
-
-
-def _topology(where: str, table: Mapping[str, Any], N: int) -> Any:
-    _unknown(where, table, _TOPOLOGY)
-    kind = table.get("kind", "fixed")
-    if "library" in table:
-        fn = getattr(graphs, str(table["library"]), None)
-        if fn is None or not callable(fn):
-            raise ParameterError(f"{where}.library must name a function of dmpc.graphs, got {table['library']!r}")
-        params = inspect.signature(fn).parameters
-        mats = fn(N) if params and next(iter(params.values())).default is inspect.Parameter.empty else fn()
-        mats = list(mats) if isinstance(mats, list | tuple) else [mats]
-    elif "graphs" in table:
-        mats = table["graphs"]
-        if mats and not isinstance(mats[0][0], list):
-            mats = [mats]  # one matrix
+# ---------------------------------------------------------------------- sections
+def _topology(where: str, doc: Any, N: int) -> Any:
+    t = _read(where, doc, "topology")
+    kind = t["kind"]
+    if (t["library"] is None) == (t["graphs"] is None):
+        raise ParameterError(f"{where} needs graphs = [...] (adjacency matrices) or library = '<dmpc.graphs name>', "
+                             "one of the two")  # fmt: skip
+    if t["library"] is not None:
+        name = t["library"]
+        fn = getattr(graphs, name, None) if not name.startswith("_") else None
+        if fn is None or not callable(fn) or inspect.isclass(fn):
+            raise ParameterError(f"{where}.library must name a function of dmpc.graphs, got {name!r}")
+        try:
+            params = inspect.signature(fn).parameters
+            needs_n = bool(params) and next(iter(params.values())).default is inspect.Parameter.empty
+            made = fn(N) if needs_n else fn()
+            mats = list(made) if isinstance(made, list | tuple) else [made]
+            mats = [_dense(m) for m in mats]
+        except Exception as exc:
+            raise ParameterError(f"{where}.library = {name!r} does not give adjacency matrices for N = {N}: "
+                                 f"{exc}") from exc  # fmt: skip
+        mats = [matrix(N)(f"{where}.library = {name!r} (graph {g})", m) for g, m in enumerate(mats)]
     else:
-        raise ParameterError(f"{where} needs graphs = [...] (adjacency matrices) or library = '<dmpc.graphs name>'")
-    desc: dict[str, Any] = {"kind": kind, "graphs": [_dense(m) for m in mats], "dwell": table.get("dwell", 1),
-                            "indices": table.get("indices"), "after": table.get("after", "hold"),
-                            "seed": table.get("seed", 0)}  # fmt: skip
-    if kind == "schedule" and desc["indices"] is None:
-        raise ParameterError(f"{where}: kind = 'schedule' needs indices = [...]")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # graphs without a spanning tree: dmpc.simulate warns too
-        return graphs.from_description(desc)
+        value = t["graphs"]
+        if not isinstance(value, list) or not value:
+            raise _fail(f"{where}.graphs", f"an {N} x {N} matrix or a non-empty array of them", value)
+        one = all(isinstance(r, list) and all(not isinstance(v, list) for v in r) for r in value)
+        if one:
+            mats = [matrix(N)(f"{where}.graphs", value)]
+        else:
+            if len(value) > 100_000:
+                raise _fail(f"{where}.graphs", "at most 100000 matrices", value)
+            mats = [matrix(N)(f"{where}.graphs[{g}]", m) for g, m in enumerate(value)]
+    if kind == "fixed" and len(mats) != 1:
+        raise ParameterError(f"{where}: kind = 'fixed' needs one graph, got {len(mats)}")
+    indices = t["indices"]
+    if kind == "schedule":
+        if indices is None:
+            raise ParameterError(f"{where}.indices (a graph index per step) is required with kind = 'schedule'")
+        if not isinstance(indices, list) or not indices or len(indices) > _MAX_STEPS:
+            raise _fail(f"{where}.indices", "a non-empty array of graph indices", indices)
+        indices = [integer(0, len(mats) - 1)(f"{where}.indices[{k}]", v) for k, v in enumerate(indices)]
+    elif indices is not None:
+        raise ParameterError(f"{where}.indices is only for kind = 'schedule' (kind is {kind!r})")
+    desc: dict[str, Any] = {"kind": kind, "graphs": mats, "dwell": t["dwell"], "indices": indices,
+                            "after": t["after"], "seed": t["seed"]}  # fmt: skip
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # graphs without a spanning tree: dmpc.simulate warns too
+            return graphs.from_description(desc)
+    except DMPCError as exc:
+        raise ParameterError(f"{where}: {exc}") from exc
 
 
-def _dense(m: Any) -> list[list[float]]:
+def _dense(m: Any) -> Any:
     import numpy as np
 
     return np.asarray(m.toarray() if hasattr(m, "toarray") else m, dtype=float).tolist()
 
 
-def _leader(where: str, table: Mapping[str, Any]) -> Any:
-    _unknown(where, table, _LEADER)
-    kind = table.get("kind", "constant")
+def _leader(where: str, doc: Any) -> tuple[Any, dict[str, Any]]:
+    t = _read(where, doc, "leader")
+    kind = t["kind"]
+    allowed = {"constant": {"value"}, "function": {"ref"}, "unicycle": {"v", "omega", "pose"}}[kind]
+    other = sorted(k for k in ("value", "ref", "v", "omega", "pose") if k in doc and k not in allowed)
+    if other:
+        raise ParameterError(f"{where}: kind = {kind!r} takes {sorted(allowed)}, not {other}")
     if kind == "constant":
-        if "value" not in table:
-            raise ParameterError(f"{where}: kind = 'constant' needs value = [...]")
-        return table["value"]
+        if t["value"] is None:
+            raise ParameterError(f"{where}.value is required with kind = 'constant'")
+        return t["value"], t
     if kind == "function":
+        ref = t["ref"]
+        if ref is None or not re.fullmatch(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*", ref):
+            raise ParameterError(f"{where}.ref must be 'package.module:function', got {ref!r}")
         from .node import leader_from_spec
 
-        return leader_from_spec({"kind": "function", "ref": table.get("ref", "")})
-    if kind == "unicycle":
-        pose = tuple(float(c) for c in table.get("pose", (0.0, 0.0, 0.0)))
-        if len(pose) != 3:
-            raise ParameterError(f"{where}.pose must be (x, y, theta), got {table.get('pose')!r}")
-        v = _number(f"{where}.v", table.get("v"), positive=False)
-        omega = _number(f"{where}.omega", table.get("omega", 0.0), positive=False)
-        return UnicycleLeader(float(v), float(omega), pose)  # type: ignore[arg-type]
-    raise ParameterError(f"{where}.kind must be 'constant', 'function' or 'unicycle', got {kind!r}")
+        try:
+            fn = leader_from_spec({"kind": "function", "ref": ref})
+        except Exception as exc:
+            raise ParameterError(f"{where}.ref = {ref!r} cannot be imported: {type(exc).__name__}: {exc}") from exc
+        if not callable(fn):
+            raise ParameterError(f"{where}.ref = {ref!r} is not a function")
+        return fn, t
+    if t["v"] is None:
+        raise ParameterError(f"{where}.v (the leader's speed, m/s) is required with kind = 'unicycle'")
+    return UnicycleLeader(t["v"], t["omega"], tuple(t["pose"])), t  # type: ignore[arg-type]
 
 
-def load_fleet(path: str | Path, *, mode: str | None = None, steps: int | None = None) -> Fleet:
+def _controllers(where: str, doc: Any) -> dict[str, Any]:
+    tables = table(f"{where}controllers", doc)
+    if not tables:
+        raise ParameterError(f"{where}controllers needs a [controllers.NAME] table per controller")
+    built: dict[str, Any] = {}
+    for cname, spec in tables.items():
+        w = f"{where}controllers.{cname}"
+        spec = _horizons(w, spec)
+        try:
+            built[cname] = build(dict(spec))
+        except Exception as exc:
+            raise ParameterError(f"{w} is not a controller spec: {type(exc).__name__}: {exc}") from exc
+    return built
+
+
+def _collision(where: str, value: Any, N: int) -> Any:
+    if isinstance(value, str) and value in ("all", "communication"):
+        return value
+    if isinstance(value, list):
+        return matrix(N)(where, value)
+    raise _fail(where, f"'all', 'communication' or an {N} x {N} matrix", value)
+
+
+def _read_text(file: Path) -> str:
+    try:
+        with open(file, "rb") as fh:
+            data = fh.read(_MAX_FILE + 1)
+    except OSError as exc:
+        raise ParameterError(f"fleet file {file} cannot be read: {exc.strerror or exc}") from exc
+    if len(data) > _MAX_FILE:
+        raise ParameterError(f"fleet file {file} is larger than {_MAX_FILE // 2**20} MiB: not a fleet file")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ParameterError(f"fleet file {file} is not UTF-8 text (TOML files are UTF-8; UTF-16 or binary?): "
+                             f"{exc.reason} at byte {exc.start}") from exc  # fmt: skip
+
+
+def _overridden(where: str, fleet_endpoints: dict[str, str], names: list[str], port_base: int | None,
+                endpoints: Mapping[str, str] | None) -> dict[str, str]:  # fmt: skip
+    """Apply ``--port-base`` (member of rank r listens on port_base + r, same host) and ``--endpoint NAME=...``."""
+    out = dict(fleet_endpoints)
+    if port_base is not None:
+        base = integer(1, 65535 - len(names) + 1)("--port-base", port_base)
+        for rank, name in enumerate(names):
+            host = split_endpoint(out[name])[0]
+            out[name] = f"[{host}]:{base + rank}" if ":" in host else f"{host}:{base + rank}"
+    for name, address in (endpoints or {}).items():
+        if name not in out:
+            raise ParameterError(f"--endpoint {name}=...: {name!r} is no member of this fleet (members: {names})")
+        out[name] = endpoint(f"--endpoint {name}", address)
+    return out
+
+
+def load_fleet(
+    path: str | Path,
+    *,
+    mode: str | None = None,
+    steps: int | None = None,
+    port_base: int | None = None,
+    endpoints: Mapping[str, str] | None = None,
+) -> Fleet:
     """Read and validate a fleet file (schema in the module docstring).
 
     Parameters
     ----------
     path : path
-        The TOML file.
+        The TOML file (UTF-8).
     mode : {"lockstep", "free"}, optional
         Overrides the file's timing mode.
     steps : int, optional
         Overrides the file's number of steps.
+    port_base : int, optional
+        Moves every member's port (same host): agent ``i`` listens on ``port_base + i``, the leader on the
+        next port, the recorder on the one after (``--port-base``).
+    endpoints : mapping of str to str, optional
+        ``{member name: "host:port"}`` that replace the file's (``--endpoint NAME=HOST:PORT``), after ``port_base``.
 
     Returns
     -------
@@ -326,135 +713,143 @@ def load_fleet(path: str | Path, *, mode: str | None = None, steps: int | None =
     Raises
     ------
     ParameterError
-        A key that is unknown, missing or invalid (named in the message), a team
-        that :func:`~dmpc.scheduler.build_team` refuses, or a fleet that must be
-        secured and has no credentials.
+        A key that is unknown, missing or of the wrong type or range (named in the message, with the
+        file), a file that is not UTF-8 TOML, or a team that :func:`~dmpc.scheduler.build_team` refuses.
     """
     file = Path(path)
-    where = file.name
+    w = f"{file.name}: "
     try:
-        doc = tomllib.loads(file.read_text())
-    except OSError as exc:
-        raise ParameterError(f"fleet file {file} cannot be read: {exc}") from None
+        doc = tomllib.loads(_read_text(file))
     except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"fleet file {file} is not valid TOML: {exc}") from None
-    _unknown(where, doc, _TOP)
-    name = str(doc.get("name", file.stem))
-    agents = doc.get("agents")
-    if not isinstance(agents, list) or not agents:
-        raise ParameterError(f"{where} needs at least one [[agents]] table")
+        raise ParameterError(f"fleet file {file} is not valid TOML: {exc}") from exc
+    top = _read(w, doc, "")
+    name = top["name"] if top["name"] is not None else safe_name(f"{w}name (the file's stem, by default)", file.stem)
+    agents = top["agents"]
+    if not isinstance(agents, list) or not agents or not all(isinstance(a, dict) for a in agents):
+        raise ParameterError(f"{w}agents must be one [[agents]] table per agent (at least one), got {_kind(agents)}")
+    if len(agents) > 10_000:
+        raise ParameterError(f"{w}agents: at most 10000 agents per fleet file, got {len(agents)}")
     N = len(agents)
-    ctrl_tables = doc.get("controllers")
-    if not isinstance(ctrl_tables, dict) or not ctrl_tables:
-        raise ParameterError(f"{where} needs a [controllers.NAME] table per controller")
-    built: dict[str, Any] = {}
-    for cname, spec in ctrl_tables.items():
-        try:
-            built[cname] = build(dict(spec))
-        except (DMPCError, KeyError, TypeError, ValueError) as exc:
-            raise ParameterError(f"{where}: controllers.{cname} is not a controller spec: {exc}") from None
-    ctrls, x0, u0, offsets, pinning, endpoints = [], [], [], [], [], {}
-    for i, a in enumerate(agents):
-        w = f"{where}: agents[{i}]"
-        _unknown(w, a, _AGENT)
-        if "id" in a and a["id"] != i:
-            raise ParameterError(f"{w}.id must be {i} (agents are numbered in file order), got {a['id']!r}")
-        if a.get("controller") not in built:
-            raise ParameterError(f"{w}.controller must be one of {sorted(built)}, got {a.get('controller')!r}")
-        ctrls.append(built[a["controller"]])
-        if "x0" not in a:
-            raise ParameterError(f"{w}.x0 (the initial state) is required")
-        x0.append([float(v) for v in a["x0"]])
-        u0.append(a.get("u0"))
-        offsets.append(a.get("offset"))
-        pinning.append(float(a.get("pinning", 0.0)))
-        if "endpoint" not in a:
-            raise ParameterError(f"{w}.endpoint ('host:port' it listens on) is required")
-        split_endpoint(a["endpoint"])
-        endpoints[str(i)] = str(a["endpoint"])
-    host0 = split_endpoint(endpoints["0"])[0]
-    top_port = max(split_endpoint(e)[1] for e in endpoints.values())
-    lead_table = doc.get("leader")
-    leader = _leader(f"{where}: leader", lead_table) if lead_table else None
+    built = _controllers(w, top["controllers"])
+    ctrls, x0, u0, offsets, pinning, fleet_endpoints = [], [], [], [], [], {}
+    for i, doc_i in enumerate(agents):
+        wa = f"{w}agents[{i}]"
+        a = _read(wa, doc_i, "agents")
+        if a["id"] is not None and a["id"] != i:
+            raise ParameterError(f"{wa}.id must be {i} (agents are numbered in file order), got {a['id']!r}")
+        if a["controller"] not in built:
+            raise ParameterError(f"{wa}.controller must be one of {sorted(built)}, got {a['controller']!r}")
+        c = built[a["controller"]]
+        ctrls.append(c)
+        x0.append(vector(int(c.n))(f"{wa}.x0", a["x0"]))
+        u0.append(None if a["u0"] is None else vector(int(c.m))(f"{wa}.u0", a["u0"]))
+        offsets.append(None if a["offset"] is None else vector(int(c.p))(f"{wa}.offset", a["offset"]))
+        pinning.append(a["pinning"])
+        fleet_endpoints[str(i)] = a["endpoint"]
+    host0 = split_endpoint(fleet_endpoints["0"])[0]
+    top_port = max(split_endpoint(e)[1] for e in fleet_endpoints.values())
+    leader, lead = (None, None) if top["leader"] is None else _leader(f"{w}leader", top["leader"])
+    rec = _read(f"{w}recorder", top["recorder"], "recorder")
+    sec = _read(f"{w}security", top["security"], "security")
+    host = f"[{host0}]" if ":" in host0 else host0
     if leader is not None:
-        endpoints["leader"] = str(lead_table.get("endpoint", f"{host0}:{top_port + 1}"))
-    rec = doc.get("recorder", {})
-    _unknown(f"{where}: recorder", rec, _RECORDER)
-    endpoints["recorder"] = str(rec.get("endpoint", f"{host0}:{top_port + 2}"))
-    for e in endpoints.values():
-        split_endpoint(e)
-    if len(set(endpoints.values())) != len(endpoints):
-        raise ParameterError(f"{where}: two members share an endpoint: {endpoints}")
-    if "topology" not in doc:
-        raise ParameterError(f"{where} needs a [topology] table")
-    topology = _topology(f"{where}: topology", doc["topology"], N)
+        fleet_endpoints["leader"] = lead["endpoint"] if lead["endpoint"] else f"{host}:{min(top_port + 1, 65535)}"
+    fleet_endpoints["recorder"] = rec["endpoint"] or f"{host}:{min(top_port + 2, 65535)}"
+    names = [*map(str, range(N)), *(["leader"] if leader is not None else []), "recorder"]
+    fleet_endpoints = _overridden(w, fleet_endpoints, names, port_base, endpoints)
+    taken: dict[str, str] = {}
+    for member, address in fleet_endpoints.items():
+        if address in taken:
+            raise ParameterError(f"{w}{member_label(member)} and {member_label(taken[address])} share the endpoint "
+                                 f"{address}")  # fmt: skip
+        taken[address] = member
+    topology = _topology(f"{w}topology", top["topology"], N)
 
-    fmode = mode or doc.get("mode", "lockstep")
-    if fmode not in FLEET_MODES:
-        raise ParameterError(f"mode must be one of {sorted(FLEET_MODES)}, got {fmode!r}")
-    rate = doc.get("rate")
-    if rate is not None:
-        rate = float(_number(f"{where}: rate", rate))
+    fmode = top["mode"] if mode is None else choice(*FLEET_MODES)("--mode", mode)
+    rate = top["rate"]
     if fmode == "free" and rate is None:
-        raise ParameterError(f"{where}: mode = 'free' needs rate = <steps per second>")
-    nsteps = int(_number("steps", steps if steps is not None else doc.get("steps", 100), integer=True))
-    team_keys = ("exchange", "weighted", "leader_preview", "solver", "solver_settings", "collision_graph",
-                 "estimate_disturbance", "max_age")  # fmt: skip
-    options: dict[str, Any] = {k: doc[k] for k in team_keys if k in doc}
+        raise ParameterError(f"{w}rate (steps per second) is required with mode = 'free'")
+    nsteps = top["steps"] if steps is None else integer(1, _MAX_STEPS)("--steps", steps)
+    options: dict[str, Any] = {k: top[k] for k in ("exchange", "weighted", "leader_preview", "solver",
+                                                   "solver_settings", "estimate_disturbance", "max_age")
+                               if top[k] is not None}  # fmt: skip
+    if top["collision_graph"] is not None:
+        options["collision_graph"] = _collision(f"{w}collision_graph", top["collision_graph"], N)
     if any(o is not None for o in offsets):
-        if not all(o is not None for o in offsets):
-            raise ParameterError(f"{where}: give an offset to every agent or to none")
+        missing = [i for i, o in enumerate(offsets) if o is None]
+        if missing:
+            raise ParameterError(f"{w}agents[{missing[0]}].offset is missing: give an offset to every agent or none")
         options["offsets"] = offsets
     if leader is not None:
         options["leader"] = leader
         options["pinning"] = pinning
     elif any(pinning):
-        raise ParameterError(f"{where}: agents have a pinning but there is no [leader]")
+        first = next(i for i, b in enumerate(pinning) if b)
+        raise ParameterError(f"{w}agents[{first}].pinning is set but there is no [leader]")
     if any(u is not None for u in u0):
-        options["u0"] = [u if u is not None else [0.0] * c.m for u, c in zip(u0, ctrls)]
+        options["u0"] = [u if u is not None else [0.0] * int(c.m) for u, c in zip(u0, ctrls)]
     try:
         team = build_team(ctrls, topology, x0, **options)
-    except TypeError as exc:
-        raise ParameterError(f"{where}: {exc}") from None
+    except (DMPCError, TypeError, ValueError) as exc:
+        raise ParameterError(f"{w}{_culprit(ctrls, topology, x0, options)}: {exc}") from exc
     spec_opts = {k: options.get(k) for k in ("solver", "solver_settings", "exchange", "collision_graph")}
-    from .launch import check_spec
+    try:
+        spec = check_spec(team, team_spec(team, leader=leader, estimate_disturbance=bool(options.get(
+            "estimate_disturbance", False)), **spec_opts))  # fmt: skip
+    except (DMPCError, TypeError, ValueError) as exc:
+        raise ParameterError(f"{w}the team cannot be sent to the member processes: {exc}") from exc
 
-    spec = check_spec(team, team_spec(team, leader=leader, estimate_disturbance=bool(options.get(
-        "estimate_disturbance", False)), **spec_opts))  # fmt: skip
-
-    sec = doc.get("security", {})
-    _unknown(f"{where}: security", sec, _SECURITY)
-    keys = file.parent / str(sec.get("keys", f"{file.stem}.keys"))
-    auth = str(sec.get("auth", "ed25519"))
-    if auth not in AUTH:
-        raise ParameterError(f"{where}: security.auth must be one of {AUTH}, got {auth!r}")
-    enabled = sec.get("enabled", "auto")
-    if enabled not in ("auto", True, False):
-        raise ParameterError(f"{where}: security.enabled must be 'auto', true or false, got {enabled!r}")
-    have_keys = (keys / MANIFEST).exists()
-    outside = [n for n, e in endpoints.items() if not is_loopback(split_endpoint(e)[0])]
-    if enabled is True and not have_keys:
-        raise ParameterError(f"{where}: security is on but {keys} holds no credentials; run `dmpc fleet keys {file}`")
-    if enabled == "auto" and outside and not have_keys:
-        raise ParameterError(f"{where}: members {outside} listen outside loopback, so the fleet must be secured and "
-                             f"{keys} holds no credentials; run `dmpc fleet keys {file}` first")  # fmt: skip
-    if enabled is False and outside:
-        warnings.warn(f"{where}: security is off although members {outside} listen outside loopback: anyone on "
-                      "the network can read and steer this fleet", stacklevel=2)  # fmt: skip
-    secured = have_keys and enabled is not False
-    window = int(_number(f"{where}: security.step_window", sec.get("step_window", 100), integer=True))
+    insecure = _insecure(w, top["insecure"], sec)
+    keys = file.parent / (sec["keys"] if sec["keys"] is not None else f"{name}.keys")
     return Fleet(
-        path=file, name=name, team=team, spec=spec, steps=nsteps, mode=fmode, rate=rate,
-        timeout=float(_number("timeout", doc.get("timeout", 2.0))),
-        start_timeout=float(_number("start_timeout", doc.get("start_timeout", 30.0))),
-        finish_timeout=float(_number("finish_timeout", doc.get("finish_timeout", 2.0), positive=False)),
-        endpoints=endpoints, recorder_required=bool(rec.get("required", True)), mcap=bool(rec.get("mcap", False)),
-        keys=keys, auth=auth, secured=secured, step_window=window, options=options, controllers=ctrls,
-        topology=topology, x0=x0,
+        path=file, name=name, team=team, spec=spec, steps=nsteps, mode=fmode, rate=rate, timeout=top["timeout"],
+        start_timeout=top["start_timeout"], finish_timeout=top["finish_timeout"], endpoints=fleet_endpoints,
+        recorder_required=rec["required"], mcap=rec["mcap"], keys=keys, auth=sec["auth"], secured=not insecure,
+        step_window=sec["step_window"], options=options, controllers=ctrls, topology=topology, x0=x0,
     )  # fmt: skip
 
 
-def member_label(member: int) -> str:
+#: The file's keys behind each option of :func:`~dmpc.scheduler.build_team` (to name the one it refuses).
+_OPTION_KEYS = {"u0": "agents[i].u0", "offsets": "agents[i].offset", "leader": "leader (and agents[i].pinning)",
+                "pinning": "agents[i].pinning"}  # fmt: skip
+
+
+def _culprit(ctrls: list[Any], topology: Any, x0: list[list[float]], options: Mapping[str, Any]) -> str:
+    """Return the key behind the option :func:`~dmpc.scheduler.build_team` refused.
+
+    That is the first option whose removal makes the team valid (``"the team is refused"`` when no single
+    option is to blame: the agents and the topology themselves).
+    """
+    groups = [("leader", "pinning") if k == "leader" else (k,) for k in options if k != "pinning"]
+    for group in groups:
+        rest = {k: v for k, v in options.items() if k not in group}
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                build_team(ctrls, topology, x0, **rest)
+        except (DMPCError, TypeError, ValueError):
+            continue
+        return _OPTION_KEYS.get(group[0], group[0])
+    return "the team is refused"
+
+
+def _insecure(w: str, top: bool | None, sec: Mapping[str, Any]) -> bool:
+    """Return whether the file asks to run without credentials.
+
+    That is ``insecure = true`` (top level or [security]), or the older ``[security] enabled = false``;
+    contradictions are refused.
+    """
+    said = {f"{w}insecure": top, f"{w}security.insecure": sec["insecure"]}
+    if sec["enabled"] is not None and sec["enabled"] != "auto":
+        said[f"{w}security.enabled"] = not sec["enabled"]
+    given = {k: v for k, v in said.items() if v is not None}
+    if len(set(given.values())) > 1:
+        raise ParameterError(f"{w}contradictory security settings: " +
+                             ", ".join(f"{k.removeprefix(w)} means insecure = {str(v).lower()}"
+                                       for k, v in given.items()))  # fmt: skip
+    return bool(next(iter(given.values()), False))
+
+
+def member_label(member: int | str) -> str:
     """Return ``"agent 3"``, ``"leader"`` or ``"recorder"`` (for messages and logs)."""
-    name = member_name(member)
-    return f"agent {name}" if name.isdigit() else name
+    return describe_member(member_from_name(member) if isinstance(member, str) else member)

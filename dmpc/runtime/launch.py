@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -49,11 +48,12 @@ from ..messages import LEADER
 from ..results import SimulationResult, load
 from ..scheduler import LeaderSpec, Team, build_team
 from ..strategies import PerAgent
-from ..transports.zenoh import HOST, MODES, RECORDER, ZENOH_LOG, free_port_block
+from ..transports.zenoh import HOST, MODES, RECORDER, ZENOH_LOG, check_run_id, free_port_block, new_run_id
 from ..validation import positive_float, positive_int
-from .node import MemberConfig, build_member_team, run_member, team_spec
+from .node import MemberConfig, check_spec, run_member, team_spec
+from .supervisor import AGENT_GRACE, RECORDER_GRACE, FleetError, StopRequest, Supervisor, last_error
 
-__all__ = ["COMMUNICATION", "Supervisor", "check_spec", "fleet_up", "main", "member_label", "run_fleet"]
+__all__ = ["COMMUNICATION", "FleetError", "Supervisor", "check_spec", "fleet_up", "main", "member_label", "run_fleet"]
 
 #: Communication arrays of a runtime result, in ``extras`` (besides the controllers' own fields).
 COMMUNICATION = ("age_steps", "age_seconds", "transit", "leader_age", "step_time", "lag", "wait_time", "timed_out",
@@ -104,128 +104,94 @@ def _faults(faults: Mapping[int, Mapping[str, Any]] | None, N: int) -> dict[int,
     return out
 
 
-def check_spec(team: Team, spec: Mapping[str, Any]) -> dict[str, Any]:
-    """Return ``spec`` through JSON, after checking that every process rebuilds the same controllers from it.
-
-    Raises
-    ------
-    ParameterError
-        If the spec is not JSON-able, or a controller does not come back exactly from its ``describe()``.
-    """
-    try:
-        doc = json.loads(json.dumps(spec, allow_nan=True))
-    except TypeError as exc:
-        raise ParameterError(f"the team is not JSON-able for the member processes ({exc}): check solver_settings= "
-                             "and the controllers' describe()") from None  # fmt: skip
-    rebuilt = build_member_team(doc)
-    for i, (a, b) in enumerate(zip(team.agents, rebuilt.agents)):
-        if json.dumps(a.controller.describe(), sort_keys=True) != json.dumps(b.controller.describe(), sort_keys=True):
-            raise ParameterError(
-                f"controllers[{i}] ({type(a.controller).__name__}) is not rebuilt exactly from its describe() by "
-                "dmpc.controllers.build, so a member process cannot run it"
-            )
-    return doc
-
-
 # ---------------------------------------------------------------------- processes
-class Supervisor:
-    """The child processes of one launch: each in its own session and log file, always reaped.
-
-    Each child runs in a new session, so a Ctrl-C on the terminal reaches only
-    the launcher, which then stops the children in order (``SIGTERM``: an
-    agent stops between two steps, the recorder saves what it has).
-    :meth:`close` kills whatever is still running: no process outlives the launch.
-
-    Parameters
-    ----------
-    workdir : Path
-        Where the logs go (``<name>.log``).
-    """
-
-    def __init__(self, workdir: Path):
-        self.workdir = Path(workdir)
-        self.procs: dict[str, subprocess.Popen] = {}
-
-    def spawn(self, name: str, argv: Sequence[str]) -> subprocess.Popen:
-        """Start ``argv`` as child ``name`` (output to ``<workdir>/<name>.log``)."""
-        log = open(self.workdir / f"{name}.log", "ab")
-        # The members import this very package, installed or not.
-        root = str(Path(__file__).resolve().parents[2])
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)}
-        try:
-            proc = subprocess.Popen(list(argv), stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True,
-                                    stdin=subprocess.DEVNULL)  # fmt: skip
-        finally:
-            log.close()
-        self.procs[name] = proc
-        return proc
-
-    def codes(self) -> dict[str, int | None]:
-        """Return ``{name: exit code or None while running}``."""
-        return {k: p.poll() for k, p in self.procs.items()}
-
-    def wait(self, names: Sequence[str], deadline: float, tick: Callable[[], None] | None = None) -> bool:
-        """Wait until every child of ``names`` has exited or ``deadline`` (monotonic) passed.
-
-        Returns ``True`` if they all did.
-        """
-        while time.monotonic() < deadline:
-            if all(self.procs[n].poll() is not None for n in names if n in self.procs):
-                return True
-            if tick is not None:
-                tick()
-            time.sleep(0.02)
-        return all(self.procs[n].poll() is not None for n in names if n in self.procs)
-
-    def terminate(self, names: Sequence[str], grace: float) -> None:
-        """Send ``SIGTERM`` to the children of ``names`` still running, then ``SIGKILL`` after ``grace`` seconds."""
-        alive = [self.procs[n] for n in names if n in self.procs and self.procs[n].poll() is None]
-        for proc in alive:
-            proc.terminate()
-        deadline = time.monotonic() + grace
-        for proc in alive:
-            try:
-                proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                proc.kill()
-
-    def close(self) -> None:
-        """Kill every child still running and reap them all."""
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                proc.kill()
-        for proc in self.procs.values():
-            try:
-                proc.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:  # pragma: no cover - a process that ignores SIGKILL
-                pass
-
-    def log(self, name: str, chars: int = 3000) -> str:
-        """Return the end of child ``name``'s log."""
-        path = self.workdir / f"{name}.log"
-        return path.read_text(errors="replace")[-chars:] if path.exists() else ""
-
-
 def _member_cmd(python: str, config: MemberConfig, workdir: Path, name: str) -> list[str]:
     path = workdir / f"{name}.json"
     path.write_text(json.dumps(config.to_dict(), allow_nan=True))
     return [python, "-m", "dmpc.runtime", "member", str(path)]
 
 
-def _failures(sup: Supervisor, names: Sequence[str], injected: set[str]) -> list[str]:
-    """Members that failed on their own (an error: positive exit code), with the end of their logs."""
-    out = []
-    for name in names:
-        code = sup.procs[name].returncode
-        if code is not None and code > 0 and name not in injected:
-            out.append(f"{name} exited with code {code}; end of its log:\n{sup.log(name)}")
-    return out
-
-
-def _finish_recorder(sup: Supervisor, grace: float) -> None:
+def _finish_recorder(sup: Supervisor, grace: float, stop: StopRequest | None = None) -> None:
     """Let the recorder save on its own (it stops once every agent finished or went silent), else stop it."""
-    if not sup.wait(["recorder"], time.monotonic() + grace):
-        sup.terminate(["recorder"], 30.0)
+    if not sup.wait(["recorder"], time.monotonic() + grace, stop=stop):
+        sup.terminate(["recorder"], RECORDER_GRACE, stop)
+
+
+def _start_watch(sup: Supervisor, progress: Path, N: int, members: Sequence[str], label: Callable[[str], str],
+                 name: str) -> Callable[[], None]:  # fmt: skip
+    """Return a tick that raises :class:`FleetError` when a member fails before the whole fleet has started.
+
+    The fleet has started once the recorder has every agent's start record (its ``progress.json``).  Before
+    that, a member that exits with an error, is killed, or exits without having started (3 s grace for the
+    progress file) means the others would wait out their start handshake: the launch ends at once, naming it.
+    """
+    state: dict[str, Any] = {"started": False, "quiet_exit": {}}
+
+    def tick() -> None:
+        if state["started"]:
+            return
+        try:
+            started = set(json.loads(progress.read_text()).get("started", []))
+        except (OSError, ValueError, AttributeError):
+            started = set()
+        if len(started) >= N:
+            state["started"] = True
+            return
+        codes = sup.codes()
+        for member in [*members, "recorder"]:
+            code = codes.get(member)
+            if code is None:
+                continue
+            who = label(member)
+            if code > 0:
+                why = f"{who}: {last_error(sup.log(member))}"
+            elif code < 0:
+                why = f"{who} was killed by signal {-code}"
+            elif member == "recorder" or member.removeprefix("agent-").removeprefix("agent_") in started:
+                continue  # an agent that ran (a one-step fleet) or ... ended normally
+            else:
+                first = state["quiet_exit"].setdefault(member, time.monotonic())
+                if time.monotonic() - first < 3.0:
+                    continue
+                why = f"{who} exited before the fleet started"
+            raise FleetError(f"fleet {name!r} did not start: {why} (logs in {sup.workdir})")
+
+    return tick
+
+
+def _collect(out: Path, rec_cfg: MemberConfig, team: Team, files: Mapping[int, Path], t_launch: float, *,
+             recorder_code: int | None, merge: bool, save: bool, mcap: bool) -> SimulationResult:  # fmt: skip
+    """Return the run's result: the recorder's, filled from the agents' own files.
+
+    When the recorder saved none (it died), the result is assembled from its journal and those files,
+    and saved to ``out / "record"``.
+    """
+    from .recorder import merge_agent_files, result_from_journal, write_mcap
+
+    record, journal = out / "record", out / "journal.jsonl"
+    fresh = {i: p for i, p in files.items() if p.exists() and p.stat().st_mtime >= t_launch - 1.0}
+    mcap_path = out / "run.mcap" if mcap else None
+    if record.exists():
+        res = load(record)
+        if not merge:
+            return res
+        merged_res, merged = merge_agent_files(res, team, journal, fresh, mcap=mcap_path)
+        if merged and save:
+            merged_res.save(record, overwrite=True)
+        return merged_res
+    why = f"recorder killed by signal {-recorder_code}" if (recorder_code or 0) < 0 else \
+        f"recorder exited with code {recorder_code} without saving"  # fmt: skip
+    res, builder = result_from_journal(rec_cfg, why)
+    if mcap_path is not None:
+        from .recorder import _mcap_info
+
+        write_mcap(builder, mcap_path, _mcap_info(res.meta))
+    res, _ = merge_agent_files(res, team, journal, fresh, mcap=mcap_path)
+    res.save(record, overwrite=True)
+    warnings.warn(f"the recorder saved no result ({why}): the result in {record} was assembled from its journal and "
+                  "the agents' own record files; meta['recorder'] and the 'unrecorded' steps say what is missing",
+                  RuntimeWarning, stacklevel=3)  # fmt: skip
+    return res
 
 
 # ---------------------------------------------------------------------- launcher
@@ -257,6 +223,7 @@ def run_fleet(
     finish_timeout: float = 2.0,
     run_timeout: float | None = None,
     keys: str | Path | None = None,
+    insecure: bool = False,
     auth: str = "ed25519",
     step_window: int | None = None,
     workdir: str | Path | None = None,
@@ -318,10 +285,13 @@ estimate_disturbance, max_age, label, seed, tol
         running is killed (default: a bound from the other timeouts).
     keys : path, optional
         A credentials directory (:func:`~dmpc.runtime.security.create_keys`
-        with members ``"0"..``, ``"leader"``, ``"recorder"``): the fleet then
-        runs with TLS, access control and message authentication.
+        with members ``"0"..``, ``"leader"``, ``"recorder"``).  Without it the run
+        creates credentials of its own in its workdir: the fleet always runs with
+        TLS, access control and message authentication, unless ``insecure``.
+    insecure : bool
+        Run without credentials (a ``RuntimeWarning``; ``meta["runtime"]["security"]`` says so).
     auth : {"ed25519", "hmac"}
-        Message authenticator with ``keys``.
+        Message authenticator.
     step_window : int, optional
         Receivers refuse messages more than this many steps from their own step.
     workdir : path, optional
@@ -352,8 +322,8 @@ estimate_disturbance, max_age, label, seed, tol
     ------
     ParameterError, DimensionError, GraphError
         Invalid team or options (before any process starts).
-    RuntimeError
-        If a member failed with an error (not killed), or the recorder saved no result (its log is quoted).
+    FleetError
+        If a member failed with an error (not killed; its error is quoted), or before the fleet started.
     """
     _refuse(channel, disturbance, plant, strategy, hooks, solver)
     steps = positive_int("steps", steps)
@@ -379,13 +349,19 @@ estimate_disturbance, max_age, label, seed, tol
                                       estimate_disturbance=estimate_disturbance))  # fmt: skip
     fault_cfg = _faults(faults, N)
     security = None
-    if keys is not None:
-        from .security import AUTH, Credentials
+    if keys is not None and insecure:
+        raise ParameterError("keys= and insecure=True contradict each other: give one")
+    from .security import AUTH, Credentials, create_keys
 
-        if auth not in AUTH:
-            raise ParameterError(f"auth must be one of {AUTH}, got {auth!r}")
+    if auth not in AUTH:
+        raise ParameterError(f"auth must be one of {AUTH}, got {auth!r}")
+    if keys is not None:
         Credentials(keys, "recorder")  # the directory holds a fleet's credentials
         security = {"keys": str(Path(keys).resolve()), "auth": auth}
+    elif insecure:
+        warnings.warn("run_fleet(insecure=True): the members run without TLS, access control or message "
+                      "authentication; anyone who can reach their ports can read and steer them", RuntimeWarning,
+                      stacklevel=2)  # fmt: skip
     base_port = free_port_block(N + 2, host) if base_port is None else positive_int("base_port", base_port)
     if run_timeout is None:
         # Worst case: every synchronous step times out; 30 s cover interpreter start-up and imports.
@@ -396,25 +372,31 @@ estimate_disturbance, max_age, label, seed, tol
     tmp = tempfile.TemporaryDirectory(prefix="dmpc-fleet-") if own_dir else None
     wd = Path(tmp.name if tmp else workdir)  # type: ignore[arg-type]
     wd.mkdir(parents=True, exist_ok=True)
-    common = {
-        "team": spec, "steps": steps, "base_port": base_port, "mode": mode, "period": period, "timeout": timeout,
-        "start_timeout": start_timeout, "finish_timeout": finish_timeout, "host": host, "recorder": True,
-        "security": security, "step_window": step_window,
-    }  # fmt: skip
-    lead_meta = None if leader is None else (repr(leader) if callable(leader) else np.asarray(leader).tolist())
-    meta = {"label": label, "seed": seed, "tol": tol, "leader": lead_meta,
-            "collision_graph": collision_graph if collision_graph is None or isinstance(collision_graph, str)
-            else np.asarray(collision_graph).tolist()}  # fmt: skip
-    sup = Supervisor(wd)
-    names = [f"agent_{i}" for i in range(N)] + (["leader"] if team.leader is not None else [])
-    files = {i: wd / f"agent_{i}.npz" for i in range(N)}  # each agent's own record, for what the recorder misses
-    for path in files.values():
-        path.unlink(missing_ok=True)  # an earlier run's, in a reused workdir
-    injected = {f"agent_{i}" for i, f in fault_cfg.items() if "crash_at" in f}
-    t_launch = time.time()
+    run = new_run_id(label or "run")
     try:
+        if keys is None and not insecure:  # secured by default: credentials of this run only, in its workdir
+            ephemeral = wd / f".keys-{run}"
+            members = {str(i): host for i in range(N)} | {"leader": host, "recorder": host}
+            create_keys(ephemeral, members, fleet=run, days=1)
+            security = {"keys": str(ephemeral.resolve()), "auth": auth, "fleet": run}
+        common = {
+            "team": spec, "steps": steps, "base_port": base_port, "mode": mode, "period": period, "timeout": timeout,
+            "start_timeout": start_timeout, "finish_timeout": finish_timeout, "host": host, "recorder": True,
+            "security": security, "step_window": step_window, "run": run, "parent": os.getpid(),
+        }  # fmt: skip
+        lead_meta = None if leader is None else (repr(leader) if callable(leader) else np.asarray(leader).tolist())
+        meta = {"label": label, "seed": seed, "tol": tol, "leader": lead_meta,
+                "collision_graph": collision_graph if collision_graph is None or isinstance(collision_graph, str)
+                else np.asarray(collision_graph).tolist()}  # fmt: skip
+        sup = Supervisor(wd)
+        names = [f"agent_{i}" for i in range(N)] + (["leader"] if team.leader is not None else [])
+        files = {i: wd / f"agent_{i}.npz" for i in range(N)}  # each agent's own record, for what the recorder misses
+        for path in files.values():
+            path.unlink(missing_ok=True)  # an earlier run's, in a reused workdir
+        injected = {f"agent_{i}" for i, f in fault_cfg.items() if "crash_at" in f}
+        t_launch = time.time()
+        rec_cfg = MemberConfig(role="recorder", member=RECORDER, out=str(wd / "recorder"), meta=meta, **common)
         try:
-            rec_cfg = MemberConfig(role="recorder", member=RECORDER, out=str(wd / "recorder"), meta=meta, **common)
             sup.spawn("recorder", _member_cmd(python, rec_cfg, wd, "recorder"))
             for i in range(N):
                 cfg = MemberConfig(role="agent", member=i, record=str(files[i]), **common, **fault_cfg.get(i, {}))
@@ -423,21 +405,26 @@ estimate_disturbance, max_age, label, seed, tol
                 sup.spawn("leader", _member_cmd(python, MemberConfig(role="leader", member=LEADER, **common), wd,
                                                 "leader"))  # fmt: skip
             deadline = time.monotonic() + run_timeout
-            on_time = sup.wait(names, deadline)  # else the run timed out: the ones left are stopped
-            sup.terminate(names, 5.0)
+            watch = _start_watch(sup, wd / "recorder" / "progress.json", N, names,
+                                 lambda n: n.replace("agent_", "agent "), label or "run")  # fmt: skip
+            try:
+                on_time = sup.wait(names, deadline, watch)  # else the run timed out: the ones left are stopped
+            except FleetError:
+                sup.stop(names)
+                raise
+            sup.terminate(names, AGENT_GRACE)
             _finish_recorder(sup, finish_timeout + 15.0)
         finally:
             sup.close()
         wall = time.time() - t_launch
-        failed = _failures(sup, names, injected)
+        failed = sup.failed(names, injected)
         if failed:
-            raise RuntimeError(failed[0])
-        record = wd / "recorder" / "record"
-        if not record.exists():
-            raise RuntimeError(f"the recorder saved no result (exit code {sup.procs['recorder'].returncode}); "
-                               f"end of its log:\n{sup.log('recorder')}")  # fmt: skip
-        res = _merge(load(record), team, wd / "recorder" / "journal.jsonl", files, t_launch,
-                     None if own_dir else record)  # fmt: skip
+            raise FleetError(
+                f"{failed[0].replace('agent_', 'agent ')} failed: {last_error(sup.log(failed[0]))} "
+                f"(exit code {sup.procs[failed[0]].returncode}); end of its log:\n{sup.log(failed[0])}"
+            )
+        res = _collect(wd / "recorder", rec_cfg, team, files, t_launch, recorder_code=sup.procs["recorder"].returncode,
+                       merge=True, save=not own_dir, mcap=False)  # fmt: skip
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -452,21 +439,6 @@ estimate_disturbance, max_age, label, seed, tol
     })  # fmt: skip
     _check_recorded(res, [on_time and runtime["exit_codes"][i] == 0 for i in range(N)])
     return res
-
-
-def _merge(res: SimulationResult, team: Team, journal: Path, files: Mapping[int, Path], t_launch: float,
-           save_to: Path | None) -> SimulationResult:  # fmt: skip
-    """Fill what the recorder missed from the agents' own record files of this launch; re-save when it did.
-
-    A file older than the launch (an earlier run's) is not used.
-    """
-    from .recorder import merge_agent_files
-
-    fresh = {i: p for i, p in files.items() if p.exists() and p.stat().st_mtime >= t_launch - 1.0}
-    merged_res, merged = merge_agent_files(res, team, journal, fresh)
-    if merged and save_to is not None:
-        merged_res.save(save_to, overwrite=True)
-    return merged_res
 
 
 def _check_recorded(res: SimulationResult, finished: Sequence[bool]) -> None:
@@ -503,13 +475,21 @@ def fleet_up(
     progress: bool | None = None,
     python: str = sys.executable,
     run_timeout: float | None = None,
+    port_base: int | str | None = None,
+    endpoints: Mapping[str, str] | None = None,
+    run: str | None = None,
 ) -> SimulationResult:
     """Start every member of a fleet file on this machine, and a recorder; return the recorded result.
 
     Each agent (and the leader) runs as ``dmpc agent FILE --id K`` (what a
-    robot runs), the recorder as ``dmpc fleet record FILE --out DIR``.  It
-    stops at the end of the run, or on Ctrl-C (the agents stop between two
-    steps, the recorder saves what it has), and leaves no process behind.
+    robot runs), the recorder as ``dmpc fleet record FILE --out DIR``.  Before
+    anything starts, ``out`` is locked (one launch at a time), every endpoint is
+    checked to be free, and a secured fleet's credentials are checked, or created
+    when there are none at all.  It stops at the end of the run, on Ctrl-C or
+    ``SIGTERM`` (the agents stop between two steps, the recorder saves what it
+    has), when a member fails before the fleet started (naming it), and leaves no
+    process behind.  A recorder that died is replaced by its journal and the
+    agents' own files.
 
     Parameters
     ----------
@@ -531,6 +511,13 @@ def fleet_up(
         Interpreter of the members.
     run_timeout : float, optional
         Deadline for the whole run (default: a bound from the file's timeouts).
+    port_base : int or "auto", optional
+        Move every member's port (``--port-base``): agent ``i`` on ``port_base + i``, then the leader and
+        the recorder; ``"auto"`` picks a block that is free on every member's host.
+    endpoints : mapping of str to str, optional
+        Move single members (``--endpoint NAME=HOST:PORT``), after ``port_base``.
+    run : str, optional
+        The run's identity (default: a fresh one, :func:`~dmpc.transports.zenoh.new_run_id`).
 
     Returns
     -------
@@ -540,18 +527,35 @@ def fleet_up(
     Raises
     ------
     ParameterError
-        An invalid fleet file, or ``out`` already holds a run and ``overwrite`` is false.
-    RuntimeError
-        If a member failed with an error, or the recorder saved no result.
+        An invalid fleet file, ``out`` already holds a run and ``overwrite`` is false, or another launch holds ``out``.
+    EndpointInUseError
+        An endpoint is taken (another run of the fleet?), one line per endpoint, before anything starts.
+    CredentialError
+        The credentials are partial or unusable, one line per fault, before anything starts.
+    FleetError
+        A member failed before the fleet started, or with an error (its error is quoted).
     KeyboardInterrupt
-        On Ctrl-C, after the members have stopped and the recorder has saved.
+        On Ctrl-C or ``SIGTERM``, after the members have stopped and the recorder has saved.
     """
     from .fleetfile import load_fleet
+    from .preflight import check_endpoints, prepare_credentials, warn_insecure
+    from .recorder import lock_directory
 
-    fleet = load_fleet(path, mode=mode, steps=steps)
+    fleet = load_fleet(path, mode=mode, steps=steps, endpoints=endpoints,
+                       port_base=None if port_base == "auto" else port_base)  # fmt: skip
+    if port_base == "auto":
+        names = list(fleet.endpoints)
+        base = free_port_block(len(names), hosts=sorted({h for h in fleet.hosts().values()}))
+        fleet = load_fleet(path, mode=mode, steps=steps, port_base=base, endpoints=endpoints)
+    run = check_run_id(run, "--run") if run is not None else new_run_id(fleet.name)
     outdir = Path(out) if out is not None else Path("results") / "fleets" / fleet.name
+    lock = lock_directory(outdir, ".launch.lock", "another `dmpc fleet up`")
     if (outdir / "record").exists() and not overwrite:
         raise ParameterError(f"{outdir} already holds a run; pass overwrite=True (--overwrite) or another --out")
+    check_endpoints(fleet)
+    if prepare_credentials(fleet, create=True):
+        print(f"dmpc fleet up: created the credentials of fleet {fleet.name!r} in {fleet.keys}", file=sys.stderr)
+    warn_insecure(fleet)
     logs = outdir / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     (outdir / "state").mkdir(exist_ok=True)
@@ -561,45 +565,72 @@ def fleet_up(
     if run_timeout is None:
         per_step = (fleet.period or 0.0) + (fleet.timeout if fleet.mode == "lockstep" else 0.0)
         run_timeout = fleet.start_timeout + fleet.finish_timeout + fleet.steps * per_step + 60.0
-    base = [python, "-m", "dmpc.cli"]
-    over = ["--mode", fleet.mode, "--steps", str(fleet.steps)]
+    base_cmd = [python, "-m", "dmpc.cli"]
+    over = ["--mode", fleet.mode, "--steps", str(fleet.steps), "--run", run]
+    for name, address in fleet.endpoints.items():
+        over += ["--endpoint", f"{name}={address}"]
     file = str(Path(path))
     sup = Supervisor(logs)
     names = [member_label(i) for i in range(fleet.team.N)] + (["leader"] if fleet.team.leader is not None else [])
     show = _Progress(outdir / "progress.json", fleet.name, fleet.steps, progress)
-    interrupted, on_time = False, False
+    on_time, timeline = False, None
     t_launch = time.time()
-    try:
-        sup.spawn("recorder", [*base, "fleet", "record", file, "--out", str(outdir), *over,
-                               *(["--overwrite"] if overwrite else [])])  # fmt: skip
-        for i in range(fleet.team.N):
-            sup.spawn(member_label(i), [*base, "agent", file, "--id", str(i), *over, "--checkpoint",
-                                        str(outdir / "state" / f"agent-{i}.json"),
-                                        "--record", str(files[i])])  # fmt: skip
-        if fleet.team.leader is not None:
-            sup.spawn("leader", [*base, "agent", file, "--id", "leader", *over])
+    rec_cfg = fleet.member_config("recorder", out=outdir, overwrite=overwrite, run=run)
+    start_failure = None
+    with StopRequest() as stop:
         try:
-            on_time = sup.wait(names, time.monotonic() + run_timeout, show.tick)
-            _finish_recorder(sup, fleet.finish_timeout + 15.0)
-        except KeyboardInterrupt:
-            interrupted = True
-            sup.terminate(names, 10.0)  # each agent stops between two steps and sends its end record
-            _finish_recorder(sup, fleet.finish_timeout + 5.0)  # which ends the recorder: it saves, then exits
-    finally:
-        sup.close()
-        show.close()
+            sup.spawn("recorder", [*base_cmd, "fleet", "record", file, "--out", str(outdir), *over,
+                                   *(["--overwrite"] if overwrite else [])])  # fmt: skip
+            for i in range(fleet.team.N):
+                sup.spawn(member_label(i), [*base_cmd, "agent", file, "--id", str(i), *over, "--checkpoint",
+                                            str(outdir / "state" / f"agent-{i}.json"),
+                                            "--record", str(files[i])])  # fmt: skip
+            if fleet.team.leader is not None:
+                sup.spawn("leader", [*base_cmd, "agent", file, "--id", "leader", *over])
+            watch = _start_watch(sup, outdir / "progress.json", fleet.team.N, names,
+                                 lambda n: n.replace("agent-", "agent "), fleet.name)  # fmt: skip
+
+            def tick() -> None:
+                show.tick()
+                watch()
+
+            try:
+                on_time = sup.wait(names, time.monotonic() + run_timeout, tick, stop)
+            except FleetError as exc:
+                start_failure = exc
+            if stop or start_failure is not None:
+                timeline = sup.stop(names, stop)
+            else:
+                sup.terminate(names, AGENT_GRACE, stop)  # the run timed out: the ones left are stopped
+                _finish_recorder(sup, fleet.finish_timeout + 15.0, stop)
+                if stop:
+                    timeline = sup.stop(names, stop)
+        finally:
+            sup.close()
+            show.close()
+    interrupted = bool(stop)
     codes = sup.codes()
-    (outdir / "launch.json").write_text(json.dumps({"exit_codes": codes, "wall_seconds": time.time() - t_launch,
-                                                    "interrupted": interrupted}, indent=2))  # fmt: skip
+    recorder_code = codes.get("recorder")
+    res = None
+    if start_failure is None:
+        res = _collect(outdir, rec_cfg, fleet.team, files, t_launch, recorder_code=recorder_code,
+                       merge=not interrupted, save=True, mcap=fleet.mcap)  # fmt: skip
+    if timeline is not None and stop.t_signal is not None:
+        timeline["signal_to_end_seconds"] = time.time() - stop.t_signal
+    (outdir / "launch.json").write_text(json.dumps({
+        "run": run, "exit_codes": codes, "wall_seconds": time.time() - t_launch, "interrupted": interrupted,
+        "stop": timeline, "recorder_saved": recorder_code == 0, "start_failure": None if start_failure is None else
+        str(start_failure)}, indent=2))  # fmt: skip
+    del lock
+    if start_failure is not None:
+        raise start_failure
     if interrupted:
         raise KeyboardInterrupt
-    failed = _failures(sup, names, set())
+    failed = sup.failed(names)
     if failed:
-        raise RuntimeError(failed[0])
-    if not (outdir / "record").exists():
-        raise RuntimeError(f"the recorder saved no result (exit code {codes.get('recorder')}); end of its log:\n"
-                           f"{sup.log('recorder')}")  # fmt: skip
-    res = _merge(load(outdir / "record"), fleet.team, outdir / "journal.jsonl", files, t_launch, outdir / "record")
+        raise FleetError(f"{failed[0].replace('agent-', 'agent ')} failed with exit code {codes[failed[0]]}: "
+                         f"{last_error(sup.log(failed[0]))} (its log: {logs / (failed[0] + '.log')})")  # fmt: skip
+    assert res is not None
     _check_recorded(res, [on_time and codes.get(member_label(i)) == 0 for i in range(fleet.team.N)])
     return res
 

@@ -31,8 +31,11 @@ After every step an agent also publishes its step record on
 ``fleet/<i>/record`` (what the recorder, :mod:`dmpc.runtime.recorder`,
 assembles into the result) and, with ``checkpoint=``, writes its state to a
 file, from which a restarted agent (``resume=True``) rejoins the running fleet.
+The checkpoint is checked before anything is published (:func:`load_checkpoint`):
+a torn file, a state of the wrong size or a non-finite one is a
+:class:`CheckpointError` naming the file.
 ``SIGTERM`` and ``SIGINT`` stop a member between two steps: it says goodbye
-and closes its session.
+and closes its session; so does the launcher's death (``parent=``).
 """
 
 from __future__ import annotations
@@ -64,6 +67,7 @@ from ..transports.zenoh import (
     RECORDER,
     TransportInterrupted,
     ZenohTransport,
+    check_run_id,
     member_from_name,
     member_name,
     member_port,
@@ -71,11 +75,14 @@ from ..transports.zenoh import (
 
 __all__ = [
     "ROLES",
+    "CheckpointError",
     "MemberConfig",
     "UnicycleLeader",
     "build_member_team",
+    "check_spec",
     "leader_from_spec",
     "leader_spec",
+    "load_checkpoint",
     "load_config",
     "make_transport",
     "member_sources",
@@ -88,6 +95,12 @@ __all__ = [
 
 #: Roles of a fleet member.
 ROLES = ("agent", "leader", "recorder")
+#: Version of the checkpoint format an agent writes.
+CHECKPOINT_VERSION = 1
+
+
+class CheckpointError(ParameterError):
+    """An agent's checkpoint cannot be resumed from (the message names the file and what is wrong)."""
 
 
 @dataclass(frozen=True)
@@ -259,6 +272,29 @@ def build_member_team(spec: Mapping[str, Any]) -> Team:
         )  # fmt: skip
 
 
+def check_spec(team: Team, spec: Mapping[str, Any]) -> dict[str, Any]:
+    """Return ``spec`` through JSON, after checking that every process rebuilds the same controllers from it.
+
+    Raises
+    ------
+    ParameterError
+        If the spec is not JSON-able, or a controller does not come back exactly from its ``describe()``.
+    """
+    try:
+        doc = json.loads(json.dumps(spec, allow_nan=True))
+    except TypeError as exc:
+        raise ParameterError(f"the team is not JSON-able for the member processes ({exc}): check solver_settings= "
+                             "and the controllers' describe()") from None  # fmt: skip
+    rebuilt = build_member_team(doc)
+    for i, (a, b) in enumerate(zip(team.agents, rebuilt.agents)):
+        if json.dumps(a.controller.describe(), sort_keys=True) != json.dumps(b.controller.describe(), sort_keys=True):
+            raise ParameterError(
+                f"controllers[{i}] ({type(a.controller).__name__}) is not rebuilt exactly from its describe() by "
+                "dmpc.controllers.build, so a member process cannot run it"
+            )
+    return doc
+
+
 def member_sources(team: Team, agent: int) -> list[int]:
     """Return every member agent ``agent`` may collect from, i.e. the state topics its process subscribes to.
 
@@ -339,6 +375,12 @@ class MemberConfig:
         The recorder replaces an earlier run in ``out``.
     meta : dict
         The recorder: metadata stored in the result (the run's options).
+    run : str, optional
+        The run's identity (:func:`~dmpc.transports.zenoh.new_run_id`), in every envelope; ``None``: from
+        the checkpoint (an agent that resumes) or the journal (a recorder restarted on its output), else
+        agent 0's (which draws one).
+    parent : int, optional
+        The launcher's process id: the member stops (as on ``SIGTERM``) once that process is gone.
     """
 
     role: str
@@ -366,6 +408,8 @@ class MemberConfig:
     mcap: bool = False
     overwrite: bool = False
     meta: dict[str, Any] = field(default_factory=dict)
+    run: str | None = None
+    parent: int | None = None
 
     def __post_init__(self) -> None:
         if self.role not in ROLES:
@@ -383,6 +427,8 @@ class MemberConfig:
             raise ParameterError("a member needs endpoints= or base_port=")
         if self.resume and not self.checkpoint:
             raise ParameterError("resume=True needs checkpoint= (the state file to resume from)")
+        if self.run is not None:
+            check_run_id(self.run, "run")
 
     def to_dict(self) -> dict[str, Any]:
         """Return a JSON-able dict."""
@@ -444,17 +490,34 @@ def make_transport(cfg: MemberConfig, team: Team, sources: list[int], **options:
     """
     sync = cfg.mode == "sync"
     kwargs: dict[str, Any] = {}
+    endpoints = _endpoints(cfg, team)
     if cfg.security:
-        from .security import Credentials
-
-        creds = Credentials(cfg.security["keys"], member_name(cfg.member))
-        kwargs = {"tls": creds.tls_config(), "access_control": creds.access_control(),
-                  "authenticator": creds.authenticator(cfg.security.get("auth", "ed25519"))}  # fmt: skip
+        kwargs = credentials_options(cfg, endpoints)
     return ZenohTransport(
-        cfg.member, sources, _members(cfg, team), N=team.N, endpoints=_endpoints(cfg, team),
+        cfg.member, sources, _members(cfg, team), N=team.N, endpoints=endpoints,
         history=cfg.steps + 2 if sync else 64, block=sync, mode=cfg.mode, timeout=cfg.timeout, max_age=team.max_age,
-        shapes=shapes(team), step_window=cfg.step_window, max_step=cfg.steps, **kwargs, **options,
+        shapes=shapes(team), step_window=cfg.step_window, max_step=cfg.steps, run=options.pop("run", cfg.run),
+        **kwargs, **options,
     )  # fmt: skip
+
+
+def credentials_options(cfg: MemberConfig, endpoints: Mapping[int, str]) -> dict[str, Any]:
+    """Check member ``cfg.member``'s credentials and return its transport's TLS, access control and authenticator.
+
+    Raises
+    ------
+    CredentialError
+        One line per fault of its files (:func:`~dmpc.runtime.security.check_member`), before any session opens.
+    """
+    from ..transports.zenoh import split_endpoint
+    from .security import Credentials
+
+    assert cfg.security is not None
+    auth = cfg.security.get("auth", "ed25519")
+    creds = Credentials(cfg.security["keys"], member_name(cfg.member))
+    creds.check(fleet=cfg.security.get("fleet"), host=split_endpoint(endpoints[cfg.member])[0], auth=auth)
+    return {"tls": creds.tls_config(), "access_control": creds.access_control(),
+            "authenticator": creds.authenticator(auth)}  # fmt: skip
 
 
 # ---------------------------------------------------------------------- agent process
@@ -465,14 +528,29 @@ class _Stop:
     a lockstep agent waiting for a neighbour that has already stopped stops waiting).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, parent: int | None = None) -> None:
         self.flag = threading.Event()
         self.on_stop: list[Callable[[], None]] = []
+        #: Why the member stops: ``"signal"`` or ``"launcher_gone"`` (``None`` while it runs on).
+        self.reason: str | None = None
+        #: Wall time of the stop request.
+        self.t_stop: float | None = None
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGTERM, signal.SIGINT):
                 signal.signal(sig, self._handle)
+        if parent is not None:
+            threading.Thread(target=self._watch, args=(int(parent),), name="dmpc-parent-watch", daemon=True).start()
 
-    def _handle(self, *_: object) -> None:
+    def _watch(self, parent: int) -> None:
+        """Stop once the launcher is gone (killed, say): its children would otherwise run on unsupervised."""
+        while not self.flag.wait(0.2):
+            if os.getppid() != parent:
+                self._handle(reason="launcher_gone")
+                return
+
+    def _handle(self, *_: object, reason: str = "signal") -> None:
+        if self.reason is None:
+            self.reason, self.t_stop = reason, time.time()
         self.flag.set()
         for callback in self.on_stop:
             callback()
@@ -480,6 +558,9 @@ class _Stop:
     def __bool__(self) -> bool:
         return self.flag.is_set()
 
+
+#: Seconds a member that was asked to stop waits at most for the others' goodbyes.
+STOP_GRACE = 1.0
 
 #: Seconds from the end of the start handshake to the first step of a paced fleet: every member leaves the
 #: handshake within a few hello periods of the last ``ready``, and a loaded machine may hold one back for a
@@ -540,12 +621,85 @@ def _last_row(sched: Scheduler, k: int, step_time: float, lag: float) -> dict[st
     return row
 
 
-def _checkpoint(path: str, k: int, agent: Any, t0: float, period: float | None) -> None:
+def _checkpoint(path: str, k: int, agent: Any, t0: float, period: float | None, run: str | None) -> None:
     target = Path(path)
     tmp = target.with_name(target.name + ".tmp")
-    tmp.write_text(json.dumps({"step": int(k), "x": agent.x.tolist(), "u_prev": agent.u_prev.tolist(), "t0": t0,
-                               "period": period, "time": time.time()}))  # fmt: skip
+    tmp.write_text(json.dumps({"version": CHECKPOINT_VERSION, "agent": int(agent.id), "run": run, "step": int(k),
+                               "x": agent.x.tolist(), "u_prev": agent.u_prev.tolist(), "t0": t0, "period": period,
+                               "time": time.time()}))  # fmt: skip
     os.replace(tmp, target)
+
+
+def load_checkpoint(path: str | Path, team: Team, agent: int, steps: int) -> dict[str, Any]:
+    """Read and check agent ``agent``'s checkpoint (what ``--resume`` starts from), before anything is published.
+
+    Parameters
+    ----------
+    path : path
+        The checkpoint (JSON, written after every step).
+    team : Team
+        The fleet's team (the agent's state and input sizes).
+    agent : int
+        The agent resuming.
+    steps : int
+        The run's number of steps (the checkpoint's step must be in ``0..steps``).
+
+    Returns
+    -------
+    dict
+        ``step`` (int), ``x`` (n,) and ``u_prev`` (m,) finite arrays, ``t0`` and ``period`` (float or
+        ``None``), ``run`` (str or ``None``).
+
+    Raises
+    ------
+    CheckpointError
+        The file is missing, unreadable, torn (not JSON), of another agent, or holds a step outside
+        ``0..steps``, a state or input of the wrong size, or a non-finite one; the message names the file.
+    """
+    file = Path(path)
+    where = f"checkpoint {file}"
+    try:
+        doc = json.loads(file.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise CheckpointError(f"{where} does not exist: nothing to resume from (start without --resume)") from None
+    except OSError as exc:
+        raise CheckpointError(f"{where} cannot be read: {exc.strerror or exc}") from exc
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise CheckpointError(f"{where} is torn or corrupted (not JSON: {exc})") from exc
+    if not isinstance(doc, dict):
+        raise CheckpointError(f"{where} is not a checkpoint (a JSON object), got {type(doc).__name__}")
+    ctrl = team.agents[agent].controller
+    if "agent" in doc and doc["agent"] != agent:
+        raise CheckpointError(f"{where} is agent {doc['agent']!r}'s, not agent {agent}'s")
+    if doc.get("version", CHECKPOINT_VERSION) != CHECKPOINT_VERSION:
+        raise CheckpointError(f"{where} has version {doc.get('version')!r}; this dmpc reads {CHECKPOINT_VERSION}")
+    step = doc.get("step")
+    if isinstance(step, bool) or not isinstance(step, int) or not 0 <= step <= steps:
+        raise CheckpointError(f"{where}: step must be an integer in 0..{steps}, got {step!r}")
+    out: dict[str, Any] = {"step": step}
+    for key, size in (("x", int(ctrl.n)), ("u_prev", int(ctrl.m))):
+        value = doc.get(key)
+        ok = isinstance(value, list) and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+        if not ok or len(value) != size:
+            raise CheckpointError(f"{where}: {key} must be {size} numbers (agent {agent}'s size), got {value!r}"[:300])
+        arr = np.asarray(value, dtype=float)
+        if not np.all(np.isfinite(arr)):
+            raise CheckpointError(f"{where}: {key} is not finite ({value}); it is never published")
+        out[key] = arr
+    for key in ("t0", "period"):
+        value = doc.get(key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int | float) or
+                                  not math.isfinite(value) or (key == "period" and value <= 0)):  # fmt: skip
+            raise CheckpointError(f"{where}: {key} must be a finite number or null, got {value!r}")
+        out[key] = None if value is None else float(value)
+    run = doc.get("run")
+    if run is not None:
+        try:
+            check_run_id(run, f"{where}: run")
+        except ParameterError as exc:
+            raise CheckpointError(str(exc)) from None
+    out["run"] = run
+    return out
 
 
 def _join(cfg: MemberConfig, transport: ZenohTransport, sources: list[int], saved: Mapping[str, Any]) -> int:
@@ -560,7 +714,7 @@ def _join(cfg: MemberConfig, transport: ZenohTransport, sources: list[int], save
     k = int(saved["step"])
     if cfg.recorder:  # its hello proves the link is up and it knows our subscriptions, so it hears our start
         deadline = time.monotonic() + cfg.start_timeout
-        while RECORDER not in transport.hellos() and time.monotonic() < deadline:
+        while RECORDER not in transport.hellos() and time.monotonic() < deadline and not transport.interrupted:
             time.sleep(0.01)
     if cfg.mode == "async" and saved.get("t0") is not None and cfg.period:
         return max(k, math.ceil((time.time() - float(saved["t0"])) / cfg.period))
@@ -585,7 +739,8 @@ def run_agent(config: MemberConfig | Mapping[str, Any]) -> dict[str, np.ndarray]
     Returns
     -------
     dict of str to numpy.ndarray
-        Its own record (also written to ``config.record`` when given): the
+        Empty when it was stopped before the fleet started.  Else its own record (also written to
+        ``config.record`` when given): the
         scheduler's record of this one agent (``x`` (K+1, 1, n), ``y``, ``u``,
         ``du``, ``status``, ``solve_time``, ``iterations``, ``fallback``,
         ``graph_index``, and ``extras.<name>`` for the controller's fields and
@@ -599,17 +754,21 @@ def run_agent(config: MemberConfig | Mapping[str, Any]) -> dict[str, np.ndarray]
     cfg = config if isinstance(config, MemberConfig) else MemberConfig.from_dict(config)
     if cfg.role != "agent":
         raise ParameterError(f"run_agent needs role='agent', got {cfg.role!r}")
-    stop = _Stop()
     team = build_member_team(cfg.team)
     i, steps = cfg.member, cfg.steps
     agent = team.agents[i]
-    saved = json.loads(Path(cfg.checkpoint).read_text()) if cfg.resume and cfg.checkpoint else None
+    saved = load_checkpoint(cfg.checkpoint, team, i, steps) if cfg.resume and cfg.checkpoint else None
+    run = cfg.run
     if saved is not None:
-        agent.x = np.asarray(saved["x"], dtype=float)
-        agent.u_prev = np.asarray(saved["u_prev"], dtype=float)
+        if run is not None and saved["run"] is not None and saved["run"] != run:
+            raise CheckpointError(f"checkpoint {cfg.checkpoint} belongs to run {saved['run']!r}, not to {run!r}")
+        run = run or saved["run"]
+        agent.x = saved["x"]
+        agent.u_prev = saved["u_prev"]
+    stop = _Stop(cfg.parent)
     t_open = time.time()
     sources = member_sources(team, i)
-    transport = make_transport(cfg, team, sources)
+    transport = make_transport(cfg, team, sources, run=run)
     stop.on_stop.append(transport.interrupt)
     own_plant = AgentPlants([team.plant.plants[i]])  # type: ignore[union-attr]
     sched = Scheduler(team, transport, local=[i], publish_leader=False, plant=own_plant)
@@ -619,13 +778,18 @@ def run_agent(config: MemberConfig | Mapping[str, Any]) -> dict[str, np.ndarray]
     t0 = t_ready = time.time()
     try:
         if saved is None:
-            ready = transport.barrier(cfg.start_timeout)
+            try:
+                ready = transport.barrier(cfg.start_timeout)
+            except TransportInterrupted:
+                return {}  # stopped before the fleet started: no step ran, nothing to record
             t_ready = time.time()
             # x(0) goes out at once: with a period, it has until t0 (>= START_MARGIN later) to arrive.
             sched.start()
             t0 = _start_time(ready, cfg.period) if cfg.period else t_ready
         else:
             first = _join(cfg, transport, sources, saved)
+            if stop:
+                return {}
             transport.step = first
             t_ready = time.time()
             t0 = float(saved["t0"]) if saved.get("t0") is not None else t_ready - first * (cfg.period or 0.0)
@@ -657,12 +821,15 @@ def run_agent(config: MemberConfig | Mapping[str, Any]) -> dict[str, np.ndarray]
             transport.publish_record(json.dumps(_last_row(sched, k, elapsed, lag)).encode())
             k_end = k + 1
             if cfg.checkpoint:
-                _checkpoint(cfg.checkpoint, k + 1, agent, t0, cfg.period)
+                _checkpoint(cfg.checkpoint, k + 1, agent, t0, cfg.period, transport.run)
         t_end = time.time()
-        transport.publish_record(json.dumps({"kind": "end", "completed": k_end, "t_end": t_end, "stopped": bool(stop),
-                                             "received": transport.received_count,
-                                             "refused": dict(transport.refused)}).encode())  # fmt: skip
-        unfinished = transport.finish(cfg.finish_timeout, completed=k_end)
+        transport.publish_record(json.dumps({
+            "kind": "end", "completed": k_end, "t_end": t_end, "stopped": bool(stop), "stop_reason": stop.reason,
+            "stop_latency": None if stop.t_stop is None else t_end - stop.t_stop, "received": transport.received_count,
+            "refused": dict(transport.refused)}).encode())  # fmt: skip
+        # Stopping on a signal, the others stop too: a short goodbye, not the whole finish_timeout.
+        unfinished = transport.finish(min(cfg.finish_timeout, STOP_GRACE) if stop else cfg.finish_timeout,
+                                      completed=k_end)  # fmt: skip
     finally:
         transport.close()
     arrays = sched.record.arrays()
@@ -691,7 +858,7 @@ def run_leader(config: MemberConfig | Mapping[str, Any]) -> None:
     cfg = config if isinstance(config, MemberConfig) else MemberConfig.from_dict(config)
     if cfg.role != "leader":
         raise ParameterError(f"run_leader needs role='leader', got {cfg.role!r}")
-    stop = _Stop()
+    stop = _Stop(cfg.parent)
     team = build_member_team(cfg.team)
     if team.leader is None:
         raise ParameterError("the team spec has no leader")
@@ -700,7 +867,10 @@ def run_leader(config: MemberConfig | Mapping[str, Any]) -> None:
     transport = make_transport(cfg, team, followers)
     stop.on_stop.append(transport.interrupt)
     try:
-        ready = transport.barrier(cfg.start_timeout)
+        try:
+            ready = transport.barrier(cfg.start_timeout)
+        except TransportInterrupted:
+            return  # stopped before the fleet started
         transport.publish(team.leader_message(0))  # type: ignore[arg-type]
         t0 = _start_time(ready, cfg.period) if cfg.period else time.time()
         for k in range(cfg.steps - 1):
@@ -712,7 +882,7 @@ def run_leader(config: MemberConfig | Mapping[str, Any]) -> None:
             elif cfg.period:
                 _sleep_until(t0 + k * cfg.period, stop)
             transport.publish(team.leader_message(k + 1))  # type: ignore[arg-type]
-        transport.finish(cfg.finish_timeout)
+        transport.finish(min(cfg.finish_timeout, STOP_GRACE) if stop else cfg.finish_timeout)
     finally:
         transport.close()
 

@@ -18,9 +18,17 @@ result of the team's kind and saves it to ``<out>/record`` with
 Killed and restarted on the same output directory, the recorder reads its
 journal back and carries on: what it heard before is kept, what was published
 while it was down is missing.  The result marks that gap: the agents' rows of
-those steps have status ``"unrecorded"`` and NaN values, and
-``meta["recorder"]["gaps"]`` lists the wall-clock intervals it was down and the
-steps missing per agent.
+those steps have status ``"unrecorded"`` and NaN values,
+``meta["recorder"]["gaps"]`` lists the wall-clock intervals it was down and
+``meta["recorder"]["unrecorded"]`` the steps missing per agent.  ``run.mcap``
+is written from the same records as the result (:func:`write_mcap`), so the
+two agree, and its metadata record ``gaps`` lists the missing steps per member.
+A journal whose last line was cut by a kill is closed with a newline before
+anything is appended, so the torn line costs only itself.
+
+The journal's first line names the run (``{"run": ...}``): a recorder restarted
+on it joins that run, and refuses a journal of another run.  One recorder at a
+time holds an output directory (a lock on ``<out>/.recorder.lock``).
 
 A fleet that stopped before the end (every agent interrupted, or lost) is
 saved with the steps it reached, the last step any agent completed
@@ -44,6 +52,7 @@ is false in between.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import threading
@@ -59,10 +68,20 @@ from ..errors import ParameterError
 from ..messages import LEADER, StateMessage
 from ..results import SimulationResult
 from ..scheduler import Team, run_meta, team_result
-from ..transports.zenoh import RECORDER, REFUSALS, Received, member_name, zenoh_version
+from ..transports.zenoh import RECORDER, REFUSALS, Received, check_run_id, member_name, zenoh_version
 from .node import MemberConfig, _Stop, build_member_team, leader_from_spec, make_transport
 
-__all__ = ["DROP_ENV", "RecordBuilder", "agent_file_records", "merge_agent_files", "run_recorder", "write_mcap"]
+__all__ = [
+    "DROP_ENV",
+    "Journal",
+    "RecordBuilder",
+    "agent_file_records",
+    "lock_directory",
+    "merge_agent_files",
+    "result_from_journal",
+    "run_recorder",
+    "write_mcap",
+]
 
 _KINDS = ("start", "step", "end")
 _PERIOD = 0.05
@@ -91,12 +110,98 @@ def _drop_rules(text: str | None) -> dict[int, tuple[int, int] | None]:
     return rules
 
 
+def lock_directory(directory: Path, name: str, what: str) -> Any:
+    """Hold an exclusive lock on ``directory / name`` for this process's life (released when it exits or dies).
+
+    Returns the open lock file (keep it).  Raises :class:`~dmpc.errors.ParameterError` naming the holder's
+    process id when another process holds it.  Without ``fcntl`` (not POSIX) nothing is locked.
+    """
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        return None
+    directory.mkdir(parents=True, exist_ok=True)
+    fh = open(directory / name, "a+", encoding="utf-8")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.seek(0)
+        holder = fh.read().strip() or "?"
+        fh.close()
+        raise ParameterError(f"{directory} is in use by {what} (pid {holder}); wait for it to end, or use another "
+                             "--out") from None  # fmt: skip
+    fh.seek(0)
+    fh.truncate()
+    fh.write(str(os.getpid()))
+    fh.flush()
+    return fh
+
+
 def _dropped(rules: Mapping[int, tuple[int, int] | None], agent: int, step: int | None) -> bool:
     """Whether the recorder drops a message of ``agent`` about ``step`` (``None``: a start or end record)."""
     if agent not in rules:
         return False
     window = rules[agent]
     return window is None or (step is not None and window[0] <= step < window[1])
+
+
+def _numbers(value: Any, size: int | None = None, *, finite: bool = True) -> bool:
+    if not isinstance(value, list) or (size is not None and len(value) != size):
+        return False
+    return all(
+        isinstance(v, int | float) and not isinstance(v, bool) and (not finite or math.isfinite(v)) for v in value
+    )
+
+
+def _nested_numbers(value: Any, depth: int = 0) -> bool:
+    if isinstance(value, list):
+        return depth < 4 and len(value) <= 100_000 and all(_nested_numbers(v, depth + 1) for v in value)
+    return value is None or (isinstance(value, int | float) and not isinstance(value, bool)) or isinstance(value, bool)
+
+
+def _time(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _check_record(rec: Mapping[str, Any], ctrl: Any, steps: int) -> str | None:
+    """Why a record of an agent with controller ``ctrl`` is refused (one of :data:`REFUSALS`), or ``None``."""
+    n, m, p = int(ctrl.n), int(ctrl.m), int(ctrl.p)
+    kind = rec["kind"]
+    k = rec.get("k")
+    if kind in ("step", "start") and (isinstance(k, bool) or not isinstance(k, int)):
+        return "undecodable"
+    if kind == "step":
+        if not 0 <= k < steps:
+            return "step_window"
+        fields_ok = all(isinstance(rec.get(f), list) for f in ("x", "y", "u", "du")) and \
+            isinstance(rec.get("status"), str) and len(rec["status"]) <= 64 and \
+            isinstance(rec.get("iterations"), int) and isinstance(rec.get("fallback"), bool) and \
+            (rec.get("solve_time") is None or isinstance(rec.get("solve_time"), int | float)) and \
+            isinstance(rec.get("extras", {}), dict) and isinstance(rec.get("alive", True), bool) and \
+            all(isinstance(name, str) and _nested_numbers(v) for name, v in rec.get("extras", {}).items())  # fmt: skip
+        if not fields_ok:
+            return "undecodable"
+        if not (_numbers(rec["x"], n, finite=False) and _numbers(rec["y"], p, finite=False) and
+                _numbers(rec["u"], m, finite=False) and _numbers(rec["du"], m, finite=False)):  # fmt: skip
+            return "wrong_length"
+        if not all(_numbers(rec[f]) for f in ("x", "y", "u", "du")):
+            return "nonfinite"
+    elif kind == "start":
+        if not 0 <= k <= steps:
+            return "step_window"
+        if not all(_time(rec.get(f)) for f in ("t_ready", "t_open", "t0")) or not isinstance(rec.get("pid"), int):
+            return "undecodable"
+        if not (_numbers(rec.get("x"), n, finite=False) and _numbers(rec.get("y"), p, finite=False)):
+            return "wrong_length"
+        if not (_numbers(rec["x"]) and _numbers(rec["y"])):
+            return "nonfinite"
+    else:
+        done = rec.get("completed")
+        if isinstance(done, bool) or not isinstance(done, int) or not 0 <= done <= steps or not _time(rec.get("t_end")):
+            return "undecodable"
+        if not isinstance(rec.get("refused", {}), dict):
+            return "undecodable"
+    return None
 
 
 class RecordBuilder:
@@ -118,46 +223,50 @@ class RecordBuilder:
         self.rows: dict[int, dict[int, dict[str, Any]]] = {i: {} for i in range(N)}
         self.ends: dict[int, list[dict[str, Any]]] = {i: [] for i in range(N)}
         self.states: dict[int, dict[int, StateMessage]] = {}
+        self.state_times: dict[int, dict[int, float]] = {}
+        #: Receive time of each record (start, step and end records, by ``id``), for the MCAP file.
+        self.times: dict[int, float] = {}
         self.last_heard: dict[int, float] = {}
         #: Newest step heard from anyone (the centre of the recorder's step window).
         self.newest = 0
 
     def add(self, agent: int, body: bytes | str, recv_time: float) -> str | None:
-        """Add one record of ``agent``; return why it was refused (one of :data:`REFUSALS`), or ``None``."""
+        """Add one record of ``agent``; return why it was refused (one of :data:`REFUSALS`), or ``None``.
+
+        A record is checked as a state is: a JSON object of a known kind with fields of the right types
+        (``"undecodable"``), of the agent's sizes (``"wrong_length"``), finite states and inputs
+        (``"nonfinite"``), of a step of the run (``"step_window"``), and new (``"replayed"``: the first
+        record of a step is kept).
+        """
         try:
             rec = json.loads(body)
-            if not isinstance(rec, dict) or rec.get("kind") not in _KINDS:
-                return "undecodable"
         except ValueError:
+            return "undecodable"
+        if not isinstance(rec, dict) or rec.get("kind") not in _KINDS:
             return "undecodable"
         if not 0 <= agent < self.team.N:
             return "unknown_sender"
-        ctrl = self.team.agents[agent].controller
-        try:
-            if rec["kind"] == "step":
-                k = rec["k"]
-                if not isinstance(k, int) or not 0 <= k < self.steps:
-                    return "step_window"
-                if len(rec["x"]) != ctrl.n or len(rec["u"]) != ctrl.m or len(rec["y"]) != ctrl.p:
-                    return "wrong_length"
-                if k in self.rows[agent]:
-                    return "replayed"
-                self.rows[agent][k] = rec
-                self.newest = max(self.newest, k + 1)
-            elif rec["kind"] == "start":
-                if len(rec["x"]) != ctrl.n or not 0 <= int(rec["k"]) <= self.steps:
-                    return "wrong_length"
-                self.starts[agent].append(rec)
-            else:
-                self.ends[agent].append(rec)
-        except (KeyError, TypeError):
-            return "undecodable"
+        why = _check_record(rec, self.team.agents[agent].controller, self.steps)
+        if why is not None:
+            return why
+        if rec["kind"] == "step":
+            k = rec["k"]
+            if k in self.rows[agent]:
+                return "replayed"
+            self.rows[agent][k] = rec
+            self.newest = max(self.newest, k + 1)
+        elif rec["kind"] == "start":
+            self.starts[agent].append(rec)
+        else:
+            self.ends[agent].append(rec)
+        self.times[id(rec)] = float(recv_time)
         self.last_heard[agent] = recv_time
         return None
 
-    def add_state(self, message: StateMessage) -> None:
+    def add_state(self, message: StateMessage, recv_time: float = math.nan) -> None:
         """Keep a state message (it fills ``x`` where no step record says it)."""
         self.states.setdefault(message.agent, {})[message.step] = message
+        self.state_times.setdefault(message.agent, {})[message.step] = float(recv_time)
 
     def completed(self) -> list[int]:
         """Return, per agent, the step it stopped at (its last recorded step + 1; its start step without any)."""
@@ -207,11 +316,15 @@ class RecordBuilder:
             for k, row in self.rows[i].items():
                 xs[i][k + 1], y[k + 1, i] = row["x"], row["y"]
                 us[i][k], dus[i][k] = row["u"], row["du"]
-                status[k, i], solve_time[k, i] = row["status"], row["solve_time"]
+                status[k, i] = row["status"]
+                solve_time[k, i] = np.nan if row["solve_time"] is None else row["solve_time"]
                 iterations[k, i], fallback[k, i] = row["iterations"], row["fallback"]
                 alive[k + 1, i] = row.get("alive", True)
-                for name, value in row["extras"].items():
-                    v = np.asarray(value, dtype=float)
+                for name, value in row.get("extras", {}).items():
+                    try:
+                        v = np.asarray(value, dtype=float)
+                    except (TypeError, ValueError):  # a ragged array: no column of its own
+                        continue
                     merged = extras.setdefault(name, np.full((steps, N, *v.shape), np.nan))
                     if merged.shape[2:] == v.shape:
                         merged[k, i] = v
@@ -287,7 +400,12 @@ class RecordBuilder:
             },
             "refused": {member_name(i): e.get("refused", {}) for i, e in enumerate(last_end) if e},
             "messages_received": [e.get("received") if e else None for e in last_end],
-        }
+            # Why each agent stopped early ("signal", "launcher_gone"), and how long after the request it stopped.
+            "stop_reasons": {member_name(i): e.get("stop_reason") for i, e in enumerate(last_end)
+                             if e and e.get("stop_reason")},
+            "stop_latency": {member_name(i): e.get("stop_latency") for i, e in enumerate(last_end)
+                             if e and e.get("stop_latency") is not None},
+        }  # fmt: skip
 
     def truncate(self) -> int | None:
         """End the run at the last step any agent completed, if every agent stopped before ``steps``.
@@ -310,17 +428,40 @@ class RecordBuilder:
         return team_result(self.team, self.arrays(), meta, leader)
 
 
-def write_mcap(journal: str | Path, path: str | Path) -> Path:
-    """Write the states and step records of a recorder's journal as an MCAP file (JSON messages) and return its path.
+def _step_ranges(flags: np.ndarray) -> list[list[int]]:
+    return _ranges([int(k) for k in np.flatnonzero(flags)])
 
-    Each topic of the fleet (``fleet/<id>/state``, ``fleet/<id>/record``) is an
-    MCAP channel with JSON messages; log time is the recorder's receive time.
-    Foxglove opens the file as it is.
+
+def write_mcap(builder: RecordBuilder, path: str | Path, info: Mapping[str, Any] | None = None) -> Path:
+    """Write the records a result is assembled from as an MCAP file (JSON messages) and return its path.
+
+    Each topic of the fleet (``fleet/<id>/state``, ``fleet/<id>/record``) is an MCAP channel with JSON
+    messages; log time is the recorder's receive time (for steps merged from an agent's own file, a time
+    interpolated over that agent's run).  The step records are exactly those of ``builder``, so the file
+    and the result (:meth:`RecordBuilder.result`) agree.  Metadata records: ``gaps`` (per member, the
+    steps it ran whose records are missing, as JSON ``[[first, stop], ...]``; every agent is listed),
+    ``lost`` (per member, the steps it did not run: dead or not started), and ``run`` (``info``: the run's
+    identity, the recorder's down times, the steps merged from the agents' files).  Written aside and
+    renamed into place.  Foxglove opens the file as it is.
     """
     from mcap.writer import Writer
 
     target = Path(path)
     tmp = target.with_name(target.name + ".tmp")
+    arrays = builder.arrays()
+    status = np.asarray(arrays["status"])
+    entries: list[tuple[float, str, str, bytes]] = []
+    for i in range(builder.team.N):
+        topic = f"fleet/{member_name(i)}/record"
+        for rec in [*builder.starts[i], *builder.rows[i].values(), *builder.ends[i]]:
+            entries.append((builder.times.get(id(rec), math.nan), topic, "record", json.dumps(rec).encode()))
+    for agent, msgs in builder.states.items():
+        topic = f"fleet/{member_name(agent)}/state"
+        for step, msg in msgs.items():
+            t = builder.state_times.get(agent, {}).get(step, math.nan)
+            entries.append((t, topic, "state", msg.to_bytes()))
+    known = [t for t, *_ in entries if math.isfinite(t)]
+    fallback = min(known) if known else time.time()
     with open(tmp, "wb") as fh:
         writer = Writer(fh)
         writer.start(profile="", library="dmpc")
@@ -331,23 +472,17 @@ def write_mcap(journal: str | Path, path: str | Path) -> Path:
                                              data=json.dumps({"type": "object", "title": "dmpc step"}).encode()),
         }  # fmt: skip
         channels: dict[str, int] = {}
-        for line in Path(journal).read_text().splitlines():
-            try:
-                entry = json.loads(line)
-            except ValueError:
-                continue  # a line cut by a kill
-            if "state" in entry:
-                msg = entry["state"]
-                topic, data, kind = f"fleet/{member_name(int(msg['agent']))}/state", json.dumps(msg), "state"
-            elif "record" in entry:
-                topic, data, kind = f"fleet/{member_name(int(entry['from']))}/record", entry["record"], "record"
-            else:
-                continue
+        for t, topic, kind, data in sorted(entries, key=lambda e: (e[0] if math.isfinite(e[0]) else fallback, e[1])):
             if topic not in channels:
                 channels[topic] = writer.register_channel(topic=topic, message_encoding="json",
                                                           schema_id=schemas[kind])  # fmt: skip
-            t = int(float(entry["t"]) * 1e9)
-            writer.add_message(channel_id=channels[topic], log_time=t, publish_time=t, data=data.encode())
+            ns = int((t if math.isfinite(t) else fallback) * 1e9)
+            writer.add_message(channel_id=channels[topic], log_time=ns, publish_time=ns, data=data)
+        names = [member_name(i) for i in range(builder.team.N)]
+        writer.add_metadata("gaps", {n: json.dumps(_step_ranges(status[:, i] == "unrecorded"))
+                                     for i, n in enumerate(names)})  # fmt: skip
+        writer.add_metadata("lost", {n: json.dumps(_step_ranges(status[:, i] == "lost")) for i, n in enumerate(names)})
+        writer.add_metadata("run", {k: v if isinstance(v, str) else json.dumps(v) for k, v in (info or {}).items()})
         writer.finish()
     os.replace(tmp, target)
     return target
@@ -413,7 +548,12 @@ def _ranges(steps: list[int]) -> list[list[int]]:
 
 
 def merge_agent_files(
-    result: SimulationResult, team: Team, journal: str | Path, files: Mapping[int, str | Path]
+    result: SimulationResult,
+    team: Team,
+    journal: str | Path,
+    files: Mapping[int, str | Path],
+    *,
+    mcap: str | Path | None = None,
 ) -> tuple[SimulationResult, dict[str, int]]:
     """Fill what the recorder did not hear from the agents' own record files.
 
@@ -433,6 +573,8 @@ def merge_agent_files(
         The recorder's ``journal.jsonl``.
     files : mapping of int to path
         ``{agent: its .npz}``; missing files (an agent killed before the end) are skipped.
+    mcap : path, optional
+        Rewrite this MCAP file from the merged records when anything was merged (so it agrees with the result).
 
     Returns
     -------
@@ -450,16 +592,21 @@ def merge_agent_files(
     meta = json.loads(json.dumps(result.meta, default=_jsonable))
     runtime = meta.setdefault("runtime", {})
     builder = RecordBuilder(team, int(runtime.get("planned_steps", len(result.status))))
-    if Path(journal).exists():
-        _replay(Path(journal), builder)
+    log = Journal(journal)
+    log.replay(builder)
     merged: dict[str, list[int]] = {}
     for i, path in sorted(files.items()):
         try:
             start, rows, end = agent_file_records(path)
         except _UNREADABLE:
             continue  # not a complete record file: what it would have given stays missing (and is reported)
-        added = [row["k"] for row in rows if row["k"] not in builder.rows[i] and
-                 builder.add(i, json.dumps(row), end["t_end"]) is None]  # fmt: skip
+        span = max(end["t_end"] - start["t_ready"], 0.0)
+        added = []
+        for j, row in enumerate(rows):
+            if row["k"] in builder.rows[i] or builder.add(i, json.dumps(row), end["t_end"]) is not None:
+                continue
+            added.append(row["k"])
+            builder.times[id(builder.rows[i][row["k"]])] = start["t_ready"] + span * (j + 1) / max(len(rows), 1)
         if not added:
             continue
         merged[member_name(i)] = added
@@ -478,6 +625,8 @@ def merge_agent_files(
     runtime["merged_from_agent_files"] = {name: len(ks) for name, ks in merged.items()}
     runtime["merged_steps"] = {name: _ranges(ks) for name, ks in merged.items()}
     meta.setdefault("recorder", {})["unrecorded"] = builder.gaps()
+    if mcap is not None:
+        write_mcap(builder, mcap, _mcap_info(meta))
     return builder.result(meta), {name: len(ks) for name, ks in merged.items()}
 
 
@@ -501,16 +650,108 @@ def _jsonable(value: Any) -> Any:
     raise TypeError(f"{type(value).__name__} is not JSON-able")
 
 
+class Journal:
+    """The recorder's journal, ``journal.jsonl``: one JSON object per line, appended as messages arrive.
+
+    The first line names the run (``{"run": ..., "t": ...}``); then ``{"t", "from", "record"}`` (a record's
+    JSON text as received) and ``{"t", "sent", "state"}`` entries.  :meth:`replay` skips a line that is not
+    JSON (cut by a kill: counted in :attr:`torn`) or not an entry (:attr:`bad`), and :meth:`open`
+    closes a torn last line with a newline first, so the next entry is not glued to it.
+
+    Parameters
+    ----------
+    path : path
+        The file.
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        #: The run named by the journal's first line (``None`` without one).
+        self.run: str | None = None
+        #: Lines that were not JSON (a line cut by a kill), and lines that were not entries.
+        self.torn = 0
+        self.bad = 0
+        self._fh: Any = None
+
+    def replay(self, builder: RecordBuilder) -> float | None:
+        """Feed the journal into ``builder``; return the time of its last entry (``None`` if there is none)."""
+        if not self.path.exists():
+            return None
+        last = None
+        with open(self.path, encoding="utf-8", errors="replace") as fh:
+            for line in fh:
+                if not line.strip():
+                    continue
+                try:
+                    entry = json.loads(line)
+                except ValueError:
+                    self.torn += 1
+                    continue
+                if not isinstance(entry, dict) or not _time(entry.get("t")):
+                    self.bad += 1
+                    continue
+                try:
+                    if "record" in entry:
+                        if builder.add(int(entry["from"]), str(entry["record"]), float(entry["t"])) is not None:
+                            self.bad += 1
+                            continue
+                    elif "state" in entry:
+                        builder.add_state(StateMessage.from_dict(entry["state"]), float(entry["t"]))
+                    elif "run" in entry:
+                        self.run = self.run or check_run_id(entry["run"], f"{self.path}: run")
+                        continue
+                    else:
+                        self.bad += 1
+                        continue
+                except (KeyError, TypeError, ValueError):
+                    self.bad += 1
+                    continue
+                last = float(entry["t"])
+        return last
+
+    def open(self) -> None:
+        """Open for appending; a last line cut short (no newline) is closed first."""
+        torn_tail = False
+        if self.path.exists() and self.path.stat().st_size:
+            with open(self.path, "rb") as fh:
+                fh.seek(-1, os.SEEK_END)
+                torn_tail = fh.read(1) != b"\n"
+        self._fh = open(self.path, "a", encoding="utf-8")
+        if torn_tail:
+            self._fh.write("\n")
+
+    def write(self, entry: Mapping[str, Any]) -> None:
+        """Append one entry and flush it to the file."""
+        self._fh.write(json.dumps(entry, separators=(",", ":")) + "\n")
+        self._fh.flush()
+
+    def close(self) -> None:
+        """Close the file."""
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+
+def _security_meta(cfg: MemberConfig) -> dict[str, Any]:
+    if cfg.security:
+        return {"secured": True, "insecure": False, "auth": cfg.security.get("auth", "ed25519")}
+    return {"secured": False, "insecure": True,
+            "warning": "insecure = true: no TLS, no access control, no message authenticator; anyone who could "
+                       "reach its endpoints could read and steer this run"}  # fmt: skip
+
+
 def _meta(team: Team, cfg: MemberConfig, builder: RecordBuilder, transport_desc: dict[str, Any],
-          gaps: list[list[float]], refused: Mapping[str, int]) -> dict[str, Any]:  # fmt: skip
+          gaps: list[list[float]], refused: Mapping[str, int], **recorder_info: Any) -> dict[str, Any]:  # fmt: skip
     options = dict(cfg.meta)
     leader = options.pop("leader", None)
     if leader is None and cfg.team.get("leader") is not None:
         leader = repr(leader_from_spec(cfg.team["leader"]))
     runtime = {"middleware": f"zenoh {zenoh_version()}", "mode": cfg.mode, "period": cfg.period,
                "timeout": cfg.timeout, "max_age": team.max_age, "leader": cfg.team.get("leader"),
+               "run": transport_desc.get("run"), "security": _security_meta(cfg),
                **builder.runtime(), **options.pop("runtime", {})}  # fmt: skip
-    recorder = {"gaps": gaps, "unrecorded": builder.gaps(), "refused": dict(refused), "restarts": len(gaps)}
+    recorder = {"gaps": gaps, "unrecorded": builder.gaps(), "refused": dict(refused), "restarts": len(gaps),
+                **recorder_info}  # fmt: skip
     collision = options.pop("collision_graph", cfg.team.get("collision_graph"))
     return run_meta(
         team, label=options.pop("label", ""), steps=builder.steps, solver=cfg.team.get("solver"),
@@ -524,20 +765,58 @@ def _meta(team: Team, cfg: MemberConfig, builder: RecordBuilder, transport_desc:
     )  # fmt: skip
 
 
-def _replay(journal: Path, builder: RecordBuilder) -> float | None:
-    """Feed a journal back into ``builder``; return the time of its last entry (``None`` if empty)."""
-    last = None
-    for line in journal.read_text().splitlines():
-        try:
-            entry = json.loads(line)
-        except ValueError:
-            continue  # the last line of a killed recorder may be cut short
-        last = float(entry.get("t", last or 0.0))
-        if "record" in entry:
-            builder.add(int(entry["from"]), entry["record"], last)
-        elif "state" in entry:
-            builder.add_state(StateMessage.from_dict(entry["state"]))
-    return last
+def _mcap_info(meta: Mapping[str, Any]) -> dict[str, Any]:
+    runtime, recorder = meta.get("runtime", {}), meta.get("recorder", {})
+    return {"run": str(runtime.get("run")), "fleet": str(meta.get("label", "")),
+            "recorder_down": recorder.get("gaps", []), "merged_steps": runtime.get("merged_steps", {}),
+            "saved_by": str(recorder.get("saved_by", "recorder"))}  # fmt: skip
+
+
+def result_from_journal(config: MemberConfig | Mapping[str, Any], why: str) -> tuple[SimulationResult, RecordBuilder]:
+    """Assemble the result from the recorder's journal alone, when the recorder saved none (it died).
+
+    What the launcher calls before it fills the rest from the agents' own files (:func:`merge_agent_files`).
+
+    Parameters
+    ----------
+    config : MemberConfig or mapping
+        The recorder's configuration (its ``out`` holds the journal).
+    why : str
+        Why the recorder saved nothing (``meta["recorder"]["stopped_by"]``).
+
+    Returns
+    -------
+    result : SimulationResult
+        With ``meta["recorder"]["saved_by"] = "launcher"`` and the recorder's down time from the
+        journal's last entry to now in ``meta["recorder"]["gaps"]``.
+    builder : RecordBuilder
+        The records it was assembled from (what :func:`write_mcap` writes).
+    """
+    from ..transports.zenoh import describe_transport
+
+    cfg = config if isinstance(config, MemberConfig) else MemberConfig.from_dict(config)
+    team = build_member_team(cfg.team)
+    builder = RecordBuilder(team, cfg.steps)
+    log = Journal(Path(cfg.out) / "journal.jsonl")  # type: ignore[arg-type]
+    last = log.replay(builder)
+    planned = builder.truncate()
+    desc = describe_transport(cfg.mode, cfg.timeout, team.max_age, cfg.host, cfg.base_port,
+                              None if cfg.endpoints is None else {m: e for m, e in _member_endpoints(cfg).items()},
+                              cfg.security.get("auth", "ed25519") if cfg.security else "off")  # fmt: skip
+    desc["run"] = cfg.run or log.run
+    gaps = [[last, time.time()]] if last is not None else []
+    meta = _meta(team, cfg, builder, desc, gaps, {}, saved_by="launcher", stopped_by=why,
+                 journal={"torn_lines": log.torn, "bad_entries": log.bad})  # fmt: skip
+    meta["recorder"]["restarts"] = 0  # the gap is its death: from its last journal entry to the end
+    if planned is not None:
+        meta["runtime"]["planned_steps"] = planned
+    return builder.result(meta), builder
+
+
+def _member_endpoints(cfg: MemberConfig) -> dict[int, str]:
+    from ..transports.zenoh import member_from_name
+
+    return {m: str(e) for name, e in (cfg.endpoints or {}).items() if (m := member_from_name(str(name))) is not None}
 
 
 def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
@@ -556,17 +835,18 @@ def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
     Raises
     ------
     ParameterError
-        If ``<out>`` already holds a finished run and ``overwrite`` is false.
+        If ``<out>`` already holds a finished run and ``overwrite`` is false, another recorder holds
+        ``<out>``, or its journal belongs to another run than ``config.run``.
     """
     cfg = config if isinstance(config, MemberConfig) else MemberConfig.from_dict(config)
     if cfg.role != "recorder" or cfg.member != RECORDER:
         raise ParameterError(
             f"run_recorder needs role='recorder' and member={RECORDER}, got {cfg.role!r}, {cfg.member}"
         )
-    stop = _Stop()
     team = build_member_team(cfg.team)
     out = Path(cfg.out)  # type: ignore[arg-type]
     record_dir, journal_path, progress = out / "record", out / "journal.jsonl", out / "progress.json"
+    lock = lock_directory(out, ".recorder.lock", "another recorder")
     if cfg.overwrite:
         for path in (record_dir, journal_path, out / "run.mcap"):
             if path.is_dir():
@@ -575,20 +855,26 @@ def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
                 path.unlink()
     elif record_dir.exists():
         raise ParameterError(f"{out} already holds a finished run; pass overwrite (--overwrite) or another --out")
-    out.mkdir(parents=True, exist_ok=True)
     builder = RecordBuilder(team, cfg.steps)
+    log = Journal(journal_path)
     gaps: list[list[float]] = []
-    if journal_path.exists():
-        last = _replay(journal_path, builder)
-        if last is not None:
-            gaps.append([last, time.time()])  # down from its last entry until now
-    lock = threading.Lock()
-    journal = open(journal_path, "a", encoding="utf-8")
+    last = log.replay(builder)
+    if log.run is not None and cfg.run is not None and log.run != cfg.run:
+        raise ParameterError(f"{journal_path} belongs to run {log.run!r}, not to {cfg.run!r}: use another --out")
+    run = cfg.run or log.run
+    if last is not None:
+        gaps.append([last, time.time()])  # down from its last entry until now
+    stop = _Stop(cfg.parent)
+    lock_state = threading.Lock()
+    log.open()
     transport_box: list[Any] = []
+    header = [log.run is not None]
 
     def write(entry: dict[str, Any]) -> None:
-        journal.write(json.dumps(entry, separators=(",", ":")) + "\n")
-        journal.flush()
+        if not header[0] and transport_box and transport_box[0].run:
+            log.write({"run": transport_box[0].run, "t": time.time(), "fleet": cfg.meta.get("label")})
+            header[0] = True
+        log.write(entry)
 
     drop = _drop_rules(os.environ.get(DROP_ENV))
 
@@ -602,7 +888,7 @@ def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
                 k = None
             if _dropped(drop, sender, k if isinstance(k, int) else None):
                 return
-        with lock:
+        with lock_state:
             why = builder.add(sender, text, recv_time)
             if why is None:
                 write({"t": recv_time, "from": sender, "record": text})
@@ -614,43 +900,49 @@ def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
     def on_state(rec: Received) -> None:
         if drop and _dropped(drop, rec.message.agent, rec.message.step - 1):  # x(k + 1) is step k's outcome
             return
-        with lock:
-            builder.add_state(rec.message)
+        with lock_state:
+            builder.add_state(rec.message, rec.recv_time)
             if rec.message.agent != LEADER:
                 builder.last_heard[rec.message.agent] = rec.recv_time
             write({"t": rec.recv_time, "sent": rec.send_time, "state": rec.message.to_dict()})
 
-    transport = make_transport(cfg, team, [], on_record=on_record, on_state=on_state, subscribe_all=True)
+    transport = make_transport(cfg, team, [], on_record=on_record, on_state=on_state, subscribe_all=True, run=run)
     transport_box.append(transport)
+    stop.on_stop.append(transport.interrupt)
     transport.step = builder.newest
     others = [m for m in transport.others]
     ready_at: float | None = None
     t_started = time.time()
     linger = cfg.finish_timeout + 1.0
     t_last_progress = 0.0
+    stopped_by = None
     try:
         while not stop:
             hellos = transport.hellos()
             if ready_at is None and all(m in hellos for m in others):
                 ready_at = time.time()
-            with lock:
+            with lock_state:
                 have, ended, heard = builder.have(), builder.ended(), dict(builder.last_heard)
+                started = sorted(member_name(i) for i in range(team.N) if builder.starts[i])
             heard_here = {i: t for i, t in heard.items() if t >= t_started}
             transport.say(heard=[member_name(m) for m in sorted(hellos) if m in others], ready=ready_at, have=have)
             now = time.time()
             if now - t_last_progress > 0.2:
                 t_last_progress = now
                 tmp = progress.with_name(progress.name + ".tmp")
-                tmp.write_text(json.dumps({"steps": cfg.steps, "t": now, "completed": have,
-                                           "ended": sorted(member_name(i) for i in ended)}))  # fmt: skip
+                tmp.write_text(json.dumps({"steps": cfg.steps, "t": now, "completed": have, "started": started,
+                                           "ended": sorted(member_name(i) for i in ended), "run": transport.run,
+                                           "pid": os.getpid()}))  # fmt: skip
                 os.replace(tmp, progress)
             silent = {i for i in range(team.N) if now - heard.get(i, 0.0) > linger}
             if len(ended) == team.N or (ended and all(i in ended or i in silent for i in range(team.N))):
+                stopped_by = "fleet_done" if len(ended) == team.N else "agents_silent"
                 break
             if heard_here and now - max(heard_here.values()) > 3 * linger:
+                stopped_by = "agents_silent"
                 break  # heard agents since it started, and then none for a while: the fleet is gone
-            time.sleep(_PERIOD)
-        with lock:
+            stop.flag.wait(_PERIOD)
+        with lock_state:
             have = builder.have()
         for _ in range(3):  # the last word, for the agents' stop handshake
             transport.say(heard=[], ready=ready_at, have=have, done=True)
@@ -659,14 +951,16 @@ def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
         desc = transport.describe()
         refused = {r: transport.refused[r] for r in REFUSALS if transport.refused[r]}
         transport.close()
-        journal.close()
-    with lock:
+        log.close()
+    with lock_state:
         planned = builder.truncate()
-        meta = _meta(team, cfg, builder, desc, gaps, refused)
+        meta = _meta(team, cfg, builder, desc, gaps, refused, saved_by="recorder", stopped_by=stop.reason or stopped_by,
+                     journal={"torn_lines": log.torn, "bad_entries": log.bad})  # fmt: skip
         if planned is not None:
             meta["runtime"]["planned_steps"] = planned
         result = builder.result(meta)
     saved = result.save(record_dir, overwrite=cfg.overwrite)
     if cfg.mcap:
-        write_mcap(journal_path, out / "run.mcap")
+        write_mcap(builder, out / "run.mcap", _mcap_info(meta))
+    del lock
     return saved

@@ -25,14 +25,14 @@ Key expressions (``<id>`` is the agent index, ``leader`` or ``recorder``):
   (:mod:`dmpc.runtime.recorder`).
 
 Every payload travels in an :class:`~dmpc.messages.Envelope` that names its
-sender and key expression and carries an authenticator (``"none"`` on an
-unsecured fleet; HMAC-SHA256 or Ed25519 with :mod:`dmpc.runtime.security`).
+run, sender and key expression and carries an authenticator (``"none"`` on an
+insecure fleet; HMAC-SHA256 or Ed25519 with :mod:`dmpc.runtime.security`).
 Every received payload is checked before it is stored, in this order, and
 refused (counted per reason in :attr:`ZenohTransport.refused`, never raised in
 Zenoh's callback threads) when it is not: decodable (``"undecodable"``), of a
 known version (``"unknown_version"``), from a fleet member's key expression
 (``"unknown_sender"``), sent by the member of that key expression
-(``"sender_mismatch"``), authentic (``"unauthenticated"``), of the sender's
+(``"sender_mismatch"``), of this member's run (``"other_run"``), authentic (``"unauthenticated"``), of the sender's
 dimensions (``"wrong_length"``), finite (``"nonfinite"``), of a plausible step
 (``"step_window"``: within ``step_window`` steps of the receiver's own step)
 and new (``"replayed"``: a second message for a step already received).
@@ -55,15 +55,26 @@ As a :class:`~dmpc.transports.base.Transport` (what the
 latencies, the wait, the messages refused since the previous collect), which
 the scheduler records per step.
 
+The run's identity (:attr:`ZenohTransport.run`) is given to every member (``dmpc fleet up``
+draws a fresh one per run), or, for a member started without one, adopted from the first
+authentic payload of agent 0, which draws one when it has none (:func:`new_run_id`).
+
+Opening a session checks that the member's endpoint is free first: an endpoint
+another process holds (another run of the same fleet, say) is an
+:class:`EndpointInUseError` naming the member and the endpoint, at once.
+
 Needs the ``runtime`` extra (``pip install 'dmpc[runtime]'``); importing this
 module without Eclipse Zenoh raises :class:`ImportError`.
 """
 
 from __future__ import annotations
 
+import errno
 import ipaddress
 import json
 import math
+import re
+import secrets
 import socket
 import struct
 import threading
@@ -80,7 +91,7 @@ try:
 except ImportError as exc:  # pragma: no cover - depends on the installed extras
     raise ImportError("dmpc.transports.zenoh needs Eclipse Zenoh: pip install 'dmpc[runtime]' (eclipse-zenoh)") from exc
 
-from ..errors import ParameterError
+from ..errors import DMPCError, ParameterError
 from ..messages import ENVELOPE_VERSION, LEADER, Envelope, EnvelopeError, StateMessage
 
 __all__ = [
@@ -92,11 +103,16 @@ __all__ = [
     "RETRY_MAX_MS",
     "ZENOH_LOG",
     "Authenticator",
+    "EndpointInUseError",
     "PlainAuthenticator",
     "Received",
+    "TransportError",
     "TransportInterrupted",
     "TransportTimeout",
     "ZenohTransport",
+    "check_endpoint_free",
+    "check_run_id",
+    "describe_member",
     "describe_transport",
     "endpoint",
     "free_port_block",
@@ -105,6 +121,7 @@ __all__ = [
     "member_from_name",
     "member_name",
     "member_port",
+    "new_run_id",
     "record_topic",
     "session_config",
     "split_endpoint",
@@ -121,8 +138,8 @@ MODES = ("sync", "async")
 #: Member id of the recorder (agents are ``0..N-1``, the leader is :data:`~dmpc.messages.LEADER`).
 RECORDER = -2
 #: Why a received payload was refused, in the order the checks run (see the module docstring).
-REFUSALS = ("undecodable", "unknown_version", "unknown_sender", "sender_mismatch", "unauthenticated", "wrong_length",
-            "nonfinite", "step_window", "replayed", "internal")  # fmt: skip
+REFUSALS = ("undecodable", "unknown_version", "unknown_sender", "sender_mismatch", "other_run", "unauthenticated",
+            "wrong_length", "nonfinite", "step_window", "replayed", "internal")  # fmt: skip
 #: Longest pause between two attempts to connect to a peer that is not up yet (ms).
 RETRY_MAX_MS = 250
 #: Zenoh's log filter in member processes (``RUST_LOG`` overrides it): errors only, without the
@@ -133,7 +150,7 @@ _STAMP = struct.Struct("<d")
 _HELLO_PERIOD = 0.02
 
 
-class TransportTimeout(TimeoutError):
+class TransportTimeout(DMPCError, TimeoutError):
     """A handshake did not complete in time (the message names the missing members)."""
 
 
@@ -141,13 +158,46 @@ class TransportInterrupted(Exception):
     """:meth:`ZenohTransport.collect` was interrupted (:meth:`ZenohTransport.interrupt`: the member is stopping)."""
 
 
+class TransportError(DMPCError, OSError):
+    """A member's Zenoh session cannot be opened (the message names the member and why)."""
+
+
+class EndpointInUseError(TransportError):
+    """A member's endpoint is held by another process, or is not an address of this machine."""
+
+
+#: What a run identity may hold (it travels in every envelope and names files).
+RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")
+
+
+def new_run_id(prefix: str = "") -> str:
+    """Return a fresh run identity: ``<prefix>-<UTC time>-<64 random bits>`` (``prefix`` sanitised)."""
+    stem = re.sub(r"[^A-Za-z0-9._-]", "-", str(prefix))[:48].strip("-.")
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    return f"{stem + '-' if stem else ''}{stamp}-{secrets.token_hex(8)}"
+
+
+def check_run_id(run: object, where: str = "run") -> str:
+    """Return ``run`` if it is a valid run identity (letters, digits, ``._-``, at most 128), else raise.
+
+    Raises
+    ------
+    ParameterError
+        If it is not.
+    """
+    if not isinstance(run, str) or not RUN_ID.fullmatch(run):
+        raise ParameterError(f"{where} must be 1 to 128 letters, digits, '.', '_' or '-' (starting with a letter or "
+                             f"digit), got {run!r}")  # fmt: skip
+    return run
+
+
 class Authenticator(Protocol):
     """Seals outgoing payloads in an :class:`~dmpc.messages.Envelope` and checks incoming ones."""
 
     alg: str
 
-    def seal(self, sender: str, key: str, body: bytes) -> bytes:
-        """Return the envelope of ``body`` published by ``sender`` on ``key``, serialised."""
+    def seal(self, sender: str, key: str, body: bytes, run: str = "") -> bytes:
+        """Return the envelope of ``body`` published by ``sender`` on ``key`` in run ``run``, serialised."""
         ...
 
     def verify(self, envelope: Envelope) -> bool:
@@ -160,9 +210,9 @@ class PlainAuthenticator:
 
     alg = "none"
 
-    def seal(self, sender: str, key: str, body: bytes) -> bytes:
+    def seal(self, sender: str, key: str, body: bytes, run: str = "") -> bytes:
         """Return the untagged envelope of ``body``."""
-        return Envelope(ENVELOPE_VERSION, sender, key, body).to_bytes()
+        return Envelope(ENVELOPE_VERSION, sender, key, body, run=run).to_bytes()
 
     def verify(self, envelope: Envelope) -> bool:
         """Accept untagged envelopes only (a tagged one means a secured sender: a misconfigured fleet)."""
@@ -272,8 +322,51 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-def free_port_block(count: int, host: str = HOST, attempts: int = 64) -> int:
-    """Find ``count`` consecutive free TCP ports on ``host`` and return the first.
+def _bindable(host: str, port: int) -> OSError | None:
+    """Return why ``host:port`` cannot be listened on now (``None`` if it can)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    try:
+        with socket.socket(family, socket.SOCK_STREAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as Zenoh's listener: TIME_WAIT does not count
+            s.bind((host, int(port)))
+    except OSError as exc:
+        return exc
+    return None
+
+
+def check_endpoint_free(address: str, who: str = "member", *, hint: str = "") -> None:
+    """Raise :class:`EndpointInUseError` when ``who`` cannot listen on ``address`` now.
+
+    Parameters
+    ----------
+    address : str
+        ``"host:port"``.
+    who : str
+        The member, for the message (``"agent 2"``).
+    hint : str
+        Appended to the message (how to move the endpoint).
+    """
+    host, port = split_endpoint(address)
+    try:
+        socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except OSError as exc:
+        raise EndpointInUseError(f"{who}: endpoint {address}: host {host!r} cannot be resolved ({exc})") from exc
+    why = _bindable(host, port)
+    if why is None:
+        return
+    if why.errno == errno.EADDRINUSE:
+        text = f"{who}: endpoint {address} is already in use (another run of this fleet, or another program)"
+    elif why.errno in (errno.EADDRNOTAVAIL, errno.EAFNOSUPPORT):
+        text = f"{who}: endpoint {address} is not an address of this machine"
+    elif why.errno == errno.EACCES:
+        text = f"{who}: endpoint {address} needs privileges to listen on (a port below 1024?)"
+    else:
+        text = f"{who}: cannot listen on endpoint {address}: {why.strerror or why}"
+    raise EndpointInUseError(text + (f"; {hint}" if hint else "")) from why
+
+
+def free_port_block(count: int, host: str = HOST, attempts: int = 64, *, hosts: Sequence[str] | None = None) -> int:
+    """Find ``count`` consecutive free TCP ports on ``host`` (on every one of ``hosts``) and return the first.
 
     The kernel picks a free port, then the following ``count - 1`` are probed
     by binding them.  The ports are released before returning, so another
@@ -287,6 +380,8 @@ def free_port_block(count: int, host: str = HOST, attempts: int = 64) -> int:
         Address to probe; loopback by default.
     attempts : int
         Kernel picks to try before giving up.
+    hosts : sequence of str, optional
+        Probe every one of these addresses instead of ``host`` (the block must be free on each).
 
     Returns
     -------
@@ -303,6 +398,10 @@ def free_port_block(count: int, host: str = HOST, attempts: int = 64) -> int:
             probe.bind((host, 0))
             base = probe.getsockname()[1]
         if base + count > 65535:
+            continue
+        if hosts is not None:
+            if all(_bindable(h, p) is None for h in hosts for p in range(base, base + count)):
+                return base
             continue
         held: list[socket.socket] = []
         try:
@@ -412,6 +511,12 @@ class Received:
         return self.recv_time - self.send_time
 
 
+def describe_member(member: int) -> str:
+    """Return ``"agent 3"``, ``"leader"`` or ``"recorder"`` (for messages)."""
+    name = member_name(member)
+    return f"agent {name}" if name.isdigit() else name
+
+
 def _rank(member: int, N: int) -> int:
     """Order of the members for who dials whom: agents by index, then the leader, then the recorder."""
     return N if member == LEADER else N + 1 if member == RECORDER else int(member)
@@ -495,6 +600,18 @@ class ZenohTransport:
         Called as ``on_state(received)`` with every state message accepted (the recorder).
     subscribe_all : bool
         Subscribe to every state topic, ``fleet/*/state``, not only the sources' (the recorder).
+    run : str or None
+        The run's identity (:func:`new_run_id`): every payload is sealed with it, and payloads of
+        any other run are refused (``"other_run"``).  ``None``: adopt the run of the first authentic
+        payload of agent 0 (agent 0 itself draws a fresh one).  ``""`` (the default): a session
+        without a run identity, which takes only payloads without one.
+
+    Raises
+    ------
+    EndpointInUseError
+        This member's endpoint is held by another process (named in the message), at once.
+    TransportError
+        Zenoh cannot open the session (the message names the member and Zenoh's reason).
 
     Notes
     -----
@@ -526,6 +643,7 @@ class ZenohTransport:
         on_record: Callable[[int, bytes, float], None] | None = None,
         on_state: Callable[[Received], None] | None = None,
         subscribe_all: bool = False,
+        run: str | None = "",
     ):
         if mode not in MODES:
             raise ParameterError(f"mode must be one of {MODES}, got {mode!r}")
@@ -551,6 +669,14 @@ class ZenohTransport:
         self.endpoints = {int(m): str(e) for m, e in endpoints.items()}
         if self.member not in self.endpoints:
             raise ParameterError(f"endpoints has no entry for this member ({self.name})")
+        if run is None and self.member == 0:
+            run = new_run_id()
+        if run:
+            check_run_id(run)
+        #: The run's identity (``None`` while a member started without one waits to adopt agent 0's).
+        self.run: str | None = run
+        #: Payloads refused as ``"other_run"``, per run identity they carried (what a handshake timeout reports).
+        self.foreign_runs: Counter[str] = Counter()
         self.auth: Authenticator = authenticator or PlainAuthenticator()
         self.secured = bool(tls)
         self.shapes = {int(m): (int(s[0]), int(s[1])) for m, s in (shapes or {}).items()}
@@ -579,8 +705,16 @@ class ZenohTransport:
         # The dialler retries until the other listens, also after it restarted.
         mine = _rank(self.member, self.N)
         peers = [e for m, e in sorted(self.endpoints.items()) if _rank(m, self.N) < mine]
-        self.session = zenoh.open(session_config(self.endpoints[self.member], peers, tls=tls,
-                                                 access_control=access_control))  # fmt: skip
+        who = describe_member(self.member)
+        listen = self.endpoints[self.member]
+        check_endpoint_free(listen, who)
+        try:
+            self.session = zenoh.open(session_config(listen, peers, tls=tls, access_control=access_control))
+        except zenoh.ZError as exc:
+            reason = str(exc).split(" at /")[0].split(" at C:")[0]
+            if "in use" in reason:
+                raise EndpointInUseError(f"{who}: endpoint {listen} is already in use: {reason}") from exc
+            raise TransportError(f"{who}: Zenoh cannot open its session on {listen}: {reason}") from exc
         try:
             cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
             self._state_pub = self.session.declare_publisher(state_topic(self.member), congestion_control=cc)
@@ -606,8 +740,26 @@ class ZenohTransport:
             self.refused[reason] += 1
             self._refused_since[reason] += 1
 
+    def _sealed(self, key: str, body: bytes) -> bytes:
+        return self.auth.seal(self.name, key, body, self.run or "")
+
+    def _check_run(self, env: Envelope, sender: int) -> None:
+        """Refuse another run's payload; adopt agent 0's run when this member has none yet."""
+        if env.run == self.run:
+            return
+        if self.run is None and sender == 0 and RUN_ID.fullmatch(env.run) and self.auth.verify(env):
+            with self._cond:
+                if self.run is None:
+                    self.run = env.run
+                self._cond.notify_all()
+            if env.run == self.run:
+                return
+        with self._cond:
+            self.foreign_runs[env.run] += 1
+        raise _Refused("other_run")
+
     def _open(self, sample: zenoh.Sample, topic: Callable[[int], str]) -> tuple[int, bytes]:
-        """Return ``(sender, body)`` of an authentic envelope, or raise :class:`_Refused`."""
+        """Return ``(sender, body)`` of an authentic envelope of this run, or raise :class:`_Refused`."""
         key = str(sample.key_expr)
         parts = key.split("/")
         sender = member_from_name(parts[1]) if len(parts) == 3 and parts[0] == PREFIX else None
@@ -621,6 +773,7 @@ class ZenohTransport:
             raise _Refused("unknown_sender")
         if env.sender != member_name(sender) or env.key != key or key != topic(sender):
             raise _Refused("sender_mismatch")
+        self._check_run(env, sender)
         if not self.auth.verify(env):
             raise _Refused("unauthenticated")
         return sender, env.body
@@ -709,12 +862,12 @@ class ZenohTransport:
     def publish(self, message: StateMessage) -> None:
         """Publish ``message`` on this member's state topic, sealed and stamped with the wall clock."""
         key = state_topic(self.member)
-        self._state_pub.put(self.auth.seal(self.name, key, message.to_bytes()), attachment=_STAMP.pack(time.time()))
+        self._state_pub.put(self._sealed(key, message.to_bytes()), attachment=_STAMP.pack(time.time()))
         self.published_count += 1
 
     def publish_record(self, body: bytes) -> None:
         """Publish a step record (JSON bytes) on ``fleet/<id>/record`` for the recorder."""
-        self._record_pub.put(self.auth.seal(self.name, record_topic(self.member), body))
+        self._record_pub.put(self._sealed(record_topic(self.member), body))
 
     def newest(self, source: int) -> Received | None:
         """Return the newest message received from ``source`` (``None`` if none yet)."""
@@ -761,6 +914,11 @@ class ZenohTransport:
                     return False
                 self._cond.wait(remaining)
 
+    @property
+    def interrupted(self) -> bool:
+        """Whether :meth:`interrupt` was called."""
+        return self._interrupted
+
     def interrupt(self) -> None:
         """Stop waiting: a :meth:`wait_for` in progress returns ``False`` and :meth:`collect` raises.
 
@@ -780,7 +938,7 @@ class ZenohTransport:
             while True:
                 heard = {s: self._newest[s] for s in wanted if s in self._newest}
                 remaining = deadline - time.monotonic()
-                if heard or remaining <= 0:
+                if heard or remaining <= 0 or self._interrupted:
                     return heard
                 self._cond.wait(remaining)
 
@@ -876,14 +1034,16 @@ class ZenohTransport:
 
     def describe(self) -> dict[str, Any]:
         """JSON-able description, stored as ``result.meta["transport"]`` (see :func:`describe_transport`)."""
-        return describe_transport(self.mode, self.timeout, self.max_age, self.host, self.base_port, self.endpoints,
-                                  self.auth.alg if self.secured or self.auth.alg != "none" else "off")  # fmt: skip
+        out = describe_transport(self.mode, self.timeout, self.max_age, self.host, self.base_port, self.endpoints,
+                                 self.auth.alg if self.secured or self.auth.alg != "none" else "off")  # fmt: skip
+        out["run"] = self.run
+        return out
 
     # ------------------------------------------------------------------ handshakes
     def say(self, **fields: Any) -> None:
         """Publish a hello ``{"member": <name>, **fields}`` on this member's hello topic."""
         body = json.dumps({"member": self.name, **fields}).encode()
-        self._hello_pub.put(self.auth.seal(self.name, hello_topic(self.member), body))
+        self._hello_pub.put(self._sealed(hello_topic(self.member), body))
 
     def hellos(self) -> dict[int, dict[str, Any]]:
         """Return a copy of the newest hello fields heard from each member."""
@@ -914,10 +1074,14 @@ class ZenohTransport:
         ------
         TransportTimeout
             If the handshake did not complete; the message lists who was not heard.
+        TransportInterrupted
+            If :meth:`interrupt` was called (the member is stopping).
         """
         deadline = time.monotonic() + timeout
         ready_at: float | None = None
         while True:
+            if self._interrupted:
+                raise TransportInterrupted(f"{describe_member(self.member)}: interrupted in the start handshake")
             with self._cond:
                 heard = sorted(m for m in self._hellos if m in self.others)
                 if ready_at is None and len(heard) == len(self.others):
@@ -932,11 +1096,22 @@ class ZenohTransport:
                     missing = [m for m in self.others if m not in self._hellos]
                     unready = [m for m, r in zip(self.others, readies) if r is None]
                     raise TransportTimeout(
-                        f"member {self.name}: start handshake timed out after {timeout:.1f} s; "
+                        f"{describe_member(self.member)}: start handshake timed out after {timeout:.1f} s; "
                         f"not heard: {[member_name(m) for m in missing]}, "
-                        f"not ready: {[member_name(m) for m in unready]}"
+                        f"not ready: {[member_name(m) for m in unready]}{self._foreign_note()}"
                     )
                 self._cond.wait(min(_HELLO_PERIOD, remaining))
+
+    def _foreign_note(self) -> str:
+        """Return what the refusals say about a failed handshake (another run's messages, unauthenticated ones)."""
+        notes = []
+        if self.foreign_runs:
+            run, count = self.foreign_runs.most_common(1)[0]
+            notes.append(f"refused {sum(self.foreign_runs.values())} messages of another run ({run or 'none'!r}, "
+                         f"{count}; ours {self.run!r})")  # fmt: skip
+        if self.refused["unauthenticated"]:
+            notes.append(f"refused {self.refused['unauthenticated']} unauthenticated messages (other credentials?)")
+        return ("; " + "; ".join(notes)) if notes else ""
 
     def finish(self, timeout: float, completed: int | None = None) -> list[int]:
         """Stop handshake: announce completion and wait (at most ``timeout``) for the others'.
