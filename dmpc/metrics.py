@@ -10,7 +10,9 @@ record has gaps, never reports a settling time it did not reach.
 
 Team measures take an optional ``alive`` mask (K, N): agents that had left the
 team (excluded, dropped out, crashed) are left out of a sample; a non-finite
-value of an agent that is alive makes the sample NaN.
+value of an agent that is alive makes the sample NaN, and so does a sample
+where fewer than two agents of a team of two or more are left (no consensus
+is reported for a team reduced to one agent by exclusions).
 
 Every measure takes ``O(N d)`` memory per sample and is exact.  The two
 pairwise ones scale to many agents: :func:`spread` searches the diameter among
@@ -136,8 +138,9 @@ def spread(z: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
     Returns
     -------
     numpy.ndarray, shape (K,)
-        The spread; 0 with fewer than two alive agents, NaN where an alive
-        agent's value is not finite or nobody is alive.
+        The spread; 0 for a team of one agent; NaN where an alive agent's value
+        is not finite, or where fewer than two agents of a larger team are alive
+        (no team is left to agree: never a consensus).
     """
     z, ok, bad = _masked(z, alive)
     K, N, d = z.shape
@@ -148,7 +151,7 @@ def spread(z: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
             out = _pairwise(z, ok, largest=True)
         else:
             out = np.array([_diameter(z[k, ok[k]]) if ok[k].sum() >= 2 and not bad[k] else 0.0 for k in range(K)])
-    out = np.where(ok.sum(axis=1) < 2, 0.0, out)
+    out = np.where(ok.sum(axis=1) < 2, 0.0 if N == 1 else np.nan, out)
     out[bad] = np.nan
     return out
 
@@ -219,12 +222,15 @@ def _diameter(points: np.ndarray) -> float:
 
 
 def disagreement(z: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
-    """Return ``max_i ||z_i(k) - mean_j z_j(k)||`` over the alive agents for each sample (K,)."""
+    """Return ``max_i ||z_i(k) - mean_j z_j(k)||`` over the alive agents for each sample (K,).
+
+    As :func:`spread`: NaN where fewer than two agents of a team of two or more are alive.
+    """
     z, ok, bad = _masked(z, alive)
     w = ok[:, :, None]
     mean = np.where(w, z, 0.0).sum(axis=1, keepdims=True) / np.maximum(ok.sum(axis=1), 1)[:, None, None]
     out = np.where(ok, np.linalg.norm(np.where(w, z - mean, 0.0), axis=-1), 0.0).max(axis=1)
-    out[bad] = np.nan
+    out[bad | ((ok.sum(axis=1) < 2) & (z.shape[1] > 1))] = np.nan
     return out
 
 

@@ -269,9 +269,11 @@ class SimulationResult:
                 if box is None:
                     continue
                 lo, hi = (np.asarray(b, dtype=float) for b in box)
-                viol = np.maximum(np.maximum(lo - arr, arr - hi), 0.0)
+                with np.errstate(invalid="ignore"):
+                    viol = np.maximum(np.maximum(lo - arr, arr - hi), 0.0)
+                viol = viol[np.isfinite(arr)]  # the samples an agent spent out of the team are NaN: not violations
                 name = key.split("_")[0]
-                out[name] = max(out[name], float(np.nanmax(viol)) if viol.size else 0.0)
+                out[name] = max(out[name], float(viol.max()) if viol.size else 0.0)
         return out
 
     def solver_failures(self) -> int:

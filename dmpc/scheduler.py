@@ -53,6 +53,8 @@ Hook = Callable[[int, Agent, Decision], None]
 EXCHANGES = ("state", "plan")
 #: What a run does when a state or a disturbance is not finite.
 NONFINITE = ("raise", "exclude")
+#: Most steps of one run (its record is held in memory).
+MAX_STEPS = 10**9
 
 
 # ----------------------------------------------------------------------------- the team
@@ -147,8 +149,11 @@ def _leader_function(leader: object, sizes: set[int]) -> Callable[[float], np.nd
 
     def check(value: object, what: str) -> np.ndarray:
         arr = numbers(what, value, want)
-        if arr.ndim != 1 or arr.shape[0] not in sizes or not np.all(np.isfinite(arr)):
+        if arr.ndim != 1 or arr.shape[0] not in sizes:
             raise DimensionError(f"{what} must be a finite array of shape {want}, got {arr!r}")
+        if not in_range(arr):
+            raise ParameterError(f"{what} must be finite and at most {MAX_MAGNITUDE:g} in magnitude at t = 0, got "
+                                 f"{arr!r}")  # fmt: skip
         return arr
 
     if callable(leader):
@@ -926,7 +931,7 @@ def simulate(
     BudgetExceeded
         The run took longer than ``max_wall_s``.
     """
-    steps = positive_int("steps", steps)
+    steps = positive_int("steps", steps, maximum=MAX_STEPS)
     _check_solver_options(solver, solver_settings)
     if progress is not None:
         progress = flag("progress", progress)

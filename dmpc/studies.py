@@ -161,9 +161,12 @@ def run(
     """
     if not callable(fn):
         raise ParameterTypeError(f"fn must be a callable fn(task) -> result, got {fn!r}")
-    if isinstance(tasks, (str, bytes)) or not isinstance(tasks, Iterable):
-        raise ParameterTypeError(f"tasks must be a sequence of task specs, got {type(tasks).__name__}")
-    tasks = list(tasks)
+    try:
+        if isinstance(tasks, (str, bytes)) or not isinstance(tasks, Iterable):
+            raise TypeError
+        tasks = list(tasks)
+    except TypeError:
+        raise ParameterTypeError(f"tasks must be a sequence of task specs, got {type(tasks).__name__}") from None
     if progress is not None:
         progress = flag("progress", progress)
     if not isinstance(desc, str):

@@ -81,8 +81,8 @@ def brute(z: np.ndarray, alive: np.ndarray | None, largest: bool) -> np.ndarray:
             out[k] = np.nan
             continue
         p = z[k, alive[k] & finite]
-        if len(p) < 2:
-            out[k] = 0.0 if largest else np.inf
+        if len(p) < 2:  # one agent left of a team: no spread (NaN, never a consensus), no pair (inf)
+            out[k] = (0.0 if N == 1 else np.nan) if largest else np.inf
             continue
         d = np.linalg.norm(p[None, :, :] - p[:, None, :], axis=2)[np.triu_indices(len(p), 1)]
         out[k] = d.max() if largest else d.min()
@@ -119,7 +119,7 @@ def test_spread_and_min_distance_equal_brute_force(N, d):
     alive = rng.uniform(size=z.shape[:2]) < 0.8
     alive[-1] = False  # nobody alive: NaN
     alive[0, :] = False
-    alive[0, 0] = True  # one agent alive: spread 0, min_distance inf
+    alive[0, 0] = True  # one agent alive: spread NaN (no team left to agree), min_distance inf
     holes = z.copy()
     holes[1, 0] = np.nan  # a NaN of an alive agent: NaN sample
     holes[2, 1] = np.nan

@@ -172,7 +172,8 @@ def team_step_arrays(x: object, u: object, N: int) -> tuple[list[np.ndarray], li
     """Validate one team plant call: ``N`` state vectors and ``N`` input vectors (float arrays, any sizes)."""
     rows = []
     for name, value in (("x", x), ("u", u)):
-        if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)):
+        if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)) \
+                or (isinstance(value, np.ndarray) and value.ndim == 0):  # fmt: skip
             raise ParameterTypeError(f"{name} must be a sequence of {N} vectors (one per agent), got {value!r}")
         if len(value) != N:
             raise DimensionError(f"{name} must hold one vector per agent ({N}), got {len(value)}")

@@ -505,7 +505,8 @@ class MuJoCoPlant:
         """``value`` (one vector per robot) as an (N, size) float array, or a named error."""
         if isinstance(value, np.ndarray) and value.dtype == np.float64 and value.ndim == 2:
             return value
-        if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)):
+        if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)) \
+                or (isinstance(value, np.ndarray) and value.ndim == 0):  # fmt: skip
             raise ParameterTypeError(f"{name} must be {self.N} vectors ({size},), one per robot, got {value!r}")
         rows = [numbers(f"{name}[{i}]", v, f"({size},)").reshape(-1) for i, v in enumerate(value)]
         if not rows:

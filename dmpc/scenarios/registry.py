@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ParameterError
+from ..validation import numbers
 
 __all__ = ["Param", "Scenario", "get", "names", "register", "run"]
 
@@ -128,7 +129,7 @@ class Param:
         if kind == "float":
             if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
                 raise self._bad(value)
-            if not np.isfinite(float(value)):
+            if not (abs(value) < 1e300 and np.isfinite(float(value))):
                 raise ParameterError(f"{self.name} must be finite, got {value!r}")
             return float(value)
         if kind == "bool":
@@ -157,8 +158,8 @@ class Param:
                 raise self._bad(value)
             return [int(v) for v in items] if isinstance(value, (list, tuple)) else int(value)
         try:
-            arr = np.asarray(value, dtype=float)
-        except (TypeError, ValueError):
+            arr = numbers(self.name, value, "a number or a (nested) list of numbers")
+        except (ParameterError, TypeError, ValueError):
             raise self._bad(value) from None
         if not np.all(np.isfinite(arr)):
             raise ParameterError(f"{self.name} must be finite, got {value!r}")

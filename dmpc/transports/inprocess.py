@@ -29,9 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import DimensionError, ParameterError
+from ..errors import DimensionError, ParameterError, ParameterTypeError
 from ..messages import LEADER, StateMessage
-from ..validation import positive_int
+from ..validation import flag, numbers, positive_int
 
 __all__ = ["Channel", "InProcessBus"]
 
@@ -47,10 +47,12 @@ _BLOCK = 256
 def _probability(name: str, value: object, *, low_open: bool = False, high_open: bool = False) -> float:
     """Validate a probability in ``[0, 1]`` (``(0`` / ``1)`` when the bound is open)."""
     lo, hi = ("(" if low_open else "["), (")" if high_open else "]")
+    if isinstance(value, (str, bytes, bool, np.bool_)):
+        raise ParameterTypeError(f"{name} must be a number in {lo}0, 1{hi}, got {value!r}")
     try:
         p = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a number in {lo}0, 1{hi}, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise ParameterTypeError(f"{name} must be a number in {lo}0, 1{hi}, got {value!r}") from None
     if not (0.0 <= p <= 1.0) or (low_open and p == 0.0) or (high_open and p == 1.0):
         raise ParameterError(f"{name} must be in {lo}0, 1{hi}, got {value!r}")
     return p
@@ -114,25 +116,19 @@ class Channel:
     stats: bool = False
 
     def __post_init__(self) -> None:
-        try:
-            loss = float(self.loss)
-        except (TypeError, ValueError):
-            raise ParameterError(f"loss must be a number in [0, 1), got {self.loss!r}") from None
-        if not (0.0 <= loss < 1.0):
-            raise ParameterError(f"loss must be in [0, 1), got {self.loss}")
+        _probability("loss", self.loss, high_open=True)
         positive_int("delay", self.delay, minimum=0)
         positive_int("seed", self.seed, minimum=0)
         _probability("burst_enter", self.burst_enter)
         _probability("burst_exit", self.burst_exit, low_open=True)
         _probability("burst_loss", self.burst_loss)
-        noise = np.asarray(self.noise, dtype=float) if not isinstance(self.noise, str) else None
-        if noise is None or noise.ndim > 1 or noise.size == 0 or not np.all(np.isfinite(noise)) or np.any(noise < 0):
+        noise = numbers("noise", self.noise, "() or (n,)")
+        if noise.ndim > 1 or noise.size == 0 or not np.all(np.isfinite(noise)) or np.any(noise < 0):
             raise ParameterError(
                 f"noise must be a standard deviation >= 0 (a scalar or one per state component), got {self.noise!r}"
             )
         object.__setattr__(self, "noise", float(noise) if noise.ndim == 0 else tuple(float(v) for v in noise))
-        if not isinstance(self.stats, (bool, np.bool_)):
-            raise ParameterError(f"stats must be True or False, got {self.stats!r}")
+        flag("stats", self.stats)
 
     # ------------------------------------------------------------------ derived quantities
     @property
