@@ -7,7 +7,7 @@ either.  Messages name the parameter, what was given and what was expected.
 
 from __future__ import annotations
 
-from solvers.errors import SolverNotFound
+from solvers.errors import SettingsError, SolverNotFound
 
 
 class DMPCError(Exception):
@@ -31,6 +31,10 @@ class ParameterTypeError(ParameterError, TypeError):
 
 class UnknownSolverError(ParameterError, SolverNotFound):
     """A solver backend that is unknown or not installed was asked for (also a :class:`solvers.SolverNotFound`)."""
+
+
+class SolverSettingsError(ParameterError, SettingsError):
+    """A solver setting is unknown or out of range (also a :class:`solvers.errors.SettingsError`)."""
 
 
 class GraphError(DMPCError, ValueError):

@@ -21,7 +21,7 @@ import numpy as np
 from .agent import Agent, Decision
 from .controllers.contract import NONFINITE_STATUS, Inbox, StepInfo
 from .controllers.mpc.workspace import usable_qp_vectors
-from .errors import ParameterError
+from .errors import ParameterError, ParameterTypeError, SolverSettingsError
 
 __all__ = ["Batched", "ExchangeRounds", "PerAgent", "TeamStrategy", "make_strategy"]
 
@@ -88,9 +88,15 @@ class Batched:
 
     def __init__(self, **settings: Any) -> None:
         from solvers.batched import BATCHED_SCHEMA
+        from solvers.errors import SettingsError
         from solvers.settings import check
 
-        self.settings = check("batched", settings, BATCHED_SCHEMA)
+        try:
+            self.settings = check("batched", settings, BATCHED_SCHEMA)
+        except SettingsError as exc:
+            raise SolverSettingsError(str(exc)) from exc
+        except (TypeError, ValueError, OverflowError) as exc:  # a value the schema could not even compare
+            raise ParameterTypeError(f"solver_settings of solver='batched': {exc}") from exc
         self._qp: Any = None
         self._mpc: Any = None
         self._fleet: Any = None

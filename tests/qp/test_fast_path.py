@@ -195,11 +195,14 @@ def test_hot_path_accepts_lists_ints_and_huge_finite_inputs_like_the_validators(
     p_int, _ = mpc.solve(np.array([1, -2, 0, 0]), np.array([0, 0]), np.array([0, 0, 0, 0]), solver=solver)
     p_flt, _ = mpc.solve(np.array([1.0, -2.0, 0, 0]), np.zeros(2), np.zeros(4), solver=solver)
     np.testing.assert_allclose(p_int, p_flt, atol=1e-9)
-    # finite inputs whose squares overflow leave the finiteness test to the validators, which accept them
+    # finite inputs whose squares overflow leave the finiteness test to the validators, which refuse them: beyond
+    # dmpc.validation.MAX_MAGNITUDE (1e150) the NaN policy counts a value as non-finite; just below it they are solved
     big = np.array([1e308, 1e308, 0.0, 0.0])
-    with np.errstate(over="ignore", invalid="ignore"):
-        _, info_big = mpc.solve(big, np.zeros(2), big, solver=solver)
-    assert info_big.vectors[0].shape == (mpc.nz,)
+    with np.errstate(over="ignore"), pytest.raises(ParameterError, match=r"x must be at most 1e\+150 in magnitude"):
+        mpc.solve(big, np.zeros(2), big, solver=solver)
+    near = np.array([1e149, -1e149, 0.0, 0.0])
+    _, info_near = mpc.solve(near, np.zeros(2), near, solver=solver)
+    assert info_near.vectors[0].shape == (mpc.nz,) and np.isfinite(info_near.vectors[0]).all()
 
 
 def test_hot_path_results_do_not_alias_between_calls():

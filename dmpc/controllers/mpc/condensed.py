@@ -12,7 +12,6 @@ term so that ``P`` stays positive definite).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
@@ -272,14 +271,12 @@ class CondensedMPC:
             ra = np.asarray(ref, dtype=float)
         except (TypeError, ValueError, OverflowError):  # not numbers: the validators word it
             xa = ua = ra = np.zeros(0)
-        if (
-            xa.shape == (self.n,)
-            and ua.shape == (self.m,)
-            and (ra.shape == (self.n,) or ra.shape == (self.Hp, self.n))
-            # one finiteness test for all three (NaN/inf propagate; an overflow only takes the slow path)
-            and math.isfinite(xa @ xa + ua @ ua + ra.reshape(-1) @ ra.reshape(-1))
-        ):
-            return xa, ua, ra
+        shapes = xa.shape == (self.n,) and ua.shape == (self.m,) and ra.shape in ((self.n,), (self.Hp, self.n))
+        if shapes:
+            # one range test for all three (NaN/inf fail it; so does a large value: the validators decide)
+            with np.errstate(over="ignore", invalid="ignore"):
+                if xa @ xa + ua @ ua + ra.reshape(-1) @ ra.reshape(-1) <= MAX_MAGNITUDE**2:
+                    return xa, ua, ra
         xa = as_array("x", x, (self.n,))
         ua = np.zeros(self.m) if u_prev is None else as_array("u_prev", u_prev, (self.m,))
         ra = as_array("ref", ref, (None,) * np.ndim(np.asarray(ref, dtype=object)))

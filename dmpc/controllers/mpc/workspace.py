@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -13,7 +12,8 @@ import solvers
 from solvers.base import Solution
 from solvers.errors import BackendMisuse, SettingsError, SolverNotFound
 
-from ...errors import ParameterError, ParameterTypeError, UnknownSolverError
+from ...errors import ParameterError, ParameterTypeError, SolverSettingsError, UnknownSolverError
+from ...validation import MAX_MAGNITUDE
 from ..contract import NONFINITE_STATUS
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -21,6 +21,8 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = ["MPCWorkspace", "SolveInfo", "usable_qp_vectors"]
 
+#: Inputs whose squared norm passes this take the validators' path (which refuse entries beyond MAX_MAGNITUDE).
+_MAX_SQUARE = MAX_MAGNITUDE**2
 #: Backend of a workspace created without ``solver=``.
 DEFAULT_SOLVER = "osqp"
 
@@ -114,7 +116,9 @@ class MPCWorkspace:
             checked = solvers.make(requested, **self.settings)
         except SolverNotFound as exc:
             raise UnknownSolverError(str(exc)) from exc
-        except (SettingsError, BackendMisuse, ValueError, OverflowError) as exc:
+        except SettingsError as exc:
+            raise SolverSettingsError(str(exc)) from exc
+        except (BackendMisuse, ValueError, OverflowError) as exc:
             raise ParameterError(f"solver={requested!r} with settings {self.settings}: {exc}") from exc
         except TypeError as exc:  # a setting of the wrong type that the backend's constructor refused
             raise ParameterTypeError(f"solver={requested!r}: a setting has the wrong type ({exc})") from exc
@@ -204,7 +208,7 @@ class MPCWorkspace:
             vr[...] = ref  # the d_hat entries stay 0: like step_vectors(x, u_prev, ref), solve() predicts without it
         except (AttributeError, TypeError, ValueError):  # not an array, or not numeric: the validators word it
             return None
-        if not math.isfinite(v.dot(v)):  # NaN / inf in an input (or an overflowing square): the validators decide
+        if not v.dot(v) <= _MAX_SQUARE:  # NaN / inf / a value near MAX_MAGNITUDE in an input: the validators decide
             return None
         out = M.dot(v)
         return out[self._sq], out[self._sl], out[self._su]
