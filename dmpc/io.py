@@ -13,11 +13,28 @@ spreadsheet without the metadata.  Floats are written with ``repr`` (exact
 round trip).
 
 Saving is atomic: the result is written to a sibling temporary directory,
-then renamed into place, so an interrupted save leaves an older result
-untouched; an existing result is replaced only with ``overwrite=True``.
+flushed to the disk, then put in place in one step (a rename that cannot
+replace a directory for a new target; an atomic exchange of the two
+directories, ``renameat2(RENAME_EXCHANGE)``, when overwriting), so an
+interrupted save leaves an older result untouched.  The rules:
+
+- an existing result is replaced only with ``overwrite=True``, and files that
+  are not a saved result (no ``meta.json``) never are;
+- of concurrent saves into one directory exactly one wins: each holds an
+  exclusive ``flock`` of ``.NAME.lock`` beside the target while it checks and
+  installs (the kernel releases it if the process dies), and a save that
+  finds it held is refused at once with :class:`SaveConflictError`;
+- a symbolic link is followed as ``open()`` follows it: the directory it
+  points to is written (a dangling link creates it), a link loop is refused;
+  nothing is left beside the link or the target;
+- every operating-system error (permissions, a full disk) is a
+  :class:`ResultFileError` naming the target, and nothing there changed.
+
 Loading checks the SHA-256 of every table and of the metadata itself, the
 table's columns and index values against the metadata, and the array shapes
-and dtypes; any mismatch raises :class:`ResultFileError` naming the file.
+and dtypes; any mismatch, and any file that does not parse, raises
+:class:`ResultFileError` naming the file: a load returns the exact saved
+arrays or raises.
 """
 
 from __future__ import annotations

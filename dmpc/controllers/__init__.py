@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from ..errors import ParameterError
+from ..errors import DMPCError, ParameterError
 from .contract import Controller, Inbox, Plan, StepInfo
 from .mpc import CondensedMPC
 from .nmpc import UnicycleNMPC
@@ -54,9 +54,14 @@ def build(spec: Mapping[str, Any]) -> Controller:
         raise ParameterError(f"a controller spec is a mapping with a 'type' key, got {spec!r}")
     _load_builtin()
     kind = spec["type"]
-    if kind not in _BUILDERS:
+    if not isinstance(kind, str) or kind not in _BUILDERS:
         raise ParameterError(f"unknown controller type {kind!r}; known: {sorted(_BUILDERS)}")
-    return _BUILDERS[kind](spec)
+    try:
+        return _BUILDERS[kind](spec)
+    except DMPCError:
+        raise
+    except (TypeError, ValueError, KeyError, IndexError, AttributeError, OverflowError) as exc:
+        raise ParameterError(f"the {kind} spec is not valid ({type(exc).__name__}: {exc})") from exc
 
 
 def _load_builtin() -> None:

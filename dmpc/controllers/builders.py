@@ -5,9 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-import numpy as np
-
-from ..errors import ParameterError
+from ..errors import ParameterError, ParameterTypeError
 from ..models import LinearModel, double_integrator, single_integrator
 from . import register_builder
 from .mpc import CondensedMPC
@@ -28,19 +26,20 @@ def _check_keys(spec: Mapping[str, Any], known: set[str]) -> None:
 
 
 def _box(value: Any) -> Any:
-    if value is None:
-        return None
-    return tuple(np.asarray(side, dtype=float) for side in value)
+    """Return a ``[lower, upper]`` pair of a spec as the tuple the controllers validate (anything else as is)."""
+    return tuple(value) if isinstance(value, list) else value
 
 
 def model_from_spec(spec: Mapping[str, Any]) -> LinearModel:
     """Return a linear model from ``{"A", "B", "T", ...}`` or ``{"kind": "single_integrator", ...}``."""
+    if not isinstance(spec, Mapping):
+        raise ParameterTypeError(f"a model spec is a mapping ({{'A', 'B', 'T'}} or {{'kind': ...}}), got {spec!r}")
     spec = dict(spec)
     kind = spec.pop("kind", None)
     if kind is None:
         return LinearModel.from_description(spec)
     factories = {"single_integrator": single_integrator, "double_integrator": double_integrator}
-    if kind not in factories:
+    if not isinstance(kind, str) or kind not in factories:
         raise ParameterError(f"model kind must be one of {sorted(factories)}, got {kind!r}")
     return factories[kind](**spec)
 
@@ -52,8 +51,11 @@ def build_condensed(spec: Mapping[str, Any]) -> CondensedMPC:
     kwargs = {k: spec[k] for k in ("Q", "R", "Qf", "S", "soft_state", "soft_penalty", "solver_settings")
               if spec.get(k) is not None}  # fmt: skip
     kwargs.update({k: _box(spec.get(k)) for k in ("u_bounds", "du_bounds", "x_bounds")})
-    return CondensedMPC(model_from_spec(spec["model"]), int(spec["Hp"]), int(spec["Hu"]),
-                        form=spec.get("form", "incremental"), **kwargs)  # fmt: skip
+    missing = [k for k in ("model", "Hp", "Hu") if k not in spec]
+    if missing:
+        raise ParameterError(f"CondensedMPC spec has no {', '.join(missing)}")
+    return CondensedMPC(model_from_spec(spec["model"]), spec["Hp"], spec["Hu"], form=spec.get("form", "incremental"),
+                        **kwargs)  # fmt: skip
 
 
 @register_builder("UnicycleNMPC")

@@ -72,7 +72,7 @@ import numpy as np
 from ..errors import DimensionError, ParameterError
 from ..fixedtime.signals import implicit_observer_step
 from ..plants.ode import substeps_of
-from ..validation import positive_float
+from ..validation import numbers, positive_float
 from . import register_builder
 from .contract import Inbox, StepInfo
 
@@ -278,7 +278,7 @@ class FixedTimeAgent:
         missing = [name for name in self._needs if not callable(getattr(protocol, name, None))]
         if missing:
             raise ParameterError(f"protocol {type(protocol).__name__} lacks the local law(s) {missing}")
-        if scheme not in SCHEMES:
+        if not isinstance(scheme, str) or scheme not in SCHEMES:
             raise ParameterError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
         self.protocol = protocol
         self.T = positive_float("T", T)
@@ -292,7 +292,7 @@ class FixedTimeAgent:
     def _initial_estimates(self, xhat0: object) -> np.ndarray | None:
         if xhat0 is None:
             return None
-        arr = np.array(xhat0, dtype=float)
+        arr = numbers("xhat0", xhat0, f"(N, {self.n})").copy()
         if self.n == 1 and arr.ndim == 1:
             arr = arr[:, None]
         if arr.ndim != 2 or arr.shape[1] != self.n:

@@ -80,6 +80,19 @@ def test_condensed_mpc_solve_with_one_wrong_input(option, value):
         assert not info.success or np.isfinite(plan).all()
 
 
+_SPEC = dmpc.CondensedMPC(models.double_integrator(0.1), Hp=4, Hu=2, u_bounds=(-1, 1)).describe()
+
+
+@settings(FAST)
+@given(key=st.sampled_from(sorted(_SPEC)), value=WRONG, model_key=st.sampled_from(["A", "B", "T", "C"]))
+def test_controller_specs_with_one_wrong_entry(key, value, model_key):
+    from dmpc import controllers
+
+    spec = {**_SPEC, key: value}
+    clean(lambda: controllers.build(spec))
+    clean(lambda: controllers.build({**_SPEC, "model": {**_SPEC["model"], model_key: value}}))
+
+
 _MODELS = {
     "single_integrator": (models.single_integrator, {"T": 0.1, "dim": 1}),
     "double_integrator": (models.double_integrator, {"T": 0.1, "dim": 1, "output": "position"}),
