@@ -608,6 +608,38 @@ def load_arrays(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray], di
         ``path`` is not a path (a number, ``None``...).
     """
     root = _path_argument("path", path)
+    for attempt in range(_LOAD_ATTEMPTS):
+        before = _identity(root)
+        try:
+            arrays, doc = _load(root)
+            break
+        except ResultFileError:
+            # a save that replaced the directory while it was read (an atomic exchange) makes the files of two
+            # results meet: read the new one again; a directory that did not change is really damaged
+            if attempt == _LOAD_ATTEMPTS - 1 or before is None or _identity(root) == before:
+                raise
+    paths = doc.get("meta_strings", [])
+    keep = frozenset(tuple(p) for p in paths if isinstance(p, list) and all(isinstance(e, (str, int)) for e in p)) \
+        if isinstance(paths, list) else frozenset()  # fmt: skip
+    doc["meta"] = restore_nonfinite(doc.get("meta", {}), keep)
+    return arrays, doc
+
+
+#: Reads of a result that another save replaced meanwhile before a load gives up.
+_LOAD_ATTEMPTS = 5
+
+
+def _identity(root: Path) -> tuple[int, int, int] | None:
+    """Return the directory's (device, inode, change time), or ``None`` when it is not there."""
+    try:
+        st = os.stat(root)
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino, st.st_ctime_ns
+
+
+def _load(root: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """One read of the result at ``root`` (see :func:`load_arrays`)."""
     meta_file = root / "meta.json"
     try:
         if not meta_file.is_file():
@@ -618,10 +650,6 @@ def load_arrays(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray], di
         raise
     except OSError as exc:
         raise ResultFileError(f"cannot read the result at {root}: {_reason(exc)}") from exc
-    paths = doc.get("meta_strings", [])
-    keep = frozenset(tuple(p) for p in paths if isinstance(p, list) and all(isinstance(e, (str, int)) for e in p)) \
-        if isinstance(paths, list) else frozenset()  # fmt: skip
-    doc["meta"] = restore_nonfinite(doc.get("meta", {}), keep)
     return arrays, doc
 
 

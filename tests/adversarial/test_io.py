@@ -463,3 +463,40 @@ def test_arrays_a_table_cannot_hold_exactly_are_refused_before_writing(tmp_path)
     with pytest.raises(dmpc.ParameterError, match="not valid Unicode"):
         io.save_arrays(tmp_path / "r", {"a": np.array(["\udc80"])}, kind="probe", meta={})
     assert _leftovers(tmp_path) == []
+
+
+def test_a_load_while_another_process_overwrites_returns_one_whole_result(runs, tmp_path):
+    """Reads racing atomic exchanges never mix two results: each load is one of them, exactly."""
+    runs[0].save(tmp_path / "r")
+    ctx = multiprocessing.get_context("fork")
+    stop = ctx.Event()
+
+    def writer():
+        k = 0
+        while not stop.is_set():
+            runs[1 + k % 2].save(tmp_path / "r", overwrite=True)
+            k += 1
+
+    proc = ctx.Process(target=writer)
+    proc.start()
+    try:
+        loaded, refused = 0, 0
+        for _ in range(150):
+            try:
+                back = dmpc.load(tmp_path / "r")
+            except ResultFileError:
+                refused += 1  # only when the directory changed under five reads in a row (one read: ~20%)
+                continue
+            assert any(_same_result(back, r) for r in runs[:3])
+            loaded += 1
+    finally:
+        stop.set()
+        proc.join(timeout=60)
+    assert refused <= 5, (loaded, refused)
+
+
+def test_a_parent_that_is_a_file_is_a_named_error(runs, tmp_path):
+    (tmp_path / "f").write_text("precious")
+    with pytest.raises(ResultFileError, match=r"cannot save the result to .*f/r: (Not a directory|File exists)"):
+        runs[0].save(tmp_path / "f" / "r")
+    assert (tmp_path / "f").read_text() == "precious" and _leftovers(tmp_path, "f") == []
