@@ -18,7 +18,9 @@ SOLVED_INACCURATE = "solved_inaccurate"
 INFEASIBLE = "infeasible"
 MAX_ITER = "max_iter"
 FAILED = "failed"
-STATUSES = (SOLVED, SOLVED_INACCURATE, INFEASIBLE, MAX_ITER, FAILED)
+#: An answer whose residuals or estimated forward error failed the check after the solve (not usable).
+INACCURATE = "inaccurate"
+STATUSES = (SOLVED, SOLVED_INACCURATE, INFEASIBLE, MAX_ITER, FAILED, INACCURATE)
 
 
 @dataclass(slots=True)

@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from . import kernel
+from . import kernel, verify
 from .base import FAILED, INFEASIBLE, MAX_ITER, SOLVED, Solution
 from .daqp_backend import DEFAULT_SETTINGS as DAQP_SETTINGS
 from .errors import QPError
@@ -82,7 +82,10 @@ class BatchedSolution:
         Wall time of the whole call in seconds.
     stats : dict
         Counts per method (``unconstrained``, ``warm_hits``, ``enumerated``,
-        ``fallbacks``, ``infeasible``) and ``rounds`` (batched rounds run).
+        ``fallbacks``, ``infeasible``, ``recovered``, ``inaccurate``) and ``rounds`` (batched rounds run).
+    residuals : numpy.ndarray, shape (N, 3)
+        ``(primal, dual, complementarity)`` of each answer, checked after the solve
+        (:mod:`solvers.verify`); a status is ``"solved"`` only when they are within the tolerances.
     """
 
     z: np.ndarray
@@ -93,12 +96,14 @@ class BatchedSolution:
     method: np.ndarray
     solve_time: float
     stats: dict[str, int] = field(default_factory=dict)
+    residuals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     def solution(self, i: int) -> Solution:
         """Return agent ``i``'s result as a :class:`~solvers.base.Solution`."""
         return Solution(
             self.z[i].copy(), self.y[i].copy(), str(self.status[i]), int(self.iterations[i]),
-            self.solve_time / max(1, self.z.shape[0]), bool(self.found[i]), {"method": int(self.method[i])},
+            self.solve_time / max(1, self.z.shape[0]), bool(self.found[i]),
+            {"method": int(self.method[i]), **({"residuals": self.residuals[i].copy()} if self.residuals.size else {})},
         )  # fmt: skip
 
 
@@ -196,6 +201,7 @@ class BatchedQP:
         self._kernel = None
         if self.engine == "kernel":
             self._kernel = kernel.SharedKernel(self.P, self.C, primal_tol=self.primal_tol)
+        self._cond = self._kernel.cond if self._kernel is not None else float(kernel.exact_cond(self.P))
         self.reset()
 
     def reset(self, N: int = 0) -> None:
@@ -374,7 +380,6 @@ class BatchedQP:
             Z[done] -= yd @ self._CPinv
             Y[done] = self._scatter(yd, l[done], u[done], lo[done], hi[done])
         # DAQP for the rest, warm-started from the previous working set (in original row numbering).
-        n_inf = 0
         if leftover.size:
             model = self._daqp_model(q, l, u)
             prev = self._act[leftover]
@@ -398,9 +403,23 @@ class BatchedQP:
                 status[bi] = np.where(bf == -1, INFEASIBLE, np.where(bf == -4, MAX_ITER, FAILED))
                 Z[bi] = np.nan
                 Y[bi] = np.nan
-                n_inf = int(np.sum(bf == -1))
-        stats.update(fallbacks=len(leftover), infeasible=int(n_inf))
-        return BatchedSolution(Z, Y, status, status == SOLVED, iters, method, time.perf_counter() - start, stats)
+        res = self._verify(q, l, u, Z, Y, status, method, stats)
+        stats.update(fallbacks=len(leftover), infeasible=int(np.sum(status == INFEASIBLE)))
+        return BatchedSolution(Z, Y, status, status == SOLVED, iters, method, time.perf_counter() - start, stats, res)
+
+    def _verify(self, q, l, u, Z, Y, status, method, stats) -> np.ndarray:
+        """Check the numpy engine's answers as the kernel's are checked (:func:`solvers.kernel.verify_batch`)."""
+        names = list(kernel.STATUS_NAMES)
+        code = np.array([names.index(str(s)) if str(s) in names else 3 for s in status], dtype=np.int64)
+        work = np.sign(np.nan_to_num(Y)).astype(np.int8)
+        cond = np.full(q.shape[0], self._cond)
+        res, how = kernel.verify_batch(self.P, q, self.C, l, u, Z, Y, code, work, cond, self.primal_tol,
+                                       verify.DUAL_TOL)  # fmt: skip
+        status[:] = kernel.STATUS_NAMES[code]
+        rec = np.flatnonzero(how) if how is not None else np.zeros(0, dtype=int)
+        method[rec] = FALLBACK
+        stats.update(recovered=int(rec.size), inaccurate=int(np.sum(code == 4)))
+        return res
 
     def _solve_kernel(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, start: float) -> BatchedSolution:
         """All members in one call of the compiled kernel, warm-started from their working sets."""
@@ -410,18 +429,25 @@ class BatchedQP:
         code = np.empty(N, dtype=np.int64)
         iters = np.zeros(N, dtype=np.int64)
         warm = self._work.any(axis=1)
-        self._kernel.solve_unchecked(np.ascontiguousarray(q), np.ascontiguousarray(l), np.ascontiguousarray(u),
-                                     self._work, Z, Y, code, iters)  # fmt: skip
+        q, l, u = np.ascontiguousarray(q), np.ascontiguousarray(l), np.ascontiguousarray(u)
+        fast = self._kernel.solve_unchecked(q, l, u, self._work, Z, Y, code, iters)
+        res, how = self._kernel.verify(q, l, u, Z, Y, code, self._work, fast)
         status = kernel.STATUS_NAMES[code].astype("<U17")
         found = code == 0
         active = self._work.any(axis=1)
         method = np.where(iters > 0, ENUMERATED, np.where(active & warm, WARM_SET, UNCONSTRAINED)).astype(np.int8)
+        n_rec = 0
+        if how is not None:
+            rec = np.flatnonzero(how)
+            method[rec] = FALLBACK
+            n_rec = int(rec.size)
         stats = {
             "unconstrained": int(np.sum(found & (method == UNCONSTRAINED))),
             "warm_hits": int(np.sum(found & (method == WARM_SET))), "enumerated": int(np.sum(found & (iters > 0))),
-            "rounds": 0, "fallbacks": 0, "infeasible": int(np.sum(code == 1)),
+            "rounds": 0, "fallbacks": n_rec, "infeasible": int(np.sum(code == 1)), "recovered": n_rec,
+            "inaccurate": int(np.sum(code == 4)),
         }  # fmt: skip
-        return BatchedSolution(Z, Y, status, found, iters, method, time.perf_counter() - start, stats)
+        return BatchedSolution(Z, Y, status, found, iters, method, time.perf_counter() - start, stats, res)
 
     def _daqp_model(self, q: np.ndarray, l: np.ndarray, u: np.ndarray) -> Any:
         """Return the persistent DAQP model of the fallback (set up on first use)."""

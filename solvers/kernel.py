@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import verify
 from .errors import QPError
 
 try:  # numba is a core dependency; the DAQP loop below stands in where it does not install
@@ -51,8 +52,8 @@ except ImportError:  # pragma: no cover - exercised by the tests through the fla
 AVAILABLE = njit is not None
 
 #: Status codes of the kernel, as :data:`solvers.base.STATUSES` strings.
-_SOLVED, _INFEASIBLE, _MAX_ITER, _FAILED = 0, 1, 2, 3
-STATUS_NAMES = np.array(["solved", "infeasible", "max_iter", "failed"])
+_SOLVED, _INFEASIBLE, _MAX_ITER, _FAILED, _INACCURATE = 0, 1, 2, 3, 4
+STATUS_NAMES = np.array(["solved", "infeasible", "max_iter", "failed", "inaccurate"])
 
 __all__ = ["AVAILABLE", "KernelSolution", "SharedKernel", "kkt_residuals", "solve_batch"]
 
@@ -68,7 +69,9 @@ class KernelSolution:
     y : numpy.ndarray, shape (N, m)
         Multipliers, OSQP convention (positive on active upper bounds, negative on lower ones).
     status : numpy.ndarray of str, shape (N,)
-        ``"solved"``, ``"infeasible"``, ``"max_iter"`` or ``"failed"`` per member.
+        ``"solved"`` (the residuals checked, see :mod:`solvers.verify`), ``"infeasible"`` (confirmed by a
+        linear program on the constraints), ``"max_iter"``, ``"failed"`` or ``"inaccurate"`` (an answer
+        whose residuals or estimated forward error are out of tolerance; ``z`` is NaN) per member.
     found : numpy.ndarray of bool, shape (N,)
     iterations : numpy.ndarray of int, shape (N,)
         Working-set changes per member (0: the warm set, or the unconstrained minimiser, was optimal).
@@ -79,7 +82,16 @@ class KernelSolution:
     engine : str
         ``"numba"`` (the compiled kernel) or ``"daqp-loop"`` (the fallback).
     stats : dict
-        ``{"solved", "infeasible", "max_iter", "failed", "warm_hits"}`` counts.
+        ``{"solved", "infeasible", "max_iter", "failed", "inaccurate", "warm_hits", "recovered"}`` counts.
+    residuals : numpy.ndarray, shape (N, 3)
+        ``(primal, dual, complementarity)`` of the answer each status is based on
+        (:func:`solvers.verify.residuals`; infinite where there is none).
+    recovered : numpy.ndarray of str, shape (N,)
+        How a member that failed the first check got its answer: ``""`` (first solve),
+        ``"polish"``, ``"daqp"`` or ``"daqp+polish"`` (:func:`solvers.verify.recover`).
+    cond : numpy.ndarray, shape (N,)
+        ``cond(H)`` of each member (exact for a shared ``H``; per member, a lower bound from the
+        Cholesky pivots, replaced by the exact value where it exceeds ``1e6``).
     """
 
     z: np.ndarray
@@ -91,6 +103,9 @@ class KernelSolution:
     solve_time: float
     engine: str
     stats: dict[str, int] = field(default_factory=dict)
+    residuals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    recovered: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype="<U11"))
+    cond: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 # ---------------------------------------------------------------------------- the compiled core
@@ -354,22 +369,182 @@ def _fail(Z, Y, work, i):  # pragma: no cover - compiled
     work[i, :] = 0
 
 
+def _check_member(Hi, Ai, fi, loi, hii, z, y, W, k, primal_tol, dual_limit, comp_tol, v, r, out):  # pragma: no cover
+    """Check one answer right after it is formed; return ``True`` when it certainly passes.
+
+    Unscaled residuals (upper bounds of the scaled ones of :mod:`solvers.verify`, whose scales are
+    >= 1) from the data: the bound violation of ``v = A z`` computed directly, ``|H z + f + A_W' y_W|``
+    and ``|y_j| |v_j - bound_j|`` over the working set ``W[:k]``; written to ``out`` (3,).  ``False``
+    means "check in full" (the caller computes the scaled residuals), not "wrong".
+    """
+    n = z.shape[0]
+    m = Ai.shape[0]
+    pviol = 0.0
+    for j in range(m):
+        t = 0.0
+        for a in range(n):
+            t += Ai[j, a] * z[a]
+        v[j] = t
+        d = max(t - hii[j], loi[j] - t)
+        if d > pviol:
+            pviol = d
+    for a in range(n):
+        t = fi[a]
+        for b in range(n):
+            t += Hi[a, b] * z[b]
+        r[a] = t
+    for q in range(k):
+        j = W[q]
+        c = y[j]
+        for a in range(n):
+            r[a] += Ai[j, a] * c
+    dres = 0.0
+    for a in range(n):
+        dres = max(dres, abs(r[a]))
+    cres = 0.0
+    for q in range(k):
+        j = W[q]
+        c = y[j]
+        if c > 0.0:
+            cres = max(cres, c * abs(hii[j] - v[j]))
+        elif c < 0.0:
+            cres = max(cres, -c * abs(v[j] - loi[j]))
+    out[0] = pviol
+    out[1] = dres
+    out[2] = cres
+    return pviol <= primal_tol and dres <= dual_limit and cres <= comp_tol
+
+
+def _certify(i, Z, z0, F, Z0, Y, W, k, Az, LO, HI, A, H, FF, norms, primal_tol, dual_limit, comp_tol,
+             RAW):  # pragma: no cover  # fmt: skip
+    """Prove that a shared-``H`` answer passes the check of :mod:`solvers.verify`; ``True`` if it does.
+
+    Mostly from rounding-error bounds, at O(n + |W|) cost: the answer ``z = z0 - sum_W AHi_q y_q``
+    (``z0 = -H^-1 f``, ``F = |f|``, ``Z0 = |z0|``) and the kernel's own ``Az`` (computed as ``A z0 - K y``,
+    within ``primal_tol / 2`` of every bound) differ from the exact ``A z`` by at most
+    ``E_j = a1_j C + gamma krow_j sum|y|`` (standard bounds ``gamma sum |terms|``,
+    ``gamma = 4 (n + m + 2) eps``; ``a1`` the rows' 1-norms, ``krow`` the largest ``|K_jq|`` of each row),
+    and ``|H z + f + A'y| <= (rho + gamma |H| |H^-1|) (|f| + sum |y_q| |A_q|_1) + |H| e_z``
+    (``rho = |H H^-1 - I|``, ``e_z`` the bound on ``|z - z*|``).  Where a bound is not small enough, the
+    quantity is computed directly from the data (the rows whose bound does not certify them; the
+    stationarity residual).  ``RAW[i]`` receives upper bounds of the scaled residuals (their scales
+    bounded from below: ``s_j >= 1``, ``D >= max(1, |f|, sum |y_q| |A_q|_1 / n)``).  ``False`` means
+    "check in full" (the caller computes the scaled residuals), not "wrong".
+    ``norms = (a1 (m,), ahi (m,), krow (m,), [hnorm, hinv, rho, gamma, max a1, max krow, max ahi])``.  Member ``i``'s
+    rows of ``Z``, ``Y``, ``LO``, ``HI``, ``FF`` and ``RAW`` are read by index.
+    """
+    a1, _, krow, sc = norms
+    hnorm, hinv, rho, gamma, a1max, krowmax = sc[0], sc[1], sc[2], sc[3], sc[4], sc[5]
+    n = z0.shape[0]
+    m = Az.shape[0]
+    sumy = 0.0
+    cg = 0.0  # max |y_q| |Az_q - bound_q| over the working set
+    for q in range(k):
+        j = W[q]
+        c = Y[i, j]
+        if c > 0.0:
+            g = c * (HI[i, j] - Az[j])
+            sumy += c
+        else:
+            g = c * (Az[j] - LO[i, j])
+            sumy -= c
+        if g < 0.0:
+            g = -g
+        if g > cg:
+            cg = g
+    sy1 = sc[6] * sumy  # sum |y_q| |AHi_q| <= max |AHi_q| sum |y_q|
+    sy2 = a1max * sumy
+    ez = gamma * (hinv * F + Z0 + sy1)  # |z - z*|, elementwise
+    C = ez + gamma * (hinv * F + 2.0 * Z0 + 2.0 * hinv * sy2)
+    gy = gamma * sumy
+    D = max(1.0, F, sy2 / n)
+    Emax = a1max * C + gy * krowmax
+    half = 0.5 * primal_tol
+    dres = (rho + gamma * hnorm * hinv) * (F + sy2) + hnorm * ez
+    cb = cg + sumy * Emax
+    if dres <= dual_limit * D and Emax <= half and cb <= comp_tol * D:  # the common case: the bounds certify all
+        RAW[i, 0] = half + Emax
+        RAW[i, 1] = dres / D
+        RAW[i, 2] = cb / D
+        return True
+    RAW[i, 0] = np.inf
+    RAW[i, 2] = np.inf
+    dres /= D
+    if not dres <= dual_limit:  # the bound does not certify it: the residual itself (unscaled)
+        dres = 0.0
+        for a in range(n):
+            t = FF[i, a]
+            for b in range(n):
+                t += H[b, a] * Z[i, b]  # H symmetric: its rows are its columns
+            for q in range(k):
+                t += A[W[q], a] * Y[i, W[q]]
+            dres = max(dres, abs(t))
+        if not dres <= dual_limit:
+            RAW[i, 1] = dres
+            return False
+    RAW[i, 1] = dres
+    pv = half + Emax
+    if not Emax <= half:  # row by row: the rows the bound does not certify are computed directly
+        pv = 0.0
+        for j in range(m):
+            E = a1[j] * C + gy * krow[j]
+            x = Az[j]
+            d = max(x - HI[i, j], LO[i, j] - x, 0.0) + E
+            if d > primal_tol:
+                t = 0.0
+                for a in range(n):
+                    t += A[j, a] * Z[i, a]
+                d = max(t - HI[i, j], LO[i, j] - t, 0.0)
+                if not d <= primal_tol:
+                    return False
+            pv = max(pv, d)
+    cb = 0.0
+    for q in range(k):
+        j = W[q]
+        c = Y[i, j]
+        E = a1[j] * C + gy * krow[j]
+        x = Az[j]
+        g = (abs(HI[i, j] - x) if c > 0.0 else abs(x - LO[i, j])) + E
+        cj = abs(c) * g / D
+        if cj > comp_tol:
+            t = 0.0
+            for a in range(n):
+                t += A[j, a] * Z[i, a]
+            cj = abs(c) * (abs(HI[i, j] - t) if c > 0.0 else abs(t - LO[i, j])) / D
+            if not cj <= comp_tol:
+                return False
+        cb = max(cb, cj)
+    RAW[i, 0] = pv
+    RAW[i, 2] = cb
+    return True
+
+
 def _shared_batch(Hinv, AHi, K, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_tol,
-                  max_iter):  # pragma: no cover  # fmt: skip
-    """Members sharing ``H`` (with ``Hinv``, ``AHi = A H^-1`` (m, n), ``K = A H^-1 A'`` precomputed)."""
+                  max_iter, H, dual_limit, comp_tol, ok, raw, norms):  # pragma: no cover  # fmt: skip
+    """Members sharing ``H`` (with ``Hinv``, ``AHi = A H^-1`` (m, n), ``K = A H^-1 A'`` precomputed).
+
+    Each answer gets the fast check of :func:`_certify` (``ok[i]``; ``raw[i]``, upper bounds of its scaled
+    residuals).  The kernel meets the bounds within ``primal_tol / 2``: the other half is the margin
+    the rounding bounds use.
+    """
     N, n = f.shape
     m = A.shape[0]
     have = np.ones(m, dtype=np.bool_)
     L = np.eye(n)
     W, S, G, R, lam, lstar, g, t, Az, col, z0, Az0 = _scratch(n, m)
     for i in range(N):
+        ok[i] = False
+        F = 0.0
+        Z0 = 0.0
         for a in range(n):
             s = 0.0
             for b in range(n):
                 s -= Hinv[a, b] * f[i, b]
             z0[a] = s
+            F = max(F, abs(f[i, a]))
+            Z0 = max(Z0, abs(s))
         _matvec(A, z0, Az0)
-        st, it, k = _solve_member(K, have, False, L, A, Az0, lo[i], hi[i], work[i], Y[i], primal_tol, dep_tol,
+        st, it, k = _solve_member(K, have, False, L, A, Az0, lo[i], hi[i], work[i], Y[i], 0.5 * primal_tol, dep_tol,
                                   max_iter, W, S, lam, lstar, G, R, g, t, Az, col)  # fmt: skip
         if not _record(st, it, status, iters, Z, Y, work, i):
             continue
@@ -380,12 +555,17 @@ def _shared_batch(Hinv, AHi, K, A, f, lo, hi, work, Z, Y, status, iters, primal_
             c = Y[i, j]
             for a in range(n):
                 Z[i, a] -= AHi[j, a] * c
+        ok[i] = _certify(i, Z, z0, F, Z0, Y, W, k, Az, lo, hi, A, H, f, norms, primal_tol, dual_limit, comp_tol, raw)
 
 
-def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_tol, max_iter):  # pragma: no cover
+def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_tol, max_iter,
+                  cond, dual_tol, accuracy, comp_tol, ok, raw):  # pragma: no cover  # fmt: skip
     """Members with their own ``H[i]`` and ``A[i]`` (rows of ``K`` computed on demand).
 
     ``H`` (N or 1, n, n) and ``A`` (N or 1, m, n): a leading size of 1 is shared by every member (no copies).
+    ``cond[i]`` receives the ratio of the largest to the smallest Cholesky pivot of ``H[i]``, a lower
+    bound of ``cond(H[i])``; each answer gets the fast check (:func:`_check_member`, with the dual limit
+    ``min(dual_tol, accuracy / cond[i])``): ``ok[i]``, unscaled residuals ``raw[i]``.
     """
     N, n = f.shape
     m = A.shape[1]
@@ -393,19 +573,29 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
     K = np.empty((m, m))
     L = np.zeros((n, n))
     W, S, G, R, lam, lstar, g, t, Az, col, z0, Az0 = _scratch(n, m)
+    v = np.empty(m)
     for i in range(N):
+        ok[i] = False
         Ai = A[0] if A.shape[0] == 1 else A[i]
-        if not _chol(H[0] if H.shape[0] == 1 else H[i], n, L, 0):
+        Hi = H[0] if H.shape[0] == 1 else H[i]
+        if not _chol(Hi, n, L, 0):
             status[i] = _FAILED
             iters[i] = 0
+            cond[i] = np.inf
             _fail(Z, Y, work, i)
             continue
+        pmax = 0.0
+        pmin = np.inf
+        for a in range(n):
+            pmax = max(pmax, L[a, a] * L[a, a])
+            pmin = min(pmin, L[a, a] * L[a, a])
+        cond[i] = pmax / pmin if pmin > 0.0 else np.inf
         for a in range(n):
             col[a] = -f[i, a]
         _chol_solve(L, n, col, z0)  # z0 = -H^-1 f
         _matvec(Ai, z0, Az0)
         have[:] = False
-        st, it, _ = _solve_member(K, have, True, L, Ai, Az0, lo[i], hi[i], work[i], Y[i], primal_tol, dep_tol,
+        st, it, k = _solve_member(K, have, True, L, Ai, Az0, lo[i], hi[i], work[i], Y[i], primal_tol, dep_tol,
                                   max_iter, W, S, lam, lstar, G, R, g, t, Az, col)  # fmt: skip
         if not _record(st, it, status, iters, Z, Y, work, i):
             continue
@@ -417,6 +607,9 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
         _chol_solve(L, n, col, g)
         for a in range(n):
             Z[i, a] = z0[a] - g[a]
+        limit = min(dual_tol, accuracy / cond[i]) if cond[i] * n * 2.220446049250313e-16 <= accuracy else -1.0
+        ok[i] = _check_member(Hi, Ai, f[i], lo[i], hi[i], Z[i], Y[i], W, k, primal_tol, limit, comp_tol, v, col,
+                              raw[i])  # fmt: skip
 
 
 if AVAILABLE:
@@ -434,6 +627,10 @@ if AVAILABLE:
     _fail = _jit(_fail)
     _record = _jit(_record)
     _solve_member = _jit(_solve_member)
+    # The checks run once per member, right after its answer: inlined into the members' loops.
+    _inline = njit(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc", "contract"}, inline="always")
+    _check_member = _inline(_check_member)
+    _certify = _inline(_certify)
     _shared_batch = _jit(_shared_batch)
     _member_batch = _jit(_member_batch)
 
@@ -459,6 +656,7 @@ def _check_batch(H, f, A, lo, hi, working):
     for name, arr in (("H", H), ("f", f), ("A", A)):
         if not np.isfinite(arr).all():
             raise QPError(f"{name} must be finite")
+    H = symmetric(H)
     check_bounds(lo, hi)
     if working is None:
         working = np.zeros((N, m), dtype=np.int8)
@@ -469,15 +667,60 @@ def _check_batch(H, f, A, lo, hi, working):
     return H, f, A, lo, hi, working
 
 
+#: Largest asymmetry ``max |H - H'| / max(1, max |H|)`` that counts as rounding (``H`` is then symmetrised).
+SYMMETRY_TOL = 1e-10
+
+
+def symmetric(H: np.ndarray, name: str = "H") -> np.ndarray:
+    """Return ``(H + H') / 2`` of ``H`` (n, n) or (N, n, n), refusing an asymmetry beyond rounding.
+
+    The rule: ``max |H - H'| <= SYMMETRY_TOL max(1, max |H|)`` per member (the asymmetry of a product
+    like ``G' W G`` assembled in floating point) is symmetrised; anything larger is a wrong Hessian and
+    raises :class:`~solvers.errors.QPError` naming the member and the entry (the solvers read one
+    triangle only, so they would otherwise solve a different problem).
+    """
+    Ht = np.swapaxes(H, -1, -2)
+    diff = np.abs(H - Ht)
+    scale = np.maximum(1.0, np.abs(H).max(axis=(-2, -1)))
+    worst = diff.max(axis=(-2, -1))
+    bad = worst > SYMMETRY_TOL * scale
+    if np.any(bad):
+        if H.ndim == 3:
+            i = int(np.flatnonzero(bad)[0])
+            a, b = np.unravel_index(int(np.argmax(diff[i])), diff.shape[1:])
+            where = f"member {i}, "
+            hab, hba = H[i, a, b], H[i, b, a]
+        else:
+            a, b = np.unravel_index(int(np.argmax(diff)), diff.shape)
+            where, hab, hba = "", H[a, b], H[b, a]
+        raise QPError(f"{name} must be symmetric: {where}{name}[{a}, {b}] = {hab:.6g} but {name}[{b}, {a}] = "
+                      f"{hba:.6g} (asymmetries up to {SYMMETRY_TOL:g} max(1, |{name}|) are rounding, "
+                      "and symmetrised)")  # fmt: skip
+    if not worst.any():
+        return H
+    return np.ascontiguousarray(0.5 * (H + Ht))
+
+
 def check_bounds(lo: np.ndarray, hi: np.ndarray, names: tuple[str, str] = ("lo", "hi"), member: str = "member") -> None:
-    """Raise :class:`~solvers.errors.QPError` unless ``lo <= hi`` everywhere (NaN fails); one pass when valid."""
-    if (lo <= hi).all():  # a NaN compares False: NaN bounds fail here too
+    """Raise :class:`~solvers.errors.QPError` unless every row admits a point; one pass when valid.
+
+    ``lo <= hi`` everywhere (NaN fails), ``lo < +inf`` and ``hi > -inf`` (an infinite equality or a
+    bound no number meets); the message names the member and the row.
+    """
+    if (lo <= hi).all() and (lo < np.inf).all() and (hi > -np.inf).all():  # NaN compares False: fails here too
         return
     a, b = names
     if np.isnan(lo).any() or np.isnan(hi).any():
-        raise QPError(f"{a} and {b} must not contain NaN")
-    i, j = (int(v) for v in np.argwhere(lo > hi)[0])
-    raise QPError(f"{a} must not exceed {b}: {member} {i}, row {j}: {a} = {lo[i, j]:g} > {b} = {hi[i, j]:g}")
+        i, j = (int(v) for v in np.argwhere(np.isnan(lo) | np.isnan(hi))[0])
+        raise QPError(f"{a} and {b} must not contain NaN: {member} {i}, row {j}")
+    bad = np.argwhere(lo > hi)
+    if bad.size:
+        i, j = (int(v) for v in bad[0])
+        raise QPError(f"{a} must not exceed {b}: {member} {i}, row {j}: {a} = {lo[i, j]:g} > {b} = {hi[i, j]:g}")
+    i, j = (int(v) for v in np.argwhere((lo == np.inf) | (hi == -np.inf))[0])
+    what = "an infinite equality" if lo[i, j] == hi[i, j] else "a bound no number meets"
+    raise QPError(f"{member} {i}, row {j}: {a} = {lo[i, j]:g}, {b} = {hi[i, j]:g} is {what} "
+                  f"({a} must be < inf and {b} > -inf)")  # fmt: skip
 
 
 def _outputs(N: int, n: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -485,13 +728,103 @@ def _outputs(N: int, n: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return np.empty((N, n)), np.empty((N, m)), np.empty(N, dtype=np.int64), np.zeros(N, dtype=np.int64)
 
 
-def _result(Z, Y, code, iters, working, warm_in, start, engine):
+def _result(Z, Y, code, iters, working, warm_in, start, engine, res, how, cond):
     """Return the :class:`KernelSolution` of a call (a warm hit: solved, with its warm set kept unchanged)."""
     warm_hits = np.sum((code == _SOLVED) & (iters == 0) & np.all(warm_in == working, axis=1))
     status = STATUS_NAMES[code]
     stats = {str(name): int(np.sum(code == c)) for c, name in enumerate(STATUS_NAMES)}
     stats["warm_hits"] = int(warm_hits)
-    return KernelSolution(Z, Y, status, code == _SOLVED, iters, working, time.perf_counter() - start, engine, stats)
+    if how is None:
+        how = np.full(code.shape[0], "", dtype="<U11")
+    stats["recovered"] = int(np.count_nonzero(how))
+    return KernelSolution(Z, Y, status, code == _SOLVED, iters, working, time.perf_counter() - start, engine, stats,
+                          res, how, cond)  # fmt: skip
+
+
+def exact_cond(H: np.ndarray) -> np.ndarray:
+    """Return ``cond(H)`` (2-norm) of ``H`` (n, n) or each of (k, n, n); ``inf`` when not positive definite."""
+    w = np.linalg.eigvalsh(H)
+    lo, hi = w[..., 0], w[..., -1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(lo > 0, hi / np.where(lo > 0, lo, 1.0), np.inf)
+
+
+def dual_limit(cond: float, n: int, dual_tol: float) -> float:
+    """Return the unscaled stationarity residual below which an answer is certainly within the tolerances.
+
+    ``min(dual_tol, ACCURACY / cond)`` (the accuracy estimate of :mod:`solvers.verify`), or -1 when even an
+    exact answer would fail the estimate (``cond n eps > ACCURACY``: the full check decides).
+    """
+    if not cond * n * verify._EPS <= verify.ACCURACY:
+        return -1.0
+    return min(dual_tol, verify.ACCURACY / cond)
+
+
+def verify_batch(H, f, A, lo, hi, Z, Y, code, working, cond, primal_tol, dual_tol, fast=None):
+    """Check every member's answer after a solve and give the failures a second try (in place).
+
+    See :mod:`solvers.verify`: residuals within ``primal_tol`` / ``dual_tol``, an estimated forward error
+    within :data:`~solvers.verify.ACCURACY`, infeasibility confirmed by a linear program; a member
+    that fails gets :func:`~solvers.verify.recover`, and what still fails is ``"inaccurate"`` (a
+    solved claim that did not hold), ``"failed"`` (a feasible member called infeasible) or keeps its
+    ``"max_iter"`` / ``"failed"``, with a NaN answer.  ``cond`` (N,) is updated where a lower bound
+    above :data:`~solvers.verify.COND_CHECK` is replaced by the exact value.
+
+    ``fast`` is ``(ok (N,), raw (N, 3))`` of the compiled kernel's fast check (:func:`_check_member`): the
+    members it passed are not checked again (their unscaled residuals bound the scaled ones); without
+    it every member is checked in full.
+
+    Returns
+    -------
+    residuals : numpy.ndarray, shape (N, 3)
+        The scaled residuals, or for members the fast check passed their unscaled upper bounds.
+    recovered : numpy.ndarray of str, shape (N,), or None
+        ``None`` when every member passed the fast check (nothing was recovered).
+    """
+    N, n = f.shape
+    if fast is not None and fast[0].all():  # the common case: every answer passed the fast check (all solved)
+        return fast[1], None
+    how = np.full(N, "", dtype="<U11")
+    solved = code == _SOLVED
+    if fast is not None:
+        ok, res = fast
+        ok = ok & solved
+        res[~solved] = np.inf
+        todo = np.flatnonzero(~ok & solved)
+        if todo.size:
+            res[todo] = verify.residuals(H if H.ndim == 2 else H[todo], A if A.ndim == 2 else A[todo], f[todo],
+                                         lo[todo], hi[todo], Z[todo], Y[todo])  # fmt: skip
+    else:
+        ok = np.zeros(N, dtype=bool)
+        res = verify.residuals(H, A, f, lo, hi, Z, Y)
+    if H.ndim == 3:
+        big = np.flatnonzero(~ok & (cond > verify.COND_CHECK))
+        if big.size:
+            cond[big] = exact_cond(H[big])
+    good = ok | (solved & verify.passes(res, primal_tol, dual_tol) & verify.accurate(res, cond, n))
+    if good.all():
+        return res, how
+    for i in np.flatnonzero(~good):
+        Hi = H if H.ndim == 2 else H[i]
+        Ai = A if A.ndim == 2 else A[i]
+        if code[i] == _INFEASIBLE:
+            if verify.feasible_lp(Ai, lo[i], hi[i]) is False:
+                continue  # confirmed: no point satisfies the constraints
+        signs = working[i].copy() if solved[i] else None
+        got = verify.recover(Hi, f[i], Ai, lo[i], hi[i], signs, primal_tol, dual_tol, float(cond[i]))
+        if got is not None:
+            Z[i], Y[i], res[i], how[i] = got
+            code[i] = _SOLVED
+            working[i] = np.sign(Y[i]).astype(np.int8)
+            continue
+        if solved[i]:
+            code[i] = _INACCURATE
+        elif code[i] == _INFEASIBLE:
+            code[i] = _FAILED  # the constraints admit a point: the infeasibility claim was wrong
+        Z[i] = np.nan
+        Y[i] = np.nan
+        working[i] = 0
+    return res, how
 
 
 def solve_batch(
@@ -503,25 +836,30 @@ def solve_batch(
     working: np.ndarray | None = None,
     *,
     primal_tol: float = 1e-9,
+    dual_tol: float = verify.DUAL_TOL,
     max_iter: int | None = None,
     engine: str = "auto",
 ) -> KernelSolution:
-    """Solve N dense QPs ``min 0.5 z'H z + f'z  s.t.  lo <= A z <= hi`` in one call.
+    """Solve N dense QPs ``min 0.5 z'H z + f'z  s.t.  lo <= A z <= hi`` in one call, every answer checked.
 
     Parameters
     ----------
     H : array_like, shape (n, n) or (N, n, n)
-        Symmetric positive definite Hessian, shared or per member.
+        Symmetric positive definite Hessian, shared or per member (an asymmetry beyond rounding is
+        refused, see :func:`symmetric`).
     f : array_like, shape (N, n)
         Linear terms.
     A : array_like, shape (m, n) or (N, m, n)
         Constraint matrix, shared or per member.
     lo, hi : array_like, shape (N, m)
-        Bounds (``-inf`` / ``inf`` allowed, ``lo <= hi``; ``lo == hi`` is an equality).
+        Bounds (``-inf`` / ``inf`` allowed, ``lo <= hi``; ``lo == hi`` is an equality; ``lo = inf`` or
+        ``hi = -inf`` is refused).
     working : array_like of int8, shape (N, m), optional
         Warm start: the ``working`` of the previous call (+1 upper active, -1 lower, 0 inactive).
     primal_tol : float
-        Absolute tolerance on ``lo <= A z <= hi``.
+        Tolerance on ``lo <= A z <= hi`` (scaled by the rows' terms, :mod:`solvers.verify`).
+    dual_tol : float
+        Tolerance on the scaled stationarity and complementarity residuals (:mod:`solvers.verify`).
     max_iter : int, optional
         Working-set changes per member before it is reported ``"max_iter"`` (default ``10 (n + m)``).
     engine : {"auto", "numba", "daqp-loop"}
@@ -530,11 +868,14 @@ def solve_batch(
     Returns
     -------
     KernelSolution
+        ``"solved"`` only for answers whose residuals are within the tolerances (after a second try
+        where the first answer failed them, :func:`verify_batch`).
 
     Raises
     ------
     QPError
-        On a wrong shape, a non-finite ``H``, ``f`` or ``A``, NaN bounds or ``lo > hi``.
+        On a wrong shape, a non-finite ``H``, ``f`` or ``A``, an asymmetric ``H``, NaN bounds,
+        ``lo > hi``, or an infinite equality (the message names the member and the row).
     """
     start = time.perf_counter()
     H, f, A, lo, hi, working = _check_batch(H, f, A, lo, hi, working)
@@ -546,12 +887,20 @@ def solve_batch(
     out = _outputs(N, n, m)
     if engine == "daqp-loop":
         _daqp_loop(H, f, A, lo, hi, working, *out, primal_tol)
+        cond = np.broadcast_to(exact_cond(H), (N,)).copy()
     elif H.ndim == 2 and A.ndim == 2:  # both shared: factorise once for the whole fleet
-        SharedKernel(H, A, primal_tol=primal_tol, max_iter=max_iter).solve_unchecked(f, lo, hi, working, *out)
+        sk = SharedKernel(H, A, primal_tol=primal_tol, dual_tol=dual_tol, max_iter=max_iter)
+        fast = sk.solve_unchecked(f, lo, hi, working, *out)
+        cond = np.full(N, sk.cond)
     else:  # a shared H or A enters with a leading size of 1
+        cond = np.empty(N)
+        fast = (np.empty(N, dtype=np.bool_), np.empty((N, 3)))
         _member_batch(H if H.ndim == 3 else H[None], A if A.ndim == 3 else A[None], f, lo, hi, working, *out,
-                      primal_tol, DEP_TOL, max_iter)  # fmt: skip
-    return _result(*out, working, warm_in, start, engine)
+                      primal_tol, DEP_TOL, max_iter, cond, dual_tol, verify.ACCURACY, dual_tol, *fast)  # fmt: skip
+    if engine == "daqp-loop":
+        fast = None
+    res, how = verify_batch(H, f, A, lo, hi, out[0], out[1], out[2], working, cond, primal_tol, dual_tol, fast)
+    return _result(*out, working, warm_in, start, engine, res, how, cond)
 
 
 #: Relative Schur-complement pivot below which a new row counts as linearly dependent on the working set.
@@ -577,8 +926,8 @@ class SharedKernel:
         Shared symmetric positive definite Hessian.
     A : array_like, shape (m, n)
         Shared constraint matrix.
-    primal_tol : float
-        Absolute tolerance on the bounds.
+    primal_tol, dual_tol : float
+        Tolerances of the residual checks (:mod:`solvers.verify`).
     max_iter : int, optional
         Working-set changes per member (default ``10 (n + m)``).
 
@@ -587,7 +936,8 @@ class SharedKernel:
     The object keeps no per-member state: pass the previous call's ``working`` to warm-start.
     """
 
-    def __init__(self, H: np.ndarray, A: np.ndarray, *, primal_tol: float = 1e-9, max_iter: int | None = None):
+    def __init__(self, H: np.ndarray, A: np.ndarray, *, primal_tol: float = 1e-9, dual_tol: float = verify.DUAL_TOL,
+                 max_iter: int | None = None):  # fmt: skip
         if not AVAILABLE:
             raise QPError("SharedKernel needs numba, which is not available here")
         import scipy.linalg
@@ -597,6 +947,9 @@ class SharedKernel:
         n = self.H.shape[0]
         if self.H.shape != (n, n) or self.A.ndim != 2 or self.A.shape[1] != n:
             raise QPError(f"H must be (n, n) and A (m, n); got {self.H.shape} and {self.A.shape}")
+        if not (np.isfinite(self.H).all() and np.isfinite(self.A).all()):
+            raise QPError("H and A must be finite")
+        self.H = symmetric(self.H)
         self.n, self.m = n, self.A.shape[0]
         try:
             cho = scipy.linalg.cho_factor(self.H)
@@ -608,7 +961,22 @@ class SharedKernel:
         K = self.AHi @ self.A.T
         self.K = np.ascontiguousarray(0.5 * (K + K.T))  # (m, m)
         self.primal_tol = float(primal_tol)
+        self.dual_tol = float(dual_tol)
         self.max_iter = 10 * (n + self.m) if max_iter is None else int(max_iter)
+        #: ``cond(H)`` (2-norm), for the accuracy estimate of every answer.
+        self.cond = float(exact_cond(self.H))
+        self._limit = dual_limit(self.cond, n, self.dual_tol)
+        # Norms of the rounding-error bounds of the fast check (_bound_check).
+        a1 = np.abs(self.A).sum(axis=1)
+        hinv = float(np.abs(self.Hinv).sum(axis=1).max()) if n else 0.0
+        hnorm = float(np.abs(self.H).sum(axis=1).max()) if n else 0.0
+        gamma = 4.0 * (n + self.m + 2) * float(np.finfo(float).eps)
+        rho = float(np.abs(self.H @ self.Hinv - np.eye(n)).sum(axis=1).max()) if n else 0.0
+        krow = np.abs(self.K).max(axis=1, initial=0.0)
+        self._norms = (np.ascontiguousarray(a1), np.ascontiguousarray(np.abs(self.AHi).max(axis=1, initial=0.0)),
+                       np.ascontiguousarray(krow),
+                       np.array([hnorm, hinv, rho, gamma, float(a1.max(initial=0.0)), float(krow.max(initial=0.0)),
+                                 float(np.abs(self.AHi).max(initial=0.0))]))  # fmt: skip
 
     def solve(self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray, working: np.ndarray | None = None) -> KernelSolution:
         """Solve the members' QPs; ``f`` (N, n), ``lo`` and ``hi`` (N, m), ``working`` (N, m) int8 or None."""
@@ -616,13 +984,27 @@ class SharedKernel:
         _, f, _, lo, hi, working = _check_batch(self.H, f, self.A, lo, hi, working)
         warm_in = working.copy()
         out = _outputs(f.shape[0], self.n, self.m)
-        self.solve_unchecked(f, lo, hi, working, *out)
-        return _result(*out, working, warm_in, start, "numba")
+        fast = self.solve_unchecked(f, lo, hi, working, *out)
+        res, how = self.verify(f, lo, hi, *out[:3], working, fast)
+        return _result(*out, working, warm_in, start, "numba", res, how, np.full(f.shape[0], self.cond))
 
-    def solve_unchecked(self, f, lo, hi, working, Z, Y, code, iters) -> None:
-        """Solve into preallocated outputs without validation (callers that validated their inputs once)."""
+    def verify(self, f, lo, hi, Z, Y, code, working, fast=None) -> tuple[np.ndarray, np.ndarray]:
+        """Check answers of :meth:`solve_unchecked` in place (:func:`verify_batch`); return residuals, recovered."""
+        cond = np.full(f.shape[0], self.cond)
+        return verify_batch(self.H, f, self.A, lo, hi, Z, Y, code, working, cond, self.primal_tol, self.dual_tol,
+                            fast)  # fmt: skip
+
+    def solve_unchecked(self, f, lo, hi, working, Z, Y, code, iters) -> tuple[np.ndarray, np.ndarray]:
+        """Solve into preallocated outputs without validation (callers that validated their inputs once).
+
+        Returns the fast check ``(ok (N,), raw residuals (N, 3))`` for :meth:`verify`; the answers are not
+        trustworthy before :meth:`verify` has run.
+        """
+        N = f.shape[0]
+        ok, raw = np.empty(N, dtype=np.bool_), np.empty((N, 3))
         _shared_batch(self.Hinv, self.AHi, self.K, self.A, f, lo, hi, working, Z, Y, code, iters, self.primal_tol,
-                      DEP_TOL, self.max_iter)  # fmt: skip
+                      DEP_TOL, self.max_iter, self.H, self._limit, self.dual_tol, ok, raw, self._norms)  # fmt: skip
+        return ok, raw
 
 
 def _daqp_loop(H, f, A, lo, hi, working, Z, Y, code, iters, primal_tol) -> None:
