@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -156,6 +157,7 @@ class MPCWorkspace:
         self._sx, self._su_shape, self._sr = (n,), (m,), {1: (n,), 2: (mpc.Hp, n)}
         self._sq, self._sl, self._su = slice(0, nz), slice(nz, nz + nc), slice(nz + nc, nz + 2 * nc)
         self._nw, self._plan_shape = nw, (mpc.Hu, m)
+        self._ones = np.ones(nc)
 
     @property
     def backend(self) -> Any:
@@ -225,7 +227,9 @@ class MPCWorkspace:
         exception in ``extras["exception"]``): the agent falls back and the run goes on.
         """
         backend = self._backend if self._ready else self.backend
-        if not usable_qp_vectors(q, lo, hi):
+        ones = self._ones
+        # usable_qp_vectors(q, lo, hi), in three BLAS dots: q.q finite; sum(l) - sum(u) < inf (see there)
+        if not (math.isfinite(q.dot(q)) and float(lo.dot(ones)) - float(hi.dot(ones)) < math.inf):
             return self._failed(NONFINITE_STATUS, backend.name, (q, lo, hi), {})
         try:
             sol: Solution = backend.solve(q, lo, hi, warm=warm)
@@ -248,6 +252,10 @@ class MPCWorkspace:
 def usable_qp_vectors(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> Any:
     """Whether QP vectors can be handed to a backend: finite cost, bounds without NaN and no impossible infinity.
 
+    One test per vector: ``q . q`` is finite (a NaN, an infinity or an overflowing entry fails it) and
+    ``sum(l) - sum(u) < inf``: open sides (``l = -inf``, ``u = +inf``) make it ``-inf``, while a NaN,
+    ``l = +inf`` or ``u = -inf`` make it NaN or ``+inf``.
+
     Parameters
     ----------
     q : numpy.ndarray, shape (..., nz)
@@ -258,7 +266,8 @@ def usable_qp_vectors(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> Any:
     -------
     bool or numpy.ndarray of bool
     """
-    with np.errstate(invalid="ignore"):
-        ok = np.isfinite(q).all(axis=-1) & ~(np.isnan(lo) | (lo == np.inf)).any(axis=-1) \
-            & ~(np.isnan(hi) | (hi == -np.inf)).any(axis=-1)  # fmt: skip
-    return bool(ok) if np.ndim(ok) == 0 else ok
+    ones = np.ones(lo.shape[-1])
+    with np.errstate(over="ignore", invalid="ignore"):
+        if q.ndim == 1:
+            return math.isfinite(q.dot(q)) and float(lo.dot(ones)) - float(hi.dot(ones)) < math.inf
+        return np.isfinite(q).all(axis=-1) & (lo @ ones - hi @ ones < np.inf)
