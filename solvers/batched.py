@@ -385,8 +385,11 @@ class BatchedQP:
             prev = self._act[leftover]
             sense = np.zeros((leftover.size, self.nc), dtype=np.int32)
             sense[:, self._first] = np.where(prev > 0, 1, np.where(prev < 0, 3, 0))
-            flags = np.empty(leftover.size, dtype=np.int64)
+            flags = np.full(leftover.size, -99, dtype=np.int64)  # -99: DAQP could not be set up (a failed member)
             for j, i in enumerate(leftover):
+                if model is None:
+                    Z[i], Y[i] = np.nan, np.nan
+                    continue
                 model.update(f=q[i], bupper=u[i], blower=l[i], sense=sense[j])
                 x, _, flag, info = model.solve()
                 flags[j] = flag
@@ -450,14 +453,24 @@ class BatchedQP:
         return BatchedSolution(Z, Y, status, found, iters, method, time.perf_counter() - start, stats, res)
 
     def _daqp_model(self, q: np.ndarray, l: np.ndarray, u: np.ndarray) -> Any:
-        """Return the persistent DAQP model of the fallback (set up on first use)."""
+        """Return the persistent DAQP model of the fallback (set up on first use), ``None`` if DAQP refuses ``P``.
+
+        DAQP factorises ``P`` itself; on a Hessian it finds numerically singular its set-up fails
+        (exit flag < 0): the members that need it are then failed, and get the second try of
+        :func:`solvers.kernel.verify_batch`.
+        """
         if self._model is None:
             import daqp
 
-            self._model = daqp.Model()
-            self._model.setup(self.P, q[0], self.C, u[0], l[0])
-            self._model.settings = {**DAQP_SETTINGS, **self._daqp_settings}
-        return self._model
+            model = daqp.Model()
+            flag = model.setup(self.P, q[0], self.C, u[0], l[0])
+            code = flag[0] if isinstance(flag, tuple) else flag
+            if code is not None and int(code) < 0:
+                self._model = False
+            else:
+                model.settings = {**DAQP_SETTINGS, **self._daqp_settings}
+                self._model = model
+        return self._model or None
 
     def _take_pending(self) -> list[np.ndarray]:
         out, self._stall = self._stall, []

@@ -32,18 +32,22 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from ...errors import DimensionError, ParameterError
+from ...errors import DimensionError, ParameterError, ParameterTypeError
 from ...validation import as_array, as_bounds, positive_float, positive_int
 from .objective import avoidance_residuals, objective, parameter_offsets, parameter_symbols
 from .options import check_solver_options, dmpc_options
 from .unicycle import OMEGA_MAX, V_HARDWARE_MAX, V_SAFE, casadi_rk4, rk4_step, rollout
 
 __all__ = ["NMPCInfo", "NMPCSettings", "NMPCSolution", "UnicycleNMPC"]
+
+#: Largest horizon of the NMPC (the NLP is built symbolically, stage by stage; the RTI's condensed prediction
+#: matrix is (3 Hp, 2 Hp)): a horizon beyond it would take minutes and gigabytes before the first step.
+MAX_HP = 500
 
 #: Largest violation of the input and rate bounds a successful plan may have (IPOPT relaxes its bounds by
 #: ``bound_relax_factor = 1e-8``; the QPs of the RTI mode meet them to 1e-9).
@@ -174,6 +178,9 @@ class NMPCSettings:
         put = object.__setattr__
         put(self, "T", positive_float("T", self.T))
         put(self, "Hp", positive_int("Hp", self.Hp, minimum=2))
+        if self.Hp > MAX_HP:
+            raise ParameterError(f"Hp must be at most {MAX_HP} for the unicycle NMPC (its NLP and the RTI's "
+                                 f"condensed matrices grow with Hp and Hp^2), got {self.Hp}")  # fmt: skip
         put(self, "Q", _weight("Q", self.Q, 3, np.diag([10.0, 10.0, 1.0])))
         put(self, "R", _weight("R", self.R, 2, np.diag([0.5, 0.1])))
         put(self, "Qf", _weight("Qf", self.Qf, 3, 5.0 * self.Q))
@@ -807,6 +814,7 @@ class UnicycleNMPC:
         -------
         NMPCSolution
         """
+        solution = self._check_solution("solution", solution)
         U = _shift_rows(solution.U)
         if self._rti is not None:  # the same RK4 step in scalar arithmetic (fast path of the RTI mode)
             from .rti import rk4_pose
@@ -891,12 +899,35 @@ class UnicycleNMPC:
             Wrong shapes or non-finite values (the message names the parameter).
         """
         p, x = self._parameters(x, reference, u_prev, u_ref, neighbors, own_plan, consistency)
-        guess = warm_start if warm_start is not None else self.initial_guess(x)
-        if guess.X.shape != (self.Hp + 1, 3) or guess.U.shape != (self.Hp, 2) or guess.slack.shape != (self.Hp, self.M):
-            raise DimensionError("warm_start does not match this controller's horizon and neighbour slots")
+        guess = self.initial_guess(x) if warm_start is None else self._check_solution("warm_start", warm_start)
         if self._rti is not None:
             return self._solve_rti(p, guess, warm_start is None)
+        if not (np.isfinite(guess.X).all() and np.isfinite(guess.U).all() and np.isfinite(guess.slack).all()):
+            # IPOPT from a non-finite point evaluates NaNs: it starts cold instead, and says so.
+            U, info = self._solve_ipopt(p, self.initial_guess(x), None)
+            return U, replace(info, details={**info.details, "warm_start_refused": "not finite"})
         return self._solve_ipopt(p, guess, warm_start)
+
+    def _check_solution(self, name: str, sol: object) -> NMPCSolution:
+        """Return ``sol`` if it is an :class:`NMPCSolution` of this controller's shapes, else raise naming ``name``."""
+        if not isinstance(sol, NMPCSolution):
+            raise ParameterTypeError(f"{name} must be an NMPCSolution (from info.solution or shift), got "
+                                     f"{type(sol).__name__}")  # fmt: skip
+        Hp, M = self.Hp, self.M
+        shapes = {"X": (np.shape(sol.X), (Hp + 1, 3)), "U": (np.shape(sol.U), (Hp, 2)),
+                  "slack": (np.shape(sol.slack), (Hp, M))}  # fmt: skip
+        for field_name, (got, want) in shapes.items():
+            if got != want:
+                raise DimensionError(f"{name} does not match this controller's horizon and neighbour slots: "
+                                     f"{name}.{field_name} has shape {got}, expected {want}")  # fmt: skip
+        nx = self._offsets[3]
+        ng = self._lbg.size
+        for field_name, want in (("lam_x", nx), ("lam_g", ng)):
+            lam = getattr(sol, field_name)
+            if lam is not None and np.shape(lam) != (want,):
+                raise DimensionError(f"{name}.{field_name} must have shape ({want},) or be None, got "
+                                     f"{np.shape(lam)}")  # fmt: skip
+        return sol
 
     def _solve_ipopt(
         self, p: np.ndarray, guess: NMPCSolution, warm_start: NMPCSolution | None

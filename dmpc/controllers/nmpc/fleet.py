@@ -55,7 +55,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ...errors import DimensionError, ParameterError
+from ...errors import DimensionError, ParameterError, ParameterTypeError
 from ...validation import as_array
 from .rti import RTISolver
 from .sqp import Linearised, iterate
@@ -348,6 +348,8 @@ class FleetRTI:
         if len(warm) != N:
             raise DimensionError(f"warm_start must hold {N} entries (one per agent), got {len(warm)}")
         for i, w in enumerate(warm):
+            if w is not None and not isinstance(w, NMPCSol):
+                raise ParameterTypeError(f"warm_start[{i}] must be an NMPCSolution or None, got {type(w).__name__}")
             if w is not None and (np.shape(w.X) != (Hp + 1, 3) or np.shape(w.U) != (Hp, 2)):
                 raise DimensionError(f"warm_start[{i}] does not match the controller's horizon Hp = {Hp}")
         cold = np.array([w is None for w in warm], dtype=bool)
