@@ -77,6 +77,7 @@ nav:
       - For do-mpc users: do-mpc.md
       - Public API (overview): api.md
       - Architecture: architecture.md
+      - Reliability (what is guaranteed): reliability.md
   - Methods:
       - Formulation: formulation.md
       - Communication graphs: graphs.md

@@ -146,7 +146,7 @@ def _si_fleet(tmp_path: Path, name: str = "si", steps: int = 100, mode: str = "l
     return path
 
 
-def _wait_progress(out: Path, step: int, timeout: float = 90.0, agent: str | None = None) -> dict:
+def _wait_progress(out: Path, step: int, timeout: float = 180.0, agent: str | None = None) -> dict:
     """Wait until the recorder's progress says every agent (or ``agent``) completed ``step``."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -628,7 +628,10 @@ def test_fleet_up_survives_an_external_sigkill_of_one_agent(tmp_path):
 @fleet
 def test_ctrl_c_stops_fleet_up_cleanly_and_the_recorder_keeps_what_it_had(tmp_path):
     # Lockstep, the harder case: an agent may be waiting (up to `timeout` = 20 s) for a neighbour that has
-    # already stopped; it stops waiting.  5000 steps: interrupted long before the end.
+    # already stopped; it stops waiting.  5000 steps: interrupted long before the end.  What the 15 s bound
+    # means is asserted, not an idle machine's wall time: no member waited out its 20 s timeout (each agent
+    # reports how long after the signal it stopped), none had to be killed (each stop phase of the launcher
+    # is bounded: 6 s for the agents, 6 s for the recorder), every process is gone, and the exit code is 130.
     steps = 5000
     path = _si_fleet(tmp_path, "interrupt", steps=steps, mode="lockstep")
     out = tmp_path / "run"
@@ -637,20 +640,23 @@ def test_ctrl_c_stops_fleet_up_cleanly_and_the_recorder_keeps_what_it_had(tmp_pa
         _wait_progress(out, 20)
         launcher.send_signal(signal.SIGINT)  # what Ctrl-C on its terminal sends (the members run in their own sessions)
         t_sigint = time.monotonic()
-        output, _ = launcher.communicate(timeout=90)
+        output, _ = launcher.communicate(timeout=120)
         stop_seconds = time.monotonic() - t_sigint
     finally:
         if launcher.poll() is None:
             launcher.kill()
             launcher.wait()
-    print(f"\nfleet up stopped {stop_seconds:.1f} s after SIGINT")
-    assert stop_seconds < 15.0  # no member waited out its 20 s timeout (nor was killed: exit codes below)
+    launch = json.loads((out / "launch.json").read_text())
+    print(f"\nfleet up stopped {stop_seconds:.1f} s after SIGINT; its stop phases: {launch['stop']}")
     assert launcher.returncode == 130 and "interrupted" in output, output
     assert re.search(rf"interrupt: step \d+/{steps}", output), output  # the progress display
-    launch = json.loads((out / "launch.json").read_text())
-    assert launch["interrupted"] and all(code == 0 for code in launch["exit_codes"].values()), launch
+    assert launch["interrupted"] and launch["stop"]["killed"] == [], launch
+    assert all(code == 0 for code in launch["exit_codes"].values()), launch
     # The agents stopped between two steps; the recorder saved every step they ran, and only those.
     res = dmpc.load(out / "record")
+    latency = res.meta["runtime"]["stop_latency"]
+    assert set(latency) == {"0", "1", "2", "3"} and max(latency.values()) < 20.0, latency  # nobody waited 20 s
+    assert res.meta["runtime"]["stop_reasons"] == {str(i): "signal" for i in range(4)}
     completed = res.extras["completed"]
     reached = int(completed.max())
     assert np.all(completed >= 20) and reached < steps and res.meta["runtime"]["planned_steps"] == steps
@@ -664,7 +670,9 @@ def test_ctrl_c_stops_fleet_up_cleanly_and_the_recorder_keeps_what_it_had(tmp_pa
 
 @fleet
 def test_a_restarted_agent_rejoins_and_a_restarted_recorder_marks_its_gap(tmp_path):
-    steps = 500  # 25 s at 20 Hz: a restarted process takes several seconds to start on a loaded machine
+    # 1200 steps, 60 s at 20 Hz: a restarted process takes 5 to 25 s to start on a loaded machine (its imports), and
+    # a restarted recorder hears nothing for about one Zenoh lease (10 s) with access control on (docs/runtime.md).
+    steps = 1200
     path = _si_fleet(tmp_path, "restart", steps=steps, mode="free", rate=20.0)
     path.write_text(path.read_text().replace("mcap = false", "mcap = true"))
     _cli("fleet", "keys", str(path))  # members started one by one use the fleet's credentials; none mints its own
@@ -679,13 +687,13 @@ def test_a_restarted_agent_rejoins_and_a_restarted_recorder_marks_its_gap(tmp_pa
         saved = json.loads((state / "agent-3.json").read_text())
         killed_at = saved["step"]
         procs["3b"] = _popen("agent", str(path), "--id", "3", "--checkpoint", str(state / "agent-3.json"), "--resume")
-        _wait_progress(out, killed_at + 25, agent="3")  # it rejoined and runs again
+        _wait_progress(out, killed_at + 25, timeout=240.0, agent="3")  # it rejoined and runs again
         procs["recorder"].send_signal(signal.SIGKILL)
         procs["recorder"].wait()
         time.sleep(1.0)
         procs["recorder2"] = _popen("fleet", "record", str(path), "--out", str(out))
         for name in ("0", "1", "2", "3b", "recorder2"):
-            procs[name].wait(timeout=180)
+            procs[name].wait(timeout=300)
             assert procs[name].returncode == 0, (name, procs[name].stdout.read())
     finally:
         for p in procs.values():

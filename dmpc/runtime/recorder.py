@@ -9,7 +9,8 @@ checks each like any receiver does (:mod:`dmpc.transports.zenoh`), and
 appends each to a journal, ``journal.jsonl`` in its output directory, as it
 arrives.  When every agent has finished (or stopped: an agent silent for
 ``finish_timeout + 1`` s after another finished; or every agent silent for three
-times that), or on ``SIGTERM``/``SIGINT``,
+times that; or no agent heard at all for ``start_timeout`` and that, a recorder
+restarted after the fleet ended), or on ``SIGTERM``/``SIGINT``,
 it assembles the records with :func:`~dmpc.scheduler.team_result` into the
 result of the team's kind and saves it to ``<out>/record`` with
 ``result.save`` (``dmpc.load`` reads it back), and, with ``mcap=True``,
@@ -941,6 +942,9 @@ def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
             if heard_here and now - max(heard_here.values()) > 3 * linger:
                 stopped_by = "agents_silent"
                 break  # heard agents since it started, and then none for a while: the fleet is gone
+            if not heard_here and now - t_started > cfg.start_timeout + 3 * linger:
+                stopped_by = "nothing_heard"
+                break  # no agent for longer than any of them waits to start (restarted after the fleet ended?)
             stop.flag.wait(_PERIOD)
         with lock_state:
             have = builder.have()

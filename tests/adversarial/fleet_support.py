@@ -125,7 +125,7 @@ def popen(*args: str, env: dict | None = None) -> subprocess.Popen:
                             stderr=subprocess.STDOUT, text=True, cwd=ROOT, env=env)  # fmt: skip
 
 
-def wait_progress(out: Path, step: int, timeout: float = 120.0, agent: str | None = None) -> dict:
+def wait_progress(out: Path, step: int, timeout: float = 180.0, agent: str | None = None) -> dict:
     """Wait until the recorder's progress says every agent (or ``agent``) completed ``step``."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
