@@ -224,24 +224,82 @@ def solve_fixed(tol: float = 1e-10) -> dict[str, Any]:
             "dompc_status": str(dm.stats.get("return_status")), "u_ref": u_ref, "u_prev": u_prev}  # fmt: skip
 
 
-def run(steps: int) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    """Run the three closed loops interleaved for ``steps`` steps; return the per-step rows and the summary."""
-    ref = line_circle_pose(steps * T + 1.0, PATH["v_ref"], PATH["radius"], PATH["t_line"])
-    refs = np.array([ref(k * T) for k in range(steps + HP + 2)])
+def circle_pose(v: float = 0.3, radius: float = 1.0) -> Any:
+    """Return the pose ``t -> (x, y, theta)`` of a circle of ``radius`` (m) about the origin at ``v`` (m/s).
+
+    Counter-clockwise from ``(radius, 0)``, heading ``pi/2 + v t / radius`` (not wrapped).
+    """
+    w = v / radius
+
+    def pose(t: float) -> np.ndarray:
+        return np.array([radius * np.cos(w * t), radius * np.sin(w * t), np.pi / 2 + w * t])
+
+    return pose
+
+
+#: The closed loops of the side-by-side suite: the line-plus-circle path of thesis 5.4.1 from its start, and a
+#: rate-limited circle from cold, far starts (2-3.5 m away, turned away from the path, or at its centre).
+SUITE = (
+    ("line-circle", "line_circle", (-2.0, -2.0, 0.0)),
+    ("circle-far-1", "circle", (-2.5, 2.0, -2.5)),
+    ("circle-far-2", "circle", (2.5, -2.0, 1.0)),
+    ("circle-centre", "circle", (0.0, 0.0, np.pi)),
+    ("circle-far-3", "circle", (2.0, 2.0, -np.pi / 2)),
+    ("circle-far-4", "circle", (-1.5, -2.5, 0.5)),
+)
+
+
+def references(kind: str, steps: int) -> np.ndarray:
+    """Return the reference poses at ``t = kT``, ``k = 0..steps+HP+1`` (N, 3) of a ``SUITE`` path."""
+    if kind == "line_circle":
+        ref = line_circle_pose(steps * T + 1.0, PATH["v_ref"], PATH["radius"], PATH["t_line"])
+    else:
+        ref = circle_pose(PATH["v_ref"], PATH["radius"])
+    return np.array([ref(k * T) for k in range(steps + HP + 2)])
+
+
+def stage_cost(ctrl: UnicycleNMPC, x: np.ndarray, r: np.ndarray, u: np.ndarray, u_ref: np.ndarray,
+               u_prev: np.ndarray) -> float:  # fmt: skip
+    """Return the NLP's stage cost on the realised loop (heading error wrapped).
+
+    ``|x - r|_Q^2 + |u - u_ref|_R^2 + |u - u_prev|_S^2``.
+    """
+    s = ctrl.settings
+    e = np.asarray(x, dtype=float) - r
+    e[2] = (e[2] + np.pi) % (2 * np.pi) - np.pi
+    du, dd = u - u_ref, u - u_prev
+    return float(e @ s.Q @ e + du @ s.R @ du + dd @ s.S @ dd)
+
+
+def run(steps: int, refs: np.ndarray | None = None, x0: Any = None,
+        align: bool = False) -> tuple[list[dict[str, Any]], dict[str, Any]]:  # fmt: skip
+    """Run the three closed loops interleaved for ``steps`` steps; return the per-step rows and the summary.
+
+    ``refs`` (steps + HP + 2, 3): reference poses (default: the line-plus-circle path); ``x0``: the start
+    (default its start); ``align``: shift each window's headings by a multiple of ``2 pi`` next to the
+    robot's (for starts turned away from the path).  A failed solve applies the previous input (clipped)
+    and is counted, never stops the run; a fallback of RTI to IPOPT is counted too.
+    """
+    if refs is None:
+        refs = references("line_circle", steps)
     rti, ipopt = controller("rti"), controller("ipopt")
     dm = DoMPCTracker(ipopt, ipopt_options(ipopt))
-    x0 = np.asarray(PATH["pose0"], dtype=float)
+    x0 = np.asarray(PATH["pose0"] if x0 is None else x0, dtype=float)
     state = {m: {"x": x0.copy(), "u_prev": np.zeros(2), "sol": None} for m in METHODS}
     rows: list[dict[str, Any]] = []
     for k in range(steps):
-        window = refs[k + 1 : k + 1 + HP]
         for m in METHODS:
             st = state[m]
             x, u_prev = st["x"], st["u_prev"]
+            window = refs[k + 1 : k + 1 + HP].copy()
+            if align:
+                window[:, 2] -= 2 * np.pi * np.round((window[0, 2] - x[2]) / (2 * np.pi))
             iters: int
+            fallback = False
             if m == "do-mpc":
                 t0 = time.perf_counter()
-                u = dm.step(x, u_prev, window, input_reference(ipopt, x, window))
+                ur = input_reference(ipopt, x, window)
+                u = dm.step(x, u_prev, window, ur)
                 wall = time.perf_counter() - t0
                 stats = dm.stats
                 inner, iters, ok = float(stats["t_wall_total"]), int(stats["iter_count"]), bool(stats["success"])
@@ -249,27 +307,32 @@ def run(steps: int) -> tuple[list[dict[str, Any]], dict[str, Any]]:
                 c = rti if m == "dmpc-rti" else ipopt
                 t0 = time.perf_counter()
                 warm = c.shift(st["sol"], x) if st["sol"] is not None else None
-                U, info = c.solve(x, window, u_prev=u_prev, u_ref=input_reference(c, x, window), warm_start=warm)
+                ur = input_reference(c, x, window)
+                U, info = c.solve(x, window, u_prev=u_prev, u_ref=ur, warm_start=warm)
                 wall = time.perf_counter() - t0
                 if m == "dmpc-rti":
-                    inner = info.details["qp_wall"] + info.details["lin_time"]
+                    inner = info.details["qp_wall"] + info.details["lin_time"] + info.details.get("ipopt_time", 0.0)
+                    fallback = info.details.get("fallback") == "ipopt"
                 else:
                     inner = float((c._warm if info.warm else c._cold).stats()["t_wall_total"])
                 iters, ok, u = info.iterations, info.success, U[0]
-                st["sol"] = info.solution
+                st["sol"] = info.solution if ok else warm
             if not ok:
-                raise RuntimeError(f"{m}: step {k} failed")
+                u = np.clip(u_prev, rti.settings.u_lower, rti.settings.u_upper)
+            cost = stage_cost(rti, x, refs[k], u, ur[0], u_prev)
             st["u_prev"] = u
             st["x"] = exact_step(x, u, T)
             err = float(np.linalg.norm(st["x"][:2] - refs[k + 1, :2]))
             rows.append({"step": k, "method": m, "wall_s": wall, "solver_s": inner, "iterations": iters,
-                         "v": float(u[0]), "omega": float(u[1]), "tracking_error_m": err})  # fmt: skip
+                         "v": float(u[0]), "omega": float(u[1]), "tracking_error_m": err, "stage_cost": cost,
+                         "failed": not ok, "fallback": fallback})  # fmt: skip
     summary: dict[str, Any] = {}
     for m in METHODS:
         r = [row for row in rows if row["method"] == m and row["step"] > 0]  # step 0 is a cold start
         wall = np.array([row["wall_s"] for row in r])
         inner = np.array([row["solver_s"] for row in r])
-        err = np.array([row["tracking_error_m"] for row in rows if row["method"] == m])
+        mine = [row for row in rows if row["method"] == m]
+        err = np.array([row["tracking_error_m"] for row in mine])
         summary[m] = {
             "median_wall_ms": float(np.median(wall) * 1e3),
             "p95_wall_ms": float(np.percentile(wall, 95) * 1e3),
@@ -279,18 +342,24 @@ def run(steps: int) -> tuple[list[dict[str, Any]], dict[str, Any]]:
             "median_iterations": float(np.median([row["iterations"] for row in r])),
             "sum_sq_error_m2": float(np.sum(err**2)),
             "final_error_m": float(err[-1]),
+            "closed_loop_cost": float(sum(row["stage_cost"] for row in mine)),
+            "failures": int(sum(row["failed"] for row in mine)),
+            "fallbacks": int(sum(row["fallback"] for row in mine)),
+            "cold_step_ms": float(mine[0]["wall_s"] * 1e3),
         }
     return rows, summary
 
 
 def ratios(summary: dict[str, Any]) -> dict[str, float]:
-    """Return the ratios of the targets (median wall time per step; closed-loop cost of RTI to IPOPT)."""
+    """Return the ratios of the targets (median wall time per step; closed-loop costs of RTI to IPOPT)."""
     d = summary["do-mpc"]["median_wall_ms"]
+    ip = summary["dmpc-ipopt"]
     return {
         "rti_over_dompc": summary["dmpc-rti"]["median_wall_ms"] / d,
-        "ipopt_over_dompc": summary["dmpc-ipopt"]["median_wall_ms"] / d,
-        "rti_cost_over_ipopt": summary["dmpc-rti"]["sum_sq_error_m2"] / summary["dmpc-ipopt"]["sum_sq_error_m2"],
-        "dompc_cost_over_ipopt": summary["do-mpc"]["sum_sq_error_m2"] / summary["dmpc-ipopt"]["sum_sq_error_m2"],
+        "ipopt_over_dompc": ip["median_wall_ms"] / d,
+        "rti_cost_over_ipopt": summary["dmpc-rti"]["closed_loop_cost"] / ip["closed_loop_cost"],
+        "dompc_cost_over_ipopt": summary["do-mpc"]["closed_loop_cost"] / ip["closed_loop_cost"],
+        "rti_sq_error_over_ipopt": summary["dmpc-rti"]["sum_sq_error_m2"] / ip["sum_sq_error_m2"],
     }
 
 
@@ -316,12 +385,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=200, help="closed-loop steps per controller (default 200)")
     p.add_argument("--out", type=Path, default=None, help="directory for dompc_*.csv / dompc_meta.json")
     p.add_argument("--force", action="store_true", help="overwrite existing files in --out")
+    p.add_argument("--suite", action="store_true",
+                   help="also run the SUITE of closed loops (rate-limited circle from cold, far starts)")  # fmt: skip
+    p.add_argument("--suite-steps", type=int, default=150, help="steps of each suite loop (default 150)")
     args = p.parse_args(argv)
-    if args.steps < 2:
-        p.error("--steps must be at least 2")
+    if args.steps < 2 or args.suite_steps < 2:
+        p.error("--steps and --suite-steps must be at least 2")
     files = None
     if args.out is not None:
-        files = {n: args.out / n for n in ("dompc_summary.csv", "dompc_steps.csv", "dompc_meta.json")}
+        names = ["dompc_summary.csv", "dompc_steps.csv", "dompc_meta.json"]
+        names += ["dompc_suite.csv"] if args.suite else []
+        files = {n: args.out / n for n in names}
         if not args.force and any(f.exists() for f in files.values()):
             p.error(f"files exist in {args.out}; pass --force to overwrite")
     fixed = solve_fixed()
@@ -336,6 +410,24 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{m:11s} " + ", ".join(f"{k} {v:.4g}" for k, v in s.items()))
     rat = ratios(summary)
     print(", ".join(f"{k} {v:.3f}" for k, v in rat.items()))
+    suite: list[dict[str, Any]] = []
+    if args.suite:
+        from tqdm.auto import tqdm
+
+        for entry in tqdm(SUITE, desc="suite", unit="loop"):
+            name, kind, x0 = entry
+            _, sm = run(args.suite_steps, references(kind, args.suite_steps), x0, align=kind == "circle")
+            for m, row in sm.items():
+                suite.append({"scenario": name, "method": m, **row,
+                              "cost_over_ipopt": row["closed_loop_cost"] / sm["dmpc-ipopt"]["closed_loop_cost"],
+                              "wall_over_dompc": row["median_wall_ms"] / sm["do-mpc"]["median_wall_ms"]})  # fmt: skip
+        keys = ("closed_loop_cost", "cost_over_ipopt", "median_wall_ms", "wall_over_dompc", "cold_step_ms", "failures",
+                "fallbacks")  # fmt: skip
+        for row in suite:
+            print(f"{row['scenario']:14s} {row['method']:11s} " + ", ".join(f"{k} {row[k]:.4g}" for k in keys))
+        rti_rows = [r for r in suite if r["method"] == "dmpc-rti"]
+        print(f"suite: RTI/IPOPT closed-loop cost max {max(r['cost_over_ipopt'] for r in rti_rows):.4f}, "
+              f"RTI/do-mpc median step time max {max(r['wall_over_dompc'] for r in rti_rows):.4f}")  # fmt: skip
     if files is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         with files["dompc_summary.csv"].open("w", newline="") as fh:
@@ -349,6 +441,12 @@ def main(argv: list[str] | None = None) -> int:
             w.writeheader()
             for row in rows:
                 w.writerow({k: f"{v:.6g}" if isinstance(v, float) else v for k, v in row.items()})
+        if suite:
+            with files["dompc_suite.csv"].open("w", newline="") as fh:
+                w = csv.DictWriter(fh, fieldnames=list(suite[0]))
+                w.writeheader()
+                for row in suite:
+                    w.writerow({k: f"{v:.6g}" if isinstance(v, float) else v for k, v in row.items()})
         meta = {
             "benchmark": "benchmarks/nmpc_dompc.py",
             "problem": {"Hp": HP, "T": T, "substeps": 1, **BOUNDS, **PATH, "shooting": "multiple",
@@ -363,6 +461,10 @@ def main(argv: list[str] | None = None) -> int:
             "identical_nlp_statuses": [str(fixed["dmpc_status"]), str(fixed["dompc_status"])],
             "summary": summary,
             "ratios": rat,
+            "suite": {"loops": [{"scenario": n, "path": k, "x0": list(x)} for n, k, x in SUITE],
+                      "steps": args.suite_steps, "rows": suite} if suite else None,
+            "closed_loop_cost": "sum over the steps of |x - r|_Q^2 + |u - u_ref|_R^2 + |u - u_prev|_S^2 "
+                                "(heading error wrapped), the NLP's stage cost on the realised loop",
             "loadavg_before": load_before,
             "loadavg_after": load_after,
             "reference_dot_us_before_after": [dot_before, dot_after],

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from dmpc import UnicycleNMPC
 from dmpc.controllers.nmpc.team import input_reference
@@ -43,7 +44,7 @@ def run(method: str, steps: int) -> dict[str, Any]:
     refs = np.array([ref(k * T) for k in range(steps + HP + 2)])
     c = UnicycleNMPC(T=T, Hp=HP, dv_bounds=0.1, domega_bounds=0.4, method=method)
     x, u_prev, sol = np.array([-2.0, -2.0, 0.0]), np.zeros(2), None
-    wall, cpu, qp_wall, lin, err = [], [], [], [], []
+    wall, cpu, qp_wall, lin, err, iters, fallbacks = [], [], [], [], [], [], 0
     for k in range(steps):
         window = refs[k + 1 : k + 1 + HP]
         t0, c0 = time.perf_counter(), time.process_time()
@@ -53,9 +54,11 @@ def run(method: str, steps: int) -> dict[str, Any]:
         cpu.append(time.process_time() - c0)
         if not info.success:
             raise RuntimeError(f"{method}: step {k} failed ({info.status})")
-        if info.details:
+        if "qp_wall" in info.details:
             qp_wall.append(info.details["qp_wall"])
             lin.append(info.details["lin_time"])
+            iters.append(info.details["rti_steps"])
+            fallbacks += info.details["fallback"] == "ipopt"
         sol, u_prev = info.solution, U[0]
         x = exact_step(x, u_prev, T)
         err.append(float(np.linalg.norm(x[:2] - refs[k + 1, :2])))
@@ -69,8 +72,49 @@ def run(method: str, steps: int) -> dict[str, Any]:
     }
     if qp_wall:
         out.update(median_qp_wall_us=float(np.median(qp_wall[1:]) * 1e6),
-                   median_linearisation_us=float(np.median(lin[1:]) * 1e6))  # fmt: skip
+                   median_linearisation_us=float(np.median(lin[1:]) * 1e6),
+                   median_gauss_newton_qps=float(np.median(iters)), steps_with_one_qp=int(np.sum(np.array(iters) == 1)),
+                   ipopt_fallbacks=int(fallbacks))  # fmt: skip
     return out
+
+
+def cold_starts(n: int, seed: int = 0, Hp: int = 10) -> dict[str, Any]:
+    """Solve ``n`` random cold starts with RTI and IPOPT (``Hp``, no rate bounds; the issue's experiment).
+
+    Poses and references uniform in ``[-2, 2]^2 x [-pi, pi]``, previous inputs uniform in the boxes.  Reported:
+    RTI's statuses, its Gauss-Newton QPs, the largest gap between a successful plan's states and the
+    rollout of its inputs, the ratio of each successful RTI plan's true cost to IPOPT's (both recomputed
+    on the rollout, with ``evaluate``), and the median wall times of the two solves.
+    """
+    rng = np.random.default_rng(seed)
+    rti, ip = UnicycleNMPC(Hp=Hp, method="rti"), UnicycleNMPC(Hp=Hp)
+    statuses: dict[str, int] = {}
+    steps, ratio, gaps, t_rti, t_ip = [], [], [], [], []
+    for _ in tqdm(range(n), desc="cold starts", unit="start"):
+        x = np.r_[rng.uniform(-2, 2, 2), rng.uniform(-np.pi, np.pi)]
+        r = np.r_[rng.uniform(-2, 2, 2), rng.uniform(-np.pi, np.pi)]
+        up = np.r_[rng.uniform(-0.8, 0.8), rng.uniform(-2, 2)]
+        t0 = time.perf_counter()
+        U, info = rti.solve(x, r, u_prev=up)
+        t_rti.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        U2, i2 = ip.solve(x, r, u_prev=up)
+        t_ip.append(time.perf_counter() - t0)
+        statuses[info.status] = statuses.get(info.status, 0) + 1
+        steps.append(info.details["rti_steps"])
+        if info.success and i2.success:
+            p, _ = rti._parameters(x, r, up, None, None)
+            X, J, _ = rti.evaluate(p, U)
+            gaps.append(float(np.max(np.abs(X - info.predicted))))
+            ratio.append(J / ip.evaluate(p, U2)[1])
+    ratio_a = np.array(ratio)
+    return {"starts": n, "seed": seed, "Hp": Hp, "statuses": statuses,
+            "rti_steps_median": float(np.median(steps)), "rti_steps_p90": float(np.percentile(steps, 90)),
+            "max_state_rollout_gap_m": float(max(gaps)) if gaps else None,
+            "true_cost_ratio_rti_over_ipopt": {"min": float(ratio_a.min()), "median": float(np.median(ratio_a)),
+                                               "max": float(ratio_a.max()), "above_1.05": int(np.sum(ratio_a > 1.05))},
+            "median_wall_ms": {"rti": float(np.median(t_rti) * 1e3),
+                               "ipopt": float(np.median(t_ip) * 1e3)}}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -80,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=None, help="JSON file to write (refuses to overwrite)")
     p.add_argument("--methods", default="rti,ipopt,rti", help="comma-separated run order (default rti,ipopt,rti)")
     p.add_argument("--repeat", type=int, default=1, help="repeat the run order this many times (default 1)")
+    p.add_argument("--cold", type=int, default=0, help="also solve this many random cold starts (RTI and IPOPT)")
     args = p.parse_args(argv)
     if args.steps < 2:
         p.error("--steps must be at least 2")
@@ -99,8 +144,11 @@ def main(argv: list[str] | None = None) -> int:
     ratio = med["ipopt"] / med["rti"] if len(med) == 2 else None
     if ratio is not None:
         print(f"median wall time per step, ipopt / rti: {ratio:.1f}x")
+    cold = cold_starts(args.cold) if args.cold > 0 else None
+    if cold is not None:
+        print("cold starts:", json.dumps(cold))
     if args.out is not None:
-        meta = {"Hp": HP, "T": T, "steps": args.steps, "runs": runs, "ratio_ipopt_to_rti": ratio,
+        meta = {"Hp": HP, "T": T, "steps": args.steps, "runs": runs, "ratio_ipopt_to_rti": ratio, "cold_starts": cold,
                 "loadavg_before": load_before, "loadavg": load, "versions": versions()}  # fmt: skip
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(to_jsonable(meta), indent=2))
