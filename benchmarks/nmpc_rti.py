@@ -117,6 +117,56 @@ def cold_starts(n: int, seed: int = 0, Hp: int = 10) -> dict[str, Any]:
                                "ipopt": float(np.median(t_ip) * 1e3)}}  # fmt: skip
 
 
+#: Pose jumps ``(dx, dy, dtheta)`` of :func:`pose_jumps`, applied at step 80 (on the circle).
+JUMPS = ((0.0, 0.8, np.pi / 2), (0.0, 0.0, np.pi), (1.5, -1.5, 2.5))
+
+
+def _jump_loop(method: str, steps: int, at: int, jump: np.ndarray) -> dict[str, Any]:
+    """One tracking loop of :func:`run` with ``jump`` added to the pose at step ``at``; errors, costs, statuses."""
+    ref = line_circle_pose(30.0)
+    refs = np.array([ref(k * T) for k in range(steps + HP + 2)])
+    c = UnicycleNMPC(T=T, Hp=HP, dv_bounds=0.1, domega_bounds=0.4, method=method)
+    x, u_prev, sol = np.array([-2.0, -2.0, 0.0]), np.zeros(2), None
+    err, cost, first, its, fb, failed = [], 0.0, None, [], 0, 0
+    s = c.settings
+    for k in range(steps):
+        if k == at:
+            x = x + jump
+        window = refs[k + 1 : k + 1 + HP].copy()
+        window[:, 2] -= 2 * np.pi * np.round((window[0, 2] - x[2]) / (2 * np.pi))
+        warm = c.shift(sol, x) if sol is not None else None
+        ur = input_reference(c, x, window)
+        U, info = c.solve(x, window, u_prev=u_prev, u_ref=ur, warm_start=warm)
+        u = U[0] if info.success else np.clip(u_prev, s.u_lower, s.u_upper)
+        failed += not info.success
+        if k == at and "first_step_norm" in info.details:
+            first = info.details["first_step_norm"]
+        if k >= at and "rti_steps" in info.details:
+            its.append(info.details["rti_steps"])
+            fb += info.details["fallback"] == "ipopt"
+        e = x - window[0]
+        e[2] = (e[2] + np.pi) % (2 * np.pi) - np.pi
+        cost += float(e @ s.Q @ e + (u - ur[0]) @ s.R @ (u - ur[0]) + (u - u_prev) @ s.S @ (u - u_prev))
+        sol = info.solution if info.success else warm
+        u_prev = u
+        x = exact_step(x, u, T)
+        err.append(float(np.linalg.norm(x[:2] - refs[k + 1, :2])))
+    e = np.array(err)
+    return {"error_after_1_2_4_s_m": [float(e[at + 9]), float(e[at + 19]), float(e[at + 39])], "cost": cost,
+            "failed": failed, "first_step_norm": first, "median_qps_after": float(np.median(its)) if its else None,
+            "max_qps_after": int(max(its)) if its else None, "fallbacks_after": fb}  # fmt: skip
+
+
+def pose_jumps(steps: int = 160, at: int = 80) -> list[dict[str, Any]]:
+    """Run the tracking loop with each pose jump of :data:`JUMPS` at step ``at``, RTI and IPOPT side by side."""
+    out = []
+    for jump in tqdm(JUMPS, desc="pose jumps", unit="jump"):
+        r = {m: _jump_loop(m, steps, at, np.array(jump)) for m in ("rti", "ipopt")}
+        out.append({"jump": list(jump), "rti": r["rti"], "ipopt": r["ipopt"],
+                    "cost_rti_over_ipopt": r["rti"]["cost"] / r["ipopt"]["cost"]})  # fmt: skip
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark; print the table and optionally write JSON (results, parameters, versions, load)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -125,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--methods", default="rti,ipopt,rti", help="comma-separated run order (default rti,ipopt,rti)")
     p.add_argument("--repeat", type=int, default=1, help="repeat the run order this many times (default 1)")
     p.add_argument("--cold", type=int, default=0, help="also solve this many random cold starts (RTI and IPOPT)")
+    p.add_argument("--jumps", action="store_true", help="also run the pose-jump loops (RTI and IPOPT)")
     args = p.parse_args(argv)
     if args.steps < 2:
         p.error("--steps must be at least 2")
@@ -147,8 +198,13 @@ def main(argv: list[str] | None = None) -> int:
     cold = cold_starts(args.cold) if args.cold > 0 else None
     if cold is not None:
         print("cold starts:", json.dumps(cold))
+    jumps = pose_jumps() if args.jumps else None
+    if jumps is not None:
+        for j in jumps:
+            print("pose jump:", json.dumps(to_jsonable(j)))
     if args.out is not None:
         meta = {"Hp": HP, "T": T, "steps": args.steps, "runs": runs, "ratio_ipopt_to_rti": ratio, "cold_starts": cold,
+                "pose_jumps": jumps,
                 "loadavg_before": load_before, "loadavg": load, "versions": versions()}  # fmt: skip
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(to_jsonable(meta), indent=2))

@@ -636,6 +636,25 @@ if AVAILABLE:
 
 
 # ---------------------------------------------------------------------------- Python interface
+def _asymmetry(H, worst, scale):  # pragma: no cover - compiled
+    """``worst[i] = max |H_i - H_i'|`` and ``scale[i] = max(1, max |H_i|)`` of ``H`` (N, n, n), in one pass."""
+    N, n = H.shape[0], H.shape[1]
+    for i in range(N):
+        w = 0.0
+        sc = 1.0
+        for a in range(n):
+            sc = max(sc, abs(H[i, a, a]))
+            for b in range(a):
+                w = max(w, abs(H[i, a, b] - H[i, b, a]))
+                sc = max(sc, abs(H[i, a, b]), abs(H[i, b, a]))
+        worst[i] = w
+        scale[i] = sc
+
+
+if AVAILABLE:
+    _asymmetry = njit(cache=True, nogil=True, error_model="numpy")(_asymmetry)
+
+
 def _check_batch(H, f, A, lo, hi, working):
     """Validate shapes and values; return float64 C-contiguous arrays and the working-set array."""
     f = np.ascontiguousarray(f, dtype=float)
@@ -679,12 +698,19 @@ def symmetric(H: np.ndarray, name: str = "H") -> np.ndarray:
     raises :class:`~solvers.errors.QPError` naming the member and the entry (the solvers read one
     triangle only, so they would otherwise solve a different problem).
     """
-    Ht = np.swapaxes(H, -1, -2)
-    diff = np.abs(H - Ht)
-    scale = np.maximum(1.0, np.abs(H).max(axis=(-2, -1)))
-    worst = diff.max(axis=(-2, -1))
+    H3 = H if H.ndim == 3 else H[None]
+    if AVAILABLE and H3.dtype == np.float64 and H3.flags.c_contiguous:
+        worst, scale = np.empty(H3.shape[0]), np.empty(H3.shape[0])
+        _asymmetry(H3, worst, scale)  # one compiled pass, no temporaries
+        if H.ndim == 2:
+            worst, scale = worst[0], scale[0]
+    else:
+        worst = np.abs(H - np.swapaxes(H, -1, -2)).max(axis=(-2, -1))
+        scale = np.maximum(1.0, np.abs(H).max(axis=(-2, -1)))
     bad = worst > SYMMETRY_TOL * scale
     if np.any(bad):
+        Ht = np.swapaxes(H, -1, -2)
+        diff = np.abs(H - Ht)
         if H.ndim == 3:
             i = int(np.flatnonzero(bad)[0])
             a, b = np.unravel_index(int(np.argmax(diff[i])), diff.shape[1:])
@@ -696,9 +722,9 @@ def symmetric(H: np.ndarray, name: str = "H") -> np.ndarray:
         raise QPError(f"{name} must be symmetric: {where}{name}[{a}, {b}] = {hab:.6g} but {name}[{b}, {a}] = "
                       f"{hba:.6g} (asymmetries up to {SYMMETRY_TOL:g} max(1, |{name}|) are rounding, "
                       "and symmetrised)")  # fmt: skip
-    if not worst.any():
+    if not np.any(worst):
         return H
-    return np.ascontiguousarray(0.5 * (H + Ht))
+    return np.ascontiguousarray(0.5 * (H + np.swapaxes(H, -1, -2)))
 
 
 def check_bounds(lo: np.ndarray, hi: np.ndarray, names: tuple[str, str] = ("lo", "hi"), member: str = "member") -> None:

@@ -404,8 +404,14 @@ class UnicycleNMPC:
         The minimum distance ``d_min`` (m) between robot centres; enables the
         soft avoidance constraints against up to ``max_neighbors`` neighbours.
     solver_options : dict, optional
-        IPOPT options (``"max_iter"`` or ``"ipopt.max_iter"``) and ``nlpsol``
-        options (``"print_time"``, ...), merged over the defaults.
+        IPOPT options (``"max_iter"``, ``"ipopt.max_iter"`` or ``{"ipopt": {...}}``),
+        ``nlpsol`` options (``"print_time"``, ...), merged over the defaults, and
+        dmpc's own: ``"dmpc.step_tol"`` (1e-3), ``"dmpc.defect_tol"`` (1e-4),
+        ``"dmpc.max_iter"`` (30), ``"dmpc.fallback"`` (``"ipopt"`` or ``"none"``)
+        of the RTI status rule (the defect tolerance also checks IPOPT's plans).
+        Every name and value is checked at construction
+        (:mod:`~dmpc.controllers.nmpc.options`: a typo is a ``ParameterError``
+        with a did-you-mean).
     S : array_like, optional
         Weight (2, 2) of the input increments (default ``diag(0.5, 1.0)``).
     max_neighbors : int
@@ -443,9 +449,12 @@ class UnicycleNMPC:
     method : {"ipopt", "rti"}
         ``"ipopt"`` (default): the NLP solved to convergence by IPOPT.
         ``"rti"``: the real-time iteration of :mod:`~dmpc.controllers.nmpc.rti`,
-        one Gauss-Newton SQP step per sample from the warm start (a cold start
-        iterates to convergence), the condensed QP solved by DAQP; much faster,
-        accurate while the problem changes little between samples (docs/nmpc.md).
+        Gauss-Newton SQP steps from the warm start (one per sample while the
+        problem changes little), the condensed QP solved by DAQP, "solved" only
+        when the step norm and the dynamics defect are within their tolerances
+        (:mod:`~dmpc.controllers.nmpc.sqp`; otherwise the solve is globalised,
+        and falls back to IPOPT after ``dmpc.max_iter`` QPs); much faster
+        (docs/nmpc.md).
 
     Raises
     ------

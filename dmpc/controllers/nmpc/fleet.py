@@ -652,6 +652,7 @@ class FleetRTI:
             info = NMPCInfo(res.status[i], ok, t_i, int(res.steps[i]) if fell is None else fell.iterations,
                             float(res.cost[i]), Xi.copy(), 0.0, warm[i] is not None, sol, details)  # fmt: skip
             agent.workspace.solution = sol if ok else warm[i]
+            agent.workspace.count(info, agent.id)
             extras = {"reference": R[i, 0].copy(), "slack": 0.0}
             step = StepInfo(info.status, ok, t_i, info.iterations, extras, info)
             out.append(agent.settle(refs[i], NMPCPlan(ctrl, agent.x, Ui) if ok else None, step))

@@ -18,7 +18,9 @@ class UnicycleResult(SimulationResult):
 
     ``extras`` holds ``reference`` (steps, N, 3), the first reference pose of
     every decision, and ``slack`` (steps, N), the largest avoidance slack
-    (m^2) of each solution.
+    (m^2) of each solution.  ``status`` holds each decision's status (with the
+    RTI method, ``"rti_fallback_ipopt"`` marks the decisions IPOPT solved after
+    the iteration did not converge: :meth:`rti_fallbacks` counts them).
     """
 
     @property
@@ -52,8 +54,14 @@ class UnicycleResult(SimulationResult):
             max_solve_ms=float(np.max(self.solve_time) * 1e3) if self.solve_time.size else 0.0,
             median_iterations=float(np.median(self.iterations)) if self.iterations.size else 0.0,
             fallbacks=self.solver_failures(),
+            rti_fallbacks=self.rti_fallbacks(),
         )
         return row
+
+    def rti_fallbacks(self) -> int:
+        """Decisions the RTI iteration did not solve itself (IPOPT did, or tried: ``"rti_fallback_ipopt*"``)."""
+        status = np.asarray(self.status).astype(str)
+        return int(np.sum(np.char.startswith(status, "rti_fallback"))) if status.size else 0
 
     def safety_distance(self) -> float | None:
         """Return the distance the paths figure draws safety circles for, m, or ``None``.

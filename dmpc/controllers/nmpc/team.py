@@ -17,11 +17,13 @@ applies its shifted previous plan.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ...errors import DMPCWarning
 from ..contract import Inbox, StepInfo
 from .unicycle import rollout
 
@@ -52,13 +54,36 @@ class NMPCReference:
     obstacles: np.ndarray | None = None
 
 
-class NMPCWorkspace:
-    """One NMPC agent's memory: the last primal-dual solution (the next warm start)."""
+#: Share of an agent's decisions solved by the IPOPT fallback beyond which the RTI mode warns (once per agent).
+FALLBACK_WARNING_SHARE = 0.5
+#: Decisions an agent must have made before that share is judged.
+FALLBACK_WARNING_AFTER = 20
 
-    __slots__ = ("solution",)
+
+class NMPCWorkspace:
+    """One NMPC agent's memory: the last primal-dual solution (the next warm start) and its RTI fallback count."""
+
+    __slots__ = ("decisions", "rti_fallbacks", "solution", "warned")
 
     def __init__(self) -> None:
         self.solution: NMPCSolution | None = None
+        self.decisions = 0
+        self.rti_fallbacks = 0
+        self.warned = False
+
+    def count(self, info: Any, agent_id: object) -> None:
+        """Count a decision; warn once when most of this agent's RTI decisions needed the IPOPT fallback."""
+        self.decisions += 1
+        details = getattr(info, "details", None) or {}
+        if details.get("fallback") == "ipopt":
+            self.rti_fallbacks += 1
+        share = self.rti_fallbacks / self.decisions
+        if not self.warned and self.decisions >= FALLBACK_WARNING_AFTER and share > FALLBACK_WARNING_SHARE:
+            self.warned = True
+            warnings.warn(f"agent {agent_id}: {self.rti_fallbacks} of its {self.decisions} RTI decisions did not "
+                          "converge and were solved by the IPOPT fallback (statuses 'rti_fallback_ipopt*'); the "
+                          "RTI mode is not saving time here: the problem changes too much between samples",
+                          DMPCWarning, stacklevel=3)  # fmt: skip
 
 
 class NMPCPlan:
@@ -209,6 +234,7 @@ def decide(ctrl: UnicycleNMPC, agent: Agent, reference: NMPCReference) -> tuple[
         U, info = _restart(ctrl, agent, ref, U, info, kw)
     # A failed solve keeps the previous (shifted) point as the next warm start.
     ws.solution = info.solution if info.success else warm
+    ws.count(info, agent.id)
     extras = {"reference": ref[0].copy(), "slack": info.max_slack}
     step = StepInfo(info.status, info.success, info.solve_time, info.iterations, extras, info)
     return (NMPCPlan(ctrl, agent.x, U) if info.success else None), step
