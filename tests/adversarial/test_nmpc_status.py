@@ -19,6 +19,8 @@ and equals the per-agent mode.  Options IPOPT does not know are refused before t
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -304,3 +306,33 @@ def test_a_non_finite_warm_start_is_never_handed_to_ipopt() -> None:
     U, info = ip.solve([0, 0, 0], [1, 0, 0], warm_start=bad)
     assert info.success and info.details["warm_start_refused"] == "not finite"
     _check(ip, [0, 0, 0], [1, 0, 0], U, info, np.zeros(2))
+
+
+def test_an_ipopt_setting_that_cannot_run_is_refused_at_construction() -> None:
+    # IPOPT accepts linear_solver="ma27" by name and fails only when it starts (Invalid_Option) if the HSL
+    # library is missing: the construction probes it.  Where HSL is installed, the controller must solve.
+    try:
+        c = UnicycleNMPC(Hp=5, solver_options={"linear_solver": "ma27"})
+    except ParameterError as exc:
+        assert "Invalid_Option" in str(exc)
+        return
+    _, info = c.solve([0, 0, 0], [1, 0, 0])  # pragma: no cover - machines with HSL
+    assert info.success  # pragma: no cover
+
+
+def test_a_run_that_mostly_falls_back_says_so() -> None:
+    from types import SimpleNamespace
+
+    from dmpc.controllers.nmpc.team import NMPCWorkspace
+    from dmpc.errors import DMPCWarning
+
+    ws = NMPCWorkspace()
+    fell, solved = SimpleNamespace(details={"fallback": "ipopt"}), SimpleNamespace(details={"fallback": None})
+    with pytest.warns(DMPCWarning, match=r"agent 7: 15 of its 20 RTI decisions"):
+        for k in range(20):
+            ws.count(fell if k % 4 else solved, 7)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # once per agent
+        for _ in range(10):
+            ws.count(fell, 7)
+    assert ws.rti_fallbacks == 25 and ws.decisions == 30
