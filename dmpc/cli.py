@@ -196,6 +196,13 @@ def _cmd_fleet(args: argparse.Namespace) -> int:
         if not is_program():
             raise
         code = 130
+    except Exception:  # a bug: its traceback, and the process still ends (no Zenoh thread keeps it alive)
+        if not is_program():
+            raise
+        import traceback
+
+        traceback.print_exc()
+        code = 1
     if is_program():
         fast_exit(code)  # every file is written and closed: skip the interpreter's teardown (seconds under load)
     return code

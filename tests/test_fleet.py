@@ -570,7 +570,7 @@ def test_fleet_up_merges_an_agents_own_record_when_the_recorder_missed_it(tmp_pa
     assert len(set(runtime["pids"])) == 4 and None not in runtime["t_ready"]  # agent 1's, from its own file
 
 
-def _mcap_steps(path: Path) -> tuple[dict[str, dict[int, list[float]]], dict[str, list[list[int]]]]:
+def _mcap_steps(path: Path) -> tuple[dict[str, dict[int, list[float]]], dict[str, list[int]]]:
     """Return ``({agent: {k: x}}, gaps)``: the step records of an MCAP file and its ``gaps`` metadata record."""
     from mcap.reader import make_reader
 
@@ -737,4 +737,4 @@ def test_a_restarted_agent_rejoins_and_a_restarted_recorder_marks_its_gap(tmp_pa
         for k, x in steps_in[str(i)].items():
             assert x == res.x[k + 1, i].tolist()
         expected = np.flatnonzero(res.status[:, i] == "unrecorded")
-        assert [k for a, b in gaps[str(i)] for k in range(a, b)] == expected.tolist() == missing[i]
+        assert gaps.get(str(i), []) == expected.tolist() == missing[i]

@@ -117,42 +117,47 @@ def _finish_recorder(sup: Supervisor, grace: float, stop: StopRequest | None = N
         sup.terminate(["recorder"], RECORDER_GRACE, stop)
 
 
-def _start_watch(sup: Supervisor, progress: Path, N: int, members: Sequence[str], label: Callable[[str], str],
-                 name: str) -> Callable[[], None]:  # fmt: skip
-    """Return a tick that raises :class:`FleetError` when a member fails before the whole fleet has started.
+#: Seconds a member's early exit is held before it counts as a start failure (the recorder's progress file,
+#: written every 0.2 s, may not show yet that the fleet had started).
+START_GRACE = 3.0
 
-    The fleet has started once the recorder has every agent's start record (its ``progress.json``).  Before
-    that, a member that exits with an error, is killed, or exits without having started (3 s grace for the
-    progress file) means the others would wait out their start handshake: the launch ends at once, naming it.
+
+def _start_watch(sup: Supervisor, progress: Path, members: Sequence[str], label: Callable[[str], str], name: str,
+                 injected: set[str] = frozenset()) -> Callable[[], None]:  # type: ignore[assignment]  # fmt: skip
+    """Return a tick that raises :class:`FleetError` when a member fails before the fleet has started.
+
+    The fleet has started once the recorder holds the start record of any agent: an agent publishes it
+    after the start handshake, which completes for every member at once.  Before that, a member that exits
+    with an error, is killed, or exits quietly means the others would wait out their start handshake: the
+    launch ends, naming it, once the exit is :data:`START_GRACE` seconds old and the fleet has still not
+    started.  Members in ``injected`` (``faults=`` crashes) are not watched.
     """
-    state: dict[str, Any] = {"started": False, "quiet_exit": {}}
+    state: dict[str, Any] = {"started": False, "exits": {}}
 
     def tick() -> None:
         if state["started"]:
             return
         try:
-            started = set(json.loads(progress.read_text()).get("started", []))
+            started = json.loads(progress.read_text()).get("started", [])
         except (OSError, ValueError, AttributeError):
-            started = set()
-        if len(started) >= N:
+            started = []
+        if started:
             state["started"] = True
             return
         codes = sup.codes()
+        now = time.monotonic()
         for member in [*members, "recorder"]:
             code = codes.get(member)
-            if code is None:
+            if code is None or member in injected:
+                continue
+            if now - state["exits"].setdefault(member, now) < START_GRACE:
                 continue
             who = label(member)
             if code > 0:
                 why = f"{who}: {last_error(sup.log(member))}"
             elif code < 0:
                 why = f"{who} was killed by signal {-code}"
-            elif member == "recorder" or member.removeprefix("agent-").removeprefix("agent_") in started:
-                continue  # an agent that ran (a one-step fleet) or ... ended normally
             else:
-                first = state["quiet_exit"].setdefault(member, time.monotonic())
-                if time.monotonic() - first < 3.0:
-                    continue
                 why = f"{who} exited before the fleet started"
             raise FleetError(f"fleet {name!r} did not start: {why} (logs in {sup.workdir})")
 
@@ -405,8 +410,8 @@ estimate_disturbance, max_age, label, seed, tol
                 sup.spawn("leader", _member_cmd(python, MemberConfig(role="leader", member=LEADER, **common), wd,
                                                 "leader"))  # fmt: skip
             deadline = time.monotonic() + run_timeout
-            watch = _start_watch(sup, wd / "recorder" / "progress.json", N, names,
-                                 lambda n: n.replace("agent_", "agent "), label or "run")  # fmt: skip
+            watch = _start_watch(sup, wd / "recorder" / "progress.json", names,
+                                 lambda n: n.replace("agent_", "agent "), label or "run", injected)  # fmt: skip
             try:
                 on_time = sup.wait(names, deadline, watch)  # else the run timed out: the ones left are stopped
             except FleetError:
@@ -587,8 +592,8 @@ def fleet_up(
                                             "--record", str(files[i])])  # fmt: skip
             if fleet.team.leader is not None:
                 sup.spawn("leader", [*base_cmd, "agent", file, "--id", "leader", *over])
-            watch = _start_watch(sup, outdir / "progress.json", fleet.team.N, names,
-                                 lambda n: n.replace("agent-", "agent "), fleet.name)  # fmt: skip
+            watch = _start_watch(sup, outdir / "progress.json", names, lambda n: n.replace("agent-", "agent "),
+                                 fleet.name)  # fmt: skip
 
             def tick() -> None:
                 show.tick()
@@ -612,7 +617,7 @@ def fleet_up(
     codes = sup.codes()
     recorder_code = codes.get("recorder")
     res = None
-    if start_failure is None:
+    if start_failure is None and not (interrupted and (outdir / "record").exists()):  # else nothing to assemble
         res = _collect(outdir, rec_cfg, fleet.team, files, t_launch, recorder_code=recorder_code,
                        merge=not interrupted, save=True, mcap=fleet.mcap)  # fmt: skip
     if timeline is not None and stop.t_signal is not None:

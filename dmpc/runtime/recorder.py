@@ -439,11 +439,12 @@ def write_mcap(builder: RecordBuilder, path: str | Path, info: Mapping[str, Any]
     Each topic of the fleet (``fleet/<id>/state``, ``fleet/<id>/record``) is an MCAP channel with JSON
     messages; log time is the recorder's receive time (for steps merged from an agent's own file, a time
     interpolated over that agent's run).  The step records are exactly those of ``builder``, so the file
-    and the result (:meth:`RecordBuilder.result`) agree.  Metadata records: ``gaps`` (per member, the
-    steps it ran whose records are missing, as JSON ``[[first, stop], ...]``; every agent is listed),
-    ``lost`` (per member, the steps it did not run: dead or not started), and ``run`` (``info``: the run's
-    identity, the recorder's down times, the steps merged from the agents' files).  Written aside and
-    renamed into place.  Foxglove opens the file as it is.
+    and the result (:meth:`RecordBuilder.result`) agree.  Metadata records: ``gaps`` (per member that has
+    any, the steps it ran whose records are missing, as a JSON list: the result's
+    ``meta["recorder"]["unrecorded"]``, status ``"unrecorded"``), ``lost`` (per member that has any, the
+    steps it did not run, dead or not started, as JSON ``[[first, stop], ...]``), and ``run`` (``info``: the
+    run's identity, the recorder's down times, the steps merged from the agents' files).  Written aside
+    and renamed into place.  Foxglove opens the file as it is.
     """
     from mcap.writer import Writer
 
@@ -480,9 +481,9 @@ def write_mcap(builder: RecordBuilder, path: str | Path, info: Mapping[str, Any]
             ns = int((t if math.isfinite(t) else fallback) * 1e9)
             writer.add_message(channel_id=channels[topic], log_time=ns, publish_time=ns, data=data)
         names = [member_name(i) for i in range(builder.team.N)]
-        writer.add_metadata("gaps", {n: json.dumps(_step_ranges(status[:, i] == "unrecorded"))
-                                     for i, n in enumerate(names)})  # fmt: skip
-        writer.add_metadata("lost", {n: json.dumps(_step_ranges(status[:, i] == "lost")) for i, n in enumerate(names)})
+        writer.add_metadata("gaps", {n: json.dumps(steps) for n, steps in builder.gaps().items()})
+        writer.add_metadata("lost", {n: json.dumps(_step_ranges(status[:, i] == "lost")) for i, n in enumerate(names)
+                                     if np.any(status[:, i] == "lost")})  # fmt: skip
         writer.add_metadata("run", {k: v if isinstance(v, str) else json.dumps(v) for k, v in (info or {}).items()})
         writer.finish()
     os.replace(tmp, target)

@@ -233,7 +233,8 @@ def _write_keys(out: Path, members: Mapping[str, str], fleet: str, days: int) ->
     pkcs8, plain = serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
 
     ca_key = ec.generate_private_key(ec.SECP256R1())
-    ca_name = x509.Name([x509.NameAttribute(name_oid.COMMON_NAME, f"dmpc fleet {fleet} CA")])
+    # A common name holds at most 64 characters: the fleet's whole name is in the manifest.
+    ca_name = x509.Name([x509.NameAttribute(name_oid.COMMON_NAME, f"dmpc fleet {fleet}"[:61] + " CA")])
     ca_cert = (
         x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())
         .serial_number(x509.random_serial_number()).not_valid_before(start).not_valid_after(end)

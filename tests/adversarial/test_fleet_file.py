@@ -420,3 +420,23 @@ def test_a_dropped_or_unknown_key_is_named(tmp_path, where, extra, value):
 @given(doc=st.dictionaries(st.sampled_from([*BASE, "leader", "insecure", "x"]), _values(), max_size=8))
 def test_a_random_document_is_a_named_error_never_a_crash(tmp_path, doc):
     _load_or_named_error(tmp_path, doc, None)
+
+
+@pytest.mark.parametrize("items, word", [(["0"], "NAME=HOST:PORT"), (["=127.0.0.2:1"], "NAME=HOST:PORT"),
+                                         (["0="], "NAME=HOST:PORT"), (["0=a:1", "0=b:2"], "twice")])  # fmt: skip
+def test_endpoint_arguments_are_checked(items, word):
+    from dmpc.runtime.commands import endpoint_overrides
+
+    with pytest.raises(dmpc.ParameterError, match=word):
+        endpoint_overrides(items)
+    assert endpoint_overrides(["recorder=127.0.0.9:1", "2=[::1]:7"]) == {"recorder": "127.0.0.9:1", "2": "[::1]:7"}
+
+
+@pytest.mark.parametrize("run", ["", "../x", "a b", "x" * 200, "-lead", "new\nline"])
+def test_a_run_identity_is_a_safe_name(run):
+    from dmpc.transports.zenoh import check_run_id, new_run_id
+
+    with pytest.raises(dmpc.ParameterError, match="run"):
+        check_run_id(run)
+    fresh = {new_run_id("my fleet/../x") for _ in range(50)}
+    assert len(fresh) == 50 and all(check_run_id(r) == r and "/" not in r for r in fresh)

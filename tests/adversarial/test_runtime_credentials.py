@@ -27,6 +27,7 @@ from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
 
 import dmpc
+from dmpc.runtime import load_fleet
 from dmpc.runtime.security import (
     MANIFEST,
     CredentialError,
@@ -243,6 +244,14 @@ def test_create_keys_never_completes_a_partial_set_and_leaves_no_debris(tmp_path
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no .creating-* or .old-* left
 
 
+def test_the_longest_fleet_name_makes_usable_credentials(tmp_path):
+    name = "n" * 64  # what a fleet file's name may hold (a certificate's common name holds at most 64)
+    create_keys(tmp_path / "long.keys", HOSTS, fleet=name)
+    check_credentials(tmp_path / "long.keys", HOSTS, fleet=name)
+    with pytest.raises(CredentialError, match=f"not of '{name}x'"):
+        check_credentials(tmp_path / "long.keys", HOSTS, fleet=name + "x")
+
+
 def test_concurrent_creators_one_wins_the_others_are_told(tmp_path):
     target = tmp_path / "race.keys"
     results: list[object] = []
@@ -285,23 +294,36 @@ def test_an_agent_without_keys_mints_none_and_says_so_in_one_line(tmp_path):
     print(f"\nrefused in {elapsed:.1f} s: {lines[0]}")
 
 
+UP_DAMAGE = [
+    ("partial", lambda k, b: ((k / "agent-2.tls.key").unlink(), os.chmod(k / "agent-3.sign.key", 0o644)),
+     [("agent 2: ", "agent-2.tls.key is missing"), ("agent 3: ", "agent-3.sign.key is accessible by others")]),
+    ("another fleet's", lambda k, b: (shutil.rmtree(k), shutil.copytree(b, k)), [("fleet 'up': ", "fleet 'other'")]),
+    ("expired", lambda k, b: _reissue(k, "agent-1", before=NOW - datetime.timedelta(days=9),
+                                      after=NOW - datetime.timedelta(days=2)), [("agent 1: ", "expired")]),
+    ("swapped", lambda k, b: _swap(k / "agent-0.sign.key", k / "recorder.sign.key"),
+     [("agent 0: ", "agent-0.sign.key is not the key"), ("recorder: ", "recorder.sign.key is not the key")]),
+]  # fmt: skip
+
+
 @slow
-def test_fleet_up_refuses_a_partial_set_names_it_starts_nothing_and_regenerates_nothing(tmp_path):
-    path = si_fleet(tmp_path, "partial")
+@pytest.mark.parametrize("damage, said", [d[1:] for d in UP_DAMAGE], ids=[d[0] for d in UP_DAMAGE])
+def test_fleet_up_refuses_bad_credentials_names_them_starts_nothing_and_regenerates_nothing(tmp_path, damage, said):
+    path = si_fleet(tmp_path, "up")
+    other = si_fleet(tmp_path, "other", port=int(load_fleet(path).endpoints["0"].rsplit(":", 1)[1]))
     cli("fleet", "keys", str(path))
-    keys = tmp_path / "partial.keys"
-    (keys / "agent-2.tls.key").unlink()
-    os.chmod(keys / "agent-3.sign.key", 0o644)
+    cli("fleet", "keys", str(other))
+    keys = tmp_path / "up.keys"
+    damage(keys, tmp_path / "other.keys")
     before = {p.name: p.stat().st_mtime_ns for p in keys.iterdir()}
     out = tmp_path / "run"
     t0 = time.monotonic()
     proc = cli("fleet", "up", str(path), "--out", str(out), "--no-progress", check=False, timeout=120)
     elapsed = time.monotonic() - t0
     assert proc.returncode == 1, proc.stdout + proc.stderr
-    err = proc.stderr
-    assert "agent 2: " in err and "agent-2.tls.key is missing" in err
-    assert "agent 3: " in err and "agent-3.sign.key is accessible by others" in err
-    assert len([line for line in err.splitlines() if line.strip()]) <= 3  # one line per fault
+    lines = [line.removeprefix("dmpc: error: ") for line in proc.stderr.splitlines() if line.strip()]
+    for member, what in said:
+        assert any(line.startswith(member) and what in line for line in lines), (member, what, lines)
+    assert len(lines) <= 2 * len(said)  # one line per fault (a damaged file may show two faults)
     assert {p.name: p.stat().st_mtime_ns for p in keys.iterdir()} == before  # nothing regenerated
     assert not (out / "logs").exists() and procs_with(str(path)) == []  # no member started
-    print(f"\nrefused in {elapsed:.1f} s")
+    print(f"\nrefused in {elapsed:.1f} s: {lines}")

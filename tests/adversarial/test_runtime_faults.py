@@ -84,7 +84,7 @@ def test_the_recorder_killed_and_not_restarted_loses_no_step(tmp_path):
     assert set(merged) == {"0", "1", "2", "3"} and all(0 < n < 60 for n in merged.values())  # the rest: journal
     assert json.loads((out / "launch.json").read_text())["exit_codes"]["recorder"] == -9
     steps, gaps = _mcap(out / "run.mcap")  # the MCAP file agrees with the record
-    assert steps == {str(i): set(range(60)) for i in range(4)} and gaps == {str(i): [] for i in range(4)}
+    assert steps == {str(i): set(range(60)) for i in range(4)} and gaps == {}  # every step: no gap
 
 
 @slow
@@ -147,6 +147,26 @@ def test_a_signal_ends_the_fleet_without_anyone_waiting_out_a_timeout(tmp_path, 
     res = dmpc.load(out / "record")
     latency = res.meta["runtime"]["stop_latency"]
     assert set(latency) == {"0", "1", "2", "3"} and all(s < 20.0 for s in latency.values())  # none waited 20 s
+
+
+@slow
+def test_a_member_that_fails_at_start_ends_the_launch_naming_it(tmp_path):
+    from dmpc.runtime.recorder import DROP_ENV
+
+    path = si_fleet(tmp_path, "nostart")  # start_timeout = 90 s: what the others would otherwise wait out
+    out = tmp_path / "run"
+    t0 = time.monotonic()
+    proc = cli("fleet", "up", str(path), "--out", str(out), "--no-progress", check=False, timeout=300,
+               env={**os.environ, DROP_ENV: "not a rule"})  # the recorder refuses it and exits with 1  # fmt: skip
+    elapsed = time.monotonic() - t0
+    lines = [line for line in proc.stderr.splitlines() if line.strip() and "created the credentials" not in line]
+    assert proc.returncode == 1 and len(lines) == 1, proc.stderr
+    assert "did not start: recorder: " in lines[0] and DROP_ENV in lines[0]
+    launch = json.loads((out / "launch.json").read_text())
+    assert launch["stop"]["killed"] == [] and "recorder" in launch["start_failure"]
+    assert all(code == 0 for name, code in launch["exit_codes"].items() if name != "recorder")  # stopped, not killed
+    assert elapsed < 90.0  # the agents did not wait out their start handshake
+    print(f"\nthe launch ended {elapsed:.1f} s after it began")
 
 
 # ----------------------------------------------------------------------------- a second run beside a running one
@@ -322,3 +342,24 @@ def test_resume_from_a_nan_checkpoint_publishes_nothing_and_exits_naming_the_fil
     lines = [line for line in proc.stderr.splitlines() if line.strip() and "INSECURE" not in line]
     assert proc.returncode == 1 and len(lines) == 1 and str(bad) in lines[0] and "not finite" in lines[0], proc.stderr
     assert heard == []  # nothing was published: it never opened its session
+
+
+def test_a_checkpoint_or_journal_of_another_run_is_refused(tmp_path):
+    from dmpc.runtime import MemberConfig, run_agent, run_recorder, team_spec
+    from dmpc.runtime.recorder import lock_directory
+
+    team = _team()
+    common = {"team": team_spec(team), "steps": 100, "base_port": 1, "run": "this-run"}
+    ckpt = _checkpoint(tmp_path / "agent-1.json", run="an-earlier-run")
+    with pytest.raises(CheckpointError, match="belongs to run 'an-earlier-run', not to 'this-run'"):
+        run_agent(MemberConfig(role="agent", member=1, checkpoint=str(ckpt), resume=True, **common))
+    out = tmp_path / "rec"
+    out.mkdir()
+    (out / "journal.jsonl").write_text(json.dumps({"run": "an-earlier-run", "t": 1.0}) + "\n")
+    with pytest.raises(dmpc.ParameterError, match="belongs to run 'an-earlier-run'"):
+        run_recorder(MemberConfig(role="recorder", member=dmpc.runtime.RECORDER, out=str(out), **common))
+    held = lock_directory(out, ".recorder.lock", "another recorder")  # one recorder at a time per directory
+    with pytest.raises(dmpc.ParameterError, match=f"in use by another recorder \\(pid {os.getpid()}\\)"):
+        lock_directory(out, ".recorder.lock", "another recorder")
+    held.close()
+    lock_directory(out, ".recorder.lock", "another recorder").close()  # released with its holder
