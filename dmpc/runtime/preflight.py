@@ -52,7 +52,9 @@ def check_endpoints(fleet: Fleet, members: Iterable[str] | None = None) -> None:
         except EndpointInUseError as exc:
             faults.append(str(exc))
     if faults:
-        raise EndpointInUseError("\n".join(faults) + f"\n(another run of fleet {fleet.name!r}? {MOVE_HINT})")
+        taken = any("already in use" in f for f in faults)
+        hint = f"another run of fleet {fleet.name!r}? {MOVE_HINT}" if taken else MOVE_HINT
+        raise EndpointInUseError("\n".join(faults) + f"\n({hint})")
 
 
 def prepare_credentials(fleet: Fleet, members: Iterable[str] | None = None, *, create: bool = False) -> bool:

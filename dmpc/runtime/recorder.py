@@ -121,6 +121,8 @@ def lock_directory(directory: Path, name: str, what: str) -> Any:
         import fcntl
     except ImportError:  # pragma: no cover - not POSIX
         return None
+    if directory.exists() and not directory.is_dir():
+        raise ParameterError(f"{directory} is not a directory (an output directory is wanted)")
     directory.mkdir(parents=True, exist_ok=True)
     fh = open(directory / name, "a+", encoding="utf-8")
     try:

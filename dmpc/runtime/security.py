@@ -305,6 +305,8 @@ def _private_fault(path: Path) -> str | None:
 def _manifest(directory: Path, fleet: str | None) -> tuple[dict[str, Any] | None, list[str]]:
     """Return the manifest of ``directory`` and the faults of the directory and the manifest."""
     path = directory / MANIFEST
+    if directory.exists() and not directory.is_dir():
+        return None, [f"{directory} is not a directory (the credentials directory is wanted)"]
     if not directory.is_dir():
         return None, [f"{directory} does not exist (create the credentials with `dmpc fleet keys FILE`)"]
     faults = []
@@ -474,9 +476,13 @@ def check_member(
             faults.append(f"{who}: {d / MANIFEST}: the public key of {_who(name)} is not 32 hex bytes")
     if auth == "hmac":
         path = d / str(doc.get("hmac", "fleet.hmac"))
-        why = None if path.exists() else "is missing"
+        why = None if path.is_file() else "is missing" if not path.exists() else "is not a file"
         why = why or _private_fault(path)
-        if why is None and not re.fullmatch(r"[0-9a-f]{64}", path.read_text(errors="replace").strip()):
+        try:
+            key = path.read_text(errors="replace").strip() if why is None else ""
+        except OSError as exc:
+            why = f"cannot be read ({exc.strerror})"
+        if why is None and not re.fullmatch(r"[0-9a-f]{64}", key):
             why = "is not a 256-bit hex key (torn or corrupted)"
         if why:
             faults.append(f"{who}: {path} {why}")
