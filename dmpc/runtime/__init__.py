@@ -54,6 +54,7 @@ from ..transports.zenoh import (
 )
 from .fleetfile import Fleet, load_fleet
 from .launch import COMMUNICATION, fleet_up, main, run_fleet
+from .member import run_member
 from .node import (
     CheckpointError,
     MemberConfig,
@@ -65,7 +66,6 @@ from .node import (
     member_sources,
     run_agent,
     run_leader,
-    run_member,
     team_spec,
 )
 from .recorder import RecordBuilder, run_recorder

@@ -100,7 +100,7 @@ def _run(args: argparse.Namespace) -> str | None:
 def agent_command(args: argparse.Namespace) -> int:
     """``dmpc agent FILE --id K``: run one member of the fleet file in this process."""
     from ..transports.zenoh import member_name
-    from .node import run_member
+    from .member import run_member
     from .preflight import check_endpoints, prepare_credentials, warn_insecure
 
     fleet = _fleet(args)

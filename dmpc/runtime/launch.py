@@ -50,7 +50,8 @@ from ..scheduler import LeaderSpec, Team, build_team
 from ..strategies import PerAgent
 from ..transports.zenoh import HOST, MODES, RECORDER, ZENOH_LOG, check_run_id, free_port_block, new_run_id
 from ..validation import positive_float, positive_int
-from .node import MemberConfig, check_spec, run_member, team_spec
+from .member import run_member
+from .node import MemberConfig, check_spec, team_spec
 from .supervisor import AGENT_GRACE, RECORDER_GRACE, FleetError, StopRequest, Supervisor, last_error
 
 __all__ = ["COMMUNICATION", "FleetError", "Supervisor", "check_spec", "fleet_up", "main", "member_label", "run_fleet"]

@@ -88,7 +88,6 @@ __all__ = [
     "member_sources",
     "run_agent",
     "run_leader",
-    "run_member",
     "shapes",
     "team_spec",
 ]
@@ -885,18 +884,3 @@ def run_leader(config: MemberConfig | Mapping[str, Any]) -> None:
         transport.finish(min(cfg.finish_timeout, STOP_GRACE) if stop else cfg.finish_timeout)
     finally:
         transport.close()
-
-
-def run_member(config: MemberConfig | Mapping[str, Any] | str | Path) -> None:
-    """Run one member (agent, leader or recorder) from its config or the path of its config file."""
-    if isinstance(config, str | Path):
-        config = load_config(config)
-    cfg = config if isinstance(config, MemberConfig) else MemberConfig.from_dict(config)
-    if cfg.role == "leader":
-        run_leader(cfg)
-    elif cfg.role == "recorder":
-        from .recorder import run_recorder
-
-        run_recorder(cfg)
-    else:
-        run_agent(cfg)
