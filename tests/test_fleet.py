@@ -193,7 +193,7 @@ def test_fleet_files_validate_and_name_what_is_wrong(tmp_path):
 def test_fleet_up_thesis_lockstep_equals_simulate(tmp_path):
     out = tmp_path / "run"
     proc = _cli("fleet", "up", "experiments/fleets/thesis-ch3-si.toml", "--mode", "lockstep", "--steps", "100",
-                "--out", str(out))  # fmt: skip
+                "--out", str(out), "--port-base", "auto")  # free ports, not the file's  # fmt: skip
     assert "completed [100, 100, 100, 100]" in proc.stdout
     res = dmpc.load(out / "record")
     ref = load_fleet(FLEETS / "thesis-ch3-si.toml").simulate(100)
@@ -221,7 +221,7 @@ def test_unicycle_fleet_runs_free_at_10_hz_and_reaches_its_formation(tmp_path):
     pytest.importorskip("casadi")
     out = tmp_path / "run"
     _cli("fleet", "up", "experiments/fleets/unicycle-leader-follower.toml", "--mode", "free", "--steps", "80",
-         "--out", str(out))  # fmt: skip
+         "--out", str(out), "--port-base", "auto")  # free ports, not the file's  # fmt: skip
     res = dmpc.load(out / "record")
     assert type(res).__name__ == "UnicycleResult" and res.extras["completed"].tolist() == [80, 80]
     assert res.meta["runtime"]["mode"] == "async" and res.meta["runtime"]["period"] == pytest.approx(0.1)
