@@ -655,34 +655,69 @@ if AVAILABLE:
     _asymmetry = njit(cache=True, nogil=True, error_model="numpy")(_asymmetry)
 
 
+#: Largest magnitude of an entry of ``H``, ``f``, ``A`` or a finite bound: beyond it the products the solvers
+#: form (``A H^-1 A'``, ``H z``) overflow (the ``dmpc.validation.MAX_MAGNITUDE`` of the library).
+MAX_MAGNITUDE = 1e150
+
+
+def _real_array(name: str, value: object) -> np.ndarray:
+    """``value`` as a C-contiguous float64 array, or a :class:`QPError` naming ``name`` (no complex, no strings)."""
+    try:
+        arr = np.asarray(value)
+        if arr.dtype.kind not in "biuf":
+            raise TypeError(f"dtype {arr.dtype}")
+        return np.ascontiguousarray(arr, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise QPError(f"{name} must be a real numeric array, got {type(value).__name__} "
+                      f"({exc})") from exc  # fmt: skip
+
+
+def check_tolerances(**tols: float) -> None:
+    """Raise :class:`QPError` unless every tolerance is a finite number > 0."""
+    for name, tol in tols.items():
+        if isinstance(tol, bool) or not isinstance(tol, (int, float, np.floating)) or not (0 < tol < np.inf):
+            raise QPError(f"{name} must be a finite number > 0, got {tol!r}")
+
+
 def _check_batch(H, f, A, lo, hi, working):
     """Validate shapes and values; return float64 C-contiguous arrays and the working-set array."""
-    f = np.ascontiguousarray(f, dtype=float)
+    f = _real_array("f", f)
     if f.ndim != 2:
         raise QPError(f"f must have shape (N, n), got shape {f.shape}")
     N, n = f.shape
-    H = np.ascontiguousarray(H, dtype=float)
-    A = np.ascontiguousarray(A, dtype=float)
+    H = _real_array("H", H)
+    A = _real_array("A", A)
     if H.shape not in ((n, n), (N, n, n)):
         raise QPError(f"H must have shape ({n}, {n}) or ({N}, {n}, {n}), got shape {H.shape}")
     if A.ndim not in (2, 3) or A.shape[-1] != n or (A.ndim == 3 and A.shape[0] != N):
         raise QPError(f"A must have shape (m, {n}) or ({N}, m, {n}), got shape {A.shape}")
     m = A.shape[-2]
-    lo = np.ascontiguousarray(lo, dtype=float)
-    hi = np.ascontiguousarray(hi, dtype=float)
+    lo = _real_array("lo", lo)
+    hi = _real_array("hi", hi)
     if lo.shape != (N, m) or hi.shape != (N, m):
         raise QPError(f"lo and hi must have shape ({N}, {m}), got {lo.shape} and {hi.shape}")
     for name, arr in (("H", H), ("f", f), ("A", A)):
         if not np.isfinite(arr).all():
             raise QPError(f"{name} must be finite")
+        if arr.size and np.abs(arr).max() > MAX_MAGNITUDE:
+            raise QPError(f"{name} must be at most {MAX_MAGNITUDE:g} in magnitude (beyond it the solver's products "
+                          f"overflow), got {np.abs(arr).max():g}")  # fmt: skip
     H = symmetric(H)
     check_bounds(lo, hi)
+    for name, arr in (("lo", lo), ("hi", hi)):
+        fin = arr[np.isfinite(arr)]
+        if fin.size and np.abs(fin).max() > MAX_MAGNITUDE:
+            raise QPError(f"finite {name} must be at most {MAX_MAGNITUDE:g} in magnitude (use inf for no bound), "
+                          f"got {np.abs(fin).max():g}")  # fmt: skip
     if working is None:
         working = np.zeros((N, m), dtype=np.int8)
     else:
-        working = np.array(working, dtype=np.int8)
-        if working.shape != (N, m):
-            raise QPError(f"working must have shape ({N}, {m}), got shape {working.shape}")
+        w = _real_array("working", working)
+        if w.shape != (N, m):
+            raise QPError(f"working must have shape ({N}, {m}), got shape {w.shape}")
+        if not np.isin(w, (-1.0, 0.0, 1.0)).all():
+            raise QPError("working must hold -1 (lower bound active), 0 or +1 (upper bound active) only")
+        working = w.astype(np.int8)
     return H, f, A, lo, hi, working
 
 
@@ -837,13 +872,19 @@ def verify_batch(H, f, A, lo, hi, Z, Y, code, working, cond, primal_tol, dual_to
             if verify.feasible_lp(Ai, lo[i], hi[i]) is False:
                 continue  # confirmed: no point satisfies the constraints
         signs = working[i].copy() if solved[i] else None
-        got = verify.recover(Hi, f[i], Ai, lo[i], hi[i], signs, primal_tol, dual_tol, float(cond[i]))
+        # A Hessian that is not positive definite (cond = inf) is not a QP this solver takes: no second try
+        # (a stationary point of a non-convex problem would pass the residual checks).
+        got = None
+        if np.isfinite(cond[i]):
+            got = verify.recover(Hi, f[i], Ai, lo[i], hi[i], signs, primal_tol, dual_tol, float(cond[i]))
         if got is not None:
             Z[i], Y[i], res[i], how[i] = got
             code[i] = _SOLVED
             working[i] = np.sign(Y[i]).astype(np.int8)
             continue
-        if solved[i]:
+        if not np.isfinite(cond[i]):
+            code[i] = _FAILED  # H is not positive definite (the kernel's Cholesky, or the exact eigenvalues)
+        elif solved[i]:
             code[i] = _INACCURATE
         elif code[i] == _INFEASIBLE:
             code[i] = _FAILED  # the constraints admit a point: the infeasibility claim was wrong
@@ -904,9 +945,13 @@ def solve_batch(
         ``lo > hi``, or an infinite equality (the message names the member and the row).
     """
     start = time.perf_counter()
+    check_tolerances(primal_tol=primal_tol, dual_tol=dual_tol)
     H, f, A, lo, hi, working = _check_batch(H, f, A, lo, hi, working)
     N, n = f.shape
     m = A.shape[-2]
+    if max_iter is not None and (isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer))
+                                 or max_iter < 0):  # fmt: skip
+        raise QPError(f"max_iter must be an integer >= 0 or None, got {max_iter!r}")
     max_iter = 10 * (n + m) if max_iter is None else int(max_iter)
     engine = _engine(engine)
     warm_in = working.copy()
@@ -968,13 +1013,17 @@ class SharedKernel:
             raise QPError("SharedKernel needs numba, which is not available here")
         import scipy.linalg
 
-        self.H = np.ascontiguousarray(H, dtype=float)
-        self.A = np.ascontiguousarray(A, dtype=float)
+        check_tolerances(primal_tol=primal_tol, dual_tol=dual_tol)
+        self.H = _real_array("H", H)
+        self.A = _real_array("A", A)
         n = self.H.shape[0]
         if self.H.shape != (n, n) or self.A.ndim != 2 or self.A.shape[1] != n:
             raise QPError(f"H must be (n, n) and A (m, n); got {self.H.shape} and {self.A.shape}")
         if not (np.isfinite(self.H).all() and np.isfinite(self.A).all()):
             raise QPError("H and A must be finite")
+        if max(np.abs(self.H).max(initial=0.0), np.abs(self.A).max(initial=0.0)) > MAX_MAGNITUDE:
+            raise QPError(f"H and A must be at most {MAX_MAGNITUDE:g} in magnitude (beyond it the solver's products "
+                          "overflow)")  # fmt: skip
         self.H = symmetric(self.H)
         self.n, self.m = n, self.A.shape[0]
         try:

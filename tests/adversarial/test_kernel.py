@@ -385,3 +385,30 @@ def test_a_daqp_that_refuses_the_hessian_fails_members_never_raises(monkeypatch)
     sol = bq.solve(f, lo, hi)
     for i in range(2):
         _judge(H, f[i], A, lo[i], hi[i], str(sol.status[i]), sol.z[i], sol.y[i])
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [(dict(H="abc"), "H must be a real numeric array"), (dict(H=np.eye(2) * (1 + 1j)), "H must be a real numeric"),
+     (dict(A=1e300 * np.eye(2)), "A must be at most 1e"), (dict(f=[[1e200, 0.0]]), "f must be at most 1e"),
+     (dict(lo=[[-1e200, -1.0]]), "finite lo must be at most"), (dict(working=[[0.5, 1.5]]), "working must hold"),
+     (dict(working=[[5, -7]]), "working must hold"), (dict(primal_tol=float("nan")), "primal_tol must be a finite"),
+     (dict(dual_tol=0.0), "dual_tol must be a finite"), (dict(max_iter=-1), "max_iter must be an integer")],
+)  # fmt: skip
+def test_malformed_inputs_are_refused_by_name(kwargs, match: str) -> None:
+    args = dict(H=np.eye(2), f=[[1.0, 1.0]], A=np.eye(2), lo=[[-1.0, -1.0]], hi=[[1.0, 1.0]])
+    args.update(kwargs)
+    with pytest.raises(QPError, match=match):
+        solve_batch(**args)
+
+
+def test_a_member_whose_hessian_is_not_positive_definite_fails_alone() -> None:
+    # Per-member Hessians (the fleet RTI): a non-convex member must not be "solved" by the second try (its
+    # stationary points satisfy the residual checks); the others are unaffected.
+    H = np.stack([np.eye(2), -np.eye(2), np.diag([1.0, 0.0])])
+    f, lo, hi = np.ones((3, 2)), -np.ones((3, 2)), np.ones((3, 2))
+    for engine in ("numba", "daqp-loop"):
+        sol = solve_batch(H, f, np.eye(2), lo, hi, engine=engine)
+        assert list(sol.status) == ["solved", "failed", "failed"]
+        np.testing.assert_allclose(sol.z[0], [-1.0, -1.0], atol=1e-12)
+        assert np.isnan(sol.z[1:]).all()
