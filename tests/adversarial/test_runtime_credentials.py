@@ -294,6 +294,22 @@ def test_an_agent_without_keys_mints_none_and_says_so_in_one_line(tmp_path):
     print(f"\nrefused in {elapsed:.1f} s: {lines[0]}")
 
 
+@slow
+def test_fleet_keys_works_for_a_fleet_on_a_lan(tmp_path):
+    path = si_fleet(tmp_path, "lan")
+    text = path.read_text()
+    for k in range(2, 8):
+        text = text.replace(f'"127.0.0.{k}:', f'"192.168.7.{k}:')
+    path.write_text(text.replace('name = "lan"', 'name = "lan"\ndescription = "robots on a LAN"'))
+    proc = cli("fleet", "keys", str(path), timeout=120)  # it refused such a fleet at its first step
+    assert "credentials of fleet 'lan'" in proc.stdout
+    fleet = load_fleet(path)
+    assert fleet.hosts()["0"] == "192.168.7.2" and fleet.secured
+    check_credentials(fleet.keys, fleet.hosts(), fleet="lan")  # certificates for the robots' addresses
+    again = cli("fleet", "keys", str(path), check=False, timeout=120)
+    assert again.returncode == 1 and "already holds" in again.stderr  # never replaced without --overwrite
+
+
 UP_DAMAGE = [
     ("partial", lambda k, b: ((k / "agent-2.tls.key").unlink(), os.chmod(k / "agent-3.sign.key", 0o644)),
      [("agent 2: ", "agent-2.tls.key is missing"), ("agent 3: ", "agent-3.sign.key is accessible by others")]),
@@ -310,8 +326,8 @@ UP_DAMAGE = [
 def test_fleet_up_refuses_bad_credentials_names_them_starts_nothing_and_regenerates_nothing(tmp_path, damage, said):
     path = si_fleet(tmp_path, "up")
     other = si_fleet(tmp_path, "other", port=int(load_fleet(path).endpoints["0"].rsplit(":", 1)[1]))
-    cli("fleet", "keys", str(path))
-    cli("fleet", "keys", str(other))
+    for fleet in (load_fleet(path), load_fleet(other)):  # what `dmpc fleet keys` does (the command: above)
+        create_keys(fleet.keys, fleet.hosts(), fleet=fleet.name)
     keys = tmp_path / "up.keys"
     damage(keys, tmp_path / "other.keys")
     before = {p.name: p.stat().st_mtime_ns for p in keys.iterdir()}
