@@ -791,7 +791,8 @@ def load_fleet(
     try:
         team = build_team(ctrls, topology, x0, **options)
     except (DMPCError, TypeError, ValueError) as exc:
-        raise ParameterError(f"{w}{_culprit(ctrls, topology, x0, options)}: {exc}") from exc
+        lead_key = {"constant": "leader.value", "function": "leader.ref"}.get(lead["kind"] if lead else "", "leader")
+        raise ParameterError(f"{w}{_culprit(ctrls, topology, x0, options, lead_key)}: {exc}") from exc
     spec_opts = {k: options.get(k) for k in ("solver", "solver_settings", "exchange", "collision_graph")}
     try:
         spec = check_spec(team, team_spec(team, leader=leader, estimate_disturbance=bool(options.get(
@@ -810,11 +811,11 @@ def load_fleet(
 
 
 #: The file's keys behind each option of :func:`~dmpc.scheduler.build_team` (to name the one it refuses).
-_OPTION_KEYS = {"u0": "agents[i].u0", "offsets": "agents[i].offset", "leader": "leader (and agents[i].pinning)",
-                "pinning": "agents[i].pinning"}  # fmt: skip
+_OPTION_KEYS = {"u0": "agents[i].u0", "offsets": "agents[i].offset", "pinning": "agents[i].pinning"}
 
 
-def _culprit(ctrls: list[Any], topology: Any, x0: list[list[float]], options: Mapping[str, Any]) -> str:
+def _culprit(ctrls: list[Any], topology: Any, x0: list[list[float]], options: Mapping[str, Any],
+             leader_key: str = "leader") -> str:  # fmt: skip
     """Return the key behind the option :func:`~dmpc.scheduler.build_team` refused.
 
     That is the first option whose removal makes the team valid (``"the team is refused"`` when no single
@@ -829,7 +830,7 @@ def _culprit(ctrls: list[Any], topology: Any, x0: list[list[float]], options: Ma
                 build_team(ctrls, topology, x0, **rest)
         except (DMPCError, TypeError, ValueError):
             continue
-        return _OPTION_KEYS.get(group[0], group[0])
+        return f"{leader_key} (or agents[i].pinning)" if group[0] == "leader" else _OPTION_KEYS.get(group[0], group[0])
     return "the team is refused"
 
 

@@ -54,6 +54,8 @@ def check_endpoints(fleet: Fleet, members: Iterable[str] | None = None) -> None:
     if faults:
         taken = any("already in use" in f for f in faults)
         hint = f"another run of fleet {fleet.name!r}? {MOVE_HINT}" if taken else MOVE_HINT
+        if len(faults) == 1:  # one member: one line
+            raise EndpointInUseError(f"{faults[0]}; {hint}")
         raise EndpointInUseError("\n".join(faults) + f"\n({hint})")
 
 

@@ -190,7 +190,8 @@ def test_a_second_run_beside_a_running_one_fails_at_once_and_touches_nothing(tmp
         same = cli("fleet", "up", str(path), "--out", str(first_out), "--no-progress", check=False)
         assert same.returncode == 1 and "in use by another `dmpc fleet up`" in same.stderr
         agent = cli("agent", str(path), "--id", "2", check=False)
-        assert agent.returncode == 1 and endpoints["2"] in agent.stderr and "already in use" in agent.stderr
+        assert agent.returncode == 1 and len(agent.stderr.strip().splitlines()) == 1, agent.stderr  # one line
+        assert endpoints["2"] in agent.stderr and "already in use" in agent.stderr and "--endpoint" in agent.stderr
         # Moved out of the way, a second run runs beside the first, with its own run identity.
         moved = cli("fleet", "up", str(path), "--out", str(second_out), "--port-base", "auto", "--steps", "30",
                     "--no-progress")  # fmt: skip
