@@ -7,8 +7,8 @@ Schema (every key is checked once, here, for its type and range; unknown keys ar
     description = "..."           # optional
     steps = 200                   # steps of a run (``--steps`` overrides), 1..10**9
     mode = "lockstep"             # "lockstep" (wait for each step's messages) or "free" (free-running at `rate`)
-    rate = 10.0                   # Hz, (0, 1000]: the step rate when free-running (lockstep runs as fast as
-                                  # messages allow)
+    rate = 10.0                   # Hz, [1/900, 1000]: the step rate when free-running (lockstep runs as fast
+                                  # as messages allow)
     timeout = 2.0                 # lockstep: seconds (0, 3600] to wait for a step's messages, then use the newest
     max_age = 3                   # messages older than this many steps are not used (and not waited for)
     start_timeout = 30.0          # seconds (0, 86400] for the start handshake (and for a restarted agent to rejoin)
@@ -26,7 +26,7 @@ Schema (every key is checked once, here, for its type and range; unknown keys ar
     seed = 0                      # random
 
     [controllers.NAME]            # one table per controller: the spec dmpc.controllers.build takes
-    type = "CondensedMPC"         # or "UnicycleNMPC", with that class's parameters (Hp, Hu at most 1000)
+    type = "CondensedMPC"         # or "UnicycleNMPC", with that class's parameters (Hp, Hu, model.dim <= 1000)
     Hp = 6
     Hu = 2
     model = { kind = "single_integrator", T = 0.1 }
@@ -99,14 +99,28 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-__all__ = ["FLEET_MODES", "MAX_HORIZON", "MAX_RATE", "SCHEMA", "Fleet", "Key", "load_fleet", "member_label"]
+__all__ = [
+    "FLEET_MODES",
+    "MAX_DIM",
+    "MAX_HORIZON",
+    "MAX_RATE",
+    "MIN_RATE",
+    "SCHEMA",
+    "Fleet",
+    "Key",
+    "load_fleet",
+    "member_label",
+]
 
 #: Timing modes of a fleet file: ``mode`` of the transport they select.
 FLEET_MODES = {"lockstep": "sync", "free": "async"}
 #: Highest free-running rate a fleet file may ask for (Hz): a step takes 1 to 5 ms on loopback.
 MAX_RATE = 1000.0
-#: Longest horizon (``Hp``, ``Hu``) a fleet file's controller may have.
+#: Lowest free-running rate (Hz): a step every quarter of an hour at most.
+MIN_RATE = 1.0 / 900.0
+#: Longest horizon (``Hp``, ``Hu``) a fleet file's controller may have, and the largest model dimension.
 MAX_HORIZON = 1000
+MAX_DIM = 1000
 _MAX_FILE = 16 * 1024 * 1024
 _MAX_STEPS = 10**9
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
@@ -288,6 +302,9 @@ def _horizons(where: str, value: Any) -> dict[str, Any]:
     for key in ("Hp", "Hu"):
         if key in spec:
             integer(1, MAX_HORIZON)(f"{where}.{key}", spec[key])
+    model = spec.get("model")
+    if isinstance(model, dict) and "dim" in model:
+        integer(1, MAX_DIM)(f"{where}.model.dim", model["dim"])
     return spec
 
 
@@ -299,7 +316,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "description": Key(text, ""),
         "steps": Key(integer(1, _MAX_STEPS), 100),
         "mode": Key(choice(*FLEET_MODES), "lockstep"),
-        "rate": Key(real(0.0, MAX_RATE, lo_open=True)),
+        "rate": Key(real(MIN_RATE, MAX_RATE)),
         "timeout": Key(real(0.0, 3600.0, lo_open=True), 2.0),
         "max_age": Key(integer(0, _MAX_STEPS)),
         "start_timeout": Key(real(0.0, 86400.0, lo_open=True), 30.0),

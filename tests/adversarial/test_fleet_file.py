@@ -154,6 +154,8 @@ CASES = [
     (("finish_timeout",), math.nan, "finish_timeout"),
     (("rate",), 1e9, "rate"),
     (("rate",), 0.0, "rate"),
+    (("rate",), 1e-300, "rate"),  # a step every 1e300 s: a run that never ends
+    (("controllers", "si", "model"), {"kind": "single_integrator", "T": 0.1, "dim": 10**6}, "model.dim"),
     (("rate",), math.nan, "rate"),
     (("rate",), True, "rate"),
     (("steps",), 0, "steps"),
@@ -353,7 +355,7 @@ def _check_loaded(fleet, doc: dict) -> None:
     assert isinstance(fleet.steps, int) and 1 <= fleet.steps <= 10**9
     for value, lo, hi in ((fleet.timeout, 0, 3600), (fleet.start_timeout, 0, 86400), (fleet.finish_timeout, 0, 3600)):
         assert math.isfinite(value) and lo <= value <= hi
-    assert fleet.rate is None or 0 < fleet.rate <= 1000
+    assert fleet.rate is None or 1 / 900 <= fleet.rate <= 1000
     assert fleet.mode in ("lockstep", "free") and (fleet.mode != "free" or fleet.rate is not None)
     assert len(set(fleet.endpoints.values())) == len(fleet.endpoints)
     for address in fleet.endpoints.values():
