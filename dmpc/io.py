@@ -34,7 +34,8 @@ Loading checks the SHA-256 of every table and of the metadata itself, the
 table's columns and index values against the metadata, and the array shapes
 and dtypes; any mismatch, and any file that does not parse, raises
 :class:`ResultFileError` naming the file: a load returns the exact saved
-arrays or raises.
+arrays or raises.  A load that meets a save replacing the directory while it
+reads (the files of two results) reads the new one again, up to five times.
 """
 
 from __future__ import annotations
