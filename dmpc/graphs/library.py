@@ -19,7 +19,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import GraphError, ParameterError
-from ..validation import positive_int
+from ..validation import flag, positive_int
 
 __all__ = [
     "chain",
@@ -32,6 +32,22 @@ __all__ = [
     "thesis_fig22_followers",
     "undirected",
 ]
+
+#: Most agents of a named graph (sparse ones; a dense one also stays within :data:`MAX_DENSE_ENTRIES`).
+MAX_AGENTS = 10**7
+#: Most entries of a dense adjacency matrix built here (2**27 float64 entries: 1 GiB).
+MAX_DENSE_ENTRIES = 1 << 27
+
+
+def _agents(n: object, sparse: bool, minimum: int = 1) -> int:
+    """Validate a graph size ``n``: an integer, within what the dense or sparse matrix can hold."""
+    n = positive_int("n", n, minimum=minimum)
+    if n > MAX_AGENTS:
+        raise ParameterError(f"n must be at most {MAX_AGENTS:g} agents, got {n}")
+    if not flag("sparse", sparse) and n * n > MAX_DENSE_ENTRIES:
+        raise ParameterError(f"n = {n} agents make a dense (n, n) matrix of {n * n:.3g} entries (at most "
+                             f"{MAX_DENSE_ENTRIES:.3g}): pass sparse=True")  # fmt: skip
+    return n
 
 
 def _edge_pairs(n: int, edges: Iterable[Sequence[int]], name: str = "edges") -> list[tuple[int, int]]:
@@ -87,7 +103,7 @@ def directed(n: int, edges: Iterable[Sequence[int]], *, sparse: bool = False) ->
     GraphError
         If an edge is a self-loop.
     """
-    n = positive_int("n", n)
+    n = _agents(n, sparse)
     pairs = np.array(_edge_pairs(n, edges), dtype=np.intp).reshape(-1, 2)
     return _zero_one(n, pairs[:, 1], pairs[:, 0], sparse)
 
@@ -116,7 +132,7 @@ def undirected(n: int, edges: Iterable[Sequence[int]], *, sparse: bool = False) 
     GraphError
         If an edge is a self-loop.
     """
-    n = positive_int("n", n)
+    n = _agents(n, sparse)
     pairs = np.array(_edge_pairs(n, edges), dtype=np.intp).reshape(-1, 2)
     both = np.concatenate([pairs, pairs[:, ::-1]])
     return _zero_one(n, both[:, 1], both[:, 0], sparse)
@@ -142,7 +158,7 @@ def chain(n: int, *, sparse: bool = False) -> np.ndarray | sp.csr_array:
     ParameterError
         If ``n < 1``.
     """
-    n = positive_int("n", n)
+    n = _agents(n, sparse)
     i = np.arange(1, n)
     return _zero_one(n, i, i - 1, sparse)
 
@@ -178,7 +194,7 @@ def ring(
     ParameterError
         If ``n < 2`` or a chord is not an integer in ``1..n-1``.
     """
-    n = positive_int("n", n, minimum=2)
+    n = _agents(n, sparse, minimum=2)
     try:
         items = list(chords)
     except TypeError as exc:
@@ -214,7 +230,7 @@ def star(n: int, center: int = 0, *, sparse: bool = False) -> np.ndarray | sp.cs
     ParameterError
         If ``n < 1`` or ``center`` is out of range.
     """
-    n = positive_int("n", n)
+    n = _agents(n, sparse)
     center = positive_int("center", center, minimum=0, maximum=n - 1)
     i = np.delete(np.arange(n), center)
     return _zero_one(n, i, np.full(i.shape, center), sparse)
@@ -238,7 +254,7 @@ def complete(n: int) -> np.ndarray:
     ParameterError
         If ``n < 1``.
     """
-    n = positive_int("n", n)
+    n = _agents(n, False)
     return np.ones((n, n)) - np.eye(n)
 
 
