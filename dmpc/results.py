@@ -32,7 +32,7 @@ field              shape                  meaning
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -40,7 +40,8 @@ from typing import Any, TypeVar
 import numpy as np
 
 from . import io, metrics
-from .errors import ParameterError
+from .errors import ParameterError, ParameterTypeError
+from .validation import choice, positive_float
 
 __all__ = [
     "SUMMARY_KINDS",
@@ -59,6 +60,19 @@ R = TypeVar("R", bound="type[SimulationResult]")
 
 #: Array fields saved for every result (``None`` ones are skipped).
 _FIELDS = ("t", "y", "x", "u", "du", "status", "solve_time", "iterations", "fallback", "graph_index", "leader")
+
+
+def _components(value: object, n: int) -> np.ndarray:
+    """Validate state component indices: an int or a non-empty sequence of ints in ``0..n-1``."""
+    items = value.tolist() if isinstance(value, np.ndarray) else value
+    items = [items] if isinstance(items, (int, np.integer)) else items
+    if isinstance(items, (str, bytes)) or not isinstance(items, (list, tuple)) or not items or not all(
+            isinstance(i, (int, np.integer)) and not isinstance(i, bool) for i in items):  # fmt: skip
+        raise ParameterTypeError(f"components must be an int or a non-empty sequence of ints, got {value!r}")
+    idx = np.array([int(i) for i in items], dtype=object)
+    if any(i < 0 or i >= n for i in idx):
+        raise ParameterError(f"components must index the {n} state components (0..{n - 1}), got {value!r}")
+    return idx.astype(int)
 
 
 def register_result(kind: str) -> Callable[[R], R]:
@@ -159,10 +173,7 @@ class SimulationResult:
             return self.y if self.offsets is None else self.y - self.offsets[None]
         if self.x is None:
             raise ParameterError("components= indexes the states of a homogeneous team; this team's n differ")
-        idx = np.atleast_1d(np.asarray(components, dtype=int))
-        if idx.size == 0 or idx.min() < 0 or idx.max() >= self.x.shape[2]:
-            raise ParameterError(f"components must index the {self.x.shape[2]} state components, got {components!r}")
-        return self.x[:, :, idx]
+        return self.x[:, :, _components(components, self.x.shape[2])]
 
     # ------------------------------------------------------------------ consensus measures
     def spread(self, components: object = None) -> np.ndarray:
@@ -179,7 +190,7 @@ class SimulationResult:
             raise ParameterError("tracking_error needs a leader-follower run (leader=...)")
         if components is None:
             return metrics.tracking_error(self._select(None), self.leader_output, self.alive)
-        idx = np.atleast_1d(components)
+        idx = _components(components, self.x.shape[2] if self.x is not None else 0)
         if self.leader.shape[1] != (self.x.shape[2] if self.x is not None else -1):
             raise ParameterError("components= needs a leader given in state space; use the outputs (no components)")
         return metrics.tracking_error(self._select(components), self.leader[:, idx], self.alive)
@@ -199,8 +210,7 @@ class SimulationResult:
         if measure is None:
             measure = "tracking" if self.leader is not None else "spread"
         signals = {"spread": self.spread, "disagreement": self.disagreement, "tracking": self.tracking_error}
-        if measure not in signals:
-            raise ParameterError(f"measure must be one of {sorted(signals)}, got {measure!r}")
+        choice("measure", measure, sorted(signals))
         return metrics.settling_time(self.t, signals[measure](components), tol)
 
     def consensus_time(self, tol: float, components: object = None, measure: str = "spread") -> float:
@@ -259,9 +269,11 @@ class SimulationResult:
                 if box is None:
                     continue
                 lo, hi = (np.asarray(b, dtype=float) for b in box)
-                viol = np.maximum(np.maximum(lo - arr, arr - hi), 0.0)
+                with np.errstate(invalid="ignore"):
+                    viol = np.maximum(np.maximum(lo - arr, arr - hi), 0.0)
+                viol = viol[np.isfinite(arr)]  # the samples an agent spent out of the team are NaN: not violations
                 name = key.split("_")[0]
-                out[name] = max(out[name], float(np.nanmax(viol)) if viol.size else 0.0)
+                out[name] = max(out[name], float(viol.max()) if viol.size else 0.0)
         return out
 
     def solver_failures(self) -> int:
@@ -288,7 +300,7 @@ class SimulationResult:
         """
         if components is None:
             components = self.meta.get("consensus_components")
-        tol = self.default_tol() if tol is None else float(tol)
+        tol = self.default_tol() if tol is None else positive_float("tol", tol)
         solve = self.solve_time[np.isfinite(self.solve_time)]
         return {
             "label": self.meta.get("label", ""),
@@ -459,30 +471,53 @@ def load(path: str | Path) -> SimulationResult:
         The directory is missing, incomplete or altered (see :func:`dmpc.io.load_arrays`).
     """
     arrays, doc = io.load_arrays(path)
+    meta_file = Path(path) / "meta.json"
     kind = doc.get("kind")
     if not isinstance(kind, str):
-        raise io.ResultFileError(f"{path}: meta.json names no result kind")
+        raise io.ResultFileError(f"{meta_file} names no result kind")
     required = ("t", "y", "status", "solve_time", "iterations", "fallback", "graph_index")
     missing = [f for f in required if f not in arrays]
     if missing:
         raise io.ResultFileError(f"{path}: the result has no {', '.join(missing)} table(s)")
     cls = result_class(kind)
-    T = io.require_positive(doc, "T", Path(path) / "meta.json")
+    T = io.require_positive(doc, "T", meta_file)
     meta = dict(doc["meta"])
     meta.pop("T")
     fields: dict[str, Any] = {name: arrays.pop(name, None) for name in _FIELDS}
-    states = sorted((int(k[2:]), v) for k, v in arrays.items() if k.startswith("x."))
-    inputs = sorted((int(k[2:]), v) for k, v in arrays.items() if k.startswith("u."))
+    try:
+        states = sorted((int(k[2:]), v) for k, v in arrays.items() if k.startswith("x."))
+        inputs = sorted((int(k[2:]), v) for k, v in arrays.items() if k.startswith("u."))
+    except ValueError:
+        raise io.ResultFileError(f"{meta_file}: a per-agent table is not named x.<agent> or u.<agent>") from None
     extras = {k[len("extras.") :]: v for k, v in arrays.items() if k.startswith("extras.")}
-    return cls(
-        **fields,
-        T=T,
-        meta=meta,
-        extras=extras,
-        kind=kind,
-        agent_states=tuple(v for _, v in states) or None,
-        agent_inputs=tuple(v for _, v in inputs) or None,
-    )
+    agent_states = tuple(v for _, v in states) or None
+    agent_inputs = tuple(v for _, v in inputs) or None
+    _check_fit(fields, agent_states, agent_inputs, Path(path))
+    return cls(**fields, T=T, meta=meta, extras=extras, kind=kind, agent_states=agent_states,
+               agent_inputs=agent_inputs)  # fmt: skip
+
+
+def _check_fit(fields: Mapping[str, Any], states: Sequence[np.ndarray] | None, inputs: Sequence[np.ndarray] | None,
+               path: Path) -> None:  # fmt: skip
+    """Refuse loaded tables that do not fit together as one run (K samples, N agents): a consistent tampering."""
+    t, y = fields["t"], fields["y"]
+    problems = []
+    if t.ndim != 1 or t.shape[0] < 1 or y.ndim != 3 or y.shape[0] != t.shape[0]:
+        problems.append(f"t {t.shape} and y {y.shape} are not (K,) and (K, N, p)")
+    else:
+        K, N = y.shape[:2]
+        want = {"status": (K - 1, N), "solve_time": (K - 1, N), "iterations": (K - 1, N), "fallback": (K - 1, N),
+                "graph_index": (K - 1,)}  # fmt: skip
+        problems += [f"{k} {fields[k].shape} is not {w}" for k, w in want.items() if fields[k].shape != w]
+        for name, lead in (("x", (K, N)), ("u", (K - 1, N)), ("du", (K - 1, N)), ("leader", (K,))):
+            arr = fields.get(name)
+            if arr is not None and (arr.ndim != len(lead) + 1 or arr.shape[: len(lead)] != lead):
+                problems.append(f"{name} {arr.shape} does not start with {lead}")
+        for name, per, rows in (("x", states, K), ("u", inputs, K - 1)):
+            if per is not None and (len(per) != N or any(a.ndim != 2 or a.shape[0] != rows for a in per)):
+                problems.append(f"the per-agent {name} tables are not {N} tables of {rows} rows")
+    if problems:
+        raise io.ResultFileError(f"{path}: the tables do not fit together as one run: {'; '.join(problems)}")
 
 
 # ---------------------------------------------------------------------------- summary tables

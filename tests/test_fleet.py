@@ -146,7 +146,7 @@ def _si_fleet(tmp_path: Path, name: str = "si", steps: int = 100, mode: str = "l
     return path
 
 
-def _wait_progress(out: Path, step: int, timeout: float = 90.0, agent: str | None = None) -> dict:
+def _wait_progress(out: Path, step: int, timeout: float = 180.0, agent: str | None = None) -> dict:
     """Wait until the recorder's progress says every agent (or ``agent``) completed ``step``."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -164,7 +164,7 @@ def _wait_progress(out: Path, step: int, timeout: float = 90.0, agent: str | Non
 # ----------------------------------------------------------------------------- fleet files
 def test_fleet_files_validate_and_name_what_is_wrong(tmp_path):
     si = load_fleet(FLEETS / "thesis-ch3-si.toml")
-    assert si.team.N == 4 and si.mode == "lockstep" and si.steps == 200 and not si.secured
+    assert si.team.N == 4 and si.mode == "lockstep" and si.steps == 200 and si.secured  # secured by default
     assert [a.controller.Hp for a in si.team.agents] == [6] * 4 and si.team.agents[0].controller.Hu == 2
     uni = load_fleet(FLEETS / "unicycle-leader-follower.toml")
     assert uni.team.leader is not None and uni.mode == "free" and uni.period == pytest.approx(0.1)
@@ -177,22 +177,23 @@ def test_fleet_files_validate_and_name_what_is_wrong(tmp_path):
     bad.write_text((FLEETS / "thesis-ch3-si.toml").read_text().replace('mode = "lockstep"', 'mode = "sometimes"'))
     with pytest.raises(dmpc.ParameterError, match="mode"):
         load_fleet(bad)
-    # Outside loopback a fleet must be secured: without credentials it is refused.
+    # Every fleet is secured, outside loopback too; its file loads before its credentials exist (`dmpc fleet keys`
+    # and `dmpc fleet up` create them from it), and running a member without them is refused (tests/adversarial).
     outside = tmp_path / "outside.toml"
     outside.write_text((FLEETS / "thesis-ch3-si.toml").read_text().replace("127.0.0.1:17402", "192.0.2.10:17402"))
-    with pytest.raises(dmpc.ParameterError, match="fleet keys"):
-        load_fleet(outside)
-    create_keys(tmp_path / "outside.keys", {str(i): "127.0.0.1" for i in range(4)} | {"recorder": "127.0.0.1"})
-    assert load_fleet(outside).secured  # once its credentials exist
+    fl = load_fleet(outside)
+    assert fl.secured and not fl.has_keys and fl.keys == tmp_path / "thesis-ch3-si.keys"
+    create_keys(fl.keys, fl.hosts(), fleet=fl.name)
+    assert load_fleet(outside).has_keys  # once its credentials exist
     with pytest.raises(dmpc.ParameterError, match="already holds"):
-        create_keys(tmp_path / "outside.keys", {"0": "127.0.0.1"})
+        create_keys(fl.keys, {"0": "127.0.0.1"})
 
 
 @fleet
 def test_fleet_up_thesis_lockstep_equals_simulate(tmp_path):
     out = tmp_path / "run"
     proc = _cli("fleet", "up", "experiments/fleets/thesis-ch3-si.toml", "--mode", "lockstep", "--steps", "100",
-                "--out", str(out))  # fmt: skip
+                "--out", str(out), "--port-base", "auto")  # free ports, not the file's  # fmt: skip
     assert "completed [100, 100, 100, 100]" in proc.stdout
     res = dmpc.load(out / "record")
     ref = load_fleet(FLEETS / "thesis-ch3-si.toml").simulate(100)
@@ -220,7 +221,7 @@ def test_unicycle_fleet_runs_free_at_10_hz_and_reaches_its_formation(tmp_path):
     pytest.importorskip("casadi")
     out = tmp_path / "run"
     _cli("fleet", "up", "experiments/fleets/unicycle-leader-follower.toml", "--mode", "free", "--steps", "80",
-         "--out", str(out))  # fmt: skip
+         "--out", str(out), "--port-base", "auto")  # free ports, not the file's  # fmt: skip
     res = dmpc.load(out / "record")
     assert type(res).__name__ == "UnicycleResult" and res.extras["completed"].tolist() == [80, 80]
     assert res.meta["runtime"]["mode"] == "async" and res.meta["runtime"]["period"] == pytest.approx(0.1)
@@ -372,6 +373,7 @@ class _Attacker:
         self.captured: list[bytes] = []
         self.payloads = payloads
         self.sent = 0
+        self.run = None  # the run's identity, read off the first envelope it hears (an insider reads everything)
         self.max_peers = 0  # the most members it was linked to at once
         self._stop = threading.Event()
         self._sub = self.session.declare_subscriber("fleet/**", self._on)
@@ -380,6 +382,11 @@ class _Attacker:
 
     def _on(self, sample) -> None:
         key = str(sample.key_expr)
+        if self.run is None:
+            try:
+                self.run = Envelope.from_bytes(sample.payload.to_bytes()).run or None
+            except ValueError:
+                pass
         if key.startswith(("fleet/2/", "fleet/3/", "fleet/recorder/")) or key.endswith("/record"):
             self.heard.append(key)  # keys this attacker never publishes on itself
         if key == "fleet/1/state" and not self.captured and self.genuine(sample.payload.to_bytes()):
@@ -430,14 +437,19 @@ def test_outsiders_cannot_read_or_steer_and_an_insider_cannot_speak_for_another(
     k1 = "fleet/1/state"
 
     def insider_payloads(att):
+        if att.run is None:
+            return []  # it learns the run's identity from the first message it hears
+        run = att.run
+        own = json.dumps({**body, "agent": 1}).encode()
         bad = [
-            ("fleet/0/state", sign.seal("0", "fleet/0/state", spoof.to_bytes())),  # as agent 0: access control
-            (k1, sign.seal("1", k1, spoof.to_bytes())),  # payload says agent 0: sender_mismatch
-            (k1, sign.seal("1", k1, json.dumps({**body, "agent": 1, "state": [1.0, 2.0]}).encode())),  # wrong_length
-            (k1, sign.seal("1", k1, json.dumps({**body, "agent": 1, "state": [float("nan")]}).encode())),  # nonfinite
-            (k1, sign.seal("1", k1, json.dumps({**body, "agent": 1, "step": 10**12}).encode())),  # step_window
-            (k1, Envelope(ENVELOPE_VERSION + 1, "1", k1, spoof.to_bytes()).to_bytes()),  # unknown_version
-            (k1, PlainAuthenticator().seal("1", k1, spoof.to_bytes())),  # unauthenticated
+            ("fleet/0/state", sign.seal("0", "fleet/0/state", spoof.to_bytes(), run)),  # as agent 0: access control
+            (k1, sign.seal("1", k1, spoof.to_bytes(), run)),  # payload says agent 0: sender_mismatch
+            (k1, sign.seal("1", k1, own, "an-earlier-run")),  # signed, but of another run: other_run
+            (k1, sign.seal("1", k1, json.dumps({**body, "agent": 1, "state": [1.0, 2.0]}).encode(), run)),  # length
+            (k1, sign.seal("1", k1, json.dumps({**body, "agent": 1, "state": [float("nan")]}).encode(), run)),  # nan
+            (k1, sign.seal("1", k1, json.dumps({**body, "agent": 1, "step": 10**12}).encode(), run)),  # step_window
+            (k1, Envelope(ENVELOPE_VERSION + 1, "1", k1, spoof.to_bytes(), run=run).to_bytes()),  # unknown_version
+            (k1, PlainAuthenticator().seal("1", k1, spoof.to_bytes(), run)),  # unauthenticated
             (k1, b"garbage"),  # undecodable
         ]
         return bad + [(k1, p) for p in att.captured]  # replayed
@@ -465,7 +477,7 @@ def test_outsiders_cannot_read_or_steer_and_an_insider_cannot_speak_for_another(
     refused = res.meta["runtime"]["refused"]
     # Agents 0, 2 and 3 hear agent 1: every forged message on fleet/1/state was refused and counted, per reason.
     for agent in ("0", "2", "3"):
-        for reason in ("sender_mismatch", "wrong_length", "nonfinite", "step_window", "unknown_version",
+        for reason in ("sender_mismatch", "other_run", "wrong_length", "nonfinite", "step_window", "unknown_version",
                        "unauthenticated", "undecodable", "replayed"):  # fmt: skip
             assert refused[agent].get(reason, 0) > 0, (agent, reason, refused[agent])
     # Agent 1 hears agents 0 and 2 only: the insider's messages as agent 0 never reached it (access control),
@@ -493,11 +505,13 @@ def test_an_outsider_with_a_fleet_certificate_but_not_the_message_key_is_refused
     k1 = "fleet/1/state"
 
     def forged(att):
+        if att.run is None:
+            return []  # it reads the run's identity off the traffic first (its certificate lets it subscribe)
         step = att.sent % 60  # plausible steps, inside every step window
         msg = StateMessage.from_arrays(1, step, np.array([1e6]))
-        return [(k1, forge.seal("1", k1, msg.to_bytes())),
+        return [(k1, forge.seal("1", k1, msg.to_bytes(), att.run)),
                 ("fleet/0/state", forge.seal("0", "fleet/0/state", StateMessage.from_arrays(0, step, np.array([1e6]))
-                                             .to_bytes()))]  # fmt: skip
+                                             .to_bytes(), att.run))]  # fmt: skip
 
     outsider = _Attacker(session_config(None, list(fl.endpoints.values()),
                                         tls=Credentials(fl.keys, "1").tls_config()), forged)  # fmt: skip
@@ -556,6 +570,25 @@ def test_fleet_up_merges_an_agents_own_record_when_the_recorder_missed_it(tmp_pa
     assert len(set(runtime["pids"])) == 4 and None not in runtime["t_ready"]  # agent 1's, from its own file
 
 
+def _mcap_steps(path: Path) -> tuple[dict[str, dict[int, list[float]]], dict[str, list[int]]]:
+    """Return ``({agent: {k: x}}, gaps)``: the step records of an MCAP file and its ``gaps`` metadata record."""
+    from mcap.reader import make_reader
+
+    steps: dict[str, dict[int, list[float]]] = {}
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        for _, channel, message in reader.iter_messages():
+            if channel.topic.endswith("/record"):
+                rec = json.loads(message.data)
+                if rec["kind"] == "step":
+                    agent = channel.topic.split("/")[1]
+                    assert rec["k"] not in steps.setdefault(agent, {}), "a step recorded twice"
+                    steps[agent][rec["k"]] = rec["x"]
+        fh.seek(0)
+        meta = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}
+    return steps, {agent: json.loads(v) for agent, v in meta["gaps"].items()}
+
+
 # ----------------------------------------------------------------------------- faults
 def _kill_agent(fleet_file: Path, member: str) -> int:
     pids = [p for p in _procs_with(str(fleet_file)) if f"--id {member} " in
@@ -595,7 +628,10 @@ def test_fleet_up_survives_an_external_sigkill_of_one_agent(tmp_path):
 @fleet
 def test_ctrl_c_stops_fleet_up_cleanly_and_the_recorder_keeps_what_it_had(tmp_path):
     # Lockstep, the harder case: an agent may be waiting (up to `timeout` = 20 s) for a neighbour that has
-    # already stopped; it stops waiting.  5000 steps: interrupted long before the end.
+    # already stopped; it stops waiting.  5000 steps: interrupted long before the end.  What the 15 s bound
+    # means is asserted, not an idle machine's wall time: no member waited out its 20 s timeout (each agent
+    # reports how long after the signal it stopped), none had to be killed (each stop phase of the launcher
+    # is bounded: 6 s for the agents, 6 s for the recorder), every process is gone, and the exit code is 130.
     steps = 5000
     path = _si_fleet(tmp_path, "interrupt", steps=steps, mode="lockstep")
     out = tmp_path / "run"
@@ -604,20 +640,23 @@ def test_ctrl_c_stops_fleet_up_cleanly_and_the_recorder_keeps_what_it_had(tmp_pa
         _wait_progress(out, 20)
         launcher.send_signal(signal.SIGINT)  # what Ctrl-C on its terminal sends (the members run in their own sessions)
         t_sigint = time.monotonic()
-        output, _ = launcher.communicate(timeout=90)
+        output, _ = launcher.communicate(timeout=120)
         stop_seconds = time.monotonic() - t_sigint
     finally:
         if launcher.poll() is None:
             launcher.kill()
             launcher.wait()
-    print(f"\nfleet up stopped {stop_seconds:.1f} s after SIGINT")
-    assert stop_seconds < 15.0  # no member waited out its 20 s timeout (nor was killed: exit codes below)
+    launch = json.loads((out / "launch.json").read_text())
+    print(f"\nfleet up stopped {stop_seconds:.1f} s after SIGINT; its stop phases: {launch['stop']}")
     assert launcher.returncode == 130 and "interrupted" in output, output
     assert re.search(rf"interrupt: step \d+/{steps}", output), output  # the progress display
-    launch = json.loads((out / "launch.json").read_text())
-    assert launch["interrupted"] and all(code == 0 for code in launch["exit_codes"].values()), launch
+    assert launch["interrupted"] and launch["stop"]["killed"] == [], launch
+    assert all(code == 0 for code in launch["exit_codes"].values()), launch
     # The agents stopped between two steps; the recorder saved every step they ran, and only those.
     res = dmpc.load(out / "record")
+    latency = res.meta["runtime"]["stop_latency"]
+    assert set(latency) == {"0", "1", "2", "3"} and max(latency.values()) < 20.0, latency  # nobody waited 20 s
+    assert res.meta["runtime"]["stop_reasons"] == {str(i): "signal" for i in range(4)}
     completed = res.extras["completed"]
     reached = int(completed.max())
     assert np.all(completed >= 20) and reached < steps and res.meta["runtime"]["planned_steps"] == steps
@@ -631,8 +670,12 @@ def test_ctrl_c_stops_fleet_up_cleanly_and_the_recorder_keeps_what_it_had(tmp_pa
 
 @fleet
 def test_a_restarted_agent_rejoins_and_a_restarted_recorder_marks_its_gap(tmp_path):
-    steps = 500  # 25 s at 20 Hz: a restarted process takes several seconds to start on a loaded machine
+    # 1200 steps, 60 s at 20 Hz: a restarted process takes 5 to 25 s to start on a loaded machine (its imports), and
+    # a restarted recorder hears nothing for about one Zenoh lease (10 s) with access control on (docs/runtime.md).
+    steps = 1200
     path = _si_fleet(tmp_path, "restart", steps=steps, mode="free", rate=20.0)
+    path.write_text(path.read_text().replace("mcap = false", "mcap = true"))
+    _cli("fleet", "keys", str(path))  # members started one by one use the fleet's credentials; none mints its own
     out, state = tmp_path / "run", tmp_path / "state"
     state.mkdir()
     procs = {"recorder": _popen("fleet", "record", str(path), "--out", str(out))}
@@ -644,13 +687,13 @@ def test_a_restarted_agent_rejoins_and_a_restarted_recorder_marks_its_gap(tmp_pa
         saved = json.loads((state / "agent-3.json").read_text())
         killed_at = saved["step"]
         procs["3b"] = _popen("agent", str(path), "--id", "3", "--checkpoint", str(state / "agent-3.json"), "--resume")
-        _wait_progress(out, killed_at + 25, agent="3")  # it rejoined and runs again
+        _wait_progress(out, killed_at + 25, timeout=240.0, agent="3")  # it rejoined and runs again
         procs["recorder"].send_signal(signal.SIGKILL)
         procs["recorder"].wait()
         time.sleep(1.0)
         procs["recorder2"] = _popen("fleet", "record", str(path), "--out", str(out))
         for name in ("0", "1", "2", "3b", "recorder2"):
-            procs[name].wait(timeout=180)
+            procs[name].wait(timeout=300)
             assert procs[name].returncode == 0, (name, procs[name].stdout.read())
     finally:
         for p in procs.values():
@@ -685,3 +728,13 @@ def test_a_restarted_agent_rejoins_and_a_restarted_recorder_marks_its_gap(tmp_pa
     # The survivors kept consensus among themselves while agent 3 was away, and with it after it came back.
     spread = np.ptp(res.x[-1, :, 0])
     assert spread < 0.05 * np.ptp(res.x[0, :, 0])
+    # run.mcap holds exactly the step records of the result (read with the mcap package's reader), and its
+    # metadata record "gaps" lists, per member, the steps nobody recorded.
+    steps_in, gaps = _mcap_steps(out / "run.mcap")
+    for i in range(4):
+        recorded = np.flatnonzero(~np.isin(res.status[:, i], ("unrecorded", "lost")))
+        assert sorted(steps_in[str(i)]) == recorded.tolist()
+        for k, x in steps_in[str(i)].items():
+            assert x == res.x[k + 1, i].tolist()
+        expected = np.flatnonzero(res.status[:, i] == "unrecorded")
+        assert gaps.get(str(i), []) == expected.tolist() == missing[i]
