@@ -697,8 +697,7 @@ def team_result(team: Team, arrays: Mapping[str, Any], meta: dict[str, Any], lea
 def run_meta(team: Team, **options: Any) -> dict[str, Any]:
     """Return the metadata every team run records: the controllers, topology, initial states and options."""
     ctrls = [a.controller for a in team.agents]
-    homogeneous = len({c.n for c in ctrls}) == 1
-    x0 = np.array([a.x for a in team.agents]) if homogeneous else [a.x.tolist() for a in team.agents]
+    x0 = initial_states(team)  # the agents' states now (a run passes x0= from before its first step)
     first = ctrls[0]
     names = {"y": list(getattr(first, "output_names", ()))}
     units = {"y": list(getattr(first, "output_units", ()))}
@@ -759,6 +758,7 @@ def simulate(
     label: str = "",
     tol: float | None = None,
     max_wall_s: float | None = None,
+    engine: str | None = None,
 ) -> SimulationResult:
     """Run any team in the synchronous loop.
 
@@ -783,6 +783,9 @@ def simulate(
         Backend of every agent's workspace (``solvers.available()``; the
         controller's default when ``None``), or ``"batched"``: the
         :class:`~dmpc.strategies.Batched` strategy (one shared CondensedMPC).
+        On the array engine (``engine``) ``None`` and ``"batched"`` solve with
+        the compiled kernel (:class:`solvers.BatchedQP`), another name with
+        that backend per agent.
     solver_settings : dict, optional
         Settings of the backend.
     leader : array_like or callable, optional
@@ -858,6 +861,16 @@ def simulate(
         Wall-clock budget (s), checked after every step: a run that stalls (a solver
         that slows to a crawl, a plant that hangs on a step) ends with
         :class:`~dmpc.errors.BudgetExceeded` instead of running on.
+    engine : {"agents", "arrays"}, optional
+        ``"agents"``: the per-agent loop (:class:`Scheduler`, the reference
+        semantics and what the runtime's processes run); ``"arrays"``: the
+        array engine (:mod:`dmpc.engine`: the team's states, plans and
+        messages as arrays, every stage of a step one array operation), which
+        refuses a team it cannot run with a :class:`~dmpc.errors.ParameterError`
+        naming why.  ``None`` (default) chooses the array engine for teams it
+        can run whose solves are exact in both engines (unconstrained
+        controllers, no solver named, ``"batched"``, ``"daqp"``;
+        :func:`dmpc.engine.choose_engine`).  ``meta["engine"]`` says which ran.
 
     Returns
     -------
@@ -873,14 +886,8 @@ def simulate(
     BudgetExceeded
         The run took longer than ``max_wall_s``.
     """
-    steps = positive_int("steps", steps)
-    if tol is not None:
-        tol = positive_float("tol", tol)
-    if max_wall_s is not None:
-        max_wall_s = positive_float("max_wall_s", max_wall_s)
-    fallback_warning = positive_float("fallback_warning", fallback_warning)
-    if fallback_warning > 1:
-        raise ParameterError(f"fallback_warning is a share in (0, 1], got {fallback_warning:g}")
+    steps, tol, max_wall_s, fallback_warning = _run_options(steps, tol, max_wall_s, fallback_warning)
+    named, given = solver, strategy
     if solver == "batched":
         if strategy is not None:
             raise ParameterError("solver='batched' selects the Batched strategy; do not pass strategy= as well")
@@ -893,25 +900,73 @@ def simulate(
         collision_graph=collision_graph, disturbance=disturbance, estimate_disturbance=estimate_disturbance,
         max_age=max_age, plant=plant, on_nonfinite=on_nonfinite, dropout=dropout,
     )  # fmt: skip
-    bus = InProcessBus(channel, N=team.N)
-    sched = Scheduler(team, bus, strategy=strategy, hooks=hooks)
-    sched.run(steps, progress, label, max_wall_s=max_wall_s)
+    from .engine import choose_engine, run_arrays
+
+    chosen = choose_engine(engine, team, strategy=given, hooks=hooks, solver=named, solver_settings=solver_settings)
+    x_start = initial_states(team)
+    if chosen == "arrays":
+        run = run_arrays([team], [channel], steps, solver=named, solver_settings=solver_settings, progress=progress,
+                         label=label, max_wall_s=max_wall_s)[0]  # fmt: skip
+        arrays, excluded, described, transport = run.arrays, run.excluded, run.strategy, run.transport
+    else:
+        bus = InProcessBus(channel, N=team.N)
+        sched = Scheduler(team, bus, strategy=strategy, hooks=hooks)
+        sched.run(steps, progress, label, max_wall_s=max_wall_s)
+        arrays, excluded, described, transport = sched.record.arrays(), sched.excluded, sched.strategy.describe(), \
+            bus.describe()  # fmt: skip
+        named = "batched" if isinstance(sched.strategy, Batched) else solver
+    return finish_run(
+        team, steps, arrays, engine=chosen, strategy=described, transport=transport, excluded=excluded, x0=x_start,
+        label=label, solver=named, solver_settings=solver_settings, exchange=exchange, leader=leader, channel=channel,
+        seed=seed, tol=tol, disturbance=disturbance, estimate_disturbance=estimate_disturbance,
+        collision_graph=collision_graph, on_nonfinite=on_nonfinite, fallback_warning=fallback_warning,
+    )  # fmt: skip
+
+
+def _run_options(steps: int, tol: float | None, max_wall_s: float | None, fallback_warning: float
+                 ) -> tuple[int, float | None, float | None, float]:  # fmt: skip
+    """Validate the options of a run that are not the team's: steps, tolerance, budget, fallback threshold."""
+    steps = positive_int("steps", steps)
+    if tol is not None:
+        tol = positive_float("tol", tol)
+    if max_wall_s is not None:
+        max_wall_s = positive_float("max_wall_s", max_wall_s)
+    fallback_warning = positive_float("fallback_warning", fallback_warning)
+    if fallback_warning > 1:
+        raise ParameterError(f"fallback_warning is a share in (0, 1], got {fallback_warning:g}")
+    return steps, tol, max_wall_s, fallback_warning
+
+
+def initial_states(team: Team) -> Any:
+    """Return the agents' states: (N, n) for agents of one size, else one list per agent."""
+    if len({a.controller.n for a in team.agents}) == 1:
+        return np.array([a.x for a in team.agents])
+    return [a.x.tolist() for a in team.agents]
+
+
+def finish_run(team: Team, steps: int, arrays: Mapping[str, Any], *, engine: str, strategy: dict[str, Any],
+               transport: dict[str, Any], excluded: Mapping[int, tuple[int, str]], x0: Any, label: str,
+               solver: str | None, solver_settings: Mapping[str, Any] | None, exchange: str | None, leader: LeaderSpec,
+               channel: Channel | None, seed: int | None, tol: float | None, disturbance: Any,
+               estimate_disturbance: bool, collision_graph: object, on_nonfinite: str,
+               fallback_warning: float) -> SimulationResult:  # fmt: skip
+    """Build a run's result from its record (either engine's) and its options; warn when it mostly fell back."""
     leader_traj = None
     if team.leader is not None:
         leader_traj = np.array([team.leader(k * team.dt) for k in range(steps + 1)])
     meta = run_meta(
-        team, label=label, steps=steps, solver="batched" if isinstance(sched.strategy, Batched) else solver,
-        solver_settings=solver_settings or {}, exchange=exchange, strategy=sched.strategy.describe(),
+        team, label=label, steps=steps, solver=solver, solver_settings=solver_settings or {}, exchange=exchange,
+        strategy=strategy,
         leader=None if leader is None else (repr(leader) if callable(leader) else np.asarray(leader)),
-        channel=None if channel is None else channel.describe(), transport=bus.describe(), seed=seed, tol=tol,
+        channel=None if channel is None else channel.describe(), transport=transport, seed=seed, tol=tol,
         disturbance=None if disturbance is None else repr(disturbance), estimate_disturbance=estimate_disturbance,
         collision_graph=collision_graph if collision_graph is None or isinstance(collision_graph, str)
         else np.asarray(collision_graph),
         on_nonfinite=on_nonfinite, dropout={str(i): list(g) for i, g in team.dropout.items()},
-        excluded={str(i): {"step": k, "what": what} for i, (k, what) in sched.excluded.items()},
-        fallback_warning=fallback_warning,
+        excluded={str(i): {"step": k, "what": what} for i, (k, what) in excluded.items()},
+        fallback_warning=fallback_warning, engine=engine, x0=x0,
     )  # fmt: skip
-    result = team_result(team, sched.record.arrays(), meta, leader_traj)
+    result = team_result(team, arrays, meta, leader_traj)
     warn_fallbacks(result, fallback_warning)
     return result
 

@@ -339,6 +339,16 @@ class InProcessBus:
                 return msg
         return current
 
+    def measure(self, receiver: int, message: StateMessage) -> StateMessage:
+        """Return ``message`` as ``receiver`` measures it: with the receiver's noise draw, or unchanged.
+
+        The draw is the one :meth:`collect` makes (a function of the seed, sender, step and receiver);
+        the array engine (:mod:`dmpc.engine`) measures the messages its links deliver through it.
+        """
+        if self.channel is None or not self.channel.noisy:
+            return message
+        return self._measured(receiver, message)
+
     def _measured(self, receiver: int, msg: StateMessage) -> StateMessage:
         """``msg`` as ``receiver`` measures it: its state (and output) plus the receiver's noise draw."""
         seen = self._noisy.get((receiver, msg.agent))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -115,26 +116,20 @@ class MPCWorkspace:
         self._build_fast_path()
 
     def _build_fast_path(self) -> None:
-        """Precompute the per-call maps of :meth:`solve`: one product gives ``[q; l; u]``.
+        """Set up the per-call maps of :meth:`solve`: one product gives ``[q; l; u]``.
 
         ``M [x; u_prev; 0; ref; 1]`` stacks ``q`` (nz), ``l`` and ``u`` (nc):
         the last column holds the constant parts (the slack cost and the
         bounds, ``±inf`` for an open side).  One matrix for a constant
-        reference (n,), one for a trajectory (Hp, n); each with its own input
-        buffer whose last entry is the constant 1.
+        reference (n,), one for a trajectory (Hp, n); the matrices are the
+        controller's, shared by every workspace (:func:`_fast_maps`); each
+        workspace has its own input buffers, whose last entry is the constant 1.
         """
         mpc = self.mpc
         n, m, nz, nc, nw = mpc.n, mpc.m, mpc.nz, mpc.nc, mpc.n_w
         self._fast: dict[int, tuple[np.ndarray, ...]] = {}
-        for ndim, M in ((1, mpc._M_const), (2, mpc._M_traj)):
-            cols = M.shape[1]
-            big = np.zeros((nz + 2 * nc, cols + 1))
-            big[:nw, :cols] = M[:nw]
-            big[nw:nz, cols] = mpc._q_slack
-            big[nz : nz + nc, :cols] = -M[nw:]
-            big[nz : nz + nc, cols] = mpc._lo_const
-            big[nz + nc : nz + 2 * nc, :cols] = -M[nw:]
-            big[nz + nc : nz + 2 * nc, cols] = mpc._hi_const
+        for ndim, big in _fast_maps(mpc).items():
+            cols = big.shape[1] - 1
             v = np.zeros(cols + 1)
             v[-1] = 1.0
             ref_view = v[n + 2 * m : cols] if ndim == 1 else v[n + 2 * m : cols].reshape(mpc.Hp, n)
@@ -217,3 +212,29 @@ class MPCWorkspace:
         info = SolveInfo(sol.status, sol.solve_time, sol.iterations, sol.found, backend.name, z, z[nw:], sol.extras,
                          (q, lo, hi), self.mpc.P)  # fmt: skip
         return z[:nw].reshape(self._plan_shape), info
+
+
+#: The read-only maps of :meth:`MPCWorkspace._build_fast_path`, one pair per controller (every agent sharing a
+#: controller shares them: 10,000 agents would otherwise hold 10,000 copies of the same two matrices).
+_MAPS: weakref.WeakKeyDictionary[Any, dict[int, np.ndarray]] = weakref.WeakKeyDictionary()
+
+
+def _fast_maps(mpc: CondensedMPC) -> dict[int, np.ndarray]:
+    """Return ``{1: M_const, 2: M_traj}``: ``[q; l; u] = M [x; u_prev; d_hat; ref; 1]`` (read-only, cached)."""
+    maps = _MAPS.get(mpc)
+    if maps is None:
+        nz, nc, nw = mpc.nz, mpc.nc, mpc.n_w
+        maps = {}
+        for ndim, M in ((1, mpc._M_const), (2, mpc._M_traj)):
+            cols = M.shape[1]
+            big = np.zeros((nz + 2 * nc, cols + 1))
+            big[:nw, :cols] = M[:nw]
+            big[nw:nz, cols] = mpc._q_slack
+            big[nz : nz + nc, :cols] = -M[nw:]
+            big[nz : nz + nc, cols] = mpc._lo_const
+            big[nz + nc : nz + 2 * nc, :cols] = -M[nw:]
+            big[nz + nc : nz + 2 * nc, cols] = mpc._hi_const
+            big.setflags(write=False)
+            maps[ndim] = big
+        _MAPS[mpc] = maps
+    return maps

@@ -1,0 +1,444 @@
+"""The team owns its arrays: one step of the per-agent loop's semantics, as array operations over the team.
+
+:class:`TeamArrays` holds the states ``X`` (L, n), previous inputs ``U`` (L, m), plans (one (rows, Hu, m)
+array per controller group), the disturbance estimates, the alive, excluded and dropout masks, the
+pinning weights and the formation offsets of ``L = R N`` rows (``R`` runs of ``N`` agents, see
+:mod:`dmpc.engine.graphs`).  :meth:`TeamArrays.step` runs step ``k`` of :class:`dmpc.scheduler.Scheduler`
+for every row:
+
+1. who is in the team (dropout gaps, exclusions); a rejoining agent forgets its plan;
+2. what each agent hears (:class:`~dmpc.engine.links.Links`: the channel's masks);
+3. the references (3.14): one sparse product over the heard messages plus the leader term, with
+   formation offsets, lifted to the states;
+4. the QP vectors, the solves and the fallback (the previous plan shifted) per controller group
+   (:class:`~dmpc.engine.groups.Group`);
+5. the disturbance, the plant (:class:`~dmpc.engine.plant.RunPlant`), the non-finite policy;
+6. the commit (estimates, inputs, shifted plans), the record and the messages of step ``k + 1``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from ..errors import DimensionError, NonFiniteError
+from ..transports.inprocess import Channel
+from .graphs import TeamGraphs
+from .groups import Group
+from .links import Heard, Links
+from .plant import RunPlant
+from .record import DROPPED, EXCLUDED, ArrayRecord
+
+__all__ = ["TeamArrays", "controller_groups"]
+
+#: A step index no run reaches (an agent without a dropout gap leaves and rejoins "never").
+_NEVER = np.iinfo(np.int64).max
+
+
+def controller_groups(ctrls: Sequence[Any]) -> list[list[int]]:
+    """Group agents by controller: the same object, or controllers with equal descriptions (equal matrices)."""
+    by_id: dict[int, int] = {}
+    keys: list[Any] = []
+    out: list[list[int]] = []
+    for i, c in enumerate(ctrls):
+        g = by_id.get(id(c))
+        if g is None:
+            desc = c.describe()
+            g = next((a for a, key in enumerate(keys) if key == desc), None)
+            if g is None:
+                g = len(out)
+                keys.append(desc)
+                out.append([])
+            by_id[id(c)] = g
+        out[g].append(i)
+    return out
+
+
+class TeamArrays:
+    """``R`` runs of one team (shared controllers and topology) as arrays, stepped together.
+
+    Parameters
+    ----------
+    teams : sequence of Team
+        One validated team per run (:func:`dmpc.scheduler.build_team`), all with the same controllers,
+        topology and options; they may differ in initial states, leader, dropout and plant.
+    channels : sequence of Channel or None
+        Each run's channel.
+    steps : int
+        Steps that will be run (the record is preallocated).
+    solver : str, optional
+        The backend name the run was given (``None``: the compiled kernel, ``"batched"`` likewise with
+        its settings, another name: that backend per agent).
+    solver_settings : mapping, optional
+    shared_leader : bool
+        The runs share one leader signal (its messages are computed once per step).
+    """
+
+    def __init__(self, teams: Sequence[Any], channels: Sequence[Channel | None], steps: int, *,
+                 solver: str | None = None, solver_settings: Mapping[str, Any] | None = None,
+                 shared_leader: bool = False):  # fmt: skip
+        team = teams[0]
+        self.teams = list(teams)
+        R, N = len(teams), team.N
+        self.R, self.N, self.L = R, N, R * N
+        L = self.L
+        self.dt = team.dt
+        self.topology = team.topology
+        ctrls = [a.controller for a in team.agents]
+        first = ctrls[0]
+        self.n, self.m, self.p = first.n, first.m, first.p
+        self.exchange = team.agents[0].exchange
+        self.max_age = team.max_age
+        self.on_nonfinite = team.on_nonfinite
+        self.run_of_row = np.repeat(np.arange(R), N)
+        self.local = np.tile(np.arange(N), R)
+        # -- the controller groups and how they solve
+        self.groups: list[Group] = []
+        self.group_of_row = np.empty(L, dtype=np.intp)
+        self.local_index = np.empty(L, dtype=np.intp)
+        for g, agents in enumerate(controller_groups(ctrls)):
+            rows = (np.arange(R)[:, None] * N + np.array(agents)[None, :]).reshape(-1)
+            mpc = ctrls[agents[0]]
+            mode, settings, workspaces = self._solve_mode(mpc, solver, solver_settings, rows)
+            self.groups.append(Group(mpc, rows, mode, settings, workspaces))
+            self.group_of_row[rows] = g
+            self.local_index[rows] = np.arange(rows.size)
+        self.attach_workspaces()
+        self.plan_length = max(grp.Hp for grp in self.groups) if self.exchange == "plan" else None
+        self.row_Hp = np.array([grp.Hp for grp in self.groups])[self.group_of_row]
+        # -- the rows' state
+        self.X = np.array([a.x for t in teams for a in t.agents], dtype=float).reshape(L, self.n)
+        self.U = np.array([a.u_prev for t in teams for a in t.agents], dtype=float).reshape(L, self.m)
+        self.estimating = bool(team.agents[0].workspace.estimate_disturbance)
+        self.D = np.zeros((L, self.m))
+        self.has_plan = np.zeros(L, dtype=bool)
+        for grp in self.groups:
+            grp.W = np.zeros((grp.size, grp.Hu, grp.m))  # type: ignore[attr-defined]
+        self.excluded = np.zeros(L, dtype=bool)
+        self.excluded_at: list[dict[int, tuple[int, str]]] = [{} for _ in range(R)]
+        self.leave = np.full(L, _NEVER, dtype=np.int64)
+        self.rejoin = np.full(L, _NEVER, dtype=np.int64)
+        for r, t in enumerate(teams):
+            for i, (leave, rejoin) in t.dropout.items():
+                self.leave[r * N + i] = leave
+                self.rejoin[r * N + i] = _NEVER if rejoin is None else rejoin
+        self.has_leader = np.array([t.leader is not None for t in teams])
+        self.pin = np.concatenate([np.asarray(t.pinning, dtype=float) for t in teams])
+        self.pinned = (self.pin > 0.0) & self.has_leader[self.run_of_row]
+        offsets = team.agents[0].offsets
+        self.offsets = None if offsets is None else np.tile(np.asarray(offsets, dtype=float), (R, 1))
+        self.shared_leader = bool(shared_leader)
+        self.lead_cur = np.zeros((R, self.p))
+        self.lead_plan: np.ndarray | None = None
+        self.plants = [RunPlant(t.plant, N, self.dt) for t in teams]
+        self.disturbances = [t.disturbance for t in teams]
+        # -- messages and record
+        self.graphs = TeamGraphs(self.topology, R, team.weighted)
+        stats = any(ch is not None and bool(ch.stats) for ch in channels)
+        self.record = ArrayRecord(steps, R, N, self.n, self.m, self.p, stats)
+        self.links = Links(self.graphs, channels, steps, self.p, self.plan_length, first.output_is_state,
+                           self.max_age, self.record)  # fmt: skip
+        self.Y = self._outputs(self.X)
+        self.own_plan = None if self.plan_length is None else np.zeros((L, self.plan_length, self.p))
+        alive = self.in_team(0)
+        self._leader(0)
+        self._publish(0, alive)
+        self.record.sample(0, self.X, self.Y, alive)
+
+    # ------------------------------------------------------------------ set-up
+    @staticmethod
+    def _solve_mode(mpc: Any, solver: str | None, settings: Mapping[str, Any] | None, rows: np.ndarray
+                    ) -> tuple[str, Mapping[str, Any] | None, list[Any] | None]:  # fmt: skip
+        if not mpc.constrained:
+            return "explicit", None, None
+        if solver == "batched" or (solver is None and not settings):
+            return "kernel", dict(settings or {}) if solver == "batched" else {}, None
+        return "rows", None, None  # the workspaces are attached by the caller (they live in the teams' agents)
+
+    def attach_workspaces(self) -> None:
+        """Give the per-agent-solver groups the agents' own workspaces (one per row)."""
+        for grp in self.groups:
+            if grp.mode == "rows":
+                grp.workspaces = [self.teams[r].agents[i].workspace
+                                  for r, i in zip(self.run_of_row[grp.rows], self.local[grp.rows])]  # fmt: skip
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-able description of how the array engine ran (the result's ``meta["strategy"]``)."""
+        return {"type": "TeamArrays", "runs": self.R, "groups": [g.describe() for g in self.groups],
+                "plant": RunPlant.describe_all(self.plants)}  # fmt: skip
+
+    # ------------------------------------------------------------------ masks
+    def in_team(self, k: int) -> np.ndarray:
+        """Rows in the team at step ``k`` (not excluded, not in a dropout gap), bool (L,)."""
+        return ~self.excluded & ~((self.leave <= k) & (k < self.rejoin))
+
+    def _outputs(self, X: np.ndarray) -> np.ndarray:
+        if len(self.groups) == 1:
+            return self.groups[0].output(X)
+        Y = np.empty((X.shape[0], self.p))
+        for grp in self.groups:
+            Y[grp.rows] = grp.output(X[grp.rows])
+        return Y
+
+    # ------------------------------------------------------------------ the leader
+    def _leader(self, k: int) -> None:
+        """Take the leader's message of step ``k`` for every run (a sample that is not finite stops the run)."""
+        if not self.has_leader.any():
+            return
+        msgs = [self.teams[0].leader_message(k)] * self.R if self.shared_leader else \
+            [t.leader_message(k) for t in self.teams]  # fmt: skip
+        cur = np.zeros((self.R, self.p))
+        plans = []
+        for r, msg in enumerate(msgs):
+            if msg is None:
+                plans.append(None)
+                continue
+            c = msg.output_array
+            plan = msg.output_plan_array
+            values = [np.asarray(msg.state), c, *([] if plan is None else [plan]),
+                      *([] if msg.plan is None else [np.asarray(msg.plan)])]  # fmt: skip
+            if not all(np.all(np.isfinite(v)) for v in values):
+                prefix = f"run {r}: " if self.R > 1 else ""
+                raise NonFiniteError(f"{prefix}leader(t) is not finite at step {k} (t = {k * self.dt:g} s, or in its "
+                                     "preview): the run stopped", step=k)  # fmt: skip
+            cur[r] = c
+            plans.append(plan)
+        self.lead_cur = cur
+        lengths = {pl.shape[0] for pl in plans if pl is not None}
+        self.lead_plan = None
+        if lengths:
+            P = lengths.pop()
+            self.lead_plan = np.zeros((self.R, P, self.p))
+            for r, pl in enumerate(plans):
+                if pl is not None:
+                    self.lead_plan[r] = pl
+
+    # ------------------------------------------------------------------ publishing
+    def _publish(self, k: int, rows: np.ndarray) -> None:
+        """Publish the messages of step ``k`` of ``rows`` (their state, output and, exchanging plans, predictions)."""
+        finite = np.isfinite(self.X).all(axis=1) & np.isfinite(self.Y).all(axis=1)
+        if self.own_plan is not None:
+            for grp in self.groups:
+                sel = grp.rows[self.has_plan[grp.rows]]
+                if sel.size:
+                    S, out = grp.predicted_outputs(self.X[sel], self.U[sel], grp.W[self.local_index[sel]])
+                    self.own_plan[sel, : grp.Hp] = out
+                    finite[sel] &= np.isfinite(S).all(axis=(1, 2)) & np.isfinite(out).all(axis=(1, 2))
+            self.links.publish(k, rows, self.Y, finite, self.own_plan, self.has_plan)
+        else:
+            self.links.publish(k, rows, self.Y, finite)
+
+    # ------------------------------------------------------------------ references
+    def _sums(self, heard: Heard) -> tuple[np.ndarray, np.ndarray, dict[int, np.ndarray]]:
+        """``own + sum_j a_ij y_j`` per row (offsets removed), its normaliser, and per-horizon trajectory sums."""
+        edges = heard.edges
+        off = self.offsets
+        y = heard.y if off is None else heard.y - off[edges.sender]
+        own = self.Y if off is None else self.Y - off
+        trajs: dict[int, np.ndarray] = {}
+        if self.exchange != "plan":
+            total, mass = edges.heard_sums(heard.used, y)
+            return own + total, mass, trajs
+        mass = None
+        send_Hp = self.row_Hp[edges.sender]
+        for hp in sorted({g.Hp for g in self.groups}):
+            tiled = np.repeat(y[:, None, :], hp, axis=1)
+            plan = heard.plan[:, :hp]  # type: ignore[index]
+            if off is not None:
+                plan = plan - off[edges.sender][:, None, :]
+            usable = heard.has_plan & (send_Hp == hp)  # a plan of another length: its output held (per-agent rule)
+            content = np.where(usable[:, None, None], plan, tiled)
+            total, mass = edges.heard_sums(heard.used, content.reshape(content.shape[0], -1))
+            mine = self.has_plan & (self.row_Hp == hp)
+            own_plan = self.own_plan[:, :hp]  # type: ignore[index]
+            if off is not None:
+                own_plan = own_plan - off[:, None, :]
+            own_traj = np.where(mine[:, None, None], own_plan, np.repeat(own[:, None, :], hp, axis=1))
+            trajs[hp] = own_traj + total.reshape(-1, hp, self.p)
+        return own, mass, trajs  # type: ignore[return-value]
+
+    def _references(self, grp: Group, act: np.ndarray, base: np.ndarray, mass: np.ndarray,
+                    trajs: dict[int, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+        """State references of the acting rows ``act`` of a group: constant rows and trajectory rows.
+
+        Returns ``(const (a,), ref (a, n), traj (b,), ref (b, Hp, n))``: positions into ``act`` and references.
+        """
+        b = self.pin[act]
+        pinned = self.pinned[act]
+        runs = self.run_of_row[act]
+        lead_plan = self.lead_plan if self.lead_plan is not None and self.lead_plan.shape[1] == grp.Hp else None
+        m = mass[act]
+        off = None if self.offsets is None else self.offsets[act]
+        if self.exchange == "plan":
+            total = trajs[grp.Hp][act]
+            target = lead_plan[runs] if lead_plan is not None else self.lead_cur[runs][:, None, :]
+            ref = np.where(
+                pinned[:, None, None],
+                (total + b[:, None, None] * target) / (m + b)[:, None, None],
+                total / m[:, None, None],
+            )
+            if off is not None:
+                ref = ref + off[:, None, :]
+            return np.zeros(0, dtype=np.intp), np.zeros((0, grp.n)), np.arange(act.size), grp.lifted(ref)
+        total = base[act]
+        with_traj = pinned & (lead_plan is not None)
+        const = np.flatnonzero(~with_traj)
+        traj = np.flatnonzero(with_traj)
+        tc, mc, bc = total[const], m[const], b[const]
+        pc = pinned[const]
+        ref_c = np.where(pc[:, None], (tc + bc[:, None] * self.lead_cur[runs[const]]) / (mc + bc)[:, None],
+                         tc / mc[:, None])  # fmt: skip
+        if off is not None:
+            ref_c = ref_c + off[const]
+        ref_t = np.zeros((0, grp.Hp, self.p))
+        if traj.size:
+            bt = b[traj]
+            lead = lead_plan[runs[traj]]  # type: ignore[index]
+            ref_t = (total[traj][:, None, :] + bt[:, None, None] * lead) / (m[traj] + bt)[:, None, None]
+            if off is not None:
+                ref_t = ref_t + off[traj][:, None, :]
+        return const, grp.lifted(ref_c), traj, grp.lifted(ref_t)
+
+    # ------------------------------------------------------------------ one step
+    def step(self, k: int) -> None:
+        """Run step ``k`` for every row (see the module docstring)."""
+        rec = self.record
+        t = k * self.dt
+        g = self.topology.index(k)
+        present = self.in_team(k)
+        back = present & (self.rejoin == k)
+        if back.any():
+            self.has_plan[back] = False  # back from a dropout: the old plan is stale
+        acting = present
+        heard = self.links.collect(k, g, acting, self.excluded)
+        rec.refused[k] = heard.refused
+        if rec.stats:
+            self._stats(k, acting)
+        base, mass, trajs = self._sums(heard)
+        u_all = self.U.copy()
+        decided: list[tuple[Group, np.ndarray, np.ndarray, np.ndarray, np.ndarray, Any, np.ndarray, Any]] = []
+        for grp in self.groups:
+            act = grp.rows[acting[grp.rows]]
+            if not act.size:
+                continue
+            const, ref_c, traj, ref_t = self._references(grp, act, base, mass, trajs)
+            X, U = self.X[act], self.U[act]
+            D = self.D[act] if self.estimating else None
+            q = np.empty((act.size, grp.nz))
+            lo = np.empty((act.size, grp.nc))
+            hi = np.empty((act.size, grp.nc))
+            for sel, ref in ((const, ref_c), (traj, ref_t)):
+                if sel.size:
+                    q[sel], lo[sel], hi[sel] = grp.vectors(X[sel], U[sel], ref, None if D is None else D[sel])
+            local = self.local_index[act]
+            z, found, status, iters, solve_time = grp.solve(local, q, lo, hi)
+            W_new = z[:, : grp.nw].reshape(act.size, grp.Hu, grp.m)
+            first = grp.first_input(U, W_new)
+            usable = found & np.isfinite(first).all(axis=1)
+            W_prev = grp.W[local]  # type: ignore[attr-defined]
+            W_fb = np.where(self.has_plan[act][:, None, None], W_prev, grp.hold(U))
+            decision = np.where(usable[:, None, None], W_new, W_fb)
+            u = np.where(usable[:, None], first, grp.first_input(U, W_fb))
+            u_all[act] = u
+            decided.append((grp, act, local, decision, u, status, iters, solve_time))
+            rec.fallback[k, act] = ~usable
+        applied = u_all
+        if any(d is not None for d in self.disturbances):
+            applied = u_all + self._disturbance(k, t, present)
+        X_next = self._plant(t, applied)
+        self._check_states(k, X_next)
+        commit = present & ~self.excluded
+        for grp, act, local, decision, u, status, iters, solve_time in decided:
+            keep = commit[act]
+            rows, loc, u_k, dec = act[keep], local[keep], u[keep], decision[keep]
+            if self.estimating:
+                X, U = self.X[rows], u_k
+                self.D[rows] = (X_next[rows] - (X @ grp.A.T + U @ grp.B.T)) @ grp.B_pinv.T
+            rec.u[k, rows] = u_k
+            rec.du[k, rows] = u_k - self.U[rows]
+            st = np.asarray(status)[keep]
+            if st.size and (st == st[0]).all():
+                rec.codes[k, rows] = rec.code(str(st[0]))
+            else:
+                rec.codes[k, rows] = [rec.code(s) for s in st.tolist()]
+            rec.iterations[k, rows] = iters[keep]
+            rec.solve_time[k, rows] = solve_time[keep] if isinstance(solve_time, np.ndarray) else solve_time
+            self.U[rows] = u_k
+            grp.W[loc] = grp.shifted(dec)  # type: ignore[attr-defined]
+            self.has_plan[rows] = True
+        self.X[commit] = X_next[commit]
+        out = ~commit
+        if out.any():
+            rec.codes[k, out] = np.where(self.excluded[out], rec.code(EXCLUDED), rec.code(DROPPED))
+            rec.fallback[k, out] = False
+            rec.iterations[k, out] = 0
+            rec.u[k, out] = np.nan
+            rec.du[k, out] = np.nan
+            rec.solve_time[k, out] = np.nan
+        rec.graph_index[k] = g
+        self._leader(k + 1)
+        self.Y = self._outputs(self.X)
+        alive = self.in_team(k + 1)
+        self._publish(k + 1, alive)
+        rec.sample(k + 1, self.X, self.Y, alive)
+        rec.done = k + 1
+
+    def _stats(self, k: int, acting: np.ndarray) -> None:
+        """Mark the runs whose receivers collected statistics, and the leader's age (0: it is always the newest)."""
+        rec = self.record
+        on = acting & self.links.row_stats
+        rec.stats_seen |= np.bincount(self.run_of_row[on], minlength=self.R) > 0
+        lead = on & self.pinned
+        if lead.any():
+            rec.leader_age[k, lead] = 0.0
+            rec.leader_seen |= np.bincount(self.run_of_row[lead], minlength=self.R) > 0
+
+    # ------------------------------------------------------------------ the plant and the non-finite policy
+    def _disturbance(self, k: int, t: float, present: np.ndarray) -> np.ndarray:
+        N, m = self.N, self.m
+        D = np.zeros((self.L, m))
+        for r, fn in enumerate(self.disturbances):
+            if fn is None:
+                continue
+            rows = slice(r * N, (r + 1) * N)
+            d = np.asarray(fn(t, self.X[rows].copy()), dtype=float)
+            if d.shape != (N, m):
+                raise DimensionError(f"disturbance(t, x) must return an array of shape ({N}, {m}), got shape {d.shape}")
+            D[rows] = d
+        bad = ~np.isfinite(D).all(axis=1) & present
+        for row in np.flatnonzero(bad):
+            self._exclude(int(row), k, "the disturbance")
+        return np.nan_to_num(D)
+
+    def _plant(self, t: float, applied: np.ndarray) -> np.ndarray:
+        N = self.N
+        if self.R == 1:
+            return self.plants[0].step(t, self.dt, self.X, applied)
+        if all(p.matrix_product and p.noise is None for p in self.plants) and len(self.plants[0].pieces) == 1:
+            A, B, _ = self.plants[0].pieces[0]  # type: ignore[index]
+            if all(p.pieces[0][0] is A or np.array_equal(p.pieces[0][0], A) for p in self.plants) and all(
+                    p.pieces[0][1] is B or np.array_equal(p.pieces[0][1], B) for p in self.plants):  # fmt: skip
+                return self.X @ A.T + applied @ B.T
+        out = np.empty_like(self.X)
+        for r, plant in enumerate(self.plants):
+            rows = slice(r * N, (r + 1) * N)
+            out[rows] = plant.step(t, self.dt, self.X[rows], applied[rows])
+        return out
+
+    def _check_states(self, k: int, X_next: np.ndarray) -> None:
+        bad = ~np.isfinite(X_next).all(axis=1) & self.in_team(k)
+        for row in np.flatnonzero(bad):
+            self._exclude(int(row), k, "the next state")
+
+    def _exclude(self, row: int, k: int, what: str) -> None:
+        """Apply the non-finite policy: stop the run, or take the agent out of its run's team."""
+        r, i = divmod(row, self.N)
+        if self.on_nonfinite == "raise":
+            prefix = f"run {r}: " if self.R > 1 else ""
+            raise NonFiniteError(f"{prefix}{what} of agent {i} is not finite at step {k} (t = {k * self.dt:g} s); "
+                                 "the run stopped (on_nonfinite='exclude' takes the agent out of the team instead)",
+                                 agent=i, step=k)  # fmt: skip
+        self.excluded[row] = True
+        self.excluded_at[r][i] = (k, what)
