@@ -886,6 +886,48 @@ def simulate(
     BudgetExceeded
         The run took longer than ``max_wall_s``.
     """
+    prepared = prepare_run(
+        controllers, topology, x0, steps, u0=u0, solver=solver, solver_settings=solver_settings, leader=leader,
+        pinning=pinning, leader_preview=leader_preview, weighted=weighted, offsets=offsets, channel=channel,
+        exchange=exchange, collision_graph=collision_graph, disturbance=disturbance,
+        estimate_disturbance=estimate_disturbance, max_age=max_age, plant=plant, strategy=strategy, hooks=hooks,
+        on_nonfinite=on_nonfinite, dropout=dropout, fallback_warning=fallback_warning, progress=progress, seed=seed,
+        label=label, tol=tol, max_wall_s=max_wall_s,
+    )  # fmt: skip
+    return run_prepared([prepared], engine)[0]
+
+
+@dataclass
+class PreparedRun:
+    """A run of :func:`simulate`, validated and with its team built, before the first step.
+
+    Attributes
+    ----------
+    team : Team
+    steps : int
+    solver : str or None
+        The solver name given (``"batched"`` included).
+    strategy : TeamStrategy or None
+        The strategy of the per-agent loop (``Batched`` for ``solver="batched"``).
+    given_strategy : object
+        The ``strategy=`` given (``None`` when none was).
+    options : dict
+        The remaining options of :func:`simulate` (channel, hooks, progress, label, seed, tol, ...).
+    """
+
+    team: Team
+    steps: int
+    solver: str | None
+    strategy: Any
+    given_strategy: Any
+    options: dict[str, Any]
+
+
+def prepare_run(controllers: object, topology: object, x0: object, steps: int, *, solver: str | None = None,
+                solver_settings: Mapping[str, Any] | None = None, strategy: Any = None, tol: float | None = None,
+                max_wall_s: float | None = None, fallback_warning: float = 0.1,
+                **options: Any) -> PreparedRun:  # fmt: skip
+    """Validate a run of :func:`simulate` (same parameters) and build its team; nothing runs yet."""
     steps, tol, max_wall_s, fallback_warning = _run_options(steps, tol, max_wall_s, fallback_warning)
     named, given = solver, strategy
     if solver == "batched":
@@ -893,34 +935,63 @@ def simulate(
             raise ParameterError("solver='batched' selects the Batched strategy; do not pass strategy= as well")
         strategy = Batched(**(solver_settings or {}))
         solver = None
-    team = build_team(
-        controllers, topology, x0, u0=u0, solver=solver,
-        solver_settings=None if isinstance(strategy, Batched) else solver_settings, leader=leader,
-        pinning=pinning, leader_preview=leader_preview, weighted=weighted, offsets=offsets, exchange=exchange,
-        collision_graph=collision_graph, disturbance=disturbance, estimate_disturbance=estimate_disturbance,
-        max_age=max_age, plant=plant, on_nonfinite=on_nonfinite, dropout=dropout,
-    )  # fmt: skip
+    team_options = {k: options[k] for k in _TEAM_OPTIONS if k in options}
+    team = build_team(controllers, topology, x0, solver=solver,
+                      solver_settings=None if isinstance(strategy, Batched) else solver_settings,
+                      **team_options)  # fmt: skip
+    rest = {k: v for k, v in options.items() if k not in _TEAM_OPTIONS or k in _RECORDED}
+    rest.update(solver_settings=solver_settings, tol=tol, max_wall_s=max_wall_s, fallback_warning=fallback_warning)
+    return PreparedRun(team, steps, named, strategy, given, rest)
+
+
+#: Options of :func:`simulate` that :func:`build_team` validates, and those of them the run's metadata records.
+_TEAM_OPTIONS = ("u0", "leader", "pinning", "leader_preview", "weighted", "offsets", "exchange", "collision_graph",
+                 "disturbance", "estimate_disturbance", "max_age", "plant", "on_nonfinite", "dropout")  # fmt: skip
+_RECORDED = ("leader", "exchange", "collision_graph", "disturbance", "estimate_disturbance", "on_nonfinite")
+
+
+def run_prepared(runs: Sequence[PreparedRun], engine: str | None = None) -> list[SimulationResult]:
+    """Run prepared runs on the engine :func:`dmpc.engine.choose_engine` picks; return their results in order.
+
+    Several runs (:func:`dmpc.studies.simulate_batch`) share controllers, topology and options; on the
+    array engine they are stepped together as one batch, on the per-agent loop one after the other.
+    """
     from .engine import choose_engine, run_arrays
 
-    chosen = choose_engine(engine, team, strategy=given, hooks=hooks, solver=named, solver_settings=solver_settings)
-    x_start = initial_states(team)
+    first = runs[0]
+    opts = first.options
+    chosen = choose_engine(engine, first.team, strategy=first.given_strategy, hooks=opts.get("hooks", ()),
+                           solver=first.solver, solver_settings=opts["solver_settings"])  # fmt: skip
+    starts = [initial_states(r.team) for r in runs]
     if chosen == "arrays":
-        run = run_arrays([team], [channel], steps, solver=named, solver_settings=solver_settings, progress=progress,
-                         label=label, max_wall_s=max_wall_s)[0]  # fmt: skip
-        arrays, excluded, described, transport = run.arrays, run.excluded, run.strategy, run.transport
+        leaders = {id(r.options.get("leader")) for r in runs}
+        outcomes = run_arrays([r.team for r in runs], [r.options.get("channel") for r in runs], first.steps,
+                              solver=first.solver, solver_settings=opts["solver_settings"],
+                              shared_leader=len(leaders) == 1, progress=opts.get("progress"),
+                              label=opts.get("label", "") if len(runs) == 1 else "simulate_batch",
+                              max_wall_s=opts["max_wall_s"])  # fmt: skip
+        done = [(o.arrays, o.excluded, o.strategy, o.transport, r.solver) for o, r in zip(outcomes, runs)]
     else:
-        bus = InProcessBus(channel, N=team.N)
-        sched = Scheduler(team, bus, strategy=strategy, hooks=hooks)
-        sched.run(steps, progress, label, max_wall_s=max_wall_s)
-        arrays, excluded, described, transport = sched.record.arrays(), sched.excluded, sched.strategy.describe(), \
-            bus.describe()  # fmt: skip
-        named = "batched" if isinstance(sched.strategy, Batched) else solver
-    return finish_run(
-        team, steps, arrays, engine=chosen, strategy=described, transport=transport, excluded=excluded, x0=x_start,
-        label=label, solver=named, solver_settings=solver_settings, exchange=exchange, leader=leader, channel=channel,
-        seed=seed, tol=tol, disturbance=disturbance, estimate_disturbance=estimate_disturbance,
-        collision_graph=collision_graph, on_nonfinite=on_nonfinite, fallback_warning=fallback_warning,
-    )  # fmt: skip
+        done = []
+        for r in runs:
+            o = r.options
+            bus = InProcessBus(o.get("channel"), N=r.team.N)
+            sched = Scheduler(r.team, bus, strategy=r.strategy, hooks=o.get("hooks", ()))
+            sched.run(r.steps, o.get("progress"), o.get("label", ""), max_wall_s=o["max_wall_s"])
+            solver = "batched" if isinstance(sched.strategy, Batched) else (None if r.solver == "batched" else r.solver)
+            done.append((sched.record.arrays(), sched.excluded, sched.strategy.describe(), bus.describe(), solver))
+    out = []
+    for r, x_start, (arrays, excluded, described, transport, solver) in zip(runs, starts, done):
+        o = r.options
+        out.append(finish_run(
+            r.team, r.steps, arrays, engine=chosen, strategy=described, transport=transport, excluded=excluded,
+            x0=x_start, label=o.get("label", ""), solver=solver, solver_settings=o["solver_settings"],
+            exchange=o.get("exchange"), leader=o.get("leader"), channel=o.get("channel"), seed=o.get("seed"),
+            tol=o["tol"], disturbance=o.get("disturbance"), estimate_disturbance=o.get("estimate_disturbance", False),
+            collision_graph=o.get("collision_graph"), on_nonfinite=o.get("on_nonfinite", "raise"),
+            fallback_warning=o["fallback_warning"],
+        ))  # fmt: skip
+    return out
 
 
 def _run_options(steps: int, tol: float | None, max_wall_s: float | None, fallback_warning: float

@@ -30,6 +30,10 @@ Adopting the runner in a script takes three lines::
     studies.add_arguments(parser)                       # --workers N, --dask local|tcp://HOST:PORT, --retries
     rows = studies.run(run_one, tasks, desc="my study", **studies.options(args))
 
+Many runs of one team (a Monte Carlo over initial states, loss seeds or leader signals) need no workers:
+:func:`simulate_batch` steps them together as one batch on the array engine (:mod:`dmpc.engine.batch`),
+with the results of separate :func:`dmpc.simulate` calls.
+
 Dask needs the ``dask`` extra (``pip install 'dmpc[dask]'``).
 """
 
@@ -50,10 +54,11 @@ from typing import Any, TypeVar
 
 from tqdm.auto import tqdm
 
+from .engine.batch import simulate_batch
 from .errors import DMPCError, ParameterError
 from .validation import positive_int
 
-__all__ = ["StudyError", "add_arguments", "default_workers", "options", "run"]
+__all__ = ["StudyError", "add_arguments", "default_workers", "options", "run", "simulate_batch"]
 
 T = TypeVar("T")
 R = TypeVar("R")

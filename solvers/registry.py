@@ -41,8 +41,17 @@ class BackendInfo:
     description: str = ""
 
     def installed(self) -> bool:
-        """Whether every module in :attr:`requires` can be imported."""
-        return all(importlib.util.find_spec(mod) is not None for mod in self.requires)
+        """Whether every module in :attr:`requires` can be imported (a module found once stays found)."""
+        for mod in self.requires:
+            if mod not in _FOUND:
+                if importlib.util.find_spec(mod) is None:
+                    return False
+                _FOUND.add(mod)
+        return True
+
+
+#: Modules :meth:`BackendInfo.installed` has found (every agent's workspace asks again; a search costs ~0.5 ms).
+_FOUND: set[str] = set()
 
 
 _BACKENDS: dict[str, BackendInfo] = {}

@@ -53,6 +53,9 @@ class Group:
         self.mpc = mpc
         self.rows = np.asarray(rows, dtype=np.intp)
         self.size = self.rows.size
+        #: The rows as a slice when they are contiguous (one run, or one group): views instead of copies.
+        contiguous = self.size and np.array_equal(self.rows, np.arange(self.rows[0], self.rows[0] + self.size))
+        self.span = slice(int(self.rows[0]), int(self.rows[0]) + self.size) if contiguous else None
         self.mode = mode
         self.Hp, self.Hu, self.m, self.n, self.nz, self.nc, self.nw = (mpc.Hp, mpc.Hu, mpc.m, mpc.n, mpc.nz, mpc.nc,
                                                                        mpc.n_w)  # fmt: skip
@@ -129,48 +132,65 @@ class Group:
         return out
 
     # ------------------------------------------------------------------ the solve
-    def solve(self, local: np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float | np.ndarray]:  # fmt: skip
-        """Solve the QPs of the group's rows ``local`` (indices into :attr:`rows`).
+    def solve(self, local: slice | np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, str | np.ndarray, np.ndarray, float | np.ndarray]:  # fmt: skip
+        """Solve the QPs of the group's rows ``local`` (positions in :attr:`rows`: a slice or indices).
 
         Returns
         -------
         z : numpy.ndarray, shape (k, nz)
         found : numpy.ndarray of bool, shape (k,)
-        status : numpy.ndarray of str, shape (k,)
+        status : str or numpy.ndarray of str, shape (k,)
+            One status for every row (all solved), or each row's.
         iterations : numpy.ndarray of int, shape (k,)
         solve_time : float or numpy.ndarray
             Seconds per row: the call's wall time shared among its rows, or each row's own solver time
             (``"rows"``, what the per-agent record holds).
         """
-        k = local.size
+        k = q.shape[0]
         start = time.perf_counter()
         if self.mode == "explicit":
             z = -scipy.linalg.cho_solve(self._factor, q.T).T if k else np.zeros((0, self.nz))
-            found = np.ones(k, dtype=bool)
-            status = np.full(k, SOLVED)
-            iters = np.zeros(k, dtype=np.int64)
-        elif self.mode == "kernel":
-            ok = np.isfinite(q).all(axis=1) & ~np.isnan(lo).any(axis=1) & ~np.isnan(hi).any(axis=1)
-            self._q[local[ok]], self._lo[local[ok]], self._hi[local[ok]] = q[ok], lo[ok], hi[ok]
+            return (
+                z,
+                np.ones(k, dtype=bool),
+                SOLVED,
+                np.zeros(k, dtype=np.int64),
+                (time.perf_counter() - start) / max(k, 1),
+            )
+        if self.mode == "kernel":
+            whole = isinstance(local, slice) and k == self.size
+            ok = None
+            if not (np.isfinite(q).all() and not np.isnan(lo).any() and not np.isnan(hi).any()):
+                ok = np.isfinite(q).all(axis=1) & ~np.isnan(lo).any(axis=1) & ~np.isnan(hi).any(axis=1)
+            if whole and ok is None:
+                self._q, self._lo, self._hi = q, lo, hi  # every row's newest vectors (kept for the rows that rest)
+            else:
+                good = np.arange(self.size)[local] if ok is None else np.arange(self.size)[local][ok]
+                src = slice(None) if ok is None else ok
+                self._q, self._lo, self._hi = self._q.copy(), self._lo.copy(), self._hi.copy()
+                self._q[good], self._lo[good], self._hi[good] = q[src], lo[src], hi[src]
             sol = self._qp.solve(self._q, self._lo, self._hi)
-            z = sol.z[local]
-            found = sol.found[local] & ok
-            status = sol.status[local] if ok.all() else np.where(ok, sol.status[local], "failed")
+            z, found = sol.z[local], sol.found[local]
             iters = np.asarray(sol.iterations, dtype=np.int64).reshape(-1)[local]
-        else:
-            z = np.empty((k, self.nz))
-            found = np.empty(k, dtype=bool)
-            status = []
-            iters = np.empty(k, dtype=np.int64)
-            times = np.empty(k)
-            for a, i in enumerate(local.tolist()):
-                _, info = self.workspaces[i].solve_vectors(q[a], lo[a], hi[a])  # type: ignore[index]
-                z[a] = info.z
-                found[a] = info.success
-                status.append(info.status)
-                iters[a] = info.iterations
-                times[a] = info.solve_time
-            return z, found, np.array(status), iters, times  # type: ignore[return-value]
-        elapsed = time.perf_counter() - start
-        return z, found, status, iters, elapsed / max(k, 1)  # type: ignore[return-value]
+            elapsed = (time.perf_counter() - start) / max(k, 1)
+            if ok is None and found.all():
+                return z, found, SOLVED, iters, elapsed
+            status = sol.status[local]
+            if ok is not None:
+                found = found & ok
+                status = np.where(ok, status, "failed")
+            return z, found, status, iters, elapsed
+        z = np.empty((k, self.nz))
+        found = np.empty(k, dtype=bool)
+        status = []
+        iters = np.empty(k, dtype=np.int64)
+        times = np.empty(k)
+        for a, i in enumerate(np.arange(self.size)[local].tolist()):
+            _, info = self.workspaces[i].solve_vectors(q[a], lo[a], hi[a])  # type: ignore[index]
+            z[a] = info.z
+            found[a] = info.success
+            status.append(info.status)
+            iters[a] = info.iterations
+            times[a] = info.solve_time
+        return z, found, np.array(status), iters, times

@@ -49,8 +49,8 @@ class Heard:
     plan : numpy.ndarray, shape (E, H, p) or None
         The predicted outputs it carries (plan exchange), valid where ``has_plan``.
     has_plan : numpy.ndarray of bool, shape (E,) or None
-    refused : numpy.ndarray of int, shape (L,)
-        Messages refused per receiver because they were not finite.
+    refused : numpy.ndarray of int, shape (L,), or None
+        Messages refused per receiver because they were not finite (``None``: none was).
     """
 
     edges: GraphLinks
@@ -58,7 +58,7 @@ class Heard:
     y: np.ndarray
     plan: np.ndarray | None
     has_plan: np.ndarray | None
-    refused: np.ndarray
+    refused: np.ndarray | None
 
 
 class Links:
@@ -179,8 +179,6 @@ class Links:
                 ideal = self.link_ideal[edges.link]
                 plan = np.where(ideal[:, None, None], self.pub_plan[send], self.hist_plan[safe, send])
                 has_plan = np.where(ideal, self.pub_has_plan[send], self.hist_has_plan[safe, send])
-        if refused is None:
-            refused = np.zeros(self.graphs.L, dtype=np.int64)
         return Heard(edges, used, y, plan, has_plan, refused)
 
     def _update(self, k: int, edges: GraphLinks, ask: np.ndarray) -> None:

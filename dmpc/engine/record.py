@@ -45,7 +45,7 @@ class ArrayRecord:
         self.solve_time = np.full((steps, L), np.nan)
         self.iterations = np.zeros((steps, L), dtype=np.int64)
         self.fallback = np.zeros((steps, L), dtype=bool)
-        self.refused = np.zeros((steps, L))
+        self.refused: np.ndarray | None = None  # (steps, L) counts, made at the first refused message
         self.graph_index = np.zeros(steps, dtype=np.int64)
         self.done = 0
         self.stats = stats
@@ -64,6 +64,12 @@ class ArrayRecord:
             self.names.append(status)
         return c
 
+    def refuse(self, k: int, counts: np.ndarray) -> None:
+        """Record the messages each row refused at step ``k`` (not finite)."""
+        if self.refused is None:
+            self.refused = np.zeros((self.steps, self.L))
+        self.refused[k] = counts
+
     def sample(self, k: int, X: np.ndarray, Y: np.ndarray, alive: np.ndarray) -> None:
         """Record the states and outputs of sample ``k`` (NaN for rows out of the team)."""
         self.alive[k] = alive
@@ -78,32 +84,36 @@ class ArrayRecord:
         """Return run ``r``'s record as :meth:`dmpc.scheduler.Recorder.arrays` gives it."""
         K, N = self.done, self.N
         rows = slice(r * N, (r + 1) * N)
+        if self.R == 1:  # the record is the run's: hand over the arrays themselves
+            return self._arrays(rows, K, lambda a: a)
+        return self._arrays(rows, K, np.copy)
+
+    def _arrays(self, rows: slice, K: int, take: Any) -> dict[str, Any]:
+        r = rows.start // self.N
         codes = self.codes[:K, rows]
-        used = np.unique(codes)
-        width = max([len(self.names[c]) for c in used.tolist()], default=1)
-        labels = np.array(self.names, dtype=f"<U{max(width, max(len(s) for s in self.names))}")
-        status = labels[codes].astype(f"<U{width}")
+        used = np.flatnonzero(np.bincount(codes.reshape(-1), minlength=len(self.names)))
+        width = max([len(self.names[c]) for c in used.tolist()], default=1)  # as wide as the statuses that occur
+        status = np.array(self.names, dtype=f"<U{width}")[codes]
         out: dict[str, Any] = {
-            "graph_index": self.graph_index[:K].copy(), "y": self.y[: K + 1, rows].copy(),
-            "x": self.x[: K + 1, rows].copy(), "agent_states": None, "u": self.u[:K, rows].copy(),
-            "du": self.du[:K, rows].copy(), "agent_inputs": None, "status": status,
-            "solve_time": self.solve_time[:K, rows].copy(), "iterations": self.iterations[:K, rows].copy(),
-            "fallback": self.fallback[:K, rows].copy(),
+            "graph_index": take(self.graph_index[:K]), "y": take(self.y[: K + 1, rows]),
+            "x": take(self.x[: K + 1, rows]), "agent_states": None, "u": take(self.u[:K, rows]),
+            "du": take(self.du[:K, rows]), "agent_inputs": None, "status": status,
+            "solve_time": take(self.solve_time[:K, rows]), "iterations": take(self.iterations[:K, rows]),
+            "fallback": take(self.fallback[:K, rows]),
         }  # fmt: skip
         extras: dict[str, np.ndarray] = {}
         stats: dict[str, np.ndarray] = {}
         if self.stats and self.stats_seen[r]:
-            stats["age_steps"] = self.age[:K, rows].copy()
-            stats["fresh"] = self.fresh[:K, rows].copy()
+            stats["age_steps"] = take(self.age[:K, rows])
+            stats["fresh"] = take(self.fresh[:K, rows])
             if self.leader_seen[r]:
-                stats["leader_age"] = self.leader_age[:K, rows].copy()
-        refused = self.refused[:K, rows]
-        if np.nansum(refused):
-            stats["refused_messages"] = refused.copy()
+                stats["leader_age"] = take(self.leader_age[:K, rows])
+        if self.refused is not None and np.nansum(self.refused[:K, rows]):
+            stats["refused_messages"] = take(self.refused[:K, rows])
         for name in sorted(stats):
             extras[name] = stats[name]
         alive = self.alive[: K + 1, rows]
         if not alive.all():
-            extras["alive"] = alive.copy()
+            extras["alive"] = take(alive)
         out["extras"] = extras
         return out

@@ -133,6 +133,7 @@ class TeamArrays:
         self.lead_cur = np.zeros((R, self.p))
         self.lead_plan: np.ndarray | None = None
         self.plants = [RunPlant(t.plant, N, self.dt) for t in teams]
+        self._one_product = self._shared_product()
         self.disturbances = [t.disturbance for t in teams]
         # -- messages and record
         self.graphs = TeamGraphs(self.topology, R, team.weighted)
@@ -259,9 +260,9 @@ class TeamArrays:
             trajs[hp] = own_traj + total.reshape(-1, hp, self.p)
         return own, mass, trajs  # type: ignore[return-value]
 
-    def _references(self, grp: Group, act: np.ndarray, base: np.ndarray, mass: np.ndarray,
+    def _references(self, grp: Group, act: slice | np.ndarray, count: int, base: np.ndarray, mass: np.ndarray,
                     trajs: dict[int, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
-        """State references of the acting rows ``act`` of a group: constant rows and trajectory rows.
+        """State references of the ``count`` acting rows ``act`` of a group: constant rows and trajectory rows.
 
         Returns ``(const (a,), ref (a, n), traj (b,), ref (b, Hp, n))``: positions into ``act`` and references.
         """
@@ -281,17 +282,21 @@ class TeamArrays:
             )
             if off is not None:
                 ref = ref + off[:, None, :]
-            return np.zeros(0, dtype=np.intp), np.zeros((0, grp.n)), np.arange(act.size), grp.lifted(ref)
+            return np.zeros(0, dtype=np.intp), np.zeros((0, grp.n)), np.arange(count), grp.lifted(ref)
         total = base[act]
         with_traj = pinned & (lead_plan is not None)
-        const = np.flatnonzero(~with_traj)
         traj = np.flatnonzero(with_traj)
-        tc, mc, bc = total[const], m[const], b[const]
-        pc = pinned[const]
-        ref_c = np.where(pc[:, None], (tc + bc[:, None] * self.lead_cur[runs[const]]) / (mc + bc)[:, None],
-                         tc / mc[:, None])  # fmt: skip
+        const = np.arange(count) if not traj.size else np.flatnonzero(~with_traj)
+        whole = const.size == count
+        tc, mc, bc = (total, m, b) if whole else (total[const], m[const], b[const])
+        pc = pinned if whole else pinned[const]
+        if pc.any():
+            lead = self.lead_cur[runs if whole else runs[const]]
+            ref_c = np.where(pc[:, None], (tc + bc[:, None] * lead) / (mc + bc)[:, None], tc / mc[:, None])
+        else:
+            ref_c = tc / mc[:, None]
         if off is not None:
-            ref_c = ref_c + off[const]
+            ref_c = ref_c + (off if whole else off[const])
         ref_t = np.zeros((0, grp.Hp, self.p))
         if traj.size:
             bt = b[traj]
@@ -313,34 +318,38 @@ class TeamArrays:
             self.has_plan[back] = False  # back from a dropout: the old plan is stale
         acting = present
         heard = self.links.collect(k, g, acting, self.excluded)
-        rec.refused[k] = heard.refused
+        if heard.refused is not None:
+            rec.refuse(k, heard.refused)
         if rec.stats:
             self._stats(k, acting)
         base, mass, trajs = self._sums(heard)
         u_all = self.U.copy()
-        decided: list[tuple[Group, np.ndarray, np.ndarray, np.ndarray, np.ndarray, Any, np.ndarray, Any]] = []
+        decided = []
         for grp in self.groups:
-            act = grp.rows[acting[grp.rows]]
-            if not act.size:
+            act, local, count = self._acting_rows(grp, acting)
+            if not count:
                 continue
-            const, ref_c, traj, ref_t = self._references(grp, act, base, mass, trajs)
+            const, ref_c, traj, ref_t = self._references(grp, act, count, base, mass, trajs)
             X, U = self.X[act], self.U[act]
             D = self.D[act] if self.estimating else None
-            q = np.empty((act.size, grp.nz))
-            lo = np.empty((act.size, grp.nc))
-            hi = np.empty((act.size, grp.nc))
-            for sel, ref in ((const, ref_c), (traj, ref_t)):
-                if sel.size:
+            if traj.size == 0:
+                q, lo, hi = grp.vectors(X, U, ref_c, D)
+            elif const.size == 0:
+                q, lo, hi = grp.vectors(X, U, ref_t, D)
+            else:
+                q, lo, hi = np.empty((count, grp.nz)), np.empty((count, grp.nc)), np.empty((count, grp.nc))
+                for sel, ref in ((const, ref_c), (traj, ref_t)):
                     q[sel], lo[sel], hi[sel] = grp.vectors(X[sel], U[sel], ref, None if D is None else D[sel])
-            local = self.local_index[act]
             z, found, status, iters, solve_time = grp.solve(local, q, lo, hi)
-            W_new = z[:, : grp.nw].reshape(act.size, grp.Hu, grp.m)
+            W_new = z[:, : grp.nw].reshape(count, grp.Hu, grp.m)
             first = grp.first_input(U, W_new)
             usable = found & np.isfinite(first).all(axis=1)
-            W_prev = grp.W[local]  # type: ignore[attr-defined]
-            W_fb = np.where(self.has_plan[act][:, None, None], W_prev, grp.hold(U))
-            decision = np.where(usable[:, None, None], W_new, W_fb)
-            u = np.where(usable[:, None], first, grp.first_input(U, W_fb))
+            if usable.all():
+                decision, u = W_new, first
+            else:  # the fallback: the previous plan shifted (or the held input), as the per-agent rule
+                W_fb = np.where(self.has_plan[act][:, None, None], grp.W[local], grp.hold(U))  # type: ignore[attr-defined]
+                decision = np.where(usable[:, None, None], W_new, W_fb)
+                u = np.where(usable[:, None], first, grp.first_input(U, W_fb))
             u_all[act] = u
             decided.append((grp, act, local, decision, u, status, iters, solve_time))
             rec.fallback[k, act] = ~usable
@@ -352,25 +361,30 @@ class TeamArrays:
         commit = present & ~self.excluded
         for grp, act, local, decision, u, status, iters, solve_time in decided:
             keep = commit[act]
-            rows, loc, u_k, dec = act[keep], local[keep], u[keep], decision[keep]
+            if not keep.all():
+                act = np.arange(self.L)[act][keep]
+                local, decision, u = np.arange(grp.size)[local][keep], decision[keep], u[keep]
+                status = status if isinstance(status, str) else status[keep]
+                iters = iters[keep]
+                solve_time = solve_time[keep] if isinstance(solve_time, np.ndarray) else solve_time
             if self.estimating:
-                X, U = self.X[rows], u_k
-                self.D[rows] = (X_next[rows] - (X @ grp.A.T + U @ grp.B.T)) @ grp.B_pinv.T
-            rec.u[k, rows] = u_k
-            rec.du[k, rows] = u_k - self.U[rows]
-            st = np.asarray(status)[keep]
-            if st.size and (st == st[0]).all():
-                rec.codes[k, rows] = rec.code(str(st[0]))
+                self.D[act] = (X_next[act] - (self.X[act] @ grp.A.T + u @ grp.B.T)) @ grp.B_pinv.T
+            rec.u[k, act] = u
+            rec.du[k, act] = u - self.U[act]
+            if isinstance(status, str):
+                rec.codes[k, act] = rec.code(status)
             else:
-                rec.codes[k, rows] = [rec.code(s) for s in st.tolist()]
-            rec.iterations[k, rows] = iters[keep]
-            rec.solve_time[k, rows] = solve_time[keep] if isinstance(solve_time, np.ndarray) else solve_time
-            self.U[rows] = u_k
-            grp.W[loc] = grp.shifted(dec)  # type: ignore[attr-defined]
-            self.has_plan[rows] = True
-        self.X[commit] = X_next[commit]
-        out = ~commit
-        if out.any():
+                rec.codes[k, act] = [rec.code(s) for s in status.tolist()]
+            rec.iterations[k, act] = iters
+            rec.solve_time[k, act] = solve_time
+            self.U[act] = u
+            grp.W[local] = grp.shifted(decision)  # type: ignore[attr-defined]
+            self.has_plan[act] = True
+        if commit.all():
+            self.X = X_next
+        else:
+            self.X[commit] = X_next[commit]
+            out = ~commit
             rec.codes[k, out] = np.where(self.excluded[out], rec.code(EXCLUDED), rec.code(DROPPED))
             rec.fallback[k, out] = False
             rec.iterations[k, out] = 0
@@ -384,6 +398,14 @@ class TeamArrays:
         self._publish(k + 1, alive)
         rec.sample(k + 1, self.X, self.Y, alive)
         rec.done = k + 1
+
+    def _acting_rows(self, grp: Group, acting: np.ndarray) -> tuple[slice | np.ndarray, slice | np.ndarray, int]:
+        """Return the acting rows of a group: team rows, group positions (slices when all act) and count."""
+        on = acting[grp.rows]
+        if grp.span is not None and on.all():
+            return grp.span, slice(0, grp.size), grp.size
+        act = grp.rows[on]
+        return act, self.local_index[act], act.size
 
     def _stats(self, k: int, acting: np.ndarray) -> None:
         """Mark the runs whose receivers collected statistics, and the leader's age (0: it is always the newest)."""
@@ -416,16 +438,24 @@ class TeamArrays:
         N = self.N
         if self.R == 1:
             return self.plants[0].step(t, self.dt, self.X, applied)
-        if all(p.matrix_product and p.noise is None for p in self.plants) and len(self.plants[0].pieces) == 1:
-            A, B, _ = self.plants[0].pieces[0]  # type: ignore[index]
-            if all(p.pieces[0][0] is A or np.array_equal(p.pieces[0][0], A) for p in self.plants) and all(
-                    p.pieces[0][1] is B or np.array_equal(p.pieces[0][1], B) for p in self.plants):  # fmt: skip
-                return self.X @ A.T + applied @ B.T
+        if self._one_product is not None:  # every run is the same noise-free linear plant: one product
+            A, B = self._one_product
+            return self.X @ A.T + applied @ B.T
         out = np.empty_like(self.X)
         for r, plant in enumerate(self.plants):
             rows = slice(r * N, (r + 1) * N)
             out[rows] = plant.step(t, self.dt, self.X[rows], applied[rows])
         return out
+
+    def _shared_product(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Return ``(A, B)`` when every run's plant is one noise-free linear model (one product), else ``None``."""
+        pieces = [p.pieces for p in self.plants]
+        if any(p is None or len(p) != 1 for p in pieces) or any(p.noise is not None for p in self.plants):
+            return None
+        A, B, _ = pieces[0][0]  # type: ignore[index]
+        same = all((pc[0][0] is A or np.array_equal(pc[0][0], A)) and (pc[0][1] is B or np.array_equal(pc[0][1], B))
+                   for pc in pieces)  # type: ignore[index]  # fmt: skip
+        return (A, B) if same else None
 
     def _check_states(self, k: int, X_next: np.ndarray) -> None:
         bad = ~np.isfinite(X_next).all(axis=1) & self.in_team(k)

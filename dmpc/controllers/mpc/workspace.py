@@ -107,11 +107,12 @@ class MPCWorkspace:
         self.solver = requested if mpc.constrained else "explicit"
         self.settings = {**mpc.solver_settings.get(requested, {}), **dict(solver_settings or {})}
         # An unknown backend, a missing package or a bad setting is refused now, not at the first solve
-        # (also when the problem is unconstrained and the exact gain will solve it).
-        checked = solvers.make(requested, **self.settings)
+        # (also when the problem is unconstrained and the exact gain will solve it); the backend itself is
+        # made on first use (a team whose solves run elsewhere, e.g. on the array engine, makes none).
+        _check_backend(requested, self.settings)
         self.estimate_disturbance = bool(estimate_disturbance)
         self.d_hat = np.zeros(mpc.m)
-        self._backend: Any = checked if mpc.constrained else None
+        self._backend: Any = None
         self._ready = False
         self._build_fast_path()
 
@@ -143,7 +144,7 @@ class MPCWorkspace:
         """The backend, set up with ``P`` and ``C`` on first use."""
         if not self._ready:
             if self._backend is None:
-                self._backend = solvers.make(self.solver)
+                self._backend = solvers.make(self.solver, **(self.settings if self.mpc.constrained else {}))
             self._backend.setup(self.mpc.P, self.mpc.C)
             self._ready = True
         return self._backend
@@ -212,6 +213,18 @@ class MPCWorkspace:
         info = SolveInfo(sol.status, sol.solve_time, sol.iterations, sol.found, backend.name, z, z[nw:], sol.extras,
                          (q, lo, hi), self.mpc.P)  # fmt: skip
         return z[:nw].reshape(self._plan_shape), info
+
+
+#: (backend, settings) pairs :func:`_check_backend` has accepted.
+_ACCEPTED: set[tuple[str, str]] = set()
+
+
+def _check_backend(name: str, settings: Mapping[str, Any]) -> None:
+    """Make backend ``name`` with ``settings`` once (raising on a bad name, package or setting); remember the pair."""
+    key = (name, repr(sorted(settings.items())))
+    if key not in _ACCEPTED:
+        solvers.make(name, **settings)
+        _ACCEPTED.add(key)
 
 
 #: The read-only maps of :meth:`MPCWorkspace._build_fast_path`, one pair per controller (every agent sharing a
