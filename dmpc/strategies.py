@@ -86,10 +86,9 @@ class Batched:
     """
 
     def __init__(self, **settings: Any) -> None:
-        from solvers.batched import BATCHED_SCHEMA
-        from solvers.settings import check
+        from solvers.batched import check_batched_settings
 
-        self.settings = check("batched", settings, BATCHED_SCHEMA)
+        self.settings = check_batched_settings(settings)
         self._qp: Any = None
         self._mpc: Any = None
         self._fleet: Any = None
@@ -169,7 +168,7 @@ class Batched:
                     "fleet": fleet, "settings": {}}  # fmt: skip
         out = {"type": "Batched", "solver": "solvers.BatchedQP", "settings": dict(self.settings)}
         if self._qp is not None:
-            out["engine"] = self._qp.engine  # "kernel" (compiled, solvers.kernel) or "numpy"
+            out["backend"] = self._qp.backend  # "kernel" (compiled, solvers.kernel) or "numpy"
         return out
 
 

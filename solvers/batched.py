@@ -20,7 +20,7 @@ whole team at once, with every step vectorised over agents:
 5. the few that are left go to DAQP, warm-started from their previous working
    set.  An infeasible agent is flagged there, alone.
 
-That is the ``engine="numpy"`` path.  The default engine, where numba is available, is the
+That is the ``backend="numpy"`` path.  The default backend, where numba is available, is the
 compiled kernel of :mod:`solvers.kernel` (a warm-started dual active-set method per agent, in
 one compiled loop), with the same acceptance rule and the same answers.
 
@@ -39,6 +39,7 @@ is found, never which answer.
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -123,12 +124,15 @@ class BatchedQP:
         Absolute acceptance tolerances of a candidate on ``l <= Cz <= u`` and on the multiplier signs.
     daqp_settings : dict, optional
         Settings of the DAQP fallback.
-    engine : {"auto", "kernel", "numpy"}
+    backend : {"auto", "kernel", "numpy"}
         ``"kernel"``: the compiled dual active-set kernel of :mod:`solvers.kernel` (one compiled loop
         over the agents, warm-started working sets; ``max_rounds``, ``min_yield``,
         ``max_batch_active`` and ``daqp_settings`` then do not apply); ``"numpy"``: the vectorised
         enumeration described above, with DAQP for the rest; ``"auto"`` (default): the kernel when
-        numba is available.  :attr:`engine` says which one runs.
+        numba is available.  :attr:`backend` says which one runs.
+    engine : str, optional
+        Deprecated name of ``backend`` (the word "engine" now names :func:`dmpc.simulate`'s choice
+        between the per-agent loop and the array engine); accepted with a ``DeprecationWarning``.
 
     Notes
     -----
@@ -147,7 +151,8 @@ class BatchedQP:
         primal_tol: float = 1e-9,
         dual_tol: float = 1e-10,
         daqp_settings: dict[str, Any] | None = None,
-        engine: str = "auto",
+        backend: str = "auto",
+        engine: str | None = None,
     ):
         self.P = check_hessian(P)
         self.C = check_constraints(C, self.P.shape[0])
@@ -186,17 +191,27 @@ class BatchedQP:
         self._reg_eye = reg  # used only when a batch holds an exactly singular (dependent) active set
         self._daqp_settings = check("BatchedQP daqp_settings", daqp_settings or {}, daqp_schema())
         self._model: Any = None
-        if engine not in ENGINES:
-            raise QPError(f"engine must be one of {ENGINES}, got {engine!r}")
-        if engine == "kernel" and not kernel.AVAILABLE:
-            raise QPError("engine='kernel' needs numba, which is not available here; use engine='auto' or 'numpy'")
+        if engine is not None:
+            warnings.warn("BatchedQP(engine=...) is deprecated: use backend=... (same values)", DeprecationWarning, 2)
+            backend = engine
+        if backend not in BACKENDS:
+            raise QPError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if backend == "kernel" and not kernel.AVAILABLE:
+            raise QPError("backend='kernel' needs numba, which is not available here; use backend='auto' or 'numpy'")
         #: ``"kernel"`` (the compiled dual active-set kernel, :mod:`solvers.kernel`) or ``"numpy"``
         #: (enumeration + DAQP).
-        self.engine = "kernel" if engine == "auto" and kernel.AVAILABLE else ("numpy" if engine == "auto" else engine)
+        auto = "kernel" if kernel.AVAILABLE else "numpy"
+        self.backend = auto if backend == "auto" else backend
         self._kernel = None
-        if self.engine == "kernel":
+        if self.backend == "kernel":
             self._kernel = kernel.SharedKernel(self.P, self.C, primal_tol=self.primal_tol)
         self.reset()
+
+    @property
+    def engine(self) -> str:
+        """Deprecated name of :attr:`backend`."""
+        warnings.warn("BatchedQP.engine is deprecated: use BatchedQP.backend", DeprecationWarning, 2)
+        return self.backend
 
     def reset(self, N: int = 0) -> None:
         """Forget every agent's previous active set."""
@@ -516,7 +531,7 @@ class BatchedBackend:
     name = "batched"
 
     def __init__(self, **settings: Any):
-        self.settings = check("batched", settings, BATCHED_SCHEMA)
+        self.settings = check_batched_settings(settings)
         if "daqp_settings" in self.settings:
             check("batched daqp_settings", self.settings["daqp_settings"], daqp_schema())
         self._bq: BatchedQP | None = None
@@ -538,14 +553,30 @@ class BatchedBackend:
         return sol
 
 
-#: Engines of :class:`BatchedQP`: ``"auto"`` takes the compiled kernel when numba is available.
-ENGINES = ("auto", "kernel", "numpy")
+#: Backends of :class:`BatchedQP`: ``"auto"`` takes the compiled kernel when numba is available.
+BACKENDS = ("auto", "kernel", "numpy")
+#: Deprecated name of :data:`BACKENDS`.
+ENGINES = BACKENDS
 
 #: Settings of the ``batched`` backend (the keyword arguments of :class:`BatchedQP`).
 BATCHED_SCHEMA = {
     "max_rounds": Setting("int", 0), "min_yield": Setting("float", 0.0, 1.0), "max_batch_active": Setting("int", 0),
     "primal_tol": Setting("float", 0.0, strict_low=True), "dual_tol": Setting("float", 0.0, strict_low=True),
-    "daqp_settings": Setting("mapping"), "engine": Setting("str", choices=ENGINES),
+    "daqp_settings": Setting("mapping"), "backend": Setting("str", choices=BACKENDS),
 }  # fmt: skip
+
+
+def check_batched_settings(settings: dict[str, Any]) -> dict[str, Any]:
+    """Check settings of the ``batched`` backend (:class:`BatchedQP`'s keywords) and return them.
+
+    The deprecated key ``engine`` is accepted as ``backend``, with a ``DeprecationWarning``.
+    """
+    if "engine" in settings:
+        warnings.warn("the 'batched' setting 'engine' is deprecated: use 'backend' (same values)", DeprecationWarning,
+                      3)  # fmt: skip
+        settings = dict(settings)
+        settings.setdefault("backend", settings.pop("engine"))
+    return check("batched", settings, BATCHED_SCHEMA)
+
 
 register(BackendInfo("batched", BatchedBackend, ("daqp",), "", "partial enumeration over cached active sets + DAQP"))

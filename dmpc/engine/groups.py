@@ -87,8 +87,7 @@ class Group:
         """JSON-able description: the rows' count and how they are solved."""
         out: dict[str, Any] = {"agents": int(self.size), "solver": self.mode}
         if self._qp is not None:
-            out["solver"] = f"solvers.BatchedQP ({self._qp.backend})" if hasattr(self._qp, "backend") else \
-                f"solvers.BatchedQP ({self._qp.engine})"  # fmt: skip
+            out["solver"] = f"solvers.BatchedQP ({self._qp.backend})"
         elif self.mode == "rows" and self.workspaces:
             out["solver"] = f"{self.workspaces[0].solver} per agent"
         return out

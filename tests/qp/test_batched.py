@@ -56,7 +56,7 @@ def test_batched_equals_daqp_over_closed_loop(Hp, Hu):
 
 def test_fallback_path_equals_daqp():
     seq = record_fleet(40, 6, seed=5)
-    bq = BatchedQP(seq.P, seq.C, max_rounds=1, engine="numpy")  # only the warm candidate, then DAQP
+    bq = BatchedQP(seq.P, seq.C, max_rounds=1, backend="numpy")  # only the warm candidate, then DAQP
     seen_fallback = False
     for q, l, u in zip(seq.q, seq.l, seq.u):
         res = bq.solve(q, l, u)

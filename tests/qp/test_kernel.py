@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import dmpc
+import solvers
 from dmpc.bench.fleet import fleet_controller, record_fleet
 from solvers import kernel
 from solvers.batched import ENUMERATED, WARM_SET, BatchedQP
@@ -64,8 +65,8 @@ def assert_kkt(H, f, A, lo, hi, sol, members=None):
 def test_kernel_equals_daqp_over_recorded_closed_loop(Hp, Hu):
     """Replay the fleet's recorded closed loop in order (warm starts see the real history)."""
     seq = record_fleet(80, 20, Hp=Hp, Hu=Hu, seed=4).stepwise()
-    bq = BatchedQP(seq.P, seq.C, engine="kernel")
-    assert bq.engine == "kernel"
+    bq = BatchedQP(seq.P, seq.C, backend="kernel")
+    assert bq.backend == "kernel"
     changed = warm = 0
     for q, l, u in zip(seq.q, seq.l, seq.u):
         res = bq.solve(q, l, u)
@@ -194,8 +195,23 @@ def test_bad_input_is_refused_by_name():
         solve_batch(H, f, A, lo, hi, engine="fast")
     with pytest.raises(QPError, match=r"working must have shape"):
         solve_batch(H, f, A, lo, hi, np.zeros((3, 5), dtype=np.int8))
-    with pytest.raises(QPError, match="engine must be one of"):
+    with pytest.raises(QPError, match="backend must be one of"):
+        BatchedQP(H, A, backend="gpu")
+
+
+def test_batchedqp_engine_keyword_is_deprecated_for_backend():
+    """The old keyword, attribute and setting still work for one release, each with a DeprecationWarning."""
+    H, A = np.eye(2), np.eye(2)
+    with pytest.warns(DeprecationWarning, match=r"BatchedQP\(engine=...\) is deprecated: use backend="):
+        bq = BatchedQP(H, A, engine="numpy")
+    assert bq.backend == "numpy"
+    with pytest.warns(DeprecationWarning, match="BatchedQP.engine is deprecated"):
+        assert bq.engine == "numpy"
+    with pytest.raises(QPError, match="backend must be one of"), pytest.warns(DeprecationWarning):
         BatchedQP(H, A, engine="gpu")
+    with pytest.warns(DeprecationWarning, match="'batched' setting 'engine' is deprecated"):
+        backend = solvers.make("batched", engine="numpy")
+    assert backend.settings == {"backend": "numpy"}
 
 
 _CHILD = """
@@ -208,7 +224,7 @@ bq = BatchedQP(d["P"], d["C"])
 res = bq.solve(d["q"], d["l"], d["u"])
 sol = kernel.solve_batch(d["H"], d["f"], d["A"], d["lo"], d["hi"])
 np.savez(sys.argv[2], z=res.z, zm=sol.z)
-print(json.dumps({"available": kernel.AVAILABLE, "engine": bq.engine, "kernel_engine": sol.engine}))
+print(json.dumps({"available": kernel.AVAILABLE, "backend": bq.backend, "kernel_engine": sol.engine}))
 """
 
 
@@ -225,8 +241,8 @@ def test_fallback_without_numba_gives_the_same_answers(tmp_path: Path):
     out = subprocess.run([sys.executable, "-c", _CHILD, str(data), str(tmp_path / "out.npz")], env=env,
                          capture_output=True, text=True, timeout=300, check=True)  # fmt: skip
     info = json.loads(out.stdout.strip().splitlines()[-1])
-    assert info == {"available": False, "engine": "numpy", "kernel_engine": "daqp-loop"}
+    assert info == {"available": False, "backend": "numpy", "kernel_engine": "daqp-loop"}
     child = np.load(tmp_path / "out.npz")
-    here = BatchedQP(seq.P, seq.C, engine="kernel").solve(q, l, u)
+    here = BatchedQP(seq.P, seq.C, backend="kernel").solve(q, l, u)
     np.testing.assert_allclose(child["z"], here.z, atol=EXACT)
     np.testing.assert_allclose(child["zm"], solve_batch(H, f, A, lo, hi).z, atol=EXACT)
