@@ -101,8 +101,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )  # fmt: skip
     report: dict = {}
     start = time.perf_counter()
-    rows = studies.run(fm.run_cell, cells, desc="fault matrix", progress=False if args.no_progress else None,
-                       report=report, **studies.options(args))  # fmt: skip
+    rows = fm.run_grid(cells, progress=False if args.no_progress else None, report=report, **studies.options(args))
     wall = time.perf_counter() - start
     out = args.out
     out.mkdir(parents=True, exist_ok=True)

@@ -60,6 +60,7 @@ __all__ = [
     "FaultCell",
     "FaultMatrix",
     "aggregate",
+    "batches",
     "build_cells",
     "check_condition",
     "explain",
@@ -71,7 +72,9 @@ __all__ = [
     "received_graphs",
     "rooted",
     "run_cell",
+    "run_cells",
     "run_fault_matrix",
+    "run_grid",
     "write_csv",
 ]
 
@@ -459,22 +462,92 @@ def run_cell(cell: FaultCell) -> dict[str, Any]:
     dict
         The :data:`COLUMNS` of the run.
     """
+    return run_cells([cell])[0]
+
+
+def run_cells(cells: Sequence[FaultCell]) -> list[dict[str, Any]]:
+    """Simulate runs of the matrix and return their rows in order (runs in a worker; builds its controllers).
+
+    The runs of one setup (model, horizons, period, steps, ``max_age``) share their controller and
+    topology: they run as one batch (:func:`dmpc.studies.simulate_batch`, each with its own channel,
+    dropout, process noise and seed; the numbers of separate :func:`dmpc.simulate` calls).  A run's
+    ``wall_s`` is its batch's wall time divided by the runs of the batch.
+
+    Parameters
+    ----------
+    cells : sequence of FaultCell
+
+    Returns
+    -------
+    list of dict
+        The :data:`COLUMNS` of each run, in the order of ``cells``.
+    """
     from ..controllers.mpc import CondensedMPC
     from ..plants import NoisyPlant
-    from ..scheduler import simulate
+    from ..studies import simulate_batch
 
-    start = time.perf_counter()
-    setup = SETUPS[cell.model]
-    model = models.single_integrator(cell.T) if cell.model == "si" else models.double_integrator(cell.T, output="state")
-    mpc = CondensedMPC(model, Hp=cell.Hp, Hu=cell.Hu)
-    x0 = np.asarray(setup["x0"], dtype=float)
-    tol = cell.tol_frac * float(np.ptp(x0[:, 0]))
-    plant = NoisyPlant(mpc.plant(), cell.process_noise, cell.seed) if cell.process_noise > 0 else None
-    res = simulate(
-        mpc, graphs.periodic(graphs.thesis_ch3_switching()), x0, cell.steps, channel=cell.channel(),
-        max_age=cell.max_age, dropout=cell.dropout_map(), plant=plant, progress=False, seed=cell.seed, tol=tol,
-        label=f"{cell.model} loss={cell.loss:g} delay={cell.delay} {cell.dropout} seed={cell.seed}",
-    )  # fmt: skip
+    rows: dict[int, dict[str, Any]] = {}
+    for idx in _setups(cells).values():
+        start = time.perf_counter()
+        first = cells[idx[0]]
+        si = first.model == "si"
+        model = models.single_integrator(first.T) if si else models.double_integrator(first.T, output="state")
+        mpc = CondensedMPC(model, Hp=first.Hp, Hu=first.Hu)
+        x0 = np.asarray(SETUPS[first.model]["x0"], dtype=float)
+        tols = [cells[i].tol_frac * float(np.ptp(x0[:, 0])) for i in idx]
+        runs = []
+        for i, tol in zip(idx, tols):
+            cell = cells[i]
+            plant = NoisyPlant(mpc.plant(), cell.process_noise, cell.seed) if cell.process_noise > 0 else None
+            label = f"{cell.model} loss={cell.loss:g} delay={cell.delay} {cell.dropout} seed={cell.seed}"
+            runs.append({"channel": cell.channel(), "dropout": cell.dropout_map(), "plant": plant, "seed": cell.seed,
+                         "tol": tol, "label": label})  # fmt: skip
+        results = simulate_batch(mpc, graphs.periodic(graphs.thesis_ch3_switching()), [x0] * len(idx), first.steps,
+                                 runs=runs, max_age=first.max_age, progress=False)  # fmt: skip
+        wall = (time.perf_counter() - start) / len(idx)
+        for i, res, tol in zip(idx, results, tols):
+            rows[i] = _row(cells[i], res, tol, wall)
+    return [rows[i] for i in range(len(cells))]
+
+
+def _setups(cells: Sequence[FaultCell]) -> dict[tuple[Any, ...], list[int]]:
+    """Group the cells' indices by setup (the runs that share a controller and topology)."""
+    out: dict[tuple[Any, ...], list[int]] = {}
+    for i, c in enumerate(cells):
+        out.setdefault((c.model, c.Hp, c.Hu, c.T, c.steps, c.max_age), []).append(i)
+    return out
+
+
+def batches(cells: Sequence[FaultCell], parts: int) -> list[tuple[FaultCell, ...]]:
+    """Split the cells into tasks for :func:`run_cells`: per setup, ``parts`` contiguous batches."""
+    out = []
+    for idx in _setups(cells).values():
+        for chunk in np.array_split(np.array(idx), max(1, min(parts, len(idx)))):
+            out.append(tuple(cells[int(i)] for i in chunk))
+    return out
+
+
+def run_grid(cells: Sequence[FaultCell], **run_options: Any) -> list[dict[str, Any]]:
+    """Run every cell, batched per setup over the workers of :func:`dmpc.studies.run`; rows in grid order.
+
+    Parameters
+    ----------
+    cells : sequence of FaultCell
+    **run_options
+        :func:`dmpc.studies.run`'s ``workers``, ``dask``, ``retries``, ``progress``, ``report``.
+    """
+    from .. import studies
+
+    workers = run_options.get("workers")
+    parts = workers if workers is not None else (1 if run_options.get("dask") else studies.default_workers())
+    tasks = batches(cells, parts)
+    done = studies.run(run_cells, tasks, desc="fault matrix", **run_options)
+    by_cell = {id(c): row for task, rows in zip(tasks, done) for c, row in zip(task, rows)}
+    return [by_cell[id(c)] for c in cells]
+
+
+def _row(cell: FaultCell, res: Any, tol: float, wall: float) -> dict[str, Any]:
+    """Measure one run: consensus, settling time, the condition on the received graphs, the note."""
     spread = res.spread([0])
     settle = res.settling_time(tol, "spread", [0])
     consensus = bool(math.isfinite(settle) and res.t[-1] - settle >= cell.hold_frac * cell.duration - 1e-9)
@@ -488,7 +561,7 @@ def run_cell(cell: FaultCell) -> dict[str, Any]:
     row.update(check_condition(res, cell.window, cell.max_age))
     row["agree"] = None if row["condition"] is None else bool(row["condition"]) == consensus
     row["note"] = explain(row, spread)
-    row["wall_s"] = time.perf_counter() - start
+    row["wall_s"] = wall
     return {k: row[k] for k in COLUMNS}
 
 
@@ -868,8 +941,6 @@ def run_fault_matrix(**p: Any) -> dict[str, FaultMatrix]:
         ``{"si": ..., "di": ...}``: each with ``rows`` (one per run), ``cells``,
         ``summary()``, ``plot()`` and ``save(path)``.
     """
-    from .. import studies
-
     cells = build_cells(
         p["models"], [float(v) for v in np.atleast_1d(p["loss"])], list(np.atleast_1d(p["delay"]).astype(int)),
         p["dropout"], list(np.atleast_1d(p["seeds"]).astype(int)),
@@ -878,7 +949,6 @@ def run_fault_matrix(**p: Any) -> dict[str, FaultMatrix]:
         burst_length=p["burst_length"], noise=p["noise"], process_noise=p["process_noise"],
     )  # fmt: skip
     report: dict[str, Any] = {}
-    rows = studies.run(run_cell, cells, workers=p["workers"], dask=p["dask"], progress=p["progress"],
-                       desc="fault matrix", report=report)  # fmt: skip
+    rows = run_grid(cells, workers=p["workers"], dask=p["dask"], progress=p["progress"], report=report)
     meta = {**grid_meta(cells, report), "summary_definitions": dict(SUMMARY_DEFINITIONS)}
     return {m: FaultMatrix(m, [r for r in rows if r["model"] == m], meta) for m in p["models"]}
