@@ -2,9 +2,10 @@
 
 Each configuration runs planar double integrators (``dmpc.models.double_integrator(0.1, dim=2)``,
 position output, Hp = 10, Hu = 5, ``|u| <= 1``, ``|du| <= 0.2``) on a two-way ring with one chord
-of offset ``floor(sqrt(N))`` (four in-neighbours per agent, stored sparse) through the real loop
+of offset ``floor(sqrt(N))`` (four in-neighbours per agent, stored sparse) through the per-agent loop
 (:func:`dmpc.scheduler.build_team` and :class:`dmpc.scheduler.Scheduler`, what
-:func:`dmpc.simulate` runs), once with per-agent DAQP (``solver="daqp"``) and once with the batched
+``dmpc.simulate(..., engine="agents")`` and every runtime process run; the array engine has its own
+benchmark, :mod:`dmpc.bench.arrays`), once with per-agent DAQP (``solver="daqp"``) and once with the batched
 strategy (``solver="batched"``).  Every run is a process of its own, so its peak resident memory
 (``resource.getrusage`` maxrss) is its own.  The ratios between team sizes are measured side by
 side in one invocation: the smaller teams run again before, between and after the largest ones

@@ -167,8 +167,12 @@ def test_benchmark_loop_is_the_simulate_loop():
     bench = _load_benchmark()
     for solver in ("daqp", "batched"):
         measured = bench.run(16, solver, 4)
-        res = dmpc.simulate(bench.controller(), bench.topology(16), bench.initial_states(16, 0), 4, solver=solver)
+        args = (bench.controller(), bench.topology(16), bench.initial_states(16, 0), 4)
+        res = dmpc.simulate(*args, solver=solver, engine="agents")  # the loop the benchmark times, bit for bit
         np.testing.assert_array_equal(measured["y"], res.y)
+        arrays = dmpc.simulate(*args, solver=solver)  # what dmpc.simulate chooses for this team: the array engine
+        assert arrays.meta["engine"] == "arrays"
+        np.testing.assert_allclose(measured["y"], arrays.y, rtol=0, atol=1e-9)
         assert measured["row"]["N"] == 16 and len(measured["step_s"]) == 4
 
 

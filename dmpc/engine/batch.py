@@ -5,8 +5,10 @@ share their controllers, topology and options.  Each run is validated and built 
 :func:`dmpc.simulate` would (:func:`dmpc.scheduler.prepare_run`); on the array engine the ``R`` teams are
 then stepped together as ``R x N`` rows (one sparse product, one batched solve per step for all of them),
 on the per-agent loop one after the other.  Either way the results are those of ``R`` separate
-:func:`dmpc.simulate` calls with the same options (the per-agent decisions do not depend on the other
-rows of a batch), in order.
+:func:`dmpc.simulate` calls with the same options, in order: no agent's decision depends on another
+run's rows; only the rounding of a matrix product over ``R N`` rows may differ in the last bit from one
+over ``N`` rows (BLAS blocks the rows differently), and statuses, fallbacks and the channel's draws and
+statistics are exactly those of the separate calls.
 """
 
 from __future__ import annotations
@@ -64,7 +66,8 @@ def simulate_batch(
     Returns
     -------
     list of SimulationResult
-        One per run, in order.  Their numbers are those of separate :func:`dmpc.simulate` calls;
+        One per run, in order.  Their numbers are those of separate :func:`dmpc.simulate` calls (to
+        rounding: the module docstring says why);
         ``meta["strategy"]["runs"]`` says how many runs the array engine stepped together.
 
     Raises
