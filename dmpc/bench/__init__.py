@@ -8,6 +8,9 @@
 - :mod:`.overhead` (``CondensedMPC.solve`` versus the native solvers) and
   :mod:`.thesis` (the default ``osqp`` backend's first move in the thesis's
   closed loops): measurements of dmpc, not of the solvers;
+- :mod:`.engines` (``python -m dmpc.bench.engines``): the array engine against
+  the per-agent loop, CPU per agent-step from 10 to 100,000 agents, and a
+  Monte Carlo study as one batch (its report section: :mod:`.engines_report`);
 - ``dmpc bench`` (:mod:`.__main__`): records, runs ``solvers.bench`` on the
   files, adds these tables and writes the report.
 """

@@ -152,6 +152,13 @@ def dmpc_tables(
     section, rows = thesis_report(thesis)
     sections.append(section)
     targets += rows
+    engines = Path(out) / "engines"
+    if (engines / "team.csv").exists() and (engines / "engines.json").exists():
+        from .engines_report import section as engines_section  # measured by python -m dmpc.bench.engines (long)
+
+        section, rows = engines_section(engines)
+        sections.append(section)
+        targets += rows
     return sections, targets
 
 
