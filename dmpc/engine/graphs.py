@@ -94,8 +94,9 @@ class TeamGraphs:
         self.N, self.R, self.L = N, int(runs), N * int(runs)
         mats = topology.sparse_graphs
         pattern = sp.csr_array((N, N), dtype=float)
-        for m in mats:
-            pattern = pattern + (abs(m) > 0).astype(float)
+        for m in mats:  # the stored entries of every graph (the per-agent loop's in-neighbour lists)
+            m = sp.csr_array(m)
+            pattern = pattern + sp.csr_array((np.ones(m.indices.size), m.indices, m.indptr), shape=(N, N))
         pattern = sp.csr_array(pattern)
         pattern.sort_indices()
         recv_u = np.repeat(np.arange(N), np.diff(pattern.indptr))
