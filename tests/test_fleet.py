@@ -196,8 +196,9 @@ def test_fleet_up_thesis_lockstep_equals_simulate(tmp_path):
     assert "completed [100, 100, 100, 100]" in proc.stdout
     res = dmpc.load(out / "record")
     ref = load_fleet(FLEETS / "thesis-ch3-si.toml").simulate(100)
-    scenario = dmpc.scenarios.run("thesis-ch3-si", steps=100, Hp=6)["Hp=6"]
-    assert np.array_equal(res.x, ref.x) and np.array_equal(res.x, scenario.x)  # bit for bit
+    scenario = dmpc.scenarios.run("thesis-ch3-si", steps=100, Hp=6)["Hp=6"]  # on the array engine
+    assert np.array_equal(res.x, ref.x)  # bit for bit: the fleet's processes run the per-agent loop
+    np.testing.assert_allclose(res.x, scenario.x, rtol=0, atol=1e-9)
     assert np.array_equal(res.u, ref.u) and np.array_equal(res.status, ref.status)
     ages = res.extras["age_steps"]
     assert np.all(ages[~np.isnan(ages)] == 0) and res.age_histogram() == {0: 300}

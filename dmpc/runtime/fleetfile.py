@@ -237,12 +237,16 @@ class Fleet:
         lead = self.spec.get("leader")
         return {"leader": lead.get("value") if lead and lead["kind"] == "constant" else (repr(lead) if lead else None)}
 
-    def simulate(self, steps: int | None = None) -> SimulationResult:
-        """Run the same team with :func:`dmpc.simulate` in this process (``steps`` defaults to the file's)."""
+    def simulate(self, steps: int | None = None, engine: str | None = "agents") -> SimulationResult:
+        """Run the same team with :func:`dmpc.simulate` in this process (``steps`` defaults to the file's).
+
+        ``engine="agents"`` (default): the per-agent loop each process of the fleet runs, so the
+        fleet's record equals this run bit for bit; ``None`` lets :func:`dmpc.simulate` choose.
+        """
         from ..scheduler import simulate
 
         return simulate(self.controllers, self.topology, self.x0, self.steps if steps is None else steps,
-                        **self.options, progress=False, label=self.name)  # fmt: skip
+                        **self.options, progress=False, label=self.name, engine=engine)  # fmt: skip
 
 
 def _number(where: str, value: Any, *, integer: bool = False, positive: bool = True) -> Any:
