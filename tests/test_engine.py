@@ -211,6 +211,15 @@ def test_groups_of_controllers_with_different_horizons_and_plans():
     assert [g["agents"] for g in a.meta["strategy"]["groups"]] == [4, 2]
 
 
+@pytest.mark.parametrize("exchange", ["state", "plan"])
+def test_a_graph_without_edges(exchange):
+    """No agent hears anyone (found by the property tests with plans): each tracks its own output."""
+    mpc = dmpc.CondensedMPC(models.single_integrator(0.1), 2, 1, u_bounds=(-1, 1), du_bounds=(-0.5, 0.5))
+    topology = graphs.periodic([np.zeros((2, 2)), graphs.chain(2)])
+    a, b = both(mpc, topology, [[0.2], [-2.8]], steps=20, exchange=exchange)
+    assert_same_run(a, b)
+
+
 def test_equal_controllers_are_one_group():
     """Separately built controllers with equal descriptions build equal matrices: one batch."""
     ctrls = [di2() for _ in range(5)]

@@ -251,7 +251,7 @@ class TeamArrays:
                 plan = plan - off[edges.sender][:, None, :]
             usable = heard.has_plan & (send_Hp == hp)  # a plan of another length: its output held (per-agent rule)
             content = np.where(usable[:, None, None], plan, tiled)
-            total, mass = edges.heard_sums(heard.used, content.reshape(content.shape[0], -1))
+            total, mass = edges.heard_sums(heard.used, content.reshape(content.shape[0], hp * self.p))
             mine = self.has_plan & (self.row_Hp == hp)
             own_plan = self.own_plan[:, :hp]  # type: ignore[index]
             if off is not None:
