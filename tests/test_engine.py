@@ -220,6 +220,35 @@ def test_a_graph_without_edges(exchange):
     assert_same_run(a, b)
 
 
+class _Drag:
+    """A team plant the array engine does not know: the model with 5% of the velocity lost per step."""
+
+    def __init__(self, model):
+        self.model = model
+
+    def step(self, t, dt, x, u):
+        return [self.model.A @ xi + self.model.B @ ui - 0.05 * np.r_[0.0, 0.0, xi[2:]] for xi, ui in zip(x, u)]
+
+    def describe(self):
+        return {"type": "Drag"}
+
+
+def test_plants_given_to_the_team():
+    """A linear plant of another model (mismatch: one matrix product) and an unknown plant (called as the
+    per-agent loop calls it, with the list of states), with the disturbance estimate on."""
+    model = models.double_integrator(0.1, dim=2)
+    heavier = dmpc.plants.LinearPlant(dmpc.LinearModel(model.A, 0.8 * model.B, 0.1, C=model.C))
+    for plant in (heavier, _Drag(model)):
+        a, b = both(di2(), graphs.ring(4), di2_x0(4), steps=60, plant=plant, estimate_disturbance=True)
+        assert_same_run(a, b)
+    assert a.meta["strategy"]["plant"] == "plant.step"
+
+
+def test_the_budget_holds_on_the_array_engine():
+    with pytest.raises(dmpc.BudgetExceeded, match=r"max_wall_s = 1e-09 s: .* after step 1 of 50"):
+        dmpc.simulate(di2(), graphs.ring(4), di2_x0(4), 50, max_wall_s=1e-9, engine="arrays", progress=False)
+
+
 def test_equal_controllers_are_one_group():
     """Separately built controllers with equal descriptions build equal matrices: one batch."""
     ctrls = [di2() for _ in range(5)]
