@@ -10,6 +10,13 @@ engine's batched kernel).  The QPs are strictly convex, so both engines compute 
 the trajectories must agree within 1e-9, the statuses, fallbacks and graph indices exactly, and the
 channel's statistics (which message each agent used, how old, whether it was new) exactly: a seeded
 lossy channel loses the same messages in both engines.
+
+Some random closed loops amplify rounding (a short positional horizon with soft state bounds can
+oscillate with a growing amplitude): there no two implementations agree to 1e-9 after 200 steps,
+since a matrix product over the team and one per agent differ in the last bit.  When the engines differ
+by more than 1e-9, the example is kept only if the per-agent loop itself, started 1e-13 away, stays
+within 1e-9 of its own run; otherwise the loop is not one on which equality to 1e-9 means anything, and
+the example is discarded (``hypothesis.reject``, counted as an event).
 """
 
 from __future__ import annotations
@@ -17,7 +24,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, reject, settings
 from hypothesis import strategies as st
 
 import dmpc
@@ -97,7 +104,18 @@ def _runs(mpc, topology, x0, options, solver):
         warnings.simplefilter("ignore")  # spanning-tree and fallback warnings: the same on both sides
         arrays = dmpc.simulate(mpc, topology, x0, STEPS, solver=solver, engine="arrays", progress=False, **options)
         agents = dmpc.simulate(mpc, topology, x0, STEPS, solver=solver, engine="agents", progress=False, **options)
+        if _gap(arrays, agents) > EXACT:
+            shaken = dmpc.simulate(mpc, topology, x0 + 1e-13, STEPS, solver=solver, engine="agents",
+                                   progress=False, **options)  # fmt: skip
+            if _gap(shaken, agents) > EXACT:
+                event("discarded: the closed loop amplifies a 1e-13 change beyond 1e-9")
+                reject()
     return arrays, agents
+
+
+def _gap(a, b) -> float:
+    """Largest difference of two runs' states and inputs (NaN where both are NaN counts as equal)."""
+    return max(float(np.nanmax(np.abs(getattr(a, k) - getattr(b, k)), initial=0.0)) for k in ("x", "u"))
 
 
 def assert_same_run(arrays, agents, *, iterations: bool = True) -> None:
