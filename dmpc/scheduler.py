@@ -755,8 +755,7 @@ def team_result(team: Team, arrays: Mapping[str, Any], meta: dict[str, Any], lea
 def run_meta(team: Team, **options: Any) -> dict[str, Any]:
     """Return the metadata every team run records: the controllers, topology, initial states and options."""
     ctrls = [a.controller for a in team.agents]
-    homogeneous = len({c.n for c in ctrls}) == 1
-    x0 = np.array([a.x for a in team.agents]) if homogeneous else [a.x.tolist() for a in team.agents]
+    x0 = initial_states(team)  # the agents' states now (a run passes x0= from before its first step)
     first = ctrls[0]
     names = {"y": list(getattr(first, "output_names", ()))}
     units = {"y": list(getattr(first, "output_units", ()))}
@@ -817,6 +816,7 @@ def simulate(
     label: str = "",
     tol: float | None = None,
     max_wall_s: float | None = None,
+    engine: str | None = None,
 ) -> SimulationResult:
     """Run any team in the synchronous loop.
 
@@ -841,6 +841,9 @@ def simulate(
         Backend of every agent's workspace (``solvers.available()``; the
         controller's default when ``None``), or ``"batched"``: the
         :class:`~dmpc.strategies.Batched` strategy (one shared CondensedMPC).
+        On the array engine (``engine``) ``None`` and ``"batched"`` solve with
+        the compiled kernel (:class:`solvers.BatchedQP`), another name with
+        that backend per agent.
     solver_settings : dict, optional
         Settings of the backend.
     leader : array_like or callable, optional
@@ -916,6 +919,16 @@ def simulate(
         Wall-clock budget (s), checked after every step: a run that stalls (a solver
         that slows to a crawl, a plant that hangs on a step) ends with
         :class:`~dmpc.errors.BudgetExceeded` instead of running on.
+    engine : {"agents", "arrays"}, optional
+        ``"agents"``: the per-agent loop (:class:`Scheduler`, the reference
+        semantics and what the runtime's processes run); ``"arrays"``: the
+        array engine (:mod:`dmpc.engine`: the team's states, plans and
+        messages as arrays, every stage of a step one array operation), which
+        refuses a team it cannot run with a :class:`~dmpc.errors.ParameterError`
+        naming why.  ``None`` (default) chooses the array engine for teams it
+        can run whose solves are exact in both engines (unconstrained
+        controllers, no solver named, ``"batched"``, ``"daqp"``;
+        :func:`dmpc.engine.choose_engine`).  ``meta["engine"]`` says which ran.
 
     Returns
     -------
@@ -931,15 +944,126 @@ def simulate(
     BudgetExceeded
         The run took longer than ``max_wall_s``.
     """
-    steps = positive_int("steps", steps, maximum=MAX_STEPS)
+    prepared = prepare_run(
+        controllers, topology, x0, steps, u0=u0, solver=solver, solver_settings=solver_settings, leader=leader,
+        pinning=pinning, leader_preview=leader_preview, weighted=weighted, offsets=offsets, channel=channel,
+        exchange=exchange, collision_graph=collision_graph, disturbance=disturbance,
+        estimate_disturbance=estimate_disturbance, max_age=max_age, plant=plant, strategy=strategy, hooks=hooks,
+        on_nonfinite=on_nonfinite, dropout=dropout, fallback_warning=fallback_warning, progress=progress, seed=seed,
+        label=label, tol=tol, max_wall_s=max_wall_s,
+    )  # fmt: skip
+    return run_prepared([prepared], engine)[0]
+
+
+@dataclass
+class PreparedRun:
+    """A run of :func:`simulate`, validated and with its team built, before the first step.
+
+    Attributes
+    ----------
+    team : Team
+    steps : int
+    solver : str or None
+        The solver name given (``"batched"`` included).
+    strategy : TeamStrategy or None
+        The strategy of the per-agent loop (``Batched`` for ``solver="batched"``).
+    given_strategy : object
+        The ``strategy=`` given (``None`` when none was).
+    options : dict
+        The remaining options of :func:`simulate` (channel, hooks, progress, label, seed, tol, ...).
+    """
+
+    team: Team
+    steps: int
+    solver: str | None
+    strategy: Any
+    given_strategy: Any
+    options: dict[str, Any]
+
+
+def prepare_run(controllers: object, topology: object, x0: object, steps: int, *, solver: str | None = None,
+                solver_settings: Mapping[str, Any] | None = None, strategy: Any = None, tol: float | None = None,
+                max_wall_s: float | None = None, fallback_warning: float = 0.1,
+                **options: Any) -> PreparedRun:  # fmt: skip
+    """Validate a run of :func:`simulate` (same parameters) and build its team; nothing runs yet."""
+    steps, tol, max_wall_s, fallback_warning = _run_options(steps, tol, max_wall_s, fallback_warning)
     _check_solver_options(solver, solver_settings)
-    if progress is not None:
-        progress = flag("progress", progress)
-    if not isinstance(label, str):
-        raise ParameterTypeError(f"label must be a str, got {label!r}")
-    hooks = _hooks(hooks)
-    if seed is not None:
-        seed = positive_int("seed", seed, minimum=0)
+    if options.get("progress") is not None:
+        options["progress"] = flag("progress", options["progress"])
+    if not isinstance(options.get("label", ""), str):
+        raise ParameterTypeError(f"label must be a str, got {options['label']!r}")
+    options["hooks"] = _hooks(options.get("hooks", ()))
+    if options.get("seed") is not None:
+        options["seed"] = positive_int("seed", options["seed"], minimum=0)
+    named, given = solver, strategy
+    if solver == "batched":
+        if strategy is not None:
+            raise ParameterError("solver='batched' selects the Batched strategy; do not pass strategy= as well")
+        strategy = Batched(**(solver_settings or {}))
+        solver = None
+    team_options = {k: options[k] for k in _TEAM_OPTIONS if k in options}
+    team = build_team(controllers, topology, x0, solver=solver,
+                      solver_settings=None if isinstance(strategy, Batched) else solver_settings,
+                      **team_options)  # fmt: skip
+    rest = {k: v for k, v in options.items() if k not in _TEAM_OPTIONS or k in _RECORDED}
+    rest.update(solver_settings=solver_settings, tol=tol, max_wall_s=max_wall_s, fallback_warning=fallback_warning)
+    return PreparedRun(team, steps, named, strategy, given, rest)
+
+
+#: Options of :func:`simulate` that :func:`build_team` validates, and those of them the run's metadata records.
+_TEAM_OPTIONS = ("u0", "leader", "pinning", "leader_preview", "weighted", "offsets", "exchange", "collision_graph",
+                 "disturbance", "estimate_disturbance", "max_age", "plant", "on_nonfinite", "dropout")  # fmt: skip
+_RECORDED = ("leader", "exchange", "collision_graph", "disturbance", "estimate_disturbance", "on_nonfinite")
+
+
+def run_prepared(runs: Sequence[PreparedRun], engine: str | None = None) -> list[SimulationResult]:
+    """Run prepared runs on the engine :func:`dmpc.engine.choose_engine` picks; return their results in order.
+
+    Several runs (:func:`dmpc.studies.simulate_batch`) share controllers, topology and options; on the
+    array engine they are stepped together as one batch, on the per-agent loop one after the other.
+    """
+    from .engine import choose_engine, run_arrays
+
+    first = runs[0]
+    opts = first.options
+    chosen = choose_engine(engine, first.team, strategy=first.given_strategy, hooks=opts.get("hooks", ()),
+                           solver=first.solver, solver_settings=opts["solver_settings"])  # fmt: skip
+    starts = [initial_states(r.team) for r in runs]
+    if chosen == "arrays":
+        leaders = {id(r.options.get("leader")) for r in runs}
+        outcomes = run_arrays([r.team for r in runs], [r.options.get("channel") for r in runs], first.steps,
+                              solver=first.solver, solver_settings=opts["solver_settings"],
+                              shared_leader=len(leaders) == 1, progress=opts.get("progress"),
+                              label=opts.get("label", "") if len(runs) == 1 else "simulate_batch",
+                              max_wall_s=opts["max_wall_s"])  # fmt: skip
+        done = [(o.arrays, o.excluded, o.strategy, o.transport, r.solver) for o, r in zip(outcomes, runs)]
+    else:
+        done = []
+        for r in runs:
+            o = r.options
+            bus = InProcessBus(o.get("channel"), N=r.team.N)
+            sched = Scheduler(r.team, bus, strategy=r.strategy, hooks=o.get("hooks", ()))
+            sched.run(r.steps, o.get("progress"), o.get("label", ""), max_wall_s=o["max_wall_s"])
+            solver = "batched" if isinstance(sched.strategy, Batched) else (None if r.solver == "batched" else r.solver)
+            done.append((sched.record.arrays(), sched.excluded, sched.strategy.describe(), bus.describe(), solver))
+    out = []
+    for r, x_start, (arrays, excluded, described, transport, solver) in zip(runs, starts, done):
+        o = r.options
+        out.append(finish_run(
+            r.team, r.steps, arrays, engine=chosen, strategy=described, transport=transport, excluded=excluded,
+            x0=x_start, label=o.get("label", ""), solver=solver, solver_settings=o["solver_settings"],
+            exchange=o.get("exchange"), leader=o.get("leader"), channel=o.get("channel"), seed=o.get("seed"),
+            tol=o["tol"], disturbance=o.get("disturbance"), estimate_disturbance=o.get("estimate_disturbance", False),
+            collision_graph=o.get("collision_graph"), on_nonfinite=o.get("on_nonfinite", "raise"),
+            fallback_warning=o["fallback_warning"],
+        ))  # fmt: skip
+    return out
+
+
+def _run_options(steps: int, tol: float | None, max_wall_s: float | None, fallback_warning: float
+                 ) -> tuple[int, float | None, float | None, float]:  # fmt: skip
+    """Validate the options of a run that are not the team's: steps, tolerance, budget, fallback threshold."""
+    steps = positive_int("steps", steps, maximum=MAX_STEPS)
     if tol is not None:
         tol = positive_float("tol", tol)
     if max_wall_s is not None:
@@ -947,37 +1071,39 @@ def simulate(
     fallback_warning = positive_float("fallback_warning", fallback_warning)
     if fallback_warning > 1:
         raise ParameterError(f"fallback_warning is a share in (0, 1], got {fallback_warning:g}")
-    if solver == "batched":
-        if strategy is not None:
-            raise ParameterError("solver='batched' selects the Batched strategy; do not pass strategy= as well")
-        strategy = Batched(**(solver_settings or {}))
-        solver = None
-    team = build_team(
-        controllers, topology, x0, u0=u0, solver=solver,
-        solver_settings=None if isinstance(strategy, Batched) else solver_settings, leader=leader,
-        pinning=pinning, leader_preview=leader_preview, weighted=weighted, offsets=offsets, exchange=exchange,
-        collision_graph=collision_graph, disturbance=disturbance, estimate_disturbance=estimate_disturbance,
-        max_age=max_age, plant=plant, on_nonfinite=on_nonfinite, dropout=dropout,
-    )  # fmt: skip
-    bus = InProcessBus(channel, N=team.N)
-    sched = Scheduler(team, bus, strategy=strategy, hooks=hooks)
-    sched.run(steps, progress, label, max_wall_s=max_wall_s)
+    return steps, tol, max_wall_s, fallback_warning
+
+
+def initial_states(team: Team) -> Any:
+    """Return the agents' states: (N, n) for agents of one size, else one list per agent."""
+    if len({a.controller.n for a in team.agents}) == 1:
+        return np.array([a.x for a in team.agents])
+    return [a.x.tolist() for a in team.agents]
+
+
+def finish_run(team: Team, steps: int, arrays: Mapping[str, Any], *, engine: str, strategy: dict[str, Any],
+               transport: dict[str, Any], excluded: Mapping[int, tuple[int, str]], x0: Any, label: str,
+               solver: str | None, solver_settings: Mapping[str, Any] | None, exchange: str | None, leader: LeaderSpec,
+               channel: Channel | None, seed: int | None, tol: float | None, disturbance: Any,
+               estimate_disturbance: bool, collision_graph: object, on_nonfinite: str,
+               fallback_warning: float) -> SimulationResult:  # fmt: skip
+    """Build a run's result from its record (either engine's) and its options; warn when it mostly fell back."""
     leader_traj = None
     if team.leader is not None:
         leader_traj = np.array([team.leader(k * team.dt) for k in range(steps + 1)])
     meta = run_meta(
-        team, label=label, steps=steps, solver="batched" if isinstance(sched.strategy, Batched) else solver,
-        solver_settings=solver_settings or {}, exchange=exchange, strategy=sched.strategy.describe(),
+        team, label=label, steps=steps, solver=solver, solver_settings=solver_settings or {}, exchange=exchange,
+        strategy=strategy,
         leader=None if leader is None else (repr(leader) if callable(leader) else np.asarray(leader)),
-        channel=None if channel is None else channel.describe(), transport=bus.describe(), seed=seed, tol=tol,
+        channel=None if channel is None else channel.describe(), transport=transport, seed=seed, tol=tol,
         disturbance=None if disturbance is None else repr(disturbance), estimate_disturbance=estimate_disturbance,
         collision_graph=collision_graph if collision_graph is None or isinstance(collision_graph, str)
         else np.asarray(collision_graph),
         on_nonfinite=on_nonfinite, dropout={str(i): list(g) for i, g in team.dropout.items()},
-        excluded={str(i): {"step": k, "what": what} for i, (k, what) in sched.excluded.items()},
-        fallback_warning=fallback_warning,
+        excluded={str(i): {"step": k, "what": what} for i, (k, what) in excluded.items()},
+        fallback_warning=fallback_warning, engine=engine, x0=x0,
     )  # fmt: skip
-    result = team_result(team, sched.record.arrays(), meta, leader_traj)
+    result = team_result(team, arrays, meta, leader_traj)
     warn_fallbacks(result, fallback_warning)
     return result
 

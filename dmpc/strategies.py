@@ -87,12 +87,11 @@ class Batched:
     """
 
     def __init__(self, **settings: Any) -> None:
-        from solvers.batched import BATCHED_SCHEMA
+        from solvers.batched import check_batched_settings
         from solvers.errors import SettingsError
-        from solvers.settings import check
 
         try:
-            self.settings = check("batched", settings, BATCHED_SCHEMA)
+            self.settings = check_batched_settings(settings)
         except SettingsError as exc:
             raise SolverSettingsError(str(exc)) from exc
         except (TypeError, ValueError, OverflowError) as exc:  # a value the schema could not even compare
@@ -182,7 +181,7 @@ class Batched:
                     "fleet": fleet, "settings": {}}  # fmt: skip
         out = {"type": "Batched", "solver": "solvers.BatchedQP", "settings": dict(self.settings)}
         if self._qp is not None:
-            out["engine"] = self._qp.engine  # "kernel" (compiled, solvers.kernel) or "numpy"
+            out["backend"] = self._qp.backend  # "kernel" (compiled, solvers.kernel) or "numpy"
         return out
 
 

@@ -152,6 +152,13 @@ def dmpc_tables(
     section, rows = thesis_report(thesis)
     sections.append(section)
     targets += rows
+    engines = Path(out) / "engines"
+    if (engines / "team.csv").exists() and (engines / "engines.json").exists():
+        from .engines_report import section as engines_section  # measured by python -m dmpc.bench.engines (long)
+
+        section, rows = engines_section(engines)
+        sections.append(section)
+        targets += rows
     from .ros2 import ros2_section_from
 
     more, rows = ros2_section_from(Path(out) / "ros2" / "latency.json")  # measured by benchmarks/ros2_latency.py

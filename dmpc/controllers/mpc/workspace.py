@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -112,9 +113,10 @@ class MPCWorkspace:
         self.solver = requested if mpc.constrained else "explicit"
         self.settings = {**mpc.solver_settings.get(requested, {}), **dict(solver_settings or {})}
         # An unknown backend, a missing package or a bad setting is refused now, not at the first solve
-        # (also when the problem is unconstrained and the exact gain will solve it).
+        # (also when the problem is unconstrained and the exact gain will solve it); the backend itself is
+        # made on first use (a team whose solves run elsewhere, e.g. on the array engine, makes none).
         try:
-            checked = solvers.make(requested, **self.settings)
+            _check_backend(requested, self.settings)
         except SolverNotFound as exc:
             raise UnknownSolverError(str(exc)) from exc
         except SettingsError as exc:
@@ -125,31 +127,25 @@ class MPCWorkspace:
             raise ParameterTypeError(f"solver={requested!r}: a setting has the wrong type ({exc})") from exc
         self.estimate_disturbance = bool(estimate_disturbance)
         self.d_hat = np.zeros(mpc.m)
-        self._backend: Any = checked if mpc.constrained else None
+        self._backend: Any = None
         self._ready = False
         self._build_fast_path()
 
     def _build_fast_path(self) -> None:
-        """Precompute the per-call maps of :meth:`solve`: one product gives ``[q; l; u]``.
+        """Set up the per-call maps of :meth:`solve`: one product gives ``[q; l; u]``.
 
         ``M [x; u_prev; 0; ref; 1]`` stacks ``q`` (nz), ``l`` and ``u`` (nc):
         the last column holds the constant parts (the slack cost and the
         bounds, ``±inf`` for an open side).  One matrix for a constant
-        reference (n,), one for a trajectory (Hp, n); each with its own input
-        buffer whose last entry is the constant 1.
+        reference (n,), one for a trajectory (Hp, n); the matrices are the
+        controller's, shared by every workspace (:func:`_fast_maps`); each
+        workspace has its own input buffers, whose last entry is the constant 1.
         """
         mpc = self.mpc
         n, m, nz, nc, nw = mpc.n, mpc.m, mpc.nz, mpc.nc, mpc.n_w
         self._fast: dict[int, tuple[np.ndarray, ...]] = {}
-        for ndim, M in ((1, mpc._M_const), (2, mpc._M_traj)):
-            cols = M.shape[1]
-            big = np.zeros((nz + 2 * nc, cols + 1))
-            big[:nw, :cols] = M[:nw]
-            big[nw:nz, cols] = mpc._q_slack
-            big[nz : nz + nc, :cols] = -M[nw:]
-            big[nz : nz + nc, cols] = mpc._lo_const
-            big[nz + nc : nz + 2 * nc, :cols] = -M[nw:]
-            big[nz + nc : nz + 2 * nc, cols] = mpc._hi_const
+        for ndim, big in _fast_maps(mpc).items():
+            cols = big.shape[1] - 1
             v = np.zeros(cols + 1)
             v[-1] = 1.0
             ref_view = v[n + 2 * m : cols] if ndim == 1 else v[n + 2 * m : cols].reshape(mpc.Hp, n)
@@ -164,7 +160,7 @@ class MPCWorkspace:
         """The backend, set up with ``P`` and ``C`` on first use."""
         if not self._ready:
             if self._backend is None:
-                self._backend = solvers.make(self.solver)
+                self._backend = solvers.make(self.solver, **(self.settings if self.mpc.constrained else {}))
             self._backend.setup(self.mpc.P, self.mpc.C)
             self._ready = True
         return self._backend
@@ -271,3 +267,41 @@ def usable_qp_vectors(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> Any:
         if q.ndim == 1:
             return math.isfinite(q.dot(q)) and float(lo.dot(ones)) - float(hi.dot(ones)) < math.inf
         return np.isfinite(q).all(axis=-1) & (lo @ ones - hi @ ones < np.inf)
+
+
+#: (backend, settings) pairs :func:`_check_backend` has accepted.
+_ACCEPTED: set[tuple[str, str]] = set()
+
+
+def _check_backend(name: str, settings: Mapping[str, Any]) -> None:
+    """Make backend ``name`` with ``settings`` once (raising on a bad name, package or setting); remember the pair."""
+    key = (name, repr(sorted(settings.items())))
+    if key not in _ACCEPTED:
+        solvers.make(name, **settings)
+        _ACCEPTED.add(key)
+
+
+#: The read-only maps of :meth:`MPCWorkspace._build_fast_path`, one pair per controller (every agent sharing a
+#: controller shares them: 10,000 agents would otherwise hold 10,000 copies of the same two matrices).
+_MAPS: weakref.WeakKeyDictionary[Any, dict[int, np.ndarray]] = weakref.WeakKeyDictionary()
+
+
+def _fast_maps(mpc: CondensedMPC) -> dict[int, np.ndarray]:
+    """Return ``{1: M_const, 2: M_traj}``: ``[q; l; u] = M [x; u_prev; d_hat; ref; 1]`` (read-only, cached)."""
+    maps = _MAPS.get(mpc)
+    if maps is None:
+        nz, nc, nw = mpc.nz, mpc.nc, mpc.n_w
+        maps = {}
+        for ndim, M in ((1, mpc._M_const), (2, mpc._M_traj)):
+            cols = M.shape[1]
+            big = np.zeros((nz + 2 * nc, cols + 1))
+            big[:nw, :cols] = M[:nw]
+            big[nw:nz, cols] = mpc._q_slack
+            big[nz : nz + nc, :cols] = -M[nw:]
+            big[nz : nz + nc, cols] = mpc._lo_const
+            big[nz + nc : nz + 2 * nc, :cols] = -M[nw:]
+            big[nz + nc : nz + 2 * nc, cols] = mpc._hi_const
+            big.setflags(write=False)
+            maps[ndim] = big
+        _MAPS[mpc] = maps
+    return maps
