@@ -35,7 +35,7 @@ table's columns and index values against the metadata, and the array shapes
 and dtypes; any mismatch, and any file that does not parse, raises
 :class:`ResultFileError` naming the file: a load returns the exact saved
 arrays or raises.  A load that meets a save replacing the directory while it
-reads (the files of two results) reads the new one again, up to five times.
+reads (the files of two results) reads the new one again (for up to five seconds).
 """
 
 from __future__ import annotations
@@ -47,12 +47,14 @@ import functools
 import glob
 import hashlib
 import importlib.metadata
+import io
 import json
 import math
 import os
 import platform
 import shutil
 import sys
+import time
 import uuid
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager, suppress
@@ -549,15 +551,16 @@ def _renameat2(src: Path, dst: Path, flags: int) -> bool:
     raise OSError(err, os.strerror(err), str(dst))
 
 
-def _read_table(file: Path, fmt: str) -> tuple[list[str], list[np.ndarray]]:
+def _read_table(file: Path, data: bytes, fmt: str) -> tuple[list[str], list[np.ndarray]]:
+    """Parse the bytes ``data`` of table ``file`` into its header and columns."""
     if fmt == "parquet":
+        import pyarrow as pa
         import pyarrow.parquet as pq
 
-        table = pq.read_table(file)
+        table = pq.read_table(pa.BufferReader(data))
         return list(table.column_names), [np.asarray(table.column(c).to_numpy(zero_copy_only=False)) for c in
                                           table.column_names]  # fmt: skip
-    with open(file, newline="", encoding="utf-8") as fh:
-        rows = list(csv.reader(fh))
+    rows = list(csv.reader(io.StringIO(data.decode("utf-8"), newline="")))
     if not rows:
         raise ResultFileError(f"{file} is empty")
     header, body = rows[0], rows[1:]
@@ -609,7 +612,8 @@ def load_arrays(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray], di
         ``path`` is not a path (a number, ``None``...).
     """
     root = _path_argument("path", path)
-    for attempt in range(_LOAD_ATTEMPTS):
+    deadline = time.monotonic() + _LOAD_RETRY_S
+    while True:
         before = _identity(root)
         try:
             arrays, doc = _load(root)
@@ -617,7 +621,7 @@ def load_arrays(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray], di
         except ResultFileError:
             # a save that replaced the directory while it was read (an atomic exchange) makes the files of two
             # results meet: read the new one again; a directory that did not change is really damaged
-            if attempt == _LOAD_ATTEMPTS - 1 or before is None or _identity(root) == before:
+            if before is None or _identity(root) == before or time.monotonic() > deadline:
                 raise
     paths = doc.get("meta_strings", [])
     keep = frozenset(tuple(p) for p in paths if isinstance(p, list) and all(isinstance(e, (str, int)) for e in p)) \
@@ -626,8 +630,8 @@ def load_arrays(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray], di
     return arrays, doc
 
 
-#: Reads of a result that another save replaced meanwhile before a load gives up.
-_LOAD_ATTEMPTS = 5
+#: Seconds a load keeps reading again a result that other saves keep replacing while it reads.
+_LOAD_RETRY_S = 5.0
 
 
 def _identity(root: Path) -> tuple[int, int, int] | None:
@@ -692,7 +696,8 @@ def _load_array(root: Path, meta_file: Path, name: str, info: Mapping[str, Any])
     file = root / fname
     if not file.is_file():
         raise ResultFileError(f"{file} is missing (array {name!r})")
-    if _sha256(file) != info["sha256"]:
+    data = file.read_bytes()  # read once: the bytes checked are the bytes parsed (another save may replace the file)
+    if hashlib.sha256(data).hexdigest() != info["sha256"]:
         raise ResultFileError(f"{file} was altered after saving (its SHA-256 does not match)")
     try:
         shape = tuple(int(s) for s in info["shape"])
@@ -701,7 +706,7 @@ def _load_array(root: Path, meta_file: Path, name: str, info: Mapping[str, Any])
             raise ValueError(f"dtype {dtype} or shape {shape} is not one a save writes")
         index = {str(n): np.asarray(restore_nonfinite(v)) for n, v in info["index"].items()}
         fmt = "parquet" if file.suffix == ".parquet" else "csv"
-        header, cols = _read_table(file, fmt)
+        header, cols = _read_table(file, data, fmt)
         if header != info["columns"]:
             raise ResultFileError(f"{file}: columns {header} differ from {info['columns']}")
         k = len(index)

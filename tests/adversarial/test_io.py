@@ -485,14 +485,14 @@ def test_a_load_while_another_process_overwrites_returns_one_whole_result(runs, 
             try:
                 back = dmpc.load(tmp_path / "r")
             except ResultFileError:
-                refused += 1  # only when the directory changed under five reads in a row (one read: ~20%)
+                refused += 1  # only if the directory changed under every read for 5 s (one read alone: ~20%)
                 continue
             assert any(_same_result(back, r) for r in runs[:3])
             loaded += 1
     finally:
         stop.set()
         proc.join(timeout=60)
-    assert refused <= 5, (loaded, refused)
+    assert refused <= 2, (loaded, refused)
 
 
 def test_a_parent_that_is_a_file_is_a_named_error(runs, tmp_path):

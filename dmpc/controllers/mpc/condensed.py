@@ -622,8 +622,11 @@ MAX_ENTRIES = 1 << 27
 
 
 def _check_size(model: LinearModel, Hp: int, Hu: int) -> None:
-    """Refuse horizons whose condensed matrices would not fit in memory (1 GiB per matrix)."""
-    entries = model.n * Hp * max(model.m * Hu, model.n)
+    """Refuse horizons whose condensed matrices would not fit in memory (1 GiB per matrix).
+
+    The largest are square in the stacked prediction (``Qbar``, (n Hp, n Hp)) and in the decision.
+    """
+    entries = (model.n * Hp + model.m * Hu) ** 2
     if entries > MAX_ENTRIES:
         raise ParameterError(f"Hp = {Hp}, Hu = {Hu} with n = {model.n}, m = {model.m}: the condensed prediction "
                              f"matrices would hold {entries:.3g} entries each (at most {MAX_ENTRIES:.3g})")  # fmt: skip
