@@ -154,11 +154,30 @@ def test_measurement_noise_is_the_bus_draw():
 
 
 def test_refused_messages_are_counted_alike():
-    """A plan that overflows is refused by the receivers, and counted, on both engines."""
-    mpc = dmpc.CondensedMPC(models.LinearModel([[1e155]], [[1.0]], 0.1), 1, 1, u_bounds=(-1, 1))
-    a, b = both(mpc, graphs.ring(3), [[1e150], [0.0], [1.0]], steps=2, exchange="plan", on_nonfinite="exclude")
+    """A plan that overflows (beyond 1e150) is refused by the receivers, and counted, on both engines."""
+    mpc = dmpc.CondensedMPC(models.LinearModel([[1e100]], [[1.0]], 0.1), 1, 1, u_bounds=(-1, 1))
+    a, b = both(mpc, graphs.ring(3), [[1e-60], [0.0], [1.0]], steps=3, exchange="plan", on_nonfinite="exclude")
     assert_same_run(a, b)
     assert np.nansum(a.extras["refused_messages"]) > 0
+    assert a.meta["excluded"] == b.meta["excluded"]
+
+
+@pytest.mark.parametrize("exchange", ["state", "plan"])
+@pytest.mark.parametrize("gain", [1e60, 1e100])
+def test_qp_data_that_overflow_exclude_the_same_agents_at_the_same_steps(exchange, gain):
+    """States in range whose QP vectors overflow: both engines take the same agents out at the same steps."""
+    mpc = dmpc.CondensedMPC(models.LinearModel([[gain]], [[1.0]], 0.1), 1, 1, u_bounds=(-1, 1))
+    a, b = both(mpc, graphs.ring(3), [[1e-60], [0.0], [1.0]], steps=4, exchange=exchange, on_nonfinite="exclude")
+    assert_same_run(a, b)
+    assert a.meta["excluded"] == b.meta["excluded"]
+    assert any("solver's input" in e["what"] for e in a.meta["excluded"].values())
+    with pytest.raises(NonFiniteError) as err_a:
+        dmpc.simulate(mpc, graphs.ring(3), [[1e-60], [0.0], [1.0]], 4, exchange=exchange, solver="daqp",
+                      engine="arrays", progress=False)  # fmt: skip
+    with pytest.raises(NonFiniteError) as err_b:
+        dmpc.simulate(mpc, graphs.ring(3), [[1e-60], [0.0], [1.0]], 4, exchange=exchange, solver="daqp",
+                      engine="agents", progress=False)  # fmt: skip
+    assert str(err_a.value) == str(err_b.value)
 
 
 @pytest.mark.parametrize("policy", ["raise", "exclude"])

@@ -260,6 +260,17 @@ def _worker(args: list[str]) -> dict[str, Any]:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+def _sizes(text: str) -> tuple[int, ...]:
+    """Parse ``--sizes``: positive integers, comma-separated."""
+    try:
+        sizes = tuple(int(v) for v in text.split(","))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--sizes must be comma-separated integers, got {text!r}") from exc
+    if not sizes or min(sizes) < 2:
+        raise argparse.ArgumentTypeError(f"--sizes must be integers >= 2, got {text!r}")
+    return sizes
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark (see the module docstring); return the exit status."""
     from solvers.bench.report import environment, write_csv
@@ -273,6 +284,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3, help="runs per engine at N <= 3000 (default 3)")
     parser.add_argument("--mc-runs", type=int, help=f"runs of the Monte Carlo study (default {MC_RUNS})")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--sizes", type=_sizes, help="team sizes N of both engines, comma-separated (e.g. 1000,10000)")
     parser.add_argument(
         "--report",
         type=Path,
@@ -295,6 +307,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.out is None:
         parser.error("--out is required")
     sizes = QUICK_SIZES if args.quick else SIZES
+    if args.sizes:
+        sizes = {engine: args.sizes for engine in ENGINES}
     steps = args.steps or (QUICK_STEPS if args.quick else STEPS)
     warmup = QUICK_WARMUP if args.quick else WARMUP
     out = args.out

@@ -24,7 +24,9 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
+from ..controllers.contract import NONFINITE_STATUS
 from ..controllers.mpc import CondensedMPC
+from ..controllers.mpc.workspace import usable_qp_vectors
 
 __all__ = ["SOLVED", "Group"]
 
@@ -148,38 +150,41 @@ class Group:
         """
         k = q.shape[0]
         start = time.perf_counter()
+        if self.mode == "rows":
+            return self._solve_rows(local, q, lo, hi)
+        ok = usable_qp_vectors(q, lo, hi)  # vectors that overflowed are not solved: the loop's non-finite policy
+        bad = not ok.all()
         if self.mode == "explicit":
-            z = -scipy.linalg.cho_solve(self._factor, q.T).T if k else np.zeros((0, self.nz))
-            return (
-                z,
-                np.ones(k, dtype=bool),
-                SOLVED,
-                np.zeros(k, dtype=np.int64),
-                (time.perf_counter() - start) / max(k, 1),
-            )
-        if self.mode == "kernel":
-            whole = isinstance(local, slice) and k == self.size
-            ok = None
-            if not (np.isfinite(q).all() and not np.isnan(lo).any() and not np.isnan(hi).any()):
-                ok = np.isfinite(q).all(axis=1) & ~np.isnan(lo).any(axis=1) & ~np.isnan(hi).any(axis=1)
-            if whole and ok is None:
-                self._q, self._lo, self._hi = q, lo, hi  # every row's newest vectors (kept for the rows that rest)
-            else:
-                good = np.arange(self.size)[local] if ok is None else np.arange(self.size)[local][ok]
-                src = slice(None) if ok is None else ok
-                self._q, self._lo, self._hi = self._q.copy(), self._lo.copy(), self._hi.copy()
-                self._q[good], self._lo[good], self._hi[good] = q[src], lo[src], hi[src]
-            sol = self._qp.solve(self._q, self._lo, self._hi)
-            z, found = sol.z[local], sol.found[local]
-            iters = np.asarray(sol.iterations, dtype=np.int64).reshape(-1)[local]
+            rhs = np.where(ok[:, None], q, 0.0).T
+            z = -scipy.linalg.cho_solve(self._factor, rhs).T if k else np.zeros((0, self.nz))
             elapsed = (time.perf_counter() - start) / max(k, 1)
-            if ok is None and found.all():
-                return z, found, SOLVED, iters, elapsed
-            status = sol.status[local]
-            if ok is not None:
-                found = found & ok
-                status = np.where(ok, status, "failed")
-            return z, found, status, iters, elapsed
+            if not bad:
+                return z, np.ones(k, dtype=bool), SOLVED, np.zeros(k, dtype=np.int64), elapsed
+            return z, ok, np.where(ok, SOLVED, NONFINITE_STATUS), np.zeros(k, dtype=np.int64), elapsed
+        whole = isinstance(local, slice) and k == self.size
+        if whole and not bad:
+            self._q, self._lo, self._hi = q, lo, hi  # every row's newest vectors (kept for the rows that rest)
+        else:
+            good = np.arange(self.size)[local] if not bad else np.arange(self.size)[local][ok]
+            src = slice(None) if not bad else ok
+            self._q, self._lo, self._hi = self._q.copy(), self._lo.copy(), self._hi.copy()
+            self._q[good], self._lo[good], self._hi[good] = q[src], lo[src], hi[src]
+        sol = self._qp.solve(self._q, self._lo, self._hi)
+        z, found = sol.z[local], sol.found[local]
+        iters = np.asarray(sol.iterations, dtype=np.int64).reshape(-1)[local]
+        elapsed = (time.perf_counter() - start) / max(k, 1)
+        if not bad and found.all():
+            return z, found, SOLVED, iters, elapsed
+        status = sol.status[local]
+        if bad:
+            found = found & ok
+            status = np.where(ok, status, NONFINITE_STATUS)
+        return z, found, status, iters, elapsed
+
+    def _solve_rows(self, local: slice | np.ndarray, q: np.ndarray, lo: np.ndarray, hi: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+        """Solve each row with its own agent's workspace (what the per-agent record holds)."""
+        k = q.shape[0]
         z = np.empty((k, self.nz))
         found = np.empty(k, dtype=bool)
         status = []

@@ -23,8 +23,10 @@ from typing import Any
 
 import numpy as np
 
+from ..controllers.contract import NONFINITE_STATUS
 from ..errors import DimensionError, NonFiniteError
 from ..transports.inprocess import Channel
+from ..validation import MAX_MAGNITUDE, numbers
 from .graphs import TeamGraphs
 from .groups import Group
 from .links import Heard, Links
@@ -35,6 +37,25 @@ __all__ = ["TeamArrays", "controller_groups"]
 
 #: A step index no run reaches (an agent without a dropout gap leaves and rejoins "never").
 _NEVER = np.iinfo(np.int64).max
+
+
+def rows_in_range(values: np.ndarray) -> np.ndarray:
+    """Per leading row: every entry finite and at most :data:`~dmpc.validation.MAX_MAGNITUDE` in magnitude.
+
+    The array form of :func:`dmpc.validation.in_range` (a NaN compares false, so it fails the test).
+
+    Parameters
+    ----------
+    values : numpy.ndarray, shape (L, ...)
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape (L,)
+    """
+    if not values.size:
+        return np.ones(values.shape[0], dtype=bool)
+    flat = np.abs(values.reshape(values.shape[0], -1))
+    return (flat <= MAX_MAGNITUDE).all(axis=1)
 
 
 def controller_groups(ctrls: Sequence[Any]) -> list[list[int]]:
@@ -175,6 +196,16 @@ class TeamArrays:
         """Rows in the team at step ``k`` (not excluded, not in a dropout gap), bool (L,)."""
         return ~self.excluded & ~((self.leave <= k) & (k < self.rejoin))
 
+    def _outputs_of(self, X: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """Return the outputs of the team rows selected by the mask ``rows`` (bool (L,)), given states ``X`` (L, n)."""
+        if len(self.groups) == 1:
+            return self.groups[0].output(X[rows])
+        Y = np.empty((self.L, self.p))
+        for grp in self.groups:
+            sel = grp.rows[rows[grp.rows]]
+            Y[sel] = grp.output(X[sel])
+        return Y[rows]
+
     def _outputs(self, X: np.ndarray) -> np.ndarray:
         if len(self.groups) == 1:
             return self.groups[0].output(X)
@@ -200,10 +231,11 @@ class TeamArrays:
             plan = msg.output_plan_array
             values = [np.asarray(msg.state), c, *([] if plan is None else [plan]),
                       *([] if msg.plan is None else [np.asarray(msg.plan)])]  # fmt: skip
-            if not all(np.all(np.isfinite(v)) for v in values):
+            if not all(rows_in_range(np.asarray(v, dtype=float).reshape(1, -1))[0] for v in values):
                 prefix = f"run {r}: " if self.R > 1 else ""
                 raise NonFiniteError(f"{prefix}leader(t) is not finite at step {k} (t = {k * self.dt:g} s, or in its "
-                                     "preview): the run stopped", step=k)  # fmt: skip
+                                     f"preview; NaN, infinite or beyond {MAX_MAGNITUDE:g}): the run stopped",
+                                     step=k)  # fmt: skip
             cur[r] = c
             plans.append(plan)
         self.lead_cur = cur
@@ -219,14 +251,14 @@ class TeamArrays:
     # ------------------------------------------------------------------ publishing
     def _publish(self, k: int, rows: np.ndarray) -> None:
         """Publish the messages of step ``k`` of ``rows`` (their state, output and, exchanging plans, predictions)."""
-        finite = np.isfinite(self.X).all(axis=1) & np.isfinite(self.Y).all(axis=1)
+        finite = rows_in_range(self.X) & rows_in_range(self.Y)
         if self.own_plan is not None:
             for grp in self.groups:
                 sel = grp.rows[self.has_plan[grp.rows]]
                 if sel.size:
                     S, out = grp.predicted_outputs(self.X[sel], self.U[sel], grp.W[self.local_index[sel]])
                     self.own_plan[sel, : grp.Hp] = out
-                    finite[sel] &= np.isfinite(S).all(axis=(1, 2)) & np.isfinite(out).all(axis=(1, 2))
+                    finite[sel] &= rows_in_range(S) & rows_in_range(out)
             self.links.publish(k, rows, self.Y, finite, self.own_plan, self.has_plan)
         else:
             self.links.publish(k, rows, self.Y, finite)
@@ -353,9 +385,15 @@ class TeamArrays:
             u_all[act] = u
             decided.append((grp, act, local, decision, u, status, iters, solve_time))
             rec.fallback[k, act] = ~usable
+            if not isinstance(status, str):
+                for row in np.arange(self.L)[act][status == NONFINITE_STATUS].tolist():
+                    self._exclude(row, k, "the solver's input (its reference or QP data overflowed)")
+        u_all[self.excluded] = 0.0  # out of the team: zero input (the plant's answer for it is not used)
         applied = u_all
         if any(d is not None for d in self.disturbances):
-            applied = u_all + self._disturbance(k, t, present)
+            before = self.excluded.copy()
+            D = self._disturbance(k, t, present & ~before)
+            applied = u_all + np.where(before[:, None], 0.0, D)
         X_next = self._plant(t, applied)
         self._check_states(k, X_next)
         commit = present & ~self.excluded
@@ -425,14 +463,14 @@ class TeamArrays:
             if fn is None:
                 continue
             rows = slice(r * N, (r + 1) * N)
-            d = np.asarray(fn(t, self.X[rows].copy()), dtype=float)
+            d = numbers(f"disturbance(t, x) at t = {t:g} s", fn(t, self.X[rows].copy()), f"({N}, {m})")
             if d.shape != (N, m):
                 raise DimensionError(f"disturbance(t, x) must return an array of shape ({N}, {m}), got shape {d.shape}")
             D[rows] = d
-        bad = ~np.isfinite(D).all(axis=1) & present
+        bad = ~rows_in_range(D) & present
         for row in np.flatnonzero(bad):
             self._exclude(int(row), k, "the disturbance")
-        return np.nan_to_num(D)
+        return np.where(bad[:, None], 0.0, D)
 
     def _plant(self, t: float, applied: np.ndarray) -> np.ndarray:
         N = self.N
@@ -458,7 +496,9 @@ class TeamArrays:
         return (A, B) if same else None
 
     def _check_states(self, k: int, X_next: np.ndarray) -> None:
-        bad = ~np.isfinite(X_next).all(axis=1) & self.in_team(k)
+        ok = rows_in_range(X_next)
+        ok[ok] = rows_in_range(self._outputs_of(X_next, ok))  # a shared output C may scale a state in range up
+        bad = ~ok & self.in_team(k)
         for row in np.flatnonzero(bad):
             self._exclude(int(row), k, "the next state")
 
@@ -467,8 +507,9 @@ class TeamArrays:
         r, i = divmod(row, self.N)
         if self.on_nonfinite == "raise":
             prefix = f"run {r}: " if self.R > 1 else ""
-            raise NonFiniteError(f"{prefix}{what} of agent {i} is not finite at step {k} (t = {k * self.dt:g} s); "
-                                 "the run stopped (on_nonfinite='exclude' takes the agent out of the team instead)",
+            raise NonFiniteError(f"{prefix}{what} of agent {i} is not finite at step {k} (t = {k * self.dt:g} s; "
+                                 f"NaN, infinite or beyond {MAX_MAGNITUDE:g}); the run stopped (on_nonfinite="
+                                 "'exclude' takes the agent out of the team instead)",
                                  agent=i, step=k)  # fmt: skip
         self.excluded[row] = True
         self.excluded_at[r][i] = (k, what)

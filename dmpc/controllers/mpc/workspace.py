@@ -225,7 +225,9 @@ class MPCWorkspace:
         backend = self._backend if self._ready else self.backend
         ones = self._ones
         # usable_qp_vectors(q, lo, hi), in three BLAS dots: q.q finite; sum(l) - sum(u) < inf (see there)
-        if not (math.isfinite(q.dot(q)) and float(lo.dot(ones)) - float(hi.dot(ones)) < math.inf):
+        with np.errstate(over="ignore", invalid="ignore"):
+            usable = math.isfinite(q.dot(q)) and float(lo.dot(ones)) - float(hi.dot(ones)) < math.inf
+        if not usable:
             return self._failed(NONFINITE_STATUS, backend.name, (q, lo, hi), {})
         try:
             sol: Solution = backend.solve(q, lo, hi, warm=warm)
@@ -266,7 +268,7 @@ def usable_qp_vectors(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> Any:
     with np.errstate(over="ignore", invalid="ignore"):
         if q.ndim == 1:
             return math.isfinite(q.dot(q)) and float(lo.dot(ones)) - float(hi.dot(ones)) < math.inf
-        return np.isfinite(q).all(axis=-1) & (lo @ ones - hi @ ones < np.inf)
+        return np.isfinite(np.einsum("...i,...i->...", q, q)) & (lo @ ones - hi @ ones < np.inf)
 
 
 #: (backend, settings) pairs :func:`_check_backend` has accepted.
