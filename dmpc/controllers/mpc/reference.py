@@ -47,9 +47,10 @@ def consensus_reference(
         ``neighbors`` or ``leader`` are trajectories.
     """
     own = np.asarray(own, dtype=float)
-    neighbors = np.asarray(neighbors, dtype=float).reshape((-1, *own.shape))
-    w = np.ones(neighbors.shape[0]) if weights is None else np.asarray(weights, dtype=float)
-    total = own + np.tensordot(w, neighbors, axes=1)
+    neighbors = np.asarray(neighbors, dtype=float)
+    k = neighbors.size // max(own.size, 1)
+    w = np.ones(k) if weights is None else np.asarray(weights, dtype=float)
+    total = own + (w @ neighbors.reshape(k, own.size)).reshape(own.shape)
     mass = 1.0 + float(w.sum())
     if leader is None or pinning <= 0.0:
         return total / mass
@@ -93,7 +94,7 @@ def output_reference(agent: Agent, inbox: Inbox, Hp: int) -> np.ndarray:
         others = np.stack(values) if values else np.zeros((0, Hp, own.shape[-1]))
     else:
         own = ctrl.output(agent.x)
-        others = np.vstack([m.output_array for _, (_, m) in entries]) if entries else np.zeros((0, own.shape[-1]))
+        others = np.array([m.output_array for _, (_, m) in entries]) if entries else np.zeros((0, own.shape[-1]))
         if target is not None and target.ndim == 2:
             own, others = np.tile(own, (Hp, 1)), np.repeat(others[:, None, :], Hp, axis=1)
     if offsets is not None:
