@@ -100,11 +100,11 @@ def load(path: Any, fleet: Any = None) -> SimulationResult:
     ResultFileError
         A result directory that is missing, incomplete or altered.
     ParameterError
-        A bag without ``fleet=``.
+        A bag without ``fleet=``; ``ParameterTypeError`` when ``path`` is not a path.
     """
-    from pathlib import Path
+    from .io import _path_argument
 
-    folder = Path(path)
+    folder = _path_argument("path", path)
     if (folder / "metadata.yaml").is_file() and not (folder / "meta.json").is_file():
         if fleet is None:
             raise ParameterError(f"{folder} is a rosbag2: give its fleet file, dmpc.load(path, fleet=FILE)")

@@ -16,7 +16,7 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
-from ..errors import BudgetExceeded
+from ..errors import BudgetExceeded, ParameterTypeError
 from ..transports.inprocess import Channel
 from .step import TeamArrays
 
@@ -87,6 +87,9 @@ def run_arrays(
     BudgetExceeded
         The run took longer than ``max_wall_s``.
     """
+    for ch in channels:  # the per-agent loop's bus refuses these alike (dmpc.transports.InProcessBus)
+        if ch is not None and not isinstance(ch, Channel):
+            raise ParameterTypeError(f"channel must be a dmpc.Channel, got {type(ch).__name__}")
     engine = TeamArrays(teams, channels, steps, solver=solver, solver_settings=solver_settings,
                         shared_leader=shared_leader)  # fmt: skip
     start = time.perf_counter()

@@ -65,7 +65,7 @@ OMEGA_SOURCES = ("command", "measured")
 
 #: Most robots in one world, and most physics steps per call (or per settling at a reset).
 MAX_ROBOTS = 10_000
-MAX_SUBSTEPS = 10**7
+MAX_SUBSTEPS = 10**5  # 100 s at the default 1 ms step: a longer call is not a control period
 #: Largest start position (m) and heading (rad) a robot is placed at.
 MAX_POSITION = 1e6
 MAX_HEADING = 1e6

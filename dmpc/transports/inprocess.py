@@ -236,7 +236,7 @@ class InProcessBus:
 
     def __init__(self, channel: Channel | None = None, N: int | None = None):
         if channel is not None and not isinstance(channel, Channel):
-            raise ParameterError(f"channel must be a dmpc.Channel, got {type(channel).__name__}")
+            raise ParameterTypeError(f"channel must be a dmpc.Channel, got {type(channel).__name__}")
         self.channel = channel
         self.N = None if N is None else positive_int("N", N)
         self._latest: dict[int, StateMessage] = {}

@@ -73,6 +73,8 @@ def test_a_diverging_world_is_a_named_error_with_the_robot(tmp_path, monkeypatch
         (lambda: MuJoCoPlant(1, feedback=["truth"]), "feedback must be one of"),
         (lambda: MuJoCoPlant(1, seed=-1), "seed must be in >= 0"),
         (lambda: _world().step(0.0, 1e9, [np.zeros(3), np.ones(3)], [np.zeros(2)] * 2), "physics steps of"),
+        # a period of minutes would run for minutes: refused, not a hang (the draw dt = 191 s took > 60 s)
+        (lambda: _world().step(0.0, 191.0, [np.zeros(3), np.ones(3)], [np.zeros(2)] * 2), "physics steps of"),
         (lambda: _world().step(0.0, float("inf"), [np.zeros(3), np.ones(3)], [np.zeros(2)] * 2), "dt must be"),
         (lambda: _world().step(float("nan"), 0.1, [np.zeros(3), np.ones(3)], [np.zeros(2)] * 2), "t must be"),
         (lambda: _world().step(0.0, 0.1, [np.zeros(3)], [np.zeros(2)]), "this world holds 2 robots"),

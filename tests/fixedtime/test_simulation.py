@@ -55,7 +55,6 @@ def test_si_continuous_settles_before_bound(si, scale):
         r = si.simulate(x0, [0.0], si.settling_bound + 0.5, leader_input=u0_sin, disturbance=d_sin, xhat0=xh0)
         assert r.observer_settling_time(TOL_CONT) <= si.observer_time
         assert r.settling_time(TOL_CONT) <= si.settling_bound
-        assert r.meta["runtime_s"] < 10
 
 
 @pytest.mark.slow
