@@ -57,14 +57,17 @@ import numpy as np
 
 from ...errors import DimensionError, ParameterError, ParameterTypeError
 from ...validation import as_array
+from ..contract import StepInfo
 from .rti import RTISolver
+from .solution import NMPCInfo, NMPCSolution
 from .sqp import Linearised, iterate
+from .team import POSE_KINDS, NMPCPlan, NMPCReference, _poses, _positions
 from .unicycle import rk4_step
 
 if TYPE_CHECKING:  # pragma: no cover
     from ...agent import Agent, Decision
     from ..contract import Inbox
-    from .controller import NMPCSolution, UnicycleNMPC
+    from .controller import UnicycleNMPC
 
 __all__ = ["FleetRTI", "FleetStep", "kernel_solver"]
 
@@ -197,9 +200,9 @@ class FleetRTI:
         parallel: str = "serial", kernel: str = "auto",
     ) -> None:  # fmt: skip
 
-        from .controller import UnicycleNMPC
-
-        if not isinstance(controller, UnicycleNMPC) or controller.settings.method != "rti":
+        # the controller's kind, not its class: the controller module builds this step (``batch_decider``)
+        method = getattr(getattr(controller, "settings", None), "method", None)
+        if getattr(controller, "kind", None) != "unicycle-nmpc" or method != "rti":
             raise ParameterError("FleetRTI needs a UnicycleNMPC with method='rti'")
         if controller.M:
             raise ParameterError(
@@ -326,8 +329,6 @@ class FleetRTI:
         -------
         FleetStep
         """
-        from .controller import NMPCSolution as NMPCSol
-
         t_start = time.perf_counter()
         Hp = self.Hp
         s = self.settings
@@ -348,7 +349,7 @@ class FleetRTI:
         if len(warm) != N:
             raise DimensionError(f"warm_start must hold {N} entries (one per agent), got {len(warm)}")
         for i, w in enumerate(warm):
-            if w is not None and not isinstance(w, NMPCSol):
+            if w is not None and not isinstance(w, NMPCSolution):
                 raise ParameterTypeError(f"warm_start[{i}] must be an NMPCSolution or None, got {type(w).__name__}")
             if w is not None and (np.shape(w.X) != (Hp + 1, 3) or np.shape(w.U) != (Hp, 2)):
                 raise DimensionError(f"warm_start[{i}] does not match the controller's horizon Hp = {Hp}")
@@ -423,7 +424,7 @@ class FleetRTI:
             for i in members[~ok[members]]:
                 start = None
                 if np.isfinite(X[i]).all() and np.isfinite(U[i]).all():
-                    start = NMPCSol(X[i], U[i], np.zeros((Hp, 0)))
+                    start = NMPCSolution(X[i], U[i], np.zeros((Hp, 0)))
                 _, info = self.ctrl._fallback(P[i], start, bool(cold[i]), 0.0, int(steps[i]), details[i])
                 infos[int(i)] = info
                 status[i], ok[i], cost[i], details[i] = info.status, info.success, info.cost, dict(info.details)
@@ -611,10 +612,6 @@ class FleetRTI:
         reference path; its workspace keeps the new solution (or the shifted point on a failure), and a
         failed member applies its own fallback (:meth:`~dmpc.agent.Agent.settle`).
         """
-        from ..contract import StepInfo
-        from .controller import NMPCInfo, NMPCSolution
-        from .team import NMPCPlan, NMPCReference
-
         t0 = time.perf_counter()
         ctrl, s, Hp = self.ctrl, self.settings, self.Hp
         n = len(agents)
@@ -672,8 +669,6 @@ class FleetRTI:
         array operations.  Without avoidance slots (``M = 0``) there are no obstacles and no keep-right
         shift, so this is the whole of the per-agent reference.
         """
-        from .team import POSE_KINDS, _poses, _positions
-
         Hp = self.Hp
         n = len(agents)
         cols: dict[int, int] = {}
@@ -752,8 +747,6 @@ class FleetRTI:
 
     def _shift(self, prev: Sequence[NMPCSolution | None], x: np.ndarray) -> list[NMPCSolution | None]:
         """``controller.shift(solution, x)`` of every agent that has a solution, as array operations."""
-        from .controller import NMPCSolution
-
         have = [i for i, p in enumerate(prev) if p is not None]
         out: list[NMPCSolution | None] = [None] * len(prev)
         if not have:
