@@ -186,14 +186,12 @@ class BatchedQP:
         self._G = 0.5 * (G + G.T)  # (ng, ng)
         self._Gdiag = np.maximum(np.diag(self._G).copy(), 1e-300)
         self._c = 1.0 / self._Gdiag  # PDAS scaling
-        reg = 1e-14 * max(1.0, float(np.max(np.abs(np.diag(self._G))))) if self.ng else 0.0
         # Padded Schur-complement source: the active rows of C P^-1 C' plus nz identity "dummy" rows, so that a
         # KKT system padded from k to kmax rows is block-diagonal with an identity block (exact zero multipliers).
         ext = np.zeros((self.ng + self.nz, self.ng + self.nz))
         ext[: self.ng, : self.ng] = self._G
         ext[self.ng :, self.ng :] = np.eye(self.nz)
         self._Gext = ext
-        self._reg_eye = reg  # used only when a batch holds an exactly singular (dependent) active set
         self._daqp_settings = check("BatchedQP daqp_settings", daqp_settings or {}, daqp_schema())
         self._model: Any = None
         if engine is not None:

@@ -123,7 +123,6 @@ class OSQPBackend:
         self._S = 0.5 * (S + S.T)  # (nc, nc): the range-space KKT matrix of any active set is a block of it
         _, group = merge_rows(C)
         self._group = group
-        self._in_group = np.bincount(group, minlength=group.size + 1)[group] > 1 if group.size else np.zeros(0, bool)
 
     def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, warm: bool = True) -> Solution:
         """Update the vectors of the workspace and solve.

@@ -691,7 +691,6 @@ class ZenohTransport:
         self._by_step: dict[int, dict[int, Received]] = {s: {} for s in self.sources}
         self._hellos: dict[int, dict[str, Any]] = {}
         self._stats: dict[int, dict[str, Any]] = {}
-        self._record_steps: dict[int, set[int]] = {}
         #: Payloads refused since the session opened, per reason (:data:`REFUSALS`).
         self.refused: Counter[str] = Counter()
         self._refused_since: Counter[str] = Counter()

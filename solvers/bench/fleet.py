@@ -31,52 +31,6 @@ def run_batched(seq: Stepwise) -> tuple[list[float], np.ndarray, dict]:
     return times, sol.z, sol.stats
 
 
-def run_daqp_loop(seq: Stepwise) -> tuple[list[float], np.ndarray]:
-    """Replay with one native ``daqp.Model`` per agent (update + solve, working set kept)."""
-    import daqp
-
-    P, C = seq.P, seq.C
-    models = []
-    for i in range(seq.N):
-        d = daqp.Model()
-        d.setup(P, seq.q[0][i], C, seq.u[0][i], seq.l[0][i])
-        d.settings = {"primal_tol": 1e-9}
-        models.append(d)
-    times, Z = [], np.empty((seq.N, P.shape[0]))
-    for q, l, u in zip(seq.q, seq.l, seq.u):
-        t0 = time.perf_counter()
-        for i, d in enumerate(models):
-            d.update(f=q[i], bupper=u[i], blower=l[i])
-            Z[i] = d.solve()[0]
-        times.append(time.perf_counter() - t0)
-    return times, Z
-
-
-def run_osqp_loop(seq: Stepwise, settings: dict | None = None) -> tuple[list[float], np.ndarray]:
-    """Replay with one native OSQP object per agent (update + warm-started solve)."""
-    import osqp
-    import scipy.sparse as sp
-
-    from ..osqp_backend import DEFAULT_SETTINGS
-
-    cfg = {**DEFAULT_SETTINGS, **(settings or {})}
-    P = sp.csc_matrix(np.triu(seq.P))
-    C = sp.csc_matrix(seq.C)
-    solvers_ = []
-    for i in range(seq.N):
-        s = osqp.OSQP()
-        s.setup(P, seq.q[0][i], C, seq.l[0][i], seq.u[0][i], **cfg)
-        solvers_.append(s)
-    times, Z = [], np.empty((seq.N, P.shape[0]))
-    for q, l, u in zip(seq.q, seq.l, seq.u):
-        t0 = time.perf_counter()
-        for i, s in enumerate(solvers_):
-            s.update(q=q[i], l=l[i], u=u[i])
-            Z[i] = s.solve(raise_error=False).x
-        times.append(time.perf_counter() - t0)
-    return times, Z
-
-
 def peak_memory_batched(seq: Stepwise) -> int:
     """Return the peak traced memory (bytes) of building BatchedQP and solving the steps of ``seq``."""
     tracemalloc.start()
