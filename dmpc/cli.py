@@ -11,6 +11,7 @@
     dmpc fleet record FILE --out DIR            # the recorder alone
     dmpc fleet keys FILE                        # the fleet's credentials
     dmpc agent FILE --id K                      # one agent of a fleet file (what a robot runs)
+    dmpc fleet demo [--nmpc] [--compare]        # a built-in team, one process per agent (no fleet file)
     dmpc ros2 up FLEET --steps N --out DIR --sim   # a ROS 2 fleet (docs/ros2.md): robot, agent, record, up
 
 Exit codes: 0 success, 1 runtime failure, 2 usage error (unknown scenario,
@@ -156,7 +157,7 @@ def _fleet_common(p: argparse.ArgumentParser, *, auto: bool = False) -> None:
 
 
 def _fleet_parsers(sub: Any) -> None:
-    """Add ``fleet`` (``up``, ``record``, ``keys``) and ``agent`` (run by :mod:`dmpc.runtime.commands`)."""
+    """Add ``fleet`` (``up``, ``record``, ``keys``, ``demo``, ``member``) and ``agent`` (``dmpc.runtime.commands``)."""
     fleet = sub.add_parser("fleet", help="run a fleet file: every agent and a recorder, the recorder, credentials")
     fsub = fleet.add_subparsers(dest="fleet_command", metavar="ACTION")
     fsub.required = True
@@ -175,12 +176,43 @@ def _fleet_parsers(sub: Any) -> None:
     _fleet_endpoints(keys)
     keys.add_argument("--out", type=Path, default=None, help="credentials directory (default: [security] keys)")
     keys.add_argument("--overwrite", action="store_true", help="replace existing credentials")
+    demo = fsub.add_parser(
+        "demo",
+        help="run a built-in team as one process per agent (no fleet file): latencies, ages, --compare",
+        description="Run a built-in team with dmpc.runtime.run_fleet, one OS process per agent and a recorder, "
+        "and print the latencies, the message ages and the final outputs. Default: 4 single integrators on "
+        "the switching graphs of thesis chapter 3 (other counts: a ring); --nmpc: unicycles on a ring.",
+    )
+    _demo_arguments(demo)
+    member = fsub.add_parser("member", help="run one member of a run_fleet launch from the config file it wrote")
+    member.add_argument("config", metavar="CONFIG", type=Path, help="member config (JSON) written by the launcher")
     agent = sub.add_parser("agent", help="run one agent (or the leader) of a fleet file: what a robot runs")
     _fleet_common(agent)
     agent.add_argument("--id", dest="member", required=True, help="agent index, or 'leader'")
     agent.add_argument("--checkpoint", type=Path, default=None, help="state file, written after every step")
     agent.add_argument("--resume", action="store_true", help="rejoin a running fleet from --checkpoint")
     agent.add_argument("--record", type=Path, default=None, help="also write the agent's own record (.npz)")
+
+
+def _demo_arguments(p: argparse.ArgumentParser) -> None:
+    """Add the options of ``dmpc fleet demo`` (those of the deprecated ``python -m dmpc.runtime fleet``)."""
+    p.add_argument("--nmpc", action="store_true", help="unicycle NMPC agents (CasADi) on a ring instead")
+    p.add_argument("--agents", type=int, default=3, help="number of unicycles with --nmpc (default 3)")
+    p.add_argument("--x0", default="50,-35,60,-200", help="comma-separated initial positions (default thesis ch. 3)")
+    p.add_argument("--steps", type=int, default=30, help="number of steps (default 30)")
+    p.add_argument("--Hp", type=int, default=6, help="prediction horizon, also of the NMPC (default 6)")
+    p.add_argument("--Hu", type=int, default=2, help="control horizon (default 2)")
+    p.add_argument("--T", type=float, default=0.1, help="sampling period in s (default 0.1)")
+    p.add_argument("--solver", default=None, help="QP backend (the controller's default, OSQP, when omitted)")
+    p.add_argument("--mode", choices=("sync", "async"), default="sync", help="lockstep or free-running steps")
+    p.add_argument("--period", type=float, default=None, help="seconds per step (required for async)")
+    p.add_argument("--timeout", type=float, default=2.0, help="seconds an agent waits for a neighbour (default 2)")
+    p.add_argument("--max-age", type=int, default=None, help="oldest neighbour state used, in steps")
+    p.add_argument("--crash", action="append", default=[], metavar="AGENT:STEP", help="agent AGENT exits at STEP")
+    p.add_argument("--stall", action="append", default=[], metavar="AGENT:STEP:SECONDS",
+                   help="agent AGENT sleeps SECONDS at STEP")  # fmt: skip
+    p.add_argument("--compare", action="store_true", help="also run dmpc.simulate and print the difference")
+    p.add_argument("--out", default=None, help="save the result to this directory")
 
 
 def _cmd_fleet(args: argparse.Namespace) -> int:

@@ -32,6 +32,28 @@ from solvers.bench.__main__ import run as run_solvers_bench
 __all__ = ["default_sets", "dmpc_tables", "main", "overhead_report", "parser", "pinned_environment", "thesis_report"]
 
 
+#: What ``dmpc bench --help`` says (plain text; the module docstring is the reference page's).
+DESCRIPTION = """\
+Recording plus harness: record the QP test sets along real runs of dmpc's team loop, then
+run the solver harness (python -m solvers.bench) on them and add dmpc's own tables.
+
+Steps: (1) record one set per (test set, Hp, Hu), the fleet sequences and the headline
+table's sequence into --sets (a file whose specification and loop code are unchanged is
+kept); (2) measure what is dmpc's and not the solvers': the CondensedMPC wrapper's overhead
+and the default osqp backend's first move on the thesis's closed loops; (3) run the harness
+on the recordings, which writes the report (README.md, CSV files, figures) into --out.
+
+examples:
+  dmpc bench --quick                  # sets -> results/bench/sets/quick, report -> results/bench/quick
+  dmpc bench                          # the full grid: results/bench/sets/full, report -> results/bench
+  dmpc bench --out docs/benchmarks    # regenerate the committed report (explicitly)
+  dmpc bench --quick --record-only --sets solvers/bench/data/quick   # the packaged quick sets
+"""
+
+#: The other of the two benchmark commands, named at the end of ``--help``.
+EPILOG = "To run the harness alone on sets already recorded (no dmpc): python -m solvers.bench --sets DIR."
+
+
 def default_sets(quick: bool) -> Path:
     """``results/bench/sets/quick`` or ``results/bench/sets/full``, relative to the current directory."""
     return Path("results/bench/sets") / ("quick" if quick else "full")
@@ -40,7 +62,7 @@ def default_sets(quick: bool) -> Path:
 def parser():
     """``dmpc bench``'s options: those of ``python -m solvers.bench`` plus recording control."""
     ap = solvers_parser(prog="dmpc bench")
-    ap.description = __doc__
+    ap.description, ap.epilog = DESCRIPTION, EPILOG
     for action in ap._actions:
         if action.dest == "sets":
             action.help = ("where the recordings are written and read (default results/bench/sets/full, "

@@ -25,8 +25,9 @@ construction, for every controller kind.
 - :mod:`~dmpc.runtime.supervisor`: the launcher's child processes, their start
   and their bounded stop;
 - :mod:`~dmpc.runtime.launch`: :func:`run_fleet` and :func:`fleet_up` start
-  one OS process per member, and a recorder; ``python -m dmpc.runtime`` on
-  the command line.
+  one OS process per member, and a recorder (``dmpc fleet up`` and ``dmpc fleet
+  demo`` on the command line; ``python -m dmpc.runtime`` is a deprecated alias,
+  :mod:`~dmpc.runtime.deprecated`).
 
 Errors: :class:`CredentialError` (credentials missing, partial, of another
 fleet, expired, not private), :class:`EndpointInUseError` (an endpoint is
@@ -52,8 +53,9 @@ from ..transports.zenoh import (
     new_run_id,
     state_topic,
 )
+from .deprecated import main
 from .fleetfile import Fleet, load_fleet
-from .launch import COMMUNICATION, fleet_up, main, run_fleet
+from .launch import COMMUNICATION, fleet_up, run_fleet
 from .member import run_member
 from .node import (
     CheckpointError,

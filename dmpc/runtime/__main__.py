@@ -1,11 +1,11 @@
-"""``python -m dmpc.runtime``: see :func:`dmpc.runtime.launch.main`."""
+"""``python -m dmpc.runtime``: the deprecated alias of ``dmpc fleet demo`` and ``dmpc fleet member``."""
 
 from __future__ import annotations
 
 import traceback
 
 from .commands import fast_exit
-from .launch import main
+from .deprecated import main
 
 try:
     code = main()

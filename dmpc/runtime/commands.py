@@ -7,6 +7,8 @@
     dmpc agent FILE --id leader                                         # the leader's publisher
     dmpc fleet record FILE --out DIR                                    # the recorder alone
     dmpc fleet keys FILE [--out DIR]                                    # the fleet's credentials
+    dmpc fleet demo [--nmpc] [--steps K] [--mode sync|async] [--compare] # run_fleet on a built-in team
+    dmpc fleet member CONFIG.json                                       # one member of a run_fleet launch
 
 Every command also takes ``--port-base PORT`` (every member's port moves: agent
 ``i`` on ``PORT + i``, then the leader and the recorder; ``auto`` with ``fleet
@@ -32,9 +34,19 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..errors import ParameterError
 
-__all__ = ["agent_command", "endpoint_overrides", "fleet_command", "is_program"]
+__all__ = [
+    "agent_command",
+    "ages_line",
+    "demo_command",
+    "endpoint_overrides",
+    "fleet_command",
+    "is_program",
+    "member_command",
+]
 
 
 def _quiet_zenoh() -> None:
@@ -120,7 +132,11 @@ def agent_command(args: argparse.Namespace) -> int:
 
 
 def fleet_command(args: argparse.Namespace) -> int:
-    """``dmpc fleet up | record | keys``."""
+    """``dmpc fleet up | record | keys | demo | member``."""
+    if args.fleet_command == "demo":
+        return demo_command(args)
+    if args.fleet_command == "member":
+        return member_command(args.config)
     if args.fleet_command == "keys":
         from .security import create_keys
 
@@ -164,6 +180,85 @@ def fleet_command(args: argparse.Namespace) -> int:
     return 0 if "age_steps" in res.extras else 1
 
 
+def member_command(config: str | Path) -> int:
+    """``dmpc fleet member CONFIG``: run the member a :func:`~dmpc.runtime.run_fleet` launch configured."""
+    from .member import run_member
+
+    _quiet_zenoh()
+    run_member(config)
+    return 0
+
+
+def _parse_faults(crash: Sequence[str], stall: Sequence[str]) -> dict[int, dict[str, Any]]:
+    """``--crash AGENT:STEP`` and ``--stall AGENT:STEP:SECONDS`` as ``run_fleet(faults=...)``."""
+    faults: dict[int, dict[str, Any]] = {}
+    for item in crash:
+        agent, sep, step = item.partition(":")
+        if not sep or not agent.isdigit() or not step.isdigit():
+            raise ParameterError(f"--crash must be AGENT:STEP (two integers), got {item!r}")
+        faults.setdefault(int(agent), {})["crash_at"] = int(step)
+    for item in stall:
+        parts = item.split(":")
+        try:
+            agent, step, seconds = int(parts[0]), int(parts[1]), float(parts[2])
+            if len(parts) != 3:
+                raise ValueError(item)
+        except (ValueError, IndexError):
+            raise ParameterError(f"--stall must be AGENT:STEP:SECONDS, got {item!r}") from None
+        faults.setdefault(agent, {}).update(stall_at=step, stall_seconds=seconds)
+    return faults
+
+
+def _demo_team(args: argparse.Namespace) -> tuple[Any, Any, np.ndarray]:
+    """Return the demo team: single integrators (thesis ch. 3 for 4 agents, else a ring) or unicycles on a ring."""
+    from .. import graphs, models
+    from ..controllers import CondensedMPC, UnicycleNMPC
+    from ..validation import positive_int
+
+    if args.nmpc:
+        N = positive_int("--agents", args.agents, minimum=2)
+        angles = 2 * np.pi * np.arange(N) / N
+        x0 = np.column_stack([np.cos(angles), np.sin(angles), angles + np.pi / 2])  # on the unit circle, heading round
+        return UnicycleNMPC(T=args.T, Hp=args.Hp, collision_radius=0.3), graphs.ring(N), x0
+    try:
+        x0 = np.array([[float(v)] for v in args.x0.split(",")])
+    except ValueError:
+        raise ParameterError(f"--x0 must be comma-separated numbers, got {args.x0!r}") from None
+    mpc = CondensedMPC(models.single_integrator(T=args.T), Hp=args.Hp, Hu=args.Hu)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        topo = graphs.periodic(graphs.thesis_ch3_switching()) if len(x0) == 4 else graphs.ring(len(x0))
+    return mpc, topo, x0
+
+
+def demo_command(args: argparse.Namespace) -> int:
+    """``dmpc fleet demo``: :func:`~dmpc.runtime.run_fleet` on a built-in team, with latencies and ages."""
+    from ..scheduler import simulate
+    from .launch import run_fleet
+
+    ctrl, topo, x0 = _demo_team(args)
+    faults = _parse_faults(args.crash, args.stall)
+    _quiet_zenoh()
+    res = run_fleet(ctrl, topo, x0, args.steps, mode=args.mode, period=args.period, timeout=args.timeout,
+                    max_age=args.max_age, faults=faults, solver=args.solver)  # fmt: skip
+    runtime = res.meta["runtime"]
+    print(f"{type(res).__name__} ({res.kind}): processes: {runtime['processes']}  "
+          f"wall: {runtime['wall_seconds']:.2f} s  completed: {res.extras['completed'].tolist()}")  # fmt: skip
+    rows = [("all", res.latency_summary())] + [(str(i), res.latency_summary(i)) for i in range(len(x0))]
+    keys = list(rows[0][1])
+    print("agent " + " ".join(f"{k:>17}" for k in keys))
+    for who, stats in rows:
+        print(f"{who:>5} " + " ".join(f"{stats[k]:17.3f}" for k in keys))
+    print(ages_line(res))
+    print("final outputs:", np.round(res.y[-1], 6).tolist())
+    if args.compare:
+        ref = simulate(ctrl, topo, x0, args.steps, solver=args.solver)
+        print(f"max |x_runtime - x_simulate| = {float(np.nanmax(np.abs(res.x - ref.x))):.3e}")
+    if args.out:
+        print("saved to", res.save(args.out))
+    return 0
+
+
 def _report(res: Any) -> None:
     """Print what ``dmpc fleet up`` recorded: completion, stops, merges, ages, refusals, security."""
     completed = res.extras["completed"].tolist()
@@ -184,10 +279,18 @@ def _report(res: Any) -> None:
     if "age_steps" not in res.extras:
         print("dmpc fleet up: the recorder holds no step record of any agent; see the logs", file=sys.stderr)
         return
-    print("message ages (steps: count):", res.age_histogram())
+    print(ages_line(res))
     refused = recorder.get("refused") or {}
     if any(runtime.get("refused", {}).values()) or refused:
         print("refused messages:", json.dumps({"agents": runtime.get("refused"), "recorder": refused}))
+
+
+def ages_line(res: Any) -> str:
+    """One line on the ages of the neighbour states the agents used (``SimulationResult.age_histogram``)."""
+    hist = res.age_histogram()
+    total = sum(hist.values())
+    return (f"neighbour states used, by age in steps (0: sent at the same step; none: nothing had arrived): "
+            f"{hist}, {total} in all (one per agent, in-neighbour and step)")  # fmt: skip
 
 
 def is_program() -> bool:

@@ -3,8 +3,8 @@
 :func:`run_fleet` takes what :func:`dmpc.simulate` takes (any controllers,
 topology, initial states and the options a decentralised team can honour),
 validates it all with :func:`~dmpc.scheduler.build_team` before any process
-starts, writes one JSON config per member, starts each as ``python -m
-dmpc.runtime member CONFIG`` (a separate interpreter that rebuilds the team
+starts, writes one JSON config per member, starts each as ``dmpc fleet
+member CONFIG`` (a separate interpreter that rebuilds the team
 and steps its own agent with the same :class:`~dmpc.scheduler.Scheduler`),
 and waits for all of them within a deadline.  The recorder
 (:mod:`~dmpc.runtime.recorder`) hears every agent's step records and saves
@@ -16,19 +16,12 @@ others.  Whatever is still running at the end is killed.
 
 :func:`fleet_up` does the same from a fleet file (:mod:`~dmpc.runtime.fleetfile`):
 ``dmpc fleet up FILE`` starts ``dmpc agent FILE --id K`` for every agent and
-``dmpc fleet record FILE`` (:mod:`~dmpc.runtime.commands`).
-
-Command line::
-
-    python -m dmpc.runtime fleet --steps 30 --mode sync --compare
-    python -m dmpc.runtime fleet --mode async --period 0.02 --steps 100 --crash 3:40
-    python -m dmpc.runtime fleet --nmpc --agents 3 --steps 20 --compare   # unicycle NMPC agents
-    python -m dmpc.runtime member CONFIG.json      # one member, e.g. on its own robot
+``dmpc fleet record FILE`` (:mod:`~dmpc.runtime.commands`, which also holds ``dmpc fleet demo``:
+:func:`run_fleet` on a built-in team from the command line).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -41,20 +34,18 @@ from typing import Any
 
 import numpy as np
 
-from .. import graphs, models
-from ..controllers import CondensedMPC, Controller, UnicycleNMPC
+from ..controllers import Controller
 from ..errors import ParameterError
 from ..messages import LEADER
 from ..results import SimulationResult, load
 from ..scheduler import LeaderSpec, Team, build_team
 from ..strategies import PerAgent
-from ..transports.zenoh import HOST, MODES, RECORDER, ZENOH_LOG, check_run_id, free_port_block, new_run_id
+from ..transports.zenoh import HOST, MODES, RECORDER, check_run_id, free_port_block, new_run_id
 from ..validation import positive_float, positive_int
-from .member import run_member
 from .node import MemberConfig, check_spec, team_spec
 from .supervisor import AGENT_GRACE, RECORDER_GRACE, FleetError, StopRequest, Supervisor, last_error
 
-__all__ = ["COMMUNICATION", "FleetError", "Supervisor", "check_spec", "fleet_up", "main", "member_label", "run_fleet"]
+__all__ = ["COMMUNICATION", "FleetError", "Supervisor", "check_spec", "fleet_up", "member_label", "run_fleet"]
 
 #: Communication arrays of a runtime result, in ``extras`` (besides the controllers' own fields).
 COMMUNICATION = ("age_steps", "age_seconds", "transit", "leader_age", "step_time", "lag", "wait_time", "timed_out",
@@ -109,7 +100,7 @@ def _faults(faults: Mapping[int, Mapping[str, Any]] | None, N: int) -> dict[int,
 def _member_cmd(python: str, config: MemberConfig, workdir: Path, name: str) -> list[str]:
     path = workdir / f"{name}.json"
     path.write_text(json.dumps(config.to_dict(), allow_nan=True))
-    return [python, "-m", "dmpc.runtime", "member", str(path)]
+    return [python, "-m", "dmpc.cli", "fleet", "member", str(path)]
 
 
 def _finish_recorder(sup: Supervisor, grace: float, stop: StopRequest | None = None) -> None:
@@ -679,91 +670,3 @@ class _Progress:
         self.tick(force=True)  # where the run ended (or was interrupted)
         if self.enabled and self.tty and self.line:
             sys.stderr.write("\n")
-
-
-# ---------------------------------------------------------------------- command line
-def _parse_faults(crash: Sequence[str], stall: Sequence[str]) -> dict[int, dict[str, Any]]:
-    faults: dict[int, dict[str, Any]] = {}
-    for item in crash:
-        agent, step = item.split(":")
-        faults.setdefault(int(agent), {})["crash_at"] = int(step)
-    for item in stall:
-        agent, step, seconds = item.split(":")
-        faults.setdefault(int(agent), {}).update(stall_at=int(step), stall_seconds=float(seconds))
-    return faults
-
-
-def _cli_team(args: argparse.Namespace) -> tuple[Controller, graphs.Topology, np.ndarray]:
-    """Return the command line's team: single integrators (thesis ch. 3 for 4 agents) or unicycles on a ring."""
-    if args.nmpc:
-        N = positive_int("--agents", args.agents, minimum=2)
-        angles = 2 * np.pi * np.arange(N) / N
-        x0 = np.column_stack([np.cos(angles), np.sin(angles), angles + np.pi / 2])  # on the unit circle, heading round
-        return UnicycleNMPC(T=args.T, Hp=args.Hp, collision_radius=0.3), graphs.ring(N), x0
-    x0 = np.array([[float(v)] for v in args.x0.split(",")])
-    mpc = CondensedMPC(models.single_integrator(T=args.T), Hp=args.Hp, Hu=args.Hu)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        topo = graphs.periodic(graphs.thesis_ch3_switching()) if len(x0) == 4 else graphs.ring(len(x0))
-    return mpc, topo, x0
-
-
-def _fleet(args: argparse.Namespace) -> int:
-    from ..scheduler import simulate
-
-    ctrl, topo, x0 = _cli_team(args)
-    res = run_fleet(ctrl, topo, x0, args.steps, mode=args.mode, period=args.period, timeout=args.timeout,
-                    max_age=args.max_age, faults=_parse_faults(args.crash, args.stall), solver=args.solver)  # fmt: skip
-    runtime = res.meta["runtime"]
-    print(f"{type(res).__name__} ({res.kind}): processes: {runtime['processes']}  "
-          f"wall: {runtime['wall_seconds']:.2f} s  completed: {res.extras['completed'].tolist()}")  # fmt: skip
-    rows = [("all", res.latency_summary())] + [(str(i), res.latency_summary(i)) for i in range(len(x0))]
-    keys = list(rows[0][1])
-    print("agent " + " ".join(f"{k:>17}" for k in keys))
-    for who, stats in rows:
-        print(f"{who:>5} " + " ".join(f"{stats[k]:17.3f}" for k in keys))
-    print("message ages (steps: count):", res.age_histogram())
-    print("final outputs:", np.round(res.y[-1], 6).tolist())
-    if args.compare:
-        ref = simulate(ctrl, topo, x0, args.steps, solver=args.solver)
-        print(f"max |x_runtime - x_simulate| = {float(np.nanmax(np.abs(res.x - ref.x))):.3e}")
-    if args.out:
-        print("saved to", res.save(args.out))
-    return 0
-
-
-def _member(path: str) -> int:
-    import zenoh
-
-    zenoh.init_log_from_env_or(ZENOH_LOG)
-    run_member(path)
-    return 0
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``python -m dmpc.runtime``."""
-    parser = argparse.ArgumentParser(prog="python -m dmpc.runtime", description=__doc__.split("\n")[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    mem = sub.add_parser("member", help="run one fleet member from a config file written by the launcher")
-    mem.add_argument("config")
-    fl = sub.add_parser("fleet", help="run a single-integrator team (thesis ch. 3 setup for 4 agents) as processes")
-    fl.add_argument("--nmpc", action="store_true", help="unicycle NMPC agents (CasADi) on a ring instead")
-    fl.add_argument("--agents", type=int, default=3, help="number of unicycles with --nmpc (default 3)")
-    fl.add_argument("--x0", default="50,-35,60,-200", help="comma-separated initial positions (default thesis ch. 3)")
-    fl.add_argument("--steps", type=int, default=30)
-    fl.add_argument("--Hp", type=int, default=6, help="prediction horizon (also of the NMPC)")
-    fl.add_argument("--Hu", type=int, default=2)
-    fl.add_argument("--T", type=float, default=0.1)
-    fl.add_argument("--solver", default=None, help="QP backend (the controller's default, OSQP, when omitted)")
-    fl.add_argument("--mode", choices=MODES, default="sync")
-    fl.add_argument("--period", type=float, default=None, help="seconds per step (required for async)")
-    fl.add_argument("--timeout", type=float, default=2.0)
-    fl.add_argument("--max-age", type=int, default=None)
-    fl.add_argument("--crash", action="append", default=[], metavar="AGENT:STEP")
-    fl.add_argument("--stall", action="append", default=[], metavar="AGENT:STEP:SECONDS")
-    fl.add_argument("--compare", action="store_true", help="also run dmpc.simulate and print the difference")
-    fl.add_argument("--out", default=None, help="save the result to this directory")
-    args = parser.parse_args(argv)
-    if args.command == "member":
-        return _member(args.config)
-    return _fleet(args)

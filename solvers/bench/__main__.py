@@ -26,6 +26,24 @@ import numpy as np
 
 _THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
+#: What ``--help`` says (plain text; the module docstring is the reference page's).
+DESCRIPTION = """\
+The QP solver harness over recorded test sets: it runs no controller and never imports dmpc.
+
+Reads recorded QPs (.npz files) from --sets (default: the quick recordings shipped in
+solvers/bench/data/quick) and runs the test-set benchmark (every installed backend x
+tolerance presets), the headline table and the fleet benchmark on them; writes README.md,
+CSV files and figures to --out. BLAS is pinned to one thread, so that every method is
+measured single-threaded.
+
+examples:
+  python -m solvers.bench --quick                  # the shipped quick sets, under a minute
+  python -m solvers.bench --sets results/bench/sets/full --out results/bench
+"""
+
+#: The other of the two benchmark commands, named at the end of ``--help``.
+EPILOG = "To record fresh test sets with dmpc's team loop and then run this harness on them: dmpc bench."
+
 
 @contextlib.contextmanager
 def quiet_stdout():
@@ -52,7 +70,8 @@ def pinned_environment() -> dict[str, str] | None:
 
 def parser(prog: str = "python -m solvers.bench") -> argparse.ArgumentParser:
     """Return the command line's parser (``dmpc bench`` extends it)."""
-    ap = argparse.ArgumentParser(prog=prog, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog=prog, description=DESCRIPTION, epilog=EPILOG,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     ap.add_argument("--quick", action="store_true", help="one replay per timing, quick report title (CI, < 1 minute)")
     ap.add_argument("--sets", type=Path, default=None, metavar="DIR",
                     help="directory of recordings (*.npz); default: the quick sets shipped in the package")  # fmt: skip
