@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import contextlib
 import csv
 import inspect
 import math
@@ -120,7 +121,7 @@ def _parser() -> argparse.ArgumentParser:
         "e.g. steps=300, 'Hp=[3,6]', Q=2.0, solver=daqp",
     )
     run.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                     help="progress bars (default: only on a terminal)")  # fmt: skip
+                     help="progress bars (default: bars on a terminal, else a line every 10 s)")  # fmt: skip
     run.add_argument("--format", choices=("csv", "parquet"), default="csv", help="table format of saved arrays")
     run.add_argument("--no-figures", action="store_true", help="do not draw PNG figures")
     run.add_argument("--overwrite", action="store_true", help="replace the results of an earlier run in DIR")
@@ -166,7 +167,7 @@ def _fleet_parsers(sub: Any) -> None:
     up.add_argument("--out", type=Path, default=None, help="output directory (default results/fleets/NAME)")
     up.add_argument("--overwrite", action="store_true", help="replace an earlier run in --out")
     up.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                    help="show each agent's step (default: on a terminal; else a line every 2 s)")  # fmt: skip
+                    help="each agent's step (default: yes; redrawn on a terminal, else a line every 2 s)")  # fmt: skip
     rec = fsub.add_parser("record", help="run the recorder of FILE alone (restart it on the same --out to resume)")
     _fleet_common(rec)
     rec.add_argument("--out", type=Path, required=True, help="output directory (record, journal, run.mcap)")
@@ -323,18 +324,22 @@ def _summary_row(result: Any) -> dict[str, Any]:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from . import scenarios
+    from .progress import pipe_lines
 
     if args.name not in scenarios.names():
         raise UsageError(f"unknown scenario {args.name!r}; known scenarios: {', '.join(scenarios.names())}")
     scenario = scenarios.get(args.name)
     overrides = dict(_typed_override(scenario, text) for text in args.overrides)
-    if args.progress is not None and any(p.name == "progress" for p in scenario.params):
-        overrides.setdefault("progress", args.progress)
+    # on a terminal: the bars; on a pipe or into a file: a line every few seconds (dmpc.progress)
+    on_pipe = args.progress is None and not sys.stderr.isatty()
+    if any(p.name == "progress" for p in scenario.params) and (args.progress is not None or on_pipe):
+        overrides.setdefault("progress", True if on_pipe else args.progress)
     out = Path(args.out) if args.out is not None else Path("results") / args.name
     if out.exists() and any(out.iterdir()) and not args.overwrite:
         raise UsageError(f"{out} already holds results; pass --overwrite to replace them, or --out DIR")
     try:
-        results = scenario.run(**overrides)
+        with pipe_lines() if on_pipe and overrides.get("progress") else contextlib.nullcontext():
+            results = scenario.run(**overrides)
     except (TypeError, ValueError) as exc:
         if overrides:
             raise UsageError(f"scenario {args.name!r} rejected the overrides {overrides}: {exc}") from exc

@@ -103,7 +103,7 @@ def add_parsers(sub: Any) -> None:
     up.add_argument("--physics", choices=("kinematic", "mujoco"), default="kinematic", help="of the --sim robots")
     up.add_argument("--overwrite", action="store_true", help="replace a run in --out")
     up.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                    help="show the steps reached (default: on a terminal)")  # fmt: skip
+                    help="the steps reached (default: yes; redrawn on a terminal, else a line every 2 s)")  # fmt: skip
 
 
 def _stop_on_signals() -> Any:

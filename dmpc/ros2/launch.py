@@ -71,7 +71,7 @@ def ros2_up(path: str | Path, *, steps: int | None = None, out: str | Path | Non
     overwrite : bool
         Replace a run already in ``out``.
     progress : bool, optional
-        Show the steps reached (default: on a terminal).
+        Show the steps reached (default: yes; redrawn on a terminal, else a line every 2 s).
     python : str
         Interpreter of the members.
     ready_timeout : float, optional

@@ -503,7 +503,8 @@ def fleet_up(
     overwrite : bool
         Replace an earlier run in ``out``.
     progress : bool, optional
-        Show the progress (default: on a terminal).
+        Show each agent's step on standard error (default: yes; on a terminal one line redrawn, else a line
+        every 2 s when it changes).
     python : str
         Interpreter of the members.
     run_timeout : float, optional
@@ -643,7 +644,7 @@ class _Progress:
     def __init__(self, path: Path, name: str, steps: int, enabled: bool | None):
         self.path, self.name, self.steps = path, name, steps
         self.tty = sys.stderr.isatty()
-        self.enabled = self.tty if enabled is None else bool(enabled)
+        self.enabled = True if enabled is None else bool(enabled)  # on a pipe too: a line every 2 s
         self.last = 0.0
         self.line = ""
 
