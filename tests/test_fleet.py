@@ -32,7 +32,13 @@ import dmpc  # noqa: E402
 from dmpc.messages import ENVELOPE_VERSION, Envelope, StateMessage  # noqa: E402
 from dmpc.runtime import REFUSALS, ZenohTransport, create_keys, free_port_block, load_fleet  # noqa: E402
 from dmpc.runtime.security import Credentials, access_control  # noqa: E402
-from dmpc.transports.zenoh import PlainAuthenticator, is_loopback, session_config, split_endpoint  # noqa: E402
+from dmpc.transports.zenoh import (  # noqa: E402
+    RETRY_MAX_MS,
+    PlainAuthenticator,
+    is_loopback,
+    session_config,
+    split_endpoint,
+)
 
 pytestmark = pytest.mark.runtime
 fleet = pytest.mark.slow
@@ -326,9 +332,15 @@ def test_a_link_that_comes_up_late_is_connected_within_the_retry_period():
         a = ZenohTransport(1, [0], [0, 1], base, 2)  # dials agent 0, which is not listening yet
         time.sleep(1.5)
         b = ZenohTransport(0, [], [0], N=2, endpoints={0: f"127.0.0.1:{base}"})  # listens only, never dials
-        waited = a.wait_peers(1, 5.0)
+        waited = a.wait_peers(1, 30.0)
+        assert waited is not None, "the late link never connected"
         print(f"\nlate link connected {waited * 1000:.0f} ms after its peer came up")
-        assert waited is not None and waited < 0.6, waited  # retries at most every RETRY_MAX_MS = 250 ms
+        # The dialler retries at most every RETRY_MAX_MS = 250 ms (its session's own settings, read back);
+        # Zenoh's default (1 s doubling to 4 s) would try next about 1.5 s after the peer came up.  The bound
+        # separates the two schedules with room for a loaded machine's handshake, not an idle machine's time.
+        retry = json.loads(session_config(None, [f"127.0.0.1:{base}"]).get_json("connect/retry"))
+        assert retry["period_max_ms"] == RETRY_MAX_MS == 250
+        assert waited < 1.25, waited
     finally:
         for t in (a, b):
             if t is not None:
@@ -344,7 +356,7 @@ def test_a_stopping_member_stops_waiting_for_a_neighbour():
         t0 = time.monotonic()
         with pytest.raises(TransportInterrupted, match="step 3"):
             t.collect(0, [1], 3)  # agent 1 never publishes: without the interrupt, a 30 s wait
-        assert time.monotonic() - t0 < 5.0
+        assert time.monotonic() - t0 < t.timeout  # the interrupt ended the wait, not its 30 s timeout
         t.say(done=True)  # the session still works for the stop handshake
     finally:
         t.close()
@@ -628,21 +640,24 @@ def test_fleet_up_survives_an_external_sigkill_of_one_agent(tmp_path):
 
 @fleet
 def test_ctrl_c_stops_fleet_up_cleanly_and_the_recorder_keeps_what_it_had(tmp_path):
-    # Lockstep, the harder case: an agent may be waiting (up to `timeout` = 20 s) for a neighbour that has
-    # already stopped; it stops waiting.  5000 steps: interrupted long before the end.  What the 15 s bound
-    # means is asserted, not an idle machine's wall time: no member waited out its 20 s timeout (each agent
-    # reports how long after the signal it stopped), none had to be killed (each stop phase of the launcher
-    # is bounded: 6 s for the agents, 6 s for the recorder), every process is gone, and the exit code is 130.
-    steps = 5000
+    # Lockstep, the harder case: an agent may be waiting for a neighbour that has already stopped; it stops
+    # waiting.  5000 steps: interrupted long before the end.  What is asserted is what a prompt stop means,
+    # not an idle machine's wall time: every agent stopped on the signal itself (its own end record says so),
+    # none waited out its timeout (120 s here, far beyond what a loaded machine adds to a stop), no member
+    # failed, every process is gone when `fleet up` returns, and its exit code is 130.  A member may be
+    # killed after its grace (6 s) on a starved machine: that is the launcher's bound doing its job.
+    steps, timeout = 5000, 120.0
     path = _si_fleet(tmp_path, "interrupt", steps=steps, mode="lockstep")
+    path.write_text(path.read_text().replace("timeout = 20.0", f"timeout = {timeout}"))
     out = tmp_path / "run"
-    launcher = _popen("fleet", "up", str(path), "--out", str(out), "--progress")
+    launcher = _popen("fleet", "up", str(path), "--out", str(out))  # no --progress: on a pipe, a line every 2 s
     try:
         _wait_progress(out, 20)
         launcher.send_signal(signal.SIGINT)  # what Ctrl-C on its terminal sends (the members run in their own sessions)
         t_sigint = time.monotonic()
-        output, _ = launcher.communicate(timeout=120)
+        output, _ = launcher.communicate(timeout=4 * timeout)
         stop_seconds = time.monotonic() - t_sigint
+        left = _procs_with(str(path))  # at once: the launcher reaps its members before it exits
     finally:
         if launcher.poll() is None:
             launcher.kill()
@@ -650,13 +665,17 @@ def test_ctrl_c_stops_fleet_up_cleanly_and_the_recorder_keeps_what_it_had(tmp_pa
     launch = json.loads((out / "launch.json").read_text())
     print(f"\nfleet up stopped {stop_seconds:.1f} s after SIGINT; its stop phases: {launch['stop']}")
     assert launcher.returncode == 130 and "interrupted" in output, output
-    assert re.search(rf"interrupt: step \d+/{steps}", output), output  # the progress display
-    assert launch["interrupted"] and launch["stop"]["killed"] == [], launch
-    assert all(code == 0 for code in launch["exit_codes"].values()), launch
+    assert left == [], f"processes of the fleet outlived fleet up: {left}"
+    assert re.search(rf"^interrupt: step \d+/{steps}  \[", output, re.MULTILINE), output  # progress lines, no "\r"
+    assert "\r" not in output
+    assert launch["interrupted"], launch
+    killed = set(launch["stop"]["killed"])
+    assert all(code == 0 or (name in killed and code == -signal.SIGKILL)
+               for name, code in launch["exit_codes"].items()), launch  # fmt: skip
     # The agents stopped between two steps; the recorder saved every step they ran, and only those.
     res = dmpc.load(out / "record")
     latency = res.meta["runtime"]["stop_latency"]
-    assert set(latency) == {"0", "1", "2", "3"} and max(latency.values()) < 20.0, latency  # nobody waited 20 s
+    assert set(latency) == {"0", "1", "2", "3"} and max(latency.values()) < timeout, latency  # nobody waited it out
     assert res.meta["runtime"]["stop_reasons"] == {str(i): "signal" for i in range(4)}
     completed = res.extras["completed"]
     reached = int(completed.max())

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -173,10 +175,12 @@ def test_wall_clock_budget_turns_a_stall_into_a_named_error():
 
     mpc = dmpc.CondensedMPC(models.single_integrator(T=0.1), Hp=3, Hu=1)
     topo = graphs.periodic(graphs.thesis_ch3_switching())
-    t0 = _time.perf_counter()
-    with pytest.raises(BudgetExceeded, match=r"max_wall_s = 0\.2 s: .* after step \d+ of 1000"):
+    with pytest.raises(BudgetExceeded, match=r"max_wall_s = 0\.2 s: .* after step \d+ of 1000") as caught:
         dmpc.simulate(mpc, topo, [[1.0], [2.0], [3.0], [4.0]], 1000, plant=SlowPlant(), max_wall_s=0.2)
-    assert _time.perf_counter() - t0 < 5.0
+    # stopped by the budget, not at the end: each step sleeps 50 ms, so the run stops at the first step whose
+    # end is past 0.2 s, whatever the machine's load (a slower step only stops it earlier)
+    reached = int(re.search(r"after step (\d+) of", str(caught.value)).group(1))
+    assert 1 <= reached <= 0.2 / 0.05 + 1
     with pytest.raises(ParameterError, match="max_wall_s"):
         dmpc.simulate(mpc, topo, [[1.0], [2.0], [3.0], [4.0]], 5, max_wall_s=-1)
     assert dmpc.simulate(mpc, topo, [[1.0], [2.0], [3.0], [4.0]], 5, max_wall_s=60).x.shape == (6, 4, 1)

@@ -14,6 +14,7 @@ import datetime
 import json
 import os
 import shutil
+import socket
 import threading
 import time
 from pathlib import Path
@@ -23,6 +24,7 @@ import pytest
 pytest.importorskip("zenoh")
 pytest.importorskip("cryptography")
 
+import zenoh
 from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
 
@@ -168,11 +170,17 @@ def _drop_member(keys: Path, member: str) -> None:
 
 
 @pytest.mark.parametrize("damage, member, file, what", [d[1:] for d in DAMAGE], ids=[d[0] for d in DAMAGE])
-def test_each_credential_fault_is_one_line_naming_member_file_and_fault(keys, pristine, damage, member, file, what):
+def test_each_credential_fault_is_one_line_naming_member_file_and_fault(
+    keys, pristine, damage, member, file, what, monkeypatch
+):
     damage(keys, pristine["beta"])
-    t0 = time.monotonic()
+
+    def no_network(*args, **kwargs):
+        raise AssertionError("check_credentials opened a connection: it is a check of files, not a handshake")
+
+    monkeypatch.setattr(socket, "socket", no_network)
+    monkeypatch.setattr(zenoh, "open", no_network)
     faults = _faults(keys)
-    assert time.monotonic() - t0 < 5.0  # a check of files, not a handshake
     _one(faults, member, file, what)
     assert all("\n" not in f for f in faults)
 
@@ -290,7 +298,8 @@ def test_an_agent_without_keys_mints_none_and_says_so_in_one_line(tmp_path):
     assert proc.returncode == 1 and len(lines) == 1, proc.stderr
     assert "nokeys.keys" in lines[0] and "dmpc fleet keys" in lines[0] and "insecure = true" in lines[0]
     assert not (tmp_path / "nokeys.keys").exists()  # it did not mint its own
-    assert elapsed < 90.0  # long before its start handshake (start_timeout = 90 s) could have timed out
+    # Refused by the check of its files, before any session: its one line names the keys, not a handshake timeout.
+    assert "timed out" not in proc.stderr and "handshake" not in proc.stderr
     print(f"\nrefused in {elapsed:.1f} s: {lines[0]}")
 
 

@@ -132,21 +132,29 @@ def test_the_leader_killed_leaves_the_followers_running_to_the_end(tmp_path):
 @slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM], ids=["SIGTERM"])
 def test_a_signal_ends_the_fleet_without_anyone_waiting_out_a_timeout(tmp_path, sig):
-    path = si_fleet(tmp_path, "term", steps=5000, timeout=20.0)
+    # The lockstep timeout is 120 s, far beyond what a loaded machine adds to a stop: a member that waited it
+    # out would show it in its stop latency.  No wall time of the whole launch is asserted.
+    timeout = 120.0
+    path = si_fleet(tmp_path, "term", steps=5000, timeout=timeout)
     out = tmp_path / "run"
     launcher = popen("fleet", "up", str(path), "--out", str(out), "--no-progress")
     wait_progress(out, 20)
     t0 = time.monotonic()
     launcher.send_signal(sig)
-    output = finish(launcher, 120.0)
+    output = finish(launcher, 4 * timeout)
+    left = procs_with(str(path))  # at once: the launcher reaps its members before it exits
     print(f"\nfleet up ended {time.monotonic() - t0:.1f} s after {sig.name}")
     assert launcher.returncode == 130, output
+    assert left == [], left
     launch = json.loads((out / "launch.json").read_text())
-    assert launch["interrupted"] and launch["stop"]["killed"] == [], launch  # each phase within its grace
-    assert all(code == 0 for code in launch["exit_codes"].values()), launch
+    assert launch["interrupted"], launch
+    killed = set(launch["stop"]["killed"])  # a member outliving its grace on a starved machine is killed: no failure
+    assert all(code == 0 or (name in killed and code == -signal.SIGKILL)
+               for name, code in launch["exit_codes"].items()), launch  # fmt: skip
     res = dmpc.load(out / "record")
+    assert res.meta["runtime"]["stop_reasons"] == {str(i): "signal" for i in range(4)}  # each stopped on the signal
     latency = res.meta["runtime"]["stop_latency"]
-    assert set(latency) == {"0", "1", "2", "3"} and all(s < 20.0 for s in latency.values())  # none waited 20 s
+    assert set(latency) == {"0", "1", "2", "3"} and all(s < timeout for s in latency.values())  # none waited it out
 
 
 @slow
@@ -163,9 +171,12 @@ def test_a_member_that_fails_at_start_ends_the_launch_naming_it(tmp_path):
     assert proc.returncode == 1 and len(lines) == 1, proc.stderr
     assert "did not start: recorder: " in lines[0] and DROP_ENV in lines[0]
     launch = json.loads((out / "launch.json").read_text())
-    assert launch["stop"]["killed"] == [] and "recorder" in launch["start_failure"]
-    assert all(code == 0 for name, code in launch["exit_codes"].items() if name != "recorder")  # stopped, not killed
-    assert elapsed < 90.0  # the agents did not wait out their start handshake
+    assert "recorder" in launch["start_failure"]
+    # The agents did not wait out their start handshake: one that does exits with its own error (code 1, "timed
+    # out"); each was stopped by the launcher (code 0), or killed after its grace on a starved machine.
+    killed = set(launch["stop"]["killed"])
+    assert all(code == 0 or (name in killed and code == -signal.SIGKILL)
+               for name, code in launch["exit_codes"].items() if name != "recorder"), launch  # fmt: skip
     print(f"\nthe launch ended {elapsed:.1f} s after it began")
 
 

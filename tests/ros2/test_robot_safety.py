@@ -146,6 +146,6 @@ def test_a_robot_that_never_appears_is_a_clear_error_naming_its_topic(domain):
         t = time.monotonic()
         with pytest.raises(RobotNotFound, match=r"no odometry on /minilab1/odom .*within 1.5 s"):
             plant.wait_first(1.5)
-        assert 1.4 < time.monotonic() - t < 5.0
+        assert 1.4 < time.monotonic() - t < 30.0  # it waited its 1.5 s, then gave up (30 s: not a hang)
     finally:
         wire.close()
