@@ -46,7 +46,7 @@ import sys
 import time
 import uuid
 import warnings
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
@@ -58,7 +58,16 @@ from .engine.batch import simulate_batch
 from .errors import DMPCError, DMPCWarning, ParameterError, ParameterTypeError
 from .validation import flag, positive_int
 
-__all__ = ["StudyError", "StudyWarning", "add_arguments", "default_workers", "options", "run", "simulate_batch"]
+__all__ = [
+    "StudyError",
+    "StudyWarning",
+    "add_arguments",
+    "default_workers",
+    "options",
+    "ran_on",
+    "run",
+    "simulate_batch",
+]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -452,3 +461,26 @@ def add_arguments(parser: argparse.ArgumentParser, *, workers: int | None = None
 def options(args: argparse.Namespace) -> dict[str, Any]:
     """Return the :func:`run` keywords of a namespace parsed with :func:`add_arguments`."""
     return {"workers": args.workers, "dask": args.dask, "retries": args.retries}
+
+
+def ran_on(report: Mapping[str, Any]) -> str:
+    """Say in words where a study ran, from the ``report`` that :func:`run` filled.
+
+    ``"in this process"``, ``"on 2 worker processes"``, ``"on a local Dask cluster of 2 workers"`` or
+    ``"on the Dask cluster at tcp://HOST:PORT (4 workers)"``, with ``", 1 task resubmitted"`` when
+    tasks were run again after a worker died.
+    """
+    backend, workers = report.get("backend"), report.get("workers")
+    plural = "" if workers == 1 else "s"
+    if backend == "serial":
+        where = "in this process"
+    elif backend == "processes":
+        where = f"on {workers} worker process{'' if workers == 1 else 'es'}"
+    elif backend == "dask" and report.get("address") == "local":
+        where = f"on a local Dask cluster of {workers} worker{plural}"
+    elif backend == "dask":
+        where = f"on the Dask cluster at {report.get('address')} ({workers} worker{plural})"
+    else:
+        where = f"on {backend!r} ({workers} worker{plural})"
+    again = int(report.get("resubmitted") or 0)
+    return where + (f", {again} task{'' if again == 1 else 's'} resubmitted" if again else "")

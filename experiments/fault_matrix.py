@@ -124,8 +124,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     (out / "fault_matrix.json").write_text(json.dumps(io.to_jsonable(meta), indent=2))
     reached = sum(bool(r["consensus"]) for r in rows)
     flagged = sum(r["agree"] is not True for r in rows)
-    print(f"{len(rows)} runs in {wall:.1f} s ({report.get('backend')}, {report.get('workers')} worker(s), "
-          f"{report.get('resubmitted', 0)} resubmitted) -> {out}: {reached} reached consensus, "
+    print(f"{len(rows)} runs in {wall:.1f} s {studies.ran_on(report)} -> {out}: {reached} reached consensus, "
           f"{flagged} where condition and outcome disagree")  # fmt: skip
     return 0
 

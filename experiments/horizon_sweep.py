@@ -340,8 +340,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.no_plots:
         write_heatmaps(rows, out)
     n_inf = sum(1 for r in rows if math.isinf(r["settling_time_s"]))
-    print(f"{len(rows)} cells in {wall:.1f} s on {report.get('workers')} {report.get('backend')} worker(s) -> {out} "
-          f"({n_inf} without consensus)")  # fmt: skip
+    print(f"{len(rows)} cells in {wall:.1f} s {studies.ran_on(report)} -> {out} ({n_inf} without consensus)")
     return 0
 
 
