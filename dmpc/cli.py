@@ -373,9 +373,27 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     # one table per result kind, only the columns that apply, each with its definition
     print(format_summary(results))
+    for line in _never_settled(results, rows):
+        print(line)
     if figures:
         print("figures: " + ", ".join(p.name for p in figures))
     return 0
+
+
+def _never_settled(results: dict[str, Any], rows: list[dict[str, Any]]) -> list[str]:
+    """Return a note per result that never settled: what ``inf`` means, and why (``meta["settling_note"]``)."""
+    notes = []
+    for (label, result), row in zip(results.items(), rows):
+        settling = row.get("settling_time_s")
+        if not (isinstance(settling, float) and math.isinf(settling)):
+            continue
+        t = getattr(result, "t", None)
+        end = f" ({float(t[-1]):.4g} s)" if t is not None and len(t) else ""
+        why = (getattr(result, "meta", {}) or {}).get("settling_note")
+        notes.append(f"note: {label} never settled: it did not reach and stay within tol = {_fmt(row.get('tol'))} "
+                     f"by the end of the run{end}, so settling_time_s is inf"
+                     + (f"; {why}" if why else "; see its figure and summary.csv"))  # fmt: skip
+    return notes
 
 
 # ---------------------------------------------------------------------------- bench
