@@ -256,15 +256,20 @@ class QpsolversBackend:
         else:
             b = None
         problem = qpsolvers.Problem(self._P, q, G, h, A, b)
-        start = time.perf_counter()
-        try:
-            res = qpsolvers.solve_problem(problem, solver=self.solver, **self.settings)
-        except Exception as exc:  # a solver that throws is a recorded failure, never a crash
-            return failed_solution(nz, nc, FAILED, error=repr(exc))
-        elapsed = time.perf_counter() - start
+        # The solvers' own warnings (OSQP's "maximum iterations reached" through qpsolvers) are kept with the
+        # solution, not printed: the status and the caller's checks are what counts.
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            start = time.perf_counter()
+            try:
+                res = qpsolvers.solve_problem(problem, solver=self.solver, **self.settings)
+            except Exception as exc:  # a solver that throws is a recorded failure, never a crash
+                return failed_solution(nz, nc, FAILED, error=repr(exc), warnings=_outcome_warnings(said))
+            elapsed = time.perf_counter() - start
+        notes = _outcome_warnings(said)
         if not res.found or res.x is None:
             status = INFEASIBLE if _says_infeasible(res) else FAILED
-            return failed_solution(nz, nc, status, solve_time=elapsed)
+            return failed_solution(nz, nc, status, solve_time=elapsed, **({"warnings": notes} if notes else {}))
         yg = np.zeros(ng)
         if G is not None and res.z is not None:
             zi = np.asarray(res.z, dtype=float)
@@ -279,7 +284,7 @@ class QpsolversBackend:
             status=SOLVED,
             iterations=0,
             solve_time=elapsed,
-            extras={"wall_time": time.perf_counter() - wall0},
+            extras={"wall_time": time.perf_counter() - wall0, **({"warnings": notes} if notes else {})},
         )
         return finalize(sol)
 
@@ -312,6 +317,17 @@ class QpsolversBackend:
             first = table[ar, np.argmax(ext[table] == bound[:, None], axis=1)]
             y[first[side]] = yg[side]
         return y
+
+
+def _outcome_warnings(said: list[warnings.WarningMessage]) -> list[str]:
+    """Return the messages of the solve's warnings about its outcome; warnings about an API are issued again."""
+    notes = []
+    for w in said:
+        if issubclass(w.category, (DeprecationWarning, PendingDeprecationWarning, FutureWarning)):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        else:
+            notes.append(str(w.message))
+    return notes
 
 
 def _says_infeasible(res: Any) -> bool:

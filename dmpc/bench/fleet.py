@@ -10,6 +10,7 @@ and records every agent's QP of ``steps`` steps after ``warmup`` steps;
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -20,7 +21,7 @@ from solvers.bench.sets import Recording
 
 from .. import models
 from ..controllers.mpc import CondensedMPC
-from ..errors import GraphError, ParameterError
+from ..errors import GraphError, NoSpanningTreeWarning, ParameterError
 from ..graphs.topology import FixedTopology
 from ..scheduler import simulate
 from ..validation import positive_int
@@ -121,11 +122,15 @@ def record_fleet(
     warmup = positive_int("warmup", warmup, minimum=0)
     rng = np.random.default_rng(seed)
     mpc = fleet_controller(Hp, Hu)
-    topology = NeighbourTopology(random_neighbours(N, rng))
     x0 = np.zeros((N, 4))
-    x0[:, :2] = rng.uniform(-2.0, 10.0, size=(N, 2))  # the thesis's positions span [-2, 10]
     rec = QPRecorder(start=warmup)
-    simulate(mpc, topology, x0, warmup + steps, solver="daqp", hooks=[rec], progress=False)
+    # The benchmark times QPs, for which any in-neighbour sets do: a random graph without a spanning tree (no
+    # consensus) is not a fault of the user's, so its NoSpanningTreeWarning is not shown.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NoSpanningTreeWarning)
+        topology = NeighbourTopology(random_neighbours(N, rng))
+        x0[:, :2] = rng.uniform(-2.0, 10.0, size=(N, 2))  # the thesis's positions span [-2, 10]
+        simulate(mpc, topology, x0, warmup + steps, solver="daqp", hooks=[rec], progress=False)
     meta = {
         "N": N, "steps": steps, "warmup": warmup, "seed": seed, "loop_solver": "daqp",
         "topology": "random in-neighbour sets of 1-3 agents (fixed)", "x0": "positions U(-2, 10), velocities 0",
