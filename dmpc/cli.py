@@ -319,7 +319,24 @@ def _summary_row(result: Any) -> dict[str, Any]:
     extra = meta.get("summary_extra") or {}
     if isinstance(extra, dict):
         row.update(extra)
+    T = getattr(result, "T", None)
+    if isinstance(T, (int, float)) and math.isfinite(T) and T > 0:
+        row = {k: _on_grid(v, float(T)) if k.endswith("_s") else v for k, v in row.items()}
     return row
+
+
+def _on_grid(value: Any, T: float) -> Any:
+    """Write a time on the sampling grid at the grid's precision: 6.300000000000001 -> 6.3 for T = 0.1.
+
+    A value off the grid (a wall time), an infinite or a non-float one is returned as it is.
+    """
+    if not isinstance(value, float) or not math.isfinite(value):
+        return value
+    k = round(value / T)
+    if abs(value - k * T) > 1e-9 * max(1.0, abs(value)):
+        return value
+    decimals = len(repr(T).split(".")[1]) if "." in repr(T) and "e" not in repr(T) else 12
+    return round(k * T, min(decimals, 12))
 
 
 def _cmd_run(args: argparse.Namespace) -> int:

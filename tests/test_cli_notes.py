@@ -35,3 +35,14 @@ def test_the_scenario_can_say_why():
     notes = cli._never_settled({"tracker": result, "mpc": result}, rows)
     assert notes == ["note: tracker never settled: it did not reach and stay within tol = 0.05 by the end of the run "
                      "(60 s), so settling_time_s is inf; the tracker's gain is sampled"]  # fmt: skip
+
+
+def test_times_on_the_sampling_grid_lose_their_float_noise():
+    assert repr(63 * 0.1) == "6.300000000000001"  # the noise, as a run computes k * T
+    assert cli._on_grid(63 * 0.1, 0.1) == 6.3 and repr(cli._on_grid(63 * 0.1, 0.1)) == "6.3"
+    assert cli._on_grid(3 * 0.05, 0.05) == 0.15
+    assert cli._on_grid(1.2345, 0.1) == 1.2345  # off the grid (a wall time): as it is
+    assert math.isinf(cli._on_grid(math.inf, 0.1)) and math.isnan(cli._on_grid(math.nan, 0.1))
+    row = cli._summary_row(SimpleNamespace(T=0.1, meta={}, summary=lambda: {"settling_time_s": 63 * 0.1,
+                                                                             "input_energy": 63 * 0.1}))  # fmt: skip
+    assert repr(row["settling_time_s"]) == "6.3" and row["input_energy"] == 63 * 0.1  # only times (*_s)
