@@ -230,7 +230,8 @@ def heatmap(rows: Sequence[dict[str, Any]], metric: str, title: str) -> Figure:
     for r in rows:
         grid[hus.index(r["Hu"]), hps.index(r["Hp"])] = r[metric]
     finite = np.where(np.isfinite(grid), grid, np.nan)
-    fig = Figure(figsize=(1.0 + 0.75 * len(hps), 1.2 + 0.55 * len(hus)), layout="constrained")
+    # at least 5.5 x 4.5 in (605 x 495 px at 110 dpi): room for the two-line title and the colour bar's label
+    fig = Figure(figsize=(max(5.5, 1.0 + 0.75 * len(hps)), max(4.5, 1.2 + 0.55 * len(hus))), layout="constrained")
     ax = fig.subplots()
     im = ax.imshow(np.ma.masked_invalid(finite), origin="lower", aspect="auto", cmap="viridis")
     fig.colorbar(im, ax=ax, label=METRIC_LABELS.get(metric, metric))

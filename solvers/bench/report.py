@@ -121,14 +121,43 @@ def figures(rows: Sequence[Any], summary: Sequence[dict[str, Any]], out: Path) -
     fig.savefig(p, dpi=110)
     plt.close(fig)
     paths.append(p)
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    markers = {"low": "v", "mid": "o", "high": "^"}
+    fig = accuracy_figure(summary)
+    p = out / "accuracy_vs_time.png"
+    fig.savefig(p, dpi=110)
+    paths.append(p)
+    return paths
+
+
+#: Marker of each accuracy preset in :func:`accuracy_figure`.
+PRESET_MARKERS = {"low": "v", "mid": "o", "high": "^"}
+
+
+def accuracy_figure(summary: Sequence[dict[str, Any]]) -> Any:
+    """Draw the worst first-move error against the median wall time: a colour per solver, a marker per preset.
+
+    Parameters
+    ----------
+    summary : sequence of dict
+        Rows with ``solver``, ``preset``, ``median_wall_us`` and ``max_first_move_error`` (NaN rows are left out).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Two legends (solvers, presets) outside the axes instead of a label at every point.
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+
+    fig = Figure(figsize=(9, 5), layout="constrained")
+    ax = fig.subplots()
+    solvers = sorted({s["solver"] for s in summary})
+    colours = {name: plt.cm.tab20(j % 20) for j, name in enumerate(solvers)}
     for s in summary:
         err = float(s["max_first_move_error"])
         if err == err:
-            t = float(s["median_wall_us"])
-            ax.scatter(t, max(err, 1e-16), marker=markers.get(s["preset"], "o"))
-            ax.annotate(f"{s['solver']} ({s['preset']})", (t, max(err, 1e-16)), fontsize=6)
+            ax.scatter(float(s["median_wall_us"]), max(err, 1e-16), marker=PRESET_MARKERS.get(s["preset"], "o"),
+                       color=colours[s["solver"]], s=30)  # fmt: skip
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("median wall time per call [us]")
@@ -136,9 +165,9 @@ def figures(rows: Sequence[Any], summary: Sequence[dict[str, Any]], out: Path) -
     ax.set_ylabel("worst first-move error vs reference")
     ax.set_title("Accuracy vs time (each solver x preset; dashed: 1e-4)")
     ax.grid(True, which="both", alpha=0.3)
-    p = out / "accuracy_vs_time.png"
-    fig.tight_layout()
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
-    return paths
+    by_solver = [Line2D([], [], ls="", marker="s", color=colours[name], label=name) for name in solvers]
+    by_preset = [Line2D([], [], ls="", marker=m, color="black", label=f"{p} preset") for p, m in PRESET_MARKERS.items()]
+    # figure legends "outside": the constrained layout makes room for them
+    fig.legend(handles=by_solver, title="solver", fontsize=7, loc="outside right upper")
+    fig.legend(handles=by_preset, title="accuracy", fontsize=7, loc="outside right lower")
+    return fig
