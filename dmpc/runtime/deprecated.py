@@ -1,11 +1,8 @@
 """``python -m dmpc.runtime``: the old command line, kept for one release as an alias of ``dmpc fleet``.
 
-========================================  ==========================================
-deprecated                                the same in ``dmpc``
-========================================  ==========================================
-``python -m dmpc.runtime fleet [...]``    ``dmpc fleet demo [...]`` (the same options)
-``python -m dmpc.runtime member CONFIG``  ``dmpc fleet member CONFIG``
-========================================  ==========================================
+``python -m dmpc.runtime fleet [...]`` is now ``dmpc fleet demo [...]`` (the same options), and
+``python -m dmpc.runtime member CONFIG`` is ``dmpc fleet member CONFIG``; each prints a deprecation
+note, then runs the new command.
 """
 
 from __future__ import annotations
