@@ -1,7 +1,7 @@
-"""The quick start's core install (``pip install -e .``, no extras) runs the thesis figures.
+"""The core install named in the quick start (``pip install -e .``, no extras) runs the thesis figures.
 
 A child interpreter refuses every module of the optional extras (as if they were not installed) and runs
-``dmpc run thesis-ch3-compare``: the README's first command on the core alone.
+``dmpc run thesis-ch3-compare``: the quick start's demo on the core alone.
 """
 
 from __future__ import annotations
