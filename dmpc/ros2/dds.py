@@ -92,6 +92,10 @@ def _qos(qos: QoS, writer: bool) -> Qos:
     return Qos(*policies)
 
 
+#: Longest wait, in seconds, for the acknowledgement of written samples when a wire closes (:meth:`DdsWire.close`).
+LINGER_S = 2.0
+
+
 class _Publisher:
     """One DDS data writer (:class:`~dmpc.ros2.wire.Publisher`)."""
 
@@ -307,10 +311,29 @@ class DdsWire:
             self.last_error = what
 
     # ------------------------------------------------------------------ the contract
+    def _linger(self) -> None:
+        """Wait (at most :data:`LINGER_S` in all) until the matched reliable readers acknowledged what was written.
+
+        Deleting a writer drops the samples it has not delivered yet: a member's last step record, written
+        just before it ends, would be lost to the recorder on a busy machine.
+        """
+        deadline = time.monotonic() + LINGER_S
+        with self._mutex:
+            pubs = [p for p in self._pubs if p.published]
+        for pub in pubs:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            try:
+                pub._writer.wait_for_acks(int(left * 1e9))
+            except DDSException:  # pragma: no cover - a writer already gone
+                continue
+
     def close(self) -> None:
         """Stop the reader thread and delete the participant with every writer and reader (idempotent)."""
         if self.closed:
             return
+        self._linger()
         self.closed = True
         self._wake.set(True)
         if self._thread is not threading.current_thread():
