@@ -8,7 +8,10 @@ Each follower ``i`` is an :class:`~dmpc.agent.Agent` whose controller is one of
 - :class:`UnicycleConsensusAgent` -- chained-form unicycle consensus (observer
   (2.66), controllers (2.83)-(2.86), Algorithm 6);
 - :class:`UnicycleTrackingAgent` -- chained-form unicycle tracking of a known
-  reference (controller (2.54)-(2.56), Algorithm 5).
+  reference (controller (2.54)-(2.56), Algorithm 5);
+- :class:`BoundedTrackingAgent`, :class:`BoundedConsensusAgent` -- the bounded
+  path-frame laws of :mod:`dmpc.fixedtime.bounded` (state ``(x, y, theta, v,
+  omega)``, input the command ``(v, omega)``, within the robot's limits).
 
 The agent keeps its own estimate ``xhat_i`` of the leader state in its
 workspace and broadcasts it with its state (message extra ``"estimate"``).  At
@@ -80,6 +83,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from ..agent import Agent
 
 __all__ = [
+    "BoundedConsensusAgent",
+    "BoundedTrackingAgent",
     "FixedTimeAgent",
     "FixedTimeWorkspace",
     "FollowerPlant",
@@ -149,12 +154,17 @@ class FixedTimeWorkspace:
         ``xhat_i(k+1)``, computed by the decision and committed by ``observe``.
     corrected, pending_corrected : numpy.ndarray, shape (n,), or None
         The corrected estimate of the last sample (rate of ``hat x_2`` in the printed (2.85)).
+    mode, pending_mode : int or None
+        Mode of the bounded laws' last decision (:data:`dmpc.fixedtime.pathframe.MODES`), and the
+        one of this decision, committed by ``observe``.
     """
 
     estimate: np.ndarray | None = None
     pending: np.ndarray | None = None
     corrected: np.ndarray | None = None
     pending_corrected: np.ndarray | None = None
+    mode: int | None = None
+    pending_mode: int | None = None
 
 
 @dataclass(frozen=True)
@@ -386,6 +396,8 @@ class FixedTimeAgent:
         if ws.pending is not None:
             ws.estimate, ws.pending = ws.pending, None
             ws.corrected, ws.pending_corrected = ws.pending_corrected, None
+        if ws.pending_mode is not None:
+            ws.mode, ws.pending_mode = ws.pending_mode, None
 
     def message_extras(self, agent: Agent) -> dict[str, np.ndarray]:
         """Return the estimate of the leader state, broadcast with the state (key ``"estimate"``)."""
@@ -544,6 +556,64 @@ class UnicycleTrackingAgent(FixedTimeAgent):
         return {**super().describe(), "leader_input": None if self.leader_input is None else repr(self.leader_input)}
 
 
+class _BoundedAgent(FixedTimeAgent):
+    """Common part of the bounded agents: the decision of the protocol's ``decide``."""
+
+    def __init__(self, protocol: Any, T: float, scheme: str = "implicit", *, xhat0: object = None):
+        super().__init__(protocol, T, scheme, xhat0=xhat0)
+        self.record_fields = {**self.record_fields, "mode": (), "capped": ()}
+
+    def _decide(self, agent: Agent, view: LocalView, ref: np.ndarray) -> tuple[np.ndarray, dict]:
+        ws: FixedTimeWorkspace = agent.workspace
+        x = np.asarray(agent.x, dtype=float)[None]
+        modes = None if ws.mode is None else np.array([ws.mode])
+        u, new, info = self.protocol.decide(view.time, self.T, x, ref, modes, self.scheme)
+        ws.pending_mode = int(new[0])
+        return u[0], {"mode": float(new[0]), "capped": float(info["capped"][0])}
+
+
+class BoundedTrackingAgent(_BoundedAgent):
+    """A robot tracking the reference of the leader's messages with the bounded path-frame law.
+
+    The protocol is a :class:`~dmpc.fixedtime.bounded.BoundedUnicycleTracking`; the
+    agent must be pinned (the leader's state ``(x_d, y_d, theta_d, v_d, omega_d)`` is
+    its reference).  Records ``"mode"`` (0 track, 1 align, 2 escape, -1 not started)
+    and ``"capped"`` (1 where the speed was lowered for the turn-rate limit).
+    See :class:`FixedTimeAgent` for the parameters.
+    """
+
+    _needs = ("plant_step", "describe", "decide")
+
+    def _update(self, agent: Agent, view: LocalView) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, dict]:
+        xd = view.leader if view.leader is not None else view.estimate
+        u, extras = self._decide(agent, view, xd[None])
+        return xd.copy(), None, u, {"estimate": xd.copy(), **extras}
+
+    def exchange_value(self, agent: Agent, reference: LocalView) -> dict[str, np.ndarray]:
+        """Return the reference read at ``t_k`` (a tracker exchanges nothing: rounds change nothing)."""
+        return {"estimate": reference.leader if reference.leader is not None else reference.estimate}
+
+
+class BoundedConsensusAgent(_BoundedAgent):
+    """A follower of a :class:`~dmpc.fixedtime.bounded.BoundedUnicycleProtocol`.
+
+    Its observer is the implicit one of :class:`FixedTimeAgent` on the leader's
+    ``(x, y, theta, v, omega)``; it tracks its corrected estimate shifted by its
+    formation offset (held still until ``T_o``).  Records ``"mode"`` and ``"capped"``
+    as :class:`BoundedTrackingAgent`.
+    """
+
+    _needs = ("plant_step", "describe", "observer_rate", "observer_gains", "observer_predict", "decide",
+              "references")  # fmt: skip
+
+    def _update(self, agent: Agent, view: LocalView) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, dict]:
+        if agent.id >= self.protocol.N:
+            raise DimensionError(f"agent {agent.id} has no offset in a protocol of N = {self.protocol.N} followers")
+        corrected, xhat_next = self._observer(view)
+        u, extras = self._decide(agent, view, self.protocol.references(corrected[None], rows=[agent.id]))
+        return xhat_next, corrected, u, extras
+
+
 # ----------------------------------------------------------------------------- rebuilding from a spec
 def protocol_from_spec(spec: Mapping[str, Any]) -> Any:
     """Rebuild a fixed-time protocol from its ``describe()`` dict.
@@ -568,10 +638,28 @@ def protocol_from_spec(spec: Mapping[str, Any]) -> Any:
     if not isinstance(spec, Mapping) or "protocol" not in spec:
         raise ParameterError(f"a fixed-time protocol spec is a mapping with a 'protocol' key, got {spec!r}")
     kind = spec["protocol"]
-    known = ["single-integrator", "double-integrator", "unicycle-consensus", "unicycle-tracking"]
+    known = [
+        "single-integrator",
+        "double-integrator",
+        "unicycle-consensus",
+        "unicycle-tracking",
+        "bounded-unicycle-tracking",
+        "bounded-unicycle-consensus",
+    ]
     if kind not in known:
         raise ParameterError(f"unknown fixed-time protocol {kind!r}; known: {known}")
     try:
+        if kind.startswith("bounded-"):
+            from ..fixedtime.pathframe import PathFrameLaw
+
+            law = PathFrameLaw.from_dict(spec["law"])
+            if kind == "bounded-unicycle-tracking":
+                return ft.BoundedUnicycleTracking(law, saturate=spec["saturate"])
+            net = ft.LeaderFollowerNetwork(spec["network"]["adjacency"], spec["network"]["pinning"])
+            gains = {"eps": spec["eps_design"]} if spec["eps_design"] is not None else \
+                {"rho": spec["rho"], "sigma": spec["sigma"]}  # fmt: skip
+            return ft.BoundedUnicycleProtocol(net, law, u0_max=spec["u0_max"], offsets=spec["offsets"],
+                                              saturate=spec["saturate"], strict=spec["strict"], **gains)  # fmt: skip
         if kind == "unicycle-tracking":
             return ft.UnicycleTracking(spec["alpha1"], spec["beta1"], spec["alpha2"], spec["beta2"], spec["d_max"],
                                        literal=spec["literal"], v_max=spec["v_max"], x2_min=spec["x2_min"],
@@ -600,6 +688,8 @@ def protocol_from_spec(spec: Mapping[str, Any]) -> Any:
 _AGENT_KEYS = {"type", "protocol", "T", "scheme", "xhat0", "leader_input"}
 
 
+@register_builder("BoundedTrackingAgent")
+@register_builder("BoundedConsensusAgent")
 @register_builder("LinearFixedTimeAgent")
 @register_builder("UnicycleConsensusAgent")
 @register_builder("UnicycleTrackingAgent")
@@ -620,6 +710,9 @@ def build_fixed_time(spec: Mapping[str, Any]) -> FixedTimeAgent:
         raise ParameterError(f"{spec.get('type')} spec has unknown keys {unknown}; known: {sorted(_AGENT_KEYS)}")
     protocol = protocol_from_spec(spec["protocol"])
     kind, T, scheme = spec["type"], float(spec["T"]), spec.get("scheme", "implicit")
+    if kind in ("BoundedTrackingAgent", "BoundedConsensusAgent"):
+        cls_b = BoundedTrackingAgent if kind == "BoundedTrackingAgent" else BoundedConsensusAgent
+        return cls_b(protocol, T, scheme, xhat0=spec.get("xhat0"))
     if kind == "UnicycleTrackingAgent":
         ud = spec.get("leader_input")
         if ud is not None and not callable(ud):

@@ -4,6 +4,8 @@
 * :class:`SingleIntegratorProtocol` -- observer (2.7), gains (2.9), controller (2.17), bound (2.18);
 * :class:`DoubleIntegratorProtocol` -- observer (2.23), gains (2.25), controller (2.35)-(2.36), bound (2.37);
 * :class:`UnicycleProtocol`, :class:`UnicycleTracking` -- chained-form unicycle (when available);
+* :class:`BoundedUnicycleTracking`, :class:`BoundedUnicycleProtocol` -- the same tasks under the robot's
+  limits (``|v| <= v_max``, ``|omega| <= omega_max``) with the path-frame law :class:`PathFrameLaw`;
 * :func:`simulate` / :class:`FixedTimeSystem` -- the stiff-safe engine: continuous time (an ODE
   engine) or sampled data (the followers as agents of :mod:`dmpc.controllers.fixedtime` in
   :func:`dmpc.simulate`), implicit or explicit discretisation of the sign terms;
@@ -79,3 +81,9 @@ try:
     __all__ += ["UnicycleProtocol", "UnicycleTracking"]
 except ImportError:  # pragma: no cover
     pass
+
+from .bounded import BoundedUnicycleProtocol, BoundedUnicycleTracking
+from .bounded_sliding import BoundedSliding
+from .pathframe import PathFrameLaw
+
+__all__ += ["BoundedSliding", "BoundedUnicycleProtocol", "BoundedUnicycleTracking", "PathFrameLaw"]

@@ -31,10 +31,18 @@ from ..fixedtime.network import LeaderFollowerNetwork
 from ..fixedtime.result import FixedTimeResult
 from ..fixedtime.unicycle import STATE_NAMES, UnicycleProtocol, UnicycleTracking
 from ..metrics import settling_time
-from .nmpc_unicycle import LINE_CIRCLE_PARAMS
+from .references import LINE_CIRCLE_PARAMS
 from .registry import Param, register
 
-__all__ = ["reference_line_circle", "run_252", "run_262", "run_ch5"]
+__all__ = [
+    "CH5_DEFAULT",
+    "CH5_VARIANTS",
+    "circle_reference_chained",
+    "reference_line_circle",
+    "run_252",
+    "run_262",
+    "run_ch5",
+]
 
 
 def _component_settling(res: FixedTimeResult, tol: float) -> dict[str, float]:
@@ -230,7 +238,7 @@ def figures_262(results: Mapping[str, FixedTimeResult]) -> dict[str, Any]:
 
 
 def figures_ch5(results: Mapping[str, FixedTimeResult]) -> dict[str, Any]:
-    """Figs. 5.13 (x-y path), 5.14 (x), 5.15 (theta), plus the chained errors and inputs.
+    """Figs. 5.13 (x-y path), 5.14 (x), 5.15 (theta), the position errors, the commands and the Theorem 5 check.
 
     Parameters
     ----------
@@ -240,27 +248,79 @@ def figures_ch5(results: Mapping[str, FixedTimeResult]) -> dict[str, Any]:
     Returns
     -------
     dict of str to Figure
+        ``fig5_13``, ``fig5_14``, ``fig5_15``, ``inputs`` (runs on the 5.4.1 path), ``errors``
+        (every run, against its own reference) and ``theorem5`` (the Assumption 5 run, when present).
     """
     from matplotlib.figure import Figure
 
-    figs: dict[str, Any] = {"fig5_13": _fig_paths(results, "Thesis Fig. 5.13: line-plus-circle tracking")}
-    from ..figures import TIME_LABEL, axis_label, legend
+    from ..figures import TIME_LABEL, axis_label, draw_steps, legend, mark_level, mark_time
 
-    for key, comp, name, unit in (("fig5_14", 0, "position $x$", "m"), ("fig5_15", 2, "heading $\\theta$", "rad")):
-        fig = Figure(figsize=(8, 4), constrained_layout=True)
-        ax = fig.subplots()
-        for label, r in results.items():
-            ax.plot(r.t, r.extras["pose"][:, 0, comp], lw=1, label=label)
-        r0 = next(iter(results.values()))
-        ax.plot(r0.t, r0.extras["leader_pose"][:, comp], "k--", label="desired")
-        ax.set_xlabel(TIME_LABEL)
-        ax.set_ylabel(axis_label(name, unit))
-        ax.grid(True, alpha=0.3)
-        legend(ax, fontsize=7)
-        fig.suptitle(f"Thesis Fig. {key[3]}.{key[5:]}: {name.split()[0]} of the robot")
-        figs[key] = fig
-    figs["errors"] = _fig_errors(results, "Chained tracking errors at 10 Hz")
-    figs["inputs"] = _fig_inputs(results, "Commands at 10 Hz (|v| <= 0.8 m/s)")
+    path = {k: r for k, r in results.items() if not k.endswith("assumption5")}
+    a5 = {k: r for k, r in results.items() if k.endswith("assumption5")}
+    figs: dict[str, Any] = {}
+    if path:
+        figs["fig5_13"] = _fig_paths(path, "Thesis Fig. 5.13: line-plus-circle tracking")
+        for key, comp, name, unit in (("fig5_14", 0, "position $x$", "m"), ("fig5_15", 2, "heading $\\theta$", "rad")):
+            fig = Figure(figsize=(8, 4), constrained_layout=True)
+            ax = fig.subplots()
+            for label, r in path.items():
+                ax.plot(r.t, r.extras["pose"][:, 0, comp], lw=1, label=label)
+            r0 = next(iter(path.values()))
+            ax.plot(r0.t, r0.extras["leader_pose"][:, comp], "k--", label="desired")
+            ax.set_xlabel(TIME_LABEL)
+            ax.set_ylabel(axis_label(name, unit))
+            ax.grid(True, alpha=0.3)
+            legend(ax, fontsize=7)
+            fig.suptitle(f"Thesis Fig. {key[3]}.{key[5:]}: {name.split()[0]} of the robot")
+            figs[key] = fig
+        fig = Figure(figsize=(9, 6), constrained_layout=True)
+        a_v, a_w = fig.subplots(2, 1, sharex=True)
+        first = next(iter(path.values()))
+        big = False
+        for k, (label, r) in enumerate(path.items()):
+            st = r.extras.get("state")
+            if st is not None:  # bounded law: the commands themselves
+                vv, ww = r.extras["v_cmd"][:, 0], r.extras["omega_cmd"][:, 0]
+            else:
+                vv, ww = r.extras["v_cmd"][:, 0], r.extras["omega"][:-1, 0]
+            big |= bool(np.nanmax(np.abs(vv)) > 10 * float(first.meta.get("v_max") or 1.0))
+            draw_steps(a_v, r.t, vv, lw=1, color=f"C{k}", label=label)
+            draw_steps(a_w, r.t, ww, lw=1, color=f"C{k}", label=label)
+        v_max = 0.8 if first.meta.get("law", "").startswith("thesis") else first.meta.get("law_v_max", 0.8)
+        for sgn in (1, -1):
+            mark_level(a_v, sgn * v_max, f"limit |v| = {v_max:g} m/s" if sgn > 0 else "_", color="tab:red")
+            mark_level(a_w, sgn * 2.0, "limit |omega| = 2 rad/s" if sgn > 0 else "_", color="tab:red")
+        if big:
+            a_v.set_yscale("symlog", linthresh=1.0)
+            a_w.set_yscale("symlog", linthresh=1.0)
+        a_v.set_ylabel(axis_label("commanded speed $v$", "m/s"))
+        a_w.set_ylabel(axis_label("turn rate $\\omega$", "rad/s"))
+        a_w.set_xlabel(TIME_LABEL)
+        for ax in (a_v, a_w):
+            ax.grid(True, alpha=0.3)
+            legend(ax, fontsize=7)
+        fig.suptitle("Commands at 10 Hz within |v| <= 0.8 m/s, |omega| <= 2 rad/s")
+        figs["inputs"] = fig
+    fig = Figure(figsize=(9, 4.5), constrained_layout=True)
+    ax = fig.subplots()
+    tol = None
+    for k, (label, r) in enumerate(results.items()):
+        ax.plot(r.t, np.maximum(r.extras["position_error"], 1e-16), lw=1.2, color=f"C{k}", label=label)
+        tol = r.meta.get("tol", tol)
+        bound = r.meta.get("settling_bound")
+        if bound is not None and np.isfinite(float(bound)):
+            mark_time(ax, float(bound), f"{label}: settling bound {float(bound):.2f} s", color=f"C{k}")
+    mark_level(ax, tol, f"tolerance {tol:g} m" if tol else "_", color="0.3")
+    ax.set_yscale("log")
+    ax.set_ylim(1e-12, 10.0)
+    ax.set_xlabel(TIME_LABEL)
+    ax.set_ylabel(axis_label("position error", "m"))
+    ax.grid(True, alpha=0.3, which="both")
+    legend(ax, fontsize=7)
+    fig.suptitle("Position error of every run (against its own reference)")
+    figs["errors"] = fig
+    if a5:
+        figs["theorem5"] = _fig_errors(a5, "Theorem 5 on a reference with omega_d != 0 (Assumption 5), continuous")
     return figs
 
 
@@ -498,17 +558,68 @@ def reference_line_circle(
     return z[0].copy(), u_d
 
 
+def circle_reference_chained(v: float = 0.3, radius: float = 1.0) -> tuple[np.ndarray, Any, Any]:
+    """Return a reference that satisfies Assumption 5: the circle of the 5.4.1 path, driven from the origin at once.
+
+    ``omega_d = v / radius != 0`` at every time (no line), in chained form.
+
+    Returns
+    -------
+    xd0 : numpy.ndarray, shape (4,)
+        Chained state at ``t = 0``.
+    u_d : callable
+        ``t -> (0, v - q2_d(t) omega_d)``.
+    x_d : callable
+        ``t -> (4,)`` chained state (closed form).
+    """
+    w = v / radius
+
+    def x_d(t: float) -> np.ndarray:
+        return pose_to_chained(np.array([radius * np.sin(w * t), radius * (1 - np.cos(w * t)), w * t]), w)
+
+    def u_d(t: float) -> np.ndarray:
+        return np.array([0.0, v - x_d(t)[2] * w])
+
+    return x_d(0.0), u_d, x_d
+
+
+#: Default runs of ``thesis-ch5-unicycle``: the bounded law under the limits (10 Hz with and without the plant's
+#: cap, continuous) and the thesis's Theorem 5 check on a reference that satisfies Assumption 5.
+CH5_DEFAULT = ("10Hz-saturated", "10Hz", "continuous", "thesis-continuous-assumption5")
+#: Also available: the bounded law's explicit scheme and the thesis's tracker (2.54) on the line-plus-circle path.
+CH5_VARIANTS = (*CH5_DEFAULT, "10Hz-saturated-explicit", "thesis-10Hz-saturated", "thesis-10Hz", "thesis-continuous")
+
+
+def _ch5_measures(res: FixedTimeResult, tol: float, v_cmd: np.ndarray, omega: np.ndarray) -> dict[str, float]:
+    """Position error, settling and the input measures of one 5.4.1 run (``v_cmd``, ``omega`` (K-1,) commands)."""
+    pose = res.extras["pose"][:, 0, :]
+    lpose, _ = chained_to_pose(res.x_leader)
+    pos_err = np.hypot(pose[:, 0] - lpose[:, 0], pose[:, 1] - lpose[:, 1])
+    res.extras["position_error"] = pos_err
+    T = float(res.t[1] - res.t[0]) if res.t.size > 1 else 0.0
+    return {
+        "settling_time_s": res.settling_time(tol),
+        "position_settling_time_s": settling_time(res.t, pos_err, tol),
+        "final_error_m": float(pos_err[-1]),
+        "peak_abs_v": float(np.nanmax(np.abs(v_cmd))),
+        "peak_abs_omega": float(np.nanmax(np.abs(omega))),
+        "input_energy": float(np.nansum(v_cmd**2 + omega**2) * T),
+    }
+
+
 @register(
     "thesis-ch5-unicycle",
-    "Minilab fixed-time tracking of a line-plus-circle path at 10 Hz, |v| <= 0.8 m/s",
+    "Minilab fixed-time tracking of a line-plus-circle path at 10 Hz within |v| <= 0.8 m/s, |omega| <= 2 rad/s",
     params=[
         *_common(
             20.0,
-            ["10Hz-saturated", "10Hz", "continuous"],
-            ("10Hz-saturated", "10Hz", "continuous"),
-            "which runs: sampled with |v| <= v_max, sampled unsaturated, continuous",
+            list(CH5_DEFAULT),
+            CH5_VARIANTS,
+            "which runs: bounded law at 10 Hz with / without the plant's cap, continuous, explicit; the thesis's "
+            "tracker (2.54) on a reference satisfying Assumption 5 (continuous) and on the 5.4.1 path",
         ),
-        Param("v_max", "float", 0.8, "speed bound of the saturated variant, m/s"),
+        Param("v_max", "float", 0.8, "speed bound |v|, m/s (the bounded law's limit; the cap of the saturated runs)"),
+        Param("omega_max", "float", 2.0, "turn-rate bound |omega|, rad/s"),
         *LINE_CIRCLE_PARAMS,
         Param("tol", "float", 1e-2, "settling tolerance (chained error and position error, m)"),
     ],
@@ -516,46 +627,74 @@ def reference_line_circle(
     reference="thesis section 5.4.1, Figs. 5.13-5.15",
 )
 def run_ch5(**p: Any) -> dict[str, FixedTimeResult]:
-    """Thesis 5.4.1: tracker (2.54), ``alpha1 = beta1 = 20``, ``alpha2 = beta2 = 10``, ``a = b = 1``.
+    """Thesis 5.4.1: one Minilab from ``(-2, -2, 0)`` on the line-plus-circle path, 10 Hz, under the limits.
 
-    The robot starts at ``(x, y, theta) = (-2, -2, 0)`` with ``omega = 0``; the
-    reference is :func:`reference_line_circle` from the origin.  ``a = b = 1``
-    are read as the disturbance bounds of the sign gains.
+    * ``10Hz-saturated``, ``10Hz``, ``continuous``, ``10Hz-saturated-explicit`` -- the bounded
+      path-frame law (:class:`~dmpc.fixedtime.BoundedUnicycleTracking`, default gains): at 10 Hz with
+      the plant clipping ``|v| <= v_max``, ``|omega| <= omega_max`` (it never has to) and without,
+      in continuous time (step ``dt``), and its explicit scheme;
+    * ``thesis-continuous-assumption5`` -- the thesis's tracker (2.54)-(2.56) (``alpha1 = beta1 = 20``,
+      ``alpha2 = beta2 = 10``, ``a = b = 1``) in continuous time on the circle of the path driven from
+      the origin at once (:func:`circle_reference_chained`: ``omega_d != 0``, Assumption 5 holds),
+      to be compared with Theorem 5's ``T = 5.06 s``;
+    * ``thesis-10Hz-saturated``, ``thesis-10Hz``, ``thesis-continuous`` -- that tracker on the 5.4.1
+      path (the line violates Assumption 5), at 10 Hz capped at ``v_max`` and not, and continuous.
+
+    Every result is in chained coordinates (``x``, ``x_leader``; the bounded runs' poses and speeds in
+    ``extras["state"]``); ``meta["summary_extra"]`` holds ``settling_time_s`` (chained error, ``tol``),
+    ``position_settling_time_s``, ``final_error_m`` (position), ``peak_abs_v``, ``peak_abs_omega`` (the
+    commanded speeds) and ``input_energy``.
 
     Parameters
     ----------
     **p
-        The declared parameters (``dmpc show thesis-ch5-unicycle``): ``t_final`` (20 s),
-        ``dt`` (1e-3 s, continuous variant), ``sample_period``
-        (0.1 s), ``v_max`` (0.8 m/s), ``pose0`` ((-2, -2, 0)), ``v_ref`` (0.3 m/s),
-        ``radius`` (1 m), ``t_line`` (6 s), ``tol`` (1e-2), ``variants`` (subset
-        of ``10Hz-saturated``, ``10Hz``, ``continuous``; default all).
+        The declared parameters (``dmpc show thesis-ch5-unicycle``).
 
     Returns
     -------
     dict of str to FixedTimeResult
         One result per variant (``x`` of shape (K, 1, 4)).
     """
-    xd0, ud = reference_line_circle(float(p["t_final"]), p["v_ref"], p["radius"], p["t_line"])
-    x0 = pose_to_chained(np.asarray(p["pose0"], dtype=float), 0.0)
+    from ..fixedtime.bounded import BoundedUnicycleTracking, as_chained
+    from .references import line_circle_accelerations
+
+    tol = float(p["tol"])
+    pose0 = np.asarray(p["pose0"], dtype=float)
+    x0 = pose_to_chained(pose0, 0.0)
     thesis = {"T (text)": 2.6, "x and theta tracked before": 0.8}
     out: dict[str, FixedTimeResult] = {}
     for v in p["variants"]:
-        tr = UnicycleTracking(20.0, 20.0, 10.0, 10.0, d_max=(1.0, 1.0), v_max=p["v_max"] if "saturated" in v else None)
-        if v == "continuous":
-            kw: dict[str, Any] = {"dt": p["dt"]}
-        else:
-            kw = {"sample_period": p["sample_period"], "dt": p["sample_period"] / 20}
+        sampled = "10Hz" in v
+        kw: dict[str, Any] = {"sample_period": p["sample_period"], "dt": p["sample_period"] / 20} if sampled else \
+            {"dt": p["dt"]}  # fmt: skip
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", GainConditionWarning)
-            res = tr.simulate(x0, xd0, p["t_final"], leader_input=ud, **kw)
+            if not v.startswith("thesis"):
+                tr_b = BoundedUnicycleTracking(saturate="saturated" in v, v_max=float(p["v_max"]),
+                                               omega_max=float(p["omega_max"]))  # fmt: skip
+                lx0, acc = line_circle_accelerations(p["v_ref"], p["radius"], p["t_line"])
+                raw = tr_b.simulate(np.concatenate([pose0, [0.0, 0.0]]), lx0, p["t_final"], leader_input=acc,
+                                    scheme="explicit" if v.endswith("explicit") else "implicit", **kw)  # fmt: skip
+                res = as_chained(raw)
+                measures = _ch5_measures(res, tol, raw.u[:, 0, 0], raw.u[:, 0, 1])
+                res.meta["law"] = "bounded path-frame tracker (dmpc.fixedtime.BoundedUnicycleTracking)"
+            else:
+                tr = UnicycleTracking(20.0, 20.0, 10.0, 10.0, d_max=(1.0, 1.0),
+                                      v_max=p["v_max"] if "saturated" in v else None)  # fmt: skip
+                if v.endswith("assumption5"):
+                    xd0, ud, _ = circle_reference_chained(p["v_ref"], p["radius"])
+                else:
+                    xd0, ud = reference_line_circle(float(p["t_final"]), p["v_ref"], p["radius"], p["t_line"])
+                res = tr.simulate(x0, xd0, p["t_final"], leader_input=ud, **kw)
+                measures = _ch5_measures(res, tol, res.extras["v_cmd"][:, 0], res.extras["omega"][:-1, 0])
+                res.meta["law"] = "thesis tracker (2.54)-(2.56) (dmpc.fixedtime.UnicycleTracking)"
         res.meta["warnings"] = [str(w.message) for w in caught]
-        pose = res.extras["pose"][:, 0, :]
-        lpose, _ = chained_to_pose(res.x_leader)
-        pos_err = np.hypot(pose[:, 0] - lpose[:, 0], pose[:, 1] - lpose[:, 1])
-        res.extras["position_error"] = pos_err
-        res.meta["position_settling_time"] = settling_time(res.t, pos_err, float(p["tol"]))
-        res.meta["peak_abs_v"] = float(np.nanmax(np.abs(res.extras["v"])))
+        res.meta["position_settling_time"] = measures["position_settling_time_s"]
+        res.meta["peak_abs_v"] = measures["peak_abs_v"]
+        res.meta["summary_extra"] = measures
         res.meta["reference"] = {k: p[k] for k in ("v_ref", "radius", "t_line")}
-        out[v] = _annotate(res, f"5.4.1 {v}", thesis, float(p["tol"]))
+        if v.endswith("assumption5"):
+            res.meta["reference"] = {"v_ref": p["v_ref"], "radius": p["radius"], "t_line": 0.0,
+                                     "shape": "circle from the origin (Assumption 5 holds)"}  # fmt: skip
+        out[v] = _annotate(res, f"5.4.1 {v}", thesis, tol)
     return out

@@ -24,9 +24,10 @@ from typing import Any
 import numpy as np
 
 from ..metrics import settling_time
+from .references import LINE_CIRCLE_PARAMS, line_circle_pose
 from .registry import Param, register
 
-__all__ = ["formation_graph", "line_circle_pose", "run_compare", "run_formation"]
+__all__ = ["LINE_CIRCLE_PARAMS", "formation_graph", "line_circle_pose", "run_compare", "run_formation"]
 
 
 def _nmpc_params(**defaults: Any) -> list[Param]:
@@ -173,48 +174,6 @@ def run_formation(**p: Any) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- comparison
-def line_circle_pose(
-    t_final: float,
-    v: float = 0.3,
-    radius: float = 1.0,
-    t_line: float = 6.0,
-    t_ramp: float = 1.0,
-    dt: float = 1e-3,
-) -> Any:
-    """Return the pose ``t -> (x, y, theta)`` of the line-plus-circle reference (thesis Fig. 5.13).
-
-    From the origin with heading 0: straight at ``v`` for ``t_line`` seconds,
-    then ``omega`` rises along a cosine ramp over ``t_ramp`` to ``v / radius``
-    and the reference circles.  Integrated with RK4 on a ``dt`` grid and
-    interpolated linearly (headings are not wrapped).
-
-    Returns
-    -------
-    callable
-        ``pose(t) -> numpy.ndarray (3,)``; ``t`` is clipped to ``[0, t_final + 5]``.
-    """
-    from ..controllers.nmpc.unicycle import rk4_step
-
-    w_c = v / radius
-
-    def omega(t: float) -> float:
-        s = min(max((t - t_line) / t_ramp, 0.0), 1.0)
-        return w_c * 0.5 * (1 - np.cos(np.pi * s))
-
-    n = int(np.ceil((t_final + 5.0) / dt)) + 1
-    grid = np.arange(n) * dt
-    poses = np.zeros((n, 3))
-    for k in range(n - 1):
-        # Midpoint value of the (smooth) omega over the small step.
-        poses[k + 1] = rk4_step(poses[k], np.array([v, omega(grid[k] + dt / 2)]), dt)
-
-    def pose(t: float) -> np.ndarray:
-        tt = float(np.clip(t, 0.0, grid[-1]))
-        return np.array([np.interp(tt, grid, poses[:, c]) for c in range(3)])
-
-    return pose
-
-
 def _metrics(t: np.ndarray, err: np.ndarray, v: np.ndarray, w: np.ndarray, dt: float, tol: float) -> dict[str, float]:
     """Return the common comparison measures (inputs held over ``dt``: energy ``sum (v^2 + omega^2) dt``)."""
     return {
@@ -287,15 +246,6 @@ def figures_compare(results: Mapping[str, Any]) -> dict[str, Any]:
     fig.suptitle("line-plus-circle tracking at 10 Hz, |v| <= 0.8 m/s")
     figs["nmpc_vs_fixedtime"] = fig
     return figs
-
-
-#: The line-plus-circle path of thesis 5.4.1 and the robot's start: the parameters of every tracking scenario.
-LINE_CIRCLE_PARAMS = (
-    Param("pose0", "array", (-2.0, -2.0, 0.0), "initial pose (x, y in m, theta in rad)"),
-    Param("v_ref", "float", 0.3, "reference speed, m/s"),
-    Param("radius", "float", 1.0, "radius of the reference circle, m"),
-    Param("t_line", "float", 6.0, "duration of the straight segment, s"),
-)
 
 
 @register(

@@ -8,7 +8,8 @@ only difference being the plant:
 - ``mujoco``: one MuJoCo world of Minilab robots (:class:`~dmpc.plants.mujoco.MuJoCoPlant`,
   1 kHz physics, wheel velocity servos with torque saturation, odometry feedback).
 
-The chained-form fixed-time agents drive both plants through
+The bounded fixed-time agents drive both plants through
+:class:`~dmpc.plants.twist.TwistPlant`, the thesis's chained-form agents through
 :class:`~dmpc.plants.mujoco.ChainedPosePlant` (their held ``(v, omega)``
 command is the same on both), so the difference between the two runs of a
 controller is the physics alone.
@@ -16,12 +17,15 @@ controller is the physics alone.
 * ``physics-track`` -- one robot on the line-plus-circle path of thesis 5.4.1
   (from ``(-2, -2, 0)``): the NMPC solved by IPOPT (``nmpc``) and by its
   real-time iteration (``nmpc-rti``, ``UnicycleNMPC(method="rti")``) and the
-  fixed-time tracker (2.54) at 10 Hz with ``|v| <= 0.8 m/s``;
+  bounded fixed-time tracker (``fixed-time``, :class:`~dmpc.fixedtime.BoundedUnicycleTracking`)
+  at 10 Hz within ``|v| <= 0.8 m/s``, ``|omega| <= 2 rad/s``; the thesis's tracker
+  (2.54) is the optional controller ``fixed-time-thesis``;
 * ``physics-leader-follower`` -- the 5.4.2 team: a virtual leader on a circle
   (``v = 0.2 m/s``, ``omega = 0.8 rad/s``) and two followers from
-  ``(-1, -1)`` and ``(1, 1)``; the NMPC formation (world-frame offsets) and the
-  fixed-time unicycle consensus protocol (body-frame lateral offsets, see
-  :class:`~dmpc.plants.mujoco.ChainedPosePlant`);
+  ``(-1, -1)`` and ``(1, 1)``; the NMPC formation and the bounded fixed-time
+  consensus (``fixed-time``, :class:`~dmpc.fixedtime.BoundedUnicycleProtocol`) on the
+  same world-frame offsets; the thesis's chained consensus protocol (body-frame lateral
+  offsets, :class:`~dmpc.plants.mujoco.ChainedPosePlant`) is the optional ``fixed-time-thesis``;
 * ``physics-swap`` -- the six-robot swap of ``unicycle-swap`` with and without
   collision avoidance; in MuJoCo the contacts between robots are read from the
   contact list of the engine.
@@ -52,7 +56,8 @@ import numpy as np
 
 from ..errors import GainConditionWarning, ParameterError
 from ..metrics import settling_time
-from .nmpc_unicycle import LINE_CIRCLE_PARAMS, _controller, _nmpc_params, line_circle_pose
+from .nmpc_unicycle import _controller, _nmpc_params
+from .references import LINE_CIRCLE_PARAMS, line_circle_pose, line_circle_state
 from .registry import Param, register
 from .unicycle_swap import SWAP_PARAMS, close_pairs, swap_controller, swap_start
 
@@ -221,6 +226,12 @@ def _row(res: Any, tol: float) -> dict[str, Any]:
         "rms_error_m": float(np.sqrt(np.mean(err**2))),
         "peak_abs_v": float(np.nanmax(np.abs(res.extras["v_command"]))),
         "peak_abs_omega": float(np.nanmax(np.abs(res.extras["omega_command"]))),
+        "input_energy": float(
+            np.nansum(np.asarray(res.extras["v_command"]) ** 2 + np.asarray(res.extras["omega_command"]) ** 2)
+            * float(res.T)
+        ),
+        "band_m": float(np.nanmax(err[res.t >= res.t[-1] - BAND_WINDOW_S])),
+        "settling_bound": float(res.meta.get("settling_bound", np.nan)),
         "median_solve_ms": float(np.nanmedian(res.solve_time) * 1e3),
     }
     # How hard the command asks the motors: the largest change of the commanded speed between two samples, and the
@@ -301,6 +312,9 @@ def compare(results: Mapping[str, Any], tol: float) -> dict[str, Any]:
     return {"runs": runs, "gap": gap}
 
 
+#: The band is the largest position error over the last this many seconds of a run.
+BAND_WINDOW_S = 5.0
+
 #: One-line definition of every measure of :func:`_row` (``meta["summary_definitions"]`` of every run).
 SUMMARY_DEFINITIONS: dict[str, str] = {
     "tol_m": "settling tolerance on the position error of the robots' true positions, m",
@@ -310,6 +324,10 @@ SUMMARY_DEFINITIONS: dict[str, str] = {
     "rms_error_m": "root mean square over the samples of the position error max_i ||p_i - target_i||, m",
     "peak_abs_v": "largest commanded |v| over robots and steps, m/s",
     "peak_abs_omega": "largest commanded |omega| over robots and steps, rad/s",
+    "input_energy": "T sum_k sum_i (v_i(k)^2 + omega_i(k)^2) of the commands (mixed units: m^2/s and rad^2/s)",
+    "band_m": "largest position error max_i ||p_i - target_i|| over the last 5 s of the run, m",
+    "settling_bound": "settling bound of the fixed-time law for this start, s (semi-global, with the limits; "
+    "empty for the NMPC)",
     "median_solve_ms": "median wall time of one controller decision (NLP solve or protocol step) over steps and "
     "robots, ms",
     "max_speed_step_m_s": "largest change |v(k+1) - v(k)| of a robot's commanded speed between two samples, m/s",
@@ -391,6 +409,41 @@ def _chained_run(p: Mapping[str, Any], kind: str, agent: Any, proto: Any, x0: np
                       omega_command=omega[:-1] + 0.5 * float(p["T"]) * res.u[..., 0])  # fmt: skip
     res.meta["rounds"] = rounds
     return res, mj
+
+
+def _bounded_run(p: Mapping[str, Any], kind: str, agent: Any, proto: Any, x0: np.ndarray, steps: int,
+                 leader: Any, topology: np.ndarray, pinning: np.ndarray, label: str) -> tuple[Any, Any]:  # fmt: skip
+    """One run of bounded fixed-time agents (state pose and speeds) on plant ``kind`` (through :class:`TwistPlant`)."""
+    from ..plants.twist import TwistPlant
+    from ..scheduler import simulate
+    from ..strategies import ExchangeRounds
+
+    N = x0.shape[0]
+    pose_plant, mj = _pose_plant(p, kind, N, float(p["T"]))
+    timed = _TimedPlant(pose_plant)
+    plant = TwistPlant(timed, v_max=float(p["v_max"]), omega_max=float(p["omega_max"]))
+    rounds = int(getattr(proto, "exchange_rounds", 1))
+    start, cpu = time.perf_counter(), time.process_time()
+    res = simulate(agent, topology, x0, steps, leader=leader, pinning=pinning, leader_preview=False, weighted=True,
+                   plant=plant, on_nonfinite="exclude", fallback_warning=1.0, progress=False, label=label,
+                   tol=float(p["tol"]), strategy=ExchangeRounds(rounds))  # fmt: skip
+    res.meta["timing"] = _timing(res, time.perf_counter() - start, time.process_time() - cpu, timed)
+    res.extras.update(pose=res.x[..., :3].copy(), leader_pose=res.leader[:, :3].copy(), omega=res.x[..., 4].copy(),
+                      v_command=res.u[..., 0].copy(), omega_command=res.u[..., 1].copy())  # fmt: skip
+    res.meta.update(rounds=rounds, plant_clipped_commands=plant.clipped)
+    return res, mj
+
+
+def _bounded_bound(proto: Any, x0: np.ndarray, refs0: np.ndarray, leader: np.ndarray, T: float) -> dict[str, Any]:
+    """Return the settling bound of a bounded run (the law's, with ``T_o`` for a protocol) and its reference class."""
+    cls = proto.reference_class(leader)
+    bounds = proto.bound_for(x0, refs0, cls["v_ref"], T)
+    msgs = proto.law.assumptions(cls["v_ref"], cls["kappa"])
+    if not cls["constant_curvature"]:
+        msgs.append("the reference's curvature changes along the run: the bound is that of its initial curvature "
+                    "and holds while the reference keeps it")  # fmt: skip
+    return {"settling_bound": float(np.max(bounds)), "settling_bound_per_agent": bounds.tolist(),
+            "reference_class": {**cls, "v_ref": list(cls["v_ref"])}, "assumption_messages": msgs}  # fmt: skip
 
 
 def _lateral(pose: np.ndarray, lateral: np.ndarray | None) -> np.ndarray:
@@ -555,8 +608,9 @@ def figures_swap(results: Mapping[str, Any]) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- physics-track
-#: Controllers of ``physics-track``: the NMPC solved by IPOPT, the NMPC's real-time iteration, the fixed-time tracker.
-TRACK_CONTROLLERS = ("nmpc", "nmpc-rti", "fixed-time")
+#: Controllers of ``physics-track``: the NMPC solved by IPOPT, the NMPC's real-time iteration, the bounded fixed-time
+#: tracker and (optional) the thesis's tracker (2.54).
+TRACK_CONTROLLERS = ("nmpc", "nmpc-rti", "fixed-time", "fixed-time-thesis")
 
 
 def _track_nmpc(p: Mapping[str, Any], method: str) -> Any:
@@ -580,8 +634,9 @@ def _track_nmpc(p: Mapping[str, Any], method: str) -> Any:
         Param(
             "controllers",
             "choices",
-            list(TRACK_CONTROLLERS),
-            "which controllers: NMPC with IPOPT, NMPC with the real-time iteration, fixed-time tracker",
+            list(TRACK_CONTROLLERS[:3]),
+            "which controllers: NMPC with IPOPT, NMPC with the real-time iteration, bounded fixed-time tracker, "
+            "the thesis's tracker (2.54)",
             choices=TRACK_CONTROLLERS,
         ),
         *_physics_params(),
@@ -602,9 +657,11 @@ def run_track(**p: Any) -> dict[str, Any]:
     dict of str to SimulationResult
         ``"nmpc-kinematic"``, ``"nmpc-mujoco"``, ``"nmpc-rti-kinematic"``, ``"nmpc-rti-mujoco"``
         (UnicycleResult: ``x`` the poses the controller received), ``"fixed-time-kinematic"``, ``"fixed-time-mujoco"``
+        (FixedTimeResult: ``x`` poses and speeds, ``meta["settling_bound"]``), ``"fixed-time-thesis-*"``
         (FixedTimeResult: ``x`` chained states); see the module docstring for the extras.
     """
-    from ..controllers.fixedtime import UnicycleTrackingAgent
+    from ..controllers.fixedtime import BoundedTrackingAgent, UnicycleTrackingAgent
+    from ..fixedtime.bounded import BoundedUnicycleTracking
     from ..fixedtime.chained import pose_to_chained
     from ..fixedtime.unicycle import UnicycleTracking
     from ..plants.ode import SampledODE
@@ -626,9 +683,23 @@ def run_track(**p: Any) -> dict[str, Any]:
                 target = res.leader_output[:, None, :]
                 _finish(res, kind, mj, res.x, target, model=_model(p), scenario="physics-track",
                         controller_name=controller, method=method)  # fmt: skip
+            elif controller == "fixed-time":
+                msgs: list[str] = []
+                with _gain_warnings(msgs):
+                    proto = BoundedUnicycleTracking(v_max=float(p["v_max"]), omega_max=float(p["omega_max"]))
+                    agent = BoundedTrackingAgent(proto, T, "implicit")
+                    ref_state = line_circle_state(t_final, p["v_ref"], p["radius"], p["t_line"])
+                    x0 = np.concatenate([pose0, [0.0, 0.0]])[None, :]
+                    res, mj = _bounded_run(p, kind, agent, proto, x0, steps, ref_state, np.zeros((1, 1)), np.ones(1),
+                                           label)  # fmt: skip
+                res.meta.update(_bounded_bound(proto, x0, ref_state(0.0)[None, :], res.leader, T))
+                _finish(res, kind, mj, res.extras["pose"], res.extras["leader_pose"][:, None, :2], model=_model(p),
+                        scenario="physics-track", controller_name="fixed-time", warnings=msgs,
+                        law="bounded path-frame tracker, consistent discretisation, 10 Hz, |v| <= v_max, "
+                        "|omega| <= omega_max")  # fmt: skip
             else:
                 xd0, ud = reference_line_circle(t_final, p["v_ref"], p["radius"], p["t_line"])
-                msgs: list[str] = []
+                msgs = []
                 with _gain_warnings(msgs):
                     proto = UnicycleTracking(20.0, 20.0, 10.0, 10.0, d_max=(1.0, 1.0), v_max=float(p["v_max"]))
                     agent = UnicycleTrackingAgent(proto, T, "implicit", leader_input=ud)
@@ -641,7 +712,7 @@ def run_track(**p: Any) -> dict[str, Any]:
                                            np.zeros((1, 1)), np.ones(1), label)  # fmt: skip
                 robot, target = _chained_extras(res, None)
                 _finish(res, kind, mj, robot, target, model=_model(p), scenario="physics-track",
-                        controller_name="fixed-time",
+                        controller_name="fixed-time-thesis",
                         warnings=msgs, law="tracker (2.54)-(2.56), implicit, 10 Hz, |v| <= v_max")  # fmt: skip
             res.meta["reference"] = {k: p[k] for k in ("v_ref", "radius", "t_line")}
             out[label] = res
@@ -680,7 +751,14 @@ def _lf_graph() -> tuple[np.ndarray, np.ndarray]:
         Param("offsets", "array", LF_OFFSETS, "NMPC formation offsets from the leader, world frame (2, 2), m"),
         Param("lateral_offsets", "array", LF_LATERAL_OFFSETS, "consensus: lateral offsets, leader body frame (2,), m"),
         Param("d_min", "float", 0.6, "NMPC: minimum distance between the followers, m"),
-        Param("controllers", "choices", ["nmpc", "fixed-time"], "which controllers", choices=("nmpc", "fixed-time")),
+        Param("observer_eps", "float", 10.0, "bounded consensus: observer parameter eps of gains (2.68), 1/s"),
+        Param(
+            "controllers",
+            "choices",
+            ["nmpc", "fixed-time"],
+            "which controllers: NMPC formation, bounded fixed-time consensus, the thesis's chained consensus protocol",
+            choices=("nmpc", "fixed-time", "fixed-time-thesis"),
+        ),
         *_physics_params(),
     ],
     figures=figures_leader_follower,
@@ -706,7 +784,8 @@ def run_leader_follower(**p: Any) -> dict[str, Any]:
     dict of str to SimulationResult
         ``"nmpc-kinematic"``, ``"nmpc-mujoco"``, ``"fixed-time-kinematic"``, ``"fixed-time-mujoco"``.
     """
-    from ..controllers.fixedtime import UnicycleConsensusAgent
+    from ..controllers.fixedtime import BoundedConsensusAgent, UnicycleConsensusAgent
+    from ..fixedtime.bounded import BoundedUnicycleProtocol
     from ..fixedtime.chained import pose_to_chained
     from ..fixedtime.network import LeaderFollowerNetwork
     from ..fixedtime.unicycle import UnicycleProtocol
@@ -733,6 +812,29 @@ def run_leader_follower(**p: Any) -> dict[str, Any]:
                         controller_name="nmpc",
                         leader_description=f"circle, v = {v} m/s, omega = {w} rad/s",
                         d_min=float(p["d_min"]))  # fmt: skip
+            elif controller == "fixed-time":
+                msgs = []
+                with _gain_warnings(msgs):
+                    proto = BoundedUnicycleProtocol(LeaderFollowerNetwork(adj, pin), eps=float(p["observer_eps"]),
+                                                    offsets=offsets, v_max=float(p["v_max"]),
+                                                    omega_max=float(p["omega_max"]))  # fmt: skip
+                    agent = BoundedConsensusAgent(proto, T, "implicit")
+
+                    def leader_state(t: float, leader: Any = leader) -> np.ndarray:
+                        return np.concatenate([leader(t), [v, w]])
+
+                    xs0 = np.column_stack([x0, np.zeros((x0.shape[0], 2))])
+                    res, mj = _bounded_run(p, kind, agent, proto, xs0, steps, leader_state, adj, pin, label)
+                k_o = min(int(np.ceil(proto.observer_time / T - 1e-9)), res.t.size - 1)
+                res.meta.update(_bounded_bound(proto, xs0, proto.references(np.tile(res.leader[k_o], (x0.shape[0], 1))),
+                                               res.leader, T))  # fmt: skip
+                target = res.leader[:, None, :2] + offsets[None]
+                _finish(res, kind, mj, res.extras["pose"], target, model=_model(p), scenario="physics-leader-follower",
+                        controller_name="fixed-time", warnings=msgs, offsets=offsets.tolist(),
+                        law="bounded path-frame consensus: observer (2.66) on (x, y, theta, v, omega), 30 exchange "
+                        "rounds, consistent discretisation, 10 Hz, |v| <= v_max, |omega| <= omega_max",
+                        observer_time=proto.observer_time,
+                        leader_description=f"circle, v = {v} m/s, omega = {w} rad/s")  # fmt: skip
             else:
                 msgs = []
                 with _gain_warnings(msgs):
@@ -751,7 +853,7 @@ def run_leader_follower(**p: Any) -> dict[str, Any]:
                                            adj, pin, label, lateral)  # fmt: skip
                 robot, target = _chained_extras(res, lateral)
                 _finish(res, kind, mj, robot, target, model=_model(p), scenario="physics-leader-follower",
-                        controller_name="fixed-time", warnings=msgs, lateral_offsets=lateral.tolist(),
+                        controller_name="fixed-time-thesis", warnings=msgs, lateral_offsets=lateral.tolist(),
                         law="consensus (2.66), (2.83)-(2.86), implicit, 10 Hz, |v| <= v_max, final_law sliding",
                         leader_description=f"circle, v = {v} m/s, omega = {w} rad/s")  # fmt: skip
             out[label] = res
