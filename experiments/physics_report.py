@@ -45,6 +45,9 @@ RUN_COLUMNS = {
     "min_distance_m": "min distance (m)",
     "peak_abs_v": "peak abs v (m/s)",
     "peak_abs_omega": "peak abs omega (rad/s)",
+    "input_energy": "input energy",
+    "band_m": "band, last 5 s (m)",
+    "settling_bound": "settling bound (s)",
     "peak_wheel_torque_Nm": "peak torque (N m)",
     "saturated_share": "at torque limit",
     "peak_wheel_slip_m_s": "peak slip (m/s)",
@@ -159,7 +162,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--from-results", action="store_true",
                         help="do not run: rebuild tables, figures and animations from the saved results")  # fmt: skip
     parser.add_argument("--no-animations", action="store_true")
-    parser.add_argument("--dpi", type=int, default=80, help="resolution of the PNG figures")
+    parser.add_argument("--dpi", type=int, default=110, help="resolution of the PNG figures (>= 400 px a side)")
     args = parser.parse_args(argv)
     from dmpc import scenarios
 
@@ -187,9 +190,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         (out / f"{name}.md").write_text(tables(comparison))
         print(f"{name}: {timings.get(name, float('nan')):.0f} s\n{tables(comparison)}")
         if not args.no_animations:
-            for stem, (scen, labels, every) in ANIMATIONS.items():
-                if scen == name:
-                    path = animate({label: results[label] for label in labels}, out / f"{stem}.gif", every=every,
+            for stem, (scen, labels, frame_every) in ANIMATIONS.items():
+                if scen == name and all(label in results for label in labels):
+                    path = animate({label: results[label] for label in labels}, out / f"{stem}.gif", every=frame_every,
                                    title=f"{name}: kinematic plant (left) and MuJoCo (right)")  # fmt: skip
                     print(f"{path}: {path.stat().st_size / 1024:.0f} kB")
     if timings:

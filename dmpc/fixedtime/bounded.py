@@ -268,6 +268,16 @@ def as_chained(res: FixedTimeResult) -> FixedTimeResult:
     return out
 
 
+def _fixed_steps(kwargs: dict[str, Any], sample_period: float | None) -> None:
+    """Continuous mode: steps of ``dt`` throughout (the laws are bounded, nothing is stiff).
+
+    The engine's magnitude-aware step control would halve the step at every jump of the
+    commands (a mode switch), which the held speeds in the state show as an ``O(1)`` change.
+    """
+    if sample_period is None:
+        kwargs.setdefault("max_rel_change", 1e12)
+
+
 # ----------------------------------------------------------------------------- engine adapter
 class _Adapter(FixedTimeSystem):
     """Per-run bridge between a bounded protocol and the fixed-time engine (modes held across steps)."""
@@ -484,6 +494,7 @@ class BoundedUnicycleTracking(_BoundedBase):
         x = _validate_states("x0", x0)
         lx = _leader_state(leader_x0)
         ui = leader_input if leader_input is not None else (lambda t: np.zeros(2))
+        _fixed_steps(kwargs, sample_period)
         adapter = _TrackingAdapter(self, x.shape[0], ui, 1e-3 if dt is None else float(dt))
         res = _engine_simulate(adapter, x, lx, t_final, ui, disturbance, np.broadcast_to(lx, x.shape), dt,
                                sample_period, scheme, **kwargs)  # fmt: skip
@@ -674,6 +685,7 @@ class BoundedUnicycleProtocol(_BoundedBase):
         x = _validate_states("x0", x0, self.net.N)
         lx = _leader_state(leader_x0)
         ui = leader_input if leader_input is not None else (lambda t: np.zeros(2))
+        _fixed_steps(kwargs, sample_period)
         adapter = _ConsensusAdapter(self, ui, 1e-3 if dt is None else float(dt))
         res = _engine_simulate(adapter, x, lx, t_final, ui, disturbance, xhat0, dt, sample_period, scheme,
                                rounds=rounds, **kwargs)  # fmt: skip

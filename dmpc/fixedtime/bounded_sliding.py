@@ -49,6 +49,9 @@ from ..errors import ParameterError
 
 __all__ = ["BoundedSliding"]
 
+#: Gauss-Legendre nodes and weights of :meth:`BoundedSliding.sliding_time` (the integrand is smooth).
+_GAUSS = np.polynomial.legendre.leggauss(64)
+
 
 def _bisect(f, lo: np.ndarray, hi: np.ndarray, iters: int = 80) -> np.ndarray:
     """Root of the increasing function ``f`` on ``[lo, hi]`` (elementwise)."""
@@ -254,7 +257,7 @@ class BoundedSliding:
         a = np.abs(np.asarray(p, dtype=float))
         cruise = np.maximum(a - self.p_bar, 0.0) / self.slope
         top = np.sqrt(np.minimum(a, self.p_bar))
-        nodes, weights = np.polynomial.legendre.leggauss(64)
+        nodes, weights = _GAUSS
         y = 0.5 * (nodes[None, :] + 1.0) * top.reshape(-1, 1)
         integrand = 2.0 * math.sqrt(2.0) / np.sqrt(self.alpha1 + self.beta1 * y**4)
         inner = 0.5 * top.reshape(-1) * (integrand * weights[None, :]).sum(axis=1)

@@ -45,6 +45,9 @@ import numpy as np
 
 from ..errors import ParameterError
 
+#: Relative rounding within which the flow has reached the origin.
+_EXACT = 1e-12
+
 __all__ = [
     "explicit_euler_power",
     "fixed_time_flow",
@@ -175,12 +178,15 @@ def fixed_time_flow(
         rem = np.maximum(t - tc, 0.0)
         a_sat = np.where(t < tc, a - (rate if math.isfinite(rate) else 0.0) * t, np.minimum(a, level))
         y0 = np.sqrt(np.minimum(a, level))
+        # the origin is reached at rem = T_loc exactly; within rounding of it the flow is zero
         if k2 == 0.0:
-            y = np.maximum(y0 - 0.5 * k1 * rem, 0.0)
+            y = y0 - 0.5 * k1 * rem
+            y = np.where(y > _EXACT * y0, y, 0.0)
         else:
             r = math.sqrt(k1 / k2)
-            ang = np.arctan(y0 / r) - 0.5 * rem * math.sqrt(k1 * k2)
-            y = np.where(ang > 0.0, r * np.tan(np.maximum(ang, 0.0)), 0.0)
+            ang0 = np.arctan(y0 / r)
+            ang = ang0 - 0.5 * rem * math.sqrt(k1 * k2)
+            y = np.where(ang > _EXACT * ang0, r * np.tan(np.maximum(ang, 0.0)), 0.0)
         out[mask] = sgn * np.where(t < tc, a_sat, y * y)
     return out
 

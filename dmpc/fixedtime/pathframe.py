@@ -495,34 +495,33 @@ class PathFrameLaw:
         lo, hi = float(v_ref[0]), float(v_ref[1])
         lat = self.lateral
         M = lat.input_bound
-        out = np.empty(fc["z1"].shape)
-        for i in range(out.size):
-            k = float(fc["kappa"][i])
-            if self.assumptions((lo, hi), k):
-                out[i] = math.inf
+        out = np.full(fc["z1"].shape, math.inf)
+        for k in np.unique(fc["kappa"]):
+            rows = fc["kappa"] == k
+            if self.assumptions((lo, hi), float(k)):
                 continue
-            z1, d, psi, m = (float(fc[key][i]) for key in ("z1", "d", "psi", "m"))
-            t_esc = 0.0
-            if k != 0.0 and m < self.core:
-                t_esc = math.pi / self.turn_rate + (self.core + self.core_margin - m) / (abs(k) * self.escape_speed)
-                m = self.core + self.core_margin
-                d = (1.0 - m) / k
-                e_align = math.pi
-            else:
-                e_align = abs(float(wrap_angle(math.atan(float(lat.q_star(np.array(d)))) - psi)))
-            t_align = float(fixed_time_settling(e_align, *self.align_gains, self.turn_rate, self.turn_rate))
-            z1 -= (lo if z1 > 0 else hi) * (t_esc + t_align)
-            S = float(lat.sliding_time(np.array(d)))
-            rates = (lo - self.v_min, self.catch_up_rate(hi, k))
+            z1, d, psi, m = (fc[key][rows].copy() for key in ("z1", "d", "psi", "m"))
+            core = (k != 0.0) & (m < self.core)
+            t_esc = np.where(core, math.pi / self.turn_rate + (self.core + self.core_margin - m) /
+                             (max(abs(k), 1e-300) * self.escape_speed), 0.0)  # fmt: skip
+            if k != 0.0:
+                m = np.where(core, self.core + self.core_margin, m)
+                d = np.where(core, (1.0 - m) / k, d)
+            e_align = np.where(core, math.pi, np.abs(wrap_angle(np.arctan(lat.q_star(d)) - psi)))
+            t_align = fixed_time_settling(e_align, *self.align_gains, self.turn_rate, self.turn_rate)
+            z1 = z1 - np.where(z1 > 0, lo, hi) * (t_esc + t_align)
+            S = lat.sliding_time(d)
+            rates = (lo - self.v_min, self.catch_up_rate(hi, float(k)))
             if k == 0.0:
-                t1 = float(fixed_time_settling(z1, self.k1, self.k2, *rates))
-                t_track = max(t1, min(S / self.v_min, (S + max(z1, 0.0)) / lo))
+                t1 = fixed_time_settling(z1, self.k1, self.k2, *rates)
+                t_track = np.maximum(t1, np.minimum(S / self.v_min, (S + np.maximum(z1, 0.0)) / lo))
             else:
-                sigma_min = math.cos(self.psi_c) * min(self.v_min, self.omega_max / (abs(k) / min(m, 1.0) + M))
+                sigma_min = math.cos(self.psi_c) * np.minimum(self.v_min, self.omega_max /
+                                                              (abs(k) / np.minimum(m, 1.0) + M))  # fmt: skip
                 L = 2.0 * math.pi / abs(k)
                 a = L * rates[0] / (rates[0] + rates[1])
                 t1 = float(np.max(fixed_time_settling(np.array([a, a - L]), self.k1, self.k2, *rates)))
                 t_track = S / sigma_min + t1
             slew = 0.0 if self.accel_max is None else self.v_max / self.accel_max
-            out[i] = t_esc + t_align + t_track + slew + 3.0 * float(h)
+            out[rows] = t_esc + t_align + t_track + slew + 3.0 * float(h)
         return out

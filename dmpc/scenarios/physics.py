@@ -549,14 +549,87 @@ def _figures_common(results: Mapping[str, Any], name: str, error_label: str) -> 
     return figs
 
 
+def figure_comparison(results: Mapping[str, Any], title: str) -> Any:
+    """Bars of every run's settling time (with the fixed-time bound), peak commands, input energy and band.
+
+    Parameters
+    ----------
+    results : mapping of str to SimulationResult
+        A physics scenario's runs (each with ``meta["comparison"]``).
+    title : str
+        Figure title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Colour: the controller; hatched: the MuJoCo run.
+    """
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Patch
+
+    runs = next(iter(results.values())).meta["comparison"]["runs"]
+    labels = list(results)
+    ctrls = _controllers(results)
+    x = np.arange(len(labels))
+    colors = [f"C{ctrls.index(lab.rsplit('-', 1)[0]) % 10}" for lab in labels]
+    hatches = ["//" if runs[lab]["plant"] == "mujoco" else "" for lab in labels]
+    fig = Figure(figsize=(max(10.0, 1.1 * len(labels) + 5), 8.0), constrained_layout=True)
+    axes = fig.subplots(2, 2).ravel()
+
+    def values(key: str) -> np.ndarray:
+        return np.array([runs[lab].get(key, np.nan) for lab in labels], dtype=float)
+
+    def bars(ax: Any, vals: np.ndarray, offset: float = 0.0, width: float = 0.7, alpha: float = 1.0) -> None:
+        for i in range(len(labels)):
+            ax.bar(x[i] + offset, vals[i] if np.isfinite(vals[i]) else 0.0, width, color=colors[i], alpha=alpha,
+                   hatch=hatches[i], edgecolor="k")  # fmt: skip
+            if not np.isfinite(vals[i]):
+                ax.text(x[i] + offset, 0.0, " never", ha="center", va="bottom", fontsize=8, rotation=90)
+
+    a_set, a_peak, a_energy, a_band = axes
+    bars(a_set, values("settling_time_s"))
+    bound = values("settling_bound")
+    if np.any(np.isfinite(bound)):
+        a_set.plot(x[np.isfinite(bound)], bound[np.isfinite(bound)], "kv", ms=7, label="fixed-time settling bound")
+    a_set.set_ylabel("settling time to 0.05 m (s)")
+    bars(a_peak, values("peak_abs_v"), -0.2, 0.38)
+    bars(a_peak, values("peak_abs_omega"), 0.2, 0.38, alpha=0.45)
+    a_peak.axhline(0.8, color="tab:red", ls="--", lw=1, label="|v| limit 0.8 m/s (left bars)")
+    a_peak.axhline(2.0, color="tab:purple", ls=":", lw=1, label="|omega| limit 2 rad/s (right bars, light)")
+    a_peak.set_ylabel("peak commanded |v| (m/s) and |omega| (rad/s)")
+    bars(a_energy, values("input_energy"))
+    a_energy.set_ylabel("input energy T sum (v^2 + omega^2) (m^2/s, rad^2/s)")
+    bars(a_band, np.maximum(values("band_m"), 1e-16))
+    a_band.set_yscale("log")
+    a_band.set_ylabel("largest position error over the last 5 s (m)")
+    proxies = [Patch(facecolor=f"C{k % 10}", edgecolor="k", label=c) for k, c in enumerate(ctrls)]
+    proxies += [Patch(facecolor="white", edgecolor="k", label="kinematic"),
+                Patch(facecolor="white", edgecolor="k", hatch="//", label="MuJoCo")]  # fmt: skip
+    for ax in axes:
+        ax.set_xticks(x)
+        ax.set_xticklabels(labels, rotation=30, ha="right", fontsize=8)
+        ax.grid(True, axis="y", alpha=0.3)
+        handles, _names = ax.get_legend_handles_labels()
+        ax.legend(handles=proxies + handles, fontsize=7)
+    fig.suptitle(title)
+    return fig
+
+
 def figures_track(results: Mapping[str, Any]) -> dict[str, Any]:
-    """Paths, position error and, in MuJoCo, wheel torques and slip of ``physics-track``."""
-    return _figures_common(results, "physics_track", "position error (m)")
+    """Paths, position error, the comparison bars and, in MuJoCo, wheel torques and slip of ``physics-track``."""
+    figs = _figures_common(results, "physics_track", "position error (m)")
+    figs["physics_track_comparison"] = figure_comparison(results, "physics-track: NMPC and fixed-time, kinematic "
+                                                         "and MuJoCo")  # fmt: skip
+    return figs
 
 
 def figures_leader_follower(results: Mapping[str, Any]) -> dict[str, Any]:
-    """Paths, formation error and, in MuJoCo, wheel torques and slip of ``physics-leader-follower``."""
-    return _figures_common(results, "physics_leader_follower", "largest formation error (m)")
+    """Paths, formation error, the comparison bars and, in MuJoCo, wheel torques and slip of the 5.4.2 team."""
+    figs = _figures_common(results, "physics_leader_follower", "largest formation error (m)")
+    figs["physics_leader_follower_comparison"] = figure_comparison(
+        results, "physics-leader-follower: NMPC and fixed-time, kinematic and MuJoCo"
+    )
+    return figs
 
 
 def figures_swap(results: Mapping[str, Any]) -> dict[str, Any]:
@@ -686,7 +759,8 @@ def run_track(**p: Any) -> dict[str, Any]:
             elif controller == "fixed-time":
                 msgs: list[str] = []
                 with _gain_warnings(msgs):
-                    proto = BoundedUnicycleTracking(v_max=float(p["v_max"]), omega_max=float(p["omega_max"]))
+                    proto = BoundedUnicycleTracking(v_max=float(p["v_max"]), omega_max=float(p["omega_max"]),
+                                                    accel_max=float(p["dv_max"]) / T)  # fmt: skip
                     agent = BoundedTrackingAgent(proto, T, "implicit")
                     ref_state = line_circle_state(t_final, p["v_ref"], p["radius"], p["t_line"])
                     x0 = np.concatenate([pose0, [0.0, 0.0]])[None, :]
@@ -696,7 +770,7 @@ def run_track(**p: Any) -> dict[str, Any]:
                 _finish(res, kind, mj, res.extras["pose"], res.extras["leader_pose"][:, None, :2], model=_model(p),
                         scenario="physics-track", controller_name="fixed-time", warnings=msgs,
                         law="bounded path-frame tracker, consistent discretisation, 10 Hz, |v| <= v_max, "
-                        "|omega| <= omega_max")  # fmt: skip
+                        "|omega| <= omega_max, |dv| <= dv_max per step")  # fmt: skip
             else:
                 xd0, ud = reference_line_circle(t_final, p["v_ref"], p["radius"], p["t_line"])
                 msgs = []
@@ -817,7 +891,8 @@ def run_leader_follower(**p: Any) -> dict[str, Any]:
                 with _gain_warnings(msgs):
                     proto = BoundedUnicycleProtocol(LeaderFollowerNetwork(adj, pin), eps=float(p["observer_eps"]),
                                                     offsets=offsets, v_max=float(p["v_max"]),
-                                                    omega_max=float(p["omega_max"]))  # fmt: skip
+                                                    omega_max=float(p["omega_max"]),
+                                                    accel_max=float(p["dv_max"]) / T)  # fmt: skip
                     agent = BoundedConsensusAgent(proto, T, "implicit")
 
                     def leader_state(t: float, leader: Any = leader) -> np.ndarray:
@@ -832,7 +907,8 @@ def run_leader_follower(**p: Any) -> dict[str, Any]:
                 _finish(res, kind, mj, res.extras["pose"], target, model=_model(p), scenario="physics-leader-follower",
                         controller_name="fixed-time", warnings=msgs, offsets=offsets.tolist(),
                         law="bounded path-frame consensus: observer (2.66) on (x, y, theta, v, omega), 30 exchange "
-                        "rounds, consistent discretisation, 10 Hz, |v| <= v_max, |omega| <= omega_max",
+                        "rounds, consistent discretisation, 10 Hz, |v| <= v_max, |omega| <= omega_max, |dv| <= dv_max "
+                        "per step",
                         observer_time=proto.observer_time,
                         leader_description=f"circle, v = {v} m/s, omega = {w} rad/s")  # fmt: skip
             else:
