@@ -181,7 +181,13 @@ class _BoundedBase:
             first = self.law.initial_modes(x[:, :3], ref)
             prev = np.where(prev == NOT_STARTED, first, prev)
         v, w, new, info = self.law.command(
-            h, x[:, :3], ref, prev, "consistent" if scheme == "implicit" else "explicit", v_prev=x[:, 3]
+            h,
+            x[:, :3],
+            ref,
+            prev,
+            "consistent" if scheme == "implicit" else "explicit",
+            v_prev=x[:, 3],
+            omega_prev=x[:, 4],
         )
         return np.column_stack([v, w]), new, info
 
@@ -296,6 +302,7 @@ class _Adapter(FixedTimeSystem):
         self.modes: np.ndarray | None = None
         self._pending: tuple[float, np.ndarray] | None = None
         self.xh_now: np.ndarray | None = None
+        self._last_u: np.ndarray | None = None
         self.capped = 0
 
     def describe(self) -> dict[str, Any]:
@@ -327,8 +334,13 @@ class _Adapter(FixedTimeSystem):
     def _decide(self, t: float, h: float, x: np.ndarray, xh: np.ndarray, scheme: str) -> np.ndarray:
         if self._pending is not None and t > self._pending[0] + 1e-15:
             self.modes = self._pending[1]  # the previous step was accepted
+        if h < 0.5 * self.dt and self._last_u is not None:
+            # a sliver step that only reaches a record time: hold the input (the law over a vanishing step
+            # would resolve round-off errors as if they were real: the sliding curve is not Lipschitz at 0)
+            return self._last_u
         u, new, info = self.p.decide(t, h, x, self._references(xh), self.modes, scheme)
         self._pending = (t, new)
+        self._last_u = u
         self.capped += int(np.any(info["capped"]))
         return u
 

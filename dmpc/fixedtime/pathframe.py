@@ -170,6 +170,9 @@ class PathFrameLaw:
     accel_max : float or None
         Slew limit of the commanded speed, m/s^2 (``|v_k - v_{k-1}| <= accel_max h``; default none:
         the kinematic law).  It delays the bound by ``v_max / accel_max`` per change of mode.
+    alpha_max : float or None
+        Slew limit of the commanded turn rate, rad/s^2 (default none).  Like ``accel_max``, a choice
+        for a physical robot (its wheels' acceleration); not covered by the proof.
     core : float
         ``m_core``: on a circle, ``m < core`` (the disc of radius ``core / |kappa|`` around
         the centre) is escaped first; tracking resumes at ``m >= core + core_margin``.
@@ -200,6 +203,7 @@ class PathFrameLaw:
     turn_rate: float = 1.5
     align_gains: tuple[float, float] = (4.0, 2.0)
     accel_max: float | None = None
+    alpha_max: float | None = None
     core: float = 0.5
     core_margin: float = 0.1
     escape_speed: float = 0.3
@@ -218,6 +222,8 @@ class PathFrameLaw:
         object.__setattr__(self, "align_gains", gains)
         if self.accel_max is not None:
             _positive("accel_max", self.accel_max)
+        if self.alpha_max is not None:
+            _positive("alpha_max", self.alpha_max)
         _positive("k2", self.k2, zero=True)
         if not isinstance(self.lateral, BoundedSliding):
             raise ParameterError(f"lateral must be a BoundedSliding, got {type(self.lateral).__name__}")
@@ -242,7 +248,7 @@ class PathFrameLaw:
         return {"v_max": self.v_max, "omega_max": self.omega_max, "v_min": self.v_min, "catch_up": self.catch_up,
                 "k1": self.k1, "k2": self.k2, "lateral": self.lateral.to_dict(), "align_above": self.align_above,
                 "turn_rate": self.turn_rate, "align_gains": list(self.align_gains), "accel_max": self.accel_max,
-                "core": self.core, "core_margin": self.core_margin,
+                "alpha_max": self.alpha_max, "core": self.core, "core_margin": self.core_margin,
                 "escape_speed": self.escape_speed, "terminal": self.terminal, "kappa_min": self.kappa_min,
                 "psi_c": self.psi_c}  # fmt: skip
 
@@ -252,8 +258,8 @@ class PathFrameLaw:
         lat = dict(spec["lateral"])
         lateral = BoundedSliding(lat["alpha1"], lat["beta1"], lat["alpha2"], lat["beta2"], lat["slope"],
                                  lat["reach_cap"], lat["margin"])  # fmt: skip
-        keys = ("v_max", "omega_max", "v_min", "catch_up", "k1", "k2", "align_above", "turn_rate", "accel_max", "core",
-                "core_margin", "escape_speed", "terminal", "kappa_min")  # fmt: skip
+        keys = ("v_max", "omega_max", "v_min", "catch_up", "k1", "k2", "align_above", "turn_rate", "accel_max",
+                "alpha_max", "core", "core_margin", "escape_speed", "terminal", "kappa_min")  # fmt: skip
         return cls(lateral=lateral, align_gains=tuple(spec["align_gains"]), **{k: spec[k] for k in keys})
 
     # ------------------------------------------------------------------ the law
@@ -287,6 +293,7 @@ class PathFrameLaw:
         modes: object = None,
         scheme: str = "consistent",
         v_prev: object = None,
+        omega_prev: object = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """Robot commands ``(v, omega)`` held over ``[t, t + h)``.
 
@@ -303,8 +310,8 @@ class PathFrameLaw:
         scheme : {"consistent", "explicit"}
             ``"consistent"``: exact flow of ``Sigma_1`` and implicit bounded sliding step of
             ``Sigma_2`` over the sample; ``"explicit"``: both laws evaluated at ``t``.
-        v_prev : array_like, shape (N,), optional
-            Speeds commanded over the previous sample (for ``accel_max``; default 0).
+        v_prev, omega_prev : array_like, shape (N,), optional
+            Commands of the previous sample (for ``accel_max``, ``alpha_max``; default 0).
 
         Returns
         -------
@@ -368,6 +375,9 @@ class PathFrameLaw:
             vp = np.zeros(n) if v_prev is None else np.asarray(v_prev, dtype=float).reshape(n)
             vt, wt, ct, tt = self._track(h, z1[trk], d[trk], psi[trk], kap[trk], m[trk], vd[trk], scheme, vp[trk])
             v[trk], w[trk], capped[trk], term[trk] = vt, wt, ct, tt
+        if self.alpha_max is not None:
+            wp = np.zeros(n) if omega_prev is None else np.asarray(omega_prev, dtype=float).reshape(n)
+            w = np.clip(w, wp - self.alpha_max * h, wp + self.alpha_max * h)
         w = np.clip(w, -self.omega_max, self.omega_max)
         v = np.clip(v, 0.0, self.v_max)
         return v, w, new, {"capped": capped, "terminal": term, "z1": z1, "d": d, "psi": psi, "m": m}
@@ -523,5 +533,6 @@ class PathFrameLaw:
                 t1 = float(np.max(fixed_time_settling(np.array([a, a - L]), self.k1, self.k2, *rates)))
                 t_track = S / sigma_min + t1
             slew = 0.0 if self.accel_max is None else self.v_max / self.accel_max
+            slew += 0.0 if self.alpha_max is None else 2.0 * self.omega_max / self.alpha_max
             out[rows] = t_esc + t_align + t_track + slew + 3.0 * float(h)
         return out

@@ -760,7 +760,8 @@ def run_track(**p: Any) -> dict[str, Any]:
                 msgs: list[str] = []
                 with _gain_warnings(msgs):
                     proto = BoundedUnicycleTracking(v_max=float(p["v_max"]), omega_max=float(p["omega_max"]),
-                                                    accel_max=float(p["dv_max"]) / T)  # fmt: skip
+                                                    accel_max=float(p["dv_max"]) / T,
+                                                    alpha_max=float(p["domega_max"]) / T)  # fmt: skip
                     agent = BoundedTrackingAgent(proto, T, "implicit")
                     ref_state = line_circle_state(t_final, p["v_ref"], p["radius"], p["t_line"])
                     x0 = np.concatenate([pose0, [0.0, 0.0]])[None, :]
@@ -770,7 +771,7 @@ def run_track(**p: Any) -> dict[str, Any]:
                 _finish(res, kind, mj, res.extras["pose"], res.extras["leader_pose"][:, None, :2], model=_model(p),
                         scenario="physics-track", controller_name="fixed-time", warnings=msgs,
                         law="bounded path-frame tracker, consistent discretisation, 10 Hz, |v| <= v_max, "
-                        "|omega| <= omega_max, |dv| <= dv_max per step")  # fmt: skip
+                        "|omega| <= omega_max, |dv| <= dv_max and |domega| <= domega_max per step (the NMPC's rate bounds)")  # fmt: skip
             else:
                 xd0, ud = reference_line_circle(t_final, p["v_ref"], p["radius"], p["t_line"])
                 msgs = []
@@ -892,7 +893,8 @@ def run_leader_follower(**p: Any) -> dict[str, Any]:
                     proto = BoundedUnicycleProtocol(LeaderFollowerNetwork(adj, pin), eps=float(p["observer_eps"]),
                                                     offsets=offsets, v_max=float(p["v_max"]),
                                                     omega_max=float(p["omega_max"]),
-                                                    accel_max=float(p["dv_max"]) / T)  # fmt: skip
+                                                    accel_max=float(p["dv_max"]) / T,
+                                                    alpha_max=float(p["domega_max"]) / T)  # fmt: skip
                     agent = BoundedConsensusAgent(proto, T, "implicit")
 
                     def leader_state(t: float, leader: Any = leader) -> np.ndarray:
@@ -907,8 +909,8 @@ def run_leader_follower(**p: Any) -> dict[str, Any]:
                 _finish(res, kind, mj, res.extras["pose"], target, model=_model(p), scenario="physics-leader-follower",
                         controller_name="fixed-time", warnings=msgs, offsets=offsets.tolist(),
                         law="bounded path-frame consensus: observer (2.66) on (x, y, theta, v, omega), 30 exchange "
-                        "rounds, consistent discretisation, 10 Hz, |v| <= v_max, |omega| <= omega_max, |dv| <= dv_max "
-                        "per step",
+                        "rounds, consistent discretisation, 10 Hz, |v| <= v_max, |omega| <= omega_max, |dv| <= dv_max, "
+                        "|domega| <= domega_max per step (the NMPC's rate bounds)",
                         observer_time=proto.observer_time,
                         leader_description=f"circle, v = {v} m/s, omega = {w} rad/s")  # fmt: skip
             else:
