@@ -77,6 +77,7 @@ nav:
       - For do-mpc users: do-mpc.md
       - Public API (overview): api.md
       - Architecture: architecture.md
+      - Reliability (what is guaranteed): reliability.md
   - Methods:
       - Formulation: formulation.md
       - Communication graphs: graphs.md
@@ -85,6 +86,7 @@ nav:
       - Fixed-time consensus: fixedtime.md
       - Fixed-time unicycles: fixedtime_unicycle.md
       - Decentralised runtime: runtime.md
+      - ROS 2 robots: ros2.md
   - Results:
       - Reproducing thesis chapter 3: reproduction.md
       - Horizon sweep: horizon_sweep.md
@@ -116,5 +118,6 @@ nav:
       - Results, metrics, I/O: reference/results.md
       - Scenarios: reference/scenarios.md
       - Runtime: reference/runtime.md
+      - ROS 2: reference/ros2.md
       - Fixed-time protocols: reference/fixedtime.md
       - Solvers: reference/solvers.md

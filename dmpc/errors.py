@@ -7,6 +7,8 @@ either.  Messages name the parameter, what was given and what was expected.
 
 from __future__ import annotations
 
+from solvers.errors import SettingsError, SolverNotFound
+
 
 class DMPCError(Exception):
     """Base class of every exception raised by :mod:`dmpc`."""
@@ -18,6 +20,21 @@ class DimensionError(DMPCError, ValueError):
 
 class ParameterError(DMPCError, ValueError):
     """A parameter is out of its admissible range (sign, bounds, finiteness...)."""
+
+
+class ParameterTypeError(ParameterError, TypeError):
+    """A parameter has the wrong type (a string where a number is wanted, a path that is not a path).
+
+    Both a :class:`ParameterError` (so a ``ValueError``) and a ``TypeError``.
+    """
+
+
+class UnknownSolverError(ParameterError, SolverNotFound):
+    """A solver backend that is unknown or not installed was asked for (also a :class:`solvers.SolverNotFound`)."""
+
+
+class SolverSettingsError(ParameterError, SettingsError):
+    """A solver setting is unknown or out of range (also a :class:`solvers.errors.SettingsError`)."""
 
 
 class GraphError(DMPCError, ValueError):
@@ -39,6 +56,18 @@ class SolverFailure(DMPCError, RuntimeError):
         super().__init__(message)
         self.problem = problem
         self.result = result
+
+
+class ResultFileError(DMPCError, OSError):
+    """A saved result is missing, incomplete, altered or inconsistent, or cannot be written (naming the file)."""
+
+
+class SaveConflictError(ResultFileError, FileExistsError):
+    """A save was refused because its target is taken.
+
+    Another save into the same directory is in progress, or the directory already holds a result (or other
+    files) and ``overwrite`` was not given.
+    """
 
 
 class DMPCWarning(UserWarning):

@@ -20,7 +20,7 @@ whole team at once, with every step vectorised over agents:
 5. the few that are left go to DAQP, warm-started from their previous working
    set.  An infeasible agent is flagged there, alone.
 
-That is the ``engine="numpy"`` path.  The default engine, where numba is available, is the
+That is the ``backend="numpy"`` path.  The default backend, where numba is available, is the
 compiled kernel of :mod:`solvers.kernel` (a warm-started dual active-set method per agent, in
 one compiled loop), with the same acceptance rule and the same answers.
 
@@ -39,13 +39,14 @@ is found, never which answer.
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import scipy.linalg
 
-from . import kernel
+from . import kernel, verify
 from .base import FAILED, INFEASIBLE, MAX_ITER, SOLVED, Solution
 from .daqp_backend import DEFAULT_SETTINGS as DAQP_SETTINGS
 from .errors import QPError
@@ -82,7 +83,10 @@ class BatchedSolution:
         Wall time of the whole call in seconds.
     stats : dict
         Counts per method (``unconstrained``, ``warm_hits``, ``enumerated``,
-        ``fallbacks``, ``infeasible``) and ``rounds`` (batched rounds run).
+        ``fallbacks``, ``infeasible``, ``recovered``, ``inaccurate``) and ``rounds`` (batched rounds run).
+    residuals : numpy.ndarray, shape (N, 3)
+        ``(primal, dual, complementarity)`` of each answer, checked after the solve
+        (:mod:`solvers.verify`); a status is ``"solved"`` only when they are within the tolerances.
     """
 
     z: np.ndarray
@@ -93,12 +97,14 @@ class BatchedSolution:
     method: np.ndarray
     solve_time: float
     stats: dict[str, int] = field(default_factory=dict)
+    residuals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     def solution(self, i: int) -> Solution:
         """Return agent ``i``'s result as a :class:`~solvers.base.Solution`."""
         return Solution(
             self.z[i].copy(), self.y[i].copy(), str(self.status[i]), int(self.iterations[i]),
-            self.solve_time / max(1, self.z.shape[0]), bool(self.found[i]), {"method": int(self.method[i])},
+            self.solve_time / max(1, self.z.shape[0]), bool(self.found[i]),
+            {"method": int(self.method[i]), **({"residuals": self.residuals[i].copy()} if self.residuals.size else {})},
         )  # fmt: skip
 
 
@@ -123,12 +129,15 @@ class BatchedQP:
         Absolute acceptance tolerances of a candidate on ``l <= Cz <= u`` and on the multiplier signs.
     daqp_settings : dict, optional
         Settings of the DAQP fallback.
-    engine : {"auto", "kernel", "numpy"}
+    backend : {"auto", "kernel", "numpy"}
         ``"kernel"``: the compiled dual active-set kernel of :mod:`solvers.kernel` (one compiled loop
         over the agents, warm-started working sets; ``max_rounds``, ``min_yield``,
         ``max_batch_active`` and ``daqp_settings`` then do not apply); ``"numpy"``: the vectorised
         enumeration described above, with DAQP for the rest; ``"auto"`` (default): the kernel when
-        numba is available.  :attr:`engine` says which one runs.
+        numba is available.  :attr:`backend` says which one runs.
+    engine : str, optional
+        Deprecated name of ``backend`` (the word "engine" now names :func:`dmpc.simulate`'s choice
+        between the per-agent loop and the array engine); accepted with a ``DeprecationWarning``.
 
     Notes
     -----
@@ -147,7 +156,8 @@ class BatchedQP:
         primal_tol: float = 1e-9,
         dual_tol: float = 1e-10,
         daqp_settings: dict[str, Any] | None = None,
-        engine: str = "auto",
+        backend: str = "auto",
+        engine: str | None = None,
     ):
         self.P = check_hessian(P)
         self.C = check_constraints(C, self.P.shape[0])
@@ -186,17 +196,28 @@ class BatchedQP:
         self._reg_eye = reg  # used only when a batch holds an exactly singular (dependent) active set
         self._daqp_settings = check("BatchedQP daqp_settings", daqp_settings or {}, daqp_schema())
         self._model: Any = None
-        if engine not in ENGINES:
-            raise QPError(f"engine must be one of {ENGINES}, got {engine!r}")
-        if engine == "kernel" and not kernel.AVAILABLE:
-            raise QPError("engine='kernel' needs numba, which is not available here; use engine='auto' or 'numpy'")
+        if engine is not None:
+            warnings.warn("BatchedQP(engine=...) is deprecated: use backend=... (same values)", DeprecationWarning, 2)
+            backend = engine
+        if backend not in BACKENDS:
+            raise QPError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if backend == "kernel" and not kernel.AVAILABLE:
+            raise QPError("backend='kernel' needs numba, which is not available here; use backend='auto' or 'numpy'")
         #: ``"kernel"`` (the compiled dual active-set kernel, :mod:`solvers.kernel`) or ``"numpy"``
         #: (enumeration + DAQP).
-        self.engine = "kernel" if engine == "auto" and kernel.AVAILABLE else ("numpy" if engine == "auto" else engine)
+        auto = "kernel" if kernel.AVAILABLE else "numpy"
+        self.backend = auto if backend == "auto" else backend
         self._kernel = None
-        if self.engine == "kernel":
+        if self.backend == "kernel":
             self._kernel = kernel.SharedKernel(self.P, self.C, primal_tol=self.primal_tol)
+        self._cond = self._kernel.cond if self._kernel is not None else float(kernel.exact_cond(self.P))
         self.reset()
+
+    @property
+    def engine(self) -> str:
+        """Deprecated name of :attr:`backend`."""
+        warnings.warn("BatchedQP.engine is deprecated: use BatchedQP.backend", DeprecationWarning, 2)
+        return self.backend
 
     def reset(self, N: int = 0) -> None:
         """Forget every agent's previous active set."""
@@ -374,14 +395,16 @@ class BatchedQP:
             Z[done] -= yd @ self._CPinv
             Y[done] = self._scatter(yd, l[done], u[done], lo[done], hi[done])
         # DAQP for the rest, warm-started from the previous working set (in original row numbering).
-        n_inf = 0
         if leftover.size:
             model = self._daqp_model(q, l, u)
             prev = self._act[leftover]
             sense = np.zeros((leftover.size, self.nc), dtype=np.int32)
             sense[:, self._first] = np.where(prev > 0, 1, np.where(prev < 0, 3, 0))
-            flags = np.empty(leftover.size, dtype=np.int64)
+            flags = np.full(leftover.size, -99, dtype=np.int64)  # -99: DAQP could not be set up (a failed member)
             for j, i in enumerate(leftover):
+                if model is None:
+                    Z[i], Y[i] = np.nan, np.nan
+                    continue
                 model.update(f=q[i], bupper=u[i], blower=l[i], sense=sense[j])
                 x, _, flag, info = model.solve()
                 flags[j] = flag
@@ -398,9 +421,23 @@ class BatchedQP:
                 status[bi] = np.where(bf == -1, INFEASIBLE, np.where(bf == -4, MAX_ITER, FAILED))
                 Z[bi] = np.nan
                 Y[bi] = np.nan
-                n_inf = int(np.sum(bf == -1))
-        stats.update(fallbacks=len(leftover), infeasible=int(n_inf))
-        return BatchedSolution(Z, Y, status, status == SOLVED, iters, method, time.perf_counter() - start, stats)
+        res = self._verify(q, l, u, Z, Y, status, method, stats)
+        stats.update(fallbacks=len(leftover), infeasible=int(np.sum(status == INFEASIBLE)))
+        return BatchedSolution(Z, Y, status, status == SOLVED, iters, method, time.perf_counter() - start, stats, res)
+
+    def _verify(self, q, l, u, Z, Y, status, method, stats) -> np.ndarray:
+        """Check the numpy engine's answers as the kernel's are checked (:func:`solvers.kernel.verify_batch`)."""
+        names = list(kernel.STATUS_NAMES)
+        code = np.array([names.index(str(s)) if str(s) in names else 3 for s in status], dtype=np.int64)
+        work = np.sign(np.nan_to_num(Y)).astype(np.int8)
+        cond = np.full(q.shape[0], self._cond)
+        res, how = kernel.verify_batch(self.P, q, self.C, l, u, Z, Y, code, work, cond, self.primal_tol,
+                                       verify.DUAL_TOL)  # fmt: skip
+        status[:] = kernel.STATUS_NAMES[code]
+        rec = np.flatnonzero(how) if how is not None else np.zeros(0, dtype=int)
+        method[rec] = FALLBACK
+        stats.update(recovered=int(rec.size), inaccurate=int(np.sum(code == 4)))
+        return res
 
     def _solve_kernel(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, start: float) -> BatchedSolution:
         """All members in one call of the compiled kernel, warm-started from their working sets."""
@@ -410,28 +447,45 @@ class BatchedQP:
         code = np.empty(N, dtype=np.int64)
         iters = np.zeros(N, dtype=np.int64)
         warm = self._work.any(axis=1)
-        self._kernel.solve_unchecked(np.ascontiguousarray(q), np.ascontiguousarray(l), np.ascontiguousarray(u),
-                                     self._work, Z, Y, code, iters)  # fmt: skip
+        q, l, u = np.ascontiguousarray(q), np.ascontiguousarray(l), np.ascontiguousarray(u)
+        fast = self._kernel.solve_unchecked(q, l, u, self._work, Z, Y, code, iters)
+        res, how = self._kernel.verify(q, l, u, Z, Y, code, self._work, fast)
         status = kernel.STATUS_NAMES[code].astype("<U17")
         found = code == 0
         active = self._work.any(axis=1)
         method = np.where(iters > 0, ENUMERATED, np.where(active & warm, WARM_SET, UNCONSTRAINED)).astype(np.int8)
+        n_rec = 0
+        if how is not None:
+            rec = np.flatnonzero(how)
+            method[rec] = FALLBACK
+            n_rec = int(rec.size)
         stats = {
             "unconstrained": int(np.sum(found & (method == UNCONSTRAINED))),
             "warm_hits": int(np.sum(found & (method == WARM_SET))), "enumerated": int(np.sum(found & (iters > 0))),
-            "rounds": 0, "fallbacks": 0, "infeasible": int(np.sum(code == 1)),
+            "rounds": 0, "fallbacks": n_rec, "infeasible": int(np.sum(code == 1)), "recovered": n_rec,
+            "inaccurate": int(np.sum(code == 4)),
         }  # fmt: skip
-        return BatchedSolution(Z, Y, status, found, iters, method, time.perf_counter() - start, stats)
+        return BatchedSolution(Z, Y, status, found, iters, method, time.perf_counter() - start, stats, res)
 
     def _daqp_model(self, q: np.ndarray, l: np.ndarray, u: np.ndarray) -> Any:
-        """Return the persistent DAQP model of the fallback (set up on first use)."""
+        """Return the persistent DAQP model of the fallback (set up on first use), ``None`` if DAQP refuses ``P``.
+
+        DAQP factorises ``P`` itself; on a Hessian it finds numerically singular its set-up fails
+        (exit flag < 0): the members that need it are then failed, and get the second try of
+        :func:`solvers.kernel.verify_batch`.
+        """
         if self._model is None:
             import daqp
 
-            self._model = daqp.Model()
-            self._model.setup(self.P, q[0], self.C, u[0], l[0])
-            self._model.settings = {**DAQP_SETTINGS, **self._daqp_settings}
-        return self._model
+            model = daqp.Model()
+            flag = model.setup(self.P, q[0], self.C, u[0], l[0])
+            code = flag[0] if isinstance(flag, tuple) else flag
+            if code is not None and int(code) < 0:
+                self._model = False
+            else:
+                model.settings = {**DAQP_SETTINGS, **self._daqp_settings}
+                self._model = model
+        return self._model or None
 
     def _take_pending(self) -> list[np.ndarray]:
         out, self._stall = self._stall, []
@@ -516,7 +570,7 @@ class BatchedBackend:
     name = "batched"
 
     def __init__(self, **settings: Any):
-        self.settings = check("batched", settings, BATCHED_SCHEMA)
+        self.settings = check_batched_settings(settings)
         if "daqp_settings" in self.settings:
             check("batched daqp_settings", self.settings["daqp_settings"], daqp_schema())
         self._bq: BatchedQP | None = None
@@ -538,14 +592,30 @@ class BatchedBackend:
         return sol
 
 
-#: Engines of :class:`BatchedQP`: ``"auto"`` takes the compiled kernel when numba is available.
-ENGINES = ("auto", "kernel", "numpy")
+#: Backends of :class:`BatchedQP`: ``"auto"`` takes the compiled kernel when numba is available.
+BACKENDS = ("auto", "kernel", "numpy")
+#: Deprecated name of :data:`BACKENDS`.
+ENGINES = BACKENDS
 
 #: Settings of the ``batched`` backend (the keyword arguments of :class:`BatchedQP`).
 BATCHED_SCHEMA = {
     "max_rounds": Setting("int", 0), "min_yield": Setting("float", 0.0, 1.0), "max_batch_active": Setting("int", 0),
     "primal_tol": Setting("float", 0.0, strict_low=True), "dual_tol": Setting("float", 0.0, strict_low=True),
-    "daqp_settings": Setting("mapping"), "engine": Setting("str", choices=ENGINES),
+    "daqp_settings": Setting("mapping"), "backend": Setting("str", choices=BACKENDS),
 }  # fmt: skip
+
+
+def check_batched_settings(settings: dict[str, Any]) -> dict[str, Any]:
+    """Check settings of the ``batched`` backend (:class:`BatchedQP`'s keywords) and return them.
+
+    The deprecated key ``engine`` is accepted as ``backend``, with a ``DeprecationWarning``.
+    """
+    if "engine" in settings:
+        warnings.warn("the 'batched' setting 'engine' is deprecated: use 'backend' (same values)", DeprecationWarning,
+                      3)  # fmt: skip
+        settings = dict(settings)
+        settings.setdefault("backend", settings.pop("engine"))
+    return check("batched", settings, BATCHED_SCHEMA)
+
 
 register(BackendInfo("batched", BatchedBackend, ("daqp",), "", "partial enumeration over cached active sets + DAQP"))
