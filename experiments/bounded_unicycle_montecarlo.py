@@ -32,8 +32,10 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
 import math
+import os
 import time
 import warnings
 from pathlib import Path
@@ -56,6 +58,13 @@ REFERENCES = {
     "circle": {"x0": (0.0, 0.0, 0.0, 0.2, 0.8), "radius": 1.5, "t_final": 40.0,
                "what": "thesis 5.4.2 leader circle, v_d = 0.2 m/s, omega_d = 0.8 rad/s (radius 0.25 m)"},
 }  # fmt: skip
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a sibling temporary file and one rename (no half-written file)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def draw_poses(rng: np.random.Generator, n: int, radius: float, centre: np.ndarray) -> np.ndarray:
@@ -129,7 +138,7 @@ def table(rows: list[dict[str, Any]], bounds: dict[str, dict[str, float]]) -> st
             fin = np.isfinite(st)
             lines.append(
                 f"| {name} | {'10 Hz' if mode == 'sampled' else 'continuous'} | {len(sel)} | {int(fin.sum())} | "
-                f"{np.median(st):.2f} | {np.max(st):.2f} | {np.max(ratio):.2f} | {bounds[name][mode]:.2f} | "
+                f"{np.median(st):.2f} | {np.max(st):.2f} | {np.max(ratio):.3f} | {bounds[name][mode]:.2f} | "
                 f"{max(r['peak_abs_v'] for r in sel):.3g} | {max(r['peak_abs_omega'] for r in sel):.3g} | "
                 f"{max(r['final_error'] for r in sel):.1e} |"
             )
@@ -197,16 +206,19 @@ def main(argv: list[str] | None = None) -> int:
                 bar.update(1)
     if bar:
         bar.close()
-    with open(out / "montecarlo.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    write_atomic(out / "montecarlo.csv", buf.getvalue())
     meta = {"script": "experiments/bounded_unicycle_montecarlo.py", "seed": args.seed, "n": args.n,
             "n_continuous": args.n_continuous, "tol": args.tol, "sample_period": T, "references": REFERENCES,
             "law": law.describe(), "set_bounds": bounds, "versions": versions(), "dmpc": dmpc.__version__}  # fmt: skip
-    (out / "montecarlo_meta.json").write_text(json.dumps(to_jsonable(meta), indent=2))
-    (out / "montecarlo_table.md").write_text(table(rows, bounds))
-    figure(rows, bounds, out / "montecarlo.png")
+    write_atomic(out / "montecarlo_meta.json", json.dumps(to_jsonable(meta), indent=2))
+    write_atomic(out / "montecarlo_table.md", table(rows, bounds))
+    tmp_png = out / ".montecarlo.png.tmp.png"
+    figure(rows, bounds, tmp_png)
+    os.replace(tmp_png, out / "montecarlo.png")
     print(table(rows, bounds))
     return 0
 

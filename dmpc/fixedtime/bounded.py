@@ -262,7 +262,7 @@ def as_chained(res: FixedTimeResult) -> FixedTimeResult:
     T = float(res.T) if res.T else 1.0
     u1 = (res.u[..., 1] - x[:-1, :, 4]) / T
     u2 = res.u[..., 0] - z[:-1, :, 2] * res.u[..., 1]
-    extras = {k: v for k, v in res.extras.items() if k != "estimate"}
+    extras = {k: v for k, v in res.extras.items() if k not in ("estimate", "reference_offset")}
     extras.update(state=x.copy(), leader_state=lead.copy(), estimate=zh)
     out = FixedTimeResult(
         t=res.t, y=z, u=np.stack([u1, u2], axis=-1), du=res.du, status=res.status, solve_time=res.solve_time,
@@ -659,6 +659,10 @@ class BoundedUnicycleProtocol(_BoundedBase):
         ref[:, :2] += off
         return ref
 
+    def reference_offset(self) -> np.ndarray:
+        """Offsets ``(delta_i, 0, 0, 0)`` (N, 5) of each follower's reference from the leader state."""
+        return np.column_stack([self.offsets, np.zeros((self.N, 3))])
+
     def describe(self) -> dict[str, Any]:
         """Parameters for the result metadata."""
         return {"protocol": self.name, **self.describe_law(), "network": self.net.to_dict(), "eps": self.eps,
@@ -702,6 +706,7 @@ class BoundedUnicycleProtocol(_BoundedBase):
         res = _engine_simulate(adapter, x, lx, t_final, ui, disturbance, xhat0, dt, sample_period, scheme,
                                rounds=rounds, **kwargs)  # fmt: skip
         res.meta["capped_steps"] = adapter.capped
+        res.extras["reference_offset"] = self.reference_offset()
         k_o = int(np.searchsorted(res.t, self.observer_time - 1e-12))
         k_o = min(k_o, res.t.size - 1)
         refs = self.references(np.broadcast_to(res.x_leader[k_o], (self.N, 5)))

@@ -343,6 +343,7 @@ class PathFrameLaw:
         # safety hand-backs (never taken inside the assumptions)
         new[(new == TRACK) & (np.abs(psi) > self.align_above)] = ALIGN
         new[(new != ESCAPE) & (kap != 0.0) & (m < self.core)] = ESCAPE
+        new[(new == ESCAPE) & (kap == 0.0)] = ALIGN  # a line has no centre to escape from (the reference straightened)
         # ----- escape: turn to the outward normal in place, then drive out
         esc = new == ESCAPE
         if np.any(esc):
@@ -365,7 +366,7 @@ class PathFrameLaw:
                 w[ali] = (nxt - err) / h  # in place: the path tangent at the projection does not move
             else:
                 law = self.align_gains[0] * np.sqrt(np.abs(err)) + self.align_gains[1] * np.abs(err) ** 1.5
-                w[ali] = -np.sign(err) * np.minimum(law, np.abs(err) / h, self.turn_rate * np.ones_like(err))
+                w[ali] = -np.sign(err) * np.minimum(np.minimum(law, np.abs(err) / h), self.turn_rate)
             v[ali] = 0.0
             idx = np.flatnonzero(ali)
             new[idx[np.abs(err + h * w[ali]) <= 1e-12]] = TRACK

@@ -129,9 +129,16 @@ class FixedTimeResult(SimulationResult):
         return float(tol if tol is not None else (self.meta.get("tol") or DEFAULT_TOL))
 
     def tracking_error(self, components: object = None) -> np.ndarray:
-        """Return ``max_c |x_i - x_0|`` per sample and follower, shape (K, N) (over ``components``, default all)."""
+        """Return ``max_c |x_i - r_i|`` per sample and follower, shape (K, N) (over ``components``, default all).
+
+        The reference ``r_i`` is the leader's state, plus ``extras["reference_offset"]`` (N, n) when the
+        followers keep a formation (offsets that add to the state, as the bounded protocol's world-frame ones).
+        """
         idx = slice(None) if components is None else np.atleast_1d(np.asarray(components, dtype=int))
-        return np.abs(self.x[:, :, idx] - self.x_leader[:, None, idx]).max(axis=2)
+        ref = self.x_leader[:, None, :]
+        if "reference_offset" in self.extras:
+            ref = ref + np.asarray(self.extras["reference_offset"], dtype=float)[None]
+        return np.abs(self.x[:, :, idx] - ref[..., idx]).max(axis=2)
 
     def estimation_error(self) -> np.ndarray:
         """Return ``max_c |xhat_i - x_0|`` per sample and follower, shape (K, N)."""
@@ -274,11 +281,14 @@ class FixedTimeResult(SimulationResult):
             value = self.meta.get(key)
             if value is not None and np.isfinite(float(value)):
                 marks.append((float(value), color, f"{text} = {float(value):.2f} s"))
+        offset = np.zeros((self.N, n))
+        if "reference_offset" in self.extras:
+            offset = np.asarray(self.extras["reference_offset"], dtype=float)
         for i in range(self.N):
             style = {"lw": 1, "color": f"C{i % 10}", "label": f"follower {i + 1}"}
             for c in range(n):
                 axes_e[c].plot(self.t, self.x_hat[:, i, c] - self.x_leader[:, c], **style)
-                axes_t[c].plot(self.t, self.x[:, i, c] - self.x_leader[:, c], **style)
+                axes_t[c].plot(self.t, self.x[:, i, c] - self.x_leader[:, c] - offset[i, c], **style)
             for c in range(m):
                 draw_steps(axes_u[c], self.t, self.u[:, i, c], **style)
         for c in range(n):

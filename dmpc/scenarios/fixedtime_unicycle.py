@@ -583,11 +583,14 @@ def circle_reference_chained(v: float = 0.3, radius: float = 1.0) -> tuple[np.nd
     return x_d(0.0), u_d, x_d
 
 
-#: Default runs of ``thesis-ch5-unicycle``: the bounded law under the limits (10 Hz with and without the plant's
-#: cap, continuous) and the thesis's Theorem 5 check on a reference that satisfies Assumption 5.
-CH5_DEFAULT = ("10Hz-saturated", "10Hz", "continuous", "thesis-continuous-assumption5")
-#: Also available: the bounded law's explicit scheme and the thesis's tracker (2.54) on the line-plus-circle path.
-CH5_VARIANTS = (*CH5_DEFAULT, "10Hz-saturated-explicit", "thesis-10Hz-saturated", "thesis-10Hz", "thesis-continuous")
+#: Default runs of ``thesis-ch5-unicycle``, all under the limits: the bounded law at 10 Hz with and without the
+#: plant's cap and in continuous time on the 5.4.1 path, and in continuous time on the circle of the path driven
+#: from the origin at once (a reference that satisfies Assumption 5).
+CH5_DEFAULT = ("10Hz-saturated", "10Hz", "continuous", "continuous-assumption5")
+#: Also available: the bounded law's explicit scheme; the thesis's tracker (2.54) (unbounded) on the
+#: Assumption 5 reference (Theorem 5's check) and on the line-plus-circle path.
+CH5_VARIANTS = (*CH5_DEFAULT, "10Hz-saturated-explicit", "thesis-continuous-assumption5", "thesis-10Hz-saturated",
+                "thesis-10Hz", "thesis-continuous")  # fmt: skip
 
 
 def _ch5_measures(res: FixedTimeResult, tol: float, v_cmd: np.ndarray, omega: np.ndarray) -> dict[str, float]:
@@ -633,10 +636,11 @@ def run_ch5(**p: Any) -> dict[str, FixedTimeResult]:
       path-frame law (:class:`~dmpc.fixedtime.BoundedUnicycleTracking`, default gains): at 10 Hz with
       the plant clipping ``|v| <= v_max``, ``|omega| <= omega_max`` (it never has to) and without,
       in continuous time (step ``dt``), and its explicit scheme;
+    * ``continuous-assumption5`` -- the bounded law in continuous time on the circle of the path driven
+      from the origin at once (``omega_d = v_ref / radius != 0``, Assumption 5 holds);
     * ``thesis-continuous-assumption5`` -- the thesis's tracker (2.54)-(2.56) (``alpha1 = beta1 = 20``,
-      ``alpha2 = beta2 = 10``, ``a = b = 1``) in continuous time on the circle of the path driven from
-      the origin at once (:func:`circle_reference_chained`: ``omega_d != 0``, Assumption 5 holds),
-      to be compared with Theorem 5's ``T = 5.06 s``;
+      ``alpha2 = beta2 = 10``, ``a = b = 1``, no limits) in continuous time on that circle
+      (:func:`circle_reference_chained`), to be compared with Theorem 5's ``T = 5.06 s``;
     * ``thesis-10Hz-saturated``, ``thesis-10Hz``, ``thesis-continuous`` -- that tracker on the 5.4.1
       path (the line violates Assumption 5), at 10 Hz capped at ``v_max`` and not, and continuous.
 
@@ -672,7 +676,11 @@ def run_ch5(**p: Any) -> dict[str, FixedTimeResult]:
             if not v.startswith("thesis"):
                 tr_b = BoundedUnicycleTracking(saturate="saturated" in v, v_max=float(p["v_max"]),
                                                omega_max=float(p["omega_max"]))  # fmt: skip
-                lx0, acc = line_circle_accelerations(p["v_ref"], p["radius"], p["t_line"])
+                if v.endswith("assumption5"):  # the circle from the origin at once: omega_d = v / radius throughout
+                    lx0 = np.array([0.0, 0.0, 0.0, p["v_ref"], p["v_ref"] / p["radius"]])
+                    acc = None
+                else:
+                    lx0, acc = line_circle_accelerations(p["v_ref"], p["radius"], p["t_line"])
                 raw = tr_b.simulate(np.concatenate([pose0, [0.0, 0.0]]), lx0, p["t_final"], leader_input=acc,
                                     scheme="explicit" if v.endswith("explicit") else "implicit", **kw)  # fmt: skip
                 res = as_chained(raw)

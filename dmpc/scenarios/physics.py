@@ -771,7 +771,8 @@ def run_track(**p: Any) -> dict[str, Any]:
                 _finish(res, kind, mj, res.extras["pose"], res.extras["leader_pose"][:, None, :2], model=_model(p),
                         scenario="physics-track", controller_name="fixed-time", warnings=msgs,
                         law="bounded path-frame tracker, consistent discretisation, 10 Hz, |v| <= v_max, "
-                        "|omega| <= omega_max, |dv| <= dv_max and |domega| <= domega_max per step (the NMPC's rate bounds)")  # fmt: skip
+                        "|omega| <= omega_max, |dv| <= dv_max and |domega| <= domega_max per step "
+                        "(the NMPC's rate bounds)")  # fmt: skip
             else:
                 xd0, ud = reference_line_circle(t_final, p["v_ref"], p["radius"], p["t_line"])
                 msgs = []
@@ -902,6 +903,7 @@ def run_leader_follower(**p: Any) -> dict[str, Any]:
 
                     xs0 = np.column_stack([x0, np.zeros((x0.shape[0], 2))])
                     res, mj = _bounded_run(p, kind, agent, proto, xs0, steps, leader_state, adj, pin, label)
+                res.extras["reference_offset"] = proto.reference_offset()  # the formation: errors to leader + offset
                 k_o = min(int(np.ceil(proto.observer_time / T - 1e-9)), res.t.size - 1)
                 res.meta.update(_bounded_bound(proto, xs0, proto.references(np.tile(res.leader[k_o], (x0.shape[0], 1))),
                                                res.leader, T))  # fmt: skip

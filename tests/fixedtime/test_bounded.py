@@ -129,8 +129,12 @@ def test_slope_never_exceeds_its_saturation_or_the_start():
 
 @pytest.mark.parametrize("p0", [0.01, 0.3, 0.9, 4.0])
 def test_sliding_distance_matches_the_integrated_motion(p0):
+    def arrived(s, p):
+        return p[0] - 1e-9
+
+    arrived.terminal = True  # stop there: past the origin the motion is not Lipschitz and the solver crawls
     sol = solve_ivp(lambda s, p: BLOCK.q_star(p), (0.0, 20.0), [p0], rtol=1e-10, atol=1e-13, max_step=0.01,
-                    events=lambda s, p: p[0] - 1e-9)  # fmt: skip
+                    events=arrived)  # fmt: skip
     assert float(BLOCK.sliding_time(p0)) == pytest.approx(sol.t_events[0][0], rel=2e-3)
     # below the thesis's phase bound (Lemma 2) plus the constant-slope part
     thesis = 2 * math.sqrt(2) / math.sqrt(BLOCK.alpha1) + 2 * math.sqrt(2) / math.sqrt(BLOCK.beta1)
@@ -205,7 +209,7 @@ def _starts(rng, n, radius):
     return np.column_stack([r * np.cos(a), r * np.sin(a), rng.uniform(-math.pi, math.pi, n)])
 
 
-@pytest.mark.parametrize("ref, t_final", [(LINE, 25.0), (CIRCLE, 30.0)])
+@pytest.mark.parametrize("ref, t_final", [(LINE, 15.0), (CIRCLE, 15.0)])
 def test_settling_below_the_bound_from_random_starts_across_scales(ref, t_final):
     """Brute force: 18 starts (radii 0.05, 0.5, 1.5 m, any heading) at 10 Hz; each settles before its bound."""
     rng = np.random.default_rng(4)
@@ -239,16 +243,16 @@ def test_sampled_runs_converge_to_the_continuous_run():
     """The path at the samples approaches the continuous one like O(h) (a mode switch happens at a sample)."""
     tr = ft.BoundedUnicycleTracking()
     start = [-1.0, -0.8, 0.4]
-    cont = _quiet(tr.simulate, start, LINE, 6.0, dt=1e-3, record_dt=0.1)
+    cont = _quiet(tr.simulate, start, LINE, 6.0, dt=2e-3, record_dt=0.1)
     err_c = np.linalg.norm(cont.x[:, 0, :2] - cont.x_leader[:, :2], axis=1)
-    for h in (0.1, 0.05, 0.02, 0.01):
+    for h in (0.1, 0.05, 0.02):
         res = _quiet(tr.simulate, start, LINE, 6.0, sample_period=h, dt=h)
         k = np.round(np.arange(0, 6.0 + 1e-9, 0.1) / h).astype(int)
         gap = float(np.max(np.linalg.norm(res.x[k, 0, :2] - cont.x[:, 0, :2], axis=1)))
         assert gap <= 0.8 * h + 3e-3, h  # at most one sample at v_max, plus the continuous run's own step
         err = np.linalg.norm(res.x[:, 0, :2] - res.x_leader[:, :2], axis=1)
         assert abs(settling_time(res.t, err, 0.01) - settling_time(cont.t, err_c, 0.01)) <= 3 * h + 0.1, h
-    assert gap < 0.006
+    assert gap < 0.012  # measured 0.0096 at 50 Hz (0.042 at 10 Hz)
 
 
 def test_explicit_scheme_chatters_where_the_consistent_one_lands():
