@@ -511,6 +511,9 @@ class BoundedUnicycleTracking(_BoundedBase):
         res = _engine_simulate(adapter, x, lx, t_final, ui, disturbance, np.broadcast_to(lx, x.shape), dt,
                                sample_period, scheme, **kwargs)  # fmt: skip
         res.meta["capped_steps"] = adapter.capped
+        # no observer: each robot knows its reference at every sample (the engine's record of the broadcast
+        # runs one sample ahead, which would read as an estimation error of v_d h)
+        res.extras["estimate"] = np.broadcast_to(res.x_leader[:, None, :], res.x.shape).copy()
         return self._finish(res, np.broadcast_to(lx, x.shape), x, sample_period)
 
 

@@ -168,8 +168,9 @@ class PathFrameLaw:
         k2 sig(e)^(3/2))`` on the heading error ``e`` (its exact flow over a sample: the heading
         lands on its target in finite time, decelerating smoothly).
     accel_max : float or None
-        Slew limit of the commanded speed, m/s^2 (``|v_k - v_{k-1}| <= accel_max h``; default none:
-        the kinematic law).  It delays the bound by ``v_max / accel_max`` per change of mode.
+        Slew limit of the commanded speed while tracking, m/s^2 (``|v_k - v_{k-1}| <= accel_max h``
+        before the turn-rate cap, which may still lower ``v`` faster, as the switch to the align and
+        escape modes does; default none: the kinematic law).
     alpha_max : float or None
         Slew limit of the commanded turn rate, rad/s^2 (default none).  Like ``accel_max``, a choice
         for a physical robot (its wheels' acceleration); not covered by the proof.

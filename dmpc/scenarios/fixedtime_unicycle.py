@@ -320,7 +320,8 @@ def figures_ch5(results: Mapping[str, FixedTimeResult]) -> dict[str, Any]:
     fig.suptitle("Position error of every run (against its own reference)")
     figs["errors"] = fig
     if a5:
-        figs["theorem5"] = _fig_errors(a5, "Theorem 5 on a reference with omega_d != 0 (Assumption 5), continuous")
+        figs["theorem5"] = _fig_errors(a5, "Continuous runs on the circle (omega_d != 0: Assumption 5 holds); "
+                                       "Theorem 5's bound 5.06 s is the thesis law's")  # fmt: skip
     return figs
 
 

@@ -771,8 +771,9 @@ def run_track(**p: Any) -> dict[str, Any]:
                 _finish(res, kind, mj, res.extras["pose"], res.extras["leader_pose"][:, None, :2], model=_model(p),
                         scenario="physics-track", controller_name="fixed-time", warnings=msgs,
                         law="bounded path-frame tracker, consistent discretisation, 10 Hz, |v| <= v_max, "
-                        "|omega| <= omega_max, |dv| <= dv_max and |domega| <= domega_max per step "
-                        "(the NMPC's rate bounds)")  # fmt: skip
+                        "|omega| <= omega_max, |domega| <= domega_max per step, speed increases <= dv_max per "
+                        "step (the NMPC's rate bounds; the turn-rate cap and the mode switches may lower v "
+                        "faster)")  # fmt: skip
             else:
                 xd0, ud = reference_line_circle(t_final, p["v_ref"], p["radius"], p["t_line"])
                 msgs = []
@@ -911,8 +912,9 @@ def run_leader_follower(**p: Any) -> dict[str, Any]:
                 _finish(res, kind, mj, res.extras["pose"], target, model=_model(p), scenario="physics-leader-follower",
                         controller_name="fixed-time", warnings=msgs, offsets=offsets.tolist(),
                         law="bounded path-frame consensus: observer (2.66) on (x, y, theta, v, omega), 30 exchange "
-                        "rounds, consistent discretisation, 10 Hz, |v| <= v_max, |omega| <= omega_max, |dv| <= dv_max, "
-                        "|domega| <= domega_max per step (the NMPC's rate bounds)",
+                        "rounds, consistent discretisation, 10 Hz, |v| <= v_max, |omega| <= omega_max, "
+                        "|domega| <= domega_max per step, speed increases <= dv_max per step (the NMPC's rate "
+                        "bounds; the turn-rate cap and the mode switches may lower v faster)",
                         observer_time=proto.observer_time,
                         leader_description=f"circle, v = {v} m/s, omega = {w} rad/s")  # fmt: skip
             else:

@@ -60,6 +60,7 @@ def test_ch5_rows_settle_at_10hz_under_the_limits(variant):
     v, w = res.extras["state"][1:, 0, 3], res.extras["state"][1:, 0, 4]  # the commands the robot received
     _within_limits(v, w)
     assert row["peak_abs_v"] == pytest.approx(np.max(np.abs(v))) and row["peak_abs_omega"] <= OMEGA_MAX
+    assert res.observer_settling_time(tol) == 0.0  # a tracker has no observer: it knows its reference exactly
 
 
 def test_ch5_defaults_keep_the_capped_label_and_every_row_within_the_limits():
