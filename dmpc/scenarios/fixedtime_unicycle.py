@@ -320,8 +320,7 @@ def figures_ch5(results: Mapping[str, FixedTimeResult]) -> dict[str, Any]:
     fig.suptitle("Position error of every run (against its own reference)")
     figs["errors"] = fig
     if a5:
-        figs["theorem5"] = _fig_errors(a5, "Continuous runs on the circle (omega_d != 0: Assumption 5 holds); "
-                                       "Theorem 5's bound 5.06 s is the thesis law's")  # fmt: skip
+        figs["theorem5"] = _fig_errors(a5, "Continuous runs on the circle (omega_d != 0: Assumption 5 holds)")
     return figs
 
 
