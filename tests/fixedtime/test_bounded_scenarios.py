@@ -63,6 +63,16 @@ def test_ch5_rows_settle_at_10hz_under_the_limits(variant):
     assert res.observer_settling_time(tol) == 0.0  # a tracker has no observer: it knows its reference exactly
 
 
+def test_ch5_continuous_row_settles_within_the_limits():
+    """The issue's continuous row commanded 2.5e4 m/s; the bounded law in continuous time stays within the limits."""
+    res = _quiet(scenarios.run, "thesis-ch5-unicycle", t_final=9.0, dt=5e-3, variants=["continuous"])["continuous"]
+    pose = res.extras["state"][:, 0, :3]
+    ref, _ = chained_to_pose(res.x_leader)
+    err = np.hypot(pose[:, 0] - ref[:, 0], pose[:, 1] - ref[:, 1])
+    assert settling_time(res.t, err, 0.01) <= min(8.0, res.meta["settling_bound"]) and err[-1] < 1e-6
+    _within_limits(res.extras["state"][1:, 0, 3], res.extras["state"][1:, 0, 4])
+
+
 def test_ch5_defaults_keep_the_capped_label_and_every_row_within_the_limits():
     spec = scenarios.get("thesis-ch5-unicycle")
     default = next(p.default for p in spec.params if p.name == "variants")
