@@ -11,6 +11,7 @@
     dmpc fleet record FILE --out DIR            # the recorder alone
     dmpc fleet keys FILE                        # the fleet's credentials
     dmpc agent FILE --id K                      # one agent of a fleet file (what a robot runs)
+    dmpc fleet demo [--nmpc] [--compare]        # a built-in team, one process per agent (no fleet file)
     dmpc ros2 up FLEET --steps N --out DIR --sim   # a ROS 2 fleet (docs/ros2.md): robot, agent, record, up
 
 Exit codes: 0 success, 1 runtime failure, 2 usage error (unknown scenario,
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import contextlib
 import csv
 import inspect
 import math
@@ -119,7 +121,7 @@ def _parser() -> argparse.ArgumentParser:
         "e.g. steps=300, 'Hp=[3,6]', Q=2.0, solver=daqp",
     )
     run.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                     help="progress bars (default: only on a terminal)")  # fmt: skip
+                     help="progress bars (default: bars on a terminal, else a line every 10 s)")  # fmt: skip
     run.add_argument("--format", choices=("csv", "parquet"), default="csv", help="table format of saved arrays")
     run.add_argument("--no-figures", action="store_true", help="do not draw PNG figures")
     run.add_argument("--overwrite", action="store_true", help="replace the results of an earlier run in DIR")
@@ -156,7 +158,7 @@ def _fleet_common(p: argparse.ArgumentParser, *, auto: bool = False) -> None:
 
 
 def _fleet_parsers(sub: Any) -> None:
-    """Add ``fleet`` (``up``, ``record``, ``keys``) and ``agent`` (run by :mod:`dmpc.runtime.commands`)."""
+    """Add ``fleet`` (``up``, ``record``, ``keys``, ``demo``, ``member``) and ``agent`` (``dmpc.runtime.commands``)."""
     fleet = sub.add_parser("fleet", help="run a fleet file: every agent and a recorder, the recorder, credentials")
     fsub = fleet.add_subparsers(dest="fleet_command", metavar="ACTION")
     fsub.required = True
@@ -165,7 +167,7 @@ def _fleet_parsers(sub: Any) -> None:
     up.add_argument("--out", type=Path, default=None, help="output directory (default results/fleets/NAME)")
     up.add_argument("--overwrite", action="store_true", help="replace an earlier run in --out")
     up.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                    help="show each agent's step (default: on a terminal; else a line every 2 s)")  # fmt: skip
+                    help="each agent's step (default: yes; redrawn on a terminal, else a line every 2 s)")  # fmt: skip
     rec = fsub.add_parser("record", help="run the recorder of FILE alone (restart it on the same --out to resume)")
     _fleet_common(rec)
     rec.add_argument("--out", type=Path, required=True, help="output directory (record, journal, run.mcap)")
@@ -175,12 +177,43 @@ def _fleet_parsers(sub: Any) -> None:
     _fleet_endpoints(keys)
     keys.add_argument("--out", type=Path, default=None, help="credentials directory (default: [security] keys)")
     keys.add_argument("--overwrite", action="store_true", help="replace existing credentials")
+    demo = fsub.add_parser(
+        "demo",
+        help="run a built-in team as one process per agent (no fleet file): latencies, ages, --compare",
+        description="Run a built-in team with dmpc.runtime.run_fleet, one OS process per agent and a recorder, "
+        "and print the latencies, the message ages and the final outputs. Default: 4 single integrators on "
+        "the switching graphs of thesis chapter 3 (other counts: a ring); --nmpc: unicycles on a ring.",
+    )
+    _demo_arguments(demo)
+    member = fsub.add_parser("member", help="run one member of a run_fleet launch from the config file it wrote")
+    member.add_argument("config", metavar="CONFIG", type=Path, help="member config (JSON) written by the launcher")
     agent = sub.add_parser("agent", help="run one agent (or the leader) of a fleet file: what a robot runs")
     _fleet_common(agent)
     agent.add_argument("--id", dest="member", required=True, help="agent index, or 'leader'")
     agent.add_argument("--checkpoint", type=Path, default=None, help="state file, written after every step")
     agent.add_argument("--resume", action="store_true", help="rejoin a running fleet from --checkpoint")
     agent.add_argument("--record", type=Path, default=None, help="also write the agent's own record (.npz)")
+
+
+def _demo_arguments(p: argparse.ArgumentParser) -> None:
+    """Add the options of ``dmpc fleet demo`` (those of the deprecated ``python -m dmpc.runtime fleet``)."""
+    p.add_argument("--nmpc", action="store_true", help="unicycle NMPC agents (CasADi) on a ring instead")
+    p.add_argument("--agents", type=int, default=3, help="number of unicycles with --nmpc (default 3)")
+    p.add_argument("--x0", default="50,-35,60,-200", help="comma-separated initial positions (default thesis ch. 3)")
+    p.add_argument("--steps", type=int, default=30, help="number of steps (default 30)")
+    p.add_argument("--Hp", type=int, default=6, help="prediction horizon, also of the NMPC (default 6)")
+    p.add_argument("--Hu", type=int, default=2, help="control horizon (default 2)")
+    p.add_argument("--T", type=float, default=0.1, help="sampling period in s (default 0.1)")
+    p.add_argument("--solver", default=None, help="QP backend (the controller's default, OSQP, when omitted)")
+    p.add_argument("--mode", choices=("sync", "async"), default="sync", help="lockstep or free-running steps")
+    p.add_argument("--period", type=float, default=None, help="seconds per step (required for async)")
+    p.add_argument("--timeout", type=float, default=2.0, help="seconds an agent waits for a neighbour (default 2)")
+    p.add_argument("--max-age", type=int, default=None, help="oldest neighbour state used, in steps")
+    p.add_argument("--crash", action="append", default=[], metavar="AGENT:STEP", help="agent AGENT exits at STEP")
+    p.add_argument("--stall", action="append", default=[], metavar="AGENT:STEP:SECONDS",
+                   help="agent AGENT sleeps SECONDS at STEP")  # fmt: skip
+    p.add_argument("--compare", action="store_true", help="also run dmpc.simulate and print the difference")
+    p.add_argument("--out", default=None, help="save the result to this directory")
 
 
 def _cmd_fleet(args: argparse.Namespace) -> int:
@@ -286,23 +319,44 @@ def _summary_row(result: Any) -> dict[str, Any]:
     extra = meta.get("summary_extra") or {}
     if isinstance(extra, dict):
         row.update(extra)
+    T = getattr(result, "T", None)
+    if isinstance(T, (int, float)) and math.isfinite(T) and T > 0:
+        row = {k: _on_grid(v, float(T)) if k.endswith("_s") else v for k, v in row.items()}
     return row
+
+
+def _on_grid(value: Any, T: float) -> Any:
+    """Write a time on the sampling grid at the grid's precision: 6.300000000000001 -> 6.3 for T = 0.1.
+
+    A value off the grid (a wall time), an infinite or a non-float one is returned as it is.
+    """
+    if not isinstance(value, float) or not math.isfinite(value):
+        return value
+    k = round(value / T)
+    if abs(value - k * T) > 1e-9 * max(1.0, abs(value)):
+        return value
+    decimals = len(repr(T).split(".")[1]) if "." in repr(T) and "e" not in repr(T) else 12
+    return round(k * T, min(decimals, 12))
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from . import scenarios
+    from .progress import pipe_lines
 
     if args.name not in scenarios.names():
         raise UsageError(f"unknown scenario {args.name!r}; known scenarios: {', '.join(scenarios.names())}")
     scenario = scenarios.get(args.name)
     overrides = dict(_typed_override(scenario, text) for text in args.overrides)
-    if args.progress is not None and any(p.name == "progress" for p in scenario.params):
-        overrides.setdefault("progress", args.progress)
+    # on a terminal: the bars; on a pipe or into a file: a line every few seconds (dmpc.progress)
+    on_pipe = args.progress is None and not sys.stderr.isatty()
+    if any(p.name == "progress" for p in scenario.params) and (args.progress is not None or on_pipe):
+        overrides.setdefault("progress", True if on_pipe else args.progress)
     out = Path(args.out) if args.out is not None else Path("results") / args.name
     if out.exists() and any(out.iterdir()) and not args.overwrite:
         raise UsageError(f"{out} already holds results; pass --overwrite to replace them, or --out DIR")
     try:
-        results = scenario.run(**overrides)
+        with pipe_lines() if on_pipe and overrides.get("progress") else contextlib.nullcontext():
+            results = scenario.run(**overrides)
     except (TypeError, ValueError) as exc:
         if overrides:
             raise UsageError(f"scenario {args.name!r} rejected the overrides {overrides}: {exc}") from exc
@@ -336,9 +390,27 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     # one table per result kind, only the columns that apply, each with its definition
     print(format_summary(results))
+    for line in _never_settled(results, rows):
+        print(line)
     if figures:
         print("figures: " + ", ".join(p.name for p in figures))
     return 0
+
+
+def _never_settled(results: dict[str, Any], rows: list[dict[str, Any]]) -> list[str]:
+    """Return a note per result that never settled: what ``inf`` means, and why (``meta["settling_note"]``)."""
+    notes = []
+    for (label, result), row in zip(results.items(), rows):
+        settling = row.get("settling_time_s")
+        if not (isinstance(settling, float) and math.isinf(settling)):
+            continue
+        t = getattr(result, "t", None)
+        end = f" ({float(t[-1]):.4g} s)" if t is not None and len(t) else ""
+        why = (getattr(result, "meta", {}) or {}).get("settling_note")
+        notes.append(f"note: {label} never settled: it did not reach and stay within tol = {_fmt(row.get('tol'))} "
+                     f"by the end of the run{end}, so settling_time_s is inf"
+                     + (f"; {why}" if why else "; see its figure and summary.csv"))  # fmt: skip
+    return notes
 
 
 # ---------------------------------------------------------------------------- bench
