@@ -6,7 +6,7 @@
 >>> res = dmpc.simulate(mpc, graphs.periodic(graphs.thesis_ch3_switching()), [[50], [-35], [60], [-200]], steps=200)
 
 The pieces: a :class:`Controller` per agent (:class:`CondensedMPC`,
-:class:`UnicycleNMPC`, the fixed-time laws of :mod:`dmpc.controllers.fixedtime`),
+:class:`UnicycleNMPC`, the fixed-time laws of :mod:`dmpc.fixedtime.agents`),
 a :class:`Plant` that moves the agents, a :class:`Transport` that carries their
 messages, and one loop, :func:`simulate`, that returns a :class:`SimulationResult`
 (:func:`load` reads any saved one back).

@@ -12,7 +12,7 @@ protocols, 30 for the unicycle); the same with one exchange per sample
 (``sampled-implicit-one-exchange``, ``rounds=1``); and 10 Hz sampled data with
 the explicit (forward-Euler) digital law of the thesis (``sampled-explicit``,
 one exchange: more rounds change nothing there).  The sampled modes run every
-follower as an agent of :mod:`dmpc.controllers.fixedtime` in :func:`dmpc.simulate`
+follower as an agent of :mod:`dmpc.fixedtime.agents` in :func:`dmpc.simulate`
 (recorded at the samples).  The measured settling time (last entry into the
 tolerance band, :func:`dmpc.metrics.settling_time`) is compared with the bound;
 the sampled linear protocols are also measured against their lag band
@@ -477,7 +477,7 @@ def main(argv: list[str] | None = None) -> int:
         "kept_rows_note": "rows of the other modes read back from the previous montecarlo.csv (--merge)"
         if kept
         else None,
-        "sampled_mode": "followers as agents of dmpc.controllers.fixedtime in dmpc.simulate, exchanging "
+        "sampled_mode": "followers as agents of dmpc.fixedtime.agents in dmpc.simulate, exchanging "
         "their provisional estimates `rounds` times per sample (dmpc.strategies.ExchangeRounds)",
         "rounds": {c.name: {m: mode_rounds(c, m) for m in MODES if m != "continuous"} for c in cases},
         "band_tolerances": {c.name: {m: band_tolerance(c, m) for m in MODES if m != "continuous"} for c in cases},

@@ -15,7 +15,7 @@ Methods
   gains (``alpha = beta = 1``, ``a_i = 1``, ``T_o = 5 s``), continuous time,
   and sampled at 10 Hz with the explicit (thesis Algorithm 2) and the implicit
   (Acary-Brogliato) discretisation: every follower an agent of
-  :mod:`dmpc.controllers.fixedtime` in :func:`dmpc.simulate`, recorded at the
+  :mod:`dmpc.fixedtime.agents` in :func:`dmpc.simulate`, recorded at the
   samples; the implicit law with the protocol's default 3 exchange rounds per
   sample (Jacobi sweeps of its implicit observer step) and with one exchange
   per sample (``rounds=1``, what the DMPC agents and the thesis's robots do);

@@ -15,12 +15,6 @@ import networkx as nx
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: Known exception, to be dropped once the fixed-time packages are merged into one
-#: (``dmpc.fixedtime`` and ``dmpc.controllers.fixedtime``, and the fixed-time scenario that reuses the
-#: unicycle NMPC scenario's setup): a group is tolerated only while one of its modules has "fixedtime"
-#: in its name.
-KNOWN_FIXEDTIME = "fixedtime"
-
 
 def modules(root: Path, packages: tuple[str, ...] = ("dmpc", "solvers")) -> dict[str, Path]:
     """Map the dotted name of every module of ``packages`` under ``root`` to its file."""
@@ -109,8 +103,22 @@ def test_finder_sees_deferred_imports_and_skips_type_checking(tmp_path):
     assert groups == [["pkg.a", "pkg.b"], ["pkg.sub.f", "pkg.sub.g"]]
 
 
-def test_no_import_cycles_outside_the_fixed_time_packages():
+def test_no_import_cycles_at_run_time():
+    """The project's modules import each other without a loop (the fixed-time agents live in dmpc.fixedtime)."""
     groups = cycle_groups(ROOT)
-    assert groups, "the fixed-time group is still expected here: drop KNOWN_FIXEDTIME once it is gone"
-    unexpected = [g for g in groups if not any(KNOWN_FIXEDTIME in m for m in g)]
-    assert unexpected == [], "import cycles: " + "; ".join(" <-> ".join(g) for g in unexpected)
+    assert groups == [], "import cycles: " + "; ".join(" <-> ".join(g) for g in groups)
+
+
+def test_the_old_path_of_the_fixed_time_agents_still_imports_with_a_warning():
+    import importlib
+    import sys
+
+    import pytest
+
+    sys.modules.pop("dmpc.controllers.fixedtime", None)
+    with pytest.warns(DeprecationWarning, match="dmpc.fixedtime.agents"):
+        old = importlib.import_module("dmpc.controllers.fixedtime")
+    from dmpc.fixedtime import agents
+
+    assert old.LinearFixedTimeAgent is agents.LinearFixedTimeAgent
+    assert old.UnicycleTrackingAgent is agents.UnicycleTrackingAgent

@@ -2,7 +2,8 @@
 
 - :class:`~dmpc.controllers.mpc.CondensedMPC`: condensed linear MPC, incremental (Delta-u) or positional;
 - :class:`~dmpc.controllers.nmpc.UnicycleNMPC`: CasADi/IPOPT NMPC of a unicycle (``nmpc`` extra);
-- :mod:`~dmpc.controllers.fixedtime`: the thesis's fixed-time protocols as sampled-data agents.
+- :mod:`~dmpc.fixedtime.agents`: the thesis's fixed-time protocols as sampled-data agents
+  (``dmpc.controllers.fixedtime``, the former path, still imports with a deprecation warning).
 
 :func:`build` rebuilds a controller from its :meth:`~Controller.describe` spec
 (how the runtime's processes and fleet files get theirs).
@@ -10,27 +11,17 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 from ..errors import DMPCError, ParameterError
 from .contract import Controller, Inbox, Plan, StepInfo
 from .mpc import CondensedMPC
 from .nmpc import UnicycleNMPC
+from .registry import BUILDERS as _BUILDERS
+from .registry import register_builder
 
 __all__ = ["CondensedMPC", "Controller", "Inbox", "Plan", "StepInfo", "UnicycleNMPC", "build", "register_builder"]
-
-_BUILDERS: dict[str, Callable[[Mapping[str, Any]], Controller]] = {}
-
-
-def register_builder(type_name: str) -> Callable[[Callable[[Mapping[str, Any]], Controller]], Any]:
-    """Return a decorator: ``build({"type": type_name, ...})`` calls the decorated function."""
-
-    def decorator(fn: Callable[[Mapping[str, Any]], Controller]) -> Callable[[Mapping[str, Any]], Controller]:
-        _BUILDERS[type_name] = fn
-        return fn
-
-    return decorator
 
 
 def build(spec: Mapping[str, Any]) -> Controller:
@@ -65,4 +56,5 @@ def build(spec: Mapping[str, Any]) -> Controller:
 
 
 def _load_builtin() -> None:
-    from . import builders, fixedtime  # noqa: F401  (register the built-in kinds)
+    from ..fixedtime import agents  # noqa: F401  (register the built-in kinds)
+    from . import builders  # noqa: F401

@@ -7,9 +7,9 @@ from typing import Any
 
 from ..errors import ParameterError, ParameterTypeError
 from ..models import LinearModel, double_integrator, single_integrator
-from . import register_builder
 from .mpc import CondensedMPC
 from .nmpc import UnicycleNMPC
+from .registry import register_builder
 
 _MPC_KEYS = {"type", "form", "Hp", "Hu", "model", "Q", "R", "Qf", "S", "u_bounds", "du_bounds", "x_bounds",
              "soft_state", "soft_penalty", "solver_settings", "nz", "nc"}  # fmt: skip

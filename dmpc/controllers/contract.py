@@ -2,7 +2,7 @@
 
 Every controller kind (:class:`~dmpc.controllers.mpc.CondensedMPC` in both
 forms, :class:`~dmpc.controllers.nmpc.UnicycleNMPC`, the sampled-data
-fixed-time agents of :mod:`dmpc.controllers.fixedtime`) implements
+fixed-time agents of :mod:`dmpc.fixedtime.agents`) implements
 :class:`Controller`; the loop (:func:`dmpc.simulate`, and each process of
 :mod:`dmpc.runtime`) only ever calls the methods below.  A controller is a
 shared, immutable *problem description*; everything that changes from step to

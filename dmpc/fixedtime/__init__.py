@@ -7,7 +7,7 @@
 * :class:`BoundedUnicycleTracking`, :class:`BoundedUnicycleProtocol` -- the same tasks under the robot's
   limits (``|v| <= v_max``, ``|omega| <= omega_max``) with the path-frame law :class:`PathFrameLaw`;
 * :func:`simulate` / :class:`FixedTimeSystem` -- the stiff-safe engine: continuous time (an ODE
-  engine) or sampled data (the followers as agents of :mod:`dmpc.controllers.fixedtime` in
+  engine) or sampled data (the followers as agents of :mod:`dmpc.fixedtime.agents` in
   :func:`dmpc.simulate`), implicit or explicit discretisation of the sign terms;
 * :class:`FixedTimeResult` -- the ``"fixed-time"`` kind of :class:`dmpc.SimulationResult`
   (measures, plots; :func:`dmpc.load` reads it back);

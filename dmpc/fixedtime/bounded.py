@@ -438,12 +438,12 @@ class BoundedUnicycleTracking(_BoundedBase):
         return np.asarray(xh, dtype=float)
 
     def describe(self) -> dict[str, Any]:
-        """Parameters for the result metadata (and :func:`dmpc.controllers.fixedtime.protocol_from_spec`)."""
+        """Parameters for the result metadata (and :func:`dmpc.fixedtime.agents.protocol_from_spec`)."""
         return {"protocol": self.name, **self.describe_law(), "saturate": self.plant_limits is not None}
 
     def sampled_agent(self, T: float, scheme: str, leader_input: Callable | None = None, xhat0: Any = None) -> Any:
-        """Return the sampled-data agent (:class:`~dmpc.controllers.fixedtime.BoundedTrackingAgent`)."""
-        from ..controllers.fixedtime import BoundedTrackingAgent
+        """Return the sampled-data agent (:class:`~dmpc.fixedtime.agents.BoundedTrackingAgent`)."""
+        from .agents import BoundedTrackingAgent
 
         return BoundedTrackingAgent(self, T, scheme)
 
@@ -675,8 +675,8 @@ class BoundedUnicycleProtocol(_BoundedBase):
                 "lambda_min": self.net.lambda_min, "lambda_max": self.net.lambda_max}  # fmt: skip
 
     def sampled_agent(self, T: float, scheme: str, leader_input: Callable | None = None, xhat0: Any = None) -> Any:
-        """Return the sampled-data agent (:class:`~dmpc.controllers.fixedtime.BoundedConsensusAgent`)."""
-        from ..controllers.fixedtime import BoundedConsensusAgent
+        """Return the sampled-data agent (:class:`~dmpc.fixedtime.agents.BoundedConsensusAgent`)."""
+        from .agents import BoundedConsensusAgent
 
         return BoundedConsensusAgent(self, T, scheme, xhat0=xhat0)
 

@@ -5,7 +5,7 @@ fixed-time measures and figures added.  Both engines return it: the
 continuous-time ODE engine (:func:`dmpc.fixedtime.simulate` with
 ``sample_period=None``) and the sampled-data agents run through the one team
 loop (:func:`dmpc.simulate` with the controllers of
-:mod:`dmpc.controllers.fixedtime`).  :func:`dmpc.load` reads it back.
+:mod:`dmpc.fixedtime.agents`).  :func:`dmpc.load` reads it back.
 
 ==================  ===============  ==============================================
 field               shape            meaning

@@ -39,7 +39,7 @@ the stiff cubic terms decay, and the run ends with steps of ``dt``.
 ``simulate(system, ..., sample_period=Ts)`` -- sampled data (digital
 implementation, thesis 5.4: 10 Hz), run through the one team loop
 :func:`dmpc.simulate`: every follower is an agent
-(:mod:`dmpc.controllers.fixedtime`) that keeps its own estimate of the
+(:mod:`dmpc.fixedtime.agents`) that keeps its own estimate of the
 leader, broadcasts it, and at each ``t_k = k Ts`` updates it and computes its
 input from its inbox only (its neighbours' estimates of step ``k``, weighted
 by ``a_ij``, and the leader's state when pinned); the input is held (zero-order
@@ -284,7 +284,7 @@ class FixedTimeSystem(abc.ABC):
         return np.array(net.A), np.array(net.b)
 
     def sampled_controller(self, T: float, scheme: str, xhat0: np.ndarray | None = None) -> Any:
-        """Return the controller of the sampled-data agents (:mod:`dmpc.controllers.fixedtime`), period ``T``.
+        """Return the controller of the sampled-data agents (:mod:`dmpc.fixedtime.agents`), period ``T``.
 
         Parameters
         ----------
@@ -295,7 +295,7 @@ class FixedTimeSystem(abc.ABC):
         xhat0 : numpy.ndarray, shape (N, n), optional
             Initial estimates (row ``i`` is agent ``i``'s); default each agent's own state.
         """
-        from ..controllers.fixedtime import LinearFixedTimeAgent
+        from .agents import LinearFixedTimeAgent
 
         return LinearFixedTimeAgent(self, T, scheme, xhat0=xhat0)
 

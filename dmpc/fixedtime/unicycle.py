@@ -43,7 +43,7 @@ per-run adapter that supplies the protocol-specific implicit pieces:
   step lands on the sliding surface when it can (Filippov equivalent control,
   Acary-Brogliato), the power terms are explicit.
 
-With ``sample_period`` the robots are agents of :mod:`dmpc.controllers.fixedtime`
+With ``sample_period`` the robots are agents of :mod:`dmpc.fixedtime.agents`
 in :func:`dmpc.simulate`, using the protocols' local laws
 (:meth:`UnicycleProtocol.law`, :meth:`UnicycleTracking.law`):
 
@@ -470,7 +470,7 @@ class _TrackingAdapter(_ChainedAdapter):
         return np.zeros((self.N, self.N)), np.ones(self.N)
 
     def sampled_controller(self, T: float, scheme: str, xhat0: np.ndarray | None = None) -> Any:
-        from ..controllers.fixedtime import UnicycleTrackingAgent
+        from .agents import UnicycleTrackingAgent
 
         return UnicycleTrackingAgent(self.p, T, scheme, leader_input=self.leader_input)
 
@@ -844,7 +844,7 @@ class _ConsensusAdapter(_ChainedAdapter):
         return out
 
     def sampled_controller(self, T: float, scheme: str, xhat0: np.ndarray | None = None) -> Any:
-        from ..controllers.fixedtime import UnicycleConsensusAgent
+        from .agents import UnicycleConsensusAgent
 
         return UnicycleConsensusAgent(self.p, T, scheme, xhat0=xhat0)
 

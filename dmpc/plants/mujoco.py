@@ -21,7 +21,7 @@ distances).  :meth:`MuJoCoPlant.record` returns them as arrays and
 into its ``meta``), so that ``result.save`` writes them with the run.
 
 :class:`ChainedPosePlant` runs the chained-form fixed-time agents
-(:mod:`dmpc.controllers.fixedtime`, state ``(theta, omega, q2, q3)``, input
+(:mod:`dmpc.fixedtime.agents`, state ``(theta, omega, q2, q3)``, input
 ``(u1, u2)``) on any team plant of poses: it converts their states to poses
 and their inputs to held ``(v, omega)`` commands with
 :mod:`dmpc.fixedtime.chained`, and the new poses back.

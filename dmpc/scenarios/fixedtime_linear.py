@@ -3,7 +3,7 @@
 Every scenario returns ``{label: FixedTimeResult}`` with a continuous-time run
 (implicit scheme, recorded every 10 ms) and a 10 Hz sampled-data run (the
 Minilab's rate, implicit discretisation: every follower an agent of
-:mod:`dmpc.controllers.fixedtime` in :func:`dmpc.simulate`, exchanging its
+:mod:`dmpc.fixedtime.agents` in :func:`dmpc.simulate`, exchanging its
 provisional estimate with its neighbours ``rounds`` times per sample, default
 the protocol's 3 Jacobi sweeps; recorded at the samples).  The mode
 ``"one-exchange"`` adds the same sampled run with ``rounds=1`` (label

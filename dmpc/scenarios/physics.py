@@ -733,7 +733,7 @@ def run_track(**p: Any) -> dict[str, Any]:
         (FixedTimeResult: ``x`` poses and speeds, ``meta["settling_bound"]``), ``"fixed-time-thesis-*"``
         (FixedTimeResult: ``x`` chained states); see the module docstring for the extras.
     """
-    from ..controllers.fixedtime import BoundedTrackingAgent, UnicycleTrackingAgent
+    from ..fixedtime.agents import BoundedTrackingAgent, UnicycleTrackingAgent
     from ..fixedtime.bounded import BoundedUnicycleTracking
     from ..fixedtime.chained import pose_to_chained
     from ..fixedtime.unicycle import UnicycleTracking
@@ -861,7 +861,7 @@ def run_leader_follower(**p: Any) -> dict[str, Any]:
     dict of str to SimulationResult
         ``"nmpc-kinematic"``, ``"nmpc-mujoco"``, ``"fixed-time-kinematic"``, ``"fixed-time-mujoco"``.
     """
-    from ..controllers.fixedtime import BoundedConsensusAgent, UnicycleConsensusAgent
+    from ..fixedtime.agents import BoundedConsensusAgent, UnicycleConsensusAgent
     from ..fixedtime.bounded import BoundedUnicycleProtocol
     from ..fixedtime.chained import pose_to_chained
     from ..fixedtime.network import LeaderFollowerNetwork

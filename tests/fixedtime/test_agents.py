@@ -18,12 +18,6 @@ import pytest
 
 import dmpc
 from dmpc.controllers import build
-from dmpc.controllers.fixedtime import (
-    LinearFixedTimeAgent,
-    UnicycleConsensusAgent,
-    UnicycleTrackingAgent,
-    protocol_from_spec,
-)
 from dmpc.errors import DimensionError, ParameterError
 from dmpc.fixedtime import (
     DoubleIntegratorProtocol,
@@ -32,6 +26,12 @@ from dmpc.fixedtime import (
     SingleIntegratorProtocol,
     UnicycleProtocol,
     UnicycleTracking,
+)
+from dmpc.fixedtime.agents import (
+    LinearFixedTimeAgent,
+    UnicycleConsensusAgent,
+    UnicycleTrackingAgent,
+    protocol_from_spec,
 )
 from dmpc.graphs import minilab_chain, thesis_fig22_followers
 from dmpc.plants import SampledODE, SubstepPlant

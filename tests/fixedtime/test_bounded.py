@@ -299,7 +299,7 @@ def test_consensus_settles_within_its_bound_under_the_limits():
 
 def test_spec_round_trip_rebuilds_equal_agents():
     from dmpc.controllers import build
-    from dmpc.controllers.fixedtime import BoundedConsensusAgent, BoundedTrackingAgent
+    from dmpc.fixedtime.agents import BoundedConsensusAgent, BoundedTrackingAgent
 
     for agent in (BoundedTrackingAgent(ft.BoundedUnicycleTracking(v_min=0.05), 0.1),
                   BoundedConsensusAgent(_lf_protocol(), 0.1)):  # fmt: skip
