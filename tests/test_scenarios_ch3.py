@@ -105,3 +105,13 @@ def test_scenario_runs_small_and_round_trips(name, tmp_path):
             np.testing.assert_allclose(back.leader, r.leader)
     figs = scenarios.get(name).figures(results)
     assert figs and all(hasattr(f, "savefig") for f in figs.values())
+
+
+@pytest.mark.parametrize("name", ["thesis-ch3-si", "thesis-ch3-di"])
+@pytest.mark.parametrize("Hp", [3, [3], [3, 4]])
+def test_a_horizon_override_is_a_number_or_a_list(name, Hp):
+    """``Hp`` is declared ``int|list``: a single number is one run, as ``[n]`` is (``--set Hp=3``)."""
+    results = scenarios.run(name, steps=5, Hp=Hp, progress=False)
+    assert sorted(results) == [f"Hp={h}" for h in ([Hp] if isinstance(Hp, int) else Hp)]
+    for label, r in results.items():
+        assert r.meta["controller"]["Hp"] == int(label.split("=")[1])

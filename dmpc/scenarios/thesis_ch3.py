@@ -286,7 +286,7 @@ def run_di(**p: Any) -> dict[str, SimulationResult]:
     model = models.double_integrator(T=float(p["T"]), output="state")
     return {
         f"Hp={hp}": _run_one("thesis-ch3-di", f"Hp={hp}", model, p, hp, "incremental", [0], _DI_THESIS.get(hp, ""))
-        for hp in p["Hp"]
+        for hp in _horizons(p)
     }
 
 
