@@ -141,8 +141,8 @@ def run_arm(arm: str, N: int, steps: int, ctrl: UnicycleNMPC) -> tuple[Timed, An
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        res = dmpc.simulate(ctrl, sc["topology"], sc["x0"], steps, leader=sc["leader"], pinning=sc["pinning"],
-                            offsets=sc["offsets"], strategy=timed)  # fmt: skip
+        options = dmpc.TeamOptions(leader=sc["leader"], pinning=sc["pinning"], offsets=sc["offsets"])
+        res = dmpc.simulate(ctrl, sc["topology"], sc["x0"], steps, options, strategy=timed)
     wall = time.perf_counter() - t0
     if arm == "fleet-daqp-loop":
         timed.fleet = timed.inner.fleet

@@ -110,9 +110,8 @@ def run(N: int, solver: str, steps: int, seed: int = 0, progress: bool = False) 
         (steps + 1, N, 2), for checks).
     """
     t0 = time.perf_counter()
-    team = build_team(
-        controller(), topology(N), initial_states(N, seed), solver=None if solver == "batched" else solver
-    )
+    team = build_team(controller(), topology(N), initial_states(N, seed),
+                      {"solver": None if solver == "batched" else solver})  # fmt: skip
     sched = Scheduler(team, InProcessBus(), strategy=Batched() if solver == "batched" else PerAgent())
     build_s = time.perf_counter() - t0
     step_s, cpu_s = np.empty(steps), np.empty(steps)

@@ -36,6 +36,7 @@ from .errors import (
 )
 from .messages import LEADER, StateMessage
 from .models import LinearModel
+from .options import TeamOptions
 from .plants import Plant
 from .results import SimulationResult
 from .results import load as _load_result
@@ -70,6 +71,7 @@ __all__ = [
     "SolverFailure",
     "StateMessage",
     "StepInfo",
+    "TeamOptions",
     "Transport",
     "UnicycleNMPC",
     "graphs",

@@ -39,22 +39,18 @@ from .errors import (
     ParameterTypeError,
 )
 from .messages import LEADER, StateMessage
+from .options import MAX_STEPS, TeamOptions, merge_legacy
 from .plants.base import AgentPlants, Plant, check_states
 from .results import SimulationResult, result_class
 from .strategies import Batched, TeamStrategy, make_strategy
 from .transports.inprocess import Channel, InProcessBus
-from .validation import MAX_MAGNITUDE, as_array, choice, flag, in_range, numbers, positive_float, positive_int
+from .validation import MAX_MAGNITUDE, as_array, flag, in_range, numbers, positive_float, positive_int
 
 __all__ = ["Hook", "Scheduler", "Team", "build_team", "simulate"]
 
 LeaderSpec = np.ndarray | Callable[[float], np.ndarray] | None
 #: A hook is called after every decision: ``hook(step, agent, decision)``.
 Hook = Callable[[int, Agent, Decision], None]
-EXCHANGES = ("state", "plan")
-#: What a run does when a state or a disturbance is not finite.
-NONFINITE = ("raise", "exclude")
-#: Most steps of one run (its record is held in memory).
-MAX_STEPS = 10**9
 
 
 # ----------------------------------------------------------------------------- the team
@@ -82,6 +78,8 @@ class Team:
     plant: Plant | None = None
     on_nonfinite: str = "raise"
     dropout: dict[int, tuple[int, int | None]] = field(default_factory=dict)
+    #: The options the team was built with.
+    options: TeamOptions = field(default_factory=TeamOptions)
 
     @property
     def N(self) -> int:
@@ -198,32 +196,27 @@ def _collision_matrix(value: object, N: int) -> np.ndarray | None:
     return graphs.validate_adjacency(value, "collision_graph")
 
 
-def build_team(
-    controllers: object,
-    topology: object,
-    x0: object,
-    *,
-    u0: object = None,
-    solver: str | None = None,
-    solver_settings: Mapping[str, Any] | None = None,
-    leader: LeaderSpec = None,
-    pinning: object = None,
-    leader_preview: bool = True,
-    weighted: bool = False,
-    offsets: object = None,
-    exchange: str | None = None,
-    collision_graph: object = None,
-    disturbance: Callable[[float, np.ndarray], np.ndarray] | None = None,
-    estimate_disturbance: bool = False,
-    max_age: int | None = None,
-    plant: Plant | None = None,
-    on_nonfinite: str = "raise",
-    dropout: Mapping[int, object] | None = None,
-) -> Team:
-    """Validate every option of a team run and build its agents (see :func:`simulate` for the parameters).
+def build_team(controllers: object, topology: object, x0: object,
+               options: TeamOptions | Mapping[str, Any] | None = None, **legacy: Any) -> Team:  # fmt: skip
+    """Validate a team run's options against the team and build its agents.
+
+    Parameters
+    ----------
+    controllers, topology, x0
+        As :func:`simulate`.
+    options : TeamOptions or mapping, optional
+        The team's options (:class:`~dmpc.options.TeamOptions`; a mapping of option names is made into one).
+    **legacy
+        The options as keywords (deprecated: a :class:`DeprecationWarning` names ``options=``).
+
+    Returns
+    -------
+    Team
 
     Everything that cannot be honoured is refused here, before the first step.
     """
+    opts = merge_legacy("build_team", TeamOptions, options, legacy, accepted=("controllers", "topology", "x0"))
+    leader, pinning = opts.leader, opts.pinning
     if leader is not None and not isinstance(topology, graphs.Topology):
         # With a leader the condition is that the leader reaches every follower (checked below), not a
         # spanning tree among the followers: a graph built here does not warn about the latter.
@@ -239,14 +232,10 @@ def build_team(
         raise DimensionError(f"every agent must share the output the team agrees on; output sizes p = {sorted(ps)}")
     p = ps.pop()
     dt, ticks = _periods(ctrls)
-    if exchange is not None:
-        choice("exchange", exchange, EXCHANGES)
-    _check_solver_options(solver, solver_settings)
-    leader_preview, weighted = flag("leader_preview", leader_preview), flag("weighted", weighted)
-    estimate_disturbance = flag("estimate_disturbance", estimate_disturbance)
+    exchange, solver = opts.exchange, opts.solver
     xs = _per_agent("x0", x0, [c.n for c in ctrls])
-    us = _per_agent("u0", u0, [c.m for c in ctrls], default=0.0)
-    off = None if offsets is None else as_array("offsets", offsets, (N, p)).copy()
+    us = _per_agent("u0", opts.u0, [c.m for c in ctrls], default=0.0)
+    off = None if opts.offsets is None else as_array("offsets", opts.offsets, (N, p)).copy()
     if off is not None:
         off.setflags(write=False)
 
@@ -275,44 +264,31 @@ def build_team(
     multirate = any(r > 1 for r in ticks)
     if multirate and (exchange == "plan" or any(c.exchange == "plan" for c in ctrls)):
         raise ParameterError("a team with several sampling periods cannot exchange plans (their time grids differ)")
-    if multirate and leader_fn is not None and leader_preview:
+    if multirate and leader_fn is not None and opts.leader_preview:
         raise ParameterError("a team with several sampling periods needs leader_preview=False")
     avoiding = [bool(getattr(c, "avoids_collisions", False)) for c in ctrls]
-    if collision_graph is not None and not any(avoiding):
+    if opts.collision_graph is not None and not any(avoiding):
         raise ParameterError("collision_graph= was given, but no controller of the team avoids collisions")
-    coll = _collision_matrix(collision_graph, N) if any(avoiding) else None
-    if disturbance is not None and not callable(disturbance):
-        raise ParameterError(f"disturbance must be a callable (t, x) -> (N, m), got {disturbance!r}")
+    coll = _collision_matrix(opts.collision_graph, N) if any(avoiding) else None
+    disturbance = opts.disturbance
     if disturbance is not None and (len({c.n for c in ctrls}) > 1 or len({c.m for c in ctrls}) > 1):
         raise ParameterError("disturbance=(t, x) -> (N, m) needs agents of one state and input size; use a plant")
-    if max_age is not None:
-        max_age = positive_int("max_age", max_age, minimum=0)
-    choice("on_nonfinite", on_nonfinite, NONFINITE)
-    gaps = _dropout(dropout, N)
-    options = {"solver": solver, "solver_settings": solver_settings, "estimate_disturbance": estimate_disturbance}
+    gaps = _dropout(opts.dropout, N)
+    given = {"solver": solver, "solver_settings": opts.solver_settings,
+             "estimate_disturbance": opts.estimate_disturbance}  # fmt: skip
     agents = [
         Agent(i, ctrls[i], xs[i], us[i], pinning=b[i], offsets=off, exchange=exchange, period=ticks[i],
-              **{k: v for k, v in options.items() if v not in (None, False)})
+              **{k: v for k, v in given.items() if v not in (None, False)})
         for i in range(N)
     ]  # fmt: skip
+    plant = opts.plant
     if plant is None:
         own: dict[int, Any] = {}  # agents sharing a controller share its plant (one vectorised call)
         plant = AgentPlants([own.setdefault(id(c), c.plant()) for c in ctrls])
-    elif not callable(getattr(plant, "step", None)):
-        raise ParameterError(f"plant must have a step(t, dt, x, u) method, got {type(plant).__name__}")
     preview = max((c.Hp for c in ctrls), default=0)
-    return Team(agents, topo, dt, b, leader_fn, leader_out, leader_kind, bool(leader_preview), preview, bool(weighted),
-                coll, disturbance, max_age, plant, on_nonfinite, gaps)  # fmt: skip
-
-
-def _check_solver_options(solver: object, solver_settings: object) -> None:
-    """Refuse a ``solver`` that is not a name and ``solver_settings`` that are not a mapping of setting names."""
-    if solver is not None and not isinstance(solver, str):
-        raise ParameterTypeError(f"solver must be a backend name (str) or None, got {solver!r}")
-    if solver_settings is not None and not (isinstance(solver_settings, Mapping)
-                                            and all(isinstance(k, str) for k in solver_settings)):  # fmt: skip
-        raise ParameterTypeError(f"solver_settings must be a mapping of setting names to values, got "
-                                 f"{solver_settings!r}")  # fmt: skip
+    return Team(agents, topo, dt, b, leader_fn, leader_out, leader_kind, bool(opts.leader_preview), preview,
+                bool(opts.weighted), coll, disturbance, opts.max_age, plant, opts.on_nonfinite, gaps,
+                opts)  # fmt: skip
 
 
 def _hooks(hooks: object) -> list[Hook]:
@@ -790,33 +766,17 @@ def simulate(
     topology: object,
     x0: object,
     steps: int,
+    options: TeamOptions | Mapping[str, Any] | None = None,
     *,
-    u0: object = None,
-    solver: str | None = None,
-    solver_settings: dict[str, Any] | None = None,
-    leader: LeaderSpec = None,
-    pinning: object = None,
-    leader_preview: bool = True,
-    weighted: bool = False,
-    offsets: object = None,
     channel: Channel | None = None,
-    exchange: str | None = None,
-    collision_graph: object = None,
-    disturbance: Callable[[float, np.ndarray], np.ndarray] | None = None,
-    estimate_disturbance: bool = False,
-    max_age: int | None = None,
-    plant: Plant | None = None,
     strategy: TeamStrategy | str | None = None,
     hooks: Sequence[Hook] = (),
-    on_nonfinite: str = "raise",
-    dropout: Mapping[int, object] | None = None,
-    fallback_warning: float = 0.1,
-    progress: bool | None = None,
-    seed: int | None = None,
-    label: str = "",
-    tol: float | None = None,
-    max_wall_s: float | None = None,
     engine: str | None = None,
+    progress: bool | None = None,
+    label: str = "",
+    seed: int | None = None,
+    max_wall_s: float | None = None,
+    **legacy: Any,
 ) -> SimulationResult:
     """Run any team in the synchronous loop.
 
@@ -835,90 +795,17 @@ def simulate(
         Initial states (a sequence for agents of different state sizes).
     steps : int
         Number of steps (>= 1).
-    u0 : array_like, shape (N, m), or sequence of N vectors, optional
-        Inputs before the first step (``u(-1)``); zero by default.
-    solver : str, optional
-        Backend of every agent's workspace (``solvers.available()``; the
-        controller's default when ``None``), or ``"batched"``: the
-        :class:`~dmpc.strategies.Batched` strategy (one shared CondensedMPC).
-        On the array engine (``engine``) ``None`` and ``"batched"`` solve with
-        the compiled kernel (:class:`solvers.BatchedQP`), another name with
-        that backend per agent.
-    solver_settings : dict, optional
-        Settings of the backend.
-    leader : array_like or callable, optional
-        Leader-follower variant: the leader's value (constant) or a function
-        ``t -> value``; the value is in the shared output space (p,) or, for a
-        team of one state size, a state (n,).  Pinned agents receive its value
-        and, with ``leader_preview``, its next ``Hp`` values.
-    pinning : array_like, shape (N,), optional
-        ``b_i >= 0``, required with ``leader``.
-    leader_preview : bool
-        Send pinned agents the leader's next ``Hp`` values (default); ``False``
-        sends only its current value (what the thesis's fixed-time observers get).
-    weighted : bool
-        Use ``a_ij`` as reference weights (otherwise the thesis's (3.14): every
-        in-neighbour counts once).
-    offsets : array_like, shape (N, p), optional
-        Formation offsets ``delta_i`` on the shared output: agents agree on
-        ``y_i - delta_i`` (and track ``y_0 + delta_i`` with a leader).
+    options : TeamOptions or mapping, optional
+        The team's options (:class:`~dmpc.options.TeamOptions`: solver, leader and pinning, offsets,
+        exchange, max_age, plant, NaN policy, dropouts, ...; a mapping of option names is made into one).
+        Defaults: :class:`~dmpc.options.TeamOptions()`.
     channel : Channel, optional
         Lossy / delayed links between agents; agents use the newest state they have.
-    exchange : {"state", "plan"}, optional
-        ``"state"``: agents broadcast ``x(k)`` and the reference is the
-        thesis's one-step average (3.14), held over the horizon; ``"plan"``:
-        they also broadcast their predictions and the reference is averaged per
-        prediction step.  Each controller's default when ``None`` (linear MPC:
-        state; NMPC: plan).
-    collision_graph : {"all", "communication"} or (N, N) array, optional
-        Whom each agent avoids, for controllers with collision avoidance
-        (default ``"all"``); refused for teams without any.
-    disturbance : callable, optional
-        ``disturbance(t, x) -> (N, m)``: unknown matched input disturbance,
-        sampled at ``t = kT`` from the states ``x`` (N, n) and held over the
-        step, ``x_i+ = f(x_i, u_i + d_i)``; the agents do not know it.
-    estimate_disturbance : bool
-        Each agent estimates a matched disturbance from its last transition
-        and holds it over its prediction (offset-free; linear MPC).
-    max_age : int, optional
-        Messages older than this many steps are not used.
-    plant : Plant, optional
-        How the agents' states advance (default: each controller's own plant,
-        the prediction model for linear MPC, the exact arc for unicycles).
     strategy : TeamStrategy or {"per-agent", "batched"}, optional
         How the decisions of one step are computed (default: each agent alone).
     hooks : sequence of callable, optional
         ``hook(step, agent, decision)`` after every decision (e.g.
         :class:`dmpc.bench.QPRecorder`).
-    on_nonfinite : {"raise", "exclude"}
-        A state or disturbance that is not finite stops the run with a
-        :class:`~dmpc.errors.NonFiniteError` naming the agent and the step
-        (default), or takes that agent out of the team (``"exclude"``: its record
-        is NaN from then on, its neighbours stop hearing it, the measures use the
-        agents still in the team and the summary names it).  A leader sample
-        that is not finite always stops the run; a received message that is not
-        finite is refused and counted (``extras["refused_messages"]``).
-    dropout : mapping, optional
-        ``{agent: step}`` (the agent leaves at ``step``) or ``{agent: (leave,
-        rejoin)}``: the agent stops deciding and broadcasting, its state is
-        frozen and not recorded; its neighbours keep their newest message of it
-        (``max_age`` drops it); at ``rejoin`` it resumes.  ``extras["alive"]``
-        marks the gap.
-    fallback_warning : float
-        Share of fallback decisions (``0 < share <= 1``) above which the run issues a
-        :class:`~dmpc.errors.FallbackWarning` and its summary says so (default 10%).
-    progress : bool, optional
-        Show a progress bar (default: only on a terminal).
-    seed : int, optional
-        Recorded in the metadata (the loop itself is deterministic).
-    label : str
-        Recorded in the metadata and used by the CLI tables.
-    tol : float, optional
-        Settling tolerance recorded in the metadata (used by ``summary``).
-    max_wall_s : float, optional
-        Wall-clock budget (s), checked after every step: a run that stalls (a solver
-        that slows to a crawl, a plant that hangs on a step) ends with
-        :class:`~dmpc.errors.BudgetExceeded` instead of running on.
     engine : {"agents", "arrays"}, optional
         ``"agents"``: the per-agent loop (:class:`Scheduler`, the reference
         semantics and what the runtime's processes run); ``"arrays"``: the
@@ -929,6 +816,21 @@ def simulate(
         can run whose solves are exact in both engines (unconstrained
         controllers, no solver named, ``"batched"``, ``"daqp"``;
         :func:`dmpc.engine.choose_engine`).  ``meta["engine"]`` says which ran.
+    progress : bool, optional
+        Show a progress bar (default: only on a terminal).
+    label : str
+        Recorded in the metadata and used by the CLI tables.
+    seed : int, optional
+        Recorded in the metadata (the loop itself is deterministic).
+    max_wall_s : float, optional
+        Wall-clock budget (s), checked after every step: a run that stalls (a solver
+        that slows to a crawl, a plant that hangs on a step) ends with
+        :class:`~dmpc.errors.BudgetExceeded` instead of running on.
+    **legacy
+        The fields of :class:`~dmpc.options.TeamOptions` as keywords (``solver="daqp"``,
+        ``leader=...``): deprecated, they work as ``options=`` does and issue a
+        :class:`DeprecationWarning` naming the new spelling.  Any other keyword is refused with the
+        closest name.
 
     Returns
     -------
@@ -941,18 +843,19 @@ def simulate(
         ``x0``, ``u0``, ``offsets`` or the leader do not match the team.
     ParameterError, GraphError
         Invalid steps, options, leader or pinning, or an option no agent can honour.
+    ParameterTypeError
+        An option that does not exist (the message names the closest one).
     BudgetExceeded
         The run took longer than ``max_wall_s``.
     """
-    prepared = prepare_run(
-        controllers, topology, x0, steps, u0=u0, solver=solver, solver_settings=solver_settings, leader=leader,
-        pinning=pinning, leader_preview=leader_preview, weighted=weighted, offsets=offsets, channel=channel,
-        exchange=exchange, collision_graph=collision_graph, disturbance=disturbance,
-        estimate_disturbance=estimate_disturbance, max_age=max_age, plant=plant, strategy=strategy, hooks=hooks,
-        on_nonfinite=on_nonfinite, dropout=dropout, fallback_warning=fallback_warning, progress=progress, seed=seed,
-        label=label, tol=tol, max_wall_s=max_wall_s,
-    )  # fmt: skip
+    opts = merge_legacy("simulate", TeamOptions, options, legacy, accepted=_SIMULATE_ARGS)
+    prepared = prepare_run(controllers, topology, x0, steps, opts, channel=channel, strategy=strategy, hooks=hooks,
+                           progress=progress, label=label, seed=seed, max_wall_s=max_wall_s)  # fmt: skip
     return run_prepared([prepared], engine)[0]
+
+
+#: The parameters of :func:`simulate` besides its options (for the did-you-mean of a misspelled keyword).
+_SIMULATE_ARGS = ("options", "channel", "strategy", "hooks", "engine", "progress", "label", "seed", "max_wall_s")
 
 
 @dataclass
@@ -962,58 +865,64 @@ class PreparedRun:
     Attributes
     ----------
     team : Team
+        Built with ``options`` (``solver="batched"`` becomes the ``Batched`` strategy and no solver).
     steps : int
-    solver : str or None
-        The solver name given (``"batched"`` included).
+    options : TeamOptions
+        The team options given (``solver="batched"`` included).
     strategy : TeamStrategy or None
         The strategy of the per-agent loop (``Batched`` for ``solver="batched"``).
     given_strategy : object
         The ``strategy=`` given (``None`` when none was).
-    options : dict
-        The remaining options of :func:`simulate` (channel, hooks, progress, label, seed, tol, ...).
+    channel : Channel or None
+    hooks : list of callable
+    progress : bool or None
+    label : str
+    seed : int or None
+    max_wall_s : float or None
     """
 
     team: Team
     steps: int
-    solver: str | None
+    options: TeamOptions
     strategy: Any
     given_strategy: Any
-    options: dict[str, Any]
+    channel: Channel | None = None
+    hooks: list[Hook] = field(default_factory=list)
+    progress: bool | None = None
+    label: str = ""
+    seed: int | None = None
+    max_wall_s: float | None = None
+
+    @property
+    def solver(self) -> str | None:
+        """The solver name given (``"batched"`` included)."""
+        return self.options.solver
 
 
-def prepare_run(controllers: object, topology: object, x0: object, steps: int, *, solver: str | None = None,
-                solver_settings: Mapping[str, Any] | None = None, strategy: Any = None, tol: float | None = None,
-                max_wall_s: float | None = None, fallback_warning: float = 0.1,
-                **options: Any) -> PreparedRun:  # fmt: skip
+def prepare_run(controllers: object, topology: object, x0: object, steps: int, options: TeamOptions, *,
+                channel: Channel | None = None, strategy: Any = None, hooks: Sequence[Hook] = (),
+                progress: bool | None = None, label: str = "", seed: int | None = None,
+                max_wall_s: float | None = None) -> PreparedRun:  # fmt: skip
     """Validate a run of :func:`simulate` (same parameters) and build its team; nothing runs yet."""
-    steps, tol, max_wall_s, fallback_warning = _run_options(steps, tol, max_wall_s, fallback_warning)
-    _check_solver_options(solver, solver_settings)
-    if options.get("progress") is not None:
-        options["progress"] = flag("progress", options["progress"])
-    if not isinstance(options.get("label", ""), str):
-        raise ParameterTypeError(f"label must be a str, got {options['label']!r}")
-    options["hooks"] = _hooks(options.get("hooks", ()))
-    if options.get("seed") is not None:
-        options["seed"] = positive_int("seed", options["seed"], minimum=0)
-    named, given = solver, strategy
-    if solver == "batched":
+    steps = positive_int("steps", steps, maximum=MAX_STEPS)
+    if max_wall_s is not None:
+        max_wall_s = positive_float("max_wall_s", max_wall_s)
+    if progress is not None:
+        progress = flag("progress", progress)
+    if not isinstance(label, str):
+        raise ParameterTypeError(f"label must be a str, got {label!r}")
+    hooks = _hooks(hooks)
+    if seed is not None:
+        seed = positive_int("seed", seed, minimum=0)
+    given = strategy
+    team_options = options
+    if options.solver == "batched":
         if strategy is not None:
             raise ParameterError("solver='batched' selects the Batched strategy; do not pass strategy= as well")
-        strategy = Batched(**(solver_settings or {}))
-        solver = None
-    team_options = {k: options[k] for k in _TEAM_OPTIONS if k in options}
-    team = build_team(controllers, topology, x0, solver=solver,
-                      solver_settings=None if isinstance(strategy, Batched) else solver_settings,
-                      **team_options)  # fmt: skip
-    rest = {k: v for k, v in options.items() if k not in _TEAM_OPTIONS or k in _RECORDED}
-    rest.update(solver_settings=solver_settings, tol=tol, max_wall_s=max_wall_s, fallback_warning=fallback_warning)
-    return PreparedRun(team, steps, named, strategy, given, rest)
-
-
-#: Options of :func:`simulate` that :func:`build_team` validates, and those of them the run's metadata records.
-_TEAM_OPTIONS = ("u0", "leader", "pinning", "leader_preview", "weighted", "offsets", "exchange", "collision_graph",
-                 "disturbance", "estimate_disturbance", "max_age", "plant", "on_nonfinite", "dropout")  # fmt: skip
-_RECORDED = ("leader", "exchange", "collision_graph", "disturbance", "estimate_disturbance", "on_nonfinite")
+        strategy = Batched(**(options.solver_settings or {}))
+        team_options = options.replace(solver=None, solver_settings=None)
+    team = build_team(controllers, topology, x0, team_options)
+    return PreparedRun(team, steps, options, strategy, given, channel, hooks, progress, label, seed, max_wall_s)
 
 
 def run_prepared(runs: Sequence[PreparedRun], engine: str | None = None) -> list[SimulationResult]:
@@ -1025,53 +934,30 @@ def run_prepared(runs: Sequence[PreparedRun], engine: str | None = None) -> list
     from .engine import choose_engine, run_arrays
 
     first = runs[0]
-    opts = first.options
-    chosen = choose_engine(engine, first.team, strategy=first.given_strategy, hooks=opts.get("hooks", ()),
-                           solver=first.solver, solver_settings=opts["solver_settings"])  # fmt: skip
+    chosen = choose_engine(engine, first.team, strategy=first.given_strategy, hooks=first.hooks,
+                           solver=first.solver, solver_settings=first.options.solver_settings)  # fmt: skip
     starts = [initial_states(r.team) for r in runs]
     if chosen == "arrays":
-        leaders = {id(r.options.get("leader")) for r in runs}
-        outcomes = run_arrays([r.team for r in runs], [r.options.get("channel") for r in runs], first.steps,
-                              solver=first.solver, solver_settings=opts["solver_settings"],
-                              shared_leader=len(leaders) == 1, progress=opts.get("progress"),
-                              label=opts.get("label", "") if len(runs) == 1 else "simulate_batch",
-                              max_wall_s=opts["max_wall_s"])  # fmt: skip
+        leaders = {id(r.options.leader) for r in runs}
+        outcomes = run_arrays([r.team for r in runs], [r.channel for r in runs], first.steps, first.options,
+                              shared_leader=len(leaders) == 1, progress=first.progress,
+                              label=first.label if len(runs) == 1 else "simulate_batch",
+                              max_wall_s=first.max_wall_s)  # fmt: skip
         done = [(o.arrays, o.excluded, o.strategy, o.transport, r.solver) for o, r in zip(outcomes, runs)]
     else:
         done = []
         for r in runs:
-            o = r.options
-            bus = InProcessBus(o.get("channel"), N=r.team.N)
-            sched = Scheduler(r.team, bus, strategy=r.strategy, hooks=o.get("hooks", ()))
-            sched.run(r.steps, o.get("progress"), o.get("label", ""), max_wall_s=o["max_wall_s"])
+            bus = InProcessBus(r.channel, N=r.team.N)
+            sched = Scheduler(r.team, bus, strategy=r.strategy, hooks=r.hooks)
+            sched.run(r.steps, r.progress, r.label, max_wall_s=r.max_wall_s)
             solver = "batched" if isinstance(sched.strategy, Batched) else (None if r.solver == "batched" else r.solver)
             done.append((sched.record.arrays(), sched.excluded, sched.strategy.describe(), bus.describe(), solver))
     out = []
     for r, x_start, (arrays, excluded, described, transport, solver) in zip(runs, starts, done):
-        o = r.options
-        out.append(finish_run(
-            r.team, r.steps, arrays, engine=chosen, strategy=described, transport=transport, excluded=excluded,
-            x0=x_start, label=o.get("label", ""), solver=solver, solver_settings=o["solver_settings"],
-            exchange=o.get("exchange"), leader=o.get("leader"), channel=o.get("channel"), seed=o.get("seed"),
-            tol=o["tol"], disturbance=o.get("disturbance"), estimate_disturbance=o.get("estimate_disturbance", False),
-            collision_graph=o.get("collision_graph"), on_nonfinite=o.get("on_nonfinite", "raise"),
-            fallback_warning=o["fallback_warning"],
-        ))  # fmt: skip
+        out.append(finish_run(r.team, r.steps, arrays, r.options, engine=chosen, strategy=described,
+                              transport=transport, excluded=excluded, x0=x_start, label=r.label, solver=solver,
+                              channel=r.channel, seed=r.seed))  # fmt: skip
     return out
-
-
-def _run_options(steps: int, tol: float | None, max_wall_s: float | None, fallback_warning: float
-                 ) -> tuple[int, float | None, float | None, float]:  # fmt: skip
-    """Validate the options of a run that are not the team's: steps, tolerance, budget, fallback threshold."""
-    steps = positive_int("steps", steps, maximum=MAX_STEPS)
-    if tol is not None:
-        tol = positive_float("tol", tol)
-    if max_wall_s is not None:
-        max_wall_s = positive_float("max_wall_s", max_wall_s)
-    fallback_warning = positive_float("fallback_warning", fallback_warning)
-    if fallback_warning > 1:
-        raise ParameterError(f"fallback_warning is a share in (0, 1], got {fallback_warning:g}")
-    return steps, tol, max_wall_s, fallback_warning
 
 
 def initial_states(team: Team) -> Any:
@@ -1081,30 +967,30 @@ def initial_states(team: Team) -> Any:
     return [a.x.tolist() for a in team.agents]
 
 
-def finish_run(team: Team, steps: int, arrays: Mapping[str, Any], *, engine: str, strategy: dict[str, Any],
-               transport: dict[str, Any], excluded: Mapping[int, tuple[int, str]], x0: Any, label: str,
-               solver: str | None, solver_settings: Mapping[str, Any] | None, exchange: str | None, leader: LeaderSpec,
-               channel: Channel | None, seed: int | None, tol: float | None, disturbance: Any,
-               estimate_disturbance: bool, collision_graph: object, on_nonfinite: str,
-               fallback_warning: float) -> SimulationResult:  # fmt: skip
+def finish_run(team: Team, steps: int, arrays: Mapping[str, Any], options: TeamOptions, *, engine: str,
+               strategy: dict[str, Any], transport: dict[str, Any], excluded: Mapping[int, tuple[int, str]],
+               x0: Any, label: str, solver: str | None, channel: Channel | None,
+               seed: int | None) -> SimulationResult:  # fmt: skip
     """Build a run's result from its record (either engine's) and its options; warn when it mostly fell back."""
     leader_traj = None
     if team.leader is not None:
         leader_traj = np.array([team.leader(k * team.dt) for k in range(steps + 1)])
+    leader, collision_graph, disturbance = options.leader, options.collision_graph, options.disturbance
     meta = run_meta(
-        team, label=label, steps=steps, solver=solver, solver_settings=solver_settings or {}, exchange=exchange,
-        strategy=strategy,
+        team, label=label, steps=steps, solver=solver, solver_settings=options.solver_settings or {},
+        exchange=options.exchange, strategy=strategy,
         leader=None if leader is None else (repr(leader) if callable(leader) else np.asarray(leader)),
-        channel=None if channel is None else channel.describe(), transport=transport, seed=seed, tol=tol,
-        disturbance=None if disturbance is None else repr(disturbance), estimate_disturbance=estimate_disturbance,
+        channel=None if channel is None else channel.describe(), transport=transport, seed=seed, tol=options.tol,
+        disturbance=None if disturbance is None else repr(disturbance),
+        estimate_disturbance=options.estimate_disturbance,
         collision_graph=collision_graph if collision_graph is None or isinstance(collision_graph, str)
         else np.asarray(collision_graph),
-        on_nonfinite=on_nonfinite, dropout={str(i): list(g) for i, g in team.dropout.items()},
+        on_nonfinite=options.on_nonfinite, dropout={str(i): list(g) for i, g in team.dropout.items()},
         excluded={str(i): {"step": k, "what": what} for i, (k, what) in excluded.items()},
-        fallback_warning=fallback_warning, engine=engine, x0=x0,
+        fallback_warning=options.fallback_warning, engine=engine, x0=x0,
     )  # fmt: skip
     result = team_result(team, arrays, meta, leader_traj)
-    warn_fallbacks(result, fallback_warning)
+    warn_fallbacks(result, options.fallback_warning)
     return result
 
 

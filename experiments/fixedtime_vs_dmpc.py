@@ -187,14 +187,16 @@ def run_dmpc(
         adjacency,
         np.array(TASK["x0"])[:, None],
         steps,
-        leader=leader_position,
-        pinning=pinning,
-        leader_preview=preview,
-        weighted=True,
-        exchange=exchange,
-        disturbance=disturbance,
-        estimate_disturbance=estimate,
-        solver="osqp",
+        dmpc.TeamOptions(
+            leader=leader_position,
+            pinning=pinning,
+            leader_preview=preview,
+            weighted=True,
+            exchange=exchange,
+            disturbance=disturbance,
+            estimate_disturbance=estimate,
+            solver="osqp",
+        ),
     )
     runtime = time.perf_counter() - start
     err = res.tracking_error()

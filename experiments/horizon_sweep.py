@@ -154,7 +154,8 @@ def run_cell(cell: Cell) -> dict[str, Any]:
     comps = [0] if cell.model == "di" else None
     p0 = x0[:, :1]
     tol = cell.tol_frac * float(p0.max() - p0.min())
-    res = dmpc.simulate(mpc, topo, x0, cell.steps, solver=cell.solver, progress=False, seed=cell.seed, tol=tol)
+    res = dmpc.simulate(mpc, topo, x0, cell.steps, dmpc.TeamOptions(solver=cell.solver, tol=tol), progress=False,
+                        seed=cell.seed)  # fmt: skip
     return {
         "model": cell.model, "Hp": cell.Hp, "Hu": cell.Hu, "T": cell.T, "dwell": cell.dwell,
         "topology": cell.topology, "steps": cell.steps, "tol": tol,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import os
 import re
+import warnings
 from pathlib import Path
 
 import pytest
@@ -43,7 +44,11 @@ def test_python_blocks_run_as_written(path: Path, tmp_path: Path, monkeypatch: p
     namespace: dict[str, object] = {"__name__": "__docs__"}
     for i, code in enumerate(_blocks(path)):
         try:
-            exec(compile(code, f"{path.name}, python block {i + 1}", "exec"), namespace)
+            with warnings.catch_warnings():
+                # The docs use the current spelling: a deprecated keyword of dmpc's (options=) fails the block.
+                warnings.filterwarnings("error", r".* is deprecated: pass (options|fleet)=", DeprecationWarning,
+                                        module="__docs__")  # fmt: skip
+                exec(compile(code, f"{path.name}, python block {i + 1}", "exec"), namespace)
         except Exception as exc:  # pragma: no cover - the failure message is the point
             pytest.fail(f"{path.relative_to(ROOT)}, python block {i + 1} fails: {type(exc).__name__}: {exc}")
 

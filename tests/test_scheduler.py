@@ -223,7 +223,7 @@ def test_metrics_against_hand_computation():
     [
         ({"x0": [[1.0], [2.0]]}, DimensionError, r"x0 must have shape \(4, 1\), got shape \(2, 1\)"),
         ({"x0": [[1.0], [np.nan], [0.0], [0.0]]}, ParameterError, "x0 must be finite"),
-        ({"steps": 0}, ParameterError, r"steps must be in >= 1, got 0"),
+        ({"steps": 0}, ParameterError, r"steps must be in 1\.\.1000000000, got 0"),
         ({"leader": [0.0]}, ParameterError, r"pinning \(b_i, shape \(N,\)\) is required with leader="),
         ({"leader": [0.0], "pinning": [0, 0, 0, 0]}, GraphError, "pinning must pin at least one follower"),
         ({"pinning": [1, 0, 0, 0]}, ParameterError, "pinning was given without leader="),

@@ -107,6 +107,7 @@ def team_run(N: int, engine: str, steps: int, seed: int = 0, progress: bool = Fa
         ``y`` (the outputs (steps + 1, N, 2), for the checks).
     """
     from dmpc.engine import TeamArrays
+    from dmpc.options import TeamOptions
     from dmpc.scheduler import Scheduler, finish_run, prepare_run
     from dmpc.scheduler import initial_states as states_of
     from dmpc.strategies import PerAgent
@@ -115,8 +116,9 @@ def team_run(N: int, engine: str, steps: int, seed: int = 0, progress: bool = Fa
     t0, c0 = time.perf_counter(), time.process_time()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        run = prepare_run(controller(), topology(N), initial_states(N, seed), steps,
-                          solver=None if engine == "arrays" else "daqp", leader=leader, pinning=pinning(N))  # fmt: skip
+        options = TeamOptions(solver=None if engine == "arrays" else "daqp", leader=leader, pinning=pinning(N),
+                              fallback_warning=1.0)  # fmt: skip
+        run = prepare_run(controller(), topology(N), initial_states(N, seed), steps, options)
     team = run.team
     x_start = states_of(team)
     if engine == "arrays":
@@ -138,10 +140,8 @@ def team_run(N: int, engine: str, steps: int, seed: int = 0, progress: bool = Fa
         record, described = arrays_engine.record.arrays(0), arrays_engine.describe()
     else:
         record, described = sched.record.arrays(), sched.strategy.describe()
-    result = finish_run(team, steps, record, engine=engine, strategy=described, transport={}, excluded={},
-                        x0=x_start, label="", solver=run.solver, solver_settings=None, exchange=None, leader=leader,
-                        channel=None, seed=seed, tol=None, disturbance=None, estimate_disturbance=False,
-                        collision_graph=None, on_nonfinite="raise", fallback_warning=1.0)  # fmt: skip
+    result = finish_run(team, steps, record, options, engine=engine, strategy=described, transport={}, excluded={},
+                        x0=x_start, label="", solver=run.solver, channel=None, seed=seed)  # fmt: skip
     result_s, result_cpu_s = time.perf_counter() - t1, time.process_time() - c1
     row = {"N": N, "engine": engine, "steps": steps, "seed": seed, "build_s": build_s, "build_cpu_s": build_cpu_s,
            "result_s": result_s, "result_cpu_s": result_cpu_s,
@@ -209,13 +209,13 @@ def montecarlo(R: int, steps: int, rounds: int = MC_ROUNDS, seed: int = 0, progr
     agent_x: dict[int, np.ndarray] = {}
     for share in shares:
         w, c = time.perf_counter(), time.process_time()
-        batch = studies.simulate_batch(mpc, topo, x0s, steps, solver="osqp", progress=False)
+        batch = studies.simulate_batch(mpc, topo, x0s, steps, options={"solver": "osqp"}, progress=False)
         calls.append({"kind": "batch", "runs": R, "wall_s": time.perf_counter() - w, "cpu_s": time.process_time() - c})
         bar.update(1)
         for kind, engine, store in (("separate", None, sep_x), ("separate-agents", "agents", agent_x)):
             w, c = time.perf_counter(), time.process_time()
             for r in share.tolist():
-                separate = dmpc.simulate(mpc, topo, x0s[r], steps, solver="osqp", engine=engine, progress=False)
+                separate = dmpc.simulate(mpc, topo, x0s[r], steps, {"solver": "osqp"}, engine=engine, progress=False)
                 store[r] = separate.x
                 bar.update(1)
             calls.append({"kind": kind, "runs": int(share.size), "wall_s": time.perf_counter() - w,

@@ -125,7 +125,7 @@ def record_fleet(
     x0 = np.zeros((N, 4))
     x0[:, :2] = rng.uniform(-2.0, 10.0, size=(N, 2))  # the thesis's positions span [-2, 10]
     rec = QPRecorder(start=warmup)
-    simulate(mpc, topology, x0, warmup + steps, solver="daqp", hooks=[rec], progress=False)
+    simulate(mpc, topology, x0, warmup + steps, {"solver": "daqp"}, hooks=[rec], progress=False)
     meta = {
         "N": N, "steps": steps, "warmup": warmup, "seed": seed, "loop_solver": "daqp",
         "topology": "random in-neighbour sets of 1-3 agents (fixed)", "x0": "positions U(-2, 10), velocities 0",

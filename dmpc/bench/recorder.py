@@ -6,7 +6,7 @@
 >>> mpc = CondensedMPC(models.single_integrator(0.1), 5, 2, u_bounds=(-20, 20), du_bounds=(-5, 5))
 >>> rec = QPRecorder(stride=4)
 >>> res = simulate(mpc, graphs.periodic(graphs.thesis_ch3_switching()), [[50], [-35], [60], [-200]], 8,
-...                solver="daqp", hooks=[rec], progress=False)
+...                {"solver": "daqp"}, hooks=[rec], progress=False)
 >>> len(rec), rec.recording("demo").q.shape
 (8, (8, 2))
 

@@ -128,7 +128,7 @@ class TestSet:
         steps, stride = self.run(quick)
         mpc = self.controller(Hp, Hu)
         rec = QPRecorder(stride=stride, sparse=True)
-        simulate(mpc, thesis_topology(), self.x0, steps, solver="daqp", hooks=[rec], progress=False)
+        simulate(mpc, thesis_topology(), self.x0, steps, {"solver": "daqp"}, hooks=[rec], progress=False)
         meta = {**self.spec(Hp, Hu, quick), "grid": "quick" if quick else "full"}
         return rec.recording(f"{self.name}-Hp{Hp}-Hu{Hu}", kind="set", family=self.name,
                              description=self.description, meta=meta)  # fmt: skip

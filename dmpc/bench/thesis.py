@@ -72,7 +72,7 @@ def first_move_errors_thesis(steps: int = 150, horizons: tuple[int, ...] = (3, 6
         for Hp in horizons:
             mpc = CondensedMPC(model, Hp, 2, u_bounds=(-20.0, 20.0), du_bounds=(-5.0, 5.0))
             check = _FirstMoveCheck()
-            simulate(mpc, thesis_topology(), x0, steps, solver="osqp", hooks=[check], progress=False)
+            simulate(mpc, thesis_topology(), x0, steps, {"solver": "osqp"}, hooks=[check], progress=False)
             out.append({"scenario": label, "Hp": Hp, "Hu": 2, "qps": check.qps,
                         "max_first_move_error": check.error, "fallbacks": check.fallbacks})  # fmt: skip
     return out

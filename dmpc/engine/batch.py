@@ -14,6 +14,7 @@ statistics are exactly those of the separate calls.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import inspect
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -21,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import DimensionError, ParameterError
+from ..options import TEAM_OPTIONS, TeamOptions, merge_legacy
 
 __all__ = ["PER_RUN", "simulate_batch"]
 
@@ -60,8 +62,9 @@ def simulate_batch(
         Further options of each run, among :data:`PER_RUN` (``channel``, ``dropout``, ``plant``, ``label``,
         ``tol``, ``disturbance``, ``u0``, ``seed``, ``leader``).
     **options
-        Every other option of :func:`dmpc.simulate` (``solver``, ``engine``, ``channel``, ``max_age``,
-        ``progress``, ...), shared by the runs.  ``max_wall_s`` bounds the whole batch.
+        Every other parameter of :func:`dmpc.simulate` (``options=TeamOptions(...)``, ``engine``, ``channel``,
+        ``progress``, ...), shared by the runs.  ``max_wall_s`` bounds the whole batch.  The fields of
+        :class:`~dmpc.options.TeamOptions` as keywords are deprecated (a :class:`DeprecationWarning`).
 
     Returns
     -------
@@ -82,10 +85,16 @@ def simulate_batch(
 
     x0_list = _runs_of_x0(x0s)
     R = len(x0_list)
-    allowed = set(inspect.signature(simulate).parameters) - {"controllers", "topology", "x0", "steps"}
-    unknown = sorted(set(options) - allowed)
+    run_args = set(inspect.signature(simulate).parameters) - {"controllers", "topology", "x0", "steps", "options",
+                                                                "legacy"}  # fmt: skip
+    unknown = sorted(set(options) - run_args - {"options", *TEAM_OPTIONS})
     if unknown:
-        raise ParameterError(f"simulate_batch got unknown options {unknown}; it takes those of dmpc.simulate")
+        close = difflib.get_close_matches(unknown[0], [*run_args, "options", *TEAM_OPTIONS], n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ParameterError(f"simulate_batch got unknown options {unknown}{hint}; it takes those of dmpc.simulate")
+    legacy = {k: options.pop(k) for k in list(options) if k in TEAM_OPTIONS}
+    shared = merge_legacy("simulate_batch", TeamOptions, options.pop("options", None), legacy,
+                          accepted=sorted(run_args))  # fmt: skip
     per_run = [dict(r) for r in _per_run("runs", runs, R)] if runs is not None else [{} for _ in range(R)]
     for r, extra in enumerate(per_run):
         bad = sorted(set(extra) - set(PER_RUN))
@@ -102,8 +111,11 @@ def simulate_batch(
     engine = options.pop("engine", None)
     prepared = []
     for r, (x0, extra) in enumerate(zip(x0_list, per_run)):
+        own = {k: v for k, v in extra.items() if k in TEAM_OPTIONS}
+        rest = {**options, **{k: v for k, v in extra.items() if k not in TEAM_OPTIONS}}
         try:
-            prepared.append(prepare_run(controllers, topology, x0, steps, **{**options, **extra}))
+            prepared.append(prepare_run(controllers, topology, x0, steps, shared.replace(**own) if own else shared,
+                                        **rest))  # fmt: skip
         except (ParameterError, DimensionError) as exc:
             raise type(exc)(f"run {r}: {exc}") from exc
     return run_prepared(prepared, engine)

@@ -10,13 +10,14 @@ of how the run went (the result's ``meta["strategy"]`` and ``meta["transport"]``
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from tqdm.auto import tqdm
 
 from ..errors import BudgetExceeded
+from ..options import TeamOptions
 from ..transports.inprocess import Channel
 from .step import TeamArrays
 
@@ -49,9 +50,8 @@ def run_arrays(
     teams: Sequence[Any],
     channels: Sequence[Channel | None],
     steps: int,
+    options: TeamOptions | None = None,
     *,
-    solver: str | None = None,
-    solver_settings: Mapping[str, Any] | None = None,
     shared_leader: bool = False,
     progress: bool | None = None,
     label: str = "",
@@ -66,8 +66,9 @@ def run_arrays(
     channels : sequence of Channel or None
         One per run.
     steps : int
-    solver, solver_settings
-        As given to :func:`dmpc.simulate` (``None``: the compiled kernel).
+    options : TeamOptions, optional
+        The options the teams were built with, as given to :func:`dmpc.simulate`: its ``solver`` and
+        ``solver_settings`` choose the solves (no solver or ``"batched"``: the compiled kernel).
     shared_leader : bool
         Every run follows the same leader signal.
     progress : bool, optional
@@ -87,7 +88,8 @@ def run_arrays(
     BudgetExceeded
         The run took longer than ``max_wall_s``.
     """
-    engine = TeamArrays(teams, channels, steps, solver=solver, solver_settings=solver_settings,
+    opts = TeamOptions() if options is None else options
+    engine = TeamArrays(teams, channels, steps, solver=opts.solver, solver_settings=opts.solver_settings,
                         shared_leader=shared_leader)  # fmt: skip
     start = time.perf_counter()
     for k in tqdm(range(steps), desc=label or "simulate", disable=None if progress is None else not progress,

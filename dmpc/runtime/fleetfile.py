@@ -92,12 +92,14 @@ from .. import graphs
 from ..controllers import build
 from ..errors import DMPCError, ParameterError
 from ..messages import LEADER
+from ..options import TeamOptions, check_of, default_of
 from ..results import SimulationResult
 from ..ros2.fleet import LEADER_KEYS, MEMBER_KEYS, Ros2Settings, parse_ros2
 from ..scheduler import Team, build_team
 from ..transports.zenoh import RECORDER, describe_member, member_from_name, split_endpoint
 from .node import MemberConfig, UnicycleLeader, check_spec, team_spec
-from .security import AUTH, MANIFEST
+from .options import FleetOptions
+from .security import MANIFEST
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -313,6 +315,16 @@ def _horizons(where: str, value: Any) -> dict[str, Any]:
     return spec
 
 
+def _option(cls: type, name: str) -> Key:
+    """Return the key of a fleet file that is option ``name`` of ``cls``: its check and its default."""
+    return Key(check_of(cls, name), default_of(cls, name))
+
+
+#: The team options (:class:`~dmpc.options.TeamOptions`) a fleet file may set at its top level.
+FILE_TEAM_OPTIONS = ("exchange", "weighted", "leader_preview", "solver", "solver_settings", "collision_graph",
+                     "estimate_disturbance", "max_age")  # fmt: skip
+
+
 #: Known keys of each table of a fleet file (``""`` is the top level), each with its check and default.
 #: ``[controllers.NAME]`` tables are checked by :func:`dmpc.controllers.build` (horizons here).
 SCHEMA: dict[str, dict[str, Key]] = {
@@ -322,18 +334,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "steps": Key(integer(1, _MAX_STEPS), 100),
         "mode": Key(choice(*FLEET_MODES), "lockstep"),
         "rate": Key(real(MIN_RATE, MAX_RATE)),
-        "timeout": Key(real(0.0, 3600.0, lo_open=True), 2.0),
-        "max_age": Key(integer(0, _MAX_STEPS)),
-        "start_timeout": Key(real(0.0, 86400.0, lo_open=True), 30.0),
-        "finish_timeout": Key(real(0.0, 3600.0), 2.0),
-        "insecure": Key(boolean),
-        "exchange": Key(choice("state", "plan")),
-        "weighted": Key(boolean),
-        "leader_preview": Key(boolean),
-        "solver": Key(string),
-        "solver_settings": Key(table),
-        "collision_graph": Key(lambda where, v: v),  # "all", "communication" or a matrix: checked with N
-        "estimate_disturbance": Key(boolean),
+        **{key: _option(FleetOptions, key) for key in ("timeout", "start_timeout", "finish_timeout")},
+        "insecure": Key(check_of(FleetOptions, "insecure")),  # None: not said (see _insecure)
+        # The team options: those of dmpc.TeamOptions, by the same name, default and check.
+        # collision_graph: "all", "communication" or a matrix, whose shape is checked with N.
+        **{key: _option(TeamOptions, key) for key in FILE_TEAM_OPTIONS},
         "topology": Key(table, _REQUIRED),
         "controllers": Key(table, _REQUIRED),
         "agents": Key(lambda where, v: v, _REQUIRED),  # an array of tables: checked per agent
@@ -379,9 +384,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "security": {
         "enabled": Key(choice("auto", True, False), "auto"),
         "keys": Key(string),
-        "auth": Key(choice(*AUTH), "ed25519"),
-        "step_window": Key(integer(1, _MAX_STEPS), 100),
-        "insecure": Key(boolean),
+        "auth": _option(FleetOptions, "auth"),
+        "step_window": Key(check_of(FleetOptions, "step_window"), 100),  # run_fleet's default: the member's, 100
+        "insecure": Key(check_of(FleetOptions, "insecure")),
     },
 }
 
@@ -571,7 +576,7 @@ class Fleet:
         from ..scheduler import simulate
 
         return simulate(self.controllers, self.topology, self.x0, self.steps if steps is None else steps,
-                        **self.options, progress=False, label=self.name, engine=engine)  # fmt: skip
+                        TeamOptions(**self.options), progress=False, label=self.name, engine=engine)  # fmt: skip
 
 
 # ---------------------------------------------------------------------- sections
@@ -815,9 +820,7 @@ def load_fleet(
     if fmode == "free" and rate is None:
         raise ParameterError(f"{w}rate (steps per second) is required with mode = 'free'")
     nsteps = top["steps"] if steps is None else integer(1, _MAX_STEPS)("--steps", steps)
-    options: dict[str, Any] = {k: top[k] for k in ("exchange", "weighted", "leader_preview", "solver",
-                                                   "solver_settings", "estimate_disturbance", "max_age")
-                               if top[k] is not None}  # fmt: skip
+    options: dict[str, Any] = {k: top[k] for k in FILE_TEAM_OPTIONS if k != "collision_graph" and top[k] is not None}
     if top["collision_graph"] is not None:
         options["collision_graph"] = _collision(f"{w}collision_graph", top["collision_graph"], N)
     if any(o is not None for o in offsets):
@@ -834,7 +837,7 @@ def load_fleet(
     if any(u is not None for u in u0):
         options["u0"] = [u if u is not None else [0.0] * int(c.m) for u, c in zip(u0, ctrls)]
     try:
-        team = build_team(ctrls, topology, x0, **options)
+        team = build_team(ctrls, topology, x0, TeamOptions(**options))
     except (DMPCError, TypeError, ValueError) as exc:
         lead_key = {"constant": "leader.value", "function": "leader.ref"}.get(lead["kind"] if lead else "", "leader")
         raise ParameterError(f"{w}{_culprit(ctrls, topology, x0, options, lead_key)}: {exc}") from exc
@@ -876,7 +879,7 @@ def _culprit(ctrls: list[Any], topology: Any, x0: list[list[float]], options: Ma
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                build_team(ctrls, topology, x0, **rest)
+                build_team(ctrls, topology, x0, TeamOptions(**rest))
         except (DMPCError, TypeError, ValueError):
             continue
         return f"{leader_key} (or agents[i].pinning)" if group[0] == "leader" else _OPTION_KEYS.get(group[0], group[0])

@@ -45,13 +45,15 @@ from .. import graphs, models
 from ..controllers import CondensedMPC, Controller, UnicycleNMPC
 from ..errors import ParameterError
 from ..messages import LEADER
+from ..options import TEAM_OPTIONS, TeamOptions, merge_legacy
 from ..results import SimulationResult, load
-from ..scheduler import LeaderSpec, Team, build_team
+from ..scheduler import Team, build_team, warn_fallbacks
 from ..strategies import PerAgent
-from ..transports.zenoh import HOST, MODES, RECORDER, ZENOH_LOG, check_run_id, free_port_block, new_run_id
+from ..transports.zenoh import MODES, RECORDER, ZENOH_LOG, check_run_id, free_port_block, new_run_id
 from ..validation import positive_float, positive_int
 from .member import run_member
 from .node import MemberConfig, check_spec, team_spec
+from .options import FLEET_OPTIONS, FleetOptions
 from .supervisor import AGENT_GRACE, RECORDER_GRACE, FleetError, StopRequest, Supervisor, last_error
 
 __all__ = ["COMMUNICATION", "FleetError", "Supervisor", "check_spec", "fleet_up", "main", "member_label", "run_fleet"]
@@ -206,42 +208,12 @@ def run_fleet(
     topology: object,
     x0: object,
     steps: int,
+    options: TeamOptions | Mapping[str, Any] | None = None,
+    fleet: FleetOptions | Mapping[str, Any] | None = None,
     *,
-    u0: object = None,
-    solver: str | None = None,
-    solver_settings: Mapping[str, Any] | None = None,
-    leader: LeaderSpec = None,
-    pinning: object = None,
-    leader_preview: bool = True,
-    weighted: bool = False,
-    offsets: object = None,
-    exchange: str | None = None,
-    collision_graph: object = None,
-    estimate_disturbance: bool = False,
-    max_age: int | None = None,
-    mode: str = "sync",
-    period: float | None = None,
-    timeout: float = 2.0,
-    faults: Mapping[int, Mapping[str, Any]] | None = None,
-    base_port: int | None = None,
-    host: str = HOST,
-    start_timeout: float = 30.0,
-    finish_timeout: float = 2.0,
-    run_timeout: float | None = None,
-    keys: str | Path | None = None,
-    insecure: bool = False,
-    auth: str = "ed25519",
-    step_window: int | None = None,
-    workdir: str | Path | None = None,
-    python: str = sys.executable,
     label: str = "",
     seed: int | None = None,
-    tol: float | None = None,
-    channel: object = None,
-    disturbance: object = None,
-    plant: object = None,
-    strategy: object = None,
-    hooks: Sequence[Any] = (),
+    **legacy: Any,
 ) -> SimulationResult:
     """Run a team as one OS process per agent exchanging messages over Zenoh.
 
@@ -263,50 +235,21 @@ def run_fleet(
         Initial states.
     steps : int
         Steps to run (>= 1).
-    u0, solver, solver_settings, pinning, leader_preview, weighted, offsets, exchange, collision_graph, \
-estimate_disturbance, max_age, label, seed, tol
-        As :func:`dmpc.simulate` (``solver_settings`` must be JSON-able).
-    leader : array_like or callable, optional
-        As :func:`dmpc.simulate`: a constant, an importable module-level
-        function ``t -> value`` (each process imports it) or a
-        :class:`~dmpc.runtime.node.UnicycleLeader`; a leader process publishes its messages.
-    mode : {"sync", "async"}
-        Wait for each step's messages (``"sync"``) or run on a wall-clock
-        period with the newest messages (``"async"``).
-    period : float, optional
-        Seconds per step (required for ``"async"``; paces ``"sync"`` when given).
-    timeout : float
-        Synchronous wait per step before using the newest messages.
-    faults : mapping, optional
-        Fault injection per agent: ``{3: {"crash_at": 20}}`` (process killed
-        with ``SIGKILL`` at step 20) or ``{1: {"stall_at": 10, "stall_seconds": 0.2}}``.
-    base_port : int, optional
-        Port of agent 0; ``N + 2`` consecutive free loopback ports are probed when omitted.
-    host : str
-        Endpoint address (loopback by default).
-    start_timeout, finish_timeout : float
-        Bounds on the start and stop handshakes of every member, seconds.
-    run_timeout : float, optional
-        Deadline for the whole fleet, after which every process still
-        running is killed (default: a bound from the other timeouts).
-    keys : path, optional
-        A credentials directory (:func:`~dmpc.runtime.security.create_keys`
-        with members ``"0"..``, ``"leader"``, ``"recorder"``).  Without it the run
-        creates credentials of its own in its workdir: the fleet always runs with
-        TLS, access control and message authentication, unless ``insecure``.
-    insecure : bool
-        Run without credentials (a ``RuntimeWarning``; ``meta["runtime"]["security"]`` says so).
-    auth : {"ed25519", "hmac"}
-        Message authenticator.
-    step_window : int, optional
-        Receivers refuse messages more than this many steps from their own step.
-    workdir : path, optional
-        Directory for configs, logs and the recorder's output (a temporary one by default).
-    python : str
-        Interpreter for the member processes.
-    channel, disturbance, plant, strategy, hooks
-        Options of :func:`dmpc.simulate` that a decentralised runtime cannot
-        honour: refused (with ``solver="batched"``).
+    options : TeamOptions or mapping, optional
+        As :func:`dmpc.simulate` (``solver_settings`` must be JSON-able; the leader a constant, an
+        importable module-level function ``t -> value`` that each process imports, or a
+        :class:`~dmpc.runtime.node.UnicycleLeader`, whose messages a leader process publishes).  The
+        options a decentralised runtime cannot honour are refused: ``disturbance``, ``plant``,
+        ``solver="batched"``.
+    fleet : FleetOptions or mapping, optional
+        Timing (``mode``, ``period``, ``timeout``), ``faults``, ports, handshake deadlines,
+        credentials and processes (:class:`~dmpc.runtime.options.FleetOptions`).
+    label, seed
+        As :func:`dmpc.simulate`.
+    **legacy
+        The fields of :class:`~dmpc.options.TeamOptions` and :class:`~dmpc.runtime.options.FleetOptions`
+        as keywords (deprecated: a :class:`DeprecationWarning` names ``options=`` or ``fleet=``); the
+        in-process options of :func:`dmpc.simulate` (``channel``, ``strategy``, ``hooks``) are refused.
 
     Returns
     -------
@@ -331,36 +274,34 @@ estimate_disturbance, max_age, label, seed, tol
     FleetError
         If a member failed with an error (not killed; its error is quoted), or before the fleet started.
     """
-    _refuse(channel, disturbance, plant, strategy, hooks, solver)
+    # What only dmpc.simulate honours is refused first, whether given as an (old) keyword or in options=.
+    _refuse(legacy.get("channel"), legacy.get("disturbance"), legacy.get("plant"), legacy.get("strategy"),
+            legacy.get("hooks", ()), legacy.get("solver"))  # fmt: skip
+    for name in ("channel", "strategy", "hooks"):
+        legacy.pop(name, None)
+    team_legacy = {k: legacy.pop(k) for k in list(legacy) if k in TEAM_OPTIONS}
+    opts = merge_legacy("run_fleet", TeamOptions, options, team_legacy, accepted=_RUN_FLEET_ARGS + FLEET_OPTIONS)
+    fopts = merge_legacy("run_fleet", FleetOptions, fleet, legacy, accepted=_RUN_FLEET_ARGS + TEAM_OPTIONS,
+                         argument="fleet")  # fmt: skip
+    _refuse(None, opts.disturbance, opts.plant, None, (), opts.solver)
     steps = positive_int("steps", steps)
-    if mode not in MODES:
-        raise ParameterError(f"mode must be one of {MODES}, got {mode!r}")
-    if mode == "async" and not (period and period > 0):
+    mode, period, timeout = fopts.mode, fopts.period, fopts.timeout
+    if mode == "async" and period is None:
         raise ParameterError(f"mode='async' needs a positive period (seconds per step), got {period!r}")
-    if period is not None:
-        period = positive_float("period", period)
-    timeout = positive_float("timeout", timeout)
-    start_timeout = positive_float("start_timeout", start_timeout)
-    finish_timeout = positive_float("finish_timeout", finish_timeout, strict=False)
-    if step_window is not None:
-        step_window = positive_int("step_window", step_window)
-    team = build_team(
-        controllers, topology, x0, u0=u0, solver=solver, solver_settings=solver_settings, leader=leader,
-        pinning=pinning, leader_preview=leader_preview, weighted=weighted, offsets=offsets, exchange=exchange,
-        collision_graph=collision_graph, estimate_disturbance=estimate_disturbance, max_age=max_age,
-    )  # fmt: skip
+    start_timeout, finish_timeout, run_timeout = fopts.start_timeout, fopts.finish_timeout, fopts.run_timeout
+    step_window, host, auth, keys, insecure = fopts.step_window, fopts.host, fopts.auth, fopts.keys, fopts.insecure
+    team = build_team(controllers, topology, x0, opts)
     N = team.N
-    spec = check_spec(team, team_spec(team, leader=leader, solver=solver, solver_settings=solver_settings,
-                                      exchange=exchange, collision_graph=collision_graph,
-                                      estimate_disturbance=estimate_disturbance))  # fmt: skip
-    fault_cfg = _faults(faults, N)
+    leader = opts.leader
+    spec = check_spec(team, team_spec(team, leader=leader, solver=opts.solver, solver_settings=opts.solver_settings,
+                                      exchange=opts.exchange, collision_graph=opts.collision_graph,
+                                      estimate_disturbance=opts.estimate_disturbance))  # fmt: skip
+    fault_cfg = _faults(fopts.faults, N)
     security = None
     if keys is not None and insecure:
         raise ParameterError("keys= and insecure=True contradict each other: give one")
-    from .security import AUTH, Credentials, create_keys
+    from .security import Credentials, create_keys
 
-    if auth not in AUTH:
-        raise ParameterError(f"auth must be one of {AUTH}, got {auth!r}")
     if keys is not None:
         Credentials(keys, "recorder")  # the directory holds a fleet's credentials
         security = {"keys": str(Path(keys).resolve()), "auth": auth}
@@ -368,15 +309,16 @@ estimate_disturbance, max_age, label, seed, tol
         warnings.warn("run_fleet(insecure=True): the members run without TLS, access control or message "
                       "authentication; anyone who can reach their ports can read and steer them", RuntimeWarning,
                       stacklevel=2)  # fmt: skip
-    base_port = free_port_block(N + 2, host) if base_port is None else positive_int("base_port", base_port)
+    base_port = free_port_block(N + 2, host) if fopts.base_port is None else fopts.base_port
     if run_timeout is None:
         # Worst case: every synchronous step times out; 30 s cover interpreter start-up and imports.
         run_timeout = start_timeout + finish_timeout + steps * ((period or 0.0) + (timeout if mode == "sync" else 0.0))
         run_timeout += 30.0
 
-    own_dir = workdir is None
+    own_dir = fopts.workdir is None
     tmp = tempfile.TemporaryDirectory(prefix="dmpc-fleet-") if own_dir else None
-    wd = Path(tmp.name if tmp else workdir)  # type: ignore[arg-type]
+    wd = Path(tmp.name if tmp else fopts.workdir)  # type: ignore[arg-type]
+    python = fopts.python
     wd.mkdir(parents=True, exist_ok=True)
     run = new_run_id(label or "run")
     try:
@@ -391,7 +333,8 @@ estimate_disturbance, max_age, label, seed, tol
             "security": security, "step_window": step_window, "run": run, "parent": os.getpid(),
         }  # fmt: skip
         lead_meta = None if leader is None else (repr(leader) if callable(leader) else np.asarray(leader).tolist())
-        meta = {"label": label, "seed": seed, "tol": tol, "leader": lead_meta,
+        collision_graph = opts.collision_graph
+        meta = {"label": label, "seed": seed, "tol": opts.tol, "leader": lead_meta,
                 "collision_graph": collision_graph if collision_graph is None or isinstance(collision_graph, str)
                 else np.asarray(collision_graph).tolist()}  # fmt: skip
         sup = Supervisor(wd)
@@ -444,7 +387,12 @@ estimate_disturbance, max_age, label, seed, tol
         "handshake_seconds": [None if r is None else float(r - t_launch) for r in ready],
     })  # fmt: skip
     _check_recorded(res, [on_time and runtime["exit_codes"][i] == 0 for i in range(N)])
+    warn_fallbacks(res, opts.fallback_warning)
     return res
+
+
+#: The parameters of :func:`run_fleet` besides its options (for the did-you-mean of a misspelled keyword).
+_RUN_FLEET_ARGS = ("options", "fleet", "label", "seed")
 
 
 def _check_recorded(res: SimulationResult, finished: Sequence[bool]) -> None:
@@ -712,8 +660,9 @@ def _fleet(args: argparse.Namespace) -> int:
     from ..scheduler import simulate
 
     ctrl, topo, x0 = _cli_team(args)
-    res = run_fleet(ctrl, topo, x0, args.steps, mode=args.mode, period=args.period, timeout=args.timeout,
-                    max_age=args.max_age, faults=_parse_faults(args.crash, args.stall), solver=args.solver)  # fmt: skip
+    fleet = FleetOptions(mode=args.mode, period=args.period, timeout=args.timeout,
+                         faults=_parse_faults(args.crash, args.stall))  # fmt: skip
+    res = run_fleet(ctrl, topo, x0, args.steps, TeamOptions(max_age=args.max_age, solver=args.solver), fleet)
     runtime = res.meta["runtime"]
     print(f"{type(res).__name__} ({res.kind}): processes: {runtime['processes']}  "
           f"wall: {runtime['wall_seconds']:.2f} s  completed: {res.extras['completed'].tolist()}")  # fmt: skip
@@ -725,7 +674,7 @@ def _fleet(args: argparse.Namespace) -> int:
     print("message ages (steps: count):", res.age_histogram())
     print("final outputs:", np.round(res.y[-1], 6).tolist())
     if args.compare:
-        ref = simulate(ctrl, topo, x0, args.steps, solver=args.solver)
+        ref = simulate(ctrl, topo, x0, args.steps, TeamOptions(solver=args.solver))
         print(f"max |x_runtime - x_simulate| = {float(np.nanmax(np.abs(res.x - ref.x))):.3e}")
     if args.out:
         print("saved to", res.save(args.out))

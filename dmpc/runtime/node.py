@@ -59,6 +59,7 @@ from .. import graphs
 from ..controllers import Controller, build
 from ..errors import ParameterError
 from ..messages import LEADER
+from ..options import TeamOptions
 from ..plants.base import AgentPlants
 from ..scheduler import Scheduler, Team, build_team
 from ..transports.zenoh import (
@@ -262,13 +263,14 @@ def build_member_team(spec: Mapping[str, Any]) -> Team:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # spanning-tree warnings were already given to the launcher
         topology = graphs.from_description(spec["topology"])
-        return build_team(
-            controllers, topology, spec["x0"], u0=spec["u0"], solver=spec["solver"],
-            solver_settings=spec["solver_settings"], leader=leader_from_spec(spec["leader"]), pinning=spec["pinning"],
-            leader_preview=spec["leader_preview"], weighted=spec["weighted"], offsets=spec["offsets"],
-            exchange=spec["exchange"], collision_graph=spec["collision_graph"],
-            estimate_disturbance=spec["estimate_disturbance"], max_age=spec["max_age"],
+        options = TeamOptions(
+            u0=spec["u0"], solver=spec["solver"], solver_settings=spec["solver_settings"],
+            leader=leader_from_spec(spec["leader"]), pinning=spec["pinning"], leader_preview=spec["leader_preview"],
+            weighted=spec["weighted"], offsets=spec["offsets"], exchange=spec["exchange"],
+            collision_graph=spec["collision_graph"], estimate_disturbance=spec["estimate_disturbance"],
+            max_age=spec["max_age"],
         )  # fmt: skip
+        return build_team(controllers, topology, spec["x0"], options)
 
 
 def check_spec(team: Team, spec: Mapping[str, Any]) -> dict[str, Any]:

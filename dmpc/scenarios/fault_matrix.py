@@ -483,6 +483,7 @@ def run_cells(cells: Sequence[FaultCell]) -> list[dict[str, Any]]:
         The :data:`COLUMNS` of each run, in the order of ``cells``.
     """
     from ..controllers.mpc import CondensedMPC
+    from ..options import TeamOptions
     from ..plants import NoisyPlant
     from ..studies import simulate_batch
 
@@ -503,7 +504,7 @@ def run_cells(cells: Sequence[FaultCell]) -> list[dict[str, Any]]:
             runs.append({"channel": cell.channel(), "dropout": cell.dropout_map(), "plant": plant, "seed": cell.seed,
                          "tol": tol, "label": label})  # fmt: skip
         results = simulate_batch(mpc, graphs.periodic(graphs.thesis_ch3_switching()), [x0] * len(idx), first.steps,
-                                 runs=runs, max_age=first.max_age, progress=False)  # fmt: skip
+                                 runs=runs, options=TeamOptions(max_age=first.max_age), progress=False)  # fmt: skip
         wall = (time.perf_counter() - start) / len(idx)
         for i, res, tol in zip(idx, results, tols):
             rows[i] = _row(cells[i], res, tol, wall)

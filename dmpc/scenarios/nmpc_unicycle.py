@@ -146,6 +146,7 @@ def run_formation(**p: Any) -> dict[str, Any]:
     dict of str to UnicycleResult
         One result per variant; ``meta`` records every parameter and ``d_min``.
     """
+    from ..options import TeamOptions
     from ..scheduler import simulate
 
     adj, pin = formation_graph()
@@ -159,8 +160,9 @@ def run_formation(**p: Any) -> dict[str, Any]:
         radius = float(p["d_min"]) if variant == "avoidance" else None
         res = simulate(
             _controller(p, radius, consistency=float(p["consistency"])), adj, np.asarray(p["x0"], dtype=float),
-            int(p["steps"]), leader=leader, pinning=pin, offsets=np.asarray(p["offsets"], dtype=float),
-            progress=p["progress"], label=f"nmpc formation, {variant}", tol=float(p["tol"]),
+            int(p["steps"]),
+            TeamOptions(leader=leader, pinning=pin, offsets=np.asarray(p["offsets"], dtype=float), tol=float(p["tol"])),
+            progress=p["progress"], label=f"nmpc formation, {variant}",
         )  # fmt: skip
         res.meta.update(
             scenario="nmpc-unicycle-formation", variant=variant, d_min=float(p["d_min"]), v_leader=v_leader,
@@ -343,6 +345,7 @@ def run_compare(**p: Any) -> dict[str, Any]:
         Every result's ``meta["comparison"]`` holds the common measures of all
         controllers (``min_inter_robot_distance_m`` for the team).
     """
+    from ..options import TeamOptions
     from ..scheduler import simulate
 
     t_final, T, tol = float(p["t_final"]), float(p["T"]), float(p["tol"])
@@ -353,7 +356,7 @@ def run_compare(**p: Any) -> dict[str, Any]:
     if "nmpc" in p["variants"]:
         res = simulate(
             _controller(p, None, 1), np.zeros((1, 1)), np.asarray(p["pose0"], dtype=float)[None, :], steps,
-            leader=ref, pinning=[1.0], label="nmpc line-plus-circle", tol=tol, progress=p["progress"],
+            TeamOptions(leader=ref, pinning=[1.0], tol=tol), label="nmpc line-plus-circle", progress=p["progress"],
         )  # fmt: skip
         err = res.tracking_error()
         table["nmpc"] = _metrics(res.t, err, res.u[:, 0, 0], res.u[:, 0, 1], T, tol)
@@ -387,8 +390,8 @@ def run_compare(**p: Any) -> dict[str, Any]:
         adj, pin = formation_graph()
         res = simulate(
             _controller(p, float(p["d_min"]), consistency=float(p["consistency"])), adj, np.asarray(TEAM_X0), steps,
-            leader=ref, pinning=pin, offsets=np.asarray(TEAM_OFFSETS), label="nmpc team line-plus-circle",
-            tol=tol, progress=p["progress"],
+            TeamOptions(leader=ref, pinning=pin, offsets=np.asarray(TEAM_OFFSETS), tol=tol),
+            label="nmpc team line-plus-circle", progress=p["progress"],
         )  # fmt: skip
         row = _metrics(res.t, res.tracking_error(), res.u[:, :, 0], res.u[:, :, 1], T, tol)
         row["min_inter_robot_distance_m"] = float(np.min(res.min_distance()))

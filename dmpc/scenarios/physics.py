@@ -347,6 +347,7 @@ def _annotate(out: dict[str, Any], tol: float) -> dict[str, Any]:
 def _nmpc_run(p: Mapping[str, Any], kind: str, x0: np.ndarray, steps: int, label: str, *, radius: float | None,
               **team: Any) -> tuple[Any, Any]:  # fmt: skip
     """One NMPC team run on plant ``kind``; returns ``(result, MuJoCoPlant or None)``."""
+    from ..options import TeamOptions
     from ..scheduler import simulate
 
     N = x0.shape[0]
@@ -354,8 +355,9 @@ def _nmpc_run(p: Mapping[str, Any], kind: str, x0: np.ndarray, steps: int, label
     plant = _TimedPlant(pose_plant)
     ctrl = team.pop("controller", None) or _controller(p, radius, max(N - 1, 1), float(p.get("consistency", 0.0)))
     start, cpu = time.perf_counter(), time.process_time()
-    res = simulate(ctrl, team.pop("topology", np.zeros((N, N))), x0, steps, plant=plant, progress=p["progress"],
-                   label=label, tol=float(p["tol"]), **team)  # fmt: skip
+    topology = team.pop("topology", np.zeros((N, N)))
+    res = simulate(ctrl, topology, x0, steps, TeamOptions(plant=plant, tol=float(p["tol"]), **team),
+                   progress=p["progress"], label=label)  # fmt: skip
     res.meta["timing"] = _timing(res, time.perf_counter() - start, time.process_time() - cpu, plant)
     res.extras["v_command"] = res.u[:, :, 0]
     res.extras["omega_command"] = res.u[:, :, 1]
@@ -366,6 +368,7 @@ def _chained_run(p: Mapping[str, Any], kind: str, agent: Any, proto: Any, x0: np
                  leader: Any, topology: np.ndarray, pinning: np.ndarray, label: str,
                  lateral: np.ndarray | None = None) -> tuple[Any, Any]:  # fmt: skip
     """One run of chained-form fixed-time agents on plant ``kind`` (through :class:`ChainedPosePlant`)."""
+    from ..options import TeamOptions
     from ..plants.mujoco import ChainedPosePlant
     from ..scheduler import simulate
     from ..strategies import ExchangeRounds
@@ -377,9 +380,9 @@ def _chained_run(p: Mapping[str, Any], kind: str, agent: Any, proto: Any, x0: np
     rounds = int(getattr(proto, "exchange_rounds", 1))
     # As the fixed-time engine runs them: a diverging digital law is a result (the robot leaves the team).
     start, cpu = time.perf_counter(), time.process_time()
-    res = simulate(agent, topology, x0, steps, leader=leader, pinning=pinning, leader_preview=False, weighted=True,
-                   plant=plant, on_nonfinite="exclude", fallback_warning=1.0, progress=False, label=label,
-                   tol=float(p["tol"]), strategy=ExchangeRounds(rounds))  # fmt: skip
+    options = TeamOptions(leader=leader, pinning=pinning, leader_preview=False, weighted=True, plant=plant,
+                          on_nonfinite="exclude", fallback_warning=1.0, tol=float(p["tol"]))  # fmt: skip
+    res = simulate(agent, topology, x0, steps, options, progress=False, label=label, strategy=ExchangeRounds(rounds))
     res.meta["timing"] = _timing(res, time.perf_counter() - start, time.process_time() - cpu, timed)
     from ..fixedtime.chained import chained_to_pose
 

@@ -30,6 +30,7 @@ import numpy as np
 from .. import graphs, models
 from ..controllers.mpc import CondensedMPC
 from ..errors import ParameterError
+from ..options import TeamOptions
 from ..plotting import plot_comparison, plot_run
 from ..results import SimulationResult
 from ..scheduler import simulate
@@ -110,8 +111,8 @@ def _run_one(
         rule = "{frac:g} x initial tracking error max_i ||x_i(0) - x_0(0)||"
     tol = float(p["tol"]) if p["tol"] is not None else float(p["tol_frac"]) * max(initial, 1e-12)
     res = simulate(
-        mpc, topo, x0, p["steps"], solver=p["solver"], leader=leader, pinning=pinning, progress=p["progress"],
-        label=label, tol=tol,
+        mpc, topo, x0, p["steps"], TeamOptions(solver=p["solver"], leader=leader, pinning=pinning, tol=tol),
+        progress=p["progress"], label=label,
     )  # fmt: skip
     on = "all state components" if components is None else "state component(s) " + ", ".join(map(str, components))
     rule = "given" if p["tol"] is not None else rule.format(frac=float(p["tol_frac"]))

@@ -171,6 +171,7 @@ def run_swap(**p: Any) -> dict[str, Any]:
         inputs ``(v, omega)``; ``meta["d_safe"]``, ``meta["collisions"]`` (pairs
         closer than ``d_safe`` at some sample) and ``meta["final_goal_error_m"]``.
     """
+    from ..options import TeamOptions
     from ..scheduler import simulate
     from ..transports import Channel
 
@@ -186,9 +187,9 @@ def run_swap(**p: Any) -> dict[str, Any]:
         channel = Channel(loss=float(p["loss"]), delay=int(p["delay"]), seed=int(p["seed"])) \
             if variant == "avoidance-lossy" else None  # fmt: skip
         res = simulate(
-            ctrl, np.zeros((N, N)), x0, int(p["steps"]), leader=np.zeros(2), pinning=np.ones(N), offsets=goals,
+            ctrl, np.zeros((N, N)), x0, int(p["steps"]),
+            TeamOptions(leader=np.zeros(2), pinning=np.ones(N), offsets=goals, tol=0.05),
             channel=channel, progress=p["progress"], seed=int(p["seed"]), label=f"unicycle swap, {variant}",
-            tol=0.05,
         )  # fmt: skip
         close = close_pairs(res.y, float(p["d_safe"]))
         res.meta.update(
