@@ -76,7 +76,7 @@ CALLABLES = list(_public_callables())
 
 def test_the_walk_sees_the_public_api() -> None:
     names = {n for n, _ in CALLABLES}
-    assert "dmpc.scheduler.simulate" in names and "dmpc.controllers.mpc.condensed.CondensedMPC" in names
+    assert "dmpc.runs.simulate" in names and "dmpc.controllers.mpc.condensed.CondensedMPC" in names
     assert len(CALLABLES) > 100
 
 

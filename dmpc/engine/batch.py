@@ -2,7 +2,7 @@
 
 A Monte Carlo study over initial states, loss seeds, leader signals or fault cells runs ``R`` teams that
 share their controllers, topology and options.  Each run is validated and built exactly as
-:func:`dmpc.simulate` would (:func:`dmpc.scheduler.prepare_run`); on the array engine the ``R`` teams are
+:func:`dmpc.simulate` would (:func:`dmpc.runs.prepare_run`); on the array engine the ``R`` teams are
 then stepped together as ``R x N`` rows (one sparse product, one batched solve per step for all of them),
 on the per-agent loop one after the other.  Either way the results are those of ``R`` separate
 :func:`dmpc.simulate` calls with the same options, in order: no agent's decision depends on another
@@ -81,7 +81,7 @@ def simulate_batch(
     NonFiniteError
         ``on_nonfinite="raise"`` and a run met a non-finite state (the message names the run).
     """
-    from ..scheduler import prepare_run, run_prepared, simulate
+    from ..runs import prepare_run, run_prepared, simulate
 
     x0_list = _runs_of_x0(x0s)
     R = len(x0_list)

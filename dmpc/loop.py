@@ -1,0 +1,291 @@
+"""The one synchronous team loop (SPEC section 4), for every agent kind.
+
+Each step ``k`` the scheduler selects the active graph; every agent that acts
+at ``k`` receives, through the transport, the newest message of each of its
+in-neighbours (states sampled at ``k`` on ideal links: a Jacobi update, no
+agent sees another's ``k+1`` state) and, when pinned, the leader's; it builds
+its reference, decides (its fallback when the solve fails); the plant moves
+every agent over the step; each agent commits and broadcasts its new state.
+The scheduler owns the clock, the graph, the message exchange and the record;
+agents own their state, controller, plan and solver workspace.
+
+:func:`dmpc.simulate` (:mod:`dmpc.runs`) runs a whole team in this process over the in-process bus.
+The runtime (:mod:`dmpc.runtime`) runs the same :class:`Scheduler`, one agent
+per process, over Zenoh: runtime equals simulate by construction.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from .agent import Agent, Decision, StepRecord
+from .controllers.contract import NONFINITE_STATUS, Controller, Inbox
+from .errors import (
+    BudgetExceeded,
+    DimensionError,
+    NonFiniteError,
+    ParameterTypeError,
+)
+from .messages import LEADER, StateMessage
+from .plants.base import Plant, check_states
+from .record import Recorder
+from .strategies import TeamStrategy, make_strategy
+from .team import Team
+from .validation import MAX_MAGNITUDE, in_range, numbers
+
+__all__ = ["Hook", "Scheduler", "check_hooks"]
+
+#: A hook is called after every decision: ``hook(step, agent, decision)``.
+Hook = Callable[[int, Agent, Decision], None]
+
+
+def check_hooks(hooks: object) -> list[Hook]:
+    """Validate ``hooks``: a sequence of callables ``hook(step, agent, decision)``."""
+    if callable(hooks) or isinstance(hooks, (str, bytes)) or not isinstance(hooks, Sequence):
+        raise ParameterTypeError(f"hooks must be a sequence of callables hook(step, agent, decision), got {hooks!r}")
+    bad = [i for i, h in enumerate(hooks) if not callable(h)]
+    if bad:
+        raise ParameterTypeError(f"hooks[{bad[0]}] is not callable: {hooks[bad[0]]!r}")
+    return list(hooks)
+
+
+class Scheduler:
+    """Runs a team's steps for the agents local to this process.
+
+    Parameters
+    ----------
+    team : Team
+        The team (all its agents; only ``local`` ones are stepped here).
+    transport : Transport
+        How messages travel (the in-process bus, or Zenoh in the runtime).
+    local : sequence of int, optional
+        Agents run by this scheduler (all by default; one per runtime process).
+    strategy : TeamStrategy, optional
+        How decisions are computed (:class:`~dmpc.strategies.PerAgent` by default).
+    hooks : sequence of callable
+        Called after every decision as ``hook(step, agent, decision)`` (e.g. a QP recorder).
+    publish_leader : bool
+        Publish the leader's messages from here (the simulator; in the runtime a leader process does).
+    plant : Plant, optional
+        Overrides ``team.plant`` (the runtime advances its one agent with the agent's own plant).
+    """
+
+    def __init__(
+        self,
+        team: Team,
+        transport: Any,
+        local: Sequence[int] | None = None,
+        strategy: TeamStrategy | None = None,
+        hooks: Sequence[Hook] = (),
+        publish_leader: bool = True,
+        plant: Plant | None = None,
+    ):
+        self.team = team
+        self.transport = transport
+        self.local = list(range(team.N)) if local is None else [int(i) for i in local]
+        self.agents = [team.agents[i] for i in self.local]
+        self.strategy = make_strategy(strategy)
+        self.strategy.bind(self.agents)
+        self.hooks = list(hooks)
+        self.publish_leader = publish_leader and team.leader is not None
+        self.plant = plant or team.plant
+        # In-neighbour lists (indices, weights) as Python tuples, converted once per distinct graph.
+        topo, lists = team.topology, {}
+        self._neighbors: list[list[tuple[tuple[int, ...], tuple[float, ...]]]] = []
+        for g in range(topo.n_graphs):
+            nb = topo.neighbors(g)
+            if id(nb) not in lists:
+                lists[id(nb)] = [(tuple(idx.tolist()), tuple(w.tolist())) for idx, w in nb]
+            self._neighbors.append(lists[id(nb)])
+        self._avoid = None
+        if team.collision is not None:
+            self._avoid = [[int(j) for j in np.flatnonzero(team.collision[i] > 0) if j != i] for i in range(team.N)]
+        self.record = Recorder(team, self.local)
+        #: Agents taken out of the team by the non-finite policy: id -> (step, what was not finite).
+        self.excluded: dict[int, tuple[int, str]] = {}
+        self._refused: dict[int, int] = {}
+        #: The newest message checked for finiteness per sender, and the answer.
+        self._checked: dict[int, tuple[StateMessage, bool]] = {}
+
+    # ------------------------------------------------------------------ step pieces
+    def start(self) -> None:
+        """Publish the local agents' states of step 0 (and the leader's)."""
+        if self.publish_leader:
+            self._publish_leader(0)
+        for agent in self.agents:
+            if self.in_team(agent, 0):
+                self.transport.publish(agent.message(0, 0.0))
+
+    def inbox(self, agent: Agent, g: int, k: int, t: float) -> Inbox:
+        """Collect agent's messages of step ``k`` through the transport (graph ``g`` active)."""
+        team = self.team
+        i = agent.id
+        nbrs, weights = self._neighbors[g][i]
+        pinned = agent.pinning > 0.0 and team.leader is not None
+        avoid = self._avoid[i] if self._avoid is not None and getattr(agent.controller, "avoids_collisions", False) \
+            else None  # fmt: skip
+        sources = list(nbrs)
+        if avoid is not None:
+            sources = sorted(set(sources) | set(avoid))
+        elif getattr(agent.controller, "avoids_collisions", False):
+            avoid = sources  # collision_graph="communication": avoid the in-neighbours
+        if pinned:
+            sources.append(LEADER)
+        if self.excluded:
+            sources = [j for j in sources if j not in self.excluded]
+        got = self.transport.collect(i, sources, k)
+        if team.max_age is not None:
+            got = {j: m for j, m in got.items() if k - m.step <= team.max_age}
+        refused = [j for j, m in got.items() if not self._finite(j, m)]
+        if refused:  # a message that is not finite never reaches a controller
+            self._refused[i] = self._refused.get(i, 0) + len(refused)
+            got = {j: m for j, m in got.items() if j not in refused}
+        neighbors = {j: (w if team.weighted else 1.0, got[j]) for j, w in zip(nbrs, weights) if j in got}
+        obstacles = {j: got[j] for j in avoid if j in got and j != i} if avoid is not None else {}
+        return Inbox(k, t, neighbors, got.get(LEADER) if pinned else None, obstacles)
+
+    def _finite(self, sender: int, msg: StateMessage) -> bool:
+        """``_finite_message(msg)``, computed once per message: the receivers of one broadcast share the answer."""
+        seen = self._checked.get(sender)
+        if seen is not None and seen[0] is msg:
+            return seen[1]
+        ok = _finite_message(msg)
+        self._checked[sender] = (msg, ok)
+        return ok
+
+    def in_team(self, agent: Agent, k: int) -> bool:
+        """Whether ``agent`` takes part in step ``k`` (not excluded, not in a dropout gap)."""
+        if agent.id in self.excluded:
+            return False
+        gap = self.team.dropout.get(agent.id)
+        return gap is None or not (gap[0] <= k and (gap[1] is None or k < gap[1]))
+
+    def _exclude(self, agent: Agent, k: int, what: str) -> None:
+        """Apply the non-finite policy to ``agent`` at step ``k``: stop the run, or take the agent out of the team."""
+        if self.team.on_nonfinite == "raise":
+            raise NonFiniteError(f"{what} of agent {agent.id} is not finite at step {k} (t = {k * self.team.dt:g} s; "
+                                 f"NaN, infinite or beyond {MAX_MAGNITUDE:g}); the run stopped (on_nonfinite="
+                                 "'exclude' takes the agent out of the team instead)",
+                                 agent=agent.id, step=k)  # fmt: skip
+        self.excluded[agent.id] = (k, what)
+        self.record.excluded_ids.add(agent.id)
+
+    def step(self, k: int) -> None:
+        """Run step ``k`` for the local agents."""
+        team = self.team
+        t = k * team.dt
+        g = team.topology.index(k)
+        present = [a for a in self.agents if self.in_team(a, k)]
+        for a in present:
+            if self.team.dropout.get(a.id) is not None and self.team.dropout[a.id][1] == k:
+                a.plan = None  # back from a dropout: the old plan is stale
+        acting = [a for a in present if k % a.period == 0]
+        decisions = self.strategy.decide(acting, [self.inbox(a, g, k, t) for a in acting]) if acting else []
+        for agent, decision in zip(acting, decisions):
+            if decision.info.status == NONFINITE_STATUS:
+                self._exclude(agent, k, "the solver's input (its reference or QP data overflowed)")
+        for hook in self.hooks:
+            for agent, decision in zip(acting, decisions):
+                hook(k, agent, decision)
+        by_id = {a.id: d for a, d in zip(acting, decisions)}
+        excluded = self.excluded
+        u = [_zero(a) if a.id in excluded else by_id[a.id].plan.first_input if a.id in by_id else a.u_prev
+             for a in self.agents]  # fmt: skip
+        applied = u
+        if team.disturbance is not None:
+            d = _disturbance(team.disturbance, t, np.array([a.x for a in self.agents]), len(self.agents),
+                             self.agents[0].controller.m)  # fmt: skip
+            for agent, di in zip(self.agents, d):
+                if not in_range(di) and self.in_team(agent, k):
+                    self._exclude(agent, k, "the disturbance")
+            applied = [ui if a.id in excluded else np.asarray(ui, dtype=float) + di
+                       for a, ui, di in zip(self.agents, u, d)]  # fmt: skip
+        x_next = check_states("plant.step", self.plant.step(t, team.dt, [a.x for a in self.agents], applied),
+                              [a.controller.n for a in self.agents])  # fmt: skip
+        records: list[StepRecord | None] = []
+        for agent, xn in zip(self.agents, x_next):
+            if not self.in_team(agent, k):
+                records.append(None)  # out of the team: its state is frozen, nothing is recorded
+                continue
+            if not in_range(xn) or not _output_in_range(agent.controller, xn):
+                self._exclude(agent, k, "the next state")
+                records.append(None)
+                continue
+            decision = by_id.get(agent.id)
+            records.append(agent.commit(decision, xn) if decision is not None else agent.hold(xn))
+        if self.publish_leader:
+            self._publish_leader(k + 1)
+        for agent in self.agents:
+            if self.in_team(agent, k + 1):
+                self.transport.publish(agent.message(k + 1, t + team.dt))
+        stats = []
+        for a in self.agents:
+            st = dict(self.transport.stats(a.id))
+            st["refused_messages"] = self._refused.pop(a.id, 0)
+            stats.append(st)
+        self.record.add(k, g, records, stats, [self.in_team(a, k + 1) for a in self.agents])
+
+    def _publish_leader(self, k: int) -> None:
+        """Publish the leader's message of step ``k``; a sample that is not finite stops the run."""
+        msg = self.team.leader_message(k)
+        if msg is not None and not _finite_message(msg):
+            raise NonFiniteError(f"leader(t) is not finite at step {k} (t = {k * self.team.dt:g} s, or in its "
+                                 f"preview; NaN, infinite or beyond {MAX_MAGNITUDE:g}): the run stopped",
+                                 step=k)  # fmt: skip
+        self.transport.publish(msg)
+
+    def run(self, steps: int, progress: bool | None = None, label: str = "", max_wall_s: float | None = None) -> None:
+        """Run steps ``0..steps-1`` (after :meth:`start`), with a progress bar on a terminal.
+
+        Parameters
+        ----------
+        steps : int
+            Number of steps.
+        progress : bool, optional
+            Show a progress bar (default: only on a terminal).
+        label : str
+            The progress bar's label.
+        max_wall_s : float, optional
+            Wall-clock budget of the run (s), checked after every step.
+
+        Raises
+        ------
+        BudgetExceeded
+            The run took longer than ``max_wall_s`` (the message names the step reached).
+        """
+        self.start()
+        start = time.perf_counter()
+        for k in tqdm(range(steps), desc=label or "simulate", disable=None if progress is None else not progress,
+                      leave=False):  # fmt: skip
+            self.step(k)
+            if max_wall_s is not None and (elapsed := time.perf_counter() - start) > max_wall_s:
+                raise BudgetExceeded(f"the run exceeded max_wall_s = {max_wall_s:g} s: {elapsed:.3g} s after "
+                                     f"step {k + 1} of {steps}")  # fmt: skip
+
+
+def _disturbance(fn: Callable, t: float, x: np.ndarray, N: int, m: int) -> np.ndarray:
+    d = numbers(f"disturbance(t, x) at t = {t:g} s", fn(t, x.copy()), f"({N}, {m})")
+    if d.shape != (N, m):
+        raise DimensionError(f"disturbance(t, x) must return an array of shape ({N}, {m}), got shape {d.shape}")
+    return d
+
+
+def _finite_message(msg: StateMessage) -> bool:
+    """Whether every number a message carries is finite and within :data:`~dmpc.validation.MAX_MAGNITUDE`."""
+    values = [msg.state, msg.output or (), *(msg.plan or ()), *(msg.output_plan or ()), *msg.extras.values()]
+    return all(-MAX_MAGNITUDE <= v <= MAX_MAGNITUDE for row in values for v in row)
+
+
+def _zero(agent: Agent) -> np.ndarray:
+    """Return the input of an agent out of the team: zero (the plant's answer for it is not used)."""
+    return np.zeros(agent.controller.m)
+
+
+def _output_in_range(ctrl: Controller, x: np.ndarray) -> bool:
+    """Whether the shared output of a state in range is in range too (``C`` may scale it up)."""
+    return bool(getattr(ctrl, "output_is_state", False)) or in_range(np.asarray(ctrl.output(x), dtype=float))
