@@ -114,7 +114,7 @@ nav:
       - Controllers: reference/controllers.md
       - Plants: reference/plants.md
       - Transports: reference/transports.md
-      - Agent, scheduler, strategies: reference/loop.md
+      - Options, team, loop, record, runs, strategies: reference/loop.md
       - Results, metrics, I/O: reference/results.md
       - Scenarios: reference/scenarios.md
       - Runtime: reference/runtime.md

@@ -38,8 +38,8 @@ LeaderSpec = np.ndarray | Callable[[float], np.ndarray] | None
 class Team:
     """A validated team: agents, topology, leader, plant and the options every member follows.
 
-    Built by :func:`build_team`; :func:`simulate` and the runtime's member
-    processes both run it with a :class:`Scheduler`.
+    Built by :func:`build_team`; :func:`dmpc.simulate` and the runtime's member
+    processes both run it with a :class:`~dmpc.loop.Scheduler`.
     """
 
     agents: list[Agent]

@@ -14,8 +14,8 @@ Schema (every key is checked once, here, for its type and range; unknown keys ar
     start_timeout = 30.0          # seconds (0, 86400] for the start handshake (and for a restarted agent to rejoin)
     finish_timeout = 2.0          # seconds [0, 3600] an agent waits for the others (and the recorder) at the end
     insecure = false              # true: run without credentials (warned at start, stored in the record)
-    # team options of dmpc.simulate: exchange, weighted, leader_preview, solver, solver_settings,
-    # collision_graph ("all", "communication" or a matrix), estimate_disturbance
+    # team options (dmpc.TeamOptions, by the same name, check and default): exchange, weighted, leader_preview,
+    # solver, solver_settings, collision_graph ("all", "communication" or a matrix), estimate_disturbance, max_age
 
     [topology]                    # who hears whom: a[i][j] > 0 iff agent i receives from agent j
     kind = "periodic"             # "fixed", "periodic", "schedule" or "random" (dmpc.graphs)
@@ -68,9 +68,10 @@ the recorder at + 2.  A fleet is secured unless the file says ``insecure = true`
 its members need their credentials (:mod:`~dmpc.runtime.security`).
 
 Each table has its own table of known keys (:data:`SCHEMA`: a :class:`Key`, with a typed check, per key),
-so a new key is one entry.  :func:`load_fleet` then validates the whole team with
-:func:`~dmpc.scheduler.build_team` before anything starts, so a fleet file that
-``dmpc agent`` accepts is a team that :func:`dmpc.simulate` runs too
+so a new key is one entry.  A key that is an option of :class:`~dmpc.options.TeamOptions` or
+:class:`~dmpc.runtime.options.FleetOptions` takes its check and default from the dataclass field.
+:func:`load_fleet` then validates the whole team with :func:`~dmpc.scheduler.build_team` before
+anything starts, so a fleet file that ``dmpc agent`` accepts is a team that :func:`dmpc.simulate` runs too
 (:meth:`Fleet.simulate`).  Every error is a :class:`~dmpc.errors.ParameterError`
 that names the file and the key.
 """
