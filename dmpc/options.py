@@ -32,6 +32,8 @@ import warnings
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, TypeVar
 
+import numpy as np
+
 from .errors import ParameterError, ParameterTypeError
 from .validation import choice, flag, positive_float, positive_int
 
@@ -120,7 +122,14 @@ def options_class(cls: type[O]) -> type[O]:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
                 if getattr(self, f.name) is not f.default}  # fmt: skip
 
+    def __eq__(self: Any, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        return all(_same(getattr(self, f.name), getattr(other, f.name)) for f in dataclasses.fields(self))
+
     cls.__init__ = __init__  # type: ignore[method-assign]
+    cls.__eq__ = __eq__  # type: ignore[method-assign,assignment]
+    cls.__hash__ = None  # type: ignore[assignment]  # options hold arrays and mappings
     cls.__post_init__ = __post_init__  # type: ignore[attr-defined]
     cls.replace = replace  # type: ignore[attr-defined]
     cls.changed = changed  # type: ignore[attr-defined]
@@ -142,6 +151,21 @@ def one_of(*values: str) -> Check:
             raise ParameterError(f"{exc} (did you mean {close[0]!r}?)") from None
 
     return check
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Whether two option values are equal (arrays elementwise, NaN equal to NaN)."""
+    if a is b:
+        return True
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        try:
+            return bool(np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True))
+        except TypeError:
+            return bool(np.array_equal(np.asarray(a), np.asarray(b)))
+    try:
+        return bool(a == b)
+    except (TypeError, ValueError):  # sequences of arrays
+        return False
 
 
 # ---------------------------------------------------------------------- checks of the team options
@@ -361,6 +385,7 @@ def merge_legacy(owner: str, cls: type[O], given: object, legacy: Mapping[str, A
     if twice:
         raise ParameterTypeError(f"{owner}() got {twice} both as keywords and in {argument}=: give them in {argument}=")
     spelled = ", ".join(f"{k}=..." for k in legacy)
-    warnings.warn(f"{owner}({spelled}) is deprecated: pass {argument}=dmpc.{cls.__name__}({spelled}) (the keywords "
-                  "keep working until dmpc 0.3)", DeprecationWarning, stacklevel=stacklevel)  # fmt: skip
+    public = getattr(cls, "public_name", f"dmpc.{cls.__name__}")
+    warnings.warn(f"{owner}({spelled}) is deprecated: pass {argument}={public}({spelled}) (the keywords keep working "
+                  "until dmpc 0.3)", DeprecationWarning, stacklevel=stacklevel)  # fmt: skip
     return opts.replace(**legacy)  # type: ignore[attr-defined,no-any-return]

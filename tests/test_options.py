@@ -119,6 +119,14 @@ def test_a_bad_value_is_refused_when_the_object_is_made(kwargs, error, match):
         TeamOptions(**kwargs)
 
 
+def test_options_compare_by_value_arrays_included():
+    a = TeamOptions(leader=np.array([1.0]), pinning=np.array([1.0, 0.0, 0.0, 0.0]), solver_settings={"eps_abs": 1e-6})
+    assert a == TeamOptions(leader=np.array([1.0]), pinning=np.array([1.0, 0.0, 0.0, 0.0]),
+                            solver_settings={"eps_abs": 1e-6})  # fmt: skip
+    assert a != a.replace(leader=np.array([2.0])) and a != a.replace(solver_settings=None)
+    assert TeamOptions() == TeamOptions(fallback_warning=0.1) and TeamOptions() != "TeamOptions()"
+
+
 def test_options_are_given_by_name():
     with pytest.raises(ParameterTypeError, match="takes its options by name"):
         TeamOptions("daqp")
@@ -226,7 +234,10 @@ def test_run_fleet_maps_old_keywords_and_refuses_before_starting(tmp_path):
     with pytest.warns(DeprecationWarning) as caught, pytest.raises(ParameterError, match="needs a positive period"):
         run_fleet(si(), topo(), X0, 5, max_age=2, mode="async", workdir=tmp_path)
     said = " ".join(str(c.message) for c in caught if c.category is DeprecationWarning)
-    assert "options=dmpc.TeamOptions(max_age=...)" in said and "fleet=dmpc.FleetOptions(mode=..., workdir=...)" in said
+    assert (
+        "options=dmpc.TeamOptions(max_age=...)" in said
+        and "fleet=dmpc.runtime.FleetOptions(mode=..., workdir=...)" in said
+    )
     for refused in ({"plant": si().plant()}, {"disturbance": lambda t, x: np.zeros((4, 1))}):
         with pytest.raises(ParameterError, match=f"cannot honour {next(iter(refused))}="):
             run_fleet(si(), topo(), X0, 5, refused)  # in options=

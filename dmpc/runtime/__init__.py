@@ -68,6 +68,7 @@ from .node import (
     run_leader,
     team_spec,
 )
+from .options import FleetOptions
 from .recorder import RecordBuilder, run_recorder
 from .security import CredentialError, check_credentials, create_keys
 from .supervisor import FleetError
@@ -81,6 +82,7 @@ __all__ = [
     "EndpointInUseError",
     "Fleet",
     "FleetError",
+    "FleetOptions",
     "MemberConfig",
     "Received",
     "RecordBuilder",

@@ -133,6 +133,9 @@ class FleetOptions:
     workdir: str | Path | None = option(None, _path, "directory of configs, logs and the recorder's output")
     python: str = option(sys.executable, _host, "interpreter of the member processes")
 
+    #: How the deprecation warnings of the old keywords spell this class.
+    public_name = "dmpc.runtime.FleetOptions"
+
     def replace(self, **changes: Any) -> FleetOptions:  # type: ignore[empty-body]  # set by options_class
         """Return a copy with ``changes`` (checked as the constructor checks them)."""
 
