@@ -306,9 +306,9 @@ def run_fleet(
         Credentials(keys, "recorder")  # the directory holds a fleet's credentials
         security = {"keys": str(Path(keys).resolve()), "auth": auth}
     elif insecure:
-        warnings.warn("run_fleet(insecure=True): the members run without TLS, access control or message "
-                      "authentication; anyone who can reach their ports can read and steer them", RuntimeWarning,
-                      stacklevel=2)  # fmt: skip
+        warnings.warn("run_fleet with FleetOptions(insecure=True): the members run without TLS, access control or "
+                      "message authentication; anyone who can reach their ports can read and steer them",
+                      RuntimeWarning, stacklevel=2)  # fmt: skip
     base_port = free_port_block(N + 2, host) if fopts.base_port is None else fopts.base_port
     if run_timeout is None:
         # Worst case: every synchronous step times out; 30 s cover interpreter start-up and imports.
