@@ -127,6 +127,19 @@ def test_options_compare_by_value_arrays_included():
     assert TeamOptions() == TeamOptions(fallback_warning=0.1) and TeamOptions() != "TeamOptions()"
 
 
+def test_options_survive_pickling():
+    """Studies ship options to worker processes."""
+    import pickle
+
+    from dmpc.runtime.options import FleetOptions
+
+    opts = TeamOptions(leader=np.array([1.0]), pinning=[1, 0, 0, 0], solver="daqp", dropout={1: (2, 5)})
+    back = pickle.loads(pickle.dumps(opts))
+    assert back == opts and back.dropout == {1: (2, 5)}
+    fleet = FleetOptions(mode="async", period=0.05)
+    assert pickle.loads(pickle.dumps(fleet)) == fleet
+
+
 def test_options_are_given_by_name():
     with pytest.raises(ParameterTypeError, match="takes its options by name"):
         TeamOptions("daqp")
