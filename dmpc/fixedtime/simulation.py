@@ -743,6 +743,7 @@ def _sampled_team(
     budget: _Budget,
 ) -> tuple[FixedTimeResult, dict[str, Any]]:
     """Run the followers as sampled-data agents in :func:`dmpc.simulate`, ``rounds`` exchanges per sample."""
+    from ..options import TeamOptions
     from ..scheduler import simulate as team_simulate
     from ..strategies import ExchangeRounds
 
@@ -760,8 +761,9 @@ def _sampled_team(
     hooks = [wall_budget] if budget.max_wall_s is not None else []
     # A diverging digital law is a result, not an error: a follower whose state stops being finite leaves the
     # team (NaN record), a non-finite input is replaced by a zero one (fallback); meta["diverged"] says so.
-    res = team_simulate(controller, adjacency, x, n_samples, leader=leader, pinning=pinning, leader_preview=False,
-                        weighted=True, plant=plant, progress=False, on_nonfinite="exclude",
-                        fallback_warning=1.0, strategy=ExchangeRounds(rounds), hooks=hooks)  # fmt: skip
+    options = TeamOptions(leader=leader, pinning=pinning, leader_preview=False, weighted=True, plant=plant,
+                          on_nonfinite="exclude", fallback_warning=1.0)  # fmt: skip
+    res = team_simulate(controller, adjacency, x, n_samples, options, progress=False, strategy=ExchangeRounds(rounds),
+                        hooks=hooks)  # fmt: skip
     diverged = not (np.all(np.isfinite(res.x)) and np.all(np.isfinite(res.x_hat)))
     return res, {"samples": n_samples, "substeps": substeps_of(sample_period, dt), "diverged": diverged}

@@ -70,6 +70,7 @@ from .node import (
     run_leader,
     team_spec,
 )
+from .options import FleetOptions
 from .recorder import RecordBuilder, run_recorder
 from .security import CredentialError, check_credentials, create_keys
 from .supervisor import FleetError
@@ -83,6 +84,7 @@ __all__ = [
     "EndpointInUseError",
     "Fleet",
     "FleetError",
+    "FleetOptions",
     "MemberConfig",
     "Received",
     "RecordBuilder",

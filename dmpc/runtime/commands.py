@@ -233,14 +233,16 @@ def _demo_team(args: argparse.Namespace) -> tuple[Any, Any, np.ndarray]:
 
 def demo_command(args: argparse.Namespace) -> int:
     """``dmpc fleet demo``: :func:`~dmpc.runtime.run_fleet` on a built-in team, with latencies and ages."""
+    from ..options import TeamOptions
     from ..scheduler import simulate
     from .launch import run_fleet
+    from .options import FleetOptions
 
     ctrl, topo, x0 = _demo_team(args)
     faults = _parse_faults(args.crash, args.stall)
     _quiet_zenoh()
-    res = run_fleet(ctrl, topo, x0, args.steps, mode=args.mode, period=args.period, timeout=args.timeout,
-                    max_age=args.max_age, faults=faults, solver=args.solver)  # fmt: skip
+    fleet = FleetOptions(mode=args.mode, period=args.period, timeout=args.timeout, faults=faults)
+    res = run_fleet(ctrl, topo, x0, args.steps, TeamOptions(max_age=args.max_age, solver=args.solver), fleet)
     runtime = res.meta["runtime"]
     print(f"{type(res).__name__} ({res.kind}): processes: {runtime['processes']}  "
           f"wall: {runtime['wall_seconds']:.2f} s  completed: {res.extras['completed'].tolist()}")  # fmt: skip
@@ -252,7 +254,7 @@ def demo_command(args: argparse.Namespace) -> int:
     print(ages_line(res))
     print("final outputs:", np.round(res.y[-1], 6).tolist())
     if args.compare:
-        ref = simulate(ctrl, topo, x0, args.steps, solver=args.solver)
+        ref = simulate(ctrl, topo, x0, args.steps, TeamOptions(solver=args.solver))
         print(f"max |x_runtime - x_simulate| = {float(np.nanmax(np.abs(res.x - ref.x))):.3e}")
     if args.out:
         print("saved to", res.save(args.out))
