@@ -7,7 +7,7 @@ line-plus-circle path of thesis 5.4.1 (``LINE_CIRCLE_PARAMS`` of ``dmpc/scenario
 NLP, term by term:
 
 * dynamics: a ``discrete`` do-mpc model whose right-hand side is dmpc's own CasADi RK4 step
-  (:func:`~dmpc.controllers.nmpc.unicycle.casadi_rk4`, same substeps), multiple shooting in both;
+  (:func:`~dmpc.plants.kinematics.casadi_rk4`, same substeps), multiple shooting in both;
 * cost: ``lterm = |x - r_k|_Q^2 + |u - u_ref,k|_R^2 + |u - u_{k-1}|_S^2`` and ``mterm = |x - r_Hp|_Qf^2``
   with the references as time-varying parameters; the stage-0 reference is the measured pose, so the
   constant ``|x_0 - r_0|_Q^2`` is zero and the objective values are equal too;
@@ -48,8 +48,8 @@ import numpy as np
 from dmpc import UnicycleNMPC
 from dmpc.controllers.nmpc.controller import _IPOPT_DEFAULTS, _IPOPT_WARM, _NLPSOL_KEYS
 from dmpc.controllers.nmpc.team import input_reference
-from dmpc.controllers.nmpc.unicycle import casadi_rk4, exact_step
 from dmpc.io import to_jsonable, versions
+from dmpc.plants.kinematics import casadi_rk4, exact_step
 from dmpc.scenarios.nmpc_unicycle import LINE_CIRCLE_PARAMS, line_circle_pose
 
 HP, T = 20, 0.1

@@ -31,8 +31,8 @@ from tqdm.auto import tqdm
 
 from dmpc import UnicycleNMPC
 from dmpc.controllers.nmpc.team import input_reference
-from dmpc.controllers.nmpc.unicycle import exact_step
 from dmpc.io import to_jsonable, versions
+from dmpc.plants.kinematics import exact_step
 from dmpc.scenarios.nmpc_unicycle import line_circle_pose
 
 HP, T = 20, 0.1

@@ -122,3 +122,25 @@ def test_the_old_path_of_the_fixed_time_agents_still_imports_with_a_warning():
 
     assert old.LinearFixedTimeAgent is agents.LinearFixedTimeAgent
     assert old.UnicycleTrackingAgent is agents.UnicycleTrackingAgent
+
+
+def test_the_plants_stand_below_the_controllers():
+    """No module of dmpc.plants imports dmpc.controllers (the unicycle kinematics live in dmpc.plants.kinematics)."""
+    graph = import_graph(ROOT)
+    plants = [m for m in graph if m == "dmpc.plants" or m.startswith("dmpc.plants.")]
+    above = {(m, t) for m in plants for t in graph.successors(m) if t.startswith("dmpc.controllers")}
+    assert above == set()
+
+
+def test_the_old_path_of_the_kinematics_still_imports_with_a_warning():
+    import importlib
+    import sys
+
+    import pytest
+
+    sys.modules.pop("dmpc.controllers.nmpc.unicycle", None)
+    with pytest.warns(DeprecationWarning, match="dmpc.plants.kinematics"):
+        old = importlib.import_module("dmpc.controllers.nmpc.unicycle")
+    from dmpc.plants import kinematics
+
+    assert old.exact_step is kinematics.exact_step and old.rk4_pose is kinematics.rk4_pose

@@ -10,8 +10,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import dmpc
-from dmpc.controllers.nmpc import unicycle as uni
 from dmpc.errors import DimensionError, DMPCError, ParameterError
+from dmpc.plants import kinematics as uni
 
 ca = pytest.importorskip("casadi")
 

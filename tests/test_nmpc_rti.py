@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import dmpc
-from dmpc.controllers.nmpc import unicycle as uni
 from dmpc.errors import ParameterError
+from dmpc.plants import kinematics as uni
 
 ca = pytest.importorskip("casadi")
 pytest.importorskip("daqp")

@@ -33,8 +33,8 @@ from typing import Any
 
 import numpy as np
 
-from ..controllers.nmpc.unicycle import exact_step
 from ..errors import DimensionError, GainConditionWarning, ParameterError
+from ..plants.kinematics import exact_step
 from ..validation import positive_float
 from .chained import pose_to_chained
 from .network import LeaderFollowerNetwork

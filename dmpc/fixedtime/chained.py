@@ -30,6 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import DimensionError, ParameterError
+from ..plants.kinematics import unicycle_rhs as kinematics_rhs
 
 __all__ = [
     "chained_error",
@@ -210,7 +211,7 @@ def chained_rhs(z: np.ndarray, u: np.ndarray, d: np.ndarray | None = None) -> np
 
 
 def unicycle_rhs(pose: np.ndarray, v: np.ndarray, omega: np.ndarray) -> np.ndarray:
-    """Unicycle kinematics (2.45)-(2.46), vectorised, no validation.
+    """Unicycle kinematics (2.45)-(2.46), vectorised, no validation (:func:`dmpc.plants.kinematics.unicycle_rhs`).
 
     Parameters
     ----------
@@ -225,7 +226,8 @@ def unicycle_rhs(pose: np.ndarray, v: np.ndarray, omega: np.ndarray) -> np.ndarr
         ``(v cos(theta), v sin(theta), omega)``.
     """
     th = pose[..., 2]
-    return np.stack([v * np.cos(th), v * np.sin(th), np.broadcast_to(omega, th.shape)], axis=-1)
+    v, omega = np.broadcast_arrays(np.asarray(v, dtype=float), np.asarray(omega, dtype=float))
+    return kinematics_rhs(pose, np.broadcast_to(np.stack([v, omega], axis=-1), (*th.shape, 2)))
 
 
 def chained_error(pose: object, omega: object, pose_ref: object, omega_ref: object) -> np.ndarray:

@@ -6,8 +6,8 @@ from typing import Any
 
 import numpy as np
 
-from ..controllers.nmpc.unicycle import exact_step
 from .base import agent_step_arrays, step_length
+from .kinematics import exact_step
 
 __all__ = ["UnicyclePlant"]
 

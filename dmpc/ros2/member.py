@@ -44,9 +44,9 @@ from typing import Any
 
 import numpy as np
 
-from ..controllers.nmpc.unicycle import exact_step
 from ..errors import DMPCError, ParameterError
 from ..messages import LEADER
+from ..plants.kinematics import exact_step
 from ..runtime.node import _last_row, _sleep_until, _Stop, member_sources, shapes
 from ..scheduler import Scheduler, Team
 from .body import Body, body_for

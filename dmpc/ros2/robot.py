@@ -31,8 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from ..controllers.nmpc.unicycle import exact_step
 from ..errors import ParameterError
+from ..plants.kinematics import exact_step
 from .msgs.geometry import Pose2D, Twist, TwistStamped
 from .msgs.kinematics import odometry
 from .msgs.names import topic_name

@@ -72,7 +72,7 @@ def line_circle_pose(
     callable
         ``pose(t) -> numpy.ndarray (3,)``; ``t`` is clipped to ``[0, t_final + 5]``.
     """
-    from ..controllers.nmpc.unicycle import rk4_step
+    from ..plants.kinematics import rk4_step
 
     omega, _ = line_circle_omega(v, radius, t_line, t_ramp)
     n = int(np.ceil((t_final + 5.0) / dt)) + 1

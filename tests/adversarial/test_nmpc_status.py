@@ -6,7 +6,7 @@ solve returns a plan whose
 
 - **states are its own rollout**: ``info.predicted`` within ``dmpc.defect_tol`` of the RK4 rollout of
   the returned inputs from the measured pose (recomputed here with the numpy RK4 of
-  ``dmpc.controllers.nmpc.unicycle``, not CasADi);
+  ``dmpc.plants.kinematics``, not CasADi);
 - **cost is its true cost**: ``info.cost`` equals the NLP cost of that rollout with the avoidance slacks
   eliminated, recomputed here term by term from the formula of the controller's docstring;
 - **inputs meet the bounds** (boxes and rates, from ``u_prev``);
@@ -26,8 +26,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dmpc.controllers.nmpc import unicycle as uni
 from dmpc.errors import DimensionError, ParameterError, ParameterTypeError
+from dmpc.plants import kinematics as uni
 
 pytest.importorskip("casadi")
 pytest.importorskip("daqp")

@@ -176,7 +176,7 @@ def test_frenet_coordinates_against_a_brute_force_projection():
 @pytest.mark.parametrize("ref", [LINE, CIRCLE])
 def test_path_frame_dynamics_by_central_differences(ref):
     """z1' = v cos(psi)/m - v_d, d' = v sin(psi), psi' = omega - kappa v cos(psi)/m along unicycle motions."""
-    from dmpc.controllers.nmpc.unicycle import exact_step
+    from dmpc.plants.kinematics import exact_step
 
     rng = np.random.default_rng(3)
     kap = ref[4] / ref[3]
@@ -197,7 +197,7 @@ def test_path_frame_dynamics_by_central_differences(ref):
 
 
 def _ref_at(ref: np.ndarray, t: float) -> np.ndarray:
-    from dmpc.controllers.nmpc.unicycle import exact_step
+    from dmpc.plants.kinematics import exact_step
 
     return np.concatenate([exact_step(ref[:3], ref[3:5], t), ref[3:5]])
 

@@ -11,7 +11,7 @@ from conftest import CH5, ROOT
 
 import dmpc
 from dmpc import models
-from dmpc.controllers.nmpc.unicycle import exact_step
+from dmpc.plants.kinematics import exact_step
 from dmpc.ros2.body import Body, body_for, clamp_command
 from dmpc.ros2.discovery import LOOPBACK, Discovery
 from dmpc.ros2.member import TrackingLaw

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from ...errors import DimensionError, ParameterError, ParameterTypeError
+from ...plants.kinematics import OMEGA_MAX, V_HARDWARE_MAX, V_SAFE, casadi_rk4, rk4_step, rollout
 from ...validation import as_array, as_bounds, positive_float, positive_int
 from . import team
 from .fleet import FleetRTI
@@ -45,7 +46,6 @@ from .objective import avoidance_residuals, objective, parameter_offsets, parame
 from .options import check_solver_options, dmpc_options
 from .solution import NMPCInfo, NMPCSolution
 from .team import NMPCWorkspace
-from .unicycle import OMEGA_MAX, V_HARDWARE_MAX, V_SAFE, casadi_rk4, rk4_step, rollout
 
 __all__ = ["NMPCInfo", "NMPCSettings", "NMPCSolution", "UnicycleNMPC"]
 
@@ -315,7 +315,7 @@ class UnicycleNMPC:
         and both within the Minilab hardware limit 1.5 m/s (default 0.8).
     omega_bounds : float or (float, float)
         Same for ``omega`` in rad/s (default 2.0, see
-        :data:`~dmpc.nmpc.unicycle.OMEGA_MAX`).
+        :data:`~dmpc.plants.kinematics.OMEGA_MAX`).
     dv_bounds, domega_bounds : float or (float, float), optional
         Bounds on the increments ``v(k) - v(k-1)`` (m/s per step) and
         ``omega(k) - omega(k-1)`` (rad/s per step); none by default.

@@ -56,13 +56,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ...errors import DimensionError, ParameterError, ParameterTypeError
+from ...plants.kinematics import rk4_step
 from ...validation import as_array
 from ..contract import StepInfo
 from .rti import RTISolver
 from .solution import NMPCInfo, NMPCSolution
 from .sqp import Linearised, iterate
 from .team import POSE_KINDS, NMPCPlan, NMPCReference, _poses, _positions
-from .unicycle import rk4_step
 
 if TYPE_CHECKING:  # pragma: no cover
     from ...agent import Agent, Decision

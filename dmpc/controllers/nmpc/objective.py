@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .unicycle import casadi_rk4
+from ...plants.kinematics import casadi_rk4
 
 if TYPE_CHECKING:  # pragma: no cover
     from .controller import NMPCSettings

@@ -51,9 +51,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ...plants.kinematics import casadi_rk4, rk4_pose
 from .objective import true_cost_function, weight_values
 from .sqp import Linearised, Tolerances, iterate
-from .unicycle import casadi_rk4, rk4_pose
 
 if TYPE_CHECKING:  # pragma: no cover
     from .controller import NMPCSettings, NMPCSolution

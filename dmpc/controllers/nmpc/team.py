@@ -24,8 +24,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ...errors import DMPCWarning
+from ...plants.kinematics import rollout
 from ..contract import Inbox, StepInfo
-from .unicycle import rollout
 
 if TYPE_CHECKING:  # pragma: no cover
     from ...agent import Agent
