@@ -30,7 +30,6 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 import json
@@ -46,6 +45,7 @@ import numpy as np
 import dmpc
 from dmpc import fixedtime as ft
 from dmpc.errors import GainConditionWarning
+from dmpc.experiment_cli import experiment_parser
 from dmpc.fixedtime.pathframe import wrap_angle
 from dmpc.io import to_jsonable, versions
 from dmpc.metrics import settling_time
@@ -171,13 +171,10 @@ def figure(rows: list[dict[str, Any]], bounds: dict[str, dict[str, float]], path
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = experiment_parser(__doc__, out="docs/fixedtime/bounded", quick="5 starts per reference, 2 continuous", seed=0)
     ap.add_argument("--n", type=int, default=100, help="starts per reference at 10 Hz (default 100: 200 in all)")
     ap.add_argument("--n-continuous", type=int, default=20, help="of those, run in continuous time too (default 20)")
     ap.add_argument("--tol", type=float, default=0.01, help="settling tolerance on the pose error (m and rad)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default="docs/fixedtime/bounded")
-    ap.add_argument("--quick", action="store_true", help="5 starts per reference, 2 continuous")
     args = ap.parse_args(argv)
     if args.quick:
         args.n, args.n_continuous = 5, 2

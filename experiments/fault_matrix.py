@@ -35,15 +35,13 @@ from dataclasses import asdict
 from pathlib import Path
 
 from dmpc import io, studies
+from dmpc.experiment_cli import experiment_parser
 from dmpc.scenarios import fault_matrix as fm
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument(
-        "--quick", action="store_true", help="reduced grid (loss 0 0.3, delay 0 3, agent 3 dropouts), 2 seeds"
-    )
-    p.add_argument("--out", type=Path, default=Path("docs/fault_matrix"), help="output directory")
+    p = experiment_parser(__doc__, out="docs/fault_matrix", progress=True,
+                          quick="reduced grid (loss 0 0.3, delay 0 3, agent 3 dropouts), 2 seeds")  # fmt: skip
     p.add_argument("--models", nargs="+", choices=fm.MODELS, default=list(fm.MODELS))
     p.add_argument("--loss", nargs="+", type=float, help=f"loss probabilities (default {list(fm.FULL['loss'])})")
     p.add_argument("--delay", nargs="+", type=int, help=f"delays in steps (default {list(fm.FULL['delay'])})")
@@ -66,7 +64,6 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--tables-only", action="store_true", help="rewrite cells.csv, table.md and the heatmaps from --out/runs.csv"
     )
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     studies.add_arguments(p)
     return p
 

@@ -43,7 +43,6 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import math
@@ -57,6 +56,7 @@ from typing import Any
 import numpy as np
 
 from dmpc import studies
+from dmpc.experiment_cli import experiment_parser
 from dmpc.graphs import thesis_fig22_followers
 from dmpc.io import to_jsonable, versions
 
@@ -397,14 +397,11 @@ def _kept_rows(path: Path, protocols: set[str], rerun: list[str]) -> list[dict[s
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--quick", action="store_true", help="a few initial conditions per cell")
+    parser = experiment_parser(__doc__, out="docs/fixedtime", quick="a few initial conditions per cell", seed=20261213)
     parser.add_argument("--n", type=int, default=None, help="initial conditions per cell (default 100, quick 4)")
     parser.add_argument(
         "--n-continuous", type=int, default=None, help="initial conditions per continuous-mode cell (default --n)"
     )
-    parser.add_argument("--out", type=Path, default=Path("docs/fixedtime"), help="output directory")
-    parser.add_argument("--seed", type=int, default=20261213, help="random seed")
     parser.add_argument(
         "--protocols", default="si,di,unicycle", help="comma-separated subset of si,di,unicycle (default all)"
     )

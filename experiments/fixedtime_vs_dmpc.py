@@ -36,7 +36,6 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import copy
 import csv
 import json
@@ -51,6 +50,7 @@ from tqdm.auto import tqdm
 import dmpc
 from dmpc import fixedtime as ft
 from dmpc import graphs, models
+from dmpc.experiment_cli import experiment_parser
 from dmpc.io import to_jsonable, versions
 from dmpc.metrics import settling_time
 
@@ -285,10 +285,8 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry point."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=Path, default=Path("results/fixedtime_vs_dmpc"))
+    parser = experiment_parser(__doc__, out="results/fixedtime_vs_dmpc", quick="fewer variants, for CI")
     parser.add_argument("--t-final", type=float, default=20.0)
-    parser.add_argument("--quick", action="store_true", help="fewer variants, for CI")
     parser.add_argument("--disturbance", type=float, default=TASK["disturbance_amplitude"], help="amplitude (m/s)")
     args = parser.parse_args(argv)
     TASK["disturbance_amplitude"] = args.disturbance

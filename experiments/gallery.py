@@ -44,6 +44,7 @@ import matplotlib.pyplot as plt
 from tqdm.auto import tqdm
 
 from dmpc import scenarios
+from dmpc.experiment_cli import experiment_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -213,11 +214,10 @@ def markdown(entries: Sequence[Mapping[str, Any]], images: str) -> str:
 
 def parser() -> argparse.ArgumentParser:
     """Return the command line's parser."""
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "gallery", help="image directory (docs/gallery)")
+    ap = experiment_parser(__doc__, out=ROOT / "docs" / "gallery", out_help="image directory", dpi=80,
+                           dpi_help="PNG resolution")  # fmt: skip
     ap.add_argument("--page", type=Path, default=ROOT / "docs" / "gallery.md", help="Markdown page (docs/gallery.md)")
     ap.add_argument("--only", nargs="+", default=None, metavar="NAME", help="rerun these scenarios only")
-    ap.add_argument("--dpi", type=int, default=80, help="PNG resolution (default 80)")
     ap.add_argument("--timeout", type=float, default=900.0, help="seconds per scenario before it is skipped (900)")
     ap.add_argument("--list", action="store_true", help="print the scenarios and their gallery parameters")
     return ap

@@ -48,6 +48,7 @@ from matplotlib.figure import Figure
 
 import dmpc
 from dmpc import graphs, io, models, studies
+from dmpc.experiment_cli import experiment_parser
 
 MODELS = ("si", "di")
 METRICS = ("settling_time_s", "input_energy", "peak_abs_u", "median_solve_us")
@@ -279,9 +280,8 @@ def _initial_spread(model: str) -> float:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--quick", action="store_true", help="small CI grid: Hp 3 6, Hu 1 2, shorter runs")
-    p.add_argument("--out", type=Path, default=Path("results/horizon_sweep"), help="output directory")
+    p = experiment_parser(__doc__, out="results/horizon_sweep", quick="small CI grid: Hp 3 6, Hu 1 2, shorter runs",
+                          seed=0, seed_help="seed (random topology; recorded)", progress=True)  # fmt: skip
     p.add_argument("--models", nargs="+", choices=MODELS, default=list(MODELS))
     p.add_argument("--hp", nargs="+", type=int, help=f"prediction horizons (default {FULL['hp']})")
     p.add_argument("--hu", nargs="+", type=int, help=f"control horizons (default {FULL['hu']})")
@@ -293,9 +293,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--tol-frac", type=float, default=0.01, help="tolerance as a fraction of the initial spread")
     p.add_argument("--u-bound", type=float, default=None, help="|u| <= U_BOUND (makes the QP constrained)")
     p.add_argument("--solver", default="osqp", help="QP backend for constrained cells (default osqp)")
-    p.add_argument("--seed", type=int, default=0, help="seed (random topology; recorded)")
     p.add_argument("--no-plots", action="store_true", help="skip the heatmaps")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     studies.add_arguments(p)
     return p
 

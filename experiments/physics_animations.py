@@ -15,7 +15,6 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -157,14 +156,15 @@ def _load(results_dir: Path, scenario: str, labels: Sequence[str]) -> dict[str, 
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--out", default="results/physics/animations", help="directory of the GIFs")
+    from dmpc.experiment_cli import experiment_parser
+
+    parser = experiment_parser(__doc__, out="results/physics/animations", out_help="directory of the GIFs", dpi=70,
+                               dpi_help="resolution of the GIF frames")  # fmt: skip
     parser.add_argument(
         "--results", default=None, help="read saved results (DIR/<scenario>/<label>) instead of running"
     )
     parser.add_argument("--only", nargs="*", choices=sorted(ANIMATIONS), help="animations to write (default all)")
     parser.add_argument("--every", type=int, default=None, help="draw every n-th sample (default: per animation)")
-    parser.add_argument("--dpi", type=int, default=70)
     args = parser.parse_args(argv)
     from dmpc import scenarios
 

@@ -18,7 +18,6 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -153,8 +152,10 @@ def _reload(directory: Path) -> dict[str, Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--out", default="results/physics/report", help="figures, animations and tables")
+    from dmpc.experiment_cli import experiment_parser
+
+    parser = experiment_parser(__doc__, out="results/physics/report", out_help="figures, animations and tables",
+                               dpi=110, dpi_help="resolution of the PNG figures (>= 400 px a side)")  # fmt: skip
     parser.add_argument("--results", default="results/physics", help="saved results: DIR/<scenario>/<label>")
     parser.add_argument("--only", nargs="*", choices=SCENARIOS, help="scenarios to run (default all)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
@@ -162,7 +163,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--from-results", action="store_true",
                         help="do not run: rebuild tables, figures and animations from the saved results")  # fmt: skip
     parser.add_argument("--no-animations", action="store_true")
-    parser.add_argument("--dpi", type=int, default=110, help="resolution of the PNG figures (>= 400 px a side)")
     args = parser.parse_args(argv)
     from dmpc import scenarios
 

@@ -19,7 +19,6 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import random
@@ -94,8 +93,9 @@ def figure(res, path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=Path, default=Path("results/ros2"), help="where the PNG and JSON go")
+    from dmpc.experiment_cli import experiment_parser
+
+    parser = experiment_parser(__doc__, out="results/ros2", out_help="where the PNG and JSON go")
     parser.add_argument("--run", type=Path, default=None, help="an earlier run's bag directory (skip the run)")
     parser.add_argument(
         "--results",
