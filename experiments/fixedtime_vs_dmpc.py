@@ -15,7 +15,7 @@ Methods
   gains (``alpha = beta = 1``, ``a_i = 1``, ``T_o = 5 s``), continuous time,
   and sampled at 10 Hz with the explicit (thesis Algorithm 2) and the implicit
   (Acary-Brogliato) discretisation: every follower an agent of
-  :mod:`dmpc.controllers.fixedtime` in :func:`dmpc.simulate`, recorded at the
+  :mod:`dmpc.fixedtime.agents` in :func:`dmpc.simulate`, recorded at the
   samples; the implicit law with the protocol's default 3 exchange rounds per
   sample (Jacobi sweeps of its implicit observer step) and with one exchange
   per sample (``rounds=1``, what the DMPC agents and the thesis's robots do);
@@ -36,7 +36,6 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import copy
 import csv
 import json
@@ -51,6 +50,7 @@ from tqdm.auto import tqdm
 import dmpc
 from dmpc import fixedtime as ft
 from dmpc import graphs, models
+from dmpc.experiment_cli import experiment_parser
 from dmpc.io import to_jsonable, versions
 from dmpc.metrics import settling_time
 
@@ -187,14 +187,16 @@ def run_dmpc(
         adjacency,
         np.array(TASK["x0"])[:, None],
         steps,
-        leader=leader_position,
-        pinning=pinning,
-        leader_preview=preview,
-        weighted=True,
-        exchange=exchange,
-        disturbance=disturbance,
-        estimate_disturbance=estimate,
-        solver="osqp",
+        dmpc.TeamOptions(
+            leader=leader_position,
+            pinning=pinning,
+            leader_preview=preview,
+            weighted=True,
+            exchange=exchange,
+            disturbance=disturbance,
+            estimate_disturbance=estimate,
+            solver="osqp",
+        ),
     )
     runtime = time.perf_counter() - start
     err = res.tracking_error()
@@ -283,10 +285,8 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry point."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=Path, default=Path("results/fixedtime_vs_dmpc"))
+    parser = experiment_parser(__doc__, out="results/fixedtime_vs_dmpc", quick="fewer variants, for CI")
     parser.add_argument("--t-final", type=float, default=20.0)
-    parser.add_argument("--quick", action="store_true", help="fewer variants, for CI")
     parser.add_argument("--disturbance", type=float, default=TASK["disturbance_amplitude"], help="amplitude (m/s)")
     args = parser.parse_args(argv)
     TASK["disturbance_amplitude"] = args.disturbance

@@ -18,7 +18,6 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -45,6 +44,9 @@ RUN_COLUMNS = {
     "min_distance_m": "min distance (m)",
     "peak_abs_v": "peak abs v (m/s)",
     "peak_abs_omega": "peak abs omega (rad/s)",
+    "input_energy": "input energy",
+    "band_m": "band, last 5 s (m)",
+    "settling_bound": "settling bound (s)",
     "peak_wheel_torque_Nm": "peak torque (N m)",
     "saturated_share": "at torque limit",
     "peak_wheel_slip_m_s": "peak slip (m/s)",
@@ -150,8 +152,10 @@ def _reload(directory: Path) -> dict[str, Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--out", default="results/physics/report", help="figures, animations and tables")
+    from dmpc.experiment_cli import experiment_parser
+
+    parser = experiment_parser(__doc__, out="results/physics/report", out_help="figures, animations and tables",
+                               dpi=110, dpi_help="resolution of the PNG figures (>= 400 px a side)")  # fmt: skip
     parser.add_argument("--results", default="results/physics", help="saved results: DIR/<scenario>/<label>")
     parser.add_argument("--only", nargs="*", choices=SCENARIOS, help="scenarios to run (default all)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
@@ -159,7 +163,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--from-results", action="store_true",
                         help="do not run: rebuild tables, figures and animations from the saved results")  # fmt: skip
     parser.add_argument("--no-animations", action="store_true")
-    parser.add_argument("--dpi", type=int, default=80, help="resolution of the PNG figures")
     args = parser.parse_args(argv)
     from dmpc import scenarios
 
@@ -187,9 +190,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         (out / f"{name}.md").write_text(tables(comparison))
         print(f"{name}: {timings.get(name, float('nan')):.0f} s\n{tables(comparison)}")
         if not args.no_animations:
-            for stem, (scen, labels, every) in ANIMATIONS.items():
-                if scen == name:
-                    path = animate({label: results[label] for label in labels}, out / f"{stem}.gif", every=every,
+            for stem, (scen, labels, frame_every) in ANIMATIONS.items():
+                if scen == name and all(label in results for label in labels):
+                    path = animate({label: results[label] for label in labels}, out / f"{stem}.gif", every=frame_every,
                                    title=f"{name}: kinematic plant (left) and MuJoCo (right)")  # fmt: skip
                     print(f"{path}: {path.stat().st_size / 1024:.0f} kB")
     if timings:

@@ -24,9 +24,10 @@ from typing import Any
 import numpy as np
 
 from ..metrics import settling_time
+from .references import LINE_CIRCLE_PARAMS, line_circle_pose
 from .registry import Param, register
 
-__all__ = ["formation_graph", "line_circle_pose", "run_compare", "run_formation"]
+__all__ = ["LINE_CIRCLE_PARAMS", "formation_graph", "line_circle_pose", "run_compare", "run_formation"]
 
 
 def _nmpc_params(**defaults: Any) -> list[Param]:
@@ -146,6 +147,7 @@ def run_formation(**p: Any) -> dict[str, Any]:
     dict of str to UnicycleResult
         One result per variant; ``meta`` records every parameter and ``d_min``.
     """
+    from ..options import TeamOptions
     from ..scheduler import simulate
 
     adj, pin = formation_graph()
@@ -159,8 +161,9 @@ def run_formation(**p: Any) -> dict[str, Any]:
         radius = float(p["d_min"]) if variant == "avoidance" else None
         res = simulate(
             _controller(p, radius, consistency=float(p["consistency"])), adj, np.asarray(p["x0"], dtype=float),
-            int(p["steps"]), leader=leader, pinning=pin, offsets=np.asarray(p["offsets"], dtype=float),
-            progress=p["progress"], label=f"nmpc formation, {variant}", tol=float(p["tol"]),
+            int(p["steps"]),
+            TeamOptions(leader=leader, pinning=pin, offsets=np.asarray(p["offsets"], dtype=float), tol=float(p["tol"])),
+            progress=p["progress"], label=f"nmpc formation, {variant}",
         )  # fmt: skip
         res.meta.update(
             scenario="nmpc-unicycle-formation", variant=variant, d_min=float(p["d_min"]), v_leader=v_leader,
@@ -173,48 +176,6 @@ def run_formation(**p: Any) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- comparison
-def line_circle_pose(
-    t_final: float,
-    v: float = 0.3,
-    radius: float = 1.0,
-    t_line: float = 6.0,
-    t_ramp: float = 1.0,
-    dt: float = 1e-3,
-) -> Any:
-    """Return the pose ``t -> (x, y, theta)`` of the line-plus-circle reference (thesis Fig. 5.13).
-
-    From the origin with heading 0: straight at ``v`` for ``t_line`` seconds,
-    then ``omega`` rises along a cosine ramp over ``t_ramp`` to ``v / radius``
-    and the reference circles.  Integrated with RK4 on a ``dt`` grid and
-    interpolated linearly (headings are not wrapped).
-
-    Returns
-    -------
-    callable
-        ``pose(t) -> numpy.ndarray (3,)``; ``t`` is clipped to ``[0, t_final + 5]``.
-    """
-    from ..controllers.nmpc.unicycle import rk4_step
-
-    w_c = v / radius
-
-    def omega(t: float) -> float:
-        s = min(max((t - t_line) / t_ramp, 0.0), 1.0)
-        return w_c * 0.5 * (1 - np.cos(np.pi * s))
-
-    n = int(np.ceil((t_final + 5.0) / dt)) + 1
-    grid = np.arange(n) * dt
-    poses = np.zeros((n, 3))
-    for k in range(n - 1):
-        # Midpoint value of the (smooth) omega over the small step.
-        poses[k + 1] = rk4_step(poses[k], np.array([v, omega(grid[k] + dt / 2)]), dt)
-
-    def pose(t: float) -> np.ndarray:
-        tt = float(np.clip(t, 0.0, grid[-1]))
-        return np.array([np.interp(tt, grid, poses[:, c]) for c in range(3)])
-
-    return pose
-
-
 def _metrics(t: np.ndarray, err: np.ndarray, v: np.ndarray, w: np.ndarray, dt: float, tol: float) -> dict[str, float]:
     """Return the common comparison measures (inputs held over ``dt``: energy ``sum (v^2 + omega^2) dt``)."""
     return {
@@ -289,15 +250,6 @@ def figures_compare(results: Mapping[str, Any]) -> dict[str, Any]:
     return figs
 
 
-#: The line-plus-circle path of thesis 5.4.1 and the robot's start: the parameters of every tracking scenario.
-LINE_CIRCLE_PARAMS = (
-    Param("pose0", "array", (-2.0, -2.0, 0.0), "initial pose (x, y in m, theta in rad)"),
-    Param("v_ref", "float", 0.3, "reference speed, m/s"),
-    Param("radius", "float", 1.0, "radius of the reference circle, m"),
-    Param("t_line", "float", 6.0, "duration of the straight segment, s"),
-)
-
-
 @register(
     "nmpc-vs-fixedtime-unicycle",
     "NMPC vs fixed-time tracker: one Minilab on the line-plus-circle path of thesis 5.4.1 at 10 Hz",
@@ -343,6 +295,7 @@ def run_compare(**p: Any) -> dict[str, Any]:
         Every result's ``meta["comparison"]`` holds the common measures of all
         controllers (``min_inter_robot_distance_m`` for the team).
     """
+    from ..options import TeamOptions
     from ..scheduler import simulate
 
     t_final, T, tol = float(p["t_final"]), float(p["T"]), float(p["tol"])
@@ -353,7 +306,7 @@ def run_compare(**p: Any) -> dict[str, Any]:
     if "nmpc" in p["variants"]:
         res = simulate(
             _controller(p, None, 1), np.zeros((1, 1)), np.asarray(p["pose0"], dtype=float)[None, :], steps,
-            leader=ref, pinning=[1.0], label="nmpc line-plus-circle", tol=tol, progress=p["progress"],
+            TeamOptions(leader=ref, pinning=[1.0], tol=tol), label="nmpc line-plus-circle", progress=p["progress"],
         )  # fmt: skip
         err = res.tracking_error()
         table["nmpc"] = _metrics(res.t, err, res.u[:, 0, 0], res.u[:, 0, 1], T, tol)
@@ -387,8 +340,8 @@ def run_compare(**p: Any) -> dict[str, Any]:
         adj, pin = formation_graph()
         res = simulate(
             _controller(p, float(p["d_min"]), consistency=float(p["consistency"])), adj, np.asarray(TEAM_X0), steps,
-            leader=ref, pinning=pin, offsets=np.asarray(TEAM_OFFSETS), label="nmpc team line-plus-circle",
-            tol=tol, progress=p["progress"],
+            TeamOptions(leader=ref, pinning=pin, offsets=np.asarray(TEAM_OFFSETS), tol=tol),
+            label="nmpc team line-plus-circle", progress=p["progress"],
         )  # fmt: skip
         row = _metrics(res.t, res.tracking_error(), res.u[:, :, 0], res.u[:, :, 1], T, tol)
         row["min_inter_robot_distance_m"] = float(np.min(res.min_distance()))
