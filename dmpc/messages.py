@@ -32,11 +32,14 @@ ENVELOPE_VERSION = 2
 
 
 def _vector(values: object) -> tuple[float, ...]:
-    return tuple(float(v) for v in np.asarray(values, dtype=float).reshape(-1))
+    return tuple(np.asarray(values, dtype=float).reshape(-1).tolist())  # tolist: Python floats, exactly
 
 
 def _matrix(values: object) -> tuple[tuple[float, ...], ...]:
-    return tuple(tuple(float(v) for v in row) for row in np.asarray(values, dtype=float))
+    arr = np.asarray(values, dtype=float)
+    if arr.ndim == 2:
+        return tuple(map(tuple, arr.tolist()))  # tolist: Python floats, exactly
+    return tuple(tuple(float(v) for v in row) for row in arr)
 
 
 @dataclass(frozen=True)

@@ -87,26 +87,31 @@ def numbers(name: str, value: object, shape: str) -> np.ndarray:
     Raises :class:`ParameterTypeError` for what is not numbers, :class:`DimensionError` for a ragged
     nesting and :class:`ParameterError` for an integer too large for a float.
     """
-    wrong = f"{name} must be a numeric array of shape {shape}, got {_short(value)}"
+    if type(value) is np.ndarray and value.dtype.kind in "biuf":  # the hot path: already numbers
+        return value.astype(float, copy=False)
+
+    def wrong() -> str:  # the message, built only when it is raised (repr of a large array is slow)
+        return f"{name} must be a numeric array of shape {shape}, got {_short(value)}"
+
     if isinstance(value, (str, bytes, dict, set)) or value is None:
-        raise ParameterTypeError(wrong)
+        raise ParameterTypeError(wrong())
     try:
         arr = np.asarray(value)
     except ValueError as exc:  # a ragged nesting
         raise DimensionError(f"{name} must be a numeric array of shape {shape}, got a ragged nesting "
                              f"{_short(value)}") from exc  # fmt: skip
     except (TypeError, OverflowError) as exc:
-        raise ParameterTypeError(wrong) from exc
+        raise ParameterTypeError(wrong()) from exc
     if arr.dtype.kind in "biuf":
         return arr.astype(float, copy=False)
     if arr.dtype.kind != "O":  # text, bytes, complex numbers, dates
-        raise ParameterTypeError(wrong)
+        raise ParameterTypeError(wrong())
     try:
         return arr.astype(float)
     except OverflowError as exc:
         raise ParameterError(f"{name} must hold float64 numbers, got {_short(value)} (too large)") from exc
     except (TypeError, ValueError) as exc:
-        raise ParameterTypeError(wrong) from exc
+        raise ParameterTypeError(wrong()) from exc
 
 
 def choice(name: str, value: object, options: Sequence[str], *, pair: bool = False) -> str:
