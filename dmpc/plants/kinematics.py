@@ -18,6 +18,7 @@ Only numpy is needed here; :func:`casadi_rk4` imports CasADi when called.
 from __future__ import annotations
 
 import math
+import os
 from typing import Any
 
 import numpy as np
@@ -155,6 +156,34 @@ def rk4_pose(x: np.ndarray, u: np.ndarray, T: float, substeps: int = 1) -> np.nd
     return np.array([px, py, th])
 
 
+def _rk4_rollout(x0: np.ndarray, u: np.ndarray, h: float, substeps: int, out: np.ndarray) -> None:
+    """Write the RK4 poses of the inputs ``u`` (K, 2) from ``x0`` (3,) into ``out`` (K, 3).
+
+    :func:`rk4_pose`'s arithmetic, step after step (compiled by numba where it is available).
+    """
+    px, py, th = x0[0], x0[1], x0[2]
+    for k in range(u.shape[0]):
+        v, w = u[k, 0], u[k, 1]
+        for _ in range(substeps):
+            c1, s1 = v * math.cos(th), v * math.sin(th)
+            t2 = th + h / 2 * w
+            c2, s2 = v * math.cos(t2), v * math.sin(t2)
+            c4, s4 = v * math.cos(th + h * w), v * math.sin(th + h * w)
+            px = px + h / 6 * (c1 + 4 * c2 + c4)
+            py = py + h / 6 * (s1 + 4 * s2 + s4)
+            th = th + h * w
+        out[k, 0], out[k, 1], out[k, 2] = px, py, th
+
+
+if not os.environ.get("DMPC_NO_NUMBA"):
+    try:  # numba is a core dependency (the compiled QP kernel); the Python loop stands in without it
+        from numba import njit
+
+        _rk4_rollout = njit(cache=True, nogil=True)(_rk4_rollout)
+    except ImportError:  # pragma: no cover
+        pass
+
+
 def rollout(x0: np.ndarray, u: np.ndarray, T: float, substeps: int = 1, exact: bool = False) -> np.ndarray:
     """Predict the poses ``x(1..K)`` from ``x0`` (3,) under inputs ``u`` (K, 2).
 
@@ -166,9 +195,12 @@ def rollout(x0: np.ndarray, u: np.ndarray, T: float, substeps: int = 1, exact: b
     x0 = as_array("x0", x0, (3,))
     u = as_array("u", u, (None, 2))
     out = np.empty((u.shape[0], 3))
+    if not exact:
+        _rk4_rollout(np.ascontiguousarray(x0), np.ascontiguousarray(u), float(T) / int(substeps), int(substeps), out)
+        return out
     x = x0
     for k in range(u.shape[0]):
-        x = exact_step(x, u[k], T) if exact else rk4_pose(x, u[k], T, substeps)
+        x = exact_step(x, u[k], T)
         out[k] = x
     return out
 
