@@ -72,6 +72,7 @@ class Timed:
         self.wall: list[float] = []
         self.cpu: list[float] = []
         self.split: list[dict[str, float]] = []
+        self.steps: tuple[np.ndarray, np.ndarray] = (np.zeros(0), np.zeros(0))
 
     def bind(self, agents: Sequence[Any]) -> None:
         """Bind the wrapped strategy."""
@@ -127,6 +128,26 @@ def scenario(N: int) -> dict[str, Any]:
     return dict(topology=graphs.ring(N), x0=x0, leader=_leader(), pinning=np.ones(N), offsets=offsets)
 
 
+class StepClock:
+    """A loop hook that stamps the first decision of every step: whole steps (messages, plant, records) timed."""
+
+    def __init__(self) -> None:
+        self.step = -1
+        self.wall: list[float] = []
+        self.cpu: list[float] = []
+
+    def __call__(self, k: int, agent: Any, decision: Any) -> None:
+        """Stamp step ``k`` at its first decision."""
+        if k != self.step:
+            self.step = k
+            self.wall.append(time.perf_counter())
+            self.cpu.append(time.process_time())
+
+    def whole_steps(self) -> tuple[np.ndarray, np.ndarray]:
+        """Wall and CPU seconds of every whole step but the first (cold) one: stamp to stamp."""
+        return np.diff(self.wall)[1:], np.diff(self.cpu)[1:]
+
+
 def run_arm(arm: str, N: int, steps: int, ctrl: UnicycleNMPC) -> tuple[Timed, Any, float]:
     """Run one arm and return its timer, its result and the whole run's wall time."""
     if arm == "fleet":
@@ -142,8 +163,10 @@ def run_arm(arm: str, N: int, steps: int, ctrl: UnicycleNMPC) -> tuple[Timed, An
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         options = dmpc.TeamOptions(leader=sc["leader"], pinning=sc["pinning"], offsets=sc["offsets"])
-        res = dmpc.simulate(ctrl, sc["topology"], sc["x0"], steps, options, strategy=timed)
+        clock = StepClock()
+        res = dmpc.simulate(ctrl, sc["topology"], sc["x0"], steps, options, strategy=timed, hooks=[clock])
     wall = time.perf_counter() - t0
+    timed.steps = clock.whole_steps()
     if arm == "fleet-daqp-loop":
         timed.fleet = timed.inner.fleet
     return timed, res, wall
@@ -177,6 +200,8 @@ def measure(N: int, steps: int) -> list[dict[str, Any]]:
             "N": N, "Hp": HP, "arm": arm, "runs": len(items), "steps_timed": int(wall.size),
             "median_ms": float(np.median(wall)), "p95_ms": float(np.percentile(wall, 95)),
             "median_cpu_ms": float(np.median(cpu)),
+            "whole_step_ms": float(np.median(np.concatenate([t.steps[0] for t, _, _ in items])) * 1e3),
+            "whole_step_cpu_ms": float(np.median(np.concatenate([t.steps[1] for t, _, _ in items])) * 1e3),
             "cold_step_ms": float(np.median([t.wall[0] for t, _, _ in items]) * 1e3),
         }  # fmt: skip
         for key in SPLIT:
@@ -215,23 +240,26 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "benchmark": "benchmarks/nmpc_fleet.py", "started": start, "sizes": sizes, "Hp": HP, "T": T,
         "scenario": "grid formation on the line-plus-circle reference (thesis 5.4.1), ring graph, all pinned, "
                     "rate bounds 0.1 m/s and 0.4 rad/s per step, consistency 5, no avoidance",
-        "timed": "wall and process CPU time of the strategy's decide() per step, first (cold) step excluded",
+        "timed": "wall and process CPU time of the strategy's decide() per step, and of whole steps (first "
+                 "decision to first decision: messages, plant and records included), first (cold) step excluded",
         "fleet": probe.describe(),
         "load_average_before_after": [list(load0), list(load1)],
         "np_dot_7x20x7_us_before_after": [cal0, cal1],
         "blas_threads": {v: os.environ.get(v) for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")},
         "cpu_count": os.cpu_count(), "versions": versions(), "rows": rows,
     }  # fmt: skip
-    cols = ["N", "Hp", "arm", "runs", "steps_timed", "median_ms", "p95_ms", "median_cpu_ms", "median_ms_per_agent",
+    cols = ["N", "Hp", "arm", "runs", "steps_timed", "median_ms", "p95_ms", "median_cpu_ms", "whole_step_ms",
+            "whole_step_cpu_ms", "median_ms_per_agent",
             "speedup_vs_per_agent", *[f"{k}_ms" for k in SPLIT], "cold_step_ms", "max_state_deviation_vs_per_agent",
             "fallbacks", "final_tracking_error_m"]  # fmt: skip
     print(f"{'N':>4} {'arm':<16} {'median':>9} {'p95':>9} {'cpu':>9} {'lin':>7} {'build':>7} {'kernel':>8} "
-          f"{'prep':>7} {'finish':>7} {'speedup':>8} {'dev':>8}")  # fmt: skip
+          f"{'prep':>7} {'finish':>7} {'speedup':>8} {'dev':>8} {'step':>9} {'stepcpu':>9}")  # fmt: skip
     for r in rows:
         print(
             f"{r['N']:>4} {r['arm']:<16} {r['median_ms']:9.2f} {r['p95_ms']:9.2f} {r['median_cpu_ms']:9.2f} "
             f"{r['lin_ms']:7.2f} {r['build_ms']:7.2f} {r['kernel_ms']:8.2f} {r['prepare_ms']:7.2f} "
-            f"{r['finish_ms']:7.2f} {r['speedup_vs_per_agent']:8.2f} {r['max_state_deviation_vs_per_agent']:8.1e}"
+            f"{r['finish_ms']:7.2f} {r['speedup_vs_per_agent']:8.2f} {r['max_state_deviation_vs_per_agent']:8.1e} "
+            f"{r['whole_step_ms']:9.2f} {r['whole_step_cpu_ms']:9.2f}"
         )
     print(f"load average {load0[0]:.1f} -> {load1[0]:.1f}; np.dot 7x20x7 {cal0:.1f} -> {cal1:.1f} us (idle: ~1 us)")
     if args.out is not None:
