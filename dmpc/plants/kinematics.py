@@ -18,7 +18,6 @@ Only numpy is needed here; :func:`casadi_rk4` imports CasADi when called.
 from __future__ import annotations
 
 import math
-import os
 from typing import Any
 
 import numpy as np
@@ -156,14 +155,14 @@ def rk4_pose(x: np.ndarray, u: np.ndarray, T: float, substeps: int = 1) -> np.nd
     return np.array([px, py, th])
 
 
-def _rk4_rollout(x0: np.ndarray, u: np.ndarray, h: float, substeps: int, out: np.ndarray) -> None:
-    """Write the RK4 poses of the inputs ``u`` (K, 2) from ``x0`` (3,) into ``out`` (K, 3).
+def _rk4_rollout(x0: np.ndarray, u: np.ndarray, h: float, substeps: int) -> np.ndarray:
+    """Return the RK4 poses (K, 3) of the inputs ``u`` (K, 2) from ``x0`` (3,).
 
-    :func:`rk4_pose`'s arithmetic, step after step (compiled by numba where it is available).
+    :func:`rk4_pose`'s arithmetic, step after step, on Python floats (no array per step).
     """
-    px, py, th = x0[0], x0[1], x0[2]
-    for k in range(u.shape[0]):
-        v, w = u[k, 0], u[k, 1]
+    px, py, th = (float(v) for v in x0)
+    rows = []
+    for v, w in u.tolist():
         for _ in range(substeps):
             c1, s1 = v * math.cos(th), v * math.sin(th)
             t2 = th + h / 2 * w
@@ -172,16 +171,8 @@ def _rk4_rollout(x0: np.ndarray, u: np.ndarray, h: float, substeps: int, out: np
             px = px + h / 6 * (c1 + 4 * c2 + c4)
             py = py + h / 6 * (s1 + 4 * s2 + s4)
             th = th + h * w
-        out[k, 0], out[k, 1], out[k, 2] = px, py, th
-
-
-if not os.environ.get("DMPC_NO_NUMBA"):
-    try:  # numba is a core dependency (the compiled QP kernel); the Python loop stands in without it
-        from numba import njit
-
-        _rk4_rollout = njit(cache=True, nogil=True)(_rk4_rollout)
-    except ImportError:  # pragma: no cover
-        pass
+        rows.append((px, py, th))
+    return np.array(rows, dtype=float).reshape(len(rows), 3)
 
 
 def rollout(x0: np.ndarray, u: np.ndarray, T: float, substeps: int = 1, exact: bool = False) -> np.ndarray:
@@ -194,10 +185,9 @@ def rollout(x0: np.ndarray, u: np.ndarray, T: float, substeps: int = 1, exact: b
     """
     x0 = as_array("x0", x0, (3,))
     u = as_array("u", u, (None, 2))
-    out = np.empty((u.shape[0], 3))
     if not exact:
-        _rk4_rollout(np.ascontiguousarray(x0), np.ascontiguousarray(u), float(T) / int(substeps), int(substeps), out)
-        return out
+        return _rk4_rollout(x0, u, float(T) / int(substeps), int(substeps))
+    out = np.empty((u.shape[0], 3))
     x = x0
     for k in range(u.shape[0]):
         x = exact_step(x, u[k], T)
