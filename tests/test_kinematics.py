@@ -1,4 +1,4 @@
-"""The unicycle kinematics (dmpc.plants.kinematics): the compiled rollout against step-by-step references."""
+"""The unicycle kinematics (dmpc.plants.kinematics): the rollout against step-by-step references and an ODE solver."""
 
 from __future__ import annotations
 
