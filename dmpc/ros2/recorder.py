@@ -80,6 +80,17 @@ def topics_of(settings: Ros2Settings) -> list[tuple[str, type, Any]]:
     return out
 
 
+#: Longest wait (s), once every step record is in, for the states of the run's last sample.
+FINAL_GRACE_S = 2.0
+
+
+def _final_states_in(assembler: RunAssembler, steps: int) -> bool:
+    """Whether the recorder holds every agent's state of sample ``steps`` (and the leader's, with a leader)."""
+    team = assembler.team
+    agents = all(steps in assembler.builder.states.get(i, {}) for i in range(team.N))
+    return agents and (team.leader is None or steps in assembler.leader)
+
+
 def run_recorder(fleet: Any, out: str | Path, *, run_id: str | None = None, steps: int | None = None,
                  overwrite: bool = False, ready: str | Path | None = None, stop: _Stop | None = None,
                  linger: float | None = None, bag: Callable[..., BagSink] | None = None) -> Path:  # fmt: skip
@@ -166,6 +177,7 @@ def run_recorder(fleet: Any, out: str | Path, *, run_id: str | None = None, step
             write_json(ready, {"member": "recorder", "t": time.time()})
         progress = Path(ready).with_name("progress.json") if ready is not None else None
         t_progress = 0.0
+        done_at: float | None = None
         while not stop:
             with lock:
                 completed, heard = assembler.completed(), dict(assembler.heard_at)
@@ -176,7 +188,13 @@ def run_recorder(fleet: Any, out: str | Path, *, run_id: str | None = None, step
                                       "completed": {str(i): c for i, c in enumerate(completed)},
                                       "ended": [str(i) for i, c in enumerate(completed) if c >= steps]})  # fmt: skip
             if all(c >= steps for c in completed):
-                break
+                # every step record is in; the states of the last sample travel on other topics and may come
+                # later (no order across topics): wait for them a little, or the result ends on NaN
+                with lock:
+                    final = _final_states_in(assembler, steps)
+                done_at = now if done_at is None else done_at
+                if final or now - done_at > FINAL_GRACE_S:
+                    break
             if heard and now - max(heard.values()) > linger:
                 break  # every agent it heard has been silent for a while: the fleet is gone
             stop.flag.wait(0.05)

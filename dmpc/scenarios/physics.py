@@ -354,7 +354,9 @@ def _annotate(out: dict[str, Any], tol: float) -> dict[str, Any]:
     table = compare(out, tol)
     for label, r in out.items():
         r.meta["comparison"] = table
-        r.meta["summary_extra"] = {k: v for k, v in table["runs"][label].items() if isinstance(v, (int, float))}
+        # a measure the run does not have (the NMPC's fixed-time bound: NaN) is not one of its extra columns
+        r.meta["summary_extra"] = {k: v for k, v in table["runs"][label].items()
+                                   if isinstance(v, (int, float)) and v == v}  # fmt: skip
         r.meta["summary_definitions"] = {
             k: SUMMARY_DEFINITIONS[k] for k in r.meta["summary_extra"] if k in SUMMARY_DEFINITIONS
         }
