@@ -28,6 +28,8 @@ import pytest
 zenoh = pytest.importorskip("zenoh")
 pytest.importorskip("cryptography")
 
+from adversarial.fleet_support import procs_with  # noqa: E402
+
 import dmpc  # noqa: E402
 from dmpc.messages import ENVELOPE_VERSION, Envelope, StateMessage  # noqa: E402
 from dmpc.runtime import REFUSALS, ZenohTransport, create_keys, free_port_block, load_fleet  # noqa: E402
@@ -49,21 +51,6 @@ HOSTS = [f"127.0.0.{k}" for k in range(2, 8)]  # agents 0..3, the recorder, spar
 
 
 # ----------------------------------------------------------------------------- helpers
-def _procs_with(text: str) -> list[int]:
-    """Process ids whose command line contains ``text`` (Linux /proc; empty elsewhere)."""
-    out = []
-    for entry in os.listdir("/proc") if os.path.isdir("/proc") else []:
-        if entry.isdigit() and int(entry) != os.getpid():
-            try:
-                cmd = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-                state = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[0]
-            except OSError:
-                continue
-            if text in cmd and state != "Z":
-                out.append(int(entry))
-    return out
-
-
 def _port_free(address: str) -> bool:
     host, port = split_endpoint(address)
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
@@ -88,9 +75,9 @@ def _free_port(hosts: list[str]) -> int:
 def nothing_left_behind(tmp_path):
     yield
     deadline = time.monotonic() + 5.0
-    while _procs_with(str(tmp_path)) and time.monotonic() < deadline:
+    while procs_with(str(tmp_path)) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not _procs_with(str(tmp_path)), "a fleet process outlived its test"
+    assert not procs_with(str(tmp_path)), "a fleet process outlived its test"
     for path in tmp_path.glob("*.toml"):
         try:
             endpoints = load_fleet(path).endpoints.values()
@@ -604,7 +591,7 @@ def _mcap_steps(path: Path) -> tuple[dict[str, dict[int, list[float]]], dict[str
 
 # ----------------------------------------------------------------------------- faults
 def _kill_agent(fleet_file: Path, member: str) -> int:
-    pids = [p for p in _procs_with(str(fleet_file)) if f"--id {member} " in
+    pids = [p for p in procs_with(str(fleet_file)) if f"--id {member} " in
             Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ").decode() + " "]  # fmt: skip
     assert len(pids) == 1, pids
     os.kill(pids[0], signal.SIGKILL)
@@ -657,7 +644,7 @@ def test_ctrl_c_stops_fleet_up_cleanly_and_the_recorder_keeps_what_it_had(tmp_pa
         t_sigint = time.monotonic()
         output, _ = launcher.communicate(timeout=4 * timeout)
         stop_seconds = time.monotonic() - t_sigint
-        left = _procs_with(str(path))  # at once: the launcher reaps its members before it exits
+        left = procs_with(str(path))  # at once: the launcher reaps its members before it exits
     finally:
         if launcher.poll() is None:
             launcher.kill()

@@ -9,13 +9,14 @@ synchronous fleet must equal the simulation exactly, for every controller kind.
 from __future__ import annotations
 
 import os
-import threading
 import warnings
 
 import numpy as np
 import pytest
 
 zenoh = pytest.importorskip("zenoh")
+
+from adversarial.fleet_support import concurrently  # noqa: E402
 
 import dmpc  # noqa: E402
 from dmpc import graphs, models  # noqa: E402
@@ -101,20 +102,8 @@ def no_process_left_behind_by_the_module_fixtures():
 
 
 def _concurrently(method: str, transports: tuple[ZenohTransport, ...], timeout: float) -> list:
-    """Run ``transport.<method>(timeout)`` on every transport at once (handshakes need all sides)."""
-    out: list = [None] * len(transports)
-
-    def run(k: int) -> None:
-        try:
-            out[k] = getattr(transports[k], method)(timeout)
-        except BaseException as exc:  # re-raised below
-            out[k] = exc
-
-    threads = [threading.Thread(target=run, args=(k,)) for k in range(len(transports))]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(timeout + 5.0)
+    """Run ``transport.<method>(timeout)`` on every transport at once; a call that raised fails the test."""
+    out = concurrently(method, transports, timeout)
     for value in out:
         if isinstance(value, BaseException):
             raise value

@@ -13,6 +13,7 @@ import random
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -60,6 +61,27 @@ def procs_with(text: str) -> list[int]:
                 continue
             if text in cmd and state != "Z":
                 out.append(int(entry))
+    return out
+
+
+def concurrently(method: str, transports, timeout: float = 15.0) -> list:
+    """Run ``transport.<method>(timeout)`` on every transport at once (handshakes need all sides).
+
+    Returns each call's value, or the exception it raised (the caller decides whether that is a failure).
+    """
+    out: list = [None] * len(transports)
+
+    def run(k: int) -> None:
+        try:
+            out[k] = getattr(transports[k], method)(timeout)
+        except BaseException as exc:  # handed back to the caller
+            out[k] = exc
+
+    threads = [threading.Thread(target=run, args=(k,)) for k in range(len(transports))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout + 5.0)
     return out
 
 

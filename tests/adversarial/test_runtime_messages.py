@@ -29,7 +29,7 @@ from dmpc.runtime.security import Credentials  # noqa: E402
 from dmpc.scheduler import build_team  # noqa: E402
 from dmpc.transports.zenoh import PlainAuthenticator, session_config  # noqa: E402
 
-from .fleet_support import HOSTS, cli, nothing_left_behind, si_fleet  # noqa: E402, F401
+from .fleet_support import HOSTS, cli, concurrently, nothing_left_behind, si_fleet  # noqa: E402, F401
 
 pytestmark = pytest.mark.runtime
 
@@ -41,23 +41,6 @@ def _wait(cond, timeout: float = 15.0) -> bool:
             return False
         time.sleep(0.01)
     return True
-
-
-def _both(method: str, transports, timeout: float = 15.0):
-    out: list = [None] * len(transports)
-
-    def run(k: int) -> None:
-        try:
-            out[k] = getattr(transports[k], method)(timeout)
-        except BaseException as exc:  # re-raised below
-            out[k] = exc
-
-    threads = [threading.Thread(target=run, args=(k,)) for k in range(len(transports))]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(timeout + 5.0)
-    return out
 
 
 @pytest.fixture
@@ -76,7 +59,7 @@ def test_a_receiver_takes_no_other_runs_messages(closing):
     b = ZenohTransport(1, [0], [0, 1], base, 2, run="run-b", timeout=0.05)
     closing(b)
     assert _wait(lambda: a.peers() == 1)
-    out_a, out_b = _both("barrier", (a, b), 2.0)  # each hears the other's hellos, of another run: not heard
+    out_a, out_b = concurrently("barrier", (a, b), 2.0)  # each hears the other's hellos, of another run: not heard
     assert isinstance(out_a, dmpc.runtime.TransportTimeout) and isinstance(out_b, dmpc.runtime.TransportTimeout)
     assert "agent 0" in str(out_a) and "another run ('run-b'" in str(out_a) and "ours 'run-a'" in str(out_a)
     assert "agent 1" in str(out_b) and "another run ('run-a'" in str(out_b)
@@ -93,7 +76,7 @@ def test_a_member_without_a_run_adopts_agent_0s_and_then_refuses_others(closing)
     b = ZenohTransport(1, [0], [0, 1], base, 2, run=None)
     closing(b)
     assert b.run is None
-    _both("barrier", (a, b))
+    concurrently("barrier", (a, b))
     assert b.run == a.run  # adopted from agent 0's authentic hello
     b.publish(StateMessage.from_arrays(1, 0, np.array([2.0])))
     assert a.wait_for([1], 0, 10.0)
