@@ -155,7 +155,7 @@ class Group:
         ok = usable_qp_vectors(q, lo, hi)  # vectors that overflowed are not solved: the loop's non-finite policy
         bad = not ok.all()
         if self.mode == "explicit":
-            rhs = np.where(ok[:, None], q, 0.0).T
+            rhs = (np.where(ok[:, None], q, 0.0) if bad else q).T
             z = -scipy.linalg.cho_solve(self._factor, rhs).T if k else np.zeros((0, self.nz))
             elapsed = (time.perf_counter() - start) / max(k, 1)
             if not bad:

@@ -196,16 +196,6 @@ class TeamArrays:
         """Rows in the team at step ``k`` (not excluded, not in a dropout gap), bool (L,)."""
         return ~self.excluded & ~((self.leave <= k) & (k < self.rejoin))
 
-    def _outputs_of(self, X: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """Return the outputs of the team rows selected by the mask ``rows`` (bool (L,)), given states ``X`` (L, n)."""
-        if len(self.groups) == 1:
-            return self.groups[0].output(X[rows])
-        Y = np.empty((self.L, self.p))
-        for grp in self.groups:
-            sel = grp.rows[rows[grp.rows]]
-            Y[sel] = grp.output(X[sel])
-        return Y[rows]
-
     def _outputs(self, X: np.ndarray) -> np.ndarray:
         if len(self.groups) == 1:
             return self.groups[0].output(X)
@@ -395,7 +385,7 @@ class TeamArrays:
             D = self._disturbance(k, t, present & ~before)
             applied = u_all + np.where(before[:, None], 0.0, D)
         X_next = self._plant(t, applied)
-        self._check_states(k, X_next)
+        Y_next = self._check_states(k, X_next)
         commit = present & ~self.excluded
         for grp, act, local, decision, u, status, iters, solve_time in decided:
             keep = commit[act]
@@ -419,9 +409,10 @@ class TeamArrays:
             grp.W[local] = grp.shifted(decision)  # type: ignore[attr-defined]
             self.has_plan[act] = True
         if commit.all():
-            self.X = X_next
+            self.X, self.Y = X_next, Y_next
         else:
             self.X[commit] = X_next[commit]
+            self.Y = np.where(commit[:, None], Y_next, self.Y)  # out of the team: state and output frozen
             out = ~commit
             rec.codes[k, out] = np.where(self.excluded[out], rec.code(EXCLUDED), rec.code(DROPPED))
             rec.fallback[k, out] = False
@@ -431,7 +422,6 @@ class TeamArrays:
             rec.solve_time[k, out] = np.nan
         rec.graph_index[k] = g
         self._leader(k + 1)
-        self.Y = self._outputs(self.X)
         alive = self.in_team(k + 1)
         self._publish(k + 1, alive)
         rec.sample(k + 1, self.X, self.Y, alive)
@@ -495,12 +485,15 @@ class TeamArrays:
                    for pc in pieces)  # type: ignore[index]  # fmt: skip
         return (A, B) if same else None
 
-    def _check_states(self, k: int, X_next: np.ndarray) -> None:
-        ok = rows_in_range(X_next)
-        ok[ok] = rows_in_range(self._outputs_of(X_next, ok))  # a shared output C may scale a state in range up
+    def _check_states(self, k: int, X_next: np.ndarray) -> np.ndarray:
+        """Apply the non-finite policy to the next states and their outputs; return the outputs (L, p)."""
+        with np.errstate(over="ignore", invalid="ignore"):  # the rows out of range are excluded, not used
+            Y_next = self._outputs(X_next)
+        ok = rows_in_range(X_next) & rows_in_range(Y_next)  # a shared output C may scale a state in range up
         bad = ~ok & self.in_team(k)
         for row in np.flatnonzero(bad):
             self._exclude(int(row), k, "the next state")
+        return Y_next
 
     def _exclude(self, row: int, k: int, what: str) -> None:
         """Apply the non-finite policy: stop the run, or take the agent out of its run's team."""
