@@ -16,9 +16,9 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
-from ..errors import BudgetExceeded, ParameterTypeError
+from ..errors import BudgetExceeded
 from ..options import TeamOptions
-from ..transports.inprocess import Channel
+from ..transports.inprocess import Channel, check_channel
 from .step import TeamArrays
 
 __all__ = ["ArrayRun", "run_arrays"]
@@ -88,9 +88,7 @@ def run_arrays(
     BudgetExceeded
         The run took longer than ``max_wall_s``.
     """
-    for ch in channels:  # the per-agent loop's bus refuses these alike (dmpc.transports.InProcessBus)
-        if ch is not None and not isinstance(ch, Channel):
-            raise ParameterTypeError(f"channel must be a dmpc.Channel, got {type(ch).__name__}")
+    channels = [check_channel(ch) for ch in channels]  # as the per-agent loop's bus checks its channel
     opts = TeamOptions() if options is None else options
     engine = TeamArrays(teams, channels, steps, solver=opts.solver, solver_settings=opts.solver_settings,
                         shared_leader=shared_leader)  # fmt: skip

@@ -33,7 +33,15 @@ from ..errors import DimensionError, ParameterError, ParameterTypeError
 from ..messages import LEADER, StateMessage
 from ..validation import flag, numbers, positive_int
 
-__all__ = ["Channel", "InProcessBus"]
+__all__ = ["Channel", "InProcessBus", "check_channel"]
+
+
+def check_channel(channel: object) -> Channel | None:
+    """Return ``channel`` when it is a :class:`Channel` or ``None``; a :class:`ParameterTypeError` otherwise."""
+    if channel is not None and not isinstance(channel, Channel):
+        raise ParameterTypeError(f"channel must be a dmpc.Channel, got {type(channel).__name__}")
+    return channel
+
 
 #: Last word of the seed of each link's Gilbert-Elliott chain and of each measurement-noise draw.  The
 #: loss draws are seeded with four words ``[seed, sender + 1, step, receiver + 1]``; these five-word seeds
@@ -235,9 +243,7 @@ class InProcessBus:
     """
 
     def __init__(self, channel: Channel | None = None, N: int | None = None):
-        if channel is not None and not isinstance(channel, Channel):
-            raise ParameterTypeError(f"channel must be a dmpc.Channel, got {type(channel).__name__}")
-        self.channel = channel
+        self.channel = check_channel(channel)
         self.N = None if N is None else positive_int("N", N)
         self._latest: dict[int, StateMessage] = {}
         self._history: dict[int, dict[int, StateMessage]] = {}
