@@ -138,27 +138,16 @@ def rk4_pose(x: np.ndarray, u: np.ndarray, T: float, substeps: int = 1) -> np.nd
     """Return :func:`rk4_step` of one pose (3,) under one input (2,), in scalar math.
 
     The same arithmetic as the array version, without its per-call array overhead (used by the shift of
-    the RTI mode and by :func:`rollout`, on the critical path of every sample).
+    the RTI mode, on the critical path of every sample); one step of :func:`rollout`'s loop.
     """
-    px, py, th = float(x[0]), float(x[1]), float(x[2])
-    v, w = float(u[0]), float(u[1])
-    h = float(T) / int(substeps)
-    for _ in range(int(substeps)):
-        c1, s1 = v * math.cos(th), v * math.sin(th)
-        t2 = th + h / 2 * w
-        c2, s2 = v * math.cos(t2), v * math.sin(t2)
-        c4, s4 = v * math.cos(th + h * w), v * math.sin(th + h * w)
-        # k3 has the heading of k2 (theta' = omega does not depend on the state).
-        px = px + h / 6 * (c1 + 4 * c2 + c4)
-        py = py + h / 6 * (s1 + 4 * s2 + s4)
-        th = th + h * w
-    return np.array([px, py, th])
+    return _rk4_rollout(x, np.asarray(u, dtype=float).reshape(1, 2), float(T) / int(substeps), int(substeps))[0]
 
 
 def _rk4_rollout(x0: np.ndarray, u: np.ndarray, h: float, substeps: int) -> np.ndarray:
     """Return the RK4 poses (K, 3) of the inputs ``u`` (K, 2) from ``x0`` (3,).
 
-    :func:`rk4_pose`'s arithmetic, step after step, on Python floats (no array per step).
+    :func:`rk4_step` in scalar form on Python floats (no array per step; ``k3`` has the heading of ``k2``,
+    since ``theta' = omega`` does not depend on the state).
     """
     px, py, th = (float(v) for v in x0)
     rows = []
