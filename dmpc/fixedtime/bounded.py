@@ -37,6 +37,8 @@ from ..errors import DimensionError, GainConditionWarning, ParameterError
 from ..plants.kinematics import exact_step
 from ..validation import positive_float
 from .chained import pose_to_chained
+from .chained_observer import implicit_correction
+from .chained_system import _check_pair, _gain_issue
 from .network import LeaderFollowerNetwork
 from .pathframe import PathFrameLaw, frenet_coordinates
 from .result import FixedTimeResult
@@ -386,13 +388,7 @@ class _ConsensusAdapter(_Adapter):
         return self.p.observer_predict(t, h, xhat)
 
     def observer_correct(self, t: float, h: float, xhat: np.ndarray, x0: np.ndarray) -> np.ndarray:
-        from .unicycle import _implicit_component
-
-        out = np.empty_like(xhat)
-        for k in range(5):
-            c = xhat[:, k] - x0[k]
-            out[:, k] = x0[k] + _implicit_component(self.net.H, self._hinv, c, h * self.p.rho[k], h * self.p.sigma[k])
-        return out
+        return implicit_correction(self.net.H, self._hinv, xhat, x0, h, self.p.rho, self.p.sigma)
 
 
 # ----------------------------------------------------------------------------- the protocols
@@ -579,8 +575,6 @@ class BoundedUnicycleProtocol(_BoundedBase):
         strict: bool = False,
         **law_params: Any,
     ) -> None:
-        from .unicycle import _check_pair, _gain_issue
-
         if not isinstance(net, LeaderFollowerNetwork):
             raise TypeError(f"net must be a LeaderFollowerNetwork, got {type(net).__name__}")
         self.net = net

@@ -29,7 +29,7 @@ thesis's sliding dynamics (2.91) for ``|p| <= p_bar`` and the constant slope
   ``2 sqrt(2)/sqrt(alpha1) + 2 sqrt(2)/sqrt(beta1)``).
 
 The held input of one sample solves the implicit discretisation (as
-:func:`~dmpc.fixedtime.unicycle.implicit_smc`): ``q+ = q + h w``, ``p+ = p + h (q + q+)/2``,
+:func:`~dmpc.fixedtime.sliding_mode.implicit_smc`): ``q+ = q + h w``, ``p+ = p + h (q + q+)/2``,
 ``w in -k Sgn(s(p+, q+)) - sat_Psi(psi(s(p+, q+)))``; unique by monotonicity.
 :meth:`BoundedSliding.terminal` adds the discrete finite-time completion: when
 the origin is reachable in two held steps with ``|w| <= k - margin``, those steps
@@ -41,6 +41,7 @@ alone converges to the origin but never reaches it, see
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,15 +54,22 @@ __all__ = ["BoundedSliding"]
 _GAUSS = np.polynomial.legendre.leggauss(64)
 
 
-def _bisect(f, lo: np.ndarray, hi: np.ndarray, iters: int = 80) -> np.ndarray:
-    """Root of the increasing function ``f`` on ``[lo, hi]`` (elementwise)."""
+def _bisect(
+    f: Callable[[np.ndarray], np.ndarray], lo: np.ndarray, hi: np.ndarray, iters: int = 80, floor: float = 1.0,
+    tiny: float = 0.0,
+) -> np.ndarray:  # fmt: skip
+    """Root of the increasing function ``f`` on ``[lo, hi]`` (elementwise, ``f(lo) <= 0 <= f(hi)``).
+
+    Stops after ``iters`` halvings or once ``hi - lo <= 1e-15 (floor + |lo| + |hi|) + tiny`` everywhere
+    (``floor = 1``: an absolute floor of 1e-15; ``floor = 0, tiny = 1e-300``: relative only).
+    """
     lo, hi = np.array(lo, dtype=float), np.array(hi, dtype=float)
     for _ in range(iters):
         mid = 0.5 * (lo + hi)
         pos = f(mid) > 0
         hi = np.where(pos, mid, hi)
         lo = np.where(pos, lo, mid)
-        if np.all(hi - lo <= 1e-15 * (1.0 + np.abs(lo) + np.abs(hi))):
+        if np.all(hi - lo <= 1e-15 * (floor + np.abs(lo) + np.abs(hi)) + tiny):
             break
     return 0.5 * (lo + hi)
 

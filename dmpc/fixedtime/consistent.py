@@ -28,7 +28,7 @@ one.  The three schemes here:
   is a bijection of ``(0, inf)``): it converges only asymptotically
   (super-linearly), it never reaches the origin.  This is what the implicit
   treatment of the *power* terms in the thesis laws does
-  (:func:`~dmpc.fixedtime.unicycle.implicit_smc`); the set-valued sign term, by
+  (:func:`~dmpc.fixedtime.sliding_mode.implicit_smc`); the set-valued sign term, by
   contrast, does land exactly (its resolvent is zero on ``|x| <= h g``,
   :func:`~dmpc.fixedtime.signals.implicit_sign_power`).
 * :func:`explicit_euler_power` -- forward Euler: overshoots and chatters with an
