@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import importlib
-import warnings
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -63,11 +64,17 @@ def test_each_part_is_small(part: str) -> None:
 
 @pytest.mark.parametrize(("name", "home"), sorted(OLD_NAMES.items()))
 def test_old_name_is_the_object_of_its_new_home(name: str, home: str) -> None:
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # the old path is not deprecated: no warning on import
-        old = importlib.import_module("dmpc.fixedtime.unicycle")
+    old = importlib.import_module("dmpc.fixedtime.unicycle")
     new = importlib.import_module(f"dmpc.fixedtime.{home}")
     assert getattr(old, name) is getattr(new, name)
+
+
+def test_old_path_imports_without_a_warning() -> None:
+    """The old path is not deprecated: a fresh interpreter imports every old name from it with warnings as errors."""
+    names = ", ".join(sorted(OLD_NAMES))
+    code = f"from dmpc.fixedtime.unicycle import {names}"
+    done = subprocess.run([sys.executable, "-W", "error", "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
 
 
 def test_public_lists_unchanged() -> None:
