@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 
 import solvers
-from dmpc.bench.fleet import fleet_controller, record_fleet
+from dmpc.bench.team import record_team, team_controller
 from solvers.batched import BatchedQP
 
 
 @pytest.fixture(scope="module")
 def seq():
-    """200 agents x 6 steps of the fleet's closed loop (Hp=10, Hu=5), recorded by dmpc.simulate."""
-    return record_fleet(200, 6, Hp=10, Hu=5, seed=7, warmup=15).stepwise()
+    """200 agents x 6 steps of the team benchmark's closed loop (Hp=10, Hu=5), recorded by dmpc.simulate."""
+    return record_team(200, 6, Hp=10, Hu=5, seed=7, warmup=15).stepwise()
 
 
 @pytest.mark.parametrize("name", ["daqp", "osqp", "qpsolvers:quadprog", "batched"])
@@ -39,7 +39,7 @@ def test_backend_per_qp(benchmark, seq, name):
 
 def test_condensed_solve_daqp(benchmark, seq):
     """``CondensedMPC.solve`` with DAQP, validation and packing included."""
-    mpc = fleet_controller(10, 5)
+    mpc = team_controller(10, 5)
     cycle = itertools.cycle(range(len(seq.q)))
 
     def step():
@@ -50,7 +50,7 @@ def test_condensed_solve_daqp(benchmark, seq):
     assert info.success
 
 
-def test_batched_fleet_step(benchmark, seq):
+def test_batched_team_step(benchmark, seq):
     """One BatchedQP call for 200 agents."""
     bq = BatchedQP(seq.P, seq.C)
     cycle = itertools.cycle(range(len(seq.q)))
@@ -63,7 +63,7 @@ def test_batched_fleet_step(benchmark, seq):
     assert res.found.all()
 
 
-def test_daqp_loop_fleet_step(benchmark, seq):
+def test_daqp_loop_team_step(benchmark, seq):
     """A loop of 200 native DAQP models."""
     import daqp
 

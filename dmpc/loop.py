@@ -33,7 +33,7 @@ from .errors import (
 )
 from .messages import LEADER, StateMessage
 from .plants.base import Plant, check_states
-from .record import Recorder
+from .record import StepLog
 from .strategies import TeamStrategy, make_strategy
 from .team import Team
 from .validation import MAX_MAGNITUDE, in_range, numbers
@@ -105,7 +105,7 @@ class Scheduler:
         self._avoid = None
         if team.collision is not None:
             self._avoid = [[int(j) for j in np.flatnonzero(team.collision[i] > 0) if j != i] for i in range(team.N)]
-        self.record = Recorder(team, self.local)
+        self.record = StepLog(team, self.local)
         #: Agents taken out of the team by the non-finite policy: id -> (step, what was not finite).
         self.excluded: dict[int, tuple[int, str]] = {}
         self._refused: dict[int, int] = {}

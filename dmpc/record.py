@@ -1,4 +1,4 @@
-"""The loop's per-step record (:class:`Recorder`) and the result it becomes (:func:`team_result`, :func:`run_meta`).
+"""The loop's per-step record (:class:`StepLog`) and the result it becomes (:func:`team_result`, :func:`run_meta`).
 
 The array engine's record (:mod:`dmpc.engine.record`) produces the same arrays, so both engines end in
 the same :class:`~dmpc.results.SimulationResult`; the runtime's recorder assembles its result with the
@@ -14,13 +14,14 @@ import numpy as np
 
 from .agent import Agent, StepRecord
 from .controllers.contract import Controller
+from .renamed import renamed
 from .results import SimulationResult, result_class
 from .team import Team, initial_states
 
-__all__ = ["Recorder", "run_meta", "team_result"]
+__all__ = ["StepLog", "run_meta", "team_result"]
 
 
-class Recorder:
+class StepLog:
     """Per-step arrays of the local agents, assembled into a :class:`~dmpc.results.SimulationResult`.
 
     A step an agent spent out of the team (excluded by the non-finite policy,
@@ -219,3 +220,7 @@ def run_meta(team: Team, **options: Any) -> dict[str, Any]:
         "x0": x0,
         **options,
     }
+
+
+#: ``Recorder`` is the former name of :class:`StepLog` ("recorder" names the fleet member that writes a result).
+__getattr__ = renamed(__name__, {"Recorder": ("dmpc.record.StepLog", StepLog)})

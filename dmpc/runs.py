@@ -77,7 +77,7 @@ def simulate(
         How the decisions of one step are computed (default: each agent alone).
     hooks : sequence of callable, optional
         ``hook(step, agent, decision)`` after every decision (e.g.
-        :class:`dmpc.bench.QPRecorder`).
+        :class:`dmpc.bench.QPCapture`).
     engine : {"agents", "arrays"}, optional
         ``"agents"``: the per-agent loop (:class:`Scheduler`, the reference
         semantics and what the runtime's processes run); ``"arrays"``: the

@@ -4,7 +4,7 @@ One job per module:
 
 - :mod:`dmpc.team`: a team, validated and built once (:class:`Team`, :func:`build_team`);
 - :mod:`dmpc.loop`: the loop, one step after the other (:class:`Scheduler`);
-- :mod:`dmpc.record`: the per-step record and the result it becomes (:class:`Recorder`,
+- :mod:`dmpc.record`: the per-step record and the result it becomes (:class:`StepLog`,
   :func:`team_result`, :func:`run_meta`);
 - :mod:`dmpc.runs`: the entry point (:func:`simulate`), and the preparation and finishing of a run;
 - :mod:`dmpc.options`: the options of a team run (:class:`~dmpc.options.TeamOptions`).
@@ -17,7 +17,8 @@ from __future__ import annotations
 
 from .loop import Hook, Scheduler
 from .options import TeamOptions
-from .record import Recorder, run_meta, team_result
+from .record import StepLog, run_meta, team_result
+from .renamed import renamed
 from .runs import PreparedRun, finish_run, prepare_run, run_prepared, simulate, warn_fallbacks
 from .team import LeaderSpec, Team, build_team, initial_states
 
@@ -25,8 +26,8 @@ __all__ = [
     "Hook",
     "LeaderSpec",
     "PreparedRun",
-    "Recorder",
     "Scheduler",
+    "StepLog",
     "Team",
     "TeamOptions",
     "build_team",
@@ -39,3 +40,5 @@ __all__ = [
     "team_result",
     "warn_fallbacks",
 ]
+
+__getattr__ = renamed(__name__, {"Recorder": ("dmpc.record.StepLog", StepLog)})

@@ -156,7 +156,7 @@ class Batched:
             z = sol.z[r]
             ok = bool(sol.found[r]) and bool(np.all(np.isfinite(z)))
             its = int(iterations[r]) if iterations.size == rows.size else 0
-            plan = mpc.plan(agent.x, agent.u_prev, z[: mpc.n_w].reshape(mpc.Hu, mpc.m)) if ok else None
+            plan = mpc.plan_from(agent.x, agent.u_prev, z[: mpc.n_w].reshape(mpc.Hu, mpc.m)) if ok else None
             info = StepInfo(str(sol.status[r]), ok, per_agent_time, its)
             out.append(agent.settle(refs[i], plan, info))
         return out

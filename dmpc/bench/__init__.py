@@ -1,7 +1,7 @@
 """The solver benchmark's dmpc side: QPs recorded by the real team loop, and the controller-side measurements.
 
-- :class:`QPRecorder` (:mod:`.recorder`): a :func:`dmpc.simulate` hook that
-  records every agent's condensed QP (and, optionally, its sparse form) into
+- :class:`QPCapture` (:mod:`.capture`): the QP capture, a :func:`dmpc.simulate` hook
+  that stores every agent's condensed QP (and, optionally, its sparse form) into
   the ``.npz`` layout that ``solvers.bench`` reads;
 - :mod:`.sets`: the test sets (thesis scenarios over a horizon grid) and the
   fleet sequences (:mod:`.fleet`), recorded with :func:`~.sets.record_all`;
@@ -17,6 +17,9 @@
 
 from __future__ import annotations
 
-from .recorder import QPRecorder
+from ..renamed import renamed
+from .capture import QPCapture
 
-__all__ = ["QPRecorder"]
+__all__ = ["QPCapture"]
+
+__getattr__ = renamed(__name__, {"QPRecorder": ("dmpc.bench.QPCapture", QPCapture)})

@@ -8,7 +8,7 @@
     dmpc bench --quick --record-only --sets solvers/bench/data/quick   # regenerate the packaged quick sets
 
 Steps: (1) :func:`dmpc.bench.sets.record_all` writes one recording per
-(test set, Hp, Hu), the fleet sequences and the headline table's sequence
+(test set, Hp, Hu), the team sequences and the headline table's sequence
 into ``--sets`` (skipping files whose specification and loop code are
 unchanged); (2) the controller-side measurements, which are dmpc's and not
 the solvers': the ``CondensedMPC`` wrapper overhead and the default ``osqp``
@@ -37,7 +37,7 @@ DESCRIPTION = """\
 Recording plus harness: record the QP test sets along real runs of dmpc's team loop, then
 run the solver harness (python -m solvers.bench) on them and add dmpc's own tables.
 
-Steps: (1) record one set per (test set, Hp, Hu), the fleet sequences and the headline
+Steps: (1) record one set per (test set, Hp, Hu), the team sequences and the headline
 table's sequence into --sets (a file whose specification and loop code are unchanged is
 kept); (2) measure what is dmpc's and not the solvers': the CondensedMPC wrapper's overhead
 and the default osqp backend's first move on the thesis's closed loops; (3) run the harness
@@ -68,7 +68,7 @@ def parser():
             action.help = ("where the recordings are written and read (default results/bench/sets/full, "
                            "results/bench/sets/quick with --quick)")  # fmt: skip
         if action.dest == "quick":
-            action.help = "the quick grid (2 horizons, short runs, N = 100 fleet) and one replay per timing"
+            action.help = "the quick grid (2 horizons, short runs, a team of N = 100) and one replay per timing"
     ap.add_argument("--record-only", action="store_true", help="record the sets and stop")
     ap.add_argument("--force-record", action="store_true", help="re-record every set, even when up to date")
     return ap
@@ -203,7 +203,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     with quiet_stdout():
         sections, targets = dmpc_tables(args.quick, sets, out)
-        path = run_solvers_bench(args.quick, out, sets, args.save_problems, not args.no_fleet, args.solvers,
+        path = run_solvers_bench(args.quick, out, sets, args.save_problems, not args.no_team, args.solvers,
                                  command=shlex.join(["dmpc", "bench", *argv]), sections=sections,
                                  targets=targets)  # fmt: skip
     print(f"report written to {path} in {time.perf_counter() - t_start:.1f} s")

@@ -6,9 +6,9 @@ from the thesis's initial conditions under its switching graphs G1 -> G2 ->
 G3 (``dmpc.graphs.periodic(dmpc.graphs.thesis_ch3_switching())``), exact DAQP
 in the loop, double integrators with ``output="state"`` (the thesis's
 full-state reference (3.14)).  Every ``stride``-th step's QPs of all agents
-are recorded (:class:`~dmpc.bench.QPRecorder`, with the sparse formulation
-for ``osqp-sparse``) into one file per (set, Hp, Hu).  The fleet sequences
-(:mod:`dmpc.bench.fleet`) are recorded alongside.
+are recorded (:class:`~dmpc.bench.QPCapture`, with the sparse formulation
+for ``osqp-sparse``) into one file per (set, Hp, Hu).  The team sequences
+(:mod:`dmpc.bench.team`: one QP shape over N agents) are recorded alongside.
 
 :func:`record_all` writes a directory of recordings and skips every file
 whose specification and loop code are unchanged (digests stored in the file).
@@ -29,18 +29,19 @@ from solvers.bench.sets import Recording
 
 from .. import __version__, graphs, models
 from ..controllers.mpc import CondensedMPC
+from ..renamed import renamed
 from ..scheduler import simulate
-from .fleet import fleet_controller, record_fleet
-from .recorder import QPRecorder
+from .capture import QPCapture
+from .team import record_team, team_controller
 
 __all__ = [
-    "FLEETS",
     "HORIZONS",
-    "QUICK_FLEETS",
     "QUICK_HORIZONS",
+    "QUICK_TEAMS",
     "SETS",
-    "FleetSpec",
+    "TEAMS",
     "Job",
+    "TeamSpec",
     "TestSet",
     "code_digest",
     "jobs",
@@ -127,7 +128,7 @@ class TestSet:
         """Run the loop for one horizon pair and return the recording (``NAME-HpX-HuY``)."""
         steps, stride = self.run(quick)
         mpc = self.controller(Hp, Hu)
-        rec = QPRecorder(stride=stride, sparse=True)
+        rec = QPCapture(stride=stride, sparse=True)
         simulate(mpc, thesis_topology(), self.x0, steps, {"solver": "daqp"}, hooks=[rec], progress=False)
         meta = {**self.spec(Hp, Hu, quick), "grid": "quick" if quick else "full"}
         return rec.recording(f"{self.name}-Hp{Hp}-Hu{Hu}", kind="set", family=self.name,
@@ -158,8 +159,8 @@ def record_set(name: str, Hp: int, Hu: int, quick: bool = False) -> Recording:
 
 
 @dataclass(frozen=True)
-class FleetSpec:
-    """One fleet recording: ``steps`` steps of N agents after ``warmup`` (see :func:`dmpc.bench.fleet.record_fleet`).
+class TeamSpec:
+    """One team recording: ``steps`` steps of N agents after ``warmup`` (see :func:`dmpc.bench.team.record_team`).
 
     ``kind="table"`` is the sequence of the headline table and the wrapper-overhead measurement.
     """
@@ -170,7 +171,7 @@ class FleetSpec:
     steps: int
     warmup: int = 15
     seed: int = 0
-    kind: str = "fleet"
+    kind: str = "team"
 
     @property
     def name(self) -> str:
@@ -180,25 +181,25 @@ class FleetSpec:
     def spec(self) -> dict[str, Any]:
         """Return what determines the recording (hashed into ``spec_digest``)."""
         return {"kind": self.kind, "N": self.N, "steps": self.steps, "warmup": self.warmup, "seed": self.seed,
-                "controller": fleet_controller(self.Hp, self.Hu).describe(), "loop_solver": "daqp"}  # fmt: skip
+                "controller": team_controller(self.Hp, self.Hu).describe(), "loop_solver": "daqp"}  # fmt: skip
 
     def record(self) -> Recording:
-        """Run the fleet and return the recording."""
-        rec = record_fleet(self.N, self.steps, self.Hp, self.Hu, seed=self.seed, warmup=self.warmup, kind=self.kind)
+        """Run the team and return the recording."""
+        rec = record_team(self.N, self.steps, self.Hp, self.Hu, seed=self.seed, warmup=self.warmup, kind=self.kind)
         rec.meta.update(self.spec())
         return rec
 
 
-#: The fleet benchmark's recordings (N = 100/1000/10000, Hp = 10/30) and the headline table's sequence.
-FLEETS: tuple[FleetSpec, ...] = (
-    *(FleetSpec(N, Hp, Hu, 4 if N >= 10000 else 8) for Hp, Hu in ((10, 5), (30, 10)) for N in (100, 1000, 10000)),
-    FleetSpec(20, 10, 5, 10, seed=7, kind="table"),
+#: The team benchmark's recordings (N = 100/1000/10000, Hp = 10/30) and the headline table's sequence.
+TEAMS: tuple[TeamSpec, ...] = (
+    *(TeamSpec(N, Hp, Hu, 4 if N >= 10000 else 8) for Hp, Hu in ((10, 5), (30, 10)) for N in (100, 1000, 10000)),
+    TeamSpec(20, 10, 5, 10, seed=7, kind="table"),
 )
-QUICK_FLEETS: tuple[FleetSpec, ...] = (FleetSpec(100, 10, 5, 3), FleetSpec(8, 10, 5, 5, seed=7, kind="table"))
+QUICK_TEAMS: tuple[TeamSpec, ...] = (TeamSpec(100, 10, 5, 3), TeamSpec(8, 10, 5, 5, seed=7, kind="table"))
 
-#: Sources whose change re-records (the loop, the controllers, the backends, the recorder and the file layout).
+#: Sources whose change re-records (the loop, the controllers, the backends, the QP capture and the file layout).
 _CODE = ("scheduler.py", "agent.py", "strategies.py", "messages.py", "models.py", "validation.py", "controllers",
-         "graphs", "plants", "transports", "bench/recorder.py", "bench/sets.py", "bench/fleet.py")  # fmt: skip
+         "graphs", "plants", "transports", "bench/capture.py", "bench/sets.py", "bench/team.py")  # fmt: skip
 
 
 def code_digest() -> str:
@@ -225,7 +226,7 @@ def _digest(spec: dict[str, Any]) -> str:
 
 @dataclass(frozen=True)
 class Job:
-    """One file to record: its stem, spec and recorder."""
+    """One file to record: its stem, spec and the function that records it."""
 
     name: str
     spec: dict[str, Any]
@@ -233,13 +234,13 @@ class Job:
 
 
 def jobs(quick: bool = False) -> list[Job]:
-    """Return the recordings of the quick or the full grid: every (set, Hp, Hu), the fleets, the table sequence."""
+    """Return the recordings of the quick or the full grid: every (set, Hp, Hu), the teams, the table sequence."""
     out = []
     for ts in SETS.values():
         for Hp, Hu in QUICK_HORIZONS if quick else HORIZONS:
             out.append(Job(f"{ts.name}-Hp{Hp}-Hu{Hu}", ts.spec(Hp, Hu, quick),
                            lambda ts=ts, Hp=Hp, Hu=Hu: ts.record(Hp, Hu, quick)))  # fmt: skip
-    for fs in QUICK_FLEETS if quick else FLEETS:
+    for fs in QUICK_TEAMS if quick else TEAMS:
         out.append(Job(fs.name, fs.spec(), fs.record))
     return out
 
@@ -295,3 +296,9 @@ def record_all(
                 log(f"[record] {job.name}: {len(rec)} QPs -> {path}")
         paths.append(path)
     return paths
+
+
+#: Former names (the team benchmark was called the fleet benchmark), served with a DeprecationWarning.
+__getattr__ = renamed(__name__, {"FleetSpec": ("dmpc.bench.sets.TeamSpec", TeamSpec),
+                                 "FLEETS": ("dmpc.bench.sets.TEAMS", TEAMS),
+                                 "QUICK_FLEETS": ("dmpc.bench.sets.QUICK_TEAMS", QUICK_TEAMS)})  # fmt: skip

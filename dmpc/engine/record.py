@@ -1,6 +1,6 @@
 """The array engine's record: preallocated arrays over steps and rows, cut per run into the loop's record.
 
-:meth:`ArrayRecord.arrays` returns, for one run, the dict :meth:`dmpc.scheduler.Recorder.arrays` returns
+:meth:`ArrayRecord.arrays` returns, for one run, the dict :meth:`dmpc.record.StepLog.arrays` returns
 (the input of :func:`dmpc.scheduler.team_result`): the same keys, shapes, NaN conventions, statuses and
 extras (the channel's statistics, ``refused_messages`` when a message was refused, ``alive`` when an agent
 was out of the team).
@@ -81,7 +81,7 @@ class ArrayRecord:
             self.y[k, out] = np.nan
 
     def arrays(self, r: int) -> dict[str, Any]:
-        """Return run ``r``'s record as :meth:`dmpc.scheduler.Recorder.arrays` gives it."""
+        """Return run ``r``'s record as :meth:`dmpc.record.StepLog.arrays` gives it."""
         K, N = self.done, self.N
         rows = slice(r * N, (r + 1) * N)
         if self.R == 1:  # the record is the run's: hand over the arrays themselves

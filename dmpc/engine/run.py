@@ -2,7 +2,7 @@
 
 :func:`run_arrays` takes the teams :func:`dmpc.scheduler.build_team` validated (one per run: one for
 :func:`dmpc.simulate`, ``R`` for :func:`dmpc.studies.simulate_batch`) and returns, per run, what the
-per-agent loop leaves behind: the recorded arrays (:meth:`dmpc.scheduler.Recorder.arrays`' dict, the input of
+per-agent loop leaves behind: the recorded arrays (:meth:`dmpc.record.StepLog.arrays`' dict, the input of
 :func:`dmpc.scheduler.team_result`), the agents excluded by the non-finite policy, and the descriptions
 of how the run went (the result's ``meta["strategy"]`` and ``meta["transport"]``).
 """
@@ -31,7 +31,7 @@ class ArrayRun:
     Attributes
     ----------
     arrays : dict
-        The record (:meth:`dmpc.scheduler.Recorder.arrays`).
+        The record (:meth:`dmpc.record.StepLog.arrays`).
     excluded : dict of int to (int, str)
         Agents taken out of the team: ``{agent: (step, what was not finite)}``.
     strategy : dict

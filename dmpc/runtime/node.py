@@ -584,7 +584,7 @@ def _sleep_until(t: float, stop: _Stop | None = None) -> None:
 
 
 def _flatten(arrays: Mapping[str, Any]) -> dict[str, np.ndarray]:
-    """Return the arrays of :meth:`~dmpc.scheduler.Recorder.arrays` as flat ``.npz`` entries (``extras.<name>``)."""
+    """Return the arrays of :meth:`~dmpc.record.StepLog.arrays` as flat ``.npz`` entries (``extras.<name>``)."""
     out = {k: np.asarray(v) for k, v in arrays.items() if k != "extras" and v is not None}
     out.update({f"extras.{k}": np.asarray(v) for k, v in arrays["extras"].items()})
     return out

@@ -4,7 +4,7 @@ It reads QPs recorded by ``dmpc``'s team loop (``.npz`` files, layout in
 :mod:`.sets`; the quick grid ships in ``data/quick``) and never imports
 ``dmpc``.  Modules: :mod:`.sets` (the recording format), :mod:`.harness`
 (solvers x presets x recorded QPs), :mod:`.metrics`, :mod:`.table` (the
-headline table), :mod:`.fleet` (BatchedQP versus per-agent loops),
+headline table), :mod:`.team` (the team benchmark: BatchedQP versus per-agent loops),
 :mod:`.report`.
 """
 

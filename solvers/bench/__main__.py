@@ -1,10 +1,10 @@
-"""``python -m solvers.bench [--quick] [--sets DIR] [--out DIR] [--save-problems DIR] [--no-fleet] [--solvers LIST]``.
+"""``python -m solvers.bench [--quick] [--sets DIR] [--out DIR] [--save-problems DIR] [--no-team] [--solvers LIST]``.
 
 Reads recorded QPs (``.npz`` files of the layout in :mod:`solvers.bench.sets`)
 from ``--sets`` (default: the quick recordings shipped in
 ``solvers/bench/data/quick``) and runs the test-set benchmark (every
-installed backend x tolerance presets), the headline table and the fleet
-benchmark on them; writes ``README.md``, CSV files and figures to ``--out``
+installed backend x tolerance presets), the headline table and the team
+benchmark (one QP shape over N agents) on them; writes ``README.md``, CSV files and figures to ``--out``
 (default ``results/bench``, ``results/bench/quick`` with ``--quick``).
 Nothing here runs a controller or imports ``dmpc``: ``dmpc bench`` records
 the sets with the real team loop and calls :func:`run`.  BLAS is pinned to
@@ -19,6 +19,7 @@ import contextlib
 import os
 import sys
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -32,7 +33,7 @@ The QP solver harness over recorded test sets: it runs no controller and never i
 
 Reads recorded QPs (.npz files) from --sets (default: the quick recordings shipped in
 solvers/bench/data/quick) and runs the test-set benchmark (every installed backend x
-tolerance presets), the headline table and the fleet benchmark on them; writes README.md,
+tolerance presets), the headline table and the team benchmark on them; writes README.md,
 CSV files and figures to --out. BLAS is pinned to one thread, so that every method is
 measured single-threaded.
 
@@ -79,9 +80,20 @@ def parser(prog: str = "python -m solvers.bench") -> argparse.ArgumentParser:
                     help="report directory (default results/bench, results/bench/quick with --quick)")  # fmt: skip
     ap.add_argument("--save-problems", type=Path, default=None, metavar="DIR",
                     help="also write every test-set QP as its own .npz (qpbenchmark layout)")  # fmt: skip
-    ap.add_argument("--no-fleet", action="store_true", help="skip the fleet benchmark")
+    ap.add_argument("--no-team", action="store_true", help="skip the team benchmark (one QP shape over N agents)")
+    ap.add_argument("--no-fleet", action=_NoFleet, nargs=0, dest="no_team", default=False, help=argparse.SUPPRESS)
     ap.add_argument("--solvers", default=None, help="comma-separated backends (default: all installed)")
     return ap
+
+
+class _NoFleet(argparse.Action):
+    """``--no-fleet``: the former spelling of ``--no-team``, kept for one release with a deprecation note."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:  # type: ignore[no-untyped-def]
+        message = "--no-fleet is deprecated: use --no-team (it skips the team benchmark, as --no-fleet did)"
+        print(message, file=sys.stderr)
+        warnings.warn(message, DeprecationWarning, stacklevel=2)
+        setattr(namespace, self.dest, True)
 
 
 def default_out(quick: bool) -> Path:
@@ -99,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or default_out(args.quick)
     t_start = time.perf_counter()
     with quiet_stdout():
-        result = run(args.quick, out, args.sets, args.save_problems, not args.no_fleet, args.solvers)
+        result = run(args.quick, out, args.sets, args.save_problems, not args.no_team, args.solvers)
     print(f"report written to {result} in {time.perf_counter() - t_start:.1f} s")
     return 0
 
@@ -113,9 +125,10 @@ def run(
     out: Path,
     sets: Path | None = None,
     save_problems: Path | None = None,
-    fleet: bool = True,
+    team: bool = True,
     solver_list: str | None = None,
     *,
+    fleet: bool | None = None,
     command: str | None = None,
     sections: Sequence[tuple[str, str]] = (),
     targets: Sequence[str] = (),
@@ -133,8 +146,8 @@ def run(
         Directory of recordings (default :data:`solvers.bench.sets.QUICK_SETS`).
     save_problems : Path, optional
         Also export every test-set QP in qpbenchmark's layout there.
-    fleet : bool
-        Run the fleet benchmark (on the ``kind="fleet"`` recordings).
+    team : bool
+        Run the team benchmark (one QP shape over N agents, on the ``kind="team"`` recordings).
     solver_list : str, optional
         Comma-separated backends (default: every installed one and ``osqp-sparse``).
     command : str, optional
@@ -146,11 +159,17 @@ def run(
         Extra rows of the targets table, ``| goal | measured | verdict |``.
     log : callable
         Progress lines.
+    fleet : bool, optional
+        Deprecated spelling of ``team`` (a :class:`DeprecationWarning` names it).
     """
-    from . import fleet as fleet_mod
     from . import harness, metrics, report, table
+    from . import team as team_mod
     from .sets import QUICK_SETS, export_qpbenchmark, load_dir
 
+    if fleet is not None:
+        warnings.warn("run(fleet=...) is deprecated: use run(team=...) (the team benchmark, the same switch)",
+                      DeprecationWarning, stacklevel=2)  # fmt: skip
+        team = fleet
     sets_dir = QUICK_SETS if sets is None else Path(sets)
     out.mkdir(parents=True, exist_ok=True)
     env = report.environment()
@@ -178,23 +197,23 @@ def run(
         log(f"[bench] headline table ({head_rec.name})")
         head = table.headline(head_rec, repeats=repeats)
         report.write_csv(out / "headline.csv", head)
-    fleet_rows, peak = [], None
-    if fleet:
-        for rec in (r for r in recs if r.kind == "fleet"):
-            log(f"[bench] fleet {rec.name}")
-            fleet_rows.append(fleet_mod.fleet_benchmark(rec))
-        if fleet_rows:
-            report.write_csv(out / "fleet.csv", fleet_rows)
-        big = [r for r in recs if r.kind == "fleet" and r.N >= 10000 and r.Hp == 10]
+    team_rows, peak = [], None
+    if team:
+        for rec in (r for r in recs if r.kind == "team"):
+            log(f"[bench] team {rec.name}")
+            team_rows.append(team_mod.team_benchmark(rec))
+        if team_rows:
+            report.write_csv(out / "team.csv", team_rows)
+        big = [r for r in recs if r.kind == "team" and r.N >= 10000 and r.Hp == 10]
         if big:
             log("[bench] peak memory at N = 10000")
             rec = big[0]
             first3 = np.isin(rec.step, np.unique(rec.step)[:3])
-            peak = fleet_mod.peak_memory_batched(rec.subset(np.flatnonzero(first3)).stepwise())
+            peak = team_mod.peak_memory_batched(rec.subset(np.flatnonzero(first3)).stepwise())
     figs = report.figures(rows, summary, out)
     cmd = command or " ".join(["python -m solvers.bench", *(["--quick"] if quick else []),
                                *([] if sets is None else ["--sets", str(sets)])])  # fmt: skip
-    md = _markdown(env, quick, cmd, sets_dir, recs, set_rows, summary, rows, head, head_rec, fleet_rows, peak, figs,
+    md = _markdown(env, quick, cmd, sets_dir, recs, set_rows, summary, rows, head, head_rec, team_rows, peak, figs,
                    sections, targets)  # fmt: skip
     path = out / "README.md"
     path.write_text(md)
@@ -211,8 +230,8 @@ Two kinds of time appear in the tables, and the column name says which:
   and OSQP's internal clocks, qpsolvers' `solve_problem` call. It leaves the wrapper out, so for fast solvers (DAQP
   on these small QPs) it is a small fraction of the wall time; never compare it with a wall time.
 
-The fleet tables also give `*_cpu_ms`, the CPU time of the benchmark process, which other jobs on the machine do not
-inflate. Medians are taken over the QPs (or over the fleet steps); `p95` is the 95th percentile.
+The team tables also give `*_cpu_ms`, the CPU time of the benchmark process, which other jobs on the machine do not
+inflate. Medians are taken over the QPs (or over the team's steps); `p95` is the 95th percentile.
 """
 
 #: The report's advice: (situation, use, why), each backed by a section of the report.
@@ -222,8 +241,8 @@ GUIDE = (
     ("the default; large or sparse problems; infeasibility certificates", '`solver="osqp"`',
      "an ADMM solver, slower on these small dense QPs but general; the backend checks and repairs its answers "
      "(KKT conditions), so its first move matches the exact one (closed-loop accuracy section)"),
-    ("many agents sharing one controller, in one process", '`solver="batched"` (`solvers.BatchedQP`)',
-     "one vectorised call per fleet step, exact; it pays off for large fleets at short horizons (fleet benchmark)"),
+    ("many agents sharing one controller, in one process", '`strategy="batched"` (`solvers.BatchedQP`)',
+     "one vectorised call per step of the team, exact; it pays off for large teams at short horizons (team benchmark)"),
     ("an independent reference in tests and benchmarks", "`qpsolvers:quadprog`, `qpsolvers:clarabel`, ...",
      "other algorithms through qpsolvers; converting the problem on each call dominates their time here"),
     ("no constraints at all", "automatic (`explicit`)",
@@ -231,7 +250,7 @@ GUIDE = (
 )  # fmt: skip
 
 
-def _at_a_glance(summary, head, fleet_rows) -> list[str]:
+def _at_a_glance(summary, head, team_rows) -> list[str]:
     """Return the report's opening bullets, computed from this run's numbers (empty parts are left out)."""
     from .report import _fmt
 
@@ -268,24 +287,25 @@ def _at_a_glance(summary, head, fleet_rows) -> list[str]:
                      f"{_fmt(osqp['median_wall_us'])} µs (medians, wrapper included); "
                      f"{'both return the exact solution (' if exact else '('}max error "
                      f"{_fmt(daqp['max_error'])} and {_fmt(osqp['max_error'])}).")  # fmt: skip
-    if fleet_rows:
+    if team_rows:
         groups: dict[tuple[int, int], list[dict]] = {}
-        for f in fleet_rows:
+        for f in team_rows:
             groups.setdefault((f["Hp"], f["Hu"]), []).append(f)
         parts = []
         for (hp, hu), rows in groups.items():
             speed = ", ".join(f"{_fmt(f['cpu_speedup_vs_daqp'])}x at N = {f['N']}" for f in rows)
             parts.append(f"{speed} with Hp = {hp}, Hu = {hu}")
-        lo = min(f["cpu_speedup_vs_osqp"] for f in fleet_rows)
-        hi = max(f["cpu_speedup_vs_osqp"] for f in fleet_rows)
+        lo = min(f["cpu_speedup_vs_osqp"] for f in team_rows)
+        hi = max(f["cpu_speedup_vs_osqp"] for f in team_rows)
         span = f"{_fmt(lo)}x" if _fmt(lo) == _fmt(hi) else f"{_fmt(lo)}x to {_fmt(hi)}x"
-        lines.append("- **Fleets.** One `BatchedQP` call for all agents against a loop of per-agent DAQP "
-                     f"workspaces, speedup in CPU time per fleet step: {'; '.join(parts)}. Below 1 the loop is "
-                     f"faster. Against a loop of OSQP workspaces the batched call is {span} faster.")  # fmt: skip
+        lines.append("- **Teams in one call.** One `BatchedQP` call for all agents against a loop of per-agent "
+                     f"DAQP workspaces, speedup in CPU time per step of the team: {'; '.join(parts)}. Below 1 the "
+                     f"loop is faster. Against a loop of OSQP workspaces the batched call is {span} "
+                     "faster.")  # fmt: skip
     return lines
 
 
-def _markdown(env, quick, cmd, sets_dir, recs, set_rows, summary, rows, head, head_rec, fleet_rows, peak, figs,
+def _markdown(env, quick, cmd, sets_dir, recs, set_rows, summary, rows, head, head_rec, team_rows, peak, figs,
               sections, targets) -> str:  # fmt: skip
     from .report import markdown_table
     from .sets import QUICK_SETS
@@ -294,8 +314,8 @@ def _markdown(env, quick, cmd, sets_dir, recs, set_rows, summary, rows, head, he
     n_solvers = len({s["solver"] for s in summary})
     L = [f"# Solver benchmark{' (quick mode)' if quick else ''}\n"]
     L.append("How fast and how exactly each QP solver available to dmpc solves the quadratic programs that DMPC "
-             "agents actually produce, and what a whole fleet costs per step. Every QP was recorded along real "
-             "closed-loop runs of dmpc's team loop (`dmpc.simulate` with the `dmpc.bench.QPRecorder` hook); "
+             "agents actually produce, and what a whole team costs per step. Every QP was recorded along real "
+             "closed-loop runs of dmpc's team loop (`dmpc.simulate` with the `dmpc.bench.QPCapture` hook); "
              f"{n_solvers} solver configurations then solved the same {n_qps} recorded QPs at three accuracy "
              "levels.\n")  # fmt: skip
     L.append(f"Generated by `{cmd}` on {env.get('date', 'an unrecorded date')}. All timings are single-threaded "
@@ -305,7 +325,7 @@ def _markdown(env, quick, cmd, sets_dir, recs, set_rows, summary, rows, head, he
     if quick:
         L.append("This is a **quick-mode** report (small test sets, one replay per timing), meant to check that "
                  "the harness works; the committed report in `docs/benchmarks/` is the full run.\n")  # fmt: skip
-    glance = _at_a_glance(summary, head, fleet_rows)
+    glance = _at_a_glance(summary, head, team_rows)
     if glance:
         L.append("## At a glance\n")
         L.append("\n".join(glance) + "\n")
@@ -336,7 +356,7 @@ def _markdown(env, quick, cmd, sets_dir, recs, set_rows, summary, rows, head, he
         L.append("\n## Headline table: every way to solve one agent's QP\n")
         L.append(f"The same {len(head_rec)} QPs of one controller (2D double integrator, condensed Delta-u QP, "
                  f"Hp = {head_rec.Hp}, Hu = {head_rec.Hu}: {head_rec.nz} variables, {head_rec.nc} two-sided "
-                 f"constraint rows), recorded along the closed loop of a {head_rec.N}-agent fleet, solved by every "
+                 f"constraint rows), recorded along the closed loop of a {head_rec.N}-agent team, solved by every "
                  "method with one persistent workspace per agent. How to read the rows:\n")  # fmt: skip
         L.append("- *unconstrained gain* is not a solver: it ignores the bounds, so it is only right when no bound "
                  "is active (the last row gives the share of QPs where one is);\n"
@@ -350,9 +370,9 @@ def _markdown(env, quick, cmd, sets_dir, recs, set_rows, summary, rows, head, he
                  "is `-` for a method without its own timer.\n")  # fmt: skip
         L.append(markdown_table(head, ["method", "median_wall_us", "p95_wall_us", "median_solver_us", "max_error",
                                        "note"]))  # fmt: skip
-    if fleet_rows:
-        L.append("\n## Fleet benchmark: one batched solve against a loop of per-agent solvers\n")
-        L.append("One fleet step solves the QPs of all N agents. The loops keep one native workspace per agent "
+    if team_rows:
+        L.append("\n## Team benchmark: one batched solve against a loop of per-agent solvers\n")
+        L.append("One step of the team solves the QPs of all N agents. The loops keep one native workspace per agent "
                  "(a DAQP model with its working set warm-started; an OSQP object with the backend's default "
                  "settings, updated and warm-solved); `BatchedQP` solves every agent's QP in one vectorised call. "
                  "Steps are interleaved method by method, and the medians are over the steps after the first "
@@ -362,7 +382,7 @@ def _markdown(env, quick, cmd, sets_dir, recs, set_rows, summary, rows, head, he
         cols = ["N", "Hp", "Hu", "batched_ms", "daqp_loop_ms", "osqp_loop_ms", "batched_cpu_ms", "daqp_loop_cpu_ms",
                 "osqp_loop_cpu_ms", "cpu_speedup_vs_daqp", "cpu_speedup_vs_osqp", "speedup_vs_daqp",
                 "speedup_vs_osqp"]  # fmt: skip
-        L.append(markdown_table(fleet_rows, cols))
+        L.append(markdown_table(team_rows, cols))
         L.append("\nHow exact the answers are, and how `BatchedQP` found them. The first two columns are the largest "
                  "distance of the batched and the OSQP loop's answers to the DAQP loop's. The others count, at the "
                  "last step, the agents whose unconstrained minimiser was feasible (`last_unconstrained`), whose "
@@ -371,7 +391,7 @@ def _markdown(env, quick, cmd, sets_dir, recs, set_rows, summary, rows, head, he
                  "warm-started DAQP solve (`last_fallbacks`):\n")  # fmt: skip
         cols = ["N", "Hp", "Hu", "max_diff_batched_vs_daqp", "max_diff_osqp_vs_daqp", "last_unconstrained",
                 "last_warm_hits", "last_enumerated", "last_fallbacks", "last_rounds"]  # fmt: skip
-        L.append(markdown_table(fleet_rows, cols))
+        L.append(markdown_table(team_rows, cols))
         if peak is not None:
             L.append(f"\nMemory: building `BatchedQP` and solving the first 3 recorded steps at N = 10000 (Hp = 10, "
                      f"Hu = 5) peaks at **{peak / 2**20:.1f} MiB** of traced allocations (tracemalloc).\n")  # fmt: skip
@@ -422,10 +442,10 @@ def _markdown(env, quick, cmd, sets_dir, recs, set_rows, summary, rows, head, he
     for heading, body in sections:
         L.append(f"\n## {heading}\n")
         L.append(body)
-    lines = _targets(fleet_rows) + list(targets)
+    lines = _targets(team_rows) + list(targets)
     if lines:
         L.append("\n## Targets: the performance goals and where they stand\n")
-        L.append("Goals the project set for the batched fleet solver and for the cost of `CondensedMPC`'s wrapper, "
+        L.append("Goals the project set for the batched solver and for the cost of `CondensedMPC`'s wrapper, "
                  "with this run's measurements. Goals not met are reported as measured: they are open work, and "
                  "the tables above say where the time goes.\n")  # fmt: skip
         L.append("| goal | measured | verdict |\n|---|---|---|")
@@ -450,7 +470,7 @@ def _markdown(env, quick, cmd, sets_dir, recs, set_rows, summary, rows, head, he
              "the KKT conditions of OSQP's answers and records the outcome in `extras[\"verified\"]`.\n")  # fmt: skip
     files = ["`data/results.csv.gz` (one row per solve: `wall_time`, `solver_time` in seconds)", "`summary.csv`"]
     files += ["`headline.csv`"] if head else []
-    files += ["`fleet.csv`"] if fleet_rows else []
+    files += ["`team.csv`"] if team_rows else []
     L.append("\n## Raw data\n")
     L.append("Next to this report: " + ", ".join(files) + ".\n")
     return "\n".join(L)
@@ -464,10 +484,10 @@ def _verdict(measured: float, goal: float, higher_is_better: bool) -> str:
     return f"not met: a factor {gap:.1f} {'below' if higher_is_better else 'above'} the goal"
 
 
-def _targets(fleet_rows: list[dict]) -> list[str]:
-    """Return the fleet rows of the targets table (``| goal | measured | verdict |``)."""
+def _targets(team_rows: list[dict]) -> list[str]:
+    """Return the team benchmark's rows of the targets table (``| goal | measured | verdict |``)."""
     lines = []
-    for f in fleet_rows:
+    for f in team_rows:
         if f["N"] == 1000 or f["N"] == 10000:
             d, o, diff = f["cpu_speedup_vs_daqp"], f["cpu_speedup_vs_osqp"], f["max_diff_batched_vs_daqp"]
             where = f"N = {f['N']}, Hp = {f['Hp']}, Hu = {f['Hu']}"

@@ -1,7 +1,7 @@
 """Recorded test sets: the ``.npz`` files the benchmark reads, one per (test set, Hp, Hu).
 
 ``solvers.bench`` never runs a controller: the QPs are recorded by ``dmpc``'s
-team loop (``dmpc.simulate`` with the ``dmpc.bench.QPRecorder`` hook; ``dmpc
+team loop (``dmpc.simulate`` with the ``dmpc.bench.QPCapture`` hook; ``dmpc
 bench`` records them) and this module reads them.  The small quick grid ships
 with the package (:data:`QUICK_SETS`, ``solvers/bench/data/quick/``), so
 ``python -m solvers.bench --quick`` runs on a fresh clone without ``dmpc``.
@@ -10,7 +10,9 @@ File layout (``format = "dmpc-qp-recording/1"``, ``numpy.savez_compressed``;
 ``K`` recorded QPs in step-major order, agents ascending within a step)::
 
     format, kind, name, family, description   0-d str arrays; kind is "set" (test-set benchmark),
-                                              "fleet" (fleet benchmark) or "table" (headline table)
+                                              "team" (team benchmark: one QP shape over N agents) or
+                                              "table" (headline table); files of the former kind
+                                              "fleet" load as "team" (with a DeprecationWarning)
     Hp, Hu                                    0-d int arrays: the controller's horizons
     meta                                      0-d str array: JSON (controller description, topology,
                                               steps, stride, x0, loop solver, digests of spec and code)
@@ -35,6 +37,7 @@ Infinite bounds are stored as ``±inf``.
 from __future__ import annotations
 
 import json
+import warnings
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -60,7 +63,9 @@ __all__ = [
 FORMAT = "dmpc-qp-recording/1"
 #: The quick recordings shipped as package data (the default of ``python -m solvers.bench``).
 QUICK_SETS = Path(__file__).resolve().parent / "data" / "quick"
-KINDS = ("set", "fleet", "table")
+KINDS = ("set", "team", "table")
+#: Former kinds, read as their new name (with a :class:`DeprecationWarning`) for one release.
+RENAMED_KINDS = {"fleet": "team"}
 
 
 @dataclass
@@ -136,10 +141,11 @@ class Recording:
     ----------
     name : str
         File stem and label, e.g. ``"di-active-Hp10-Hu5"``.
-    kind : {"set", "fleet", "table"}
-        What the benchmark uses it for.
+    kind : {"set", "team", "table"}
+        What the benchmark uses it for (the former ``"fleet"`` is read as ``"team"``, with a
+        :class:`DeprecationWarning`).
     family : str
-        Test-set name (``"di-active"``) or ``kind`` for fleet recordings.
+        Test-set name (``"di-active"``) or ``kind`` for team and table recordings.
     description : str
     Hp, Hu : int
     P : numpy.ndarray, shape (nz, nz)
@@ -179,6 +185,12 @@ class Recording:
     sparse: SparseForm | None = None
 
     def __post_init__(self) -> None:
+        if self.kind in RENAMED_KINDS:
+            old, self.kind = self.kind, RENAMED_KINDS[self.kind]
+            warnings.warn(f"recording {self.name!r}: kind {old!r} is deprecated, read as {self.kind!r} (record it "
+                          f"again, or save it, to write the new kind)", DeprecationWarning, stacklevel=3)  # fmt: skip
+            if self.family == old:
+                self.family = self.kind
         if self.kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
         K, nz, nc = self.q.shape[0], self.P.shape[0], self.C.shape[0]
@@ -333,7 +345,7 @@ def load_dir(directory: str | Path | None = None, kinds: Sequence[str] | None = 
     directory : path, optional
         Directory holding the recordings (not searched recursively).
     kinds : sequence of str, optional
-        Only recordings of these kinds.
+        Only recordings of these kinds (``"fleet"`` is the former name of ``"team"``).
 
     Raises
     ------
@@ -347,6 +359,7 @@ def load_dir(directory: str | Path | None = None, kinds: Sequence[str] | None = 
                                 "`dmpc bench --record-only --sets DIR`")  # fmt: skip
     recs = [Recording.load(p) for p in paths]
     if kinds is not None:
+        kinds = {RENAMED_KINDS.get(k, k) for k in kinds}
         recs = [r for r in recs if r.kind in kinds]
     order = {k: i for i, k in enumerate(KINDS)}
     return sorted(recs, key=lambda r: (order[r.kind], r.family, r.Hp, r.Hu, r.name))

@@ -2,7 +2,7 @@
 
 Problem family: 2D double integrator, condensed Delta-u QP with Hp = 10,
 Hu = 5 (10 variables, 20 two-sided rows), the QPs of a ``kind="table"``
-recording (20 agents x 10 steps of the fleet's closed loop after 15 warm-up
+recording (20 agents x 10 steps of the team benchmark's closed loop after 15 warm-up
 steps; 8 x 5 in the quick grid).  Every method replays the QPs in order with
 one persistent workspace per agent; each QP's time is the median over
 ``repeats`` replays.

@@ -9,17 +9,17 @@ import numpy as np
 import pytest
 
 import solvers
-from dmpc.bench.fleet import record_fleet as _record_fleet
 from dmpc.bench.sets import record_set as _record_set
+from dmpc.bench.team import record_team
 from solvers.batched import FALLBACK, UNCONSTRAINED, WARM_SET, BatchedQP
 
 EXACT = 1e-8
 record_set = functools.cache(_record_set)  # one closed-loop recording per (set, Hp, Hu, quick)
 
 
-def record_fleet(N, steps, **kwargs):
-    """The fleet's closed loop through dmpc.simulate, as (steps, agents, ...) arrays."""
-    rec = _record_fleet(N, steps, **kwargs)
+def record_steps(N, steps, **kwargs):
+    """The team's closed loop through dmpc.simulate, as (steps, agents, ...) arrays."""
+    rec = record_team(N, steps, **kwargs)
     seq = rec.stepwise()
     seq.row_labels = rec.row_labels
     return seq
@@ -37,7 +37,7 @@ def daqp_reference(P, C, q, l, u):
 
 @pytest.mark.parametrize("Hp,Hu", [(10, 5), (30, 10)])
 def test_batched_equals_daqp_over_closed_loop(Hp, Hu):
-    seq = record_fleet(60, 25, Hp=Hp, Hu=Hu, seed=3)
+    seq = record_steps(60, 25, Hp=Hp, Hu=Hu, seed=3)
     bq = BatchedQP(seq.P, seq.C)
     methods = set()
     for q, l, u in zip(seq.q, seq.l, seq.u):
@@ -55,7 +55,7 @@ def test_batched_equals_daqp_over_closed_loop(Hp, Hu):
 
 
 def test_fallback_path_equals_daqp():
-    seq = record_fleet(40, 6, seed=5)
+    seq = record_steps(40, 6, seed=5)
     bq = BatchedQP(seq.P, seq.C, max_rounds=1, backend="numpy")  # only the warm candidate, then DAQP
     seen_fallback = False
     for q, l, u in zip(seq.q, seq.l, seq.u):
@@ -78,7 +78,7 @@ def test_degenerate_duplicate_rows_match_daqp():
 
 
 def test_infeasible_members_flagged_individually():
-    seq = record_fleet(20, 2, seed=1)
+    seq = record_steps(20, 2, seed=1)
     q, l, u = seq.q[1].copy(), seq.l[1].copy(), seq.u[1].copy()
     labels = np.array(seq.row_labels)
     du0 = np.flatnonzero(labels == "du")[0]
@@ -120,7 +120,7 @@ def test_batched_backend_single_agent():
 
 
 def test_reset_on_team_size_change():
-    seq = record_fleet(10, 2, seed=2)
+    seq = record_steps(10, 2, seed=2)
     bq = BatchedQP(seq.P, seq.C)
     bq.solve(seq.q[0], seq.l[0], seq.u[0])
     res = bq.solve(seq.q[1][:4], seq.l[1][:4], seq.u[1][:4])

@@ -18,15 +18,15 @@ from solvers.registry import _BACKENDS, BackendInfo, register
 
 def test_quick_report_files(tmp_path):
     out = tmp_path / "report"
-    path = run(quick=True, out=out, save_problems=tmp_path / "qps", fleet=True,
+    path = run(quick=True, out=out, save_problems=tmp_path / "qps", team=True,
                solver_list="daqp,osqp,osqp-sparse,qpsolvers:quadprog")  # fmt: skip
     text = path.read_text()
-    for heading in ("How times are measured", "Machine and versions", "Headline table", "Fleet benchmark",
+    for heading in ("How times are measured", "Machine and versions", "Headline table", "Team benchmark",
                     "Results by tolerance", "Test sets"):  # fmt: skip
         assert heading in text
     assert "numpy" in text and "python" in text
     assert "median_wall_us" in text and "median_solver_us" in text and "median_solve_us" not in text
-    for name in ("data/results.csv.gz", "summary.csv", "headline.csv", "fleet.csv", "time_vs_horizon.png",
+    for name in ("data/results.csv.gz", "summary.csv", "headline.csv", "team.csv", "time_vs_horizon.png",
                  "accuracy_vs_time.png"):  # fmt: skip
         assert (out / name).stat().st_size > 0, name
     with open(out / "summary.csv") as f:
@@ -42,9 +42,9 @@ def test_quick_report_files(tmp_path):
         head = {r["method"]: r for r in csv.DictReader(f)}
     row = head["'daqp' backend"]
     assert float(row["median_wall_us"]) > float(row["median_solver_us"]) > 0
-    with open(out / "fleet.csv") as f:
-        fleet = list(csv.DictReader(f))
-    assert float(fleet[0]["max_diff_batched_vs_daqp"]) < 1e-8
+    with open(out / "team.csv") as f:
+        team = list(csv.DictReader(f))
+    assert float(team[0]["max_diff_batched_vs_daqp"]) < 1e-8
     # problems in the qpbenchmark layout
     files = sorted((tmp_path / "qps").rglob("*.npz"))
     assert len(files) == sum(len(r) for r in load_dir(kinds=("set",)))
@@ -60,7 +60,7 @@ def test_packaged_quick_sets_are_small_and_complete():
     files = sorted(QUICK_SETS.glob("*.npz"))
     assert sum(f.stat().st_size for f in files) < 512 * 1024
     kinds = {r.kind for r in load_dir()}
-    assert kinds == {"set", "fleet", "table"}
+    assert kinds == {"set", "team", "table"}
     sets = load_dir(kinds=("set",))
     assert {r.family for r in sets} == {"si-inactive", "si-active", "di-inactive", "di-active", "di-degenerate"}
     assert all(r.sparse is not None for r in sets)

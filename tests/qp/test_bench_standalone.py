@@ -25,7 +25,7 @@ SCRIPT = textwrap.dedent(
     from solvers.bench.__main__ import run
     path = run(quick=True, out=__import__("pathlib").Path(sys.argv[1]),
                solver_list="daqp,osqp,osqp-sparse,batched,qpsolvers:quadprog")
-    assert "Fleet benchmark" in path.read_text()
+    assert "Team benchmark" in path.read_text()
     loaded = sorted(m for m in sys.modules if m == "dmpc" or m.startswith("dmpc."))
     assert loaded == ["dmpc"] and sys.modules["dmpc"] is None, loaded
     print("standalone ok", len(names))

@@ -18,7 +18,7 @@ import pytest
 
 import dmpc
 import solvers
-from dmpc.bench.fleet import fleet_controller, record_fleet
+from dmpc.bench.team import record_team, team_controller
 from solvers import kernel
 from solvers.batched import ENUMERATED, WARM_SET, BatchedQP
 from solvers.bench.sets import load_dir
@@ -63,8 +63,8 @@ def assert_kkt(H, f, A, lo, hi, sol, members=None):
 
 @pytest.mark.parametrize("Hp,Hu", [(10, 5), (30, 10)])
 def test_kernel_equals_daqp_over_recorded_closed_loop(Hp, Hu):
-    """Replay the fleet's recorded closed loop in order (warm starts see the real history)."""
-    seq = record_fleet(80, 20, Hp=Hp, Hu=Hu, seed=4).stepwise()
+    """Replay the team's recorded closed loop in order (warm starts see the real history)."""
+    seq = record_team(80, 20, Hp=Hp, Hu=Hu, seed=4).stepwise()
     bq = BatchedQP(seq.P, seq.C, backend="kernel")
     assert bq.backend == "kernel"
     changed = warm = 0
@@ -161,11 +161,11 @@ def test_equality_rows_and_duplicates():
 
 def test_loop_with_kernel_equals_per_agent_daqp():
     """dmpc.simulate(solver="batched") through the kernel reproduces per-agent DAQP in closed loop."""
-    from dmpc.bench.fleet import NeighbourTopology, random_neighbours
+    from dmpc.bench.team import NeighbourTopology, random_neighbours
 
     rng = np.random.default_rng(0)
     N = 30
-    mpc = fleet_controller()
+    mpc = team_controller()
     topology = NeighbourTopology(random_neighbours(N, rng))
     x0 = np.zeros((N, 4))
     x0[:, :2] = rng.uniform(-2.0, 10.0, (N, 2))
@@ -230,7 +230,7 @@ print(json.dumps({"available": kernel.AVAILABLE, "backend": bq.backend, "kernel_
 
 def test_fallback_without_numba_gives_the_same_answers(tmp_path: Path):
     """With numba switched off (DMPC_NO_NUMBA) the numpy path and the DAQP loop give the kernel's answers."""
-    seq = record_fleet(40, 3, seed=9).stepwise()
+    seq = record_team(40, 3, seed=9).stepwise()
     q, l, u = seq.q[2], seq.l[2], seq.u[2]
     N, n, m = 20, 8, 14
     _, H, f, A = random_members(2, N, n, m, ridge=0.2, scale=4.0)

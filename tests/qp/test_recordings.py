@@ -1,4 +1,4 @@
-"""Recordings by the real loop: QPRecorder against independent recomputation, the packaged quick sets, the layout."""
+"""Recordings by the real loop: QPCapture against independent recomputation, the packaged quick sets, the layout."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import pytest
 
 import dmpc
 from dmpc import graphs, models
-from dmpc.bench import QPRecorder
+from dmpc.bench import QPCapture
 from dmpc.bench import sets as dsets
-from dmpc.bench.fleet import NeighbourTopology, random_neighbours, record_fleet
+from dmpc.bench.team import NeighbourTopology, random_neighbours, record_team
 from dmpc.controllers.mpc import CondensedMPC
 from dmpc.errors import ParameterError
 from solvers.bench.sets import FORMAT, QUICK_SETS, Recording, load
@@ -28,11 +28,11 @@ def _assert_same(a, b, rtol=1e-11, atol=1e-11):
     np.testing.assert_allclose(a[np.isfinite(a)], b[np.isfinite(b)], rtol=rtol, atol=atol)
 
 
-def test_recorder_equals_the_qps_the_loops_agents_solved():
+def test_capture_equals_the_qps_the_loops_agents_solved():
     """Every recorded QP equals ``mpc.qp(x, u_prev, ref)`` rebuilt from the result's trajectory and (3.14)."""
     mpc = _di_active()
     mats = graphs.thesis_ch3_switching()
-    rec = QPRecorder(stride=3, start=1)
+    rec = QPCapture(stride=3, start=1)
     steps = 40
     res = dmpc.simulate(mpc, graphs.periodic(mats), dsets.DI_X0, steps, solver="daqp", hooks=[rec], progress=False)
     r = rec.recording("check")
@@ -59,10 +59,10 @@ def test_recorder_equals_the_qps_the_loops_agents_solved():
 
 
 def test_batched_strategy_recording_matches_per_agent():
-    """The batched strategy exposes no QP vectors; the recorder rebuilds them with the loop's own formula."""
+    """The batched strategy exposes no QP vectors; the capture rebuilds them with the loop's own formula."""
     mpc = _di_active(5, 2)
     topo = dsets.thesis_topology()
-    a, b = QPRecorder(stride=2), QPRecorder(stride=2)
+    a, b = QPCapture(stride=2), QPCapture(stride=2)
     dmpc.simulate(mpc, topo, dsets.DI_X0, 12, solver="daqp", hooks=[a], progress=False)
     dmpc.simulate(mpc, topo, dsets.DI_X0, 12, solver="batched", hooks=[b], progress=False)
     ra, rb = a.recording("a"), b.recording("b")
@@ -128,13 +128,13 @@ def test_recording_refuses_wrong_shapes_naming_the_array(tmp_path):
         load(bad)
 
 
-def test_recorder_errors():
+def test_capture_errors():
     with pytest.raises(ParameterError, match="recorded nothing"):
-        QPRecorder().recording("x")
+        QPCapture().recording("x")
     with pytest.raises(ParameterError, match="stride"):
-        QPRecorder(stride=0)
+        QPCapture(stride=0)
     a, b = _di_active(5, 2), _di_active(5, 2)
-    rec = QPRecorder()
+    rec = QPCapture()
     with pytest.raises(ParameterError, match="sharing one CondensedMPC"):
         dmpc.simulate([a, a, b, b], dsets.thesis_topology(), dsets.DI_X0, 2, solver="daqp", hooks=[rec],
                       progress=False)  # fmt: skip
@@ -166,8 +166,8 @@ def test_neighbour_topology_spanning_tree_flag_matches_dmpc_graphs():
     assert chain.union_has_spanning_tree() and chain.describe()["neighbours"] == [[], [0], [1]]
 
 
-def test_fleet_recording_is_every_agent_every_step():
-    rec = record_fleet(12, 3, Hp=10, Hu=5, seed=1, warmup=2)
-    assert rec.kind == "fleet" and rec.name == "fleet-N12-Hp10-Hu5" and len(rec) == 36
+def test_team_recording_is_every_agent_every_step():
+    rec = record_team(12, 3, Hp=10, Hu=5, seed=1, warmup=2)
+    assert rec.kind == "team" and rec.name == "team-N12-Hp10-Hu5" and len(rec) == 36
     sw = rec.stepwise()
     assert sw.q.shape == (3, 12, rec.nz) and list(sw.steps) == [2, 3, 4]

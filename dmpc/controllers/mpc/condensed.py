@@ -541,9 +541,17 @@ class CondensedMPC:
         """Return ``y = C x`` for ``x`` (n,) or stacked (..., n)."""
         return x if self.output_is_state else x @ self.model.C.T
 
-    def plan(self, x: np.ndarray, u_prev: np.ndarray, decision: np.ndarray) -> LinearPlan:
+    def plan_from(self, x: np.ndarray, u_prev: np.ndarray, decision: np.ndarray) -> LinearPlan:
         """Wrap a decision ``w`` (Hu, m) taken from ``(x, u_prev)`` as a plan."""
         return LinearPlan(self, x, u_prev, decision)
+
+    def plan(self, x: np.ndarray, u_prev: np.ndarray, decision: np.ndarray) -> LinearPlan:
+        """Wrap a decision as :meth:`plan_from` does (deprecated spelling: it read like :meth:`plant`)."""
+        import warnings
+
+        warnings.warn("CondensedMPC.plan() is deprecated: use CondensedMPC.plan_from() (the same arguments)",
+                      DeprecationWarning, stacklevel=2)  # fmt: skip
+        return self.plan_from(x, u_prev, decision)
 
     def reference(self, agent: Agent, inbox: Inbox) -> np.ndarray:
         """Return the state reference (n,) or (Hp, n) of this step: (3.14) on the outputs, lifted to the states."""
