@@ -14,7 +14,6 @@ import warnings
 import numpy as np
 import pytest
 
-import dmpc
 from dmpc import graphs, models
 from dmpc.controllers.mpc import CondensedMPC
 from solvers.bench.sets import QUICK_SETS, load, load_dir
