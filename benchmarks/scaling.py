@@ -6,8 +6,8 @@ of offset ``floor(sqrt(N))`` (four in-neighbours per agent, stored sparse) throu
 (:func:`dmpc.scheduler.build_team` and :class:`dmpc.scheduler.Scheduler`, what
 ``dmpc.simulate(..., engine="agents")`` and every runtime process run; the array engine has its own
 benchmark, :mod:`dmpc.bench.arrays`), once with per-agent DAQP (``solver="daqp"``) and once with the batched
-strategy (``solver="batched"``).  Every run is a process of its own, so its peak resident memory
-(``resource.getrusage`` maxrss) is its own.  The ratios between team sizes are measured side by
+strategy (``strategy="batched"``; labelled ``"batched"``).  Every run is a process of its own, so its peak
+resident memory (``resource.getrusage`` maxrss) is its own.  The ratios between team sizes are measured side by
 side in one invocation: the smaller teams run again before, between and after the largest ones
 (``--repeats`` rounds, interleaved), so that a burst of load on a shared machine does not fall on
 one size only, and each configuration's statistics pool the steps of all its runs.

@@ -248,12 +248,15 @@ class TeamOptions:
     u0 : array_like, shape (N, m), or sequence of N vectors, optional
         Inputs before the first step (``u(-1)``); zero by default.
     solver : str, optional
-        Backend of every agent's workspace (``solvers.available()``; the controller's default when
-        ``None``), or ``"batched"``: the :class:`~dmpc.strategies.Batched` strategy (one shared
-        CondensedMPC).  On the array engine ``None`` and ``"batched"`` solve with the compiled kernel
-        (:class:`solvers.BatchedQP`), another name with that backend per agent.
+        The QP backend of every agent's workspace (``solvers.available()``; the controller's default
+        when ``None``).  On the array engine ``None`` solves with the compiled kernel
+        (:class:`solvers.BatchedQP`), another name with that backend per agent.  How the decisions of
+        a step are computed is ``strategy=`` of :func:`dmpc.simulate` (``"batched"``: many agents in one
+        call); ``solver="batched"`` is the deprecated spelling of ``strategy="batched"`` there (a
+        :class:`DeprecationWarning` names it).
     solver_settings : mapping, optional
-        Settings of the backend (checked by it: an unknown setting gets a did-you-mean error).
+        Settings of the backend (checked by it: an unknown setting gets a did-you-mean error); with
+        ``strategy="batched"`` and no ``solver``, those of :class:`solvers.BatchedQP`.
     leader : array_like or callable, optional
         The leader's value (constant) or a function ``t -> value``, in the shared output space (p,) or,
         for a team of one state size, a state (n,).  Pinned agents receive its value and, with
@@ -299,7 +302,7 @@ class TeamOptions:
     """
 
     u0: Any = option(None, _anything, "inputs before the first step, (N, m); zero by default")
-    solver: str | None = option(None, _solver, "backend of every agent's workspace, or 'batched'")
+    solver: str | None = option(None, _solver, "QP backend of every agent's workspace")
     solver_settings: Mapping[str, Any] | None = option(None, _settings, "settings of the backend")
     leader: Any = option(None, _leader, "the leader's value, or a function t -> value")
     pinning: Any = option(None, _anything, "b_i >= 0, (N,), required with a leader")

@@ -74,7 +74,11 @@ def simulate(
     channel : Channel, optional
         Lossy / delayed links between agents; agents use the newest state they have.
     strategy : TeamStrategy or {"per-agent", "batched"}, optional
-        How the decisions of one step are computed (default: each agent alone).
+        How the decisions of one step are computed: each agent alone (``"per-agent"``, the default), or
+        ``"batched"``: the agents sharing one controller in one call (:class:`~dmpc.strategies.Batched`;
+        for one shared CondensedMPC with no ``solver=`` named, the QPs go to :class:`solvers.BatchedQP`,
+        configured by ``solver_settings``, and the array engine may run it).  ``solver="batched"`` is
+        the deprecated spelling of ``strategy="batched"`` (a :class:`DeprecationWarning` says so).
     hooks : sequence of callable, optional
         ``hook(step, agent, decision)`` after every decision (e.g.
         :class:`dmpc.bench.QPCapture`).
@@ -86,7 +90,7 @@ def simulate(
         refuses a team it cannot run with a :class:`~dmpc.errors.ParameterError`
         naming why.  ``None`` (default) chooses the array engine for teams it
         can run whose solves are exact in both engines (unconstrained
-        controllers, no solver named, ``"batched"``, ``"daqp"``;
+        controllers, no solver named, ``strategy="batched"``, ``solver="daqp"``;
         :func:`dmpc.engine.choose_engine`).  ``meta["engine"]`` says which ran.
     progress : bool, optional
         Show a progress bar (default: only on a terminal).
@@ -137,20 +141,26 @@ class PreparedRun:
     Attributes
     ----------
     team : Team
-        Built with ``options`` (``solver="batched"`` becomes the ``Batched`` strategy and no solver).
+        Built with ``options`` (for ``strategy="batched"``: without the ``solver_settings``, which are
+        the ``Batched`` strategy's).
     steps : int
     options : TeamOptions
-        The team options given (``solver="batched"`` included).
+        The team options given (the deprecated ``solver="batched"`` read as ``strategy="batched"``:
+        ``solver=None``).
     strategy : TeamStrategy or None
-        The strategy of the per-agent loop (``Batched`` for ``solver="batched"``).
+        The strategy of the per-agent loop (``Batched`` for ``strategy="batched"``).
     given_strategy : object
-        The ``strategy=`` given (``None`` when none was).
+        The ``strategy=`` given (``None`` when none was; ``"batched"`` for the deprecated
+        ``solver="batched"``).
     channel : Channel or None
     hooks : list of callable
     progress : bool or None
     label : str
     seed : int or None
     max_wall_s : float or None
+    batched : bool
+        ``strategy="batched"`` without a ``solver=``: the ``solver_settings`` are :class:`solvers.BatchedQP`'s,
+        and the array engine may run the team.
     """
 
     team: Team
@@ -164,11 +174,12 @@ class PreparedRun:
     label: str = ""
     seed: int | None = None
     max_wall_s: float | None = None
+    batched: bool = False
 
     @property
     def solver(self) -> str | None:
-        """The solver name given (``"batched"`` included)."""
-        return self.options.solver
+        """The QP backend the run's metadata names: ``"batched"`` (:class:`solvers.BatchedQP`) for a batched run."""
+        return "batched" if self.batched else self.options.solver
 
 
 def prepare_run(controllers: object, topology: object, x0: object, steps: int, options: TeamOptions, *,
@@ -186,15 +197,26 @@ def prepare_run(controllers: object, topology: object, x0: object, steps: int, o
     hooks = check_hooks(hooks)
     if seed is not None:
         seed = positive_int("seed", seed, minimum=0)
-    given = strategy
-    team_options = options
-    if options.solver == "batched":
-        if strategy is not None:
-            raise ParameterError("solver='batched' selects the Batched strategy; do not pass strategy= as well")
-        strategy = Batched(**(options.solver_settings or {}))
-        team_options = options.replace(solver=None, solver_settings=None)
+    options, given = _batched_spelling(options, strategy)
+    team_options, strategy, batched = options, given, False
+    if isinstance(given, str) and given == "batched" and options.solver is None:
+        strategy, batched = Batched(**(options.solver_settings or {})), True
+        team_options = options.replace(solver_settings=None)
     team = build_team(controllers, topology, x0, team_options)
-    return PreparedRun(team, steps, options, strategy, given, channel, hooks, progress, label, seed, max_wall_s)
+    return PreparedRun(team, steps, options, strategy, given, channel, hooks, progress, label, seed, max_wall_s,
+                       batched)  # fmt: skip
+
+
+def _batched_spelling(options: TeamOptions, strategy: Any) -> tuple[TeamOptions, Any]:
+    """Read the deprecated ``solver="batched"`` as ``strategy="batched"`` (with a :class:`DeprecationWarning`)."""
+    if options.solver != "batched":
+        return options, strategy
+    if strategy is not None:
+        raise ParameterError("solver='batched' (the deprecated spelling of strategy='batched') selects the Batched "
+                             "strategy; do not pass strategy= as well")  # fmt: skip
+    warnings.warn("solver='batched' is deprecated: pass strategy='batched' (solver= names a QP backend; the "
+                  "solver_settings stay those of the batched solve)", DeprecationWarning, stacklevel=4)  # fmt: skip
+    return options.replace(solver=None), "batched"
 
 
 def run_prepared(runs: Sequence[PreparedRun], engine: str | None = None) -> list[SimulationResult]:
@@ -207,13 +229,13 @@ def run_prepared(runs: Sequence[PreparedRun], engine: str | None = None) -> list
 
     first = runs[0]
     chosen = choose_engine(engine, first.team, strategy=first.given_strategy, hooks=first.hooks,
-                           solver=first.solver, solver_settings=first.options.solver_settings)  # fmt: skip
+                           solver=first.options.solver, solver_settings=first.options.solver_settings)  # fmt: skip
     starts = [initial_states(r.team) for r in runs]
     if chosen == "arrays":
         leaders = {id(r.options.leader) for r in runs}
         outcomes = run_arrays([r.team for r in runs], [r.channel for r in runs], first.steps, first.options,
-                              shared_leader=len(leaders) == 1, progress=first.progress,
-                              label=first.label if len(runs) == 1 else "simulate_batch",
+                              strategy="batched" if first.batched else None, shared_leader=len(leaders) == 1,
+                              progress=first.progress, label=first.label if len(runs) == 1 else "simulate_batch",
                               max_wall_s=first.max_wall_s)  # fmt: skip
         done = [(o.arrays, o.excluded, o.strategy, o.transport, r.solver) for o, r in zip(outcomes, runs)]
     else:
@@ -222,7 +244,7 @@ def run_prepared(runs: Sequence[PreparedRun], engine: str | None = None) -> list
             bus = InProcessBus(r.channel, N=r.team.N)
             sched = Scheduler(r.team, bus, strategy=r.strategy, hooks=r.hooks)
             sched.run(r.steps, r.progress, r.label, max_wall_s=r.max_wall_s)
-            solver = "batched" if isinstance(sched.strategy, Batched) else (None if r.solver == "batched" else r.solver)
+            solver = "batched" if isinstance(sched.strategy, Batched) else r.solver
             done.append((sched.record.arrays(), sched.excluded, sched.strategy.describe(), bus.describe(), solver))
     out = []
     for r, x_start, (arrays, excluded, described, transport, solver) in zip(runs, starts, done):

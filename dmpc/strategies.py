@@ -79,6 +79,9 @@ class Batched:
     list[Decision]`` (and optionally ``describe()``).  In every case an agent
     whose member failed applies its own fallback.
 
+    ``strategy="batched"`` of :func:`dmpc.simulate` is this strategy, with the run's ``solver_settings``
+    as its settings (``solver="batched"`` is the deprecated spelling).
+
     Parameters
     ----------
     **settings
@@ -95,7 +98,7 @@ class Batched:
         except SettingsError as exc:
             raise SolverSettingsError(str(exc)) from exc
         except (TypeError, ValueError, OverflowError) as exc:  # a value the schema could not even compare
-            raise ParameterTypeError(f"solver_settings of solver='batched': {exc}") from exc
+            raise ParameterTypeError(f"solver_settings of strategy='batched': {exc}") from exc
         self._qp: Any = None
         self._mpc: Any = None
         self._fleet: Any = None
@@ -114,13 +117,14 @@ class Batched:
             fleet = self._fleet_step(ctrl)
             if fleet is not None:
                 if self.settings:
-                    raise ParameterError(f"solver='batched' with a {type(ctrl).__name__} takes no BatchedQP settings "
+                    raise ParameterError(f"strategy='batched' with a {type(ctrl).__name__} takes no BatchedQP settings "
                                          f"(solver_settings), got {sorted(self.settings)}")  # fmt: skip
                 self._fleet = fleet
                 return
         if not shared or not isinstance(ctrl, CondensedMPC):
-            raise ParameterError("solver='batched' (the Batched strategy) needs one CondensedMPC shared by all agents, "
-                                 "or one shared UnicycleNMPC with method='rti' (no collision_radius)")  # fmt: skip
+            raise ParameterError("strategy='batched' (the Batched strategy) needs one CondensedMPC shared by all "
+                                 "agents, or one shared UnicycleNMPC with method='rti' "
+                                 "(no collision_radius)")  # fmt: skip
         self._mpc = ctrl
         self._qp = BatchedQP(ctrl.P, ctrl.C, **self.settings)
 

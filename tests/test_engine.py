@@ -53,7 +53,7 @@ def both(*args, solver="daqp", **kw):
         (lambda: dmpc.CondensedMPC(models.single_integrator(0.1), 6, 2), {}, "arrays"),  # unconstrained: exact gain
         (lambda: dmpc.CondensedMPC(models.single_integrator(0.1), 6, 2), {"solver": "osqp"}, "arrays"),  # still
         (lambda: di2(), {}, "arrays"),  # no solver named: the compiled kernel
-        (lambda: di2(), {"solver": "batched"}, "arrays"),
+        (lambda: di2(), {"strategy": "batched"}, "arrays"),  # the array engine's own batched solve
         (lambda: di2(), {"solver": "daqp"}, "arrays"),
         (lambda: di2(), {"solver": "osqp"}, "agents"),  # an iterative solver named: its per-agent numbers
         (lambda: di2(), {"solver_settings": {"eps_abs": 1e-6}}, "agents"),  # settings of the default OSQP
@@ -76,7 +76,8 @@ def test_the_automatic_choice_and_meta_engine(make, kwargs, engine):
     [
         (lambda: di2(), {"hooks": [lambda k, a, d: None]}, "hooks= are called with every agent's decision"),
         (lambda: di2(), {"strategy": "per-agent"}, "a team strategy was given"),
-        (lambda: [di2() for _ in range(4)], {"solver": "batched"}, "needs one CondensedMPC shared by all agents"),
+        (lambda: [di2() for _ in range(4)], {"strategy": "batched"}, "needs one CondensedMPC shared by all agents"),
+        (lambda: di2(), {"strategy": "batched", "solver": "daqp"}, "strategy='batched' beside solver='daqp'"),
         (lambda: [dmpc.CondensedMPC(models.double_integrator(0.1 * (1 + (i % 2)), dim=2), 8, 3) for i in range(4)],
          {}, r"the controllers differ in T \(\[0.1, 0.2\]\)"),
         (lambda: [dmpc.CondensedMPC(models.double_integrator(0.1, dim=2), 3, 1, u_bounds=(-1 - 0.1 * i, 1))
@@ -299,7 +300,7 @@ def test_simulate_batch_equals_separate_simulate_calls():
     x0s = np.stack([di2_x0(N, seed=r) for r in range(R)])
     seeds = [11, 12, 13, 14, 15]
     leaders = [lambda t, w=w: np.array([np.sin(w * t), 0.0]) for w in np.linspace(0.2, 1.0, R)]
-    kw = {"channel": dmpc.Channel(0.2, 1, seed=0, stats=True), "pinning": [1, 0, 0, 0, 0], "solver": "batched",
+    kw = {"channel": dmpc.Channel(0.2, 1, seed=0, stats=True), "pinning": [1, 0, 0, 0, 0], "strategy": "batched",
           "max_age": 3, "progress": False}  # fmt: skip
     batch = studies.simulate_batch(di2(), graphs.ring(N), x0s, 80, seeds=seeds, leaders=leaders, **kw)
     assert len(batch) == R and all(r.meta["engine"] == "arrays" for r in batch)

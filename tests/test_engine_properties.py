@@ -5,7 +5,7 @@ state bounds, one to three switching graphs with random weights, a leader with p
 formation offsets, a lossy, delayed, bursty or noisy channel with statistics, dropouts and rejoins, plan
 exchange, ``max_age``, a matched disturbance with its estimate) and runs it for 200 steps on both
 engines with the same exact solver: DAQP per agent on both sides (the agents' own workspaces), and the
-compiled kernel on both sides (``solver="batched"``: the Batched strategy per step against the array
+compiled kernel on both sides (``strategy="batched"``: the Batched strategy per step against the array
 engine's batched kernel).  The QPs are strictly convex, so both engines compute the same unique optimum;
 the trajectories must agree within 1e-9, the statuses, fallbacks and graph indices exactly, and the
 channel's statistics (which message each agent used, how old, whether it was new) exactly: a seeded
@@ -99,14 +99,16 @@ def teams(draw):
     return mpc, topology, x0, options
 
 
-def _runs(mpc, topology, x0, options, solver):
+def _runs(mpc, topology, x0, options, solver=None, strategy=None):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # spanning-tree and fallback warnings: the same on both sides
-        arrays = dmpc.simulate(mpc, topology, x0, STEPS, solver=solver, engine="arrays", progress=False, **options)
-        agents = dmpc.simulate(mpc, topology, x0, STEPS, solver=solver, engine="agents", progress=False, **options)
+        arrays = dmpc.simulate(mpc, topology, x0, STEPS, solver=solver, strategy=strategy, engine="arrays",
+                               progress=False, **options)  # fmt: skip
+        agents = dmpc.simulate(mpc, topology, x0, STEPS, solver=solver, strategy=strategy, engine="agents",
+                               progress=False, **options)  # fmt: skip
         if _gap(arrays, agents) > EXACT:
-            shaken = dmpc.simulate(mpc, topology, x0 + 1e-13, STEPS, solver=solver, engine="agents",
-                                   progress=False, **options)  # fmt: skip
+            shaken = dmpc.simulate(mpc, topology, x0 + 1e-13, STEPS, solver=solver, strategy=strategy,
+                                   engine="agents", progress=False, **options)  # fmt: skip
             if _gap(shaken, agents) > EXACT:
                 event("discarded: the closed loop amplifies a 1e-13 change beyond 1e-9")
                 reject()
@@ -156,5 +158,5 @@ def test_array_engine_equals_per_agent_daqp(team):
 def test_array_engine_equals_the_batched_kernel_strategy(team):
     """The compiled kernel on both sides (the Batched strategy forgets its working sets when the acting set
     changes, the array engine keeps each agent's: the iteration counts may differ, the answers may not)."""
-    arrays, agents = _runs(*team, solver="batched")
+    arrays, agents = _runs(*team, strategy="batched")
     assert_same_run(arrays, agents, iterations=False)

@@ -2,7 +2,7 @@
 
 Reference: the per-agent real-time iteration, ``UnicycleNMPC(method="rti").solve`` called for each
 agent alone (one DAQP call per Gauss-Newton step), and the per-agent team loop (``dmpc.simulate``
-without ``solver="batched"``).  The QPs are strictly convex, so both must agree to rounding.
+without ``strategy="batched"``).  The QPs are strictly convex, so both must agree to rounding.
 """
 
 from __future__ import annotations
@@ -160,12 +160,12 @@ def test_avoidance_and_other_controllers_are_refused_by_name() -> None:
         FleetRTI(UnicycleNMPC(Hp=6, **KW), kernel="osqp")
     x0 = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     with pytest.raises(ParameterError, match="collision_radius"):
-        dmpc.simulate(UnicycleNMPC(Hp=6, collision_radius=0.3, **KW), graphs.ring(2), x0, 2, solver="batched")
+        dmpc.simulate(UnicycleNMPC(Hp=6, collision_radius=0.3, **KW), graphs.ring(2), x0, 2, strategy="batched")
     with pytest.raises(ParameterError, match="needs one CondensedMPC"):  # IPOPT: no fleet step
-        dmpc.simulate(UnicycleNMPC(Hp=6), graphs.ring(2), x0, 2, solver="batched")
+        dmpc.simulate(UnicycleNMPC(Hp=6), graphs.ring(2), x0, 2, strategy="batched")
     with pytest.raises(ParameterError, match="takes no BatchedQP settings"):
-        dmpc.simulate(UnicycleNMPC(Hp=6, **KW), graphs.ring(2), x0, 2, solver="batched",
-                      solver_settings={"max_rounds": 2})  # fmt: skip
+        dmpc.simulate(UnicycleNMPC(Hp=6, **KW), graphs.ring(2), x0, 2, {"solver_settings": {"max_rounds": 2}},
+                      strategy="batched")  # fmt: skip
 
 
 # ----------------------------------------------------------------------------- the team loop

@@ -160,7 +160,7 @@ SCENARIOS = {
     "daqp": {"solver": "daqp"},
     "leader": {"leader": np.array([10.0]), "pinning": [1, 0, 0, 0], "solver": "daqp", "tol": 0.5},
     "osqp, plan exchange, max_age": {"solver": "osqp", "exchange": "plan", "max_age": 2},
-    "batched, offsets": {"solver": "batched", "offsets": [[0.0], [1.0], [2.0], [3.0]], "weighted": True},
+    "kernel, offsets": {"offsets": [[0.0], [1.0], [2.0], [3.0]], "weighted": True},
     "dropout, u0, exclude": {"dropout": {1: (3, 8)}, "u0": [[1.0]] * 4, "on_nonfinite": "exclude"},
     "estimate_disturbance": {"estimate_disturbance": True, "fallback_warning": 0.5},
 }

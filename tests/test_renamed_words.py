@@ -14,6 +14,8 @@ import warnings
 import numpy as np
 import pytest
 
+import dmpc
+import dmpc.studies
 from dmpc import graphs, models
 from dmpc.controllers.mpc import CondensedMPC
 from solvers.bench.sets import QUICK_SETS, load, load_dir
@@ -205,3 +207,82 @@ def test_plan_is_the_deprecated_spelling_of_plan_from():
         np.testing.assert_allclose(plan.states, np.array(xs), rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(plan.inputs, u, rtol=0, atol=1e-15)
     assert callable(mpc.plant)  # the other method keeps its name
+
+
+# ----------------------------------------------------------------------------- "batched": strategy=, not solver=
+def _shared_di():
+    mpc = CondensedMPC(models.double_integrator(0.1, 2, output="state"), 8, 4, u_bounds=(-1.0, 1.0),
+                       du_bounds=(-0.2, 0.2))  # fmt: skip
+    rng = np.random.default_rng(4)
+    x0 = np.zeros((6, 4))
+    x0[:, :2] = rng.uniform(-2.0, 10.0, (6, 2))
+    return mpc, graphs.ring(6), x0
+
+
+def _meta(res):
+    m = res.meta
+    return m["engine"], m["solver"], m["solver_settings"], m["strategy"]["type"]
+
+
+@pytest.mark.parametrize("engine", [None, "agents", "arrays"])
+def test_solver_batched_is_the_deprecated_spelling_of_strategy_batched(engine):
+    mpc, topo, x0 = _shared_di()
+    settings = {"solver_settings": {"max_rounds": 4}}
+    with pytest.warns(DeprecationWarning, match=r"solver='batched' is deprecated: pass strategy='batched'") as caught:
+        old = dmpc.simulate(mpc, topo, x0, 30, {"solver": "batched", **settings}, engine=engine, progress=False)
+    assert [w.filename for w in caught if "solver='batched'" in str(w.message)] == [__file__]
+    new = _no_deprecation(dmpc.simulate, mpc, topo, x0, 30, settings, strategy="batched", engine=engine,
+                          progress=False)  # fmt: skip
+    np.testing.assert_array_equal(old.x, new.x)
+    np.testing.assert_array_equal(old.u, new.u)
+    assert _meta(old) == _meta(new)
+    assert _meta(new)[0] == ("agents" if engine == "agents" else "arrays")  # the automatic choice: the array engine
+    assert _meta(new)[1:3] == ("batched", {"max_rounds": 4})
+    # an independent reference: DAQP, one exact solve per agent, on the per-agent loop
+    daqp = _no_deprecation(dmpc.simulate, mpc, topo, x0, 30, {"solver": "daqp"}, engine="agents", progress=False)
+    np.testing.assert_allclose(new.x, daqp.x, rtol=0, atol=1e-8)
+
+
+def test_the_old_spelling_in_a_batch_and_as_a_keyword_warns_at_the_callers_line():
+    mpc, topo, x0 = _shared_di()
+    with pytest.warns(DeprecationWarning) as caught:
+        old = dmpc.studies.simulate_batch(mpc, topo, np.stack([x0, x0[::-1]]), 10, solver="batched", progress=False)
+    mine = [w for w in caught if "pass strategy='batched'" in str(w.message)]
+    assert len(mine) == 2 and {w.filename for w in mine} == {__file__}  # once per run
+    new = _no_deprecation(dmpc.studies.simulate_batch, mpc, topo, np.stack([x0, x0[::-1]]), 10,
+                          strategy="batched", progress=False)  # fmt: skip
+    for a, b in zip(old, new):
+        np.testing.assert_array_equal(a.x, b.x)
+        assert _meta(a) == _meta(b)
+    with pytest.raises(dmpc.errors.ParameterError, match="do not pass strategy= as well"):
+        dmpc.simulate(mpc, topo, x0, 2, {"solver": "batched"}, strategy="batched")
+
+
+def test_strategy_batched_runs_on_the_array_engine_with_the_per_agent_loops_numbers():
+    """The one engine change: strategy="batched" (the string) is now chosen for the array engine, as
+    solver="batched" always was; the per-agent loop's Batched strategy gives the same numbers within 1e-9."""
+    mpc, topo, x0 = _shared_di()
+    auto = _no_deprecation(dmpc.simulate, mpc, topo, x0, 60, strategy="batched", progress=False)
+    loop = _no_deprecation(dmpc.simulate, mpc, topo, x0, 60, strategy="batched", engine="agents", progress=False)
+    assert auto.meta["engine"] == "arrays" and loop.meta["engine"] == "agents"
+    assert loop.meta["strategy"]["type"] == "Batched"
+    np.testing.assert_allclose(auto.x, loop.x, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(auto.u, loop.u, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(auto.status, loop.status)
+    # beside a named solver, strategy="batched" stays the per-agent loop's Batched strategy, as before
+    named = _no_deprecation(dmpc.simulate, mpc, topo, x0, 5, {"solver": "daqp"}, strategy="batched", progress=False)
+    assert named.meta["engine"] == "agents" and named.meta["strategy"]["type"] == "Batched"
+    # a Batched object is a strategy the loop runs: the per-agent loop
+    obj = _no_deprecation(dmpc.simulate, mpc, topo, x0, 5, strategy=dmpc.strategies.Batched(), progress=False)
+    assert obj.meta["engine"] == "agents"
+
+
+def test_run_fleet_refuses_both_spellings():
+    pytest.importorskip("zenoh")
+    from dmpc.runtime import run_fleet
+
+    mpc, topo, x0 = _shared_di()
+    with pytest.raises(dmpc.errors.ParameterError, match=r"solver='batched' \(the deprecated spelling of strategy="):
+        run_fleet(mpc, topo, x0, 3, {"solver": "batched"})
+    with pytest.raises(dmpc.errors.ParameterError, match="strategy="):
+        run_fleet(mpc, topo, x0, 3, strategy="batched")

@@ -240,7 +240,7 @@ def test_simulate_validation(kwargs, error, match):
 def test_batched_needs_shared_controller():
     mpc = [dmpc.CondensedMPC(models.single_integrator(0.1), Hp=3, Hu=2, u_bounds=(-1, 1)) for _ in range(4)]
     with pytest.raises(ParameterError, match="needs one CondensedMPC shared by all agents"):
-        dmpc.simulate(mpc, thesis_topology(), X0_SI, steps=2, solver="batched")
+        dmpc.simulate(mpc, thesis_topology(), X0_SI, steps=2, strategy="batched")
 
 
 def test_constant_disturbance_offset_and_its_removal():
@@ -275,7 +275,7 @@ def test_batched_fleet_solver_reproduces_per_agent_daqp():
     rng = np.random.default_rng(4)
     x0 = np.hstack([rng.uniform(-10, 10, size=(12, 2)), np.zeros((12, 2))])
     topo = graphs.random_switching([graphs.ring(12), graphs.chain(12), graphs.star(12, 3)], seed=2)
-    batched = dmpc.simulate(mpc, topo, x0, steps=60, solver="batched")
+    batched = dmpc.simulate(mpc, topo, x0, steps=60, strategy="batched")
     daqp = dmpc.simulate(mpc, topo, x0, steps=60, solver="daqp")
     assert not batched.fallback.any()
     np.testing.assert_allclose(batched.u, daqp.u, atol=1e-8)

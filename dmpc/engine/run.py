@@ -52,6 +52,7 @@ def run_arrays(
     steps: int,
     options: TeamOptions | None = None,
     *,
+    strategy: str | None = None,
     shared_leader: bool = False,
     progress: bool | None = None,
     label: str = "",
@@ -68,7 +69,10 @@ def run_arrays(
     steps : int
     options : TeamOptions, optional
         The options the teams were built with, as given to :func:`dmpc.simulate`: its ``solver`` and
-        ``solver_settings`` choose the solves (no solver or ``"batched"``: the compiled kernel).
+        ``solver_settings`` choose the solves (no solver: the compiled kernel).
+    strategy : {None, "batched"}
+        ``"batched"``: the ``solver_settings`` are those of the compiled kernel (:class:`solvers.BatchedQP`),
+        as ``strategy="batched"`` of :func:`dmpc.simulate` makes them.
     shared_leader : bool
         Every run follows the same leader signal.
     progress : bool, optional
@@ -91,7 +95,7 @@ def run_arrays(
     channels = [check_channel(ch) for ch in channels]  # as the per-agent loop's bus checks its channel
     opts = TeamOptions() if options is None else options
     engine = TeamArrays(teams, channels, steps, solver=opts.solver, solver_settings=opts.solver_settings,
-                        shared_leader=shared_leader)  # fmt: skip
+                        strategy=strategy, shared_leader=shared_leader)  # fmt: skip
     start = time.perf_counter()
     for k in tqdm(range(steps), desc=label or "simulate", disable=None if progress is None else not progress,
                   leave=False):  # fmt: skip

@@ -90,16 +90,18 @@ class TeamArrays:
     steps : int
         Steps that will be run (the record is preallocated).
     solver : str, optional
-        The backend name the run was given (``None``: the compiled kernel, ``"batched"`` likewise with
-        its settings, another name: that backend per agent).
+        The backend name the run was given (``None``: the compiled kernel, another name: that backend per
+        agent; ``"batched"``, the former spelling of ``strategy="batched"``, is read as it).
     solver_settings : mapping, optional
+    strategy : {None, "batched"}
+        ``"batched"``: the compiled kernel with ``solver_settings`` as its settings.
     shared_leader : bool
         The runs share one leader signal (its messages are computed once per step).
     """
 
     def __init__(self, teams: Sequence[Any], channels: Sequence[Channel | None], steps: int, *,
                  solver: str | None = None, solver_settings: Mapping[str, Any] | None = None,
-                 shared_leader: bool = False):  # fmt: skip
+                 strategy: str | None = None, shared_leader: bool = False):  # fmt: skip
         team = teams[0]
         self.teams = list(teams)
         R, N = len(teams), team.N
@@ -122,7 +124,7 @@ class TeamArrays:
         for g, agents in enumerate(controller_groups(ctrls)):
             rows = (np.arange(R)[:, None] * N + np.array(agents)[None, :]).reshape(-1)
             mpc = ctrls[agents[0]]
-            mode, settings, workspaces = self._solve_mode(mpc, solver, solver_settings, rows)
+            mode, settings, workspaces = self._solve_mode(mpc, solver, solver_settings, strategy)
             self.groups.append(Group(mpc, rows, mode, settings, workspaces))
             self.group_of_row[rows] = g
             self.local_index[rows] = np.arange(rows.size)
@@ -171,12 +173,13 @@ class TeamArrays:
 
     # ------------------------------------------------------------------ set-up
     @staticmethod
-    def _solve_mode(mpc: Any, solver: str | None, settings: Mapping[str, Any] | None, rows: np.ndarray
+    def _solve_mode(mpc: Any, solver: str | None, settings: Mapping[str, Any] | None, strategy: str | None
                     ) -> tuple[str, Mapping[str, Any] | None, list[Any] | None]:  # fmt: skip
         if not mpc.constrained:
             return "explicit", None, None
-        if solver == "batched" or (solver is None and not settings):
-            return "kernel", dict(settings or {}) if solver == "batched" else {}, None
+        batched = strategy == "batched" or solver == "batched"
+        if batched or (solver is None and not settings):
+            return "kernel", dict(settings or {}) if batched else {}, None
         return "rows", None, None  # the workspaces are attached by the caller (they live in the teams' agents)
 
     def attach_workspaces(self) -> None:

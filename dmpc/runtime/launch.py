@@ -72,7 +72,8 @@ def _refuse(
     per_agent = strategy is None or (isinstance(strategy, str) and strategy == "per-agent") or \
         isinstance(strategy, PerAgent)  # fmt: skip
     if solver == "batched" or not per_agent:
-        why.append("strategy= / solver='batched' (every process decides for its own agent alone, as PerAgent does)")
+        why.append("strategy= / solver='batched' (the deprecated spelling of strategy='batched'): every process "
+                   "decides for its own agent alone, as PerAgent does")  # fmt: skip
     if hooks:
         why.append("hooks= (the decisions happen in the member processes, not in this one)")
     if why:
@@ -231,7 +232,7 @@ def run_fleet(
         importable module-level function ``t -> value`` that each process imports, or a
         :class:`~dmpc.runtime.node.UnicycleLeader`, whose messages a leader process publishes).  The
         options a decentralised runtime cannot honour are refused: ``disturbance``, ``plant``,
-        ``solver="batched"``.
+        ``solver="batched"`` (the deprecated spelling of ``strategy="batched"``).
     fleet : FleetOptions or mapping, optional
         Timing (``mode``, ``period``, ``timeout``), ``faults``, ports, handshake deadlines,
         credentials and processes (:class:`~dmpc.runtime.options.FleetOptions`).

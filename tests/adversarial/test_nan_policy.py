@@ -73,10 +73,9 @@ def _x0(team):
 
 def _run(team, policy, **options):
     ctrl = _controller(team["kind"])
-    solver = "batched" if team["strategy"] == "batched" else None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # spanning-tree and fallback warnings are not what is tested here
-        return dmpc.simulate(ctrl, _topology(team["graph"], team["N"]), _x0(team), STEPS, solver=solver,
+        return dmpc.simulate(ctrl, _topology(team["graph"], team["N"]), _x0(team), STEPS, strategy=team["strategy"],
                              on_nonfinite=policy, progress=False, **options)  # fmt: skip
 
 

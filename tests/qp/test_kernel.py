@@ -160,7 +160,7 @@ def test_equality_rows_and_duplicates():
 
 
 def test_loop_with_kernel_equals_per_agent_daqp():
-    """dmpc.simulate(solver="batched") through the kernel reproduces per-agent DAQP in closed loop."""
+    """dmpc.simulate(strategy="batched") through the kernel reproduces per-agent DAQP in closed loop."""
     from dmpc.bench.team import NeighbourTopology, random_neighbours
 
     rng = np.random.default_rng(0)
@@ -169,7 +169,7 @@ def test_loop_with_kernel_equals_per_agent_daqp():
     topology = NeighbourTopology(random_neighbours(N, rng))
     x0 = np.zeros((N, 4))
     x0[:, :2] = rng.uniform(-2.0, 10.0, (N, 2))
-    batched = dmpc.simulate(mpc, topology, x0, 40, solver="batched", progress=False)
+    batched = dmpc.simulate(mpc, topology, x0, 40, strategy="batched", progress=False)
     per_agent = dmpc.simulate(mpc, topology, x0, 40, solver="daqp", progress=False)
     assert not batched.fallback.any()
     assert np.max(np.abs(batched.x - per_agent.x)) < 1e-8

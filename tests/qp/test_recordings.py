@@ -64,7 +64,7 @@ def test_batched_strategy_recording_matches_per_agent():
     topo = dsets.thesis_topology()
     a, b = QPCapture(stride=2), QPCapture(stride=2)
     dmpc.simulate(mpc, topo, dsets.DI_X0, 12, solver="daqp", hooks=[a], progress=False)
-    dmpc.simulate(mpc, topo, dsets.DI_X0, 12, solver="batched", hooks=[b], progress=False)
+    dmpc.simulate(mpc, topo, dsets.DI_X0, 12, strategy="batched", hooks=[b], progress=False)
     ra, rb = a.recording("a"), b.recording("b")
     for key in ("q", "l", "u", "x", "u_prev", "reference"):
         _assert_same(getattr(ra, key), getattr(rb, key), rtol=1e-9, atol=1e-9)

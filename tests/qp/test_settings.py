@@ -43,7 +43,8 @@ def test_a_settings_typo_is_refused_before_the_first_step():
         dmpc.simulate(dmpc.CondensedMPC(models.single_integrator(0.1), Hp=3, Hu=1), graphs.ring(4),
                       np.zeros((4, 1)), 3, solver_settings={"eps_abz": 1e-1})  # fmt: skip
     with pytest.raises(SettingsError, match="'batched' setting 'max_rounds'"):
-        dmpc.simulate(_mpc(), graphs.ring(4), np.zeros((4, 2)), 3, solver="batched", solver_settings={"max_rounds": -1})
+        dmpc.simulate(_mpc(), graphs.ring(4), np.zeros((4, 2)), 3, {"solver_settings": {"max_rounds": -1}},
+                      strategy="batched")  # fmt: skip
     with pytest.raises(SettingsError, match="'osqp' has no setting 'eps_abz'"):
         dmpc.CondensedMPC(models.single_integrator(0.1), Hp=3, Hu=1, u_bounds=(-1, 1),
                           solver_settings={"osqp": {"eps_abz": 1}}).workspace("osqp")  # fmt: skip
