@@ -72,7 +72,7 @@ class Batched:
       ``method="rti"`` (no avoidance constraints): the fleet RTI step of
       :class:`~dmpc.controllers.nmpc.fleet.FleetRTI` (all linearisations in one
       CasADi call, the condensed QPs built over the agent axis and solved in
-      one call of the fleet kernel), the per-agent RTI decisions up to rounding.
+      one call of the batched kernel), the per-agent RTI decisions up to rounding.
 
     A controller may also provide its own fleet step: a method
     ``batch_decider()`` returning an object with ``decide(agents, inboxes) ->

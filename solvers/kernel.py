@@ -1,9 +1,9 @@
-"""Compiled fleet kernel: a warm-started dual active-set solver for many small dense QPs in one call.
+"""Compiled batched kernel: a warm-started dual active-set solver for many small dense QPs in one call.
 
-Every member ``i`` of a fleet solves ``min 0.5 z'H_i z + f_i'z  s.t.  lo_i <= A_i z <= hi_i``
-with ``H`` and ``A`` either shared by the whole fleet (the linear MPC fleets: one
+Every member ``i`` of a batch solves ``min 0.5 z'H_i z + f_i'z  s.t.  lo_i <= A_i z <= hi_i``
+with ``H`` and ``A`` either shared by the whole batch (the linear MPC teams: one
 :class:`~dmpc.controllers.mpc.CondensedMPC`, :class:`~solvers.batched.BatchedQP`)
-or given per member (the RTI QPs of a fleet of unicycles).  The loop over the
+or given per member (the RTI QPs of a team of unicycles).  The loop over the
 members runs in compiled code (numba, ``nopython`` mode, cached on disk), with
 no Python-level call per member.
 

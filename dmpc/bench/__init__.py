@@ -4,7 +4,7 @@
   that stores every agent's condensed QP (and, optionally, its sparse form) into
   the ``.npz`` layout that ``solvers.bench`` reads;
 - :mod:`.sets`: the test sets (thesis scenarios over a horizon grid) and the
-  fleet sequences (:mod:`.fleet`), recorded with :func:`~.sets.record_all`;
+  team sequences (:mod:`.team`, the team benchmark), recorded with :func:`~.sets.record_all`;
 - :mod:`.overhead` (``CondensedMPC.solve`` versus the native solvers) and
   :mod:`.thesis` (the default ``osqp`` backend's first move in the thesis's
   closed loops): measurements of dmpc, not of the solvers;

@@ -1,4 +1,4 @@
-"""The compiled fleet kernel (solvers.kernel) against DAQP, an independent exact active-set solver.
+"""The compiled batched kernel (solvers.kernel) against DAQP, an independent exact active-set solver.
 
 Every comparison is with raw ``daqp.solve`` per member (cold, primal_tol 1e-12) and with the KKT
 conditions measured by numpy; the recorded QP sets come from the real closed loop.
