@@ -36,10 +36,24 @@ def _no_deprecation(fn, *args, **kwargs):
 
 
 def _write_old_kind(src, dst, kind="fleet"):
-    """Write ``src`` as a recording of the former kind ``"fleet"``, as the harness used to write it."""
+    """Write the team recording ``src`` as ``dmpc bench`` of the earlier release wrote it: kind, family and name
+    ``"fleet"``, and the digest of its specification with that kind."""
+    import json
+
+    from dmpc.bench import sets as dsets
+
     with np.load(src, allow_pickle=False) as d:
         arrays = {k: d[k] for k in d.files}
-    arrays.update(kind=np.array(kind), family=np.array(kind), name=np.array(f"{kind}-N100-Hp10-Hu5"))
+    meta = json.loads(str(arrays["meta"]))
+    spec = {**dsets.TeamSpec(100, 10, 5, 3).spec(), "kind": kind}
+    meta.update({**spec, "spec_digest": dsets._digest(spec)})
+    arrays.update(
+        kind=np.array(kind),
+        family=np.array(kind),
+        name=np.array(f"{kind}-N100-Hp10-Hu5"),
+        meta=np.array(json.dumps(meta, sort_keys=True)),
+        spec_digest=np.array(meta["spec_digest"]),
+    )
     with open(dst, "wb") as fh:
         np.savez_compressed(fh, **arrays)
     return dst
@@ -286,3 +300,46 @@ def test_run_fleet_refuses_both_spellings():
         run_fleet(mpc, topo, x0, 3, {"solver": "batched"})
     with pytest.raises(dmpc.errors.ParameterError, match="strategy="):
         run_fleet(mpc, topo, x0, 3, strategy="batched")
+
+
+def _team_jobs_only(monkeypatch):
+    from dmpc.bench import sets as dsets
+
+    every = dsets.jobs
+    monkeypatch.setattr(dsets, "jobs", lambda quick=False: [j for j in every(quick) if j.name.startswith("team-")])
+    return dsets
+
+
+def test_record_all_moves_an_up_to_date_recording_of_the_old_name(tmp_path, monkeypatch):
+    """A sets directory of an earlier release holds fleet-N...: it becomes team-N..., so nothing is read twice."""
+    dsets = _team_jobs_only(monkeypatch)
+    old = _write_old_kind(TEAM_FILE, tmp_path / "fleet-N100-Hp10-Hu5.npz")
+    with np.load(old) as d:  # written by the earlier release: its digests are the old job's
+        stored_code = str(d["code_digest"])
+    monkeypatch.setattr(dsets, "code_digest", lambda: stored_code)
+    lines = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        (path,) = dsets.record_all(tmp_path, quick=True, log=lines.append)
+    assert path.name == "team-N100-Hp10-Hu5.npz" and not old.exists()
+    assert lines == ["[record] fleet-N100-Hp10-Hu5.npz: the former name of team-N100-Hp10-Hu5, renamed to "
+                     "team-N100-Hp10-Hu5.npz", "[record] team-N100-Hp10-Hu5: up to date"]  # fmt: skip
+    moved, shipped = _no_deprecation(load, path), load(TEAM_FILE)
+    assert (moved.kind, moved.name) == ("team", "team-N100-Hp10-Hu5")
+    assert moved.meta["spec_digest"] == shipped.meta["spec_digest"]
+    for key in ("q", "l", "u", "x", "reference"):
+        np.testing.assert_array_equal(getattr(moved, key), getattr(shipped, key))
+    assert [r.name for r in _no_deprecation(load_dir, tmp_path)] == ["team-N100-Hp10-Hu5"]
+
+
+def test_record_all_removes_a_stale_recording_of_the_old_name(tmp_path, monkeypatch):
+    dsets = _team_jobs_only(monkeypatch)
+    shutil.copy(TEAM_FILE, tmp_path / "team-N100-Hp10-Hu5.npz")
+    old = _write_old_kind(TEAM_FILE, tmp_path / "fleet-N100-Hp10-Hu5.npz")
+    with np.load(TEAM_FILE) as d:
+        stored_code = str(d["code_digest"])
+    monkeypatch.setattr(dsets, "code_digest", lambda: stored_code)
+    lines = []
+    dsets.record_all(tmp_path, quick=True, log=lines.append)
+    assert not old.exists() and "removed (stale or superseded)" in lines[0] and lines[1].endswith("up to date")
+    assert [r.name for r in _no_deprecation(load_dir, tmp_path)] == ["team-N100-Hp10-Hu5"]

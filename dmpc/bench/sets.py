@@ -253,14 +253,52 @@ def _stored_digests(path: Path) -> tuple[str, str] | None:
         return None
 
 
+#: Former file stems of a job's recording: the team benchmark's files were ``fleet-N...`` (kind ``"fleet"``).
+_FORMER_PREFIXES = {"team-": "fleet-"}
+
+
+def _rename_former(directory: Path, job: Job, path: Path, spec: str, log: Callable[[str], None] | None) -> None:
+    """Move a recording written under the job's former name (``fleet-...``) to its name, so none is read twice.
+
+    An up-to-date former file (its spec digest is the job's with the former kind) is saved again under the
+    new name and kind; a stale one is removed (the job records it again), as :func:`record_all` replaces
+    any stale recording of its directory.
+    """
+    import warnings
+
+    for new, old in _FORMER_PREFIXES.items():
+        if not job.name.startswith(new):
+            continue
+        former = directory / f"{old}{job.name[len(new) :]}.npz"
+        if not former.exists():
+            continue
+        former_spec = _digest({**job.spec, "kind": old.rstrip("-")})
+        stored = _stored_digests(former)
+        if not path.exists() and stored is not None and stored[0] == former_spec:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)  # the former kind: what is being renamed
+                rec = Recording.load(former)
+            rec.name = job.name
+            rec.meta.update({**job.spec, "spec_digest": spec})
+            rec.save(path)
+            what = f"renamed to {path.name}"
+        else:
+            what = "removed (stale or superseded)"
+        former.unlink()
+        if log:
+            log(f"[record] {former.name}: the former name of {job.name}, {what}")
+
+
 def record_all(
     directory: str | Path, quick: bool = False, force: bool = False, log: Callable[[str], None] | None = None
 ) -> list[Path]:
     """Record the grid into ``directory`` (one ``.npz`` per job), skipping files that are up to date.
 
     A file is up to date when its ``spec_digest`` (the job's specification)
-    and ``code_digest`` (:func:`code_digest`) match.  Files of the directory
-    that belong to no job are left alone.
+    and ``code_digest`` (:func:`code_digest`) match.  A file under a job's
+    former name (``fleet-N...``: the team benchmark's recordings) is moved to
+    the job's name; other files of the directory that belong to no job are
+    left alone.
 
     Parameters
     ----------
@@ -285,6 +323,7 @@ def record_all(
     for job in jobs(quick):
         path = directory / f"{job.name}.npz"
         spec = _digest(job.spec)
+        _rename_former(directory, job, path, spec, log)
         if not force and _stored_digests(path) == (spec, code):
             if log:
                 log(f"[record] {job.name}: up to date")
