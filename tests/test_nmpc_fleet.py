@@ -172,7 +172,7 @@ def test_avoidance_and_other_controllers_are_refused_by_name() -> None:
 N_TEAM = 5
 
 
-def _team(solver: str | None, steps: int, u0=None, alone: bool = False) -> dmpc.SimulationResult:
+def _team(strategy: str | None, steps: int, u0=None, alone: bool = False) -> dmpc.SimulationResult:
     """Five unicycles in a line formation on the line-plus-circle path (thesis 5.4.1), ring graph, all pinned.
 
     ``alone``: agent 4 hears nobody and is not pinned (its reference is its own predicted path).
@@ -184,7 +184,7 @@ def _team(solver: str | None, steps: int, u0=None, alone: bool = False) -> dmpc.
     if alone:
         adj[4], pin[4] = 0.0, 0.0
     return dmpc.simulate(c, adj, x0, steps, u0=u0, leader=line_circle_pose(10.0), pinning=pin, offsets=offsets,
-                         solver=solver)  # fmt: skip
+                         strategy=strategy)  # fmt: skip
 
 
 def _bounds_hold(run: dmpc.SimulationResult) -> None:
