@@ -2,7 +2,7 @@
 
 Reference: the per-agent real-time iteration, ``UnicycleNMPC(method="rti").solve`` called for each
 agent alone (one DAQP call per Gauss-Newton step), and the per-agent team loop (``dmpc.simulate``
-without ``solver="batched"``).  The QPs are strictly convex, so both must agree to rounding.
+without ``strategy="batched"``).  The QPs are strictly convex, so both must agree to rounding.
 """
 
 from __future__ import annotations
@@ -160,19 +160,19 @@ def test_avoidance_and_other_controllers_are_refused_by_name() -> None:
         FleetRTI(UnicycleNMPC(Hp=6, **KW), kernel="osqp")
     x0 = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     with pytest.raises(ParameterError, match="collision_radius"):
-        dmpc.simulate(UnicycleNMPC(Hp=6, collision_radius=0.3, **KW), graphs.ring(2), x0, 2, solver="batched")
+        dmpc.simulate(UnicycleNMPC(Hp=6, collision_radius=0.3, **KW), graphs.ring(2), x0, 2, strategy="batched")
     with pytest.raises(ParameterError, match="needs one CondensedMPC"):  # IPOPT: no fleet step
-        dmpc.simulate(UnicycleNMPC(Hp=6), graphs.ring(2), x0, 2, solver="batched")
+        dmpc.simulate(UnicycleNMPC(Hp=6), graphs.ring(2), x0, 2, strategy="batched")
     with pytest.raises(ParameterError, match="takes no BatchedQP settings"):
-        dmpc.simulate(UnicycleNMPC(Hp=6, **KW), graphs.ring(2), x0, 2, solver="batched",
-                      solver_settings={"max_rounds": 2})  # fmt: skip
+        dmpc.simulate(UnicycleNMPC(Hp=6, **KW), graphs.ring(2), x0, 2, {"solver_settings": {"max_rounds": 2}},
+                      strategy="batched")  # fmt: skip
 
 
 # ----------------------------------------------------------------------------- the team loop
 N_TEAM = 5
 
 
-def _team(solver: str | None, steps: int, u0=None, alone: bool = False) -> dmpc.SimulationResult:
+def _team(strategy: str | None, steps: int, u0=None, alone: bool = False) -> dmpc.SimulationResult:
     """Five unicycles in a line formation on the line-plus-circle path (thesis 5.4.1), ring graph, all pinned.
 
     ``alone``: agent 4 hears nobody and is not pinned (its reference is its own predicted path).
@@ -184,7 +184,7 @@ def _team(solver: str | None, steps: int, u0=None, alone: bool = False) -> dmpc.
     if alone:
         adj[4], pin[4] = 0.0, 0.0
     return dmpc.simulate(c, adj, x0, steps, u0=u0, leader=line_circle_pose(10.0), pinning=pin, offsets=offsets,
-                         solver=solver)  # fmt: skip
+                         strategy=strategy)  # fmt: skip
 
 
 def _bounds_hold(run: dmpc.SimulationResult) -> None:
