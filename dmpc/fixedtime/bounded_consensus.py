@@ -17,10 +17,10 @@ import numpy as np
 
 from ..errors import DimensionError, ParameterError
 from ..plants.kinematics import exact_step
-from ..validation import positive_float
 from .bounded_adapters import _ConsensusAdapter
 from .bounded_base import _BoundedBase
 from .bounded_system import _fixed_steps, _leader_state, _validate_states
+from .chained_observer import certified_eps, observer_gains
 from .chained_system import _check_pair, _gain_issue
 from .network import LeaderFollowerNetwork
 from .pathframe import PathFrameLaw
@@ -105,24 +105,10 @@ class BoundedUnicycleProtocol(_BoundedBase):
         if not np.all(np.isfinite(off)):
             raise ParameterError("offsets must be finite")
         self.offsets = off
-        lmin, lmax = net.lambda_min, net.lambda_max
-        kappa = math.sqrt(lmax / (2 * lmin))
+        lmax = net.lambda_max
         lead = np.array([0.0, 0.0, 0.0, self.u0_max[0], self.u0_max[1]])
-        if eps is not None:
-            if rho is not None or sigma is not None:
-                raise ParameterError("give either eps or (rho, sigma), not both")
-            self.eps_design: float | None = positive_float("eps", eps)
-            self.rho = lead + self.eps_design * kappa
-            self.sigma = np.full(5, self.eps_design * math.sqrt(N) / (2 * lmin) ** 1.5)
-        else:
-            if rho is None or sigma is None:
-                raise ParameterError("give eps (gains (2.68)) or both rho and sigma")
-            self.eps_design = None
-            self.rho = self._vector("rho", rho)
-            self.sigma = self._vector("sigma", sigma)
-        net_rho = self.rho - lead
-        self.eps = min(math.sqrt(2 * lmin) * float(net_rho.min()), float(self.sigma.min()) * (2 * lmin) ** 1.5 /
-                       math.sqrt(N))  # fmt: skip
+        self.eps_design, self.rho, self.sigma = observer_gains(net, lead, eps, rho, sigma)
+        self.eps, net_rho = certified_eps(net, lead, self.rho, self.sigma)
         if self.eps <= 0:
             k = int(np.argmin(net_rho))
             raise ParameterError(f"observer: rho[{k}] = {self.rho[k]:.4g} must exceed the leader's acceleration bound "
@@ -131,17 +117,6 @@ class BoundedUnicycleProtocol(_BoundedBase):
             _gain_issue(f"observer gains (2.68) certify only eps = {self.eps:.4g} < eps = {self.eps_design:.4g} "
                         f"(lambda_max(L+B) = {lmax:.4g} < 1)", self.strict)  # fmt: skip
         self.observer_time = 3.0 * math.pi / self.eps
-
-    @staticmethod
-    def _vector(name: str, value: object) -> np.ndarray:
-        arr = np.asarray(value, dtype=float)
-        if arr.ndim == 0:
-            arr = np.full(5, float(arr))
-        if arr.shape != (5,):
-            raise DimensionError(f"{name} must be a scalar or have shape (5,), got shape {arr.shape}")
-        if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-            raise ParameterError(f"{name} must be finite and > 0, got {arr.tolist()}")
-        return arr
 
     @property
     def N(self) -> int:

@@ -8,6 +8,9 @@ local disagreement ``y_i = sum_j a_ij (xhat_j - xhat_i) + b_i (x_0 - xhat_i)``::
 * :class:`ChainedObserver` -- the observer part of :class:`~dmpc.fixedtime.UnicycleProtocol`:
   the gains (2.68) from ``eps`` (or explicit ``rho``, ``sigma``), the ``eps`` they certify (proof of
   Theorem 6), the rate, the drift over a step;
+* :func:`observer_gains`, :func:`certified_eps`, :func:`gain_vector` -- the gains (2.68) and the ``eps``
+  they certify for any estimated state, given the leader's input bound on each component (also the
+  gains of :class:`~dmpc.fixedtime.BoundedUnicycleProtocol`, five components);
 * :func:`implicit_correction` -- the implicit Euler step of the *coupled* set-valued correction, all
   followers at once, one component at a time (an exact active-set solve; also the observer of
   :class:`~dmpc.fixedtime.BoundedUnicycleProtocol`).
@@ -36,7 +39,7 @@ from .signals import sig
 if TYPE_CHECKING:
     from .network import LeaderFollowerNetwork
 
-__all__ = ["ChainedObserver", "implicit_correction"]
+__all__ = ["ChainedObserver", "certified_eps", "gain_vector", "implicit_correction", "observer_gains"]
 
 
 # ------------------------------------------------------------ observer (2.66)
@@ -125,6 +128,92 @@ def implicit_correction(
     return out
 
 
+def gain_vector(name: str, value: object, d: int) -> np.ndarray:
+    """Return an observer gain per component, shape (d,), from a scalar (every component) or ``d`` values.
+
+    Raises
+    ------
+    DimensionError
+        ``value`` is neither a scalar nor of shape ``(d,)``.
+    ParameterError
+        An entry is not finite or not ``> 0``.
+    """
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(d, float(arr))
+    if arr.shape != (d,):
+        raise DimensionError(f"{name} must be a scalar or have shape ({d},), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise ParameterError(f"{name} must be finite and > 0, got {arr.tolist()}")
+    return arr
+
+
+def observer_gains(
+    net: LeaderFollowerNetwork, lead: np.ndarray, eps: float | None, rho: object | None, sigma: object | None
+) -> tuple[float | None, np.ndarray, np.ndarray]:
+    """Return the gains ``(eps_design, rho, sigma)`` of the observer (2.66): (2.68) from ``eps``, or explicit ones.
+
+    (2.68): ``rho_k = lead_k + eps sqrt(lambda_max / (2 lambda_min))``,
+    ``sigma_k = eps sqrt(N) / (2 lambda_min)^(3/2)`` on the eigenvalues of ``H = L + B``.
+
+    Parameters
+    ----------
+    net : LeaderFollowerNetwork
+        The follower graph and pinning.
+    lead : numpy.ndarray, shape (d,)
+        Bound of the leader's inputs on each estimated component (0 where the drift is estimated).
+    eps : float or None
+        Observer parameter (1/s); ``None``: give both ``rho`` and ``sigma``.
+    rho, sigma : float or array_like of shape (d,), optional
+        Explicit gains (``eps_design`` is then ``None``).
+
+    Returns
+    -------
+    eps_design : float or None
+    rho, sigma : numpy.ndarray, shape (d,)
+    """
+    if eps is not None:
+        if rho is not None or sigma is not None:
+            raise ParameterError("give either eps or (rho, sigma), not both")
+        eps_design = positive_float("eps", eps)
+        lmin = net.lambda_min
+        return (
+            eps_design,
+            lead + eps_design * math.sqrt(net.lambda_max / (2 * lmin)),
+            np.full(lead.size, eps_design * math.sqrt(net.N) / (2 * lmin) ** 1.5),
+        )
+    if rho is None or sigma is None:
+        raise ParameterError("give eps (gains (2.68)) or both rho and sigma")
+    return None, gain_vector("rho", rho, lead.size), gain_vector("sigma", sigma, lead.size)
+
+
+def certified_eps(
+    net: LeaderFollowerNetwork, lead: np.ndarray, rho: np.ndarray, sigma: np.ndarray
+) -> tuple[float, np.ndarray]:
+    """Return the ``eps`` the gains certify (proof of Theorem 6): ``V' <= -eps V^(1/2) - eps V^(3/2)`` per stage.
+
+    Parameters
+    ----------
+    net : LeaderFollowerNetwork
+    lead : numpy.ndarray, shape (d,)
+        Bound of the leader's inputs on each component.
+    rho, sigma : numpy.ndarray, shape (d,)
+
+    Returns
+    -------
+    eps : float
+        ``<= 0`` when some ``rho_k`` does not exceed ``lead_k``.
+    net_rho : numpy.ndarray, shape (d,)
+        ``rho - lead``, the sign gain left over the leader's inputs.
+    """
+    lmin = net.lambda_min
+    net_rho = rho - lead
+    # sign term: rho' ||H e||_1 >= rho' sqrt(2 lambda_min) V^(1/2); quadratic: sigma (2 lambda_min)^1.5 / sqrt(N)
+    eps_sign = math.sqrt(2 * lmin) * float(net_rho.min())
+    eps_pow = float(sigma.min()) * (2 * lmin) ** 1.5 / math.sqrt(net.N)
+    return min(eps_sign, eps_pow), net_rho
+
+
 class ChainedObserver:
     """Observer (2.66) with gains (2.68) of the chained leader, the base of :class:`~dmpc.fixedtime.UnicycleProtocol`.
 
@@ -149,43 +238,18 @@ class ChainedObserver:
 
     def _design_observer(self, eps: float | None, rho: object | None, sigma: object | None) -> None:
         """Set ``rho``, ``sigma`` from (2.68) with ``eps`` (or the explicit gains), then ``eps`` and ``T_o``."""
-        lmin, lmax, n = self.net.lambda_min, self.net.lambda_max, self.net.N
-        kappa = math.sqrt(lmax / (2 * lmin))
-        if eps is not None:
-            if rho is not None or sigma is not None:
-                raise ParameterError("give either eps or (rho, sigma), not both")
-            self.eps_design = positive_float("eps", eps)
-            base = self.eps_design * kappa
-            self.rho = np.array([base, self.u0_max[0] + base, base, self.u0_max[1] + base])
-            self.sigma = np.full(4, self.eps_design * math.sqrt(n) / (2 * lmin) ** 1.5)
-        else:
-            if rho is None or sigma is None:
-                raise ParameterError("give eps (gains (2.68)) or both rho and sigma")
-            self.eps_design = None
-            self.rho = self._gain_vector("rho", rho)
-            self.sigma = self._gain_vector("sigma", sigma)
+        self.eps_design, self.rho, self.sigma = observer_gains(self.net, self._leader_bound(), eps, rho, sigma)
         self._check_observer()
         self.observer_time = di_observer_time(self.eps) if self.eps > 0 else math.inf
 
-    @staticmethod
-    def _gain_vector(name: str, value: object) -> np.ndarray:
-        arr = np.asarray(value, dtype=float)
-        if arr.ndim == 0:
-            arr = np.full(4, float(arr))
-        if arr.shape != (4,):
-            raise DimensionError(f"{name} must be a scalar or have shape (4,), got shape {arr.shape}")
-        if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-            raise ParameterError(f"{name} must be finite and > 0, got {arr.tolist()}")
-        return arr
+    def _leader_bound(self) -> np.ndarray:
+        """Bound of the leader's inputs on each estimated component, (4,): ``(0, |u1|, 0, |u2|)``."""
+        return np.array([0.0, self.u0_max[0], 0.0, self.u0_max[1]])
 
     def _check_observer(self) -> None:
         """Certified ``eps`` of the observer gains (proof of Theorem 6)."""
-        lmin, lmax, n = self.net.lambda_min, self.net.lambda_max, self.net.N
-        net_rho = self.rho - np.array([0.0, self.u0_max[0], 0.0, self.u0_max[1]])
-        # sign term: rho' ||H e||_1 >= rho' sqrt(2 lambda_min) V^(1/2); quadratic: sigma (2 lambda_min)^1.5 / sqrt(N)
-        eps_sign = math.sqrt(2 * lmin) * float(net_rho.min())
-        eps_pow = float(self.sigma.min()) * (2 * lmin) ** 1.5 / math.sqrt(n)
-        self.eps = min(eps_sign, eps_pow)
+        lmax = self.net.lambda_max
+        self.eps, net_rho = certified_eps(self.net, self._leader_bound(), self.rho, self.sigma)
         if self.eps <= 0:
             k = int(np.argmin(net_rho))
             _gain_issue(
