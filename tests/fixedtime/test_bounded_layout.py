@@ -6,24 +6,18 @@ the formulas on the eigenvalues of ``H = L + B`` computed here.
 
 from __future__ import annotations
 
-import importlib
 import math
-import subprocess
-import sys
 import warnings
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from layout_checks import assert_imports_without_warning, assert_same_object, assert_small
 
 import dmpc.fixedtime as ft
 from dmpc.errors import DimensionError, GainConditionWarning, ParameterError
 from dmpc.fixedtime.network import LeaderFollowerNetwork
-
-PACKAGE = Path(ft.__file__).resolve().parent
-MAX_LINES = 400
 
 #: The modules ``bounded.py`` (728 lines) was split into.
 PARTS = ("bounded", "bounded_adapters", "bounded_base", "bounded_consensus", "bounded_system", "bounded_tracking")
@@ -51,23 +45,17 @@ OLD_NAMES = {
 
 @pytest.mark.parametrize("part", PARTS)
 def test_each_part_is_small(part: str) -> None:
-    lines = (PACKAGE / f"{part}.py").read_text().count("\n")
-    assert lines <= MAX_LINES, f"dmpc/fixedtime/{part}.py has {lines} lines (limit {MAX_LINES})"
+    assert_small(part)
 
 
 @pytest.mark.parametrize(("name", "home"), sorted(OLD_NAMES.items()))
 def test_old_name_is_the_object_of_its_new_home(name: str, home: str) -> None:
-    old = importlib.import_module("dmpc.fixedtime.bounded")
-    new = importlib.import_module(f"dmpc.fixedtime.{home}")
-    assert getattr(old, name) is getattr(new, name)
+    assert_same_object("bounded", name, home)
 
 
 def test_old_path_imports_without_a_warning() -> None:
     """The old path is not deprecated: a fresh interpreter imports every old name from it with warnings as errors."""
-    names = ", ".join(sorted(OLD_NAMES))
-    code = f"from dmpc.fixedtime.bounded import {names}"
-    done = subprocess.run([sys.executable, "-W", "error", "-c", code], capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr
+    assert_imports_without_warning("bounded", list(OLD_NAMES))
 
 
 def test_public_lists_unchanged() -> None:
