@@ -252,3 +252,186 @@ def test_wrong_shapes_are_refused_by_name() -> None:
         fl.solve(p["x"], p["ref"], p["up"], warm_start=[None, bad, None])
     with pytest.raises(DimensionError, match="keys"):
         fl.solve(p["x"], p["ref"], p["up"], keys=[0, 1])
+
+
+# ----------------------------------------------------------------------------- the team step's array pieces
+def _message(agent: int, kind: str, state, plan=None, output=None, output_plan=None):
+    from dmpc.messages import StateMessage
+
+    return StateMessage.from_arrays(agent, 3, np.asarray(state, dtype=float), plan, 0.3, kind=kind, output=output,
+                                    output_plan=output_plan)  # fmt: skip
+
+
+def test_fleet_references_equal_each_agents_own_reference() -> None:
+    """``FleetRTI._references`` against ``team.reference`` per agent, over every kind of message an inbox holds."""
+    from dmpc.agent import Agent
+    from dmpc.controllers.contract import Inbox
+    from dmpc.controllers.nmpc.team import NMPCPlan, reference
+    from dmpc.messages import LEADER
+
+    c = UnicycleNMPC(Hp=6, **KW)
+    Hp = c.Hp
+    rng = np.random.default_rng(21)
+    N = 8
+    offsets = rng.uniform(-1, 1, (N, 2))
+
+    def poses(n: int) -> np.ndarray:  # a plan of n poses whose headings wind past +-pi
+        return np.column_stack([rng.uniform(-3, 3, (n, 2)), np.cumsum(rng.uniform(0.5, 1.5, n)) + 2.5])
+
+    msgs = {
+        0: _message(0, "unicycle-nmpc", poses(1)[0], poses(Hp)),  # a fleet member's broadcast
+        1: _message(1, "unicycle-nmpc", poses(1)[0], poses(Hp)),
+        2: _message(2, "unicycle-nmpc", poses(1)[0], poses(Hp + 3)),  # another horizon: truncated
+        3: _message(3, "unicycle-nmpc", poses(1)[0], poses(2)),  # shorter: the last pose held
+        4: _message(4, "unicycle-nmpc", poses(1)[0]),  # no plan: its pose held
+        # another kind: its predicted outputs, no headings
+        5: _message(
+            5,
+            "linear-mpc",
+            [0.3, -0.2, 0.1, 0.0],
+            rng.uniform(-1, 1, (Hp, 4)),
+            output=[0.3, -0.2],
+            output_plan=rng.uniform(-1, 1, (Hp, 2)),
+        ),
+        6: _message(6, "linear-mpc", [1.0, 2.0], output=[1.0, 2.0]),  # its output held
+    }
+    pose_leader = _message(LEADER, "leader", poses(1)[0], poses(Hp))
+    point_leader = _message(LEADER, "leader", [0.5, -0.5], rng.uniform(-1, 1, (Hp, 2)))
+    hears = [  # (neighbours, leader) of each agent
+        ({1: 1.0, 2: 0.5}, pose_leader),
+        ({0: 2.0, 3: 1.0, 4: 1.0}, None),
+        ({5: 1.0, 6: 0.5}, None),  # no unicycle among the sources: its own predicted headings
+        ({}, None),  # alone: its own predicted path
+        ({5: 1.0}, point_leader),  # a leader without heading
+        ({0: 1.0, 1: 1.0, 5: 3.0}, pose_leader),
+        ({}, pose_leader),  # the leader only
+        ({6: 1.0, 0: 0.25}, point_leader),
+    ]
+    agents, inboxes = [], []
+    for i, (nb, leader) in enumerate(hears):
+        a = Agent(i, c, poses(1)[0], pinning=0.0 if leader is None else 1.5, offsets=offsets if i % 2 else None)
+        # agents 3 and 6 have no plan yet (their poses held), the others their predicted paths
+        a.plan = None if i in (3, 6) else NMPCPlan(c, a.x, rng.uniform(-0.5, 0.5, (Hp, 2)))
+        agents.append(a)
+        inboxes.append(Inbox(3, 0.3, {j: (w, msgs[j]) for j, w in nb.items()}, leader))
+    fl = FleetRTI(c)
+    got = fl._references(agents, inboxes, np.array([a.x for a in agents]))
+    for i, (a, inbox) in enumerate(zip(agents, inboxes)):
+        want = reference(c, a, inbox).poses
+        assert np.abs(got[i] - want).max() < 1e-12, i
+
+
+def test_batched_plan_states_equal_each_plans_rollout() -> None:
+    from dmpc.controllers.nmpc.team import NMPCPlan, PlanBatch
+    from dmpc.plants.kinematics import rk4_step
+
+    c = UnicycleNMPC(Hp=7, substeps=2, **KW)
+    rng = np.random.default_rng(4)
+    xs = rng.uniform(-2, 2, (5, 3))
+    Us = rng.uniform(-1, 1, (5, c.Hp, 2))
+    batch = PlanBatch()
+    plans = [NMPCPlan(c, xs[i], Us[i], batch) for i in range(5)]
+
+    def brute(x, U):  # the array RK4, one stage at a time
+        out, p = [], np.asarray(x, dtype=float)
+        for u in U:
+            p = rk4_step(p, u, c.T, 2)
+            out.append(p)
+        return np.array(out)
+
+    first = plans[3].states  # reading one plan rolls out every member of its batch
+    assert all(p._states is not None for p in plans)
+    assert first is plans[3].states
+    for i, p in enumerate(plans):
+        assert np.abs(p.states - brute(xs[i], Us[i])).max() < 1e-12
+    # The shifted plans (from new poses) form the next batch; a plan without a batch rolls out alone.
+    x1 = xs + 0.1
+    shifted = [p.shifted(x1[i], p.first_input) for i, p in enumerate(plans)]
+    assert all(s._states is None for s in shifted)
+    alone = NMPCPlan(c, x1[0], shifted[0].inputs.copy())
+    assert np.abs(shifted[4].states - brute(x1[4], np.vstack([Us[4][1:], Us[4][-1:]]))).max() < 1e-12
+    assert all(s._states is not None for s in shifted)
+    assert np.abs(alone.states - shifted[0].states).max() < 1e-12
+    assert alone._batch is None
+
+
+def test_rollouts_of_many_poses_equal_each_rollout() -> None:
+    from dmpc.errors import DimensionError as DimErr
+    from dmpc.plants.kinematics import rk4_step, rollout, rollouts
+
+    rng = np.random.default_rng(9)
+    x0 = rng.uniform(-3, 3, (6, 3))
+    u = rng.uniform(-2, 2, (6, 9, 2))
+    u[2, :, 1] = 0.0  # straight lines
+    for sub in (1, 3):
+        got = rollouts(x0, u, 0.2, sub)
+        assert got.shape == (6, 9, 3)
+        for i in range(6):
+            assert np.abs(got[i] - rollout(x0[i], u[i], 0.2, sub)).max() < 1e-12
+        # against the array RK4 of all poses, stage by stage
+        p = x0.copy()
+        for k in range(9):
+            p = rk4_step(p, u[:, k], 0.2, sub)
+            assert np.abs(got[:, k] - p).max() < 1e-12
+    assert rollouts(np.zeros((0, 3)), np.zeros((0, 4, 2)), 0.1).shape == (0, 4, 3)
+    with pytest.raises(DimErr, match=r"x0 \(N, 3\) and u \(N, K, 2\)"):
+        rollouts(x0, u[:3], 0.1)
+
+
+def test_the_plant_of_one_pose_equals_the_array_plant() -> None:
+    from dmpc.plants.kinematics import exact_pose, exact_step
+    from dmpc.plants.unicycle import UnicyclePlant
+
+    rng = np.random.default_rng(12)
+    x = rng.uniform(-5, 5, (300, 3))
+    u = rng.uniform(-1, 1, (300, 2))
+    u[::3, 1] = rng.uniform(-1e-10, 1e-10, 100)  # the straight-line limit
+    u[::7, 1] = 0.0
+    plant = UnicyclePlant()
+    batch = plant.step(0.0, 0.1, x, u)
+    for i in range(300):
+        one = plant.step(0.0, 0.1, x[i], u[i])
+        assert one.shape == (3,) and one.dtype == np.float64
+        assert np.array_equal(one, exact_step(x[i], u[i], 0.1))  # the same arithmetic, bit for bit
+        assert np.abs(one - batch[i]).max() < 1e-12
+        assert np.array_equal(exact_pose(x[i].tolist(), u[i].tolist(), 0.1), one)
+    # the arc: a quarter circle of radius v / omega
+    end = plant.step(0.0, np.pi / 2, np.zeros(3), np.array([1.0, 1.0]))
+    assert np.allclose(end, [1.0, 1.0, np.pi / 2], atol=1e-12)
+    assert np.isnan(plant.step(0.0, 0.1, np.array([np.nan, 0.0, 0.0]), np.ones(2))[0])
+
+
+def test_the_line_circle_leader_interpolates_its_grid() -> None:
+    from dmpc.plants.kinematics import rk4_step
+
+    pose = line_circle_pose(3.0, dt=1e-2)
+    # the grid integrated independently (the reference's own definition: RK4 at the midpoint omega)
+    from dmpc.scenarios.references import line_circle_omega
+
+    omega, _ = line_circle_omega(0.3, 1.0, 6.0, 1.0)
+    n = int(np.ceil(8.0 / 1e-2)) + 1
+    grid = np.arange(n) * 1e-2
+    P = np.zeros((n, 3))
+    for k in range(n - 1):
+        P[k + 1] = rk4_step(P[k], np.array([0.3, omega(grid[k] + 5e-3)]), 1e-2)
+    for t in (-1.0, 0.0, 0.005, 1.234, 5.5, 7.99, 100.0):
+        tt = min(max(t, 0.0), grid[-1])
+        want = [np.interp(tt, grid, P[:, c]) for c in range(3)]
+        assert np.array_equal(pose(t), want)
+    assert np.isnan(pose(float("nan"))).all()
+
+
+def test_one_fleet_step_with_coupled_weights_equals_the_per_agent_rti() -> None:
+    # A stage weight with off-diagonal terms (the block products of the condensing, not the diagonal shortcut).
+    Q = np.array([[10.0, 2.0, 0.5], [2.0, 8.0, -1.0], [0.5, -1.0, 1.0]])
+    c = UnicycleNMPC(Hp=8, Q=Q, Qf=2.0 * Q, **KW)
+    assert c.batch_decider().rti._wd is None
+    p = _problems(c, 4, seed=17)
+    rng = np.random.default_rng(3)
+    own = rng.uniform(-2, 2, (4, c.Hp, 2))
+    cw = np.array([0.0, 5.0, 1.0, 0.0])
+    got = FleetRTI(c).solve(p["x"], p["ref"], p["up"], p["ur"], None, own, cw)
+    for i, (U, info) in enumerate(_per_agent(c, p["x"], p["ref"], p["up"], p["ur"], None, own, cw)):
+        assert got.success[i] and info.success and got.status[i] == info.status
+        assert np.abs(got.U[i] - U).max() < TOL
+        assert got.cost[i] == pytest.approx(info.cost, rel=1e-10)

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import DimensionError
 from ..validation import as_array, positive_float, positive_int
 
 __all__ = [
@@ -30,10 +31,12 @@ __all__ = [
     "V_HARDWARE_MAX",
     "V_SAFE",
     "casadi_rk4",
+    "exact_pose",
     "exact_step",
     "rk4_pose",
     "rk4_step",
     "rollout",
+    "rollouts",
     "unicycle_rhs",
     "wrap_angle",
 ]
@@ -134,6 +137,23 @@ def exact_step(x: np.ndarray, u: np.ndarray, T: float) -> np.ndarray:
     return np.stack([x[..., 0] + dx, x[..., 1] + dy, th + dth], axis=-1)
 
 
+def exact_pose(x: np.ndarray, u: np.ndarray, T: float) -> np.ndarray:
+    """Return :func:`exact_step` of one pose (3,) under one input (2,), in scalar math.
+
+    The same arithmetic as the array version, in the same order, without its per-call array overhead
+    (the plant of every agent, every step).
+    """
+    px, py, th = x.tolist() if isinstance(x, np.ndarray) else (float(v) for v in x)
+    v, w = u.tolist() if isinstance(u, np.ndarray) else (float(c) for c in u)
+    dth = w * T
+    if abs(dth) < 1e-9:  # the straight-line limit
+        factor = 1.0 - dth**2 / 24.0
+    else:
+        factor = math.sin(dth / 2) / (dth / 2)
+    mid = th + dth / 2
+    return np.array((px + v * T * factor * math.cos(mid), py + v * T * factor * math.sin(mid), th + dth))
+
+
 def rk4_pose(x: np.ndarray, u: np.ndarray, T: float, substeps: int = 1) -> np.ndarray:
     """Return :func:`rk4_step` of one pose (3,) under one input (2,), in scalar math.
 
@@ -162,6 +182,49 @@ def _rk4_rollout(x0: np.ndarray, u: np.ndarray, h: float, substeps: int) -> np.n
             th = th + h * w
         rows.append((px, py, th))
     return np.array(rows, dtype=float).reshape(len(rows), 3)
+
+
+def rollouts(x0: np.ndarray, u: np.ndarray, T: float, substeps: int = 1) -> np.ndarray:
+    """Return the RK4 rollouts of many poses at once: :func:`rollout` of every row, as array operations.
+
+    The arithmetic of :func:`rollout` (the scalar RK4 of one pose) on arrays over the first axis (numpy per
+    RK4 stage instead of a Python loop per pose), so the rows agree with it to rounding.
+
+    Parameters
+    ----------
+    x0 : numpy.ndarray, shape (N, 3)
+        Initial poses.
+    u : numpy.ndarray, shape (N, K, 2)
+        Inputs of each pose, held over ``T`` each.
+    T : float
+        Sampling period, seconds.
+    substeps : int
+        RK4 steps per period.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, K, 3)
+        Poses ``x(1..K)`` of every row.
+    """
+    x0 = np.asarray(x0, dtype=float)
+    u = np.asarray(u, dtype=float)
+    if x0.ndim != 2 or x0.shape[1] != 3 or u.ndim != 3 or u.shape[2] != 2 or u.shape[0] != x0.shape[0]:
+        raise DimensionError(f"rollouts needs x0 (N, 3) and u (N, K, 2), got shapes {x0.shape} and {u.shape}")
+    substeps = int(substeps)
+    h = float(T) / substeps
+    N, K = u.shape[:2]
+    out = np.empty((N, K, 3))
+    px, py, th = x0[:, 0].copy(), x0[:, 1].copy(), x0[:, 2].copy()
+    for k in range(K):
+        v, w = u[:, k, 0], u[:, k, 1]
+        for _ in range(substeps):
+            t2 = th + h / 2 * w
+            t4 = th + h * w
+            px = px + h / 6 * (v * np.cos(th) + 4 * (v * np.cos(t2)) + v * np.cos(t4))
+            py = py + h / 6 * (v * np.sin(th) + 4 * (v * np.sin(t2)) + v * np.sin(t4))
+            th = th + h * w
+        out[:, k, 0], out[:, k, 1], out[:, k, 2] = px, py, th
+    return out
 
 
 def rollout(x0: np.ndarray, u: np.ndarray, T: float, substeps: int = 1, exact: bool = False) -> np.ndarray:

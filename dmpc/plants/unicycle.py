@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from .base import agent_step_arrays, step_length
-from .kinematics import exact_step
+from .kinematics import exact_pose, exact_step
 
 __all__ = ["UnicyclePlant"]
 
@@ -25,6 +25,8 @@ class UnicyclePlant:
     def step(self, t: float, dt: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Return the poses after ``dt`` seconds; ``x`` (3,) or (K, 3), ``u`` (2,) or (K, 2)."""
         x, u = agent_step_arrays(x, u, 3, 2)
+        if x.ndim == 1:  # one agent (what the loop and each runtime process pass): scalar math, same arithmetic
+            return exact_pose(x, u, step_length(dt))
         return exact_step(x, u, step_length(dt))
 
     def describe(self) -> dict[str, Any]:

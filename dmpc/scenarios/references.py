@@ -82,9 +82,12 @@ def line_circle_pose(
         # Midpoint value of the (smooth) omega over the small step.
         poses[k + 1] = rk4_step(poses[k], np.array([v, omega(grid[k] + dt / 2)]), dt)
 
+    columns = [np.ascontiguousarray(poses[:, c]) for c in range(3)]  # np.interp copies a strided column per call
+    end = float(grid[-1])
+
     def pose(t: float) -> np.ndarray:
-        tt = float(np.clip(t, 0.0, grid[-1]))
-        return np.array([np.interp(tt, grid, poses[:, c]) for c in range(3)])
+        tt = min(max(float(t), 0.0), end)
+        return np.array([np.interp(tt, grid, col) for col in columns])
 
     return pose
 

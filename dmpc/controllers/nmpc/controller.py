@@ -478,7 +478,7 @@ class UnicycleNMPC:
 
     def output(self, x: np.ndarray) -> np.ndarray:
         """Positions ``(x, y)`` of poses (..., 3)."""
-        return np.asarray(x)[..., :2]
+        return (x if type(x) is np.ndarray else np.asarray(x))[..., :2]
 
     def workspace(self, **options: Any) -> Any:
         """Return a new per-agent workspace (the warm start); IPOPT solves, so no ``solver`` option applies."""

@@ -62,7 +62,7 @@ from ..contract import StepInfo
 from .rti import RTISolver
 from .solution import NMPCInfo, NMPCSolution
 from .sqp import Linearised, iterate
-from .team import POSE_KINDS, NMPCPlan, NMPCReference, _poses, _positions
+from .team import POSE_KINDS, NMPCPlan, NMPCReference, PlanBatch, _poses, _positions
 
 if TYPE_CHECKING:  # pragma: no cover
     from ...agent import Agent, Decision
@@ -492,21 +492,23 @@ class FleetRTI:
         c = Gt[:, nU, :]
         a = Xb[:, 1:].reshape(ns, -1) + c  # states at dU = 0
         Wc_s = Wc[rows]
-        # (G' W) per agent; W is block diagonal (Q per stage, Qf last): products with the 3 x 3 blocks.
-        Gr = GfT.reshape(ns, nU, Hp, 3)
-        GW4 = Gr @ self.settings.Q
-        GW4[:, :, -1, :] = Gr[:, :, -1, :] @ self.settings.Qf
-        GW = GW4.reshape(ns, nU, 3 * Hp)
-        has_cw = bool(np.any(Wc_s))
-        if has_cw:
+        wd = self.rti._wd
+        if wd is not None:  # diagonal W (the default): G' W G = (G' diag(w)) G, no products with the blocks
+            w = wd + Wc_s  # (ns, 3 Hp): the stage weights plus the consistency weights
+            GW = GfT * w[:, None, :]
+            r = w * a - b[rows]
+        else:
+            # (G' W) per agent; W is block diagonal (Q per stage, Qf last): products with the 3 x 3 blocks.
+            Gr = GfT.reshape(ns, nU, Hp, 3)
+            GW4 = Gr @ self.settings.Q
+            GW4[:, :, -1, :] = Gr[:, :, -1, :] @ self.settings.Qf
+            GW = GW4.reshape(ns, nU, 3 * Hp)
             GW += GfT * Wc_s[:, None, :]
-        H = GW @ np.ascontiguousarray(GfT.transpose(0, 2, 1))
+            r = a @ self.Wfull - b[rows] + Wc_s * a
+        H = GW @ GfT.transpose(0, 2, 1)
         H += self.Wu
         H *= 2.0
         Ub_f = Ub.reshape(ns, -1)
-        r = a @ self.Wfull - b[rows]
-        if has_cw:
-            r += Wc_s * a
         f = 2.0 * (np.matmul(GfT, r[:, :, None])[:, :, 0] + Ub_f @ self.Wu) + fu0[rows]
         DU = Ub_f @ self.D.T
         DU[:, :2] -= up[rows]
@@ -538,7 +540,7 @@ class FleetRTI:
             dU = z[fs]
             G_f = GfT if fs.size == ns else GfT[fs]
             Xl[sel[fs], 0] = x0[fs]
-            Xl[sel[fs], 1:] = (a[fs] + np.einsum("in,inj->ij", dU, G_f)).reshape(fs.size, Hp, 3)
+            Xl[sel[fs], 1:] = (a[fs] + (dU[:, None, :] @ G_f)[:, 0]).reshape(fs.size, Hp, 3)
             Un[sel[fs]] = np.clip(Ub[fs] + dU.reshape(fs.size, Hp, 2), self.settings.u_lower, self.settings.u_upper)
             norm[sel[fs]] = np.max(np.abs(dU), axis=1)
             if working is not None and kwork is not None:
@@ -636,6 +638,7 @@ class FleetRTI:
         # The fleet call's time split evenly; a member that fell back to IPOPT also carries its own IPOPT time.
         per_agent = max(t2 - t1 - res.timing.get("fallback", 0.0), 0.0) / max(n, 1)
         empty = np.zeros((Hp, 0))
+        batch = PlanBatch()  # the plans' states (and their shifted plans' states) rolled out together
         out = []
         for i, agent in enumerate(agents):
             ok = bool(res.success[i])
@@ -652,7 +655,7 @@ class FleetRTI:
             agent.workspace.count(info, agent.id)
             extras = {"reference": R[i, 0].copy(), "slack": 0.0}
             step = StepInfo(info.status, ok, t_i, info.iterations, extras, info)
-            out.append(agent.settle(refs[i], NMPCPlan(ctrl, agent.x, Ui) if ok else None, step))
+            out.append(agent.settle(refs[i], NMPCPlan(ctrl, agent.x, Ui, batch) if ok else None, step))
         t3 = time.perf_counter()
         self.last_timing = {"prepare": t1 - t0, "lin": res.timing["lin"], "build": res.timing["build"],
                             "kernel": res.timing["kernel"], "eval": res.timing["eval"],
@@ -664,74 +667,71 @@ class FleetRTI:
         """``controller.reference(agent, inbox).poses`` of every agent (n, Hp, 3), combined over the fleet.
 
         Each distinct message (a neighbour's broadcast, heard by several agents, or the leader's) is read
-        once (``team._positions`` / ``team._poses``); the weighted averages of positions and of heading
-        vectors are sums over the edges (``numpy.add.at``), the headings' unwrapping and alignment are
-        array operations.  Without avoidance slots (``M = 0``) there are no obstacles and no keep-right
-        shift, so this is the whole of the per-agent reference.
+        once: the predicted poses of all the unicycle broadcasts of horizon ``Hp`` in one array
+        conversion, any other message as ``team._positions`` / ``team._poses`` read it; the weighted
+        averages of positions and of heading vectors are sparse products over the edges, the headings'
+        unwrapping and alignment are array operations.  Without avoidance slots (``M = 0``) there are no
+        obstacles and no keep-right shift, so this is the whole of the per-agent reference.
         """
         Hp = self.Hp
         n = len(agents)
         cols: dict[int, int] = {}
-        P: list[np.ndarray] = []  # positions (Hp, 2) per message
-        C: list[np.ndarray] = []  # heading vectors (Hp, 2) per message, zero when the sender has none
-        pose: list[bool] = []
+        msgs: list[Any] = []  # one per column
+        leaders: list[bool] = []
         e_row: list[int] = []
         e_col: list[int] = []
         e_w: list[float] = []
-        e_off: list[Any] = []
-        zero = np.zeros(2)
+        off_rows: list[int] = []  # edges with a formation offset, and the offsets' rows
+        off_of: list[np.ndarray] = []
 
         def column(msg: Any, leader: bool) -> int:
-            key = id(msg)
-            j = cols.get(key)
+            j = cols.get(id(msg))
             if j is None:
-                if leader:
-                    traj = _poses(msg, Hp) if msg.state_array.size == 3 else None
-                    P.append(traj[:, :2] if traj is not None else _positions(msg, Hp))
-                    has = traj is not None
-                    th = traj[:, 2] if has else None
-                else:
-                    P.append(_positions(msg, Hp))
-                    has = msg.kind in POSE_KINDS
-                    th = _poses(msg, Hp)[:, 2] if has else None
-                C.append(np.column_stack([np.cos(th), np.sin(th)]) if has else np.zeros((Hp, 2)))
-                pose.append(has)
-                j = cols[key] = len(P) - 1
+                j = cols[id(msg)] = len(msgs)
+                msgs.append(msg)
+                leaders.append(leader)
             return j
 
         own_off = np.zeros((n, 2))
         for i, (agent, inbox) in enumerate(zip(agents, inboxes)):
             offsets = agent.offsets
             for j, (a_ij, msg) in inbox.neighbors.items():
+                if offsets is not None:
+                    off_rows.append(len(e_row))
+                    off_of.append(offsets[j])
                 e_row.append(i)
                 e_col.append(column(msg, False))
                 e_w.append(float(a_ij))
-                e_off.append(zero if offsets is None else offsets[j])
             leader = inbox.leader
             if leader is not None and agent.pinning > 0:
                 # The leader is keyed apart from the neighbours (its message object is never one of theirs).
                 e_row.append(i)
                 e_col.append(column(leader, True))
                 e_w.append(float(agent.pinning))
-                e_off.append(zero)
             if offsets is not None:
                 own_off[i] = offsets[agent.id]
-        pos = np.zeros((n, Hp, 2))
-        cs = np.zeros((n, Hp, 2))
-        total = np.zeros(n)
+        P, C, pose = self._columns(msgs, leaders)
+        R = np.empty((n, Hp, 3))
+        heard = np.zeros(n, dtype=bool)
         headings = np.zeros(n, dtype=bool)
         if e_row:
+            from scipy.sparse import csr_matrix
+
             rows = np.asarray(e_row)
             ci = np.asarray(e_col)
             w = np.asarray(e_w)
-            Pa, Ca = np.asarray(P)[ci], np.asarray(C)[ci]
-            np.add.at(pos, rows, w[:, None, None] * (Pa - np.asarray(e_off, dtype=float)[:, None, :]))
-            np.add.at(cs, rows, w[:, None, None] * Ca)
+            E = csr_matrix((w, (rows, ci)), shape=(n, len(msgs)))  # duplicates (one sender twice) are summed
+            pos = (E @ P.reshape(len(msgs), -1)).reshape(n, Hp, 2)
+            cs = (E @ C.reshape(len(msgs), -1)).reshape(n, Hp, 2)
             total = np.bincount(rows, weights=w, minlength=n)
-            headings[rows[np.asarray(pose)[ci]]] = True
-        R = np.empty((n, Hp, 3))
-        heard = total != 0.0
-        R[heard, :, :2] = pos[heard] / total[heard, None, None] + own_off[heard, None, :]
+            if off_rows:  # sum_j a_ij delta_j, subtracted from the weighted positions
+                er = rows[off_rows]
+                shift = np.stack([np.bincount(er, weights=w[off_rows] * np.asarray(off_of)[:, c], minlength=n)
+                                  for c in range(2)], axis=1)  # fmt: skip
+                pos -= shift[:, None, :]
+            headings[rows[pose[ci]]] = True
+            heard = total != 0.0
+            R[heard, :, :2] = pos[heard] / total[heard, None, None] + own_off[heard, None, :]
         if np.any(heard & headings):
             k = heard & headings
             th = np.unwrap(np.arctan2(cs[k, :, 1], cs[k, :, 0]), axis=1)
@@ -744,6 +744,41 @@ class FleetRTI:
             else:
                 R[i] = own
         return R
+
+    def _columns(self, msgs: Sequence[Any], leaders: Sequence[bool]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions (M, Hp, 2), heading vectors (M, Hp, 2; zero without headings) and "has headings" (M,).
+
+        The unicycle broadcasts with a plan of ``Hp`` poses (every member of a fleet) are converted in one
+        call; any other message (the leader, another horizon, another kind) as the per-agent reference reads it.
+        """
+        Hp = self.Hp
+        M = len(msgs)
+        P = np.zeros((M, Hp, 2))
+        C = np.zeros((M, Hp, 2))
+        has = np.zeros(M, dtype=bool)
+        fast = [j for j, m in enumerate(msgs) if not leaders[j] and m.kind in POSE_KINDS and m.plan is not None
+                and len(m.plan) == Hp and len(m.plan[0]) == 3]  # fmt: skip
+        if fast:
+            poses = np.array([msgs[j].plan for j in fast], dtype=float)  # (F, Hp, 3)
+            P[fast] = poses[:, :, :2]
+            th = poses[:, :, 2]
+            C[fast, :, 0], C[fast, :, 1] = np.cos(th), np.sin(th)
+            has[fast] = True
+        done = set(fast)
+        for j, msg in enumerate(msgs):
+            if j in done:
+                continue
+            if leaders[j]:
+                traj = _poses(msg, Hp) if msg.state_array.size == 3 else None
+                P[j] = traj[:, :2] if traj is not None else _positions(msg, Hp)
+                th = traj[:, 2] if traj is not None else None
+            else:
+                P[j] = _positions(msg, Hp)
+                th = _poses(msg, Hp)[:, 2] if msg.kind in POSE_KINDS else None
+            if th is not None:
+                C[j, :, 0], C[j, :, 1] = np.cos(th), np.sin(th)
+                has[j] = True
+        return P, C, has
 
     def _shift(self, prev: Sequence[NMPCSolution | None], x: np.ndarray) -> list[NMPCSolution | None]:
         """``controller.shift(solution, x)`` of every agent that has a solution, as array operations."""

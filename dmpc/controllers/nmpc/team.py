@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ...errors import DMPCWarning
-from ...plants.kinematics import rollout
+from ...plants.kinematics import rollout, rollouts
 from ..contract import Inbox, StepInfo
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -32,7 +32,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from ...messages import StateMessage
     from .controller import NMPCInfo, NMPCSolution, UnicycleNMPC
 
-__all__ = ["NMPCPlan", "NMPCReference", "NMPCWorkspace", "decide", "fallback", "reference"]
+__all__ = ["NMPCPlan", "NMPCReference", "NMPCWorkspace", "PlanBatch", "decide", "fallback", "reference"]
 
 #: Message kinds whose ``state`` is a pose ``(x, y, theta)`` (their headings enter the reference).
 POSE_KINDS = frozenset({"unicycle-nmpc"})
@@ -86,20 +86,60 @@ class NMPCWorkspace:
                           DMPCWarning, stacklevel=3)  # fmt: skip
 
 
+class PlanBatch:
+    """Plans of one step of a team whose predicted states are rolled out together, on first use.
+
+    The team step (:class:`~dmpc.controllers.nmpc.fleet.FleetRTI`) makes its agents' plans members of one
+    batch; the first plan whose :attr:`NMPCPlan.states` is read rolls out every member still without
+    states in one call of :func:`~dmpc.plants.kinematics.rollouts` (the arithmetic of the per-plan
+    rollout, on arrays over the members).  A member's shifted plan joins the batch's successor, so the
+    plans broadcast one step later are rolled out together too.
+    """
+
+    __slots__ = ("_next", "plans")
+
+    def __init__(self) -> None:
+        self.plans: list[NMPCPlan] = []
+        self._next: PlanBatch | None = None
+
+    def successor(self) -> PlanBatch:
+        """Return the batch of the members' shifted plans."""
+        if self._next is None:
+            self._next = PlanBatch()
+        return self._next
+
+    def fill(self) -> None:
+        """Roll out every member without states, in one call; the batch then lets go of them."""
+        pending = [p for p in self.plans if p._states is None]
+        self.plans = []
+        if not pending:
+            return
+        ctrl = pending[0].ctrl
+        X = rollouts(np.array([p.x for p in pending], dtype=float), np.array([p.inputs for p in pending], dtype=float),
+                     ctrl.T, ctrl.settings.substeps)  # fmt: skip
+        for p, Xi in zip(pending, X):
+            p._states = Xi
+
+
 class NMPCPlan:
     """Inputs ``U`` (Hp, 2) of one NMPC decision from pose ``x``.
 
     ``states`` is the RK4 rollout of ``U`` from ``x`` (the controller's
-    prediction model); ``shifted`` drops the first input and repeats the last.
+    prediction model), computed on first use (for all the members of its
+    :class:`PlanBatch` at once when it has one); ``shifted`` drops the first
+    input and repeats the last.
     """
 
-    __slots__ = ("_states", "ctrl", "inputs", "x")
+    __slots__ = ("_batch", "_states", "ctrl", "inputs", "x")
 
-    def __init__(self, ctrl: UnicycleNMPC, x: np.ndarray, inputs: np.ndarray):
+    def __init__(self, ctrl: UnicycleNMPC, x: np.ndarray, inputs: np.ndarray, batch: PlanBatch | None = None):
         self.ctrl = ctrl
         self.x = x
         self.inputs = inputs
         self._states: np.ndarray | None = None
+        self._batch = batch
+        if batch is not None:
+            batch.plans.append(self)
 
     @property
     def first_input(self) -> np.ndarray:
@@ -110,12 +150,16 @@ class NMPCPlan:
     def states(self) -> np.ndarray:
         """Predicted poses ``x(k+1..k+Hp)`` (Hp, 3)."""
         if self._states is None:
-            self._states = rollout(self.x, self.inputs, self.ctrl.T, self.ctrl.settings.substeps)
+            if self._batch is not None:
+                self._batch.fill()
+            if self._states is None:
+                self._states = rollout(self.x, self.inputs, self.ctrl.T, self.ctrl.settings.substeps)
         return self._states
 
     def shifted(self, x: np.ndarray, u_prev: np.ndarray) -> NMPCPlan:
-        """Return the plan one step later from pose ``x``: ``[U[1:], U[-1]]``."""
-        return NMPCPlan(self.ctrl, x, np.vstack([self.inputs[1:], self.inputs[-1:]]))
+        """Return the plan one step later from pose ``x``: ``[U[1:], U[-1]]`` (in its batch's successor)."""
+        inputs = np.concatenate((self.inputs[1:], self.inputs[-1:]))
+        return NMPCPlan(self.ctrl, x, inputs, None if self._batch is None else self._batch.successor())
 
 
 def _poses(message: StateMessage, Hp: int) -> np.ndarray:
