@@ -331,7 +331,6 @@ class FleetRTI:
         """
         t_start = time.perf_counter()
         Hp = self.Hp
-        s = self.settings
         # Shapes are checked; non-finite values are not refused here (those members fail alone, below).
         x = as_array("x", x, (None, 3), finite=False)
         N = x.shape[0]
@@ -359,6 +358,19 @@ class FleetRTI:
         for i, w in enumerate(warm):
             if w is not None:
                 X[i], U[i] = w.X, w.U
+        return self._solve(x, ref, up, ur, own, cw, X, U, cold, keys, t_start)
+
+    def _solve(
+        self, x: np.ndarray, ref: np.ndarray, up: np.ndarray, ur: np.ndarray, own: np.ndarray, cw: np.ndarray,
+        X: np.ndarray, U: np.ndarray, cold: np.ndarray, keys: Sequence[Hashable] | None, t_start: float,
+    ) -> FleetStep:  # fmt: skip
+        """Run :meth:`solve` on checked arrays.
+
+        ``X`` (N, Hp+1, 3) and ``U`` (N, Hp, 2) are the warm starts (overwritten), the pose held and zero
+        inputs where ``cold`` (N,).
+        """
+        Hp, s = self.Hp, self.settings
+        N = x.shape[0]
         # Members with non-finite data are failed, alone.
         data_ok = (np.isfinite(x).all(1) & np.isfinite(ref).reshape(N, -1).all(1) & np.isfinite(up).all(1)
                    & np.isfinite(ur).reshape(N, -1).all(1) & np.isfinite(cw) & (cw >= 0)
@@ -622,18 +634,17 @@ class FleetRTI:
         refs = [NMPCReference(R[i]) for i in range(n)]
         up = np.array([a.u_prev for a in agents], dtype=float).reshape(n, 2)
         prev = [a.workspace.solution if s.warm_start else None for a in agents]
-        warm = self._shift(prev, x)
-        ur = self._input_reference(x, R) if s.feedforward else None
-        own = None
+        Xw, Uw, cold = self._shift(prev, x)
+        ur = self._input_reference(x, R) if s.feedforward else np.zeros((n, Hp, 2))
+        own = np.zeros((n, Hp, 2))
         cw = np.zeros(n)
         if s.consistency > 0:
-            own = np.zeros((n, Hp, 2))
             for i, a in enumerate(agents):
                 if a.plan is not None:
                     own[i] = a.plan.states[:, :2]
                     cw[i] = s.consistency
         t1 = time.perf_counter()
-        res = self.solve(x, R, up, ur, warm, own, cw, keys=[a.id for a in agents])
+        res = self._solve(x, R, up, ur, own, cw, Xw.copy(), Uw.copy(), cold, [a.id for a in agents], t1)
         t2 = time.perf_counter()
         # The fleet call's time split evenly; a member that fell back to IPOPT also carries its own IPOPT time.
         per_agent = max(t2 - t1 - res.timing.get("fallback", 0.0), 0.0) / max(n, 1)
@@ -642,16 +653,18 @@ class FleetRTI:
         out = []
         for i, agent in enumerate(agents):
             ok = bool(res.success[i])
-            Ui = res.U[i].copy() if ok else (warm[i].U if warm[i] is not None else np.zeros((Hp, 2)))
-            Xi = res.X[i] if ok else (warm[i].X if warm[i] is not None else np.repeat(x[i : i + 1], Hp + 1, 0))
+            # a failed member keeps its shifted point (the pose held and zero inputs without one)
+            Ui = res.U[i].copy() if ok else Uw[i]
+            Xi = res.X[i] if ok else Xw[i]
+            warm = None if cold[i] else NMPCSolution(Xw[i], Uw[i], empty)
             fell = res.infos.get(i)
             sol = fell.solution if (fell is not None and ok) else NMPCSolution(Xi, Ui, empty)
             details = {**(res.details[i] if res.details else {}), "qp_iterations": int(res.qp_iterations[i]),
                        "compiled": self.compiled, "fleet": True}  # fmt: skip
             t_i = per_agent + (fell.solve_time if fell is not None else 0.0)
             info = NMPCInfo(res.status[i], ok, t_i, int(res.steps[i]) if fell is None else fell.iterations,
-                            float(res.cost[i]), Xi.copy(), 0.0, warm[i] is not None, sol, details)  # fmt: skip
-            agent.workspace.solution = sol if ok else warm[i]
+                            float(res.cost[i]), Xi.copy(), 0.0, not cold[i], sol, details)  # fmt: skip
+            agent.workspace.solution = sol if ok else warm
             agent.workspace.count(info, agent.id)
             extras = {"reference": R[i, 0].copy(), "slack": 0.0}
             step = StepInfo(info.status, ok, t_i, info.iterations, extras, info)
@@ -780,22 +793,25 @@ class FleetRTI:
                 has[j] = True
         return P, C, has
 
-    def _shift(self, prev: Sequence[NMPCSolution | None], x: np.ndarray) -> list[NMPCSolution | None]:
-        """``controller.shift(solution, x)`` of every agent that has a solution, as array operations."""
-        have = [i for i, p in enumerate(prev) if p is not None]
-        out: list[NMPCSolution | None] = [None] * len(prev)
-        if not have:
-            return out
+    def _shift(self, prev: Sequence[NMPCSolution | None], x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``controller.shift(solution, x)`` of every agent that has a solution, as array operations.
+
+        Returns the warm starts ``X`` (n, Hp+1, 3) and ``U`` (n, Hp, 2), with the pose held and zero inputs
+        where there is no solution, and that mask, ``cold`` (n,).
+        """
+        n, Hp = len(prev), self.Hp
+        X = np.repeat(x[:, None, :], Hp + 1, axis=1)
+        U = np.zeros((n, Hp, 2))
+        cold = np.array([p is None for p in prev], dtype=bool)
+        have = np.flatnonzero(~cold)
+        if not have.size:
+            return X, U, cold
         Xs = np.array([prev[i].X for i in have])  # type: ignore[union-attr]
         Us = np.array([prev[i].U for i in have])  # type: ignore[union-attr]
-        U = np.concatenate([Us[:, 1:], Us[:, -1:]], axis=1)
-        last = rk4_step(Xs[:, -1], Us[:, -1], self.settings.T, self.settings.substeps)
-        X = np.concatenate([Xs[:, 1:], last[:, None, :]], axis=1)
-        X[:, 0] = x[have]
-        empty = np.zeros((self.Hp, 0))
-        for j, i in enumerate(have):
-            out[i] = NMPCSolution(X[j], U[j], empty)
-        return out
+        U[have, :-1], U[have, -1] = Us[:, 1:], Us[:, -1]
+        X[have, 1:-1] = Xs[:, 2:]
+        X[have, -1] = rk4_step(Xs[:, -1], Us[:, -1], self.settings.T, self.settings.substeps)
+        return X, U, cold
 
     def _input_reference(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
         """``team.input_reference`` of every agent (n, Hp, 2), as array operations."""
