@@ -82,7 +82,7 @@ nav:
       - Formulation: formulation.md
       - Communication graphs: graphs.md
       - Nonlinear MPC of unicycles: nmpc.md
-      - A fleet of unicycles in one call: nmpc_fleet.md
+      - Many unicycles in one call (team RTI): nmpc_team.md
       - Fixed-time consensus: fixedtime.md
       - Fixed-time unicycles: fixedtime_unicycle.md
       - Decentralised runtime: runtime.md

@@ -506,7 +506,7 @@ def load(path: str | Path) -> SimulationResult:
         raise io.ResultFileError(f"{path}: the result has no {', '.join(missing)} table(s)")
     cls = result_class(kind)
     T = io.require_positive(doc, "T", meta_file)
-    meta = dict(doc["meta"])
+    meta = _renamed_keys(dict(doc["meta"]))
     meta.pop("T")
     fields: dict[str, Any] = {name: arrays.pop(name, None) for name in _FIELDS}
     try:
@@ -520,6 +520,18 @@ def load(path: str | Path) -> SimulationResult:
     _check_fit(fields, agent_states, agent_inputs, Path(path))
     return cls(**fields, T=T, meta=meta, extras=extras, kind=kind, agent_states=agent_states,
                agent_inputs=agent_inputs)  # fmt: skip
+
+
+def _renamed_keys(meta: dict[str, Any]) -> dict[str, Any]:
+    """Metadata saved under names since renamed, readable under the new names too (the old ones are kept).
+
+    ``meta["strategy"]["fleet"]`` (the controller's team step of the Batched strategy, before dmpc kept
+    "fleet" for the runtime's processes) is also ``meta["strategy"]["team_step"]``.
+    """
+    strategy = meta.get("strategy")
+    if isinstance(strategy, dict) and "fleet" in strategy and "team_step" not in strategy:
+        meta["strategy"] = {**strategy, "team_step": strategy["fleet"]}
+    return meta
 
 
 def _check_fit(fields: Mapping[str, Any], states: Sequence[np.ndarray] | None, inputs: Sequence[np.ndarray] | None,

@@ -6,13 +6,14 @@ every agent solve its own problem with its own workspace, which is what each
 process of the runtime does.  :class:`Batched` solves the problems of many agents
 sharing one :class:`~dmpc.controllers.mpc.CondensedMPC` in one
 :class:`solvers.BatchedQP` call, or of many unicycles sharing one RTI
-:class:`~dmpc.controllers.nmpc.UnicycleNMPC` in one fleet RTI step
-(:mod:`dmpc.controllers.nmpc.fleet`): the same decisions, computed as array
-operations over the fleet.
+:class:`~dmpc.controllers.nmpc.UnicycleNMPC` in one team RTI step
+(:mod:`dmpc.controllers.nmpc.team_rti`): the same decisions, computed as array
+operations over the agents.
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from typing import Any, Protocol, runtime_checkable
 
@@ -61,20 +62,20 @@ class PerAgent:
 class Batched:
     """Agents sharing one controller solve their problems in one batched call.
 
-    Two fleets are served:
+    Two kinds of team are served:
 
     * one shared :class:`~dmpc.controllers.mpc.CondensedMPC`: the per-step
-      vectors ``q``, ``l``, ``u`` of the whole fleet are built as array
+      vectors ``q``, ``l``, ``u`` of the whole team are built as array
       operations (:meth:`~dmpc.controllers.mpc.CondensedMPC.batch_vectors`)
       and solved by :class:`solvers.BatchedQP` (exact, infeasible members
       flagged individually);
     * one shared :class:`~dmpc.controllers.nmpc.UnicycleNMPC` with
-      ``method="rti"`` (no avoidance constraints): the fleet RTI step of
-      :class:`~dmpc.controllers.nmpc.fleet.FleetRTI` (all linearisations in one
+      ``method="rti"`` (no avoidance constraints): the team RTI step of
+      :class:`~dmpc.controllers.nmpc.team_rti.TeamRTI` (all linearisations in one
       CasADi call, the condensed QPs built over the agent axis and solved in
-      one call of the fleet kernel), the per-agent RTI decisions up to rounding.
+      one call of the batch kernel), the per-agent RTI decisions up to rounding.
 
-    A controller may also provide its own fleet step: a method
+    A controller may also provide its own team step: a method
     ``batch_decider()`` returning an object with ``decide(agents, inboxes) ->
     list[Decision]`` (and optionally ``describe()``).  In every case an agent
     whose member failed applies its own fallback.
@@ -83,7 +84,7 @@ class Batched:
     ----------
     **settings
         Keyword settings of :class:`solvers.BatchedQP` (``max_rounds``, ``primal_tol``,
-        ``daqp_settings``...), checked here; a fleet step of another kind refuses them.
+        ``daqp_settings``...), checked here; a team step of another kind refuses them.
     """
 
     def __init__(self, **settings: Any) -> None:
@@ -98,25 +99,25 @@ class Batched:
             raise ParameterTypeError(f"solver_settings of solver='batched': {exc}") from exc
         self._qp: Any = None
         self._mpc: Any = None
-        self._fleet: Any = None
+        self._team_step: Any = None
 
     def bind(self, agents: Sequence[Agent]) -> None:
-        """Require one shared controller with a fleet step; set it up once."""
+        """Require one shared controller with a team step; set it up once."""
         from solvers import BatchedQP
 
         from .controllers.mpc import CondensedMPC
 
-        self._fleet = self._mpc = self._qp = None
+        self._team_step = self._mpc = self._qp = None
         ctrls = {id(a.controller) for a in agents}
         ctrl = agents[0].controller if agents else None
         shared = len(ctrls) == 1
         if shared and ctrl is not None and not isinstance(ctrl, CondensedMPC):
-            fleet = self._fleet_step(ctrl)
-            if fleet is not None:
+            step = self._controller_step(ctrl)
+            if step is not None:
                 if self.settings:
                     raise ParameterError(f"solver='batched' with a {type(ctrl).__name__} takes no BatchedQP settings "
                                          f"(solver_settings), got {sorted(self.settings)}")  # fmt: skip
-                self._fleet = fleet
+                self._team_step = step
                 return
         if not shared or not isinstance(ctrl, CondensedMPC):
             raise ParameterError("solver='batched' (the Batched strategy) needs one CondensedMPC shared by all agents, "
@@ -126,8 +127,8 @@ class Batched:
 
     def decide(self, agents: Sequence[Agent], inboxes: Sequence[Inbox]) -> list[Decision]:
         """Solve every acting agent's problem in one call."""
-        if self._fleet is not None:
-            return list(self._fleet.decide(agents, inboxes))
+        if self._team_step is not None:
+            return list(self._team_step.decide(agents, inboxes))
         mpc = self._mpc
         refs = [mpc.reference(a, inbox) for a, inbox in zip(agents, inboxes)]
         n_agents = len(agents)
@@ -162,23 +163,35 @@ class Batched:
         return out
 
     @property
+    def team_step(self) -> Any:
+        """The controller's team step in use (e.g. :class:`~dmpc.controllers.nmpc.team_rti.TeamRTI`), or ``None``."""
+        return self._team_step
+
+    @property
     def fleet(self) -> Any:
-        """The controller's fleet step in use (e.g. a :class:`~dmpc.controllers.nmpc.fleet.FleetRTI`), else ``None``."""
-        return self._fleet
+        """Deprecated spelling of :attr:`team_step` (kept for one release, with a :class:`DeprecationWarning`)."""
+        warnings.warn("Batched.fleet is now Batched.team_step; the old name will be removed in a later release",
+                      DeprecationWarning, stacklevel=2)  # fmt: skip
+        return self._team_step
 
     @staticmethod
-    def _fleet_step(ctrl: Any) -> Any:
-        """Return the fleet step of a shared controller (its ``batch_decider()``), or ``None``."""
+    def _controller_step(ctrl: Any) -> Any:
+        """Return the team step of a shared controller (its ``batch_decider()``), or ``None``."""
         hook = getattr(ctrl, "batch_decider", None)
         return hook() if callable(hook) else None
 
     def describe(self) -> dict[str, Any]:
-        """JSON-able description (what ran: the batched QP solver, or the controller's fleet step)."""
-        if self._fleet is not None:
-            describe = getattr(self._fleet, "describe", None)
-            fleet = describe() if callable(describe) else {"type": type(self._fleet).__name__}
-            return {"type": "Batched", "solver": type(self._fleet).__module__ + "." + type(self._fleet).__name__,
-                    "fleet": fleet, "settings": {}}  # fmt: skip
+        """JSON-able description (what ran: the batched QP solver, or the controller's team step).
+
+        The controller's team step is described under ``"team_step"`` (results saved before this name, with
+        the key ``"fleet"``, load with both keys: :func:`dmpc.results.load`).
+        """
+        step = self._team_step
+        if step is not None:
+            describe = getattr(step, "describe", None)
+            desc = describe() if callable(describe) else {"type": type(step).__name__}
+            return {"type": "Batched", "solver": type(step).__module__ + "." + type(step).__name__,
+                    "team_step": desc, "settings": {}}  # fmt: skip
         out = {"type": "Batched", "solver": "solvers.BatchedQP", "settings": dict(self.settings)}
         if self._qp is not None:
             out["backend"] = self._qp.backend  # "kernel" (compiled, solvers.kernel) or "numpy"

@@ -34,7 +34,7 @@ pytest.importorskip("daqp")
 
 from dmpc import UnicycleNMPC
 from dmpc.controllers.nmpc.controller import BOUND_TOL, NMPCSolution
-from dmpc.controllers.nmpc.fleet import FleetRTI
+from dmpc.controllers.nmpc.team_rti import TeamRTI
 
 pytestmark = pytest.mark.nmpc
 
@@ -231,7 +231,7 @@ def test_warm_closed_loops_every_success_is_checked(problem) -> None:
 def test_the_fleet_obeys_the_same_rule_and_equals_the_per_agent_mode(seed: int, rate: bool) -> None:
     kw = dict(Hp=6, method="rti", **(dict(dv_bounds=0.1, domega_bounds=0.4) if rate else {}))
     c = _ctrl(**kw)
-    fl = FleetRTI(c)
+    fl = TeamRTI(c)
     rng = np.random.default_rng(seed)
     N = 4
     x = np.array([_pose(rng) for _ in range(N)])
@@ -297,7 +297,7 @@ def test_malformed_warm_starts_and_solutions_are_clean_errors() -> None:
     with pytest.raises(ParameterError, match="Hp must be at most 500"):
         UnicycleNMPC(Hp=10**7)
     with pytest.raises(ParameterTypeError, match=r"warm_start\[1\] must be an NMPCSolution"):
-        FleetRTI(c).solve(np.zeros((2, 3)), np.zeros((2, 5, 3)), warm_start=[None, "abc"])
+        TeamRTI(c).solve(np.zeros((2, 3)), np.zeros((2, 5, 3)), warm_start=[None, "abc"])
 
 
 def test_a_non_finite_warm_start_is_never_handed_to_ipopt() -> None:

@@ -41,11 +41,11 @@ from ...errors import DimensionError, ParameterError, ParameterTypeError
 from ...plants.kinematics import OMEGA_MAX, V_HARDWARE_MAX, V_SAFE, casadi_rk4, rk4_step, rollout
 from ...validation import as_array, as_bounds, positive_float, positive_int
 from . import team
-from .fleet import FleetRTI
 from .objective import avoidance_residuals, objective, parameter_offsets, parameter_symbols
 from .options import check_solver_options, dmpc_options
 from .solution import NMPCInfo, NMPCSolution
 from .team import NMPCWorkspace
+from .team_rti import TeamRTI
 
 __all__ = ["NMPCInfo", "NMPCSettings", "NMPCSolution", "UnicycleNMPC"]
 
@@ -446,15 +446,15 @@ class UnicycleNMPC:
         return self.settings.describe()
 
     def batch_decider(self) -> Any:
-        """Return the fleet step of agents sharing this controller (:class:`~dmpc.strategies.Batched`).
+        """Return the team step of agents sharing this controller (:class:`~dmpc.strategies.Batched`).
 
-        The RTI mode has one (:class:`~dmpc.controllers.nmpc.fleet.FleetRTI`, which raises
+        The RTI mode has one (:class:`~dmpc.controllers.nmpc.team_rti.TeamRTI`, which raises
         :class:`~dmpc.errors.ParameterError` naming ``collision_radius`` with avoidance constraints); the
         IPOPT mode has none (``None``).
         """
         if self.settings.method != "rti":
             return None
-        return FleetRTI(self)
+        return TeamRTI(self)
 
     # ------------------------------------------------------------------ the Controller contract
     kind = "unicycle-nmpc"

@@ -1,7 +1,7 @@
 """What one NMPC solve returns: the primal-dual point and the checked outcome.
 
-Their own module, so that the single-agent controller (:mod:`.controller`) and the fleet step
-(:mod:`.fleet`) both build them without importing each other.
+Their own module, so that the single-agent controller (:mod:`.controller`) and the team RTI step
+(:mod:`.team_rti`) both build them without importing each other.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """When an RTI solve may say "solved", and how it gets there: the globalised Gauss-Newton iteration.
 
 One driver (:func:`iterate`) serves the per-agent RTI (:class:`~dmpc.controllers.nmpc.rti.RTISolver`,
-one member) and the fleet RTI (:class:`~dmpc.controllers.nmpc.fleet.FleetRTI`, many members in one
+one member) and the team RTI (:class:`~dmpc.controllers.nmpc.team_rti.TeamRTI`, many members in one
 call): the same acceptance rules, so both give the same answers.
 
 Each iteration solves the Gauss-Newton QP of every member still iterating, linearised at its point

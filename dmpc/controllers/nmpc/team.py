@@ -89,7 +89,7 @@ class NMPCWorkspace:
 class PlanBatch:
     """Plans of one step of a team whose predicted states are rolled out together, on first use.
 
-    The team step (:class:`~dmpc.controllers.nmpc.fleet.FleetRTI`) makes its agents' plans members of one
+    The team RTI step (:class:`~dmpc.controllers.nmpc.team_rti.TeamRTI`) makes its agents' plans members of one
     batch; the first plan whose :attr:`NMPCPlan.states` is read rolls out every member still without
     states in one call of :func:`~dmpc.plants.kinematics.rollouts` (the arithmetic of the per-plan
     rollout, on arrays over the members).  A member's shifted plan joins the batch's successor, so the

@@ -1,4 +1,4 @@
-"""Tests of the fleet RTI step (:mod:`dmpc.controllers.nmpc.fleet`) and its use by the Batched strategy.
+"""Tests of the team RTI step (:mod:`dmpc.controllers.nmpc.team_rti`) and its use by the Batched strategy.
 
 Reference: the per-agent real-time iteration, ``UnicycleNMPC(method="rti").solve`` called for each
 agent alone (one DAQP call per Gauss-Newton step), and the per-agent team loop (``dmpc.simulate``
@@ -18,10 +18,10 @@ pytest.importorskip("casadi")
 pytest.importorskip("daqp")
 
 from dmpc import UnicycleNMPC
-from dmpc.controllers.nmpc import fleet as fleet_mod
+from dmpc.controllers.nmpc import team_rti as team_rti_mod
 from dmpc.controllers.nmpc.controller import NMPCSolution
-from dmpc.controllers.nmpc.fleet import FleetRTI
 from dmpc.controllers.nmpc.team import input_reference
+from dmpc.controllers.nmpc.team_rti import TeamRTI
 from dmpc.scenarios.nmpc_unicycle import line_circle_pose
 
 pytestmark = pytest.mark.filterwarnings("ignore::dmpc.errors.NoSpanningTreeWarning")
@@ -53,11 +53,11 @@ def _per_agent(c: UnicycleNMPC, x, ref, up, ur, warm=None, own=None, cw=None) ->
     return out
 
 
-# ----------------------------------------------------------------------------- one fleet call
+# ----------------------------------------------------------------------------- one team call
 @pytest.mark.parametrize("shooting", ["multiple", "single"])
-def test_one_fleet_step_equals_the_per_agent_rti(shooting: str) -> None:
+def test_one_team_step_equals_the_per_agent_rti(shooting: str) -> None:
     c = UnicycleNMPC(Hp=12, shooting=shooting, **KW)
-    fl = FleetRTI(c)
+    fl = TeamRTI(c)
     p = _problems(c, 5, seed=3)
     # Cold start: every agent iterates to convergence (its own number of Gauss-Newton steps).
     cold = fl.solve(p["x"], p["ref"], p["up"], p["ur"])
@@ -93,8 +93,8 @@ def test_one_fleet_step_equals_the_per_agent_rti(shooting: str) -> None:
 def test_the_daqp_loop_kernel_gives_the_same_step() -> None:
     c = UnicycleNMPC(Hp=10, **KW)
     p = _problems(c, 4, seed=8)
-    a = FleetRTI(c).solve(p["x"], p["ref"], p["up"], p["ur"])
-    loop = FleetRTI(c, kernel="daqp-loop")
+    a = TeamRTI(c).solve(p["x"], p["ref"], p["up"], p["ur"])
+    loop = TeamRTI(c, kernel="daqp-loop")
     assert loop.describe()["kernel"].startswith("daqp loop")
     b = loop.solve(p["x"], p["ref"], p["up"], p["ur"])
     assert a.success.all() and b.success.all()
@@ -103,7 +103,7 @@ def test_the_daqp_loop_kernel_gives_the_same_step() -> None:
 
 def test_nonfinite_and_infeasible_members_fail_alone() -> None:
     c = UnicycleNMPC(Hp=8, **KW)
-    fl = FleetRTI(c)
+    fl = TeamRTI(c)
     p = _problems(c, 5, seed=11)
     sols = [info.solution for _, info in _per_agent(c, p["x"], p["ref"], p["up"], p["ur"])]
     warm = [c.shift(s, p["x"][i]) for i, s in enumerate(sols)]
@@ -124,7 +124,7 @@ def test_nonfinite_and_infeasible_members_fail_alone() -> None:
     assert np.isnan(got.cost[[1, 3]]).all() and np.isfinite(got.cost[[0, 2, 4]]).all()
     # Without the fallback, the iteration's own statuses.
     c0 = UnicycleNMPC(Hp=8, solver_options={"dmpc.fallback": "none"}, **KW)
-    got0 = FleetRTI(c0).solve(x, p["ref"], up, p["ur"], warm)
+    got0 = TeamRTI(c0).solve(x, p["ref"], up, p["ur"], warm)
     assert got0.status[1:4] == ["rti_nonfinite", "rti_nonfinite", "rti_qp_infeasible"]
     assert got0.success.tolist() == [True, False, False, False, True]
     for i in (0, 4):
@@ -134,7 +134,7 @@ def test_nonfinite_and_infeasible_members_fail_alone() -> None:
 
 def test_a_kernel_that_throws_fails_the_members_not_the_call(monkeypatch) -> None:
     c = UnicycleNMPC(Hp=6, **KW)
-    fl = FleetRTI(c)
+    fl = TeamRTI(c)
 
     def broken(*args, **kwargs):
         raise RuntimeError("kernel crashed")
@@ -145,7 +145,7 @@ def test_a_kernel_that_throws_fails_the_members_not_the_call(monkeypatch) -> Non
     # Every member falls back to IPOPT (and says so); without the fallback, every member fails.
     assert got.success.all() and set(got.status) == {"rti_fallback_ipopt"}
     assert {d["rti_status"] for d in got.details} == {"rti_qp_failed"}
-    fl0 = FleetRTI(UnicycleNMPC(Hp=6, solver_options={"dmpc.fallback": "none"}, **KW))
+    fl0 = TeamRTI(UnicycleNMPC(Hp=6, solver_options={"dmpc.fallback": "none"}, **KW))
     monkeypatch.setattr(fl0, "solve_batch", broken)
     got = fl0.solve(p["x"], p["ref"], p["up"], p["ur"])
     assert not got.success.any() and set(got.status) == {"rti_qp_failed"}
@@ -153,15 +153,15 @@ def test_a_kernel_that_throws_fails_the_members_not_the_call(monkeypatch) -> Non
 
 def test_avoidance_and_other_controllers_are_refused_by_name() -> None:
     with pytest.raises(ParameterError, match="collision_radius"):
-        FleetRTI(UnicycleNMPC(Hp=6, collision_radius=0.3, **KW))
+        TeamRTI(UnicycleNMPC(Hp=6, collision_radius=0.3, **KW))
     with pytest.raises(ParameterError, match="method='rti'"):
-        FleetRTI(UnicycleNMPC(Hp=6))
+        TeamRTI(UnicycleNMPC(Hp=6))
     with pytest.raises(ParameterError, match="kernel"):
-        FleetRTI(UnicycleNMPC(Hp=6, **KW), kernel="osqp")
+        TeamRTI(UnicycleNMPC(Hp=6, **KW), kernel="osqp")
     x0 = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     with pytest.raises(ParameterError, match="collision_radius"):
         dmpc.simulate(UnicycleNMPC(Hp=6, collision_radius=0.3, **KW), graphs.ring(2), x0, 2, solver="batched")
-    with pytest.raises(ParameterError, match="needs one CondensedMPC"):  # IPOPT: no fleet step
+    with pytest.raises(ParameterError, match="needs one CondensedMPC"):  # IPOPT: no team step
         dmpc.simulate(UnicycleNMPC(Hp=6), graphs.ring(2), x0, 2, solver="batched")
     with pytest.raises(ParameterError, match="takes no BatchedQP settings"):
         dmpc.simulate(UnicycleNMPC(Hp=6, **KW), graphs.ring(2), x0, 2, solver="batched",
@@ -196,15 +196,16 @@ def _bounds_hold(run: dmpc.SimulationResult) -> None:
 
 @pytest.mark.slow
 def test_batched_team_equals_the_per_agent_rti_team() -> None:
-    per, fleet = _team(None, 40), _team("batched", 40)
-    assert not per.fallback.any() and not fleet.fallback.any()
-    assert np.abs(np.asarray(fleet.x) - np.asarray(per.x)).max() < TOL
-    assert np.abs(np.asarray(fleet.u) - np.asarray(per.u)).max() < TOL
-    _bounds_hold(fleet)
-    assert np.abs(np.diff(np.asarray(fleet.u)[..., 0], axis=0)).max() == pytest.approx(0.1, abs=1e-8)  # rate active
-    desc = fleet.meta["strategy"]
-    assert desc["type"] == "Batched" and desc["solver"].endswith("FleetRTI")
-    assert desc["fleet"]["type"] == "FleetRTI" and "kernel" in desc["fleet"]
+    per, team = _team(None, 40), _team("batched", 40)
+    assert not per.fallback.any() and not team.fallback.any()
+    assert np.abs(np.asarray(team.x) - np.asarray(per.x)).max() < TOL
+    assert np.abs(np.asarray(team.u) - np.asarray(per.u)).max() < TOL
+    _bounds_hold(team)
+    assert np.abs(np.diff(np.asarray(team.u)[..., 0], axis=0)).max() == pytest.approx(0.1, abs=1e-8)  # rate active
+    desc = team.meta["strategy"]
+    assert desc["type"] == "Batched" and desc["solver"].endswith("TeamRTI")
+    assert desc["team_step"]["type"] == "TeamRTI" and "kernel" in desc["team_step"]
+    assert "fleet" not in desc  # "fleet" names the runtime's processes alone
     assert per.meta["strategy"]["type"] == "PerAgent"
 
 
@@ -215,31 +216,31 @@ def test_a_failed_member_falls_back_alone_in_the_team() -> None:
     # reference is its own path).
     u0 = np.zeros((N_TEAM, 2))
     u0[2] = [1.2, 0.0]
-    per, fleet = _team(None, 15, u0=u0, alone=True), _team("batched", 15, u0=u0, alone=True)
-    fb = np.asarray(fleet.fallback)
+    per, team = _team(None, 15, u0=u0, alone=True), _team("batched", 15, u0=u0, alone=True)
+    fb = np.asarray(team.fallback)
     assert fb[0].tolist() == [False, False, True, False, False] and not fb[1:].any()
     assert np.array_equal(fb, np.asarray(per.fallback))
-    assert np.abs(np.asarray(fleet.u) - np.asarray(per.u)).max() < TOL
-    assert np.abs(np.asarray(fleet.x) - np.asarray(per.x)).max() < TOL
-    assert np.asarray(fleet.u)[0, 2, 0] == pytest.approx(0.8)  # the fallback: 1.2 - 0.1, clipped to v_max
+    assert np.abs(np.asarray(team.u) - np.asarray(per.u)).max() < TOL
+    assert np.abs(np.asarray(team.x) - np.asarray(per.x)).max() < TOL
+    assert np.asarray(team.u)[0, 2, 0] == pytest.approx(0.8)  # the fallback: 1.2 - 0.1, clipped to v_max
 
 
-def test_fleet_step_reports_its_split() -> None:
+def test_team_step_reports_its_split() -> None:
     c = UnicycleNMPC(Hp=8, **KW)
-    fl = FleetRTI(c)
+    fl = TeamRTI(c)
     p = _problems(c, 3, seed=1)
     got = fl.solve(p["x"], p["ref"], p["up"], p["ur"])
     t = got.timing
     assert t["sweeps"] == got.steps.max()
     assert 0 < t["lin"] and 0 < t["build"] and 0 < t["kernel"]
     assert t["lin"] + t["build"] + t["kernel"] <= t["total"] + 1e-9
-    with pytest.raises(fleet_mod.ParameterError, match="parallel"):
-        FleetRTI(c, parallel="gpu")
+    with pytest.raises(team_rti_mod.ParameterError, match="parallel"):
+        TeamRTI(c, parallel="gpu")
 
 
 def test_wrong_shapes_are_refused_by_name() -> None:
     c = UnicycleNMPC(Hp=6, **KW)
-    fl = FleetRTI(c)
+    fl = TeamRTI(c)
     p = _problems(c, 3, seed=4)
     with pytest.raises(DimensionError, match="reference"):
         fl.solve(p["x"], p["ref"][:, :5], p["up"])
@@ -262,8 +263,8 @@ def _message(agent: int, kind: str, state, plan=None, output=None, output_plan=N
                                     output_plan=output_plan)  # fmt: skip
 
 
-def test_fleet_references_equal_each_agents_own_reference() -> None:
-    """``FleetRTI._references`` against ``team.reference`` per agent, over every kind of message an inbox holds."""
+def test_team_references_equal_each_agents_own_reference() -> None:
+    """``TeamRTI._references`` against ``team.reference`` per agent, over every kind of message an inbox holds."""
     from dmpc.agent import Agent
     from dmpc.controllers.contract import Inbox
     from dmpc.controllers.nmpc.team import NMPCPlan, reference
@@ -279,7 +280,7 @@ def test_fleet_references_equal_each_agents_own_reference() -> None:
         return np.column_stack([rng.uniform(-3, 3, (n, 2)), np.cumsum(rng.uniform(0.5, 1.5, n)) + 2.5])
 
     msgs = {
-        0: _message(0, "unicycle-nmpc", poses(1)[0], poses(Hp)),  # a fleet member's broadcast
+        0: _message(0, "unicycle-nmpc", poses(1)[0], poses(Hp)),  # a team member's broadcast
         1: _message(1, "unicycle-nmpc", poses(1)[0], poses(Hp)),
         2: _message(2, "unicycle-nmpc", poses(1)[0], poses(Hp + 3)),  # another horizon: truncated
         3: _message(3, "unicycle-nmpc", poses(1)[0], poses(2)),  # shorter: the last pose held
@@ -314,7 +315,7 @@ def test_fleet_references_equal_each_agents_own_reference() -> None:
         a.plan = None if i in (3, 6) else NMPCPlan(c, a.x, rng.uniform(-0.5, 0.5, (Hp, 2)))
         agents.append(a)
         inboxes.append(Inbox(3, 0.3, {j: (w, msgs[j]) for j, w in nb.items()}, leader))
-    fl = FleetRTI(c)
+    fl = TeamRTI(c)
     got = fl._references(agents, inboxes, np.array([a.x for a in agents]))
     for i, (a, inbox) in enumerate(zip(agents, inboxes)):
         want = reference(c, a, inbox).poses
@@ -421,7 +422,7 @@ def test_the_line_circle_leader_interpolates_its_grid() -> None:
     assert np.isnan(pose(float("nan"))).all()
 
 
-def test_one_fleet_step_with_coupled_weights_equals_the_per_agent_rti() -> None:
+def test_one_team_step_with_coupled_weights_equals_the_per_agent_rti() -> None:
     # A stage weight with off-diagonal terms (the block products of the condensing, not the diagonal shortcut).
     Q = np.array([[10.0, 2.0, 0.5], [2.0, 8.0, -1.0], [0.5, -1.0, 1.0]])
     c = UnicycleNMPC(Hp=8, Q=Q, Qf=2.0 * Q, **KW)
@@ -430,8 +431,69 @@ def test_one_fleet_step_with_coupled_weights_equals_the_per_agent_rti() -> None:
     rng = np.random.default_rng(3)
     own = rng.uniform(-2, 2, (4, c.Hp, 2))
     cw = np.array([0.0, 5.0, 1.0, 0.0])
-    got = FleetRTI(c).solve(p["x"], p["ref"], p["up"], p["ur"], None, own, cw)
+    got = TeamRTI(c).solve(p["x"], p["ref"], p["up"], p["ur"], None, own, cw)
     for i, (U, info) in enumerate(_per_agent(c, p["x"], p["ref"], p["up"], p["ur"], None, own, cw)):
         assert got.success[i] and info.success and got.status[i] == info.status
         assert np.abs(got.U[i] - U).max() < TOL
         assert got.cost[i] == pytest.approx(info.cost, rel=1e-10)
+
+
+# ----------------------------------------------------------------------------- the names before "fleet" meant processes
+def test_the_old_fleet_names_warn_and_still_work() -> None:
+    import importlib
+    import sys
+
+    from dmpc.controllers.nmpc import team_rti
+
+    sys.modules.pop("dmpc.controllers.nmpc.fleet", None)  # the module warns when it is imported
+    with pytest.warns(DeprecationWarning, match=r"dmpc\.controllers\.nmpc\.team_rti.*FleetRTI is now TeamRTI"):
+        old = importlib.import_module("dmpc.controllers.nmpc.fleet")
+    with pytest.warns(DeprecationWarning, match=r"fleet\.FleetRTI is now dmpc\.controllers\.nmpc\.team_rti\.TeamRTI"):
+        FleetRTI = old.FleetRTI
+    with pytest.warns(DeprecationWarning, match=r"FleetStep is now .*TeamRTIStep"):
+        assert old.FleetStep is team_rti.TeamRTIStep
+    assert FleetRTI is TeamRTI and old.TeamRTI is TeamRTI and old.kernel_solver is team_rti.kernel_solver
+    with pytest.raises(AttributeError):
+        old.NoSuchName  # noqa: B018
+    # The old class still runs the step: the per-agent RTI to rounding.
+    c = UnicycleNMPC(Hp=6, **KW)
+    p = _problems(c, 2, seed=6)
+    got = FleetRTI(c).solve(p["x"], p["ref"], p["up"], p["ur"])
+    for i, (U, info) in enumerate(_per_agent(c, p["x"], p["ref"], p["up"], p["ur"])):
+        assert got.status[i] == info.status and np.abs(got.U[i] - U).max() < TOL
+
+
+def test_the_batched_strategy_names_its_team_step_and_warns_on_the_old_name() -> None:
+    from dmpc.strategies import Batched
+
+    x0 = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    c = UnicycleNMPC(Hp=6, **KW)
+    strategy = Batched()
+    run = dmpc.simulate(c, graphs.ring(2), x0, 2, strategy=strategy)
+    assert isinstance(strategy.team_step, TeamRTI)
+    with pytest.warns(DeprecationWarning, match=r"Batched\.fleet is now Batched\.team_step"):
+        assert strategy.fleet is strategy.team_step
+    assert run.meta["strategy"]["team_step"]["type"] == "TeamRTI"
+    assert Batched().team_step is None  # not bound: no team step yet
+
+
+def test_a_result_saved_with_the_old_fleet_key_loads(tmp_path) -> None:
+    """A result whose ``meta["strategy"]`` holds the team step under ``"fleet"`` (saved before the rename)."""
+    import dataclasses
+    import json
+
+    x0 = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    run = dmpc.simulate(UnicycleNMPC(Hp=6, **KW), graphs.ring(2), x0, 3, dmpc.TeamOptions(solver="batched"))
+    strategy = run.meta["strategy"]
+    old = {k: v for k, v in strategy.items() if k != "team_step"}
+    old["fleet"] = {**strategy["team_step"], "type": "FleetRTI"}  # what the old code wrote
+    dataclasses.replace(run, meta={**run.meta, "strategy": old}).save(tmp_path / "old")
+    saved = json.loads((tmp_path / "old" / "meta.json").read_text())
+    assert "team_step" not in saved["meta"]["strategy"] and saved["meta"]["strategy"]["fleet"]["type"] == "FleetRTI"
+    back = dmpc.load(tmp_path / "old")
+    assert back.meta["strategy"]["fleet"] == old["fleet"]  # the old key is kept, for the scripts that read it
+    assert back.meta["strategy"]["team_step"] == old["fleet"]  # and read under the new one
+    assert np.array_equal(np.asarray(back.x), np.asarray(run.x))
+    # a result saved with the new key loads as it was saved
+    run.save(tmp_path / "new")
+    assert dmpc.load(tmp_path / "new").meta["strategy"] == json.loads(json.dumps(strategy))

@@ -1,0 +1,828 @@
+"""Team real-time iteration: the RTI steps of many unicycles sharing one controller, in one call per step.
+
+:class:`TeamRTI` runs, for ``N`` agents sharing one
+:class:`~dmpc.controllers.nmpc.UnicycleNMPC` with ``method="rti"``, the
+Gauss-Newton step of :mod:`~dmpc.controllers.nmpc.rti` for all of them at
+once:
+
+1. **linearisation**: the per-agent function of the RTI mode
+   (:class:`~dmpc.controllers.nmpc.rti.RTISolver`'s: the RK4 stage Jacobians
+   mapped over the ``Hp`` stages plus the condensing recursion, giving the
+   condensed prediction ``G`` (3 Hp, 2 Hp + 1) of each agent; compiled when a
+   C compiler is found, interpreted otherwise) is mapped once more over the
+   agents (``Function.map(N, "serial")``) and called once through CasADi's
+   buffer interface;
+2. **QP building**: the condensed Hessians ``2 (G' W G + W_u)`` (N, 2 Hp, 2 Hp),
+   gradients (N, 2 Hp) and bounds (N, m) of all agents as batched numpy
+   products over the agent axis (no Python loop per agent);
+3. **solve**: the N QPs in one call of the batch kernel
+   ``solvers.kernel.solve_batch`` (the input boxes and the rate rows form one
+   constraint matrix shared by the team), warm-started from each agent's
+   previous working set, shifted by one stage.
+
+In the team loop (:meth:`TeamRTI.decide`) the references, shifts and feedforward of the agents
+are computed for the team too (each distinct message read once, sums over the edges).
+
+Every agent's result is the one ``UnicycleNMPC.solve`` (RTI) computes for that
+agent alone, up to rounding (the QPs are strictly convex, so their solutions are
+unique): the same iteration (:func:`~dmpc.controllers.nmpc.sqp.iterate`, for the
+agents still iterating only), the same status rule (step norm and dynamics defect
+within the tolerances, the plan's states and cost those of its rollout, evaluated
+by the same true-cost function mapped over the agents) and the same fallback: a
+member the iteration does not solve is solved by the controller's IPOPT from its
+best iterate, and says so (``"rti_fallback_ipopt"``).
+
+Avoidance constraints (``collision_radius``) are not supported by the team step
+(:class:`~dmpc.errors.ParameterError`): they need per-agent constraint matrices
+padded to the neighbour slots and the restarts of the team mode.
+
+A member whose data are not finite (pose, reference, previous input) is
+reported failed (``"rti_nonfinite"``) and left out of the solver call; a member
+whose warm start is not finite or whose QP fails goes to the fallback like one
+that does not converge (``"rti_qp_<status>"`` / ``"rti_nonfinite"`` with
+``dmpc.fallback = "none"``); the others are unaffected.  In the team loop
+(:class:`~dmpc.strategies.Batched`) each failed member applies its own fallback.
+
+Formerly ``dmpc.controllers.nmpc.fleet.FleetRTI`` and ``FleetStep`` (in dmpc, "fleet" names the team run
+as separate processes, :mod:`dmpc.runtime`, alone); the old names keep working for one release, with a
+:class:`DeprecationWarning`.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from collections.abc import Hashable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ...errors import DimensionError, ParameterError, ParameterTypeError
+from ...plants.kinematics import rk4_step
+from ...validation import as_array
+from ..contract import StepInfo
+from .rti import RTISolver
+from .solution import NMPCInfo, NMPCSolution
+from .sqp import Linearised, iterate
+from .team import POSE_KINDS, NMPCPlan, NMPCReference, PlanBatch, _poses, _positions
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ...agent import Agent, Decision
+    from ..contract import Inbox
+    from .controller import UnicycleNMPC
+
+__all__ = ["TeamRTI", "TeamRTIStep", "kernel_solver"]
+
+#: Kernel statuses -> statuses of the RTI mode (``"rti_qp_<status>"``).
+_SOLVED = "solved"
+
+
+class _TeamProblem:
+    """The team's members as :func:`~dmpc.controllers.nmpc.sqp.iterate` sees them (batch index -> member)."""
+
+    def __init__(self, team, members, x, up, fu0, b, Wc, ref, ur, own, cw, P, working, timing) -> None:  # type: ignore[no-untyped-def]
+        self.team, self.members = team, members
+        self.x, self.up, self.fu0, self.b, self.Wc = x, up, fu0, b, Wc
+        self.ref, self.ur, self.own, self.cw, self.P = ref, ur, own, cw, P
+        self.working, self.timing = working, timing
+
+    def step(self, idx: np.ndarray, X: np.ndarray, U: np.ndarray, S: np.ndarray) -> Linearised:
+        fl, rows = self.team, self.members[idx]
+        ok, status, Xl, Un, norm, its = fl._step(rows, self.x, self.up, self.fu0, self.b, self.Wc, X, U,
+                                                 self.working, self.timing)  # fmt: skip
+        model = np.full(idx.size, np.nan)
+        if ok.any():
+            r = rows[ok]
+            model[ok] = fl._cost(Xl[ok], Un[ok], self.ref[r], self.ur[r], self.up[r], self.own[r], self.cw[r])
+        return Linearised(ok, status, Xl, Un, norm, model, its)
+
+    def evaluate(self, idx: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t0 = time.perf_counter()
+        rows = self.members[idx]
+        Xr, J = self.team._evaluate(self.P[rows], U)
+        X = np.concatenate([self.x[rows][:, None, :], Xr], axis=1)
+        self.timing["eval"] += time.perf_counter() - t0
+        return X, J, np.zeros((idx.size, self.team.Hp, 0))
+
+    def feasible(self, idx: np.ndarray, U: np.ndarray) -> np.ndarray:
+        return self.team.rti.feasible(U, self.up[self.members[idx]])
+
+
+def kernel_solver(kernel: str = "auto") -> tuple[Any, str]:
+    """Return ``(solve, name)``: :func:`solvers.kernel.solve_batch` on the compiled kernel, or on its DAQP loop.
+
+    ``kernel="auto"``: the compiled kernel when numba is available, the DAQP loop otherwise;
+    ``"daqp-loop"``: the loop (one ``daqp.solve`` per agent).
+    """
+    from solvers.kernel import AVAILABLE, solve_batch
+
+    if kernel not in ("auto", "daqp-loop"):
+        raise ParameterError(f"kernel must be 'auto' or 'daqp-loop', got {kernel!r}")
+    if kernel == "daqp-loop" or not AVAILABLE:
+        return functools.partial(solve_batch, engine="daqp-loop"), "daqp loop (one daqp.solve per agent)"
+    return functools.partial(solve_batch, engine="numba"), "solvers.kernel.solve_batch"
+
+
+@dataclass(frozen=True)
+class TeamRTIStep:
+    """Outcome of one :meth:`TeamRTI.solve` for N agents.
+
+    Attributes
+    ----------
+    X : numpy.ndarray, shape (N, Hp+1, 3)
+        New state iterates (the linearisation point for failed members).
+    U : numpy.ndarray, shape (N, Hp, 2)
+        New inputs (the linearisation point for failed members).
+    status : list of str
+        Per agent, the status of the per-agent mode: ``"rti_solved"``, ``"rti_fallback_ipopt"``,
+        ``"rti_fallback_ipopt_failed"``, or (fallback ``"none"``, or data not finite) ``"rti_max_iter"``,
+        ``"rti_line_search_failed"``, ``"rti_qp_<kernel status>"``, ``"rti_nonfinite"``.
+    success : numpy.ndarray of bool, shape (N,)
+    steps : numpy.ndarray of int, shape (N,)
+        Gauss-Newton steps taken (1 when warm-started).
+    qp_iterations : numpy.ndarray of int, shape (N,)
+        Kernel iterations, summed over the steps.
+    step_norm : numpy.ndarray, shape (N,)
+        Inf-norm of each agent's last input step (NaN when failed).
+    cost : numpy.ndarray, shape (N,)
+        True cost of each plan (the NLP cost of the rollout of its inputs; NaN when failed).
+    timing : dict of str to float
+        Wall seconds of the whole call: ``lin`` (argument filling + the one CasADi call, per
+        Gauss-Newton step, summed), ``build`` (batched QP assembly and the update of the iterates),
+        ``kernel`` (the kernel calls), ``eval`` (rollouts and true costs of the iterates),
+        ``fallback`` (IPOPT solves of members the iteration did not solve), ``total``; and ``sweeps``
+        (Gauss-Newton sweeps over the team).
+    details : list of dict
+        Per member, what ``NMPCInfo.details`` of the per-agent mode holds: ``step_norm``,
+        ``first_step_norm``, ``defect``, ``rti_status``, ``rti_steps``, ``fallback`` (and IPOPT's status,
+        iterations and time for a member that fell back).
+    infos : dict of int to NMPCInfo
+        The IPOPT results of the members that fell back (by index).
+    """
+
+    X: np.ndarray
+    U: np.ndarray
+    status: list[str]
+    success: np.ndarray
+    steps: np.ndarray
+    qp_iterations: np.ndarray
+    step_norm: np.ndarray
+    cost: np.ndarray
+    timing: dict[str, float]
+    details: list[dict[str, Any]] = field(default_factory=list)
+    infos: dict[int, Any] = field(default_factory=dict)
+
+
+class TeamRTI:
+    """The RTI step of N unicycles sharing one ``UnicycleNMPC(method="rti")``, in one call.
+
+    Parameters
+    ----------
+    controller : UnicycleNMPC
+        The shared controller (``method="rti"``, no ``collision_radius``).
+    compile : bool or "auto"
+        Code-generate and compile the per-agent linearisation function (``"auto"``: when a
+        C compiler is found; checked against the interpreted function once).
+    cache : pathlib.Path, optional
+        Cache directory of the compiled function (default :func:`~dmpc.controllers.nmpc.rti.cache_dir`).
+    parallel : {"serial", "thread"}
+        CasADi map evaluation over the agents (``"thread"`` uses CasADi's thread pool).
+    kernel : {"auto", "daqp-loop"}
+        QP solver of the team step: ``solvers.kernel.solve_batch`` (``"auto"``, when importable) or one
+        ``daqp.solve`` per agent (``"daqp-loop"``, the reference; also the fallback without the kernel).
+
+    Raises
+    ------
+    ParameterError
+        Not a ``UnicycleNMPC`` with ``method="rti"``, or avoidance constraints are enabled.
+    """
+
+    def __init__(
+        self, controller: UnicycleNMPC, compile: bool | str = "auto", cache: Path | None = None,
+        parallel: str = "serial", kernel: str = "auto",
+    ) -> None:  # fmt: skip
+
+        # the controller's kind, not its class: the controller module builds this step (``batch_decider``)
+        method = getattr(getattr(controller, "settings", None), "method", None)
+        if getattr(controller, "kind", None) != "unicycle-nmpc" or method != "rti":
+            raise ParameterError("TeamRTI needs a UnicycleNMPC with method='rti'")
+        if controller.M:
+            raise ParameterError(
+                "the team RTI step does not support avoidance constraints: build the UnicycleNMPC without "
+                "collision_radius, or run the team per agent (strategy='per-agent')"
+            )
+        if parallel not in ("serial", "thread"):
+            raise ParameterError(f"parallel must be 'serial' or 'thread', got {parallel!r}")
+        self.ctrl = controller
+        s = self.settings = controller.settings
+        self.Hp = s.Hp
+        self.nU = 2 * s.Hp
+        self.single = s.shooting == "single"
+        self.parallel = parallel
+        # The RTI machinery of one agent without avoidance slots (M = 0): its linearisation function
+        # (stage (Xb_k, Ub_k, Xb_{k+1}) mapped over the horizon plus the condensing recursion: lin (18, Hp),
+        # G (3 Hp, nU + 1)), compiled or interpreted, and the QP's constant matrices; mapped over the agents here.
+        self.rti = RTISolver(s, 0, compile=compile, cache=cache)
+        self.interpreted = self.rti.interpreted
+        self.agent_function = self.rti.linearize
+        self.compiled = self.rti.compiled
+        self._maps: dict[int, tuple[Any, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._evals: dict[int, tuple[Any, ...]] = {}
+        self.solve_batch, self.kernel = kernel_solver(kernel)
+        self._constants()
+        #: Working sets of the last kernel call per agent key (warm start of the next call, shifted).
+        self._working: dict[Hashable, np.ndarray] = {}
+        #: Timing of the last :meth:`decide` (s): ``prepare``, ``lin``, ``build``, ``kernel``, ``finish``, ``total``.
+        self.last_timing: dict[str, float] = {}
+
+    # ------------------------------------------------------------------ set-up
+    def _constants(self) -> None:
+        """Set the matrices that do not change: the RTI mode's (from :class:`RTISolver`) and the team's."""
+        s, Hp, nU, rti = self.settings, self.Hp, self.nU, self.rti
+        self.Wfull, self.D, self.Rt, self.St, self.Wu, self.cmask = rti.Wfull, rti.D, rti.Rt, rti.St, rti.Wu, rti.cmask
+        self.rate_rows, self.du_lo, self.du_hi, self.u_lo, self.u_hi = (rti.rate_rows, rti.du_lo, rti.du_hi, rti.u_lo,
+                                                                        rti.u_hi)  # fmt: skip
+        D = self.D
+        #: The constraint matrix shared by the team: input boxes (identity) then the rate rows, (m, nU).
+        self.A = np.vstack([np.eye(nU), D[self.rate_rows]])
+        self.m = self.A.shape[0]
+        # Row shift of a working set by one stage: rows of each block are stage-major.
+        per_stage_rate = int(np.count_nonzero(np.isfinite(s.du_lower) | np.isfinite(s.du_upper)))
+        idx = []
+        for start, per in ((0, 2), (nU, per_stage_rate)):
+            size = per * Hp
+            rows = np.arange(start, start + size)
+            if size:
+                rows = np.concatenate([rows[per:], rows[size - per :]])
+            idx.append(rows)
+        self._shift_rows = np.concatenate(idx).astype(int)
+
+    def _mapped(self, n: int) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray]:
+        """Return the linearisation mapped over at least ``n`` agents with its bound arrays (cached per size).
+
+        A size seen before is reused exactly; a smaller one (the agents still iterating a cold start) reuses
+        the smallest cached map that is large enough (the caller pads the extra rows), so a cold start
+        builds no new map per sweep.
+        """
+        got = self._maps.get(n)
+        if got is None:
+            larger = [k for k in self._maps if k > n]
+            if larger:
+                return self._maps[min(larger)]
+            Hp, nU = self.Hp, self.nU
+            fun = self.agent_function.map(n, self.parallel)
+            # numpy (a, b) in C order is the column-major (b, a) layout of CasADi.
+            inp = np.zeros((n, Hp, 8))
+            dx0 = np.zeros((n, 3))
+            lin = np.zeros((n, Hp, self.rti.n_out))  # the stage linearisations (not used: G holds them condensed)
+            Gt = np.zeros((n, nU + 1, 3 * Hp))  # G transposed per agent
+            buf, ev = fun.buffer()
+            buf.set_arg(0, memoryview(inp.reshape(-1)))
+            buf.set_arg(1, memoryview(dx0.reshape(-1)))
+            buf.set_res(0, memoryview(lin.reshape(-1)))
+            buf.set_res(1, memoryview(Gt.reshape(-1)))
+            got = ((buf, ev, lin), inp, dx0, Gt)
+            if len(self._maps) >= 8:  # many different team sizes: keep the cache small
+                self._maps.clear()
+            self._maps[n] = got
+        return got
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-able description: what the team step runs."""
+        return {"type": "TeamRTI", "linearisation": "casadi map over agents (" + self.parallel + ")",
+                "compiled": self.compiled, "kernel": self.kernel, "Hp": self.Hp,
+                "shooting": self.settings.shooting}  # fmt: skip
+
+    # ------------------------------------------------------------------ one team call
+    def solve(
+        self,
+        x: np.ndarray,
+        reference: np.ndarray,
+        u_prev: np.ndarray | None = None,
+        u_ref: np.ndarray | None = None,
+        warm_start: Sequence[NMPCSolution | None] | None = None,
+        own_plan: np.ndarray | None = None,
+        consistency: np.ndarray | float = 0.0,
+        keys: Sequence[Hashable] | None = None,
+    ) -> TeamRTIStep:
+        """Run the RTI step of N agents: what ``UnicycleNMPC.solve`` (RTI) returns for each, in one call.
+
+        Parameters
+        ----------
+        x : numpy.ndarray, shape (N, 3)
+            Measured poses.
+        reference : numpy.ndarray, shape (N, Hp, 3)
+            Reference poses of every agent.
+        u_prev : numpy.ndarray, shape (N, 2), optional
+            Previous inputs (zero by default).
+        u_ref : numpy.ndarray, shape (N, Hp, 2), optional
+            Input references (zero by default).
+        warm_start : sequence of N NMPCSolution or None, optional
+            Linearisation points (``None``: a cold start for that agent, iterated to convergence).
+        own_plan : numpy.ndarray, shape (N, Hp, 2), optional
+            Broadcast positions of the consistency term (used where ``consistency > 0``).
+        consistency : float or numpy.ndarray, shape (N,)
+            Consistency weights (0 disables the term for that agent).
+        keys : sequence of N hashables, optional
+            Agent identities: the kernel's working set of each is kept and, shifted by one stage,
+            warm-starts its next call (none kept without keys).
+
+        Returns
+        -------
+        TeamRTIStep
+        """
+        t_start = time.perf_counter()
+        Hp = self.Hp
+        # Shapes are checked; non-finite values are not refused here (those members fail alone, below).
+        x = as_array("x", x, (None, 3), finite=False)
+        N = x.shape[0]
+        ref = as_array("reference", reference, (N, Hp, 3), finite=False)
+        up = np.zeros((N, 2)) if u_prev is None else as_array("u_prev", u_prev, (N, 2), finite=False)
+        ur = np.zeros((N, Hp, 2)) if u_ref is None else as_array("u_ref", u_ref, (N, Hp, 2), finite=False)
+        if np.ndim(consistency) == 0:
+            cw = np.full(N, float(consistency))  # type: ignore[arg-type]
+        else:
+            cw = as_array("consistency", consistency, (N,), finite=False).copy()
+        own = np.zeros((N, Hp, 2)) if own_plan is None else as_array("own_plan", own_plan, (N, Hp, 2), finite=False)
+        if own_plan is None:
+            cw[:] = 0.0
+        warm = [None] * N if warm_start is None else list(warm_start)
+        if len(warm) != N:
+            raise DimensionError(f"warm_start must hold {N} entries (one per agent), got {len(warm)}")
+        for i, w in enumerate(warm):
+            if w is not None and not isinstance(w, NMPCSolution):
+                raise ParameterTypeError(f"warm_start[{i}] must be an NMPCSolution or None, got {type(w).__name__}")
+            if w is not None and (np.shape(w.X) != (Hp + 1, 3) or np.shape(w.U) != (Hp, 2)):
+                raise DimensionError(f"warm_start[{i}] does not match the controller's horizon Hp = {Hp}")
+        cold = np.array([w is None for w in warm], dtype=bool)
+        X = np.repeat(x[:, None, :], Hp + 1, axis=1)  # cold start: the pose held, zero inputs
+        U = np.zeros((N, Hp, 2))
+        for i, w in enumerate(warm):
+            if w is not None:
+                X[i], U[i] = w.X, w.U
+        return self._solve(x, ref, up, ur, own, cw, X, U, cold, keys, t_start)
+
+    def _solve(
+        self, x: np.ndarray, ref: np.ndarray, up: np.ndarray, ur: np.ndarray, own: np.ndarray, cw: np.ndarray,
+        X: np.ndarray, U: np.ndarray, cold: np.ndarray, keys: Sequence[Hashable] | None, t_start: float,
+    ) -> TeamRTIStep:  # fmt: skip
+        """Run :meth:`solve` on checked arrays.
+
+        ``X`` (N, Hp+1, 3) and ``U`` (N, Hp, 2) are the warm starts (overwritten), the pose held and zero
+        inputs where ``cold`` (N,).
+        """
+        Hp, s = self.Hp, self.settings
+        N = x.shape[0]
+        # Members with non-finite data are failed, alone.
+        data_ok = (np.isfinite(x).all(1) & np.isfinite(ref).reshape(N, -1).all(1) & np.isfinite(up).all(1)
+                   & np.isfinite(ur).reshape(N, -1).all(1) & np.isfinite(cw) & (cw >= 0)
+                   & np.isfinite(own).reshape(N, -1).all(1))  # fmt: skip
+        # The linear terms that do not change over the iterations.
+        b = ref.reshape(N, -1) @ self.Wfull  # W symmetric: (W r)' = r' W
+        target = np.zeros((N, Hp, 3))
+        target[:, :, :2] = own
+        Wc = cw[:, None] * self.cmask  # (N, 3 Hp)
+        b += Wc * target.reshape(N, -1)
+        fu0 = -2.0 * (ur.reshape(N, -1) @ self.Rt)
+        fu0[:, :2] -= 2.0 * (up @ s.S)  # from |U_0 - u(k-1)|_S^2 (S, R symmetric)
+        timing = {"lin": 0.0, "build": 0.0, "kernel": 0.0, "eval": 0.0, "fallback": 0.0, "sweeps": 0.0}
+        working = None
+        if keys is not None:
+            keys = list(keys)
+            if len(keys) != N:
+                raise DimensionError(f"keys must hold {N} entries (one per agent), got {len(keys)}")
+            working = np.zeros((N, self.m), dtype=np.int8)
+            for i, key in enumerate(keys):
+                w = self._working.get(key)
+                if w is not None and not cold[i]:
+                    working[i] = w[self._shift_rows]
+        # The parameter vectors of the members (the controller's layout; no avoidance slots).
+        P = np.zeros((N, self.ctrl._np))
+        o = self.ctrl._poffsets
+        P[:, 0:3], P[:, 3:5] = x, up
+        P[:, o[2] : o[3]] = ref.reshape(N, -1)
+        P[:, o[3] : o[4]] = ur.reshape(N, -1)
+        P[:, o[6] : o[7]] = own.reshape(N, -1)
+        P[:, o[7]] = cw
+        members = np.flatnonzero(data_ok)
+        problem = _TeamProblem(self, members, x, up, fu0, b, Wc, ref, ur, own, cw, P, working, timing)
+        status = ["rti_nonfinite"] * N
+        ok = np.zeros(N, dtype=bool)
+        steps = np.zeros(N, dtype=int)
+        qp_its = np.zeros(N, dtype=int)
+        norm, first, defect, cost = (np.full(N, np.nan) for _ in range(4))
+        if members.size:
+            out = iterate(problem, X[members], U[members], np.zeros((members.size, Hp, 0)), self.single,
+                          self.rti.tolerances)  # fmt: skip
+            X[members], U[members] = out.X, out.U
+            for j, i in enumerate(members):
+                status[i] = out.status[j]
+            ok[members], steps[members], qp_its[members] = out.success, out.steps, out.qp_iterations
+            norm[members], first[members], defect[members] = out.norm, out.first_norm, out.defect
+            cost[members] = out.cost
+            timing["sweeps"] = float(out.steps.max()) if out.steps.size else 0.0
+        details: list[dict[str, Any]] = [
+            {"step_norm": float(norm[i]), "first_step_norm": float(first[i]), "defect": float(defect[i]),
+             "rti_status": status[i], "rti_steps": int(steps[i]), "fallback": None} for i in range(N)
+        ]  # fmt: skip
+        t1 = time.perf_counter()
+        if keys is not None and working is not None:
+            for i, key in enumerate(keys):
+                if ok[i]:
+                    self._working[key] = working[i].copy()
+                else:
+                    self._working.pop(key, None)
+        # Members the iteration did not solve: the controller's fallback (IPOPT), as the per-agent mode.
+        infos: dict[int, Any] = {}
+        if s.fallback == "ipopt":
+            for i in members[~ok[members]]:
+                start = None
+                if np.isfinite(X[i]).all() and np.isfinite(U[i]).all():
+                    start = NMPCSolution(X[i], U[i], np.zeros((Hp, 0)))
+                _, info = self.ctrl._fallback(P[i], start, bool(cold[i]), 0.0, int(steps[i]), details[i])
+                infos[int(i)] = info
+                status[i], ok[i], cost[i], details[i] = info.status, info.success, info.cost, dict(info.details)
+                X[i], U[i] = info.solution.X, info.solution.U
+        timing["fallback"] = time.perf_counter() - t1
+        cost[~ok] = np.nan
+        norm[~ok] = np.nan
+        timing["total"] = time.perf_counter() - t_start
+        return TeamRTIStep(X, U, status, ok, steps, qp_its, norm, cost, timing, details, infos)
+
+    def _step(
+        self,
+        idx: np.ndarray,
+        x: np.ndarray,
+        up: np.ndarray,
+        fu0: np.ndarray,
+        b: np.ndarray,
+        Wc: np.ndarray,
+        Xb: np.ndarray,
+        Ub: np.ndarray,
+        working: np.ndarray | None,
+        timing: dict[str, float],
+    ) -> tuple[np.ndarray, list[str], np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One Gauss-Newton QP of the members ``idx`` linearised at ``(Xb, Ub)`` (n, Hp+1, 3), (n, Hp, 2).
+
+        Returns ``(solved (n,), statuses, predicted states (n, Hp+1, 3), inputs (n, Hp, 2), step inf-norms (n,),
+        kernel iterations (n,))``; the kernel's working sets (``working``) are updated where solved.
+        """
+        Hp, nU = self.Hp, self.nU
+        t0 = time.perf_counter()
+        n = idx.size
+        x0 = x[idx]
+        if self.single:
+            Xb = np.empty((n, Hp + 1, 3))
+            Xb[:, 0] = x0
+            for k in range(Hp):
+                Xb[:, k + 1] = rk4_step(Xb[:, k], Ub[:, k], self.settings.T, self.settings.substeps)
+        Xl = Xb.copy()
+        Un = Ub.copy()
+        good = np.isfinite(Xb).reshape(n, -1).all(1) & np.isfinite(Ub).reshape(n, -1).all(1)
+        status = ["rti_nonfinite"] * n
+        norm = np.full(n, np.nan)
+        its = np.zeros(n, dtype=int)
+        sel = np.flatnonzero(good)
+        if sel.size == 0:
+            return good, status, Xl, Un, norm, its
+        if sel.size < n:
+            Xb, Ub, x0 = Xb[sel], Ub[sel], x0[sel]
+        rows = idx[sel]
+        ns = sel.size
+        (_, ev, _), inp_all, dx0_all, Gt_all = self._mapped(ns)
+        inp, dx0, Gt = inp_all[:ns], dx0_all[:ns], Gt_all[:ns]
+        inp[:, :, 0:3] = Xb[:, :-1]
+        inp[:, :, 3:5] = Ub
+        inp[:, :, 5:8] = Xb[:, 1:]
+        np.subtract(x0, Xb[:, 0], out=dx0)
+        if inp_all.shape[0] > ns:  # padding rows of a larger map: any finite data (the first agent's)
+            inp_all[ns:] = inp[0]
+            dx0_all[ns:] = dx0[0]
+        ev()
+        t1 = time.perf_counter()
+        timing["lin"] += t1 - t0
+        # Batched condensing: GfT = G' (ns, nU, 3 Hp), c = dX at dU = 0 (ns, 3 Hp).
+        GfT = Gt[:, :nU, :]
+        c = Gt[:, nU, :]
+        a = Xb[:, 1:].reshape(ns, -1) + c  # states at dU = 0
+        Wc_s = Wc[rows]
+        wd = self.rti._wd
+        if wd is not None:  # diagonal W (the default): G' W G = (G' diag(w)) G, no products with the blocks
+            w = wd + Wc_s  # (ns, 3 Hp): the stage weights plus the consistency weights
+            GW = GfT * w[:, None, :]
+            r = w * a - b[rows]
+        else:
+            # (G' W) per agent; W is block diagonal (Q per stage, Qf last): products with the 3 x 3 blocks.
+            Gr = GfT.reshape(ns, nU, Hp, 3)
+            GW4 = Gr @ self.settings.Q
+            GW4[:, :, -1, :] = Gr[:, :, -1, :] @ self.settings.Qf
+            GW = GW4.reshape(ns, nU, 3 * Hp)
+            GW += GfT * Wc_s[:, None, :]
+            r = a @ self.Wfull - b[rows] + Wc_s * a
+        H = GW @ GfT.transpose(0, 2, 1)
+        H += self.Wu
+        H *= 2.0
+        Ub_f = Ub.reshape(ns, -1)
+        f = 2.0 * (np.matmul(GfT, r[:, :, None])[:, :, 0] + Ub_f @ self.Wu) + fu0[rows]
+        DU = Ub_f @ self.D.T
+        DU[:, :2] -= up[rows]
+        DUr = DU[:, self.rate_rows]
+        lo = np.concatenate([self.u_lo - Ub_f, self.du_lo - DUr], axis=1)
+        hi = np.concatenate([self.u_hi - Ub_f, self.du_hi - DUr], axis=1)
+        t2 = time.perf_counter()
+        timing["build"] += t2 - t1
+        w0 = None if working is None else working[rows]
+        try:
+            sol = self.solve_batch(H, f, self.A, lo, hi, working=w0)
+            z = np.asarray(sol.z, dtype=float).reshape(ns, nU)
+            found = np.asarray(sol.found, dtype=bool).reshape(ns) & np.isfinite(z).all(1)
+            kstat = [str(v) for v in np.asarray(sol.status).reshape(ns)]
+            kits = np.asarray(sol.iterations, dtype=int).reshape(ns)
+            kwork = np.asarray(sol.working, dtype=np.int8).reshape(ns, self.m)
+        except Exception:  # a kernel that throws fails the members of this call, never the run
+            z = np.full((ns, nU), np.nan)
+            found = np.zeros(ns, dtype=bool)
+            kstat, kits, kwork = ["failed"] * ns, np.zeros(ns, dtype=int), None
+        t3 = time.perf_counter()
+        timing["kernel"] += t3 - t2
+        its[sel] = kits
+        for j, i in enumerate(sel):
+            status[i] = "rti_solved" if found[j] else "rti_qp_" + (kstat[j] if kstat[j] != _SOLVED else "failed")
+        good[sel] = found
+        fs = np.flatnonzero(found)
+        if fs.size:
+            dU = z[fs]
+            G_f = GfT if fs.size == ns else GfT[fs]
+            Xl[sel[fs], 0] = x0[fs]
+            Xl[sel[fs], 1:] = (a[fs] + (dU[:, None, :] @ G_f)[:, 0]).reshape(fs.size, Hp, 3)
+            Un[sel[fs]] = np.clip(Ub[fs] + dU.reshape(fs.size, Hp, 2), self.settings.u_lower, self.settings.u_upper)
+            norm[sel[fs]] = np.max(np.abs(dU), axis=1)
+            if working is not None and kwork is not None:
+                working[rows[fs]] = kwork[fs]
+        timing["build"] += time.perf_counter() - t3
+        return good, status, Xl, Un, norm, its
+
+    def _evaluate(self, P: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rollouts (k, Hp, 3) and true costs (k,) of inputs ``U`` (k, Hp, 2) for the parameter rows ``P`` (k, n_p).
+
+        The controller's true-cost function (:func:`~dmpc.controllers.nmpc.objective.true_cost_function`,
+        the one the per-agent mode evaluates) mapped over the members in one call.
+        """
+        k = U.shape[0]
+        ev, Ub, Pb, Xb, Jb = self._evaluator(k)
+        Ub[:k], Pb[:k] = U, P
+        if Ub.shape[0] > k:
+            Ub[k:], Pb[k:] = U[0], P[0]
+        ev()
+        return Xb[:k].copy(), Jb[:k].copy()
+
+    def _evaluator(self, n: int) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Return the true-cost function mapped over at least ``n`` members with its bound arrays (cached per size)."""
+        got = self._evals.get(n)
+        if got is None:
+            larger = [k for k in self._evals if k > n]
+            if larger:
+                return self._evals[min(larger)][:5]
+            fun = self.rti.true_cost.map(n, self.parallel)
+            Ub = np.zeros((n, self.Hp, 2))
+            Pb = np.zeros((n, self.ctrl._np))
+            W = np.tile(self.rti.weights, (n, 1))
+            Xb = np.zeros((n, self.Hp, 3))
+            Jb = np.zeros(n)
+            Sb = np.zeros(0)
+            buf, ev = fun.buffer()
+            for i, arr in enumerate((Ub, Pb, W)):
+                buf.set_arg(i, memoryview(arr.reshape(-1)))
+            for i, arr in enumerate((Xb, Jb, Sb)):
+                buf.set_res(i, memoryview(arr.reshape(-1)))
+            got = (ev, Ub, Pb, Xb, Jb, W, Sb, buf)  # W, Sb, buf: kept alive with the buffers bound to them
+            if len(self._evals) >= 8:
+                self._evals.clear()
+            self._evals[n] = got
+        return got[:5]
+
+    def _cost(
+        self, X: np.ndarray, U: np.ndarray, ref: np.ndarray, ur: np.ndarray, up: np.ndarray, own: np.ndarray,
+        cw: np.ndarray,
+    ) -> np.ndarray:  # fmt: skip
+        """NLP cost (n,) of the points ``X (n, Hp+1, 3)``, ``U (n, Hp, 2)`` (see ``RTISolver.cost``)."""
+        n = X.shape[0]
+        e = X[:, 1:].reshape(n, -1) - ref.reshape(n, -1)
+        J = np.einsum("ij,ij->i", e @ self.Wfull, e)
+        Uf = U.reshape(n, -1)
+        du = Uf - ur.reshape(n, -1)
+        dd = Uf @ self.D.T
+        dd[:, :2] -= up
+        J += np.einsum("ij,ij->i", du @ self.Rt, du) + np.einsum("ij,ij->i", dd @ self.St, dd)
+        ep = X[:, 1 : self.Hp, :2] - own[:, : self.Hp - 1]
+        J += cw * np.sum(ep * ep, axis=(1, 2))
+        return J
+
+    # ------------------------------------------------------------------ the team loop
+    def decide(self, agents: Sequence[Agent], inboxes: Sequence[Inbox]) -> list[Decision]:
+        """Return the decisions of the acting agents (the per-agent RTI decisions, computed as one team call).
+
+        Each agent's reference is the one ``controller.reference`` builds from its inbox (computed for the
+        team by :meth:`_references`); its warm start is its
+        shifted previous solution (when ``warm_start``), its feedforward the input implied by the
+        reference path; its workspace keeps the new solution (or the shifted point on a failure), and a
+        failed member applies its own fallback (:meth:`~dmpc.agent.Agent.settle`).
+        """
+        t0 = time.perf_counter()
+        ctrl, s, Hp = self.ctrl, self.settings, self.Hp
+        n = len(agents)
+        x = np.array([a.x for a in agents], dtype=float).reshape(n, 3)
+        R = self._references(agents, inboxes, x)
+        refs = [NMPCReference(R[i]) for i in range(n)]
+        up = np.array([a.u_prev for a in agents], dtype=float).reshape(n, 2)
+        prev = [a.workspace.solution if s.warm_start else None for a in agents]
+        Xw, Uw, cold = self._shift(prev, x)
+        ur = self._input_reference(x, R) if s.feedforward else np.zeros((n, Hp, 2))
+        own = np.zeros((n, Hp, 2))
+        cw = np.zeros(n)
+        if s.consistency > 0:
+            for i, a in enumerate(agents):
+                if a.plan is not None:
+                    own[i] = a.plan.states[:, :2]
+                    cw[i] = s.consistency
+        t1 = time.perf_counter()
+        res = self._solve(x, R, up, ur, own, cw, Xw.copy(), Uw.copy(), cold, [a.id for a in agents], t1)
+        t2 = time.perf_counter()
+        # The team call's time split evenly; a member that fell back to IPOPT also carries its own IPOPT time.
+        per_agent = max(t2 - t1 - res.timing.get("fallback", 0.0), 0.0) / max(n, 1)
+        empty = np.zeros((Hp, 0))
+        batch = PlanBatch()  # the plans' states (and their shifted plans' states) rolled out together
+        out = []
+        for i, agent in enumerate(agents):
+            ok = bool(res.success[i])
+            # a failed member keeps its shifted point (the pose held and zero inputs without one)
+            Ui = res.U[i].copy() if ok else Uw[i]
+            Xi = res.X[i] if ok else Xw[i]
+            warm = None if cold[i] else NMPCSolution(Xw[i], Uw[i], empty)
+            fell = res.infos.get(i)
+            sol = fell.solution if (fell is not None and ok) else NMPCSolution(Xi, Ui, empty)
+            details = {**(res.details[i] if res.details else {}), "qp_iterations": int(res.qp_iterations[i]),
+                       "compiled": self.compiled, "team_rti": True}  # fmt: skip
+            t_i = per_agent + (fell.solve_time if fell is not None else 0.0)
+            info = NMPCInfo(res.status[i], ok, t_i, int(res.steps[i]) if fell is None else fell.iterations,
+                            float(res.cost[i]), Xi.copy(), 0.0, not cold[i], sol, details)  # fmt: skip
+            agent.workspace.solution = sol if ok else warm
+            agent.workspace.count(info, agent.id)
+            extras = {"reference": R[i, 0].copy(), "slack": 0.0}
+            step = StepInfo(info.status, ok, t_i, info.iterations, extras, info)
+            out.append(agent.settle(refs[i], NMPCPlan(ctrl, agent.x, Ui, batch) if ok else None, step))
+        t3 = time.perf_counter()
+        self.last_timing = {"prepare": t1 - t0, "lin": res.timing["lin"], "build": res.timing["build"],
+                            "kernel": res.timing["kernel"], "eval": res.timing["eval"],
+                            "fallback": res.timing["fallback"], "finish": t3 - t2, "total": t3 - t0,
+                            "sweeps": res.timing["sweeps"]}  # fmt: skip
+        return out
+
+    def _references(self, agents: Sequence[Agent], inboxes: Sequence[Inbox], x: np.ndarray) -> np.ndarray:
+        """``controller.reference(agent, inbox).poses`` of every agent (n, Hp, 3), combined over the team.
+
+        Each distinct message (a neighbour's broadcast, heard by several agents, or the leader's) is read
+        once: the predicted poses of all the unicycle broadcasts of horizon ``Hp`` in one array
+        conversion, any other message as ``team._positions`` / ``team._poses`` read it; the weighted
+        averages of positions and of heading vectors are sparse products over the edges, the headings'
+        unwrapping and alignment are array operations.  Without avoidance slots (``M = 0``) there are no
+        obstacles and no keep-right shift, so this is the whole of the per-agent reference.
+        """
+        Hp = self.Hp
+        n = len(agents)
+        cols: dict[int, int] = {}
+        msgs: list[Any] = []  # one per column
+        leaders: list[bool] = []
+        e_row: list[int] = []
+        e_col: list[int] = []
+        e_w: list[float] = []
+        off_rows: list[int] = []  # edges with a formation offset, and the offsets' rows
+        off_of: list[np.ndarray] = []
+
+        def column(msg: Any, leader: bool) -> int:
+            j = cols.get(id(msg))
+            if j is None:
+                j = cols[id(msg)] = len(msgs)
+                msgs.append(msg)
+                leaders.append(leader)
+            return j
+
+        own_off = np.zeros((n, 2))
+        for i, (agent, inbox) in enumerate(zip(agents, inboxes)):
+            offsets = agent.offsets
+            for j, (a_ij, msg) in inbox.neighbors.items():
+                if offsets is not None:
+                    off_rows.append(len(e_row))
+                    off_of.append(offsets[j])
+                e_row.append(i)
+                e_col.append(column(msg, False))
+                e_w.append(float(a_ij))
+            leader = inbox.leader
+            if leader is not None and agent.pinning > 0:
+                # The leader is keyed apart from the neighbours (its message object is never one of theirs).
+                e_row.append(i)
+                e_col.append(column(leader, True))
+                e_w.append(float(agent.pinning))
+            if offsets is not None:
+                own_off[i] = offsets[agent.id]
+        P, C, pose = self._columns(msgs, leaders)
+        R = np.empty((n, Hp, 3))
+        heard = np.zeros(n, dtype=bool)
+        headings = np.zeros(n, dtype=bool)
+        if e_row:
+            from scipy.sparse import csr_matrix
+
+            rows = np.asarray(e_row)
+            ci = np.asarray(e_col)
+            w = np.asarray(e_w)
+            E = csr_matrix((w, (rows, ci)), shape=(n, len(msgs)))  # duplicates (one sender twice) are summed
+            pos = (E @ P.reshape(len(msgs), -1)).reshape(n, Hp, 2)
+            cs = (E @ C.reshape(len(msgs), -1)).reshape(n, Hp, 2)
+            total = np.bincount(rows, weights=w, minlength=n)
+            if off_rows:  # sum_j a_ij delta_j, subtracted from the weighted positions
+                er = rows[off_rows]
+                shift = np.stack([np.bincount(er, weights=w[off_rows] * np.asarray(off_of)[:, c], minlength=n)
+                                  for c in range(2)], axis=1)  # fmt: skip
+                pos -= shift[:, None, :]
+            headings[rows[pose[ci]]] = True
+            heard = total != 0.0
+            R[heard, :, :2] = pos[heard] / total[heard, None, None] + own_off[heard, None, :]
+        if np.any(heard & headings):
+            k = heard & headings
+            th = np.unwrap(np.arctan2(cs[k, :, 1], cs[k, :, 0]), axis=1)
+            R[k, :, 2] = th - 2 * np.pi * np.round((th[:, :1] - x[k, 2:3]) / (2 * np.pi))
+        for i in np.flatnonzero(~(heard & headings)):  # alone, or no unicycle among the sources: own headings
+            a = agents[i]
+            own = a.plan.states if a.plan is not None else np.tile(a.x, (Hp, 1))
+            if heard[i]:
+                R[i, :, 2] = own[:, 2]
+            else:
+                R[i] = own
+        return R
+
+    def _columns(self, msgs: Sequence[Any], leaders: Sequence[bool]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions (M, Hp, 2), heading vectors (M, Hp, 2; zero without headings) and "has headings" (M,).
+
+        The unicycle broadcasts with a plan of ``Hp`` poses (every member of a team step) are converted in one
+        call; any other message (the leader, another horizon, another kind) as the per-agent reference reads it.
+        """
+        Hp = self.Hp
+        M = len(msgs)
+        P = np.zeros((M, Hp, 2))
+        C = np.zeros((M, Hp, 2))
+        has = np.zeros(M, dtype=bool)
+        fast = [j for j, m in enumerate(msgs) if not leaders[j] and m.kind in POSE_KINDS and m.plan is not None
+                and len(m.plan) == Hp and len(m.plan[0]) == 3]  # fmt: skip
+        if fast:
+            poses = np.array([msgs[j].plan for j in fast], dtype=float)  # (F, Hp, 3)
+            P[fast] = poses[:, :, :2]
+            th = poses[:, :, 2]
+            C[fast, :, 0], C[fast, :, 1] = np.cos(th), np.sin(th)
+            has[fast] = True
+        done = set(fast)
+        for j, msg in enumerate(msgs):
+            if j in done:
+                continue
+            if leaders[j]:
+                traj = _poses(msg, Hp) if msg.state_array.size == 3 else None
+                P[j] = traj[:, :2] if traj is not None else _positions(msg, Hp)
+                th = traj[:, 2] if traj is not None else None
+            else:
+                P[j] = _positions(msg, Hp)
+                th = _poses(msg, Hp)[:, 2] if msg.kind in POSE_KINDS else None
+            if th is not None:
+                C[j, :, 0], C[j, :, 1] = np.cos(th), np.sin(th)
+                has[j] = True
+        return P, C, has
+
+    def _shift(self, prev: Sequence[NMPCSolution | None], x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``controller.shift(solution, x)`` of every agent that has a solution, as array operations.
+
+        Returns the warm starts ``X`` (n, Hp+1, 3) and ``U`` (n, Hp, 2), with the pose held and zero inputs
+        where there is no solution, and that mask, ``cold`` (n,).
+        """
+        n, Hp = len(prev), self.Hp
+        X = np.repeat(x[:, None, :], Hp + 1, axis=1)
+        U = np.zeros((n, Hp, 2))
+        cold = np.array([p is None for p in prev], dtype=bool)
+        have = np.flatnonzero(~cold)
+        if not have.size:
+            return X, U, cold
+        Xs = np.array([prev[i].X for i in have])  # type: ignore[union-attr]
+        Us = np.array([prev[i].U for i in have])  # type: ignore[union-attr]
+        U[have, :-1], U[have, -1] = Us[:, 1:], Us[:, -1]
+        X[have, 1:-1] = Xs[:, 2:]
+        X[have, -1] = rk4_step(Xs[:, -1], Us[:, -1], self.settings.T, self.settings.substeps)
+        return X, U, cold
+
+    def _input_reference(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """``team.input_reference`` of every agent (n, Hp, 2), as array operations."""
+        s = self.settings
+        path = np.concatenate([x[:, None, :], ref], axis=1)
+        d = np.diff(path, axis=1)[:, 1:] / s.T  # (n, Hp-1, 3)
+        d = np.concatenate([d[:, :1], d], axis=1)
+        th = ref[:, :, 2]
+        v = d[:, :, 0] * np.cos(th) + d[:, :, 1] * np.sin(th)
+        return np.clip(np.stack([v, d[:, :, 2]], axis=2), s.u_lower, s.u_upper)
