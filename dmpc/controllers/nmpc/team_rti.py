@@ -654,24 +654,28 @@ class TeamRTI:
         per_agent = max(t2 - t1 - res.timing.get("fallback", 0.0), 0.0) / max(n, 1)
         empty = np.zeros((Hp, 0))
         batch = PlanBatch()  # the plans' states (and their shifted plans' states) rolled out together
+        success, status, cost = res.success.tolist(), res.status, res.cost.tolist()
+        steps, qp_its = res.steps.tolist(), res.qp_iterations.tolist()
+        first = R[:, 0].copy()
         out = []
         for i, agent in enumerate(agents):
-            ok = bool(res.success[i])
-            # a failed member keeps its shifted point (the pose held and zero inputs without one)
-            Ui = res.U[i].copy() if ok else Uw[i]
-            Xi = res.X[i] if ok else Xw[i]
-            warm = None if cold[i] else NMPCSolution(Xw[i], Uw[i], empty)
+            ok = success[i]
             fell = res.infos.get(i)
-            sol = fell.solution if (fell is not None and ok) else NMPCSolution(Xi, Ui, empty)
-            details = {**(res.details[i] if res.details else {}), "qp_iterations": int(res.qp_iterations[i]),
-                       "compiled": self.compiled, "team_rti": True}  # fmt: skip
+            details = res.details[i]  # this call's own dict, completed here
+            details.update(qp_iterations=qp_its[i], compiled=self.compiled, team_rti=True)
             t_i = per_agent + (fell.solve_time if fell is not None else 0.0)
-            info = NMPCInfo(res.status[i], ok, t_i, int(res.steps[i]) if fell is None else fell.iterations,
-                            float(res.cost[i]), Xi.copy(), 0.0, not cold[i], sol, details)  # fmt: skip
-            agent.workspace.solution = sol if ok else warm
+            if ok:
+                Ui, Xi = res.U[i].copy(), res.X[i]
+                sol = fell.solution if fell is not None else NMPCSolution(Xi, Ui, empty)
+                agent.workspace.solution = sol
+            else:  # a failed member keeps its shifted point (the pose held and zero inputs without one)
+                Ui, Xi = Uw[i], Xw[i]
+                sol = NMPCSolution(Xi, Ui, empty)
+                agent.workspace.solution = None if cold[i] else sol
+            info = NMPCInfo(status[i], ok, t_i, steps[i] if fell is None else fell.iterations, cost[i], Xi.copy(), 0.0,
+                            not cold[i], sol, details)  # fmt: skip
             agent.workspace.count(info, agent.id)
-            extras = {"reference": R[i, 0].copy(), "slack": 0.0}
-            step = StepInfo(info.status, ok, t_i, info.iterations, extras, info)
+            step = StepInfo(info.status, ok, t_i, info.iterations, {"reference": first[i], "slack": 0.0}, info)
             out.append(agent.settle(refs[i], NMPCPlan(ctrl, agent.x, Ui, batch) if ok else None, step))
         t3 = time.perf_counter()
         self.last_timing = {"prepare": t1 - t0, "lin": res.timing["lin"], "build": res.timing["build"],
