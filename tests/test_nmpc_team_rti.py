@@ -497,3 +497,59 @@ def test_a_result_saved_with_the_old_fleet_key_loads(tmp_path) -> None:
     # a result saved with the new key loads as it was saved
     run.save(tmp_path / "new")
     assert dmpc.load(tmp_path / "new").meta["strategy"] == json.loads(json.dumps(strategy))
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::dmpc.errors.FallbackWarning")  # one step of four agents falls back, by design
+def test_batched_plan_states_hold_through_a_step_where_every_member_falls_back(monkeypatch) -> None:
+    """Every broadcast plan is the rollout of its inputs, also for the shifted plans applied as fallbacks."""
+    from dmpc.plants.kinematics import rk4_step
+
+    FAIL = 4
+    state = {"fail": False}
+    real = team_rti_mod.kernel_solver
+
+    def failing_kernel(kernel: str = "auto"):
+        solve, name = real(kernel)
+
+        def maybe(*args, **kwargs):
+            if state["fail"]:
+                raise RuntimeError("kernel down for one step")
+            return solve(*args, **kwargs)
+
+        return maybe, name
+
+    monkeypatch.setattr(team_rti_mod, "kernel_solver", failing_kernel)
+    c = UnicycleNMPC(Hp=8, consistency=5.0, solver_options={"dmpc.fallback": "none"}, **KW)
+
+    def brute(x, U):
+        out, p = [], np.asarray(x, dtype=float)
+        for u in U:
+            p = rk4_step(p, u, c.T, c.settings.substeps)
+            out.append(p)
+        return np.array(out)
+
+    seen: dict = {}
+    checked = []
+
+    def hook(k, agent, decision):
+        if agent.plan is not None:  # the plan the agent broadcast at k: its states are its rollout from x(k)
+            assert np.array_equal(agent.plan.x, agent.x)
+            checked.append(np.abs(agent.plan.states - brute(agent.plan.x, agent.plan.inputs)).max())
+        if k == FAIL - 1:
+            seen[agent.id] = decision.plan.inputs.copy()
+            state["fail"] = True
+        if k == FAIL:
+            state["fail"] = False
+            assert decision.fallback and decision.plan is agent.plan  # the shifted plan, applied
+            assert np.array_equal(decision.plan.first_input, seen[agent.id][1])
+
+    N = 4
+    offsets = np.column_stack([np.zeros(N), np.linspace(-1.0, 1.0, N)])
+    x0 = np.column_stack([-0.5 * np.ones(N), np.linspace(-1.0, 1.0, N), np.zeros(N)])
+    team = dmpc.TeamOptions(leader=line_circle_pose(10.0), pinning=np.ones(N), offsets=offsets, solver="batched")
+    run = dmpc.simulate(c, graphs.ring(N), x0, 8, team, hooks=[hook])
+    fb = np.asarray(run.fallback)
+    assert fb[FAIL].all() and not np.delete(fb, FAIL, axis=0).any()
+    assert set(np.asarray(run.status)[FAIL].tolist()) == {"rti_qp_failed"}
+    assert len(checked) == 7 * N and max(checked) < 1e-12
