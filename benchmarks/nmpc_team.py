@@ -8,7 +8,7 @@ beside its slot.  Each configuration runs through the team loop (:func:`dmpc.sim
 
 * ``per-agent``: the default strategy, every agent's RTI step alone (``UnicycleNMPC.solve``, one
   compiled linearisation call and one ``daqp.solve`` per agent);
-* ``team``: ``solver="batched"``, the team RTI step of :mod:`dmpc.controllers.nmpc.team_rti` (one
+* ``team``: ``strategy="batched"``, the team RTI step of :mod:`dmpc.controllers.nmpc.team_rti` (one
   CasADi call for all linearisations, batched numpy condensing, one ``solvers.kernel.solve_batch``
   call);
 * ``team-daqp-loop``: the same team step with the N QPs solved by a loop of ``daqp.solve`` calls

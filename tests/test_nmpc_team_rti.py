@@ -2,7 +2,7 @@
 
 Reference: the per-agent real-time iteration, ``UnicycleNMPC(method="rti").solve`` called for each
 agent alone (one DAQP call per Gauss-Newton step), and the per-agent team loop (``dmpc.simulate``
-without ``solver="batched"``).  The QPs are strictly convex, so both must agree to rounding.
+without ``strategy="batched"``).  The QPs are strictly convex, so both must agree to rounding.
 """
 
 from __future__ import annotations
@@ -160,19 +160,19 @@ def test_avoidance_and_other_controllers_are_refused_by_name() -> None:
         TeamRTI(UnicycleNMPC(Hp=6, **KW), kernel="osqp")
     x0 = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     with pytest.raises(ParameterError, match="collision_radius"):
-        dmpc.simulate(UnicycleNMPC(Hp=6, collision_radius=0.3, **KW), graphs.ring(2), x0, 2, solver="batched")
+        dmpc.simulate(UnicycleNMPC(Hp=6, collision_radius=0.3, **KW), graphs.ring(2), x0, 2, strategy="batched")
     with pytest.raises(ParameterError, match="needs one CondensedMPC"):  # IPOPT: no team step
-        dmpc.simulate(UnicycleNMPC(Hp=6), graphs.ring(2), x0, 2, solver="batched")
+        dmpc.simulate(UnicycleNMPC(Hp=6), graphs.ring(2), x0, 2, strategy="batched")
     with pytest.raises(ParameterError, match="takes no BatchedQP settings"):
-        dmpc.simulate(UnicycleNMPC(Hp=6, **KW), graphs.ring(2), x0, 2, solver="batched",
-                      solver_settings={"max_rounds": 2})  # fmt: skip
+        dmpc.simulate(UnicycleNMPC(Hp=6, **KW), graphs.ring(2), x0, 2, {"solver_settings": {"max_rounds": 2}},
+                      strategy="batched")  # fmt: skip
 
 
 # ----------------------------------------------------------------------------- the team loop
 N_TEAM = 5
 
 
-def _team(solver: str | None, steps: int, u0=None, alone: bool = False) -> dmpc.SimulationResult:
+def _team(strategy: str | None, steps: int, u0=None, alone: bool = False) -> dmpc.SimulationResult:
     """Five unicycles in a line formation on the line-plus-circle path (thesis 5.4.1), ring graph, all pinned.
 
     ``alone``: agent 4 hears nobody and is not pinned (its reference is its own predicted path).
@@ -184,7 +184,7 @@ def _team(solver: str | None, steps: int, u0=None, alone: bool = False) -> dmpc.
     if alone:
         adj[4], pin[4] = 0.0, 0.0
     return dmpc.simulate(c, adj, x0, steps, u0=u0, leader=line_circle_pose(10.0), pinning=pin, offsets=offsets,
-                         solver=solver)  # fmt: skip
+                         strategy=strategy)  # fmt: skip
 
 
 def _bounds_hold(run: dmpc.SimulationResult) -> None:
@@ -483,7 +483,7 @@ def test_a_result_saved_with_the_old_fleet_key_loads(tmp_path) -> None:
     import json
 
     x0 = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-    run = dmpc.simulate(UnicycleNMPC(Hp=6, **KW), graphs.ring(2), x0, 3, dmpc.TeamOptions(solver="batched"))
+    run = dmpc.simulate(UnicycleNMPC(Hp=6, **KW), graphs.ring(2), x0, 3, strategy="batched")
     strategy = run.meta["strategy"]
     old = {k: v for k, v in strategy.items() if k != "team_step"}
     old["fleet"] = {**strategy["team_step"], "type": "FleetRTI"}  # what the old code wrote
@@ -547,8 +547,8 @@ def test_batched_plan_states_hold_through_a_step_where_every_member_falls_back(m
     N = 4
     offsets = np.column_stack([np.zeros(N), np.linspace(-1.0, 1.0, N)])
     x0 = np.column_stack([-0.5 * np.ones(N), np.linspace(-1.0, 1.0, N), np.zeros(N)])
-    team = dmpc.TeamOptions(leader=line_circle_pose(10.0), pinning=np.ones(N), offsets=offsets, solver="batched")
-    run = dmpc.simulate(c, graphs.ring(N), x0, 8, team, hooks=[hook])
+    team = dmpc.TeamOptions(leader=line_circle_pose(10.0), pinning=np.ones(N), offsets=offsets)
+    run = dmpc.simulate(c, graphs.ring(N), x0, 8, team, strategy="batched", hooks=[hook])
     fb = np.asarray(run.fallback)
     assert fb[FAIL].all() and not np.delete(fb, FAIL, axis=0).any()
     assert set(np.asarray(run.status)[FAIL].tolist()) == {"rti_qp_failed"}
