@@ -2,8 +2,10 @@
 
 The controller is a shared problem description (see
 :mod:`dmpc.controllers.contract`); everything that changes from step to step
-lives here.  An agent sees the rest of the team only through the messages in
-its :class:`~dmpc.controllers.contract.Inbox`, so the same object runs in the
+lives here.  An :class:`Agent` is the :class:`~dmpc.controllers.contract.AgentData`
+its controller reads, plus what the loop does with it (decide, commit, broadcast).
+An agent sees the rest of the team only through the messages in its
+:class:`~dmpc.controllers.contract.Inbox`, so the same object runs in the
 in-process loop and, one per process, in the networked runtime.
 """
 
@@ -14,34 +16,12 @@ from typing import Any
 
 import numpy as np
 
-from .controllers.contract import Controller, Inbox, Plan, StepInfo
+from .controllers.contract import AgentData, Controller, Decision, Inbox, Plan, StepInfo, settle
 from .errors import DimensionError, ParameterTypeError
 from .messages import StateMessage
 from .validation import as_array, choice, positive_float, positive_int
 
 __all__ = ["Agent", "Decision", "StepRecord"]
-
-
-@dataclass(slots=True)
-class Decision:
-    """One agent's decision at one step, before the plant moves.
-
-    Attributes
-    ----------
-    reference : object
-        What the controller built from the inbox.
-    plan : Plan
-        The plan applied: the solved one, or the fallback.
-    info : StepInfo
-        The solver's outcome.
-    fallback : bool
-        Whether ``plan`` is the fallback because the solve failed.
-    """
-
-    reference: Any
-    plan: Plan
-    info: StepInfo
-    fallback: bool
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,8 +53,12 @@ class StepRecord:
     extras: dict[str, Any] = field(default_factory=dict)
 
 
-class Agent:
+class Agent(AgentData):
     """A team member driven by a :class:`~dmpc.controllers.contract.Controller`.
+
+    Its data (``id``, ``x``, ``u_prev``, ``plan``, ``workspace``, ``pinning``, ``offsets``,
+    ``exchange``) are the :class:`~dmpc.controllers.contract.AgentData` the controller reads;
+    ``controller`` and ``period`` are the loop's.
 
     Parameters
     ----------
@@ -112,7 +96,7 @@ class Agent:
         The controller's per-agent workspace.
     """
 
-    __slots__ = ("controller", "exchange", "id", "offsets", "period", "pinning", "plan", "u_prev", "workspace", "x")
+    __slots__ = ("controller", "period")
 
     def __init__(
         self,
@@ -175,10 +159,7 @@ class Agent:
 
     def settle(self, reference: Any, plan: Plan | None, info: StepInfo) -> Decision:
         """Return the decision for a solver outcome: ``plan`` when usable, else the controller's fallback."""
-        usable = info.success and plan is not None and bool(np.all(np.isfinite(plan.first_input)))
-        if not usable:
-            plan = self.controller.fallback(self)
-        return Decision(reference, plan, info, not usable)  # type: ignore[arg-type]
+        return settle(self.controller, self, reference, plan, info)
 
     def commit(self, decision: Decision, x_next: np.ndarray) -> StepRecord:
         """Apply the decided input's outcome: the plant moved the agent to ``x_next``."""

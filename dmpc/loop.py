@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from .agent import Agent, Decision, StepRecord
-from .controllers.contract import NONFINITE_STATUS, Controller, Inbox
+from .agent import Agent, StepRecord
+from .controllers.contract import NONFINITE_STATUS, Controller, Decision, Inbox
 from .errors import (
     BudgetExceeded,
     DimensionError,

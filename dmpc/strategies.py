@@ -1,7 +1,7 @@
 """Team strategies: how the decisions of the agents acting at one step are computed.
 
 The loop hands the strategy the acting agents and their inboxes and gets one
-:class:`~dmpc.agent.Decision` per agent.  :class:`PerAgent` (the default) lets
+:class:`~dmpc.controllers.contract.Decision` per agent.  :class:`PerAgent` (the default) lets
 every agent solve its own problem with its own workspace, which is what each
 process of the runtime does.  :class:`Batched` solves the problems of many agents
 sharing one :class:`~dmpc.controllers.mpc.CondensedMPC` in one
@@ -18,8 +18,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from .agent import Agent, Decision
-from .controllers.contract import NONFINITE_STATUS, Inbox, StepInfo
+from .agent import Agent
+from .controllers.contract import NONFINITE_STATUS, Decision, Inbox, StepInfo, settle
 from .controllers.mpc.workspace import usable_qp_vectors
 from .errors import ParameterError, ParameterTypeError, SolverSettingsError
 
@@ -151,14 +151,14 @@ class Batched:
         for i, agent in enumerate(agents):
             r = row_of.get(i)
             if r is None:  # its vectors overflowed: not in the batch, the loop applies its non-finite policy
-                out.append(agent.settle(refs[i], None, StepInfo(NONFINITE_STATUS, False)))
+                out.append(settle(mpc, agent, refs[i], None, StepInfo(NONFINITE_STATUS, False)))
                 continue
             z = sol.z[r]
             ok = bool(sol.found[r]) and bool(np.all(np.isfinite(z)))
             its = int(iterations[r]) if iterations.size == rows.size else 0
             plan = mpc.plan(agent.x, agent.u_prev, z[: mpc.n_w].reshape(mpc.Hu, mpc.m)) if ok else None
             info = StepInfo(str(sol.status[r]), ok, per_agent_time, its)
-            out.append(agent.settle(refs[i], plan, info))
+            out.append(settle(mpc, agent, refs[i], plan, info))
         return out
 
     @property
@@ -223,7 +223,7 @@ class ExchangeRounds:
             values = {a.id: a.controller.exchange_value(a, ref) for a, ref in zip(agents, refs)}
             inboxes = [_with_values(inbox, values) for inbox in inboxes]
             refs = [a.controller.reference(a, inbox) for a, inbox in zip(agents, inboxes)]
-        return [a.settle(ref, *a.controller.decide(a, ref)) for a, ref in zip(agents, refs)]
+        return [settle(a.controller, a, ref, *a.controller.decide(a, ref)) for a, ref in zip(agents, refs)]
 
     def describe(self) -> dict[str, Any]:
         """JSON-able description."""

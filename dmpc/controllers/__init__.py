@@ -15,13 +15,24 @@ from collections.abc import Mapping
 from typing import Any
 
 from ..errors import DMPCError, ParameterError
-from .contract import Controller, Inbox, Plan, StepInfo
+from .contract import AgentData, Controller, Decision, Inbox, Plan, StepInfo
 from .mpc import CondensedMPC
 from .nmpc import UnicycleNMPC
 from .registry import BUILDERS as _BUILDERS
 from .registry import register_builder
 
-__all__ = ["CondensedMPC", "Controller", "Inbox", "Plan", "StepInfo", "UnicycleNMPC", "build", "register_builder"]
+__all__ = [
+    "AgentData",
+    "CondensedMPC",
+    "Controller",
+    "Decision",
+    "Inbox",
+    "Plan",
+    "StepInfo",
+    "UnicycleNMPC",
+    "build",
+    "register_builder",
+]
 
 
 def build(spec: Mapping[str, Any]) -> Controller:

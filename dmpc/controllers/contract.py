@@ -7,18 +7,21 @@ fixed-time agents of :mod:`dmpc.fixedtime.agents`) implements
 :mod:`dmpc.runtime`) only ever calls the methods below.  A controller is a
 shared, immutable *problem description*; everything that changes from step to
 step (the state, the previous input, the last plan, the solver workspace, an
-estimator's memory) lives in the :class:`~dmpc.agent.Agent` that uses it, so one
-controller can serve many agents.
+estimator's memory) is the agent's :class:`AgentData`, so one controller can
+serve many agents.  A controller reads only that data and its :class:`Inbox`:
+it never sees the loop, so it runs without it (a test, a runtime process, the
+array engine feeding it rows of its arrays).  The loop's
+:class:`~dmpc.agent.Agent` is this data plus the loop's own methods.
 
-One step of agent ``i`` at ``k`` (SPEC section 4)::
+One step of agent ``i`` at ``k`` (SPEC section 4), ``agent`` its :class:`AgentData`::
 
     ref  = controller.reference(agent, inbox)           # from the messages of step k only
     plan, info = controller.decide(agent, ref)          # solve; plan is None when the solve failed
-    plan = plan if info.success else controller.fallback(agent)
-    u    = plan.first_input                             # applied by the plant over [kT, (k+1)T)
+    decision = settle(controller, agent, ref, plan, info)   # the plan, or controller.fallback(agent)
+    u    = decision.plan.first_input                    # applied by the plant over [kT, (k+1)T)
     ...  plant advances every agent ...
     controller.observe(agent, u, x_next)                # estimators (optional)
-    agent.plan = plan.shifted(x_next, u)                # what is broadcast and the next fallback
+    agent.plan = decision.plan.shifted(x_next, u)       # what is broadcast and the next fallback
 
 The shapes below use ``n`` (state), ``m`` (input), ``p`` (shared output: the
 quantity the team agrees on) and ``Hp`` (prediction horizon of the plans).
@@ -33,11 +36,10 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import numpy as np
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ..agent import Agent
     from ..messages import StateMessage
     from ..plants.base import AgentPlant
 
-__all__ = ["NONFINITE_STATUS", "Controller", "Inbox", "Plan", "StepInfo"]
+__all__ = ["NONFINITE_STATUS", "AgentData", "Controller", "Decision", "Inbox", "Plan", "StepInfo", "settle"]
 
 #: The status of a decision whose own inputs were not finite or overflowed (a reference, a QP vector):
 #: the loop applies its non-finite policy (``on_nonfinite``) to the agent instead of a silent fallback.
@@ -137,6 +139,74 @@ class Inbox:
     obstacles: Mapping[int, StateMessage] = field(default_factory=dict)
 
 
+@dataclass(slots=True, eq=False)
+class AgentData:
+    """What a controller sees of one agent: its own data, nothing of the loop.
+
+    Attributes
+    ----------
+    id : int
+        Index of the agent in the team (0..N-1).
+    x : numpy.ndarray, shape (n,)
+        Current state.
+    u_prev : numpy.ndarray, shape (m,)
+        Input applied at the previous step, ``u(k-1)``.
+    plan : Plan or None
+        The last plan, shifted to the current step (``None`` before the first decision).
+    workspace : object
+        The controller's per-agent workspace (:meth:`Controller.workspace`).
+    pinning : float
+        Leader pinning weight ``b_i`` (0 if the agent does not hear the leader).
+    offsets : numpy.ndarray, shape (N, p), or None
+        Formation offsets of every agent on the shared output (row ``id`` is this agent's).
+    exchange : {"state", "plan"}
+        What the agent broadcasts and how its reference uses the neighbours' messages.
+    """
+
+    id: int
+    x: np.ndarray
+    u_prev: np.ndarray
+    plan: Plan | None = None
+    workspace: Any = None
+    pinning: float = 0.0
+    offsets: np.ndarray | None = None
+    exchange: str = "state"
+
+
+@dataclass(slots=True)
+class Decision:
+    """One agent's decision at one step, before the plant moves.
+
+    Attributes
+    ----------
+    reference : object
+        What the controller built from the inbox.
+    plan : Plan
+        The plan applied: the solved one, or the fallback.
+    info : StepInfo
+        The solver's outcome.
+    fallback : bool
+        Whether ``plan`` is the fallback because the solve failed.
+    """
+
+    reference: Any
+    plan: Plan
+    info: StepInfo
+    fallback: bool
+
+
+def settle(controller: Controller, agent: AgentData, reference: Any, plan: Plan | None, info: StepInfo) -> Decision:
+    """Return the decision for a solver outcome: ``plan`` when usable, else ``controller.fallback(agent)``.
+
+    A plan is usable when the solver reported success, a plan was returned and its first input
+    (m,) is finite.
+    """
+    usable = info.success and plan is not None and bool(np.all(np.isfinite(plan.first_input)))
+    if not usable:
+        plan = controller.fallback(agent)
+    return Decision(reference, plan, info, not usable)  # type: ignore[arg-type]
+
+
 @runtime_checkable
 class Controller(Protocol):
     """What one agent's controller provides to the loop.
@@ -182,23 +252,23 @@ class Controller(Protocol):
         """
         ...
 
-    def reference(self, agent: Agent, inbox: Inbox) -> Any:
-        """Build this step's reference from the agent's own data and its inbox (nothing else)."""
+    def reference(self, agent: AgentData, inbox: Inbox) -> Any:
+        """Build this step's reference from the agent's own data (:class:`AgentData`) and its inbox (nothing else)."""
         ...
 
-    def decide(self, agent: Agent, reference: Any) -> tuple[Plan | None, StepInfo]:
+    def decide(self, agent: AgentData, reference: Any) -> tuple[Plan | None, StepInfo]:
         """Solve the agent's problem for ``reference`` with the agent's workspace."""
         ...
 
-    def fallback(self, agent: Agent) -> Plan:
+    def fallback(self, agent: AgentData) -> Plan:
         """Return the plan applied when the solve failed: the previous plan shifted, or a safe hold."""
         ...
 
-    def observe(self, agent: Agent, u: np.ndarray, x_next: np.ndarray) -> None:
+    def observe(self, agent: AgentData, u: np.ndarray, x_next: np.ndarray) -> None:
         """Update estimators from the transition ``(agent.x, u) -> x_next`` (may do nothing)."""
         ...
 
-    def message_extras(self, agent: Agent) -> dict[str, np.ndarray]:
+    def message_extras(self, agent: AgentData) -> dict[str, np.ndarray]:
         """Controller-specific values broadcast with the state (e.g. an observer's estimate)."""
         ...
 

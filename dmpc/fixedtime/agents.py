@@ -1,6 +1,7 @@
 """The thesis's fixed-time protocols as sampled-data agents (chapter 5: 10 Hz digital laws).
 
-Each follower ``i`` is an :class:`~dmpc.agent.Agent` whose controller is one of
+Each follower ``i`` is an agent (its :class:`~dmpc.controllers.contract.AgentData`) whose controller is
+one of
 
 - :class:`LinearFixedTimeAgent` -- single integrator (observer (2.7), controller
   (2.17), thesis Algorithm 2) or double integrator (observer (2.23), controller
@@ -68,19 +69,16 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-from ..controllers.contract import Inbox, StepInfo
+from ..controllers.contract import AgentData, Inbox, StepInfo
 from ..controllers.registry import register_builder
 from ..errors import DimensionError, ParameterError
 from ..plants.ode import substeps_of
 from ..validation import numbers, positive_float
 from .signals import implicit_observer_step
-
-if TYPE_CHECKING:  # pragma: no cover
-    from ..agent import Agent
 
 __all__ = [
     "BoundedConsensusAgent",
@@ -322,7 +320,7 @@ class FixedTimeAgent:
             raise ParameterError(f"{type(self).__name__} does not take the loop option(s) {bad}")
         return FixedTimeWorkspace()
 
-    def _estimate(self, agent: Agent) -> np.ndarray:
+    def _estimate(self, agent: AgentData) -> np.ndarray:
         ws: FixedTimeWorkspace = agent.workspace
         if ws.estimate is None:
             if self.xhat0 is not None:
@@ -333,7 +331,7 @@ class FixedTimeAgent:
                 ws.estimate = np.array(agent.x, dtype=float)
         return ws.estimate
 
-    def reference(self, agent: Agent, inbox: Inbox) -> LocalView:
+    def reference(self, agent: AgentData, inbox: Inbox) -> LocalView:
         """Return the agent's local view at ``t_k`` from its own estimate and its inbox only.
 
         Neighbours whose message carries no ``"estimate"`` are not used.
@@ -346,7 +344,7 @@ class FixedTimeAgent:
         return LocalView(inbox.step, inbox.time, self._estimate(agent).copy(), weights, estimates, leader,
                          float(agent.pinning), tuple(j for j, _, _ in used))  # fmt: skip
 
-    def decide(self, agent: Agent, reference: LocalView) -> tuple[HeldInput | None, StepInfo]:
+    def decide(self, agent: AgentData, reference: LocalView) -> tuple[HeldInput | None, StepInfo]:
         """Update the estimate and compute the held input (the update is committed by :meth:`observe`)."""
         start = time.perf_counter()
         with np.errstate(all="ignore"):
@@ -359,7 +357,7 @@ class FixedTimeAgent:
                         {"estimate": reference.estimate, "estimate_next": xhat_next, **extras})  # fmt: skip
         return HeldInput(u, self.n), info
 
-    def exchange_value(self, agent: Agent, reference: LocalView) -> dict[str, np.ndarray]:
+    def exchange_value(self, agent: AgentData, reference: LocalView) -> dict[str, np.ndarray]:
         """Return the provisional estimate broadcast in a further exchange round of this sample.
 
         Used by :class:`~dmpc.strategies.ExchangeRounds`: implicit scheme, the
@@ -371,7 +369,7 @@ class FixedTimeAgent:
 
         Parameters
         ----------
-        agent : Agent
+        agent : AgentData
             The agent (its workspace holds ``xhat_i(k)``, unchanged by the rounds).
         reference : LocalView
             Its local view of this round.
@@ -386,11 +384,11 @@ class FixedTimeAgent:
         with np.errstate(all="ignore"):
             return {"estimate": self._corrected(reference)}
 
-    def fallback(self, agent: Agent) -> HeldInput:
+    def fallback(self, agent: AgentData) -> HeldInput:
         """Return a zero input (stop): applied when the law's value is not finite."""
         return HeldInput(np.zeros(self.m), self.n)
 
-    def observe(self, agent: Agent, u: np.ndarray, x_next: np.ndarray) -> None:
+    def observe(self, agent: AgentData, u: np.ndarray, x_next: np.ndarray) -> None:
         """Commit the estimate update of this sample: ``xhat_i(k+1)`` becomes the broadcast estimate."""
         ws: FixedTimeWorkspace = agent.workspace
         if ws.pending is not None:
@@ -399,7 +397,7 @@ class FixedTimeAgent:
         if ws.pending_mode is not None:
             ws.mode, ws.pending_mode = ws.pending_mode, None
 
-    def message_extras(self, agent: Agent) -> dict[str, np.ndarray]:
+    def message_extras(self, agent: AgentData) -> dict[str, np.ndarray]:
         """Return the estimate of the leader state, broadcast with the state (key ``"estimate"``)."""
         return {"estimate": self._estimate(agent)}
 
@@ -433,7 +431,7 @@ class FixedTimeAgent:
         corrected = self._corrected(view)
         return corrected, proto.observer_predict(view.time, T, corrected[None])[0]
 
-    def _update(self, agent: Agent, view: LocalView) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, dict]:
+    def _update(self, agent: AgentData, view: LocalView) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, dict]:
         """Return ``(xhat_next, corrected, u, extras)``."""
         raise NotImplementedError  # pragma: no cover
 
@@ -450,7 +448,7 @@ class LinearFixedTimeAgent(FixedTimeAgent):
     _needs = ("plant_step", "describe", "observer_rate", "observer_gains", "observer_predict", "control",
               "control_implicit")  # fmt: skip
 
-    def _update(self, agent: Agent, view: LocalView) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, dict]:
+    def _update(self, agent: AgentData, view: LocalView) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, dict]:
         proto, i = self.protocol, agent.id
         if i >= proto.N:
             raise DimensionError(f"agent {i} has no gains in a protocol of N = {proto.N} followers")
@@ -478,7 +476,7 @@ class UnicycleConsensusAgent(FixedTimeAgent):
         super().__init__(protocol, T, scheme, xhat0=xhat0)
         self.record_fields = {**self.record_fields, "singular": ()}
 
-    def _update(self, agent: Agent, view: LocalView) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, dict]:
+    def _update(self, agent: AgentData, view: LocalView) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, dict]:
         corrected, xhat_next = self._observer(view)
         x = np.asarray(agent.x, dtype=float)[None]
         if self.scheme == "explicit":
@@ -525,7 +523,7 @@ class UnicycleTrackingAgent(FixedTimeAgent):
         self.leader_input = leader_input
         self.record_fields = {**self.record_fields, "singular": ()}
 
-    def _update(self, agent: Agent, view: LocalView) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, dict]:
+    def _update(self, agent: AgentData, view: LocalView) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, dict]:
         xd = view.leader if view.leader is not None else view.estimate
         ud = np.zeros(2) if self.leader_input is None else np.asarray(self.leader_input(view.time), dtype=float)
         x = np.asarray(agent.x, dtype=float)[None]
@@ -534,12 +532,12 @@ class UnicycleTrackingAgent(FixedTimeAgent):
         # the "estimate" of a tracker is the reference it read at t_k (held until the next one arrives)
         return xd.copy(), None, u[0], {"estimate": xd.copy(), "singular": float(sing[0])}
 
-    def exchange_value(self, agent: Agent, reference: LocalView) -> dict[str, np.ndarray]:
+    def exchange_value(self, agent: AgentData, reference: LocalView) -> dict[str, np.ndarray]:
         """Return the reference read at ``t_k`` (a tracker has no observer and no neighbours: rounds change nothing).
 
         Parameters
         ----------
-        agent : Agent
+        agent : AgentData
             The agent.
         reference : LocalView
             Its local view of this round.
@@ -563,7 +561,7 @@ class _BoundedAgent(FixedTimeAgent):
         super().__init__(protocol, T, scheme, xhat0=xhat0)
         self.record_fields = {**self.record_fields, "mode": (), "capped": ()}
 
-    def _decide(self, agent: Agent, view: LocalView, ref: np.ndarray) -> tuple[np.ndarray, dict]:
+    def _decide(self, agent: AgentData, view: LocalView, ref: np.ndarray) -> tuple[np.ndarray, dict]:
         ws: FixedTimeWorkspace = agent.workspace
         x = np.asarray(agent.x, dtype=float)[None]
         modes = None if ws.mode is None else np.array([ws.mode])
@@ -584,12 +582,12 @@ class BoundedTrackingAgent(_BoundedAgent):
 
     _needs = ("plant_step", "describe", "decide")
 
-    def _update(self, agent: Agent, view: LocalView) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, dict]:
+    def _update(self, agent: AgentData, view: LocalView) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, dict]:
         xd = view.leader if view.leader is not None else view.estimate
         u, extras = self._decide(agent, view, xd[None])
         return xd.copy(), None, u, {"estimate": xd.copy(), **extras}
 
-    def exchange_value(self, agent: Agent, reference: LocalView) -> dict[str, np.ndarray]:
+    def exchange_value(self, agent: AgentData, reference: LocalView) -> dict[str, np.ndarray]:
         """Return the reference read at ``t_k`` (a tracker exchanges nothing: rounds change nothing)."""
         return {"estimate": reference.leader if reference.leader is not None else reference.estimate}
 
@@ -606,7 +604,7 @@ class BoundedConsensusAgent(_BoundedAgent):
     _needs = ("plant_step", "describe", "observer_rate", "observer_gains", "observer_predict", "decide",
               "references")  # fmt: skip
 
-    def _update(self, agent: Agent, view: LocalView) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, dict]:
+    def _update(self, agent: AgentData, view: LocalView) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, dict]:
         if agent.id >= self.protocol.N:
             raise DimensionError(f"agent {agent.id} has no offset in a protocol of N = {self.protocol.N} followers")
         corrected, xhat_next = self._observer(view)

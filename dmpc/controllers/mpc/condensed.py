@@ -24,7 +24,7 @@ from solvers.qp import check_hessian
 from ...errors import ParameterError, ParameterTypeError
 from ...models import LinearModel
 from ...validation import MAX_MAGNITUDE, as_array, as_bounds, choice, flag, positive_float, positive_int
-from ..contract import Inbox, StepInfo
+from ..contract import AgentData, Inbox, StepInfo
 from .plan import LinearPlan
 from .prediction import cumulative_sum_matrix, difference_matrix, incremental_matrices, positional_matrices
 from .reference import output_reference
@@ -32,7 +32,6 @@ from .weights import weight_matrix
 from .workspace import MPCWorkspace, SolveInfo
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ...agent import Agent
     from ...plants.linear import LinearPlant
 
 FORMS = ("incremental", "positional")
@@ -545,12 +544,12 @@ class CondensedMPC:
         """Wrap a decision ``w`` (Hu, m) taken from ``(x, u_prev)`` as a plan."""
         return LinearPlan(self, x, u_prev, decision)
 
-    def reference(self, agent: Agent, inbox: Inbox) -> np.ndarray:
+    def reference(self, agent: AgentData, inbox: Inbox) -> np.ndarray:
         """Return the state reference (n,) or (Hp, n) of this step: (3.14) on the outputs, lifted to the states."""
-        ref = output_reference(agent, inbox, self.Hp)
+        ref = output_reference(self, agent, inbox)
         return ref if self.output_is_state else ref @ self.output_to_state.T
 
-    def decide(self, agent: Agent, reference: np.ndarray) -> tuple[LinearPlan | None, StepInfo]:
+    def decide(self, agent: AgentData, reference: np.ndarray) -> tuple[LinearPlan | None, StepInfo]:
         """Solve this step's QP with the agent's workspace."""
         ws: MPCWorkspace = agent.workspace
         q, lo, hi = self.step_vectors(agent.x, agent.u_prev, reference, ws.disturbance_estimate)
@@ -558,7 +557,7 @@ class CondensedMPC:
         plan = LinearPlan(self, agent.x, agent.u_prev, decision) if info.success else None
         return plan, StepInfo(info.status, info.success, info.solve_time, info.iterations, detail=info)
 
-    def fallback(self, agent: Agent) -> LinearPlan:
+    def fallback(self, agent: AgentData) -> LinearPlan:
         """Return the previous plan shifted by one step, or the held input when there is none.
 
         Incremental: the previous ``dU`` shifted (its next increment, then 0);
@@ -569,13 +568,13 @@ class CondensedMPC:
         hold = np.zeros((self.Hu, self.m)) if self.form == "incremental" else np.tile(agent.u_prev, (self.Hu, 1))
         return LinearPlan(self, agent.x, agent.u_prev, hold)
 
-    def observe(self, agent: Agent, u: np.ndarray, x_next: np.ndarray) -> None:
+    def observe(self, agent: AgentData, u: np.ndarray, x_next: np.ndarray) -> None:
         """With ``estimate_disturbance``: ``d_hat = B^+ (x(k+1) - A x(k) - B u(k))``, held over the prediction."""
         ws: MPCWorkspace = agent.workspace
         if ws.estimate_disturbance:
             ws.d_hat = self._B_pinv @ (x_next - self.model.step(agent.x, u))
 
-    def message_extras(self, agent: Agent) -> dict[str, np.ndarray]:
+    def message_extras(self, agent: AgentData) -> dict[str, np.ndarray]:
         """Nothing besides the state (and the plan when exchanging plans)."""
         return {}
 

@@ -7,8 +7,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ...agent import Agent
-    from ...controllers.contract import Inbox
+    from ...controllers.contract import AgentData, Controller, Inbox
     from ...messages import StateMessage
 
 __all__ = ["consensus_reference", "output_reference"]
@@ -65,7 +64,7 @@ def _output_trajectory(message: StateMessage, Hp: int) -> np.ndarray:
     return np.tile(message.output_array, (Hp, 1))
 
 
-def output_reference(agent: Agent, inbox: Inbox, Hp: int) -> np.ndarray:
+def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.ndarray:
     """Return the agent's reference on the shared output, from its own output and its inbox.
 
     With ``agent.exchange == "state"`` it is the weighted average (3.14) of the
@@ -74,11 +73,20 @@ def output_reference(agent: Agent, inbox: Inbox, Hp: int) -> np.ndarray:
     outputs, per prediction step.  With formation offsets the average is taken
     over ``y_j - delta_j`` and ``delta_i`` is added back.
 
+    Parameters
+    ----------
+    ctrl : Controller
+        The agent's controller (its ``output`` map and horizon ``Hp``).
+    agent : AgentData
+        The agent's own data.
+    inbox : Inbox
+        The messages of this step.
+
     Returns
     -------
     numpy.ndarray, shape (p,) or (Hp, p)
     """
-    ctrl = agent.controller
+    Hp = ctrl.Hp
     entries = list(inbox.neighbors.items())
     weights = np.array([w for _, (w, _) in entries])
     target = None

@@ -58,15 +58,14 @@ import numpy as np
 from ...errors import DimensionError, ParameterError, ParameterTypeError
 from ...plants.kinematics import rk4_step
 from ...validation import as_array
-from ..contract import StepInfo
+from ..contract import StepInfo, settle
 from .rti import RTISolver
 from .solution import NMPCInfo, NMPCSolution
 from .sqp import Linearised, iterate
 from .team import POSE_KINDS, NMPCPlan, NMPCReference, _poses, _positions
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ...agent import Agent, Decision
-    from ..contract import Inbox
+    from ..contract import AgentData, Decision, Inbox
     from .controller import UnicycleNMPC
 
 __all__ = ["FleetRTI", "FleetStep", "kernel_solver"]
@@ -603,14 +602,14 @@ class FleetRTI:
         return J
 
     # ------------------------------------------------------------------ the team loop
-    def decide(self, agents: Sequence[Agent], inboxes: Sequence[Inbox]) -> list[Decision]:
+    def decide(self, agents: Sequence[AgentData], inboxes: Sequence[Inbox]) -> list[Decision]:
         """Return the decisions of the acting agents (the per-agent RTI decisions, computed as one fleet call).
 
         Each agent's reference is the one ``controller.reference`` builds from its inbox (computed for the
         fleet by :meth:`_references`); its warm start is its
         shifted previous solution (when ``warm_start``), its feedforward the input implied by the
         reference path; its workspace keeps the new solution (or the shifted point on a failure), and a
-        failed member applies its own fallback (:meth:`~dmpc.agent.Agent.settle`).
+        failed member applies its own fallback (:func:`~dmpc.controllers.contract.settle`).
         """
         t0 = time.perf_counter()
         ctrl, s, Hp = self.ctrl, self.settings, self.Hp
@@ -652,7 +651,7 @@ class FleetRTI:
             agent.workspace.count(info, agent.id)
             extras = {"reference": R[i, 0].copy(), "slack": 0.0}
             step = StepInfo(info.status, ok, t_i, info.iterations, extras, info)
-            out.append(agent.settle(refs[i], NMPCPlan(ctrl, agent.x, Ui) if ok else None, step))
+            out.append(settle(ctrl, agent, refs[i], NMPCPlan(ctrl, agent.x, Ui) if ok else None, step))
         t3 = time.perf_counter()
         self.last_timing = {"prepare": t1 - t0, "lin": res.timing["lin"], "build": res.timing["build"],
                             "kernel": res.timing["kernel"], "eval": res.timing["eval"],
@@ -660,7 +659,7 @@ class FleetRTI:
                             "sweeps": res.timing["sweeps"]}  # fmt: skip
         return out
 
-    def _references(self, agents: Sequence[Agent], inboxes: Sequence[Inbox], x: np.ndarray) -> np.ndarray:
+    def _references(self, agents: Sequence[AgentData], inboxes: Sequence[Inbox], x: np.ndarray) -> np.ndarray:
         """``controller.reference(agent, inbox).poses`` of every agent (n, Hp, 3), combined over the fleet.
 
         Each distinct message (a neighbour's broadcast, heard by several agents, or the leader's) is read

@@ -25,10 +25,9 @@ import numpy as np
 
 from ...errors import DMPCWarning
 from ...plants.kinematics import rollout
-from ..contract import Inbox, StepInfo
+from ..contract import AgentData, Inbox, StepInfo
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ...agent import Agent
     from ...messages import StateMessage
     from .controller import NMPCInfo, NMPCSolution, UnicycleNMPC
 
@@ -138,7 +137,7 @@ def _positions(message: StateMessage, Hp: int) -> np.ndarray:
     return np.tile(message.output_array, (Hp, 1))
 
 
-def reference(ctrl: UnicycleNMPC, agent: Agent, inbox: Inbox) -> NMPCReference:
+def reference(ctrl: UnicycleNMPC, agent: AgentData, inbox: Inbox) -> NMPCReference:
     """Return the reference poses ``r_i(k+1..k+Hp)`` and the obstacles (see the module docstring).
 
     Without neighbours and leader the reference is the agent's own predicted
@@ -165,7 +164,7 @@ def _keep_right(ctrl: UnicycleNMPC, x: np.ndarray, poses: np.ndarray, others: np
     return out
 
 
-def _poses_reference(ctrl: UnicycleNMPC, agent: Agent, inbox: Inbox) -> np.ndarray:
+def _poses_reference(ctrl: UnicycleNMPC, agent: AgentData, inbox: Inbox) -> np.ndarray:
     Hp = ctrl.Hp
     own = agent.plan.states if agent.plan is not None else np.tile(agent.x, (Hp, 1))
     offsets = agent.offsets
@@ -220,7 +219,7 @@ def input_reference(ctrl: UnicycleNMPC, x: np.ndarray, ref: np.ndarray) -> np.nd
     return np.clip(out, s.u_lower, s.u_upper, out=out)
 
 
-def decide(ctrl: UnicycleNMPC, agent: Agent, reference: NMPCReference) -> tuple[NMPCPlan | None, StepInfo]:
+def decide(ctrl: UnicycleNMPC, agent: AgentData, reference: NMPCReference) -> tuple[NMPCPlan | None, StepInfo]:
     """Solve the agent's NLP (with restarts), keeping its warm start in its workspace."""
     s = ctrl.settings
     ws: NMPCWorkspace = agent.workspace
@@ -241,7 +240,7 @@ def decide(ctrl: UnicycleNMPC, agent: Agent, reference: NMPCReference) -> tuple[
 
 
 def _restart(
-    ctrl: UnicycleNMPC, agent: Agent, ref: np.ndarray, U: np.ndarray, info: NMPCInfo, kw: dict[str, Any]
+    ctrl: UnicycleNMPC, agent: AgentData, ref: np.ndarray, U: np.ndarray, info: NMPCInfo, kw: dict[str, Any]
 ) -> tuple[np.ndarray, NMPCInfo]:
     """Re-solve from a straight and two swerving guesses; keep the cheapest successful solution.
 
@@ -268,7 +267,7 @@ def _restart(
     return U, replace(info, solve_time=total_time, iterations=total_iter)
 
 
-def fallback(ctrl: UnicycleNMPC, agent: Agent) -> NMPCPlan:
+def fallback(ctrl: UnicycleNMPC, agent: AgentData) -> NMPCPlan:
     """Return the previous plan shifted by one step, or a stop within the rate bounds when there is none."""
     if agent.plan is not None:
         return agent.plan
