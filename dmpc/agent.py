@@ -18,6 +18,7 @@ import numpy as np
 
 from .controllers.contract import AgentData, Controller, Decision, Inbox, Plan, StepInfo, settle
 from .errors import DimensionError, ParameterTypeError
+from .frozen import maker
 from .messages import StateMessage
 from .validation import as_array, choice, positive_float, positive_int
 
@@ -51,6 +52,9 @@ class StepRecord:
     iterations: int
     fallback: bool
     extras: dict[str, Any] = field(default_factory=dict)
+
+
+_make_record = maker(StepRecord)
 
 
 class Agent(AgentData):
@@ -96,7 +100,7 @@ class Agent(AgentData):
         The controller's per-agent workspace.
     """
 
-    __slots__ = ("controller", "period")
+    __slots__ = ("_y", "_y_of", "controller", "period")
 
     def __init__(
         self,
@@ -127,12 +131,25 @@ class Agent(AgentData):
         self.period = positive_int("period", period)
         self.plan: Plan | None = None
         self.workspace = controller.workspace(**options)
+        self._y: np.ndarray | None = None  # the output of the state ``_y_of`` (computed once per state)
+        self._y_of: np.ndarray | None = None
 
     # ------------------------------------------------------------------ views
     @property
     def y(self) -> np.ndarray:
-        """The shared output ``C x`` (p,)."""
-        return self.controller.output(self.x)
+        """The shared output ``C x`` (p,) of the current state (read-only; computed once per state)."""
+        if self._y_of is not self.x:
+            self.output_of(self.x)
+        return self._y  # type: ignore[return-value]
+
+    def output_of(self, x: np.ndarray) -> np.ndarray:
+        """Return the shared output (p,) of a state ``x`` (n,), kept for :attr:`y` when ``x`` becomes the state."""
+        y = self.controller.output(x)
+        if y is not x:
+            y = np.asarray(y, dtype=float)
+            y.setflags(write=False)
+        self._y, self._y_of = y, x
+        return y
 
     @property
     def offset(self) -> np.ndarray | None:
@@ -144,7 +161,7 @@ class Agent(AgentData):
         ctrl = self.controller
         states = self.plan.states if self.exchange == "plan" and self.plan is not None else None
         same = getattr(ctrl, "output_is_state", False)
-        output = None if same else ctrl.output(self.x)
+        output = None if same else self.y
         output_plan = None if same or states is None else np.array([ctrl.output(s) for s in states])
         return StateMessage.from_arrays(self.id, step, self.x, states, time, output=output, output_plan=output_plan,
                                         kind=ctrl.kind, extras=ctrl.message_extras(self))  # fmt: skip
@@ -155,7 +172,7 @@ class Agent(AgentData):
         ctrl = self.controller
         reference = ctrl.reference(self, inbox)
         plan, info = ctrl.decide(self, reference)
-        return self.settle(reference, plan, info)
+        return settle(ctrl, self, reference, plan, info)
 
     def settle(self, reference: Any, plan: Plan | None, info: StepInfo) -> Decision:
         """Return the decision for a solver outcome: ``plan`` when usable, else the controller's fallback."""
@@ -163,14 +180,17 @@ class Agent(AgentData):
 
     def commit(self, decision: Decision, x_next: np.ndarray) -> StepRecord:
         """Apply the decided input's outcome: the plant moved the agent to ``x_next``."""
-        u = np.asarray(decision.plan.first_input, dtype=float)
+        plan = decision.plan
+        u = plan.first_input
+        if type(u) is not np.ndarray or u.dtype != np.float64:
+            u = np.asarray(u, dtype=float)
         self.controller.observe(self, u, x_next)
         du = u - self.u_prev
         self.x = x_next
         self.u_prev = u
-        self.plan = decision.plan.shifted(x_next, u)
+        self.plan = plan.shifted(x_next, u)
         info = decision.info
-        return StepRecord(u, du, info.status, info.solve_time, info.iterations, decision.fallback, info.extras)
+        return _make_record(u, du, info.status, info.solve_time, info.iterations, decision.fallback, info.extras)
 
     def hold(self, x_next: np.ndarray) -> StepRecord:
         """Between its samples a slower agent keeps its input; the plant moved it to ``x_next``."""

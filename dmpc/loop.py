@@ -24,21 +24,24 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .agent import Agent, StepRecord
-from .controllers.contract import NONFINITE_STATUS, Controller, Decision, Inbox
+from .controllers.contract import NONFINITE_STATUS, Decision, Inbox
 from .errors import (
     BudgetExceeded,
     DimensionError,
     NonFiniteError,
     ParameterTypeError,
 )
+from .frozen import maker
 from .messages import LEADER, StateMessage
 from .plants.base import Plant, check_states
 from .record import Recorder
-from .strategies import TeamStrategy, make_strategy
+from .strategies import PerAgent, TeamStrategy, make_strategy
 from .team import Team
 from .validation import MAX_MAGNITUDE, in_range, numbers
 
 __all__ = ["Hook", "Scheduler", "check_hooks"]
+
+_make_inbox = maker(Inbox)
 
 #: A hook is called after every decision: ``hook(step, agent, decision)``.
 Hook = Callable[[int, Agent, Decision], None]
@@ -106,6 +109,7 @@ class Scheduler:
         if team.collision is not None:
             self._avoid = [[int(j) for j in np.flatnonzero(team.collision[i] > 0) if j != i] for i in range(team.N)]
         self.record = Recorder(team, self.local)
+        self._sizes = [a.controller.n for a in self.agents]
         #: Agents taken out of the team by the non-finite policy: id -> (step, what was not finite).
         self.excluded: dict[int, tuple[int, str]] = {}
         self._refused: dict[int, int] = {}
@@ -147,7 +151,7 @@ class Scheduler:
             got = {j: m for j, m in got.items() if j not in refused}
         neighbors = {j: (w if team.weighted else 1.0, got[j]) for j, w in zip(nbrs, weights) if j in got}
         obstacles = {j: got[j] for j in avoid if j in got and j != i} if avoid is not None else {}
-        return Inbox(k, t, neighbors, got.get(LEADER) if pinned else None, obstacles)
+        return _make_inbox(k, t, neighbors, got.get(LEADER) if pinned else None, obstacles)
 
     def _finite(self, sender: int, msg: StateMessage) -> bool:
         """``_finite_message(msg)``, computed once per message: the receivers of one broadcast share the answer."""
@@ -181,11 +185,14 @@ class Scheduler:
         t = k * team.dt
         g = team.topology.index(k)
         present = [a for a in self.agents if self.in_team(a, k)]
-        for a in present:
-            if self.team.dropout.get(a.id) is not None and self.team.dropout[a.id][1] == k:
+        for a in present if team.dropout else ():
+            if team.dropout.get(a.id) is not None and team.dropout[a.id][1] == k:
                 a.plan = None  # back from a dropout: the old plan is stale
         acting = [a for a in present if k % a.period == 0]
-        decisions = self.strategy.decide(acting, [self.inbox(a, g, k, t) for a in acting]) if acting else []
+        if type(self.strategy) is PerAgent:  # each inbox is used by its agent's decision alone: made, used, dropped
+            decisions = [a.decide(self.inbox(a, g, k, t)) for a in acting]
+        else:
+            decisions = self.strategy.decide(acting, [self.inbox(a, g, k, t) for a in acting]) if acting else []
         for agent, decision in zip(acting, decisions):
             if decision.info.status == NONFINITE_STATUS:
                 self._exclude(agent, k, "the solver's input (its reference or QP data overflowed)")
@@ -206,13 +213,15 @@ class Scheduler:
             applied = [ui if a.id in excluded else np.asarray(ui, dtype=float) + di
                        for a, ui, di in zip(self.agents, u, d)]  # fmt: skip
         x_next = check_states("plant.step", self.plant.step(t, team.dt, [a.x for a in self.agents], applied),
-                              [a.controller.n for a in self.agents])  # fmt: skip
+                              self._sizes)  # fmt: skip
+        # in_team(agent, k), with the exclusions of this step: without dropouts, "not excluded"
+        member = self.in_team if team.dropout else lambda agent, _k: agent.id not in excluded
         records: list[StepRecord | None] = []
         for agent, xn in zip(self.agents, x_next):
-            if not self.in_team(agent, k):
+            if not member(agent, k):
                 records.append(None)  # out of the team: its state is frozen, nothing is recorded
                 continue
-            if not in_range(xn) or not _output_in_range(agent.controller, xn):
+            if not in_range(xn) or not _output_in_range(agent, xn):
                 self._exclude(agent, k, "the next state")
                 records.append(None)
                 continue
@@ -220,15 +229,17 @@ class Scheduler:
             records.append(agent.commit(decision, xn) if decision is not None else agent.hold(xn))
         if self.publish_leader:
             self._publish_leader(k + 1)
-        for agent in self.agents:
-            if self.in_team(agent, k + 1):
+        alive = [member(a, k + 1) for a in self.agents]
+        for agent, ok in zip(self.agents, alive):
+            if ok:
                 self.transport.publish(agent.message(k + 1, t + team.dt))
         stats = []
         for a in self.agents:
-            st = dict(self.transport.stats(a.id))
+            st = self.transport.stats(a.id)
+            st = dict(st) if st else {}
             st["refused_messages"] = self._refused.pop(a.id, 0)
             stats.append(st)
-        self.record.add(k, g, records, stats, [self.in_team(a, k + 1) for a in self.agents])
+        self.record.add(k, g, records, stats, alive)
 
     def _publish_leader(self, k: int) -> None:
         """Publish the leader's message of step ``k``; a sample that is not finite stops the run."""
@@ -286,6 +297,9 @@ def _zero(agent: Agent) -> np.ndarray:
     return np.zeros(agent.controller.m)
 
 
-def _output_in_range(ctrl: Controller, x: np.ndarray) -> bool:
-    """Whether the shared output of a state in range is in range too (``C`` may scale it up)."""
-    return bool(getattr(ctrl, "output_is_state", False)) or in_range(np.asarray(ctrl.output(x), dtype=float))
+def _output_in_range(agent: Agent, x: np.ndarray) -> bool:
+    """Whether the shared output of a state in range is in range too (``C`` may scale it up).
+
+    The output is computed once: the agent keeps it for its message and the record when ``x`` becomes its state.
+    """
+    return bool(getattr(agent.controller, "output_is_state", False)) or in_range(agent.output_of(x))

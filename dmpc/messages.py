@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from .frozen import maker
+
 #: Agent id used by the leader (agents are 0..N-1).
 LEADER = -1
 
@@ -32,6 +34,8 @@ ENVELOPE_VERSION = 2
 
 
 def _vector(values: object) -> tuple[float, ...]:
+    if type(values) is np.ndarray and values.dtype == np.float64 and values.ndim == 1:  # an agent's state
+        return tuple(values.tolist())
     return tuple(np.asarray(values, dtype=float).reshape(-1).tolist())  # tolist: Python floats, exactly
 
 
@@ -42,7 +46,7 @@ def _matrix(values: object) -> tuple[tuple[float, ...], ...]:
     return tuple(tuple(float(v) for v in row) for row in arr)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class StateMessage:
     """What one agent (or the leader) broadcasts at one step.
 
@@ -96,10 +100,11 @@ class StateMessage:
 
         ``state`` (n,), ``plan`` (Hp, n), ``output`` (p,), ``output_plan`` (Hp, p).
         """
-        return cls(
+        make = _make_message if cls is StateMessage else cls
+        return make(
             int(agent), int(step), _vector(state), None if plan is None else _matrix(plan), float(time),
             None if output is None else _vector(output), None if output_plan is None else _matrix(output_plan),
-            str(kind), {str(k): _vector(v) for k, v in (extras or {}).items()},
+            str(kind), {str(k): _vector(v) for k, v in extras.items()} if extras else {},
         )  # fmt: skip
 
     @property
@@ -164,6 +169,9 @@ class StateMessage:
     def from_bytes(cls, payload: bytes) -> StateMessage:
         """Inverse of :meth:`to_bytes`."""
         return cls.from_dict(json.loads(payload.decode()))
+
+
+_make_message = maker(StateMessage)
 
 
 class EnvelopeError(ValueError):

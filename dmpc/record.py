@@ -65,9 +65,10 @@ class Recorder:
     def _sample(self, agents: Sequence[Agent], alive: Sequence[bool]) -> None:
         """Record the agents' states and outputs (NaN for those out of the team) and who is in the team."""
         self._alive.append([bool(ok) for ok in alive])
-        self._x.append(self._column([a.x.copy() if ok else np.full(a.x.shape, np.nan)
+        same_n = len(set(self._n)) <= 1  # one (L, n) array copies the states; a list of them needs its own copies
+        self._x.append(self._column([(a.x if same_n else a.x.copy()) if ok else np.full(a.x.shape, np.nan)
                                      for a, ok in zip(agents, alive)], self._n))  # fmt: skip
-        ys = [np.asarray(a.y, dtype=float) if ok else np.full(a.controller.p, np.nan) for a, ok in zip(agents, alive)]
+        ys = [a.y if ok else np.full(a.controller.p, np.nan) for a, ok in zip(agents, alive)]
         self._y.append(self._column(ys, self._p))
 
     def add(
@@ -86,11 +87,14 @@ class Recorder:
             rows.append(rec)
         self._u.append(self._column([r.u for r in rows], self._m))
         self._du.append(self._column([r.du for r in rows], self._m))
-        for attr, column in self._table.items():
-            column.append([getattr(r, attr) for r in rows])
+        table = self._table
+        table["status"].append([r.status for r in rows])
+        table["solve_time"].append([r.solve_time for r in rows])
+        table["iterations"].append([r.iterations for r in rows])
+        table["fallback"].append([r.fallback for r in rows])
         if self.fields:
             self._extras.append(_fill(self.fields, [r.extras for r in rows]))
-        shapes = {name: np.shape(v) for st in stats for name, v in st.items()}
+        shapes = {name: _shape(v) for st in stats for name, v in st.items()}
         self._stats.append(_fill(shapes, stats))
         self._sample(agents, alive)
 
@@ -128,10 +132,18 @@ class Recorder:
         return out
 
 
+def _shape(value: Any) -> tuple[int, ...]:
+    """``numpy.shape(value)``, without the call for a Python number (a transport's count)."""
+    return () if type(value) is int or type(value) is float else np.shape(value)
+
+
 def _fill(shapes: Mapping[str, tuple[int, ...]], per_agent: Sequence[Mapping[str, Any]]) -> dict[str, np.ndarray]:
     """Gather one step's per-agent dicts into ``name -> (L, *shape)`` arrays, NaN where an agent has no value."""
     out = {}
     for name, shape in shapes.items():
+        if not shape:  # scalars (a transport's count): one array of the agents' values
+            out[name] = np.array([values.get(name, np.nan) for values in per_agent], dtype=float)
+            continue
         arr = np.full((len(per_agent), *shape), np.nan)
         for j, values in enumerate(per_agent):
             if name in values:

@@ -35,6 +35,8 @@ def in_range(values: np.ndarray) -> bool:
         ``False`` for NaN, infinite or overflowing entries: the test of the NaN policy of
         :func:`dmpc.simulate` (``on_nonfinite``).
     """
+    if values.ndim == 1 and values.shape[0] <= 16 and values.dtype.kind == "f":  # one agent's vector, as floats
+        return all(-MAX_MAGNITUDE <= v <= MAX_MAGNITUDE for v in values.tolist())
     return bool(np.abs(values).max(initial=0.0) <= MAX_MAGNITUDE)
 
 

@@ -29,6 +29,7 @@ quantity the team agrees on) and ``Hp`` (prediction horizon of the plans).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
@@ -201,10 +202,15 @@ def settle(controller: Controller, agent: AgentData, reference: Any, plan: Plan 
     A plan is usable when the solver reported success, a plan was returned and its first input
     (m,) is finite.
     """
-    usable = info.success and plan is not None and bool(np.all(np.isfinite(plan.first_input)))
+    usable = info.success and plan is not None and _finite(plan.first_input)
     if not usable:
         plan = controller.fallback(agent)
     return Decision(reference, plan, info, not usable)  # type: ignore[arg-type]
+
+
+def _finite(u: np.ndarray) -> bool:
+    """Whether every entry of ``u`` (m,) is finite (``numpy.isfinite`` on each, as Python floats)."""
+    return all(map(math.isfinite, np.asarray(u, dtype=float).reshape(-1).tolist()))
 
 
 @runtime_checkable

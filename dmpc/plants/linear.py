@@ -54,8 +54,8 @@ class LinearPlant:
         """Return ``A x + B u`` for ``x`` (n,) or (K, n) and ``u`` (m,) or (K, m)."""
         x, u = agent_step_arrays(x, u, self.n, self.m)
         A, B = self._matrices(step_length(dt))
-        if np.ndim(x) == 1:
-            return A @ x + B @ u
+        if x.ndim == 1:
+            return A.dot(x) + B.dot(u)  # the numbers of A @ x + B @ u, with less call overhead
         return x @ A.T + u @ B.T
 
     def describe(self) -> dict[str, Any]:

@@ -320,7 +320,7 @@ class CondensedMPC:
         v[n : n + m] = u_prev
         v[n + m : n + 2 * m] = 0.0 if d_hat is None else d_hat
         v[n + 2 * m :] = ref
-        return self._split(M @ v)
+        return self._split(M.dot(v))  # M.dot(v): the numbers of M @ v, with less call overhead
 
     def batch_vectors(
         self, x: np.ndarray, u_prev: np.ndarray, ref: np.ndarray, d_hat: np.ndarray | None = None
@@ -485,8 +485,10 @@ class CondensedMPC:
         Incremental: ``[dU[1:], 0]`` (the input is held after the plan);
         positional: ``[U[1:], U[-1]]``.
         """
-        tail = np.zeros((1, self.m)) if self.form == "incremental" else plan[-1:]
-        return np.vstack([plan[1:], tail])
+        out = np.empty_like(plan, dtype=float)
+        out[:-1] = plan[1:]
+        out[-1] = 0.0 if self.form == "incremental" else plan[-1]
+        return out
 
     # ------------------------------------------------------------------ the Controller contract
     kind = "linear-mpc"
@@ -538,7 +540,11 @@ class CondensedMPC:
 
     def output(self, x: np.ndarray) -> np.ndarray:
         """Return ``y = C x`` for ``x`` (n,) or stacked (..., n)."""
-        return x if self.output_is_state else x @ self.model.C.T
+        if self.output_is_state:
+            return x
+        if type(x) is np.ndarray and x.ndim == 1:  # one state: C.dot(x), the same numbers as x @ C.T
+            return self.model.C.dot(x)
+        return x @ self.model.C.T
 
     def plan(self, x: np.ndarray, u_prev: np.ndarray, decision: np.ndarray) -> LinearPlan:
         """Wrap a decision ``w`` (Hu, m) taken from ``(x, u_prev)`` as a plan."""
@@ -547,7 +553,9 @@ class CondensedMPC:
     def reference(self, agent: AgentData, inbox: Inbox) -> np.ndarray:
         """Return the state reference (n,) or (Hp, n) of this step: (3.14) on the outputs, lifted to the states."""
         ref = output_reference(self, agent, inbox)
-        return ref if self.output_is_state else ref @ self.output_to_state.T
+        if self.output_is_state:
+            return ref
+        return self.output_to_state.dot(ref) if ref.ndim == 1 else ref @ self.output_to_state.T
 
     def decide(self, agent: AgentData, reference: np.ndarray) -> tuple[LinearPlan | None, StepInfo]:
         """Solve this step's QP with the agent's workspace."""

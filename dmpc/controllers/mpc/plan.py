@@ -27,7 +27,7 @@ class LinearPlan:
         ``dU`` (incremental form) or ``U`` (positional form).
     """
 
-    __slots__ = ("_states", "decision", "mpc", "u_prev", "x")
+    __slots__ = ("_first", "_states", "decision", "mpc", "u_prev", "x")
 
     def __init__(self, mpc: CondensedMPC, x: np.ndarray, u_prev: np.ndarray, decision: np.ndarray):
         self.mpc = mpc
@@ -35,11 +35,16 @@ class LinearPlan:
         self.u_prev = u_prev
         self.decision = decision
         self._states: np.ndarray | None = None
+        self._first: np.ndarray | None = None
 
     @property
     def first_input(self) -> np.ndarray:
-        """``u(k) = u(k-1) + dU[0]`` (incremental) or ``U[0]`` (positional), shape (m,)."""
-        return self.mpc.first_input(self.u_prev, self.decision)
+        """``u(k) = u(k-1) + dU[0]`` (incremental) or ``U[0]`` (positional), shape (m,), computed once (read-only)."""
+        if self._first is None:
+            first = self.mpc.first_input(self.u_prev, self.decision)
+            first.setflags(write=False)
+            self._first = first
+        return self._first
 
     @property
     def inputs(self) -> np.ndarray:

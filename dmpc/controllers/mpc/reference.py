@@ -64,6 +64,30 @@ def _output_trajectory(message: StateMessage, Hp: int) -> np.ndarray:
     return np.tile(message.output_array, (Hp, 1))
 
 
+def _state_reference(own: np.ndarray, inbox: Inbox) -> np.ndarray | None:
+    """(3.14) on the outputs received at ``k``, no leader, no offsets: ``(y_i + sum_j a_ij y_j) / (1 + sum_j a_ij)``.
+
+    The arithmetic of :func:`consensus_reference`, operation for operation (the same numbers), on the
+    messages' outputs read in one array (k, p); ``None`` (the general path) without neighbours or
+    when an output is not of the agent's size ``p``.
+    """
+    received = inbox.neighbors.values()
+    if not received or own.ndim != 1:
+        return None
+    weights = [w for w, _ in received]
+    others = [m.state if m.output is None else m.output for _, m in received]
+    try:
+        neighbors = np.array(others, dtype=float)
+    except ValueError:  # outputs of different sizes: the general path words it
+        return None
+    if neighbors.shape != (len(others), own.shape[0]):
+        return None
+    w = np.array(weights, dtype=float)
+    # numpy sums fewer than 8 entries one after the other (pairwise beyond): the same float as float(w.sum())
+    mass = 1.0 + (sum(weights, 0.0) if len(weights) < 8 else float(w.sum()))
+    return (own + np.dot(w, neighbors)) / mass
+
+
 def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.ndarray:
     """Return the agent's reference on the shared output, from its own output and its inbox.
 
@@ -87,10 +111,14 @@ def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.nda
     numpy.ndarray, shape (p,) or (Hp, p)
     """
     Hp = ctrl.Hp
+    leader = inbox.leader
+    if agent.exchange == "state" and agent.offsets is None and (leader is None or agent.pinning <= 0.0):
+        fast = _state_reference(ctrl.output(agent.x), inbox)
+        if fast is not None:
+            return fast
     entries = list(inbox.neighbors.items())
     weights = np.array([w for _, (w, _) in entries])
     target = None
-    leader = inbox.leader
     if leader is not None and agent.pinning > 0.0:
         plan = leader.output_plan_array
         target = plan if plan is not None and plan.shape[0] == Hp else leader.output_array

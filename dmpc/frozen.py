@@ -1,0 +1,55 @@
+"""Fast construction of the frozen, slotted records the loop makes every agent-step.
+
+A frozen dataclass's ``__init__`` sets each field through ``object.__setattr__`` (looked up and called per
+field); on the per-agent path, where a message, an inbox and a step record are made for every agent at
+every step, that is a measurable share of the step.  :func:`maker` returns a constructor that sets the
+slots directly (the slots' own descriptors), with every field given positionally: the same object,
+for records without ``__post_init__``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+__all__ = ["maker"]
+
+R = TypeVar("R")
+
+
+def maker(cls: type[R]) -> Callable[..., R]:
+    """Return ``make(*values)``: ``cls(*values)`` for a frozen ``slots=True`` dataclass, every field given.
+
+    Parameters
+    ----------
+    cls : type
+        A dataclass made with ``frozen=True, slots=True`` and without ``__post_init__``.
+
+    Returns
+    -------
+    callable
+        ``make(v_1, ..., v_F)``, the fields in their declared order (no defaults are filled in).
+
+    Raises
+    ------
+    TypeError
+        If ``cls`` is not such a dataclass.
+    """
+    params = getattr(cls, "__dataclass_params__", None)
+    if params is None or not params.frozen or "__slots__" not in cls.__dict__ or hasattr(cls, "__post_init__"):
+        raise TypeError(f"maker() needs a frozen, slotted dataclass without __post_init__, got {cls.__name__}")
+    setters = tuple(getattr(cls, f.name).__set__ for f in dataclasses.fields(cls))  # type: ignore[arg-type]
+    count = len(setters)
+    new = object.__new__
+
+    def make(*values: Any) -> R:
+        if len(values) != count:
+            raise TypeError(f"{cls.__name__} takes {count} fields, got {len(values)}")
+        obj = new(cls)
+        for put, value in zip(setters, values):
+            put(obj, value)
+        return obj
+
+    make.__doc__ = f"Return ``{cls.__name__}(*values)`` (every field given, in order)."
+    return make
