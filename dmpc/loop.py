@@ -131,25 +131,37 @@ class Scheduler:
         i = agent.id
         nbrs, weights = self._neighbors[g][i]
         pinned = agent.pinning > 0.0 and team.leader is not None
-        avoid = self._avoid[i] if self._avoid is not None and getattr(agent.controller, "avoids_collisions", False) \
-            else None  # fmt: skip
-        sources = list(nbrs)
+        avoids = getattr(agent.controller, "avoids_collisions", False)
+        avoid = self._avoid[i] if self._avoid is not None and avoids else None
+        sources: Sequence[int] = nbrs
         if avoid is not None:
-            sources = sorted(set(sources) | set(avoid))
-        elif getattr(agent.controller, "avoids_collisions", False):
-            avoid = sources  # collision_graph="communication": avoid the in-neighbours
+            sources = sorted(set(nbrs) | set(avoid))
+        elif avoids:
+            sources = avoid = list(nbrs)  # collision_graph="communication": avoid the in-neighbours
         if pinned:
-            sources.append(LEADER)
+            if sources is nbrs:
+                sources = [*nbrs, LEADER]
+            else:  # a list of this call's own (with "communication", the one avoid is too)
+                sources.append(LEADER)  # type: ignore[union-attr]
         if self.excluded:
             sources = [j for j in sources if j not in self.excluded]
         got = self.transport.collect(i, sources, k)
         if team.max_age is not None:
             got = {j: m for j, m in got.items() if k - m.step <= team.max_age}
-        refused = [j for j, m in got.items() if not self._finite(j, m)]
+        checked, refused = self._checked, 0
+        for j, m in got.items():  # _finite(j, m), inline: computed once per message, shared by its receivers
+            seen = checked.get(j)
+            if seen is None or seen[0] is not m:
+                seen = checked[j] = (m, _finite_message(m))
+            if not seen[1]:
+                refused += 1
         if refused:  # a message that is not finite never reaches a controller
-            self._refused[i] = self._refused.get(i, 0) + len(refused)
-            got = {j: m for j, m in got.items() if j not in refused}
-        neighbors = {j: (w if team.weighted else 1.0, got[j]) for j, w in zip(nbrs, weights) if j in got}
+            self._refused[i] = self._refused.get(i, 0) + refused
+            got = {j: m for j, m in got.items() if self._finite(j, m)}
+        if team.weighted:
+            neighbors = {j: (w, got[j]) for j, w in zip(nbrs, weights) if j in got}
+        else:
+            neighbors = {j: (1.0, got[j]) for j in nbrs if j in got}
         obstacles = {j: got[j] for j in avoid if j in got and j != i} if avoid is not None else {}
         return _make_inbox(k, t, neighbors, got.get(LEADER) if pinned else None, obstacles)
 

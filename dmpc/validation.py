@@ -37,7 +37,8 @@ def in_range(values: np.ndarray) -> bool:
     """
     if values.ndim == 1 and values.shape[0] <= 16 and values.dtype.kind == "f":  # one agent's vector, as floats
         return all(-MAX_MAGNITUDE <= v <= MAX_MAGNITUDE for v in values.tolist())
-    return bool(np.abs(values).max(initial=0.0) <= MAX_MAGNITUDE)
+    # float(...): the bound compared as a float64 (against a float32 maximum it would round up to inf)
+    return float(np.abs(values).max(initial=0.0)) <= MAX_MAGNITUDE
 
 
 def _shape_text(shape: Shape) -> str:

@@ -359,9 +359,12 @@ class CondensedMPC:
 
     def _split(self, out: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         nw = self.n_w
-        q = np.empty(self.nz)
-        q[:nw] = out[:nw]
-        q[nw:] = self._q_slack
+        if nw == self.nz:  # no slack: q is the head of this call's own product
+            q = out[:nw]
+        else:
+            q = np.empty(self.nz)
+            q[:nw] = out[:nw]
+            q[nw:] = self._q_slack
         offset = out[nw:]
         return q, self._lo_const - offset, self._hi_const - offset
 

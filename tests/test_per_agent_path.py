@@ -1,0 +1,143 @@
+"""The lighter per-agent path computes what the general code computes, number for number.
+
+Each shortcut of the per-agent loop is checked against the general path it stands in for: the
+state-exchange reference against :func:`consensus_reference`, the small-vector range test against the
+array test, the record maker against the dataclass constructor, the agent's kept output against
+``controller.output``; the settle rule keeps its meaning (a non-finite first input falls back, a large
+finite one does not).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import dmpc
+from dmpc import models
+from dmpc.controllers.contract import AgentData, Inbox, StepInfo, settle
+from dmpc.controllers.mpc.reference import _state_reference, consensus_reference, output_reference
+from dmpc.frozen import maker
+from dmpc.messages import StateMessage
+from dmpc.validation import MAX_MAGNITUDE, in_range
+
+floats = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(k=st.integers(1, 12), p=st.integers(1, 3), data=st.data())
+def test_state_reference_is_consensus_reference_bit_for_bit(k, p, data):
+    own = np.array(data.draw(st.lists(floats, min_size=p, max_size=p)))
+    ys = [data.draw(st.lists(floats, min_size=p, max_size=p)) for _ in range(k)]
+    w = data.draw(st.lists(st.floats(0.0, 5.0), min_size=k, max_size=k))
+    inbox = Inbox(0, 0.0, {j + 1: (w[j], StateMessage(j + 1, 0, tuple(ys[j]), output=None)) for j in range(k)})
+    fast = _state_reference(own, inbox)
+    general = consensus_reference(own, np.array(ys), np.array(w))
+    assert fast is not None
+    assert np.array_equal(fast, general)  # the same float operations: equal bits, not just close
+
+
+def test_state_reference_leaves_other_cases_to_the_general_path():
+    own = np.array([1.0, 2.0])
+    assert _state_reference(own, Inbox(0, 0.0, {})) is None  # no neighbours
+    odd = {1: (1.0, StateMessage(1, 0, (1.0, 2.0, 3.0)))}  # a sender of another output size
+    assert _state_reference(own, Inbox(0, 0.0, odd)) is None
+    # ... and the controller's reference then is the general one (own value, or the general path's error)
+    mpc = dmpc.CondensedMPC(models.single_integrator(0.1, dim=2), Hp=4, Hu=2)
+    agent = AgentData(0, own, np.zeros(2))
+    assert np.array_equal(output_reference(mpc, agent, Inbox(0, 0.0, {})), own)
+
+
+@pytest.mark.parametrize(
+    "values",
+    [[0.0], [1.0, -2.0], [np.nan, 1.0], [1.0, np.inf], [-np.inf], [MAX_MAGNITUDE, -MAX_MAGNITUDE],
+     [np.nextafter(MAX_MAGNITUDE, np.inf)], [2e150, 0.0], [], list(range(16)), [1e300] * 17],
+)  # fmt: skip
+def test_small_vector_range_test_is_the_array_test(values):
+    def expected(arr: np.ndarray) -> bool:  # the definition, on Python floats
+        return all(math.isfinite(v) and abs(v) <= MAX_MAGNITUDE for v in arr.astype(float).ravel().tolist())
+
+    arr = np.asarray(values, dtype=float)
+    assert in_range(arr) is expected(arr)  # the small-vector path
+    assert in_range(np.tile(arr, (2, 1))) is expected(arr)  # the array path
+    # float32: 1e150 and beyond overflow to inf, which is never in range (on either path)
+    assert in_range(arr.astype(np.float32)) is expected(arr.astype(np.float32))
+    assert in_range(np.tile(arr.astype(np.float32), (2, 1))) is expected(arr.astype(np.float32))
+
+
+def test_record_maker_builds_the_dataclass_object():
+    from dmpc.agent import StepRecord
+
+    make = maker(StepRecord)
+    args = (np.ones(2), np.zeros(2), "solved", 0.1, 3, False, {"a": 1.0})
+    made, built = make(*args), StepRecord(*args)
+    assert type(made) is StepRecord
+    for f in dataclasses.fields(StepRecord):
+        assert getattr(made, f.name) is getattr(built, f.name)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        made.status = "x"  # type: ignore[misc]
+    with pytest.raises(TypeError, match="takes 7 fields, got 2"):
+        make(1, 2)
+    msg = StateMessage.from_arrays(3, 4, np.array([1.0, 2.0]), None, 0.4, output=np.array([1.0]), kind="k")
+    assert msg == StateMessage(3, 4, (1.0, 2.0), None, 0.4, (1.0,), None, "k", {})
+
+
+def test_record_maker_refuses_what_it_cannot_build():
+    @dataclasses.dataclass(frozen=True)
+    class NoSlots:
+        a: int
+
+    @dataclasses.dataclass(slots=True)
+    class NotFrozen:
+        a: int
+
+    @dataclasses.dataclass(frozen=True, slots=True)
+    class Checked:
+        a: int
+
+        def __post_init__(self) -> None:
+            raise ValueError("checked")
+
+    for cls in (NoSlots, NotFrozen, Checked):
+        with pytest.raises(TypeError, match="frozen, slotted dataclass"):
+            maker(cls)
+
+
+def test_agent_output_is_kept_per_state_and_read_only():
+    mpc = dmpc.CondensedMPC(models.double_integrator(0.1, dim=2), Hp=4, Hu=2)
+    agent = dmpc.Agent(0, mpc, x0=[1.0, 2.0, 3.0, 4.0])
+    y = agent.y
+    assert np.array_equal(y, mpc.model.C @ agent.x) and agent.y is y
+    with pytest.raises(ValueError, match="read-only"):
+        y[0] = 5.0
+    agent.x = np.array([5.0, 6.0, 0.0, 0.0])  # a new state: a new output
+    assert np.array_equal(agent.y, [5.0, 6.0])
+    assert agent.message(1).output == (5.0, 6.0)
+
+
+class _Plan:
+    def __init__(self, u):
+        self.first_input = np.asarray(u, dtype=float)
+
+
+class _Controller:
+    def fallback(self, agent):
+        return "fallback"
+
+
+@pytest.mark.parametrize(
+    ("u", "success", "usable"),
+    [([1.0, 2.0], True, True), ([1e200, 1e200], True, True), ([np.nan, 0.0], True, False), ([0.0, np.inf], True, False),
+     ([1.0, 2.0], False, False)],
+)  # fmt: skip
+def test_settle_falls_back_exactly_on_a_failed_or_non_finite_plan(u, success, usable):
+    agent = AgentData(0, np.zeros(2), np.zeros(2))
+    plan = _Plan(u)
+    decision = settle(_Controller(), agent, None, plan, StepInfo("solved" if success else "failed", success))
+    assert decision.fallback is (not usable)
+    assert decision.plan is (plan if usable else "fallback")
+    assert settle(_Controller(), agent, None, None, StepInfo("solved", True)).plan == "fallback"
