@@ -47,7 +47,8 @@ def test_the_report_section_from_the_committed_data(tmp_path):
     assert heading == HEADING
     for N in (10, 1000, 10000, 100000):
         assert f"\n| {N} | " in body
-    assert len(targets) == 6 and all(row.startswith("| ") and row.endswith(" |") for row in targets)
+    assert len(targets) == 7 and all(row.startswith("| ") and row.endswith(" |") for row in targets)
+    assert sum(row.startswith('| per-agent loop (`engine="agents"`) with DAQP <= 60 us') for row in targets) == 1
     report = tmp_path / "README.md"
     shutil.copy(ROOT / "docs" / "benchmarks" / "README.md", report)
     shutil.copytree(DATA, tmp_path / "engines")

@@ -15,8 +15,9 @@ from typing import Any
 __all__ = ["HEADING", "TARGETS", "figure", "section", "write_report"]
 
 HEADING = "Team engines (dmpc): the array engine against the per-agent loop, and a Monte Carlo study as one batch"
-#: The targets of the array engine: CPU us per agent-step, speed-up over per-agent DAQP, peak memory, batch speed-up.
-TARGETS = {"cpu_us": 5.0, "speedup": 10.0, "peak_mb": 400.0, "mc_speedup": 30.0}
+#: The targets of the array engine: CPU us per agent-step, speed-up over per-agent DAQP, peak memory, batch speed-up;
+#: and of the per-agent loop with DAQP at N = 1000 (what every runtime process runs): CPU us per agent-step.
+TARGETS = {"cpu_us": 5.0, "speedup": 10.0, "peak_mb": 400.0, "mc_speedup": 30.0, "agents_cpu_us": 60.0}
 
 
 def _verdict(ok: bool, factor: float) -> str:
@@ -150,6 +151,12 @@ def section(directory: Path, link: str = "engines") -> tuple[tuple[str, str], li
             verdict = _verdict(s >= goal["speedup"], goal["speedup"] / s)
             targets.append(f"| array engine >= {goal['speedup']:g}x faster than `engine=\"agents\"` with DAQP, "
                            f"N = {N} (CPU, same run) | {s:.0f}x | {verdict} |")  # fmt: skip
+    g = by.get((1000, "agents"))
+    if g is not None:
+        cpu = float(g["cpu_us_per_agent_step"])
+        verdict = _verdict(cpu <= goal["agents_cpu_us"], cpu / goal["agents_cpu_us"])
+        targets.append(f"| per-agent loop (`engine=\"agents\"`) with DAQP <= {goal['agents_cpu_us']:g} us CPU per "
+                       f"agent-step at N = 1000 | {cpu:.1f} us | {verdict} |")  # fmt: skip
     a = by.get((10000, "arrays"))
     if a is not None:
         mb = float(a["peak_rss_mb"])
@@ -165,7 +172,9 @@ def section(directory: Path, link: str = "engines") -> tuple[tuple[str, str], li
 
 def _our_row(line: str) -> bool:
     """Whether a line of the targets table is one of this benchmark's rows."""
-    return line.startswith("| array engine") or (line.startswith("| ") and "Monte Carlo of `thesis-ch3-si`" in line)
+    return line.startswith(("| array engine", "| per-agent loop")) or (
+        line.startswith("| ") and "Monte Carlo of `thesis-ch3-si`" in line
+    )
 
 
 def write_report(directory: Path, report: Path) -> Path:
