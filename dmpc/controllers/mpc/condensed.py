@@ -24,7 +24,7 @@ from solvers.qp import check_hessian
 from ...errors import ParameterError, ParameterTypeError
 from ...models import LinearModel
 from ...validation import MAX_MAGNITUDE, as_array, as_bounds, choice, flag, positive_float, positive_int
-from ..contract import Inbox, StepInfo
+from ..contract import AgentData, Inbox, StepInfo
 from .plan import LinearPlan
 from .prediction import cumulative_sum_matrix, difference_matrix, incremental_matrices, positional_matrices
 from .reference import output_reference
@@ -32,7 +32,6 @@ from .weights import weight_matrix
 from .workspace import MPCWorkspace, SolveInfo
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ...agent import Agent
     from ...plants.linear import LinearPlant
 
 FORMS = ("incremental", "positional")
@@ -321,7 +320,7 @@ class CondensedMPC:
         v[n : n + m] = u_prev
         v[n + m : n + 2 * m] = 0.0 if d_hat is None else d_hat
         v[n + 2 * m :] = ref
-        return self._split(M @ v)
+        return self._split(M.dot(v))  # M.dot(v): the numbers of M @ v, with less call overhead
 
     def batch_vectors(
         self, x: np.ndarray, u_prev: np.ndarray, ref: np.ndarray, d_hat: np.ndarray | None = None
@@ -360,9 +359,12 @@ class CondensedMPC:
 
     def _split(self, out: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         nw = self.n_w
-        q = np.empty(self.nz)
-        q[:nw] = out[:nw]
-        q[nw:] = self._q_slack
+        if nw == self.nz:  # no slack: q is the head of this call's own product
+            q = out[:nw]
+        else:
+            q = np.empty(self.nz)
+            q[:nw] = out[:nw]
+            q[nw:] = self._q_slack
         offset = out[nw:]
         return q, self._lo_const - offset, self._hi_const - offset
 
@@ -486,8 +488,10 @@ class CondensedMPC:
         Incremental: ``[dU[1:], 0]`` (the input is held after the plan);
         positional: ``[U[1:], U[-1]]``.
         """
-        tail = np.zeros((1, self.m)) if self.form == "incremental" else plan[-1:]
-        return np.vstack([plan[1:], tail])
+        out = np.empty_like(plan, dtype=float)
+        out[:-1] = plan[1:]
+        out[-1] = 0.0 if self.form == "incremental" else plan[-1]
+        return out
 
     # ------------------------------------------------------------------ the Controller contract
     kind = "linear-mpc"
@@ -539,7 +543,11 @@ class CondensedMPC:
 
     def output(self, x: np.ndarray) -> np.ndarray:
         """Return ``y = C x`` for ``x`` (n,) or stacked (..., n)."""
-        return x if self.output_is_state else x @ self.model.C.T
+        if self.output_is_state:
+            return x
+        if type(x) is np.ndarray and x.ndim == 1:  # one state: C.dot(x), the same numbers as x @ C.T
+            return self.model.C.dot(x)
+        return x @ self.model.C.T
 
     def plan_from(self, x: np.ndarray, u_prev: np.ndarray, decision: np.ndarray) -> LinearPlan:
         """Wrap a decision ``w`` (Hu, m) taken from ``(x, u_prev)`` as a plan."""
@@ -553,12 +561,14 @@ class CondensedMPC:
                       DeprecationWarning, stacklevel=2)  # fmt: skip
         return self.plan_from(x, u_prev, decision)
 
-    def reference(self, agent: Agent, inbox: Inbox) -> np.ndarray:
+    def reference(self, agent: AgentData, inbox: Inbox) -> np.ndarray:
         """Return the state reference (n,) or (Hp, n) of this step: (3.14) on the outputs, lifted to the states."""
-        ref = output_reference(agent, inbox, self.Hp)
-        return ref if self.output_is_state else ref @ self.output_to_state.T
+        ref = output_reference(self, agent, inbox)
+        if self.output_is_state:
+            return ref
+        return self.output_to_state.dot(ref) if ref.ndim == 1 else ref @ self.output_to_state.T
 
-    def decide(self, agent: Agent, reference: np.ndarray) -> tuple[LinearPlan | None, StepInfo]:
+    def decide(self, agent: AgentData, reference: np.ndarray) -> tuple[LinearPlan | None, StepInfo]:
         """Solve this step's QP with the agent's workspace."""
         ws: MPCWorkspace = agent.workspace
         q, lo, hi = self.step_vectors(agent.x, agent.u_prev, reference, ws.disturbance_estimate)
@@ -566,7 +576,7 @@ class CondensedMPC:
         plan = LinearPlan(self, agent.x, agent.u_prev, decision) if info.success else None
         return plan, StepInfo(info.status, info.success, info.solve_time, info.iterations, detail=info)
 
-    def fallback(self, agent: Agent) -> LinearPlan:
+    def fallback(self, agent: AgentData) -> LinearPlan:
         """Return the previous plan shifted by one step, or the held input when there is none.
 
         Incremental: the previous ``dU`` shifted (its next increment, then 0);
@@ -577,13 +587,13 @@ class CondensedMPC:
         hold = np.zeros((self.Hu, self.m)) if self.form == "incremental" else np.tile(agent.u_prev, (self.Hu, 1))
         return LinearPlan(self, agent.x, agent.u_prev, hold)
 
-    def observe(self, agent: Agent, u: np.ndarray, x_next: np.ndarray) -> None:
+    def observe(self, agent: AgentData, u: np.ndarray, x_next: np.ndarray) -> None:
         """With ``estimate_disturbance``: ``d_hat = B^+ (x(k+1) - A x(k) - B u(k))``, held over the prediction."""
         ws: MPCWorkspace = agent.workspace
         if ws.estimate_disturbance:
             ws.d_hat = self._B_pinv @ (x_next - self.model.step(agent.x, u))
 
-    def message_extras(self, agent: Agent) -> dict[str, np.ndarray]:
+    def message_extras(self, agent: AgentData) -> dict[str, np.ndarray]:
         """Nothing besides the state (and the plan when exchanging plans)."""
         return {}
 
