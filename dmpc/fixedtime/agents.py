@@ -504,7 +504,7 @@ class UnicycleTrackingAgent(FixedTimeAgent):
         Sample period, seconds.
     scheme : {"implicit", "explicit"}
         ``"explicit"``: the law at the sample; ``"implicit"``: the held input of
-        the implicit discretisation over ``T`` (:func:`~dmpc.fixedtime.unicycle.implicit_smc`).
+        the implicit discretisation over ``T`` (:func:`~dmpc.fixedtime.sliding_mode.implicit_smc`).
     leader_input : callable, optional
         ``u_d(t) -> (2,)``; default zero.
     xhat0 : ignored
@@ -573,7 +573,7 @@ class _BoundedAgent(FixedTimeAgent):
 class BoundedTrackingAgent(_BoundedAgent):
     """A robot tracking the reference of the leader's messages with the bounded path-frame law.
 
-    The protocol is a :class:`~dmpc.fixedtime.bounded.BoundedUnicycleTracking`; the
+    The protocol is a :class:`~dmpc.fixedtime.bounded_tracking.BoundedUnicycleTracking`; the
     agent must be pinned (the leader's state ``(x_d, y_d, theta_d, v_d, omega_d)`` is
     its reference).  Records ``"mode"`` (0 track, 1 align, 2 escape, -1 not started)
     and ``"capped"`` (1 where the speed was lowered for the turn-rate limit).
@@ -593,7 +593,7 @@ class BoundedTrackingAgent(_BoundedAgent):
 
 
 class BoundedConsensusAgent(_BoundedAgent):
-    """A follower of a :class:`~dmpc.fixedtime.bounded.BoundedUnicycleProtocol`.
+    """A follower of a :class:`~dmpc.fixedtime.bounded_consensus.BoundedUnicycleProtocol`.
 
     Its observer is the implicit one of :class:`FixedTimeAgent` on the leader's
     ``(x, y, theta, v, omega)``; it tracks its corrected estimate shifted by its
