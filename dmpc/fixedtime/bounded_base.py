@@ -70,12 +70,26 @@ class _BoundedBase:
         Returns
         -------
         u : numpy.ndarray, shape (rows, 2)
-            ``(v, omega)``.
+            ``(v, omega)``; NaN on a row outside the law's domain (:meth:`_in_domain`: a state or a
+            reference that is not finite, e.g. a diverged estimate): the law is not evaluated, the mode
+            is kept, and the sampled agent records ``"diverged"`` and applies its fallback, a zero input.
         modes : numpy.ndarray of int, shape (rows,)
         info : dict of numpy.ndarray
             ``capped``, ``terminal`` (see :meth:`PathFrameLaw.command`).
         """
         rows = x.shape[0]
+        bad = ~self._in_domain(x, ref)
+        if np.any(bad):  # a diverged estimate (or state): no command, the agent records it and falls back
+            u, new, info = self.decide(t, h, x[~bad], ref[~bad], None if modes is None else np.asarray(modes)[~bad],
+                                       scheme)  # fmt: skip
+            u_all = np.full((rows, 2), np.nan)
+            u_all[~bad] = u
+            new_all = np.full(rows, NOT_STARTED) if modes is None else np.array(modes, dtype=int, copy=True)
+            new_all[~bad] = new
+            info_all = {k: np.zeros(rows, bool) for k in ("capped", "terminal")}
+            for k in info_all:
+                info_all[k][~bad] = info[k]
+            return u_all, new_all, info_all
         if t < self.observer_time - 1e-12:
             hold = np.full(rows, NOT_STARTED) if modes is None else np.asarray(modes, dtype=int)
             return np.zeros((rows, 2)), hold, {"capped": np.zeros(rows, bool), "terminal": np.zeros(rows, bool)}
@@ -93,6 +107,10 @@ class _BoundedBase:
             omega_prev=x[:, 4],
         )
         return np.column_stack([v, w]), new, info
+
+    def _in_domain(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """Rows (bool, (rows,)) the law can command: finite state and reference."""
+        return np.isfinite(ref).all(axis=1) & np.isfinite(x).all(axis=1)
 
     # ------------------------------------------------------------------ bound
     def reference_class(self, leader: np.ndarray) -> dict[str, Any]:

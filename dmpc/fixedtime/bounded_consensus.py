@@ -152,6 +152,16 @@ class BoundedUnicycleProtocol(_BoundedBase):
         """Offsets ``(delta_i, 0, 0, 0)`` (N, 5) of each follower's reference from the leader state."""
         return np.column_stack([self.offsets, np.zeros((self.N, 3))])
 
+    def _in_domain(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """Rows the law can command: finite, and the estimated leader speed ``> 0`` (the path frame's domain).
+
+        An estimate outside it (not finite, or ``hat v <= 0`` although the leader moves, ``leader_x0[3] > 0``)
+        is an observer that diverged (the explicit step beyond its stability region,
+        :mod:`dmpc.fixedtime.explicit_limit`) or has not converged: no command is computed for it.
+        """
+        with np.errstate(invalid="ignore"):
+            return super()._in_domain(x, ref) & (ref[:, 3] > 0)
+
     def describe(self) -> dict[str, Any]:
         """Parameters for the result metadata."""
         return {"protocol": self.name, **self.describe_law(), "network": self.net.to_dict(), "eps": self.eps,
@@ -188,6 +198,13 @@ class BoundedUnicycleProtocol(_BoundedBase):
         follower's own state); ``rounds`` the exchange rounds per sample (default 30).
         ``meta["settling_bound"]`` adds ``T_o``; the followers' references at ``T_o`` are
         taken from the leader's state then.
+
+        ``scheme="explicit"`` with a ``sample_period`` at or above
+        ``T_max = 1 / (lambda_min(L+B) sqrt(rho_k sigma_k))`` is refused before the first step
+        (:mod:`dmpc.fixedtime.explicit_limit`: forward Euler of the observer then expands every nonzero
+        error; ``eps = 10`` on the Fig. 2.2 stand-in gives ``T_max = 0.082 s``).  Below it an estimate that
+        diverges is recorded: no command on it (:meth:`_in_domain`), status ``"diverged"``, zero input,
+        ``meta["diverged"]``.
         """
         x = _validate_states("x0", x0, self.net.N)
         lx = _leader_state(leader_x0)

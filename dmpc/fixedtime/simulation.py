@@ -101,6 +101,7 @@ import numpy as np
 from ..errors import BudgetExceeded, NonFiniteError, ParameterError, ParameterTypeError
 from ..plants.ode import SampledODE, SubstepPlant, rk4_step, substeps_of
 from ..validation import as_array, choice, numbers, positive_float, positive_int
+from .explicit_limit import check_explicit_observer
 from .result import FixedTimeResult
 
 __all__ = [
@@ -493,7 +494,10 @@ def simulate(
         ``sample_period``, ``max_rel_change``, ``min_dt`` (or ``min_dt > dt``),
         ``max_wall_s``, unknown ``scheme``, ``record_dt`` or ``max_steps`` with
         ``sample_period``, ``rounds`` not a positive integer or given without
-        ``sample_period``, ``max_steps`` not a positive integer.
+        ``sample_period``, ``max_steps`` not a positive integer; ``scheme="explicit"``
+        with a ``sample_period`` at which the explicit observer step expands every
+        nonzero estimation error, ``T^2 lambda_min(L+B)^2 rho_k sigma_k > 1``
+        (:func:`~dmpc.fixedtime.explicit_limit.check_explicit_observer`).
     NonFiniteError
         ``leader_input`` returned a value that is not finite, or ``disturbance``
         one for a follower whose state is finite (the error names the agent,
@@ -754,6 +758,10 @@ def _sampled_team(
     leader = SampledODE(_leader_field(system, leader_input), xl, sample_period, dt)
     plant = SubstepPlant(system.plant_step, system.n, system.m, dt, disturbance, name=f"{type(system).__name__} plant")
     controller = system.sampled_controller(sample_period, scheme, xh)
+    gains = getattr(getattr(controller, "protocol", None), "observer_gains", None)
+    if scheme == "explicit" and callable(gains):  # a tracker has no observer: nothing to check
+        h_mat = np.diag(adjacency.sum(axis=1) + pinning) - adjacency
+        check_explicit_observer(h_mat, *gains(), sample_period)
 
     def wall_budget(k: int, agent: Any, decision: Any) -> None:
         budget.check(k * sample_period, 0, f"sample {k} of {n_samples}")
