@@ -78,7 +78,7 @@ class _BoundedBase:
             ``capped``, ``terminal`` (see :meth:`PathFrameLaw.command`).
         """
         rows = x.shape[0]
-        bad = ~self._in_domain(x, ref)
+        bad = ~self._in_domain(t, x, ref)
         if np.any(bad):  # a diverged estimate (or state): no command, the agent records it and falls back
             u, new, info = self.decide(t, h, x[~bad], ref[~bad], None if modes is None else np.asarray(modes)[~bad],
                                        scheme)  # fmt: skip
@@ -108,8 +108,8 @@ class _BoundedBase:
         )
         return np.column_stack([v, w]), new, info
 
-    def _in_domain(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
-        """Rows (bool, (rows,)) the law can command: finite state and reference."""
+    def _in_domain(self, t: float, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """Rows (bool, (rows,)) the law can command at ``t``: finite state and reference."""
         return np.isfinite(ref).all(axis=1) & np.isfinite(x).all(axis=1)
 
     # ------------------------------------------------------------------ bound

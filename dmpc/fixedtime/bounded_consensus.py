@@ -152,15 +152,20 @@ class BoundedUnicycleProtocol(_BoundedBase):
         """Offsets ``(delta_i, 0, 0, 0)`` (N, 5) of each follower's reference from the leader state."""
         return np.column_stack([self.offsets, np.zeros((self.N, 3))])
 
-    def _in_domain(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
-        """Rows the law can command: finite, and the estimated leader speed ``> 0`` (the path frame's domain).
+    def _in_domain(self, t: float, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """Rows the law can command at ``t``: finite, and from ``T_o`` on an estimated leader speed ``> 0``.
 
-        An estimate outside it (not finite, or ``hat v <= 0`` although the leader moves, ``leader_x0[3] > 0``)
-        is an observer that diverged (the explicit step beyond its stability region,
+        Before ``T_o`` the followers hold still and the estimate is not read (the default estimate, the
+        follower's own state, has ``v = 0``).  From ``T_o`` on the path frame needs a moving reference: an
+        estimate outside the domain (not finite, or ``hat v <= 0`` although the leader moves,
+        ``leader_x0[3] > 0``) is an observer that diverged (the explicit step beyond its stability region,
         :mod:`dmpc.fixedtime.explicit_limit`) or has not converged: no command is computed for it.
         """
+        ok = super()._in_domain(t, x, ref)
+        if t < self.observer_time - 1e-12:
+            return ok
         with np.errstate(invalid="ignore"):
-            return super()._in_domain(x, ref) & (ref[:, 3] > 0)
+            return ok & (ref[:, 3] > 0)
 
     def describe(self) -> dict[str, Any]:
         """Parameters for the result metadata."""

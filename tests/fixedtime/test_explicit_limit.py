@@ -86,9 +86,23 @@ def test_bounded_decide_gives_no_command_outside_the_law_domain(net):
     u0, modes0, _ = bp.decide(t, 0.1, x[:1], ref[:1], None, "explicit")
     assert np.array_equal(u[0], u0[0]) and modes[0] == modes0[0] and np.all(np.isfinite(u0))
     assert np.all(np.isnan(u[1:])) and not info["capped"][1:].any()
+    # before T_o the followers hold still and do not read the estimate (the default one, the own state, has v = 0)
+    u, _, _ = bp.decide(0.5 * bp.observer_time, 0.1, x, np.array([LEADER, x[0], ref[2]]), None, "explicit")
+    assert np.array_equal(u, np.zeros((3, 2)))
+    u, _, _ = bp.decide(0.5 * bp.observer_time, 0.1, x[:1], ref[1:2], None, "explicit")  # a NaN estimate: flagged
+    assert np.all(np.isnan(u))
     tracker = ft.BoundedUnicycleTracking()  # a tracker's reference is the leader: only non-finite rows are refused
     u, _, _ = tracker.decide(0.0, 0.1, x[:2], ref[:2], None)
     assert np.all(np.isfinite(u[0])) and np.all(np.isnan(u[1]))
+
+
+def test_a_working_consensus_run_reports_ok_everywhere(net):
+    """Implicit 10 Hz from the default estimates (own states, v = 0 before T_o): every decision ok, no fallback."""
+    xf, off = _starts()
+    bp = ft.BoundedUnicycleProtocol(net, eps=10.0, u0_max=(0.05, 0.3), offsets=off)
+    r = _quiet(bp.simulate, xf, LEADER, 1.5, leader_input=_acc, sample_period=0.1, dt=0.01)
+    assert np.all(r.status == "ok") and not r.fallback.any() and not r.meta["diverged"]
+    assert np.all(r.x_hat[0, :, 3] == 0.0)  # the estimates did start at v = 0
 
 
 # ----------------------------------------------------------------------------- the limit itself
