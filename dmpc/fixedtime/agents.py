@@ -78,6 +78,7 @@ from ..controllers.registry import register_builder
 from ..errors import DimensionError, ParameterError
 from ..plants.ode import substeps_of
 from ..validation import numbers, positive_float
+from .explicit_limit import check_explicit_observer
 from .signals import implicit_observer_step
 
 __all__ = [
@@ -270,7 +271,9 @@ class FixedTimeAgent:
     Raises
     ------
     ParameterError
-        Unknown ``scheme``, non-positive ``T``, a protocol without the local laws.
+        Unknown ``scheme``, non-positive ``T``, a protocol without the local laws;
+        ``scheme="explicit"`` with a ``T`` at which the protocol's explicit observer step expands every
+        nonzero estimation error (:func:`~dmpc.fixedtime.explicit_limit.check_explicit_observer`).
     DimensionError
         ``xhat0`` of the wrong shape.
     """
@@ -296,6 +299,10 @@ class FixedTimeAgent:
         self.p = self.n
         self.xhat0 = self._initial_estimates(xhat0)
         self.record_fields: Mapping[str, tuple[int, ...]] = {"estimate": (self.n,), "estimate_next": (self.n,)}
+        gains = getattr(protocol, "observer_gains", None)
+        net = getattr(protocol, "net", None)
+        if scheme == "explicit" and callable(gains) and net is not None:  # a tracker has no observer
+            check_explicit_observer(net.H, *gains(), self.T, name="T")
 
     def _initial_estimates(self, xhat0: object) -> np.ndarray | None:
         if xhat0 is None:

@@ -56,7 +56,9 @@ def explicit_step_limit(h_mat: np.ndarray, rho: np.ndarray, sigma: np.ndarray) -
     return 1.0 / (lmin * np.sqrt(np.asarray(rho, dtype=float) * np.asarray(sigma, dtype=float)))
 
 
-def check_explicit_observer(h_mat: np.ndarray, rho: np.ndarray, sigma: np.ndarray, sample_period: float) -> None:
+def check_explicit_observer(
+    h_mat: np.ndarray, rho: np.ndarray, sigma: np.ndarray, sample_period: float, name: str = "sample_period"
+) -> None:
     """Refuse a sample period at which the explicit observer step diverges from every nonzero error.
 
     Parameters
@@ -67,6 +69,8 @@ def check_explicit_observer(h_mat: np.ndarray, rho: np.ndarray, sigma: np.ndarra
         Observer gains per component.
     sample_period : float
         ``T``, seconds.
+    name : str
+        The parameter's name in the caller's signature (``"sample_period"``, or an agent's ``"T"``).
 
     Raises
     ------
@@ -80,8 +84,8 @@ def check_explicit_observer(h_mat: np.ndarray, rho: np.ndarray, sigma: np.ndarra
         lmin = float(np.linalg.eigvalsh(0.5 * (h_mat + h_mat.T))[0])
         prod = sample_period**2 * lmin**2 * float(rho[k]) * float(sigma[k])
         raise ParameterError(
-            f"sample_period = {sample_period:g} s is too long for the explicit observer step: component {k} has "
+            f"{name} = {sample_period:g} s is too long for the explicit observer step: component {k} has "
             f"T^2 lambda_min(L+B)^2 rho sigma = {prod:.4g} >= 1 (rho = {float(rho[k]):.4g}, sigma = "
             f"{float(sigma[k]):.4g}, lambda_min = {lmin:.4g}), so every forward-Euler step expands every nonzero "
-            f"estimation error; use sample_period < {t_max[k]:.4g} s, smaller observer gains, or scheme='implicit'"
+            f"estimation error; use {name} < {t_max[k]:.4g} s, smaller observer gains, or scheme='implicit'"
         )

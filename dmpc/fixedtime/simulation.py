@@ -757,11 +757,12 @@ def _sampled_team(
     adjacency, pinning = system.communication()
     leader = SampledODE(_leader_field(system, leader_input), xl, sample_period, dt)
     plant = SubstepPlant(system.plant_step, system.n, system.m, dt, disturbance, name=f"{type(system).__name__} plant")
-    controller = system.sampled_controller(sample_period, scheme, xh)
-    gains = getattr(getattr(controller, "protocol", None), "observer_gains", None)
+    # Checked here, before the agents (which check their own T the same way), so the error names sample_period.
+    gains = getattr(getattr(system, "p", system), "observer_gains", None)
     if scheme == "explicit" and callable(gains):  # a tracker has no observer: nothing to check
         h_mat = np.diag(adjacency.sum(axis=1) + pinning) - adjacency
         check_explicit_observer(h_mat, *gains(), sample_period)
+    controller = system.sampled_controller(sample_period, scheme, xh)
 
     def wall_budget(k: int, agent: Any, decision: Any) -> None:
         budget.check(k * sample_period, 0, f"sample {k} of {n_samples}")

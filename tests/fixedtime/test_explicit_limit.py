@@ -201,3 +201,26 @@ def test_trackers_have_no_observer_limit_and_record_divergence():
     rb = _quiet(bt.simulate, [-1.0, -1.0, 0.0], [0.0, 0.0, 0.0, 0.3, 0.0], 3.0, sample_period=0.1, dt=0.1,
                 scheme="explicit")  # fmt: skip
     assert not rb.meta["diverged"] and np.all(rb.status == "ok")
+
+
+@pytest.mark.parametrize(
+    "make, agent",
+    [
+        (lambda net: ft.SingleIntegratorProtocol(net, 0.5, 0.5, 0.3, 3 * math.pi, 0.1, 0.2), "LinearFixedTimeAgent"),
+        (lambda net: ft.DoubleIntegratorProtocol(net, 20, 20, 10, 10, 0.3, 9.0, 0.1, 0.2), "LinearFixedTimeAgent"),
+        (lambda net: _chained(net, 9.0), "UnicycleConsensusAgent"),
+        (lambda net: ft.BoundedUnicycleProtocol(net, eps=10.0, u0_max=(0.05, 0.3)), "BoundedConsensusAgent"),
+    ],
+    ids=["single-integrator", "double-integrator", "chained-consensus", "bounded-consensus"],
+)
+def test_agents_built_by_hand_refuse_the_same_periods(net, make, agent):
+    """An agent built directly (for ``dmpc.simulate``) checks its ``T`` against the same limit as the engine."""
+    from dmpc.fixedtime import agents
+
+    p, cls = make(net), getattr(agents, agent)
+    t_max = explicit_step_limit(net.H, *p.observer_gains()).min()
+    assert t_max < 0.1
+    with pytest.raises(ParameterError, match=rf"^T = 0.1 s is {REFUSED}.*use T < "):
+        cls(p, 0.1, "explicit")
+    assert cls(p, 0.1, "implicit").scheme == "implicit"  # the implicit scheme has no such limit
+    assert cls(p, 0.9 * t_max, "explicit").T == pytest.approx(0.9 * t_max)
