@@ -14,6 +14,7 @@ import dmpc
 from dmpc import fixedtime as ft
 from dmpc import graphs, models, scenarios, studies
 from dmpc.errors import DMPCError, ParameterTypeError
+from dmpc.options import TEAM_OPTIONS
 
 from .wrong_inputs import WRONG, clean
 
@@ -31,12 +32,18 @@ SIMULATE = {
 }  # fmt: skip
 
 
+def _simulate(**kwargs):
+    """``dmpc.simulate(**kwargs)`` with the team options among ``kwargs`` passed as one ``TeamOptions``."""
+    options = {name: kwargs.pop(name) for name in list(kwargs) if name in TEAM_OPTIONS}
+    return dmpc.simulate(**kwargs, options=dmpc.TeamOptions(**options))
+
+
 @settings(FAST, max_examples=400)
 @given(option=st.sampled_from(sorted(SIMULATE)), value=WRONG)
 def test_simulate_with_one_wrong_option(option, value):
     if option == "steps" and isinstance(value, int) and 20 < value <= 10**9:
         return  # many steps: a long run, not a wrong input
-    out = clean(lambda: dmpc.simulate(**{**SIMULATE, option: value}))
+    out = clean(lambda: _simulate(**{**SIMULATE, option: value}))
     if isinstance(out, dmpc.SimulationResult):
         assert out.steps == (value if option == "steps" else 3) and np.isfinite(out.x).all()
 
@@ -45,17 +52,21 @@ def test_simulate_with_one_wrong_option(option, value):
 @given(option=st.sampled_from(["leader", "pinning", "leader_preview", "offsets"]), value=WRONG)
 def test_simulate_leader_follower_with_one_wrong_option(option, value):
     kwargs = {**SIMULATE, "leader": [1.0], "pinning": [1.0, 0.0, 0.0], option: value}
-    clean(lambda: dmpc.simulate(**kwargs))
+    clean(lambda: _simulate(**kwargs))
 
 
 @settings(FAST)
 @given(value=WRONG, where=st.sampled_from(["disturbance", "leader"]))
 def test_callables_that_return_wrong_things(value, where):
     if where == "disturbance":
-        clean(lambda: dmpc.simulate(MPC, A3, X0, 3, disturbance=lambda t, x: value), allow_nonfinite=True)
+        clean(
+            lambda: dmpc.simulate(MPC, A3, X0, 3, dmpc.TeamOptions(disturbance=lambda t, x: value)),
+            allow_nonfinite=True,
+        )
     else:
-        clean(lambda: dmpc.simulate(MPC, A3, X0, 3, leader=lambda t: value if t > 0 else [1.0],
-                                     pinning=[1, 0, 0]), allow_nonfinite=True)  # fmt: skip
+        clean(lambda: dmpc.simulate(MPC, A3, X0, 3,
+                                    dmpc.TeamOptions(leader=lambda t: value if t > 0 else [1.0], pinning=[1, 0, 0])),
+              allow_nonfinite=True)  # fmt: skip
 
 
 CONDENSED = {"model": models.double_integrator(0.1), "Hp": 4, "Hu": 2, "Q": None, "R": None, "u_bounds": (-1, 1),
@@ -256,10 +267,11 @@ def test_scenario_overrides_of_the_wrong_type_are_refused_before_running(which, 
          r"u_bounds\[0\] \(lower\) must be a numeric array"),
         (lambda: dmpc.simulate(MPC, [graphs.chain(4), graphs.chain(3)], X0, 3),
          r"mats\[1\] must have shape \(4, 4\) like mats\[0\]"),
-        (lambda: dmpc.simulate(MPC, A3, X0, 9, leader=lambda t: [1.0] if t < 0.3 else [1.0, 2.0], pinning=[1, 0, 0]),
+        (lambda: dmpc.simulate(MPC, A3, X0, 9, dmpc.TeamOptions(leader=lambda t: [1.0] if t < 0.3 else [1.0, 2.0],
+                                                                pinning=[1, 0, 0])),
          r"leader\(t\) returned shape \(2,\) at t = 0\.\d+ s but \(1,\) at t = 0"),
         (lambda: dmpc.load(42), "path must be a directory path"),
-        (lambda: dmpc.simulate(MPC, A3, X0, 3, solver="gurobi"), "unknown solver 'gurobi'"),
+        (lambda: dmpc.simulate(MPC, A3, X0, 3, dmpc.TeamOptions(solver="gurobi")), "unknown solver 'gurobi'"),
         (lambda: dmpc.simulate(MPC, A3, [[1e200], [0.0], [0.0]], 3), r"x0 must be at most 1e\+150 in magnitude"),
         (lambda: dmpc.CondensedMPC(models.single_integrator(0.1), 10**9, 2), "condensed prediction matrices"),
         (lambda: models.single_integrator(0.1, dim=10**30), "dim must be in 1..1000"),

@@ -339,7 +339,7 @@ def test_daqp_loop_and_batched_engines_solved_means_right(qp) -> None:
     if not kernel.exact_cond(H) < 1e15:  # BatchedQP refuses a Hessian that is not positive definite
         return
     try:
-        qps = [BatchedQP(H, A, engine=e) for e in ("kernel", "numpy")]
+        qps = [BatchedQP(H, A, backend=e) for e in ("kernel", "numpy")]
     except QPError:  # check_hessian's own definiteness test
         return
     for bq in qps:
@@ -381,7 +381,7 @@ def test_a_daqp_that_refuses_the_hessian_fails_members_never_raises(monkeypatch)
     A = np.vstack([np.eye(2), [[1.0, 1.0], [1.0, -1.0], [2.0, 1.0]]])
     f = np.array([[-40.0, 35.0], [1.0, 1.0]])
     lo, hi = np.tile(np.full(5, -1.0), (2, 1)), np.tile(np.full(5, 1.0), (2, 1))
-    bq = BatchedQP(H, A, engine="numpy", max_rounds=0)  # every constrained member goes to DAQP
+    bq = BatchedQP(H, A, backend="numpy", max_rounds=0)  # every constrained member goes to DAQP
     sol = bq.solve(f, lo, hi)
     for i in range(2):
         _judge(H, f[i], A, lo[i], hi[i], str(sol.status[i]), sol.z[i], sol.y[i])

@@ -75,8 +75,9 @@ def _run(team, policy, **options):
     ctrl = _controller(team["kind"])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # spanning-tree and fallback warnings are not what is tested here
-        return dmpc.simulate(ctrl, _topology(team["graph"], team["N"]), _x0(team), STEPS, strategy=team["strategy"],
-                             on_nonfinite=policy, progress=False, **options)  # fmt: skip
+        return dmpc.simulate(ctrl, _topology(team["graph"], team["N"]), _x0(team), STEPS,
+                             dmpc.TeamOptions(on_nonfinite=policy, **options), strategy=team["strategy"],
+                             progress=False)  # fmt: skip
 
 
 def _check_excluded(res, bad: dict[int, int]) -> None:
@@ -199,7 +200,9 @@ def test_overflowing_solver_data_are_the_policy_s_business_not_a_silent_fallback
         dmpc.simulate(bad, graphs.complete(4), x0, 10, hooks=[count], progress=False)
     assert (err.value.agent, err.value.step) == (2, 5)
     steps["k"] = 0
-    res = dmpc.simulate(bad, graphs.complete(4), x0, 10, hooks=[count], on_nonfinite="exclude", progress=False)
+    res = dmpc.simulate(
+        bad, graphs.complete(4), x0, 10, dmpc.TeamOptions(on_nonfinite="exclude"), hooks=[count], progress=False
+    )
     assert res.excluded == [2] and res.meta["excluded"]["2"]["step"] == 5
 
 
@@ -226,11 +229,13 @@ def test_the_example_of_the_issue_excludes_agent_3_at_the_step_its_disturbance_o
     def disturbance(t, x):
         return [[0], [0], [0], [1e308 if t > 1 else 0]]
 
-    res = dmpc.simulate(mpc, A, [[1], [2], [3], [4]], 30, disturbance=disturbance, on_nonfinite="exclude")
+    res = dmpc.simulate(
+        mpc, A, [[1], [2], [3], [4]], 30, dmpc.TeamOptions(disturbance=disturbance, on_nonfinite="exclude")
+    )
     assert res.excluded == [3] and res.meta["excluded"]["3"] == {"step": 11, "what": "the disturbance"}
     assert np.isfinite(res.x[:, :3]).all() and np.isnan(res.x[12:, 3]).all()
     with pytest.raises(NonFiniteError, match="the disturbance of agent 3 is not finite at step 11") as err:
-        dmpc.simulate(mpc, A, [[1], [2], [3], [4]], 30, disturbance=disturbance)
+        dmpc.simulate(mpc, A, [[1], [2], [3], [4]], 30, dmpc.TeamOptions(disturbance=disturbance))
     assert (err.value.agent, err.value.step) == (3, 11)
 
 
@@ -241,7 +246,9 @@ def test_a_state_that_grows_past_the_bound_is_excluded_when_it_does():
     x1, first = 1.0, 0
     while abs(3e10 * x1) <= MAX_MAGNITUDE:  # the plant's own arithmetic: x1(k+1) = 3e10 x1(k)
         x1, first = 3e10 * x1, first + 1
-    res = dmpc.simulate(mpc, graphs.complete(3), [[0.0, 1.0], [0.0, 2.0], [1.0, 3.0]], 25, on_nonfinite="exclude")
+    res = dmpc.simulate(
+        mpc, graphs.complete(3), [[0.0, 1.0], [0.0, 2.0], [1.0, 3.0]], 25, dmpc.TeamOptions(on_nonfinite="exclude")
+    )
     assert res.excluded == [2] and res.meta["excluded"]["2"]["step"] == first
     assert np.isfinite(res.x[: first + 1, 2]).all() and np.isnan(res.x[first + 1 :, 2]).all()
     with pytest.raises(NonFiniteError, match=f"the next state of agent 2 is not finite at step {first}"):

@@ -124,8 +124,8 @@ def test_a_mujoco_team_whose_world_diverges_stops_with_the_robot_named(tmp_path,
             plant.data.qvel[plant._qvel_root[0]] = 1e12
 
     with pytest.raises(NonFiniteError, match=r"the physics diverged .*robot 0"):
-        dmpc.simulate(nmpc, graphs.complete(2), [[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]], 5, plant=plant, hooks=[kick],
-                      on_nonfinite="exclude", progress=False)  # fmt: skip
+        dmpc.simulate(nmpc, graphs.complete(2), [[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]], 5,
+                      dmpc.TeamOptions(plant=plant, on_nonfinite="exclude"), hooks=[kick], progress=False)  # fmt: skip
 
 
 def test_agent_plants_refuse_a_team_call_of_the_wrong_size():
