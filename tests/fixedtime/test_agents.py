@@ -60,8 +60,8 @@ def jacobi(net: LeaderFollowerNetwork) -> np.ndarray:
 
 
 def run_agents(ctrl, net, x0, steps, leader, **kw):
-    return dmpc.simulate(ctrl, net.A, x0, steps, leader=leader, pinning=net.b, weighted=True, leader_preview=False,
-                         **kw)  # fmt: skip
+    options = dmpc.TeamOptions(leader=leader, pinning=net.b, weighted=True, leader_preview=False)
+    return dmpc.simulate(ctrl, net.A, x0, steps, options, **kw)
 
 
 # ----------------------------------------------------------------------------- one step by hand
@@ -416,6 +416,6 @@ def test_agent_refuses_what_it_cannot_honour():
     with pytest.raises(ParameterError, match="lacks the local law"):
         LinearFixedTimeAgent(object(), T)
     with pytest.raises(ParameterError, match="solver"):
-        dmpc.simulate(LinearFixedTimeAgent(p, T), net.A, np.zeros((3, 1)), 2, solver="osqp")
+        dmpc.simulate(LinearFixedTimeAgent(p, T), net.A, np.zeros((3, 1)), 2, dmpc.TeamOptions(solver="osqp"))
     with pytest.raises(ParameterError, match="record_dt"):
         p.simulate(np.zeros(3), [0.0], 1.0, sample_period=T, record_dt=0.01)

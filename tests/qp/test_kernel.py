@@ -170,7 +170,7 @@ def test_loop_with_kernel_equals_per_agent_daqp():
     x0 = np.zeros((N, 4))
     x0[:, :2] = rng.uniform(-2.0, 10.0, (N, 2))
     batched = dmpc.simulate(mpc, topology, x0, 40, strategy="batched", progress=False)
-    per_agent = dmpc.simulate(mpc, topology, x0, 40, solver="daqp", progress=False)
+    per_agent = dmpc.simulate(mpc, topology, x0, 40, dmpc.TeamOptions(solver="daqp"), progress=False)
     assert not batched.fallback.any()
     assert np.max(np.abs(batched.x - per_agent.x)) < 1e-8
     assert np.max(np.abs(batched.u - per_agent.u)) < 1e-8

@@ -34,7 +34,9 @@ def test_capture_equals_the_qps_the_loops_agents_solved():
     mats = graphs.thesis_ch3_switching()
     rec = QPCapture(stride=3, start=1)
     steps = 40
-    res = dmpc.simulate(mpc, graphs.periodic(mats), dsets.DI_X0, steps, solver="daqp", hooks=[rec], progress=False)
+    res = dmpc.simulate(
+        mpc, graphs.periodic(mats), dsets.DI_X0, steps, dmpc.TeamOptions(solver="daqp"), hooks=[rec], progress=False
+    )
     r = rec.recording("check")
     assert len(r) == 4 * len(range(1, steps, 3))
     assert set(r.step.tolist()) == set(range(1, steps, 3))
@@ -63,7 +65,7 @@ def test_batched_strategy_recording_matches_per_agent():
     mpc = _di_active(5, 2)
     topo = dsets.thesis_topology()
     a, b = QPCapture(stride=2), QPCapture(stride=2)
-    dmpc.simulate(mpc, topo, dsets.DI_X0, 12, solver="daqp", hooks=[a], progress=False)
+    dmpc.simulate(mpc, topo, dsets.DI_X0, 12, dmpc.TeamOptions(solver="daqp"), hooks=[a], progress=False)
     dmpc.simulate(mpc, topo, dsets.DI_X0, 12, strategy="batched", hooks=[b], progress=False)
     ra, rb = a.recording("a"), b.recording("b")
     for key in ("q", "l", "u", "x", "u_prev", "reference"):
@@ -136,8 +138,8 @@ def test_capture_errors():
     a, b = _di_active(5, 2), _di_active(5, 2)
     rec = QPCapture()
     with pytest.raises(ParameterError, match="sharing one CondensedMPC"):
-        dmpc.simulate([a, a, b, b], dsets.thesis_topology(), dsets.DI_X0, 2, solver="daqp", hooks=[rec],
-                      progress=False)  # fmt: skip
+        dmpc.simulate([a, a, b, b], dsets.thesis_topology(), dsets.DI_X0, 2, dmpc.TeamOptions(solver="daqp"),
+                      hooks=[rec], progress=False)  # fmt: skip
 
 
 def test_record_all_skips_up_to_date_files(tmp_path, monkeypatch):

@@ -38,10 +38,12 @@ def test_bad_settings_are_refused_naming_the_key(name, settings, match):
 def test_a_settings_typo_is_refused_before_the_first_step():
     """On main a typo made 400 of 400 solves fail and the team never moved, without a warning."""
     with pytest.raises(SettingsError, match="eps_abz"):
-        dmpc.simulate(_mpc(), graphs.ring(4), np.zeros((4, 2)), 400, solver_settings={"eps_abz": 1e-1})
+        dmpc.simulate(
+            _mpc(), graphs.ring(4), np.zeros((4, 2)), 400, dmpc.TeamOptions(solver_settings={"eps_abz": 1e-1})
+        )
     with pytest.raises(SettingsError, match="eps_abz"):  # also when the problem is unconstrained (exact gain)
-        dmpc.simulate(dmpc.CondensedMPC(models.single_integrator(0.1), Hp=3, Hu=1), graphs.ring(4),
-                      np.zeros((4, 1)), 3, solver_settings={"eps_abz": 1e-1})  # fmt: skip
+        dmpc.simulate(dmpc.CondensedMPC(models.single_integrator(0.1), Hp=3, Hu=1), graphs.ring(4), np.zeros((4, 1)), 3,
+                      dmpc.TeamOptions(solver_settings={"eps_abz": 1e-1}))  # fmt: skip
     with pytest.raises(SettingsError, match="'batched' setting 'max_rounds'"):
         dmpc.simulate(_mpc(), graphs.ring(4), np.zeros((4, 2)), 3, {"solver_settings": {"max_rounds": -1}},
                       strategy="batched")  # fmt: skip
