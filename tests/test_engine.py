@@ -19,6 +19,7 @@ import dmpc
 from dmpc import graphs, models, studies
 from dmpc.errors import DimensionError, NonFiniteError, ParameterError
 from dmpc.messages import StateMessage
+from dmpc.options import TEAM_OPTIONS
 from dmpc.scenarios import fault_matrix as fm
 from dmpc.strategies import PerAgent
 
@@ -39,24 +40,30 @@ def di2_x0(N: int, seed: int = 0) -> np.ndarray:
 
 
 def both(*args, solver="daqp", **kw):
+    """Run on both engines; ``kw`` holds the team options (as TeamOptions fields) and dmpc.simulate's arguments."""
+    options = dmpc.TeamOptions(solver=solver, **{k: kw.pop(k) for k in list(kw) if k in TEAM_OPTIONS})
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        a = dmpc.simulate(*args, solver=solver, engine="arrays", progress=False, **kw)
-        b = dmpc.simulate(*args, solver=solver, engine="agents", progress=False, **kw)
+        a = dmpc.simulate(*args, options=options, engine="arrays", progress=False, **kw)
+        b = dmpc.simulate(*args, options=options, engine="agents", progress=False, **kw)
     return a, b
 
 
 # ----------------------------------------------------------------------------- the automatic choice
+DAQP, OSQP = dmpc.TeamOptions(solver="daqp"), dmpc.TeamOptions(solver="osqp")
+OSQP_SETTINGS = dmpc.TeamOptions(solver_settings={"eps_abs": 1e-6})  # settings of the default OSQP
+
+
 @pytest.mark.parametrize(
     ("make", "kwargs", "engine"),
     [
         (lambda: dmpc.CondensedMPC(models.single_integrator(0.1), 6, 2), {}, "arrays"),  # unconstrained: exact gain
-        (lambda: dmpc.CondensedMPC(models.single_integrator(0.1), 6, 2), {"solver": "osqp"}, "arrays"),  # still
+        (lambda: dmpc.CondensedMPC(models.single_integrator(0.1), 6, 2), {"options": OSQP}, "arrays"),  # still
         (lambda: di2(), {}, "arrays"),  # no solver named: the compiled kernel
         (lambda: di2(), {"strategy": "batched"}, "arrays"),  # the array engine's own batched solve
-        (lambda: di2(), {"solver": "daqp"}, "arrays"),
-        (lambda: di2(), {"solver": "osqp"}, "agents"),  # an iterative solver named: its per-agent numbers
-        (lambda: di2(), {"solver_settings": {"eps_abs": 1e-6}}, "agents"),  # settings of the default OSQP
+        (lambda: di2(), {"options": DAQP}, "arrays"),
+        (lambda: di2(), {"options": OSQP}, "agents"),  # an iterative solver named: its per-agent numbers
+        (lambda: di2(), {"options": OSQP_SETTINGS}, "agents"),  # settings of the default OSQP
         (lambda: di2(), {"hooks": [lambda k, a, d: None]}, "agents"),
         (lambda: di2(), {"strategy": PerAgent()}, "agents"),
         (lambda: [di2(), di2(Qf=2.0), di2(), di2(Qf=2.0)], {}, "arrays"),  # two groups of shared controllers
@@ -77,7 +84,7 @@ def test_the_automatic_choice_and_meta_engine(make, kwargs, engine):
         (lambda: di2(), {"hooks": [lambda k, a, d: None]}, "hooks= are called with every agent's decision"),
         (lambda: di2(), {"strategy": "per-agent"}, "a team strategy was given"),
         (lambda: [di2() for _ in range(4)], {"strategy": "batched"}, "needs one CondensedMPC shared by all agents"),
-        (lambda: di2(), {"strategy": "batched", "solver": "daqp"}, "strategy='batched' beside solver='daqp'"),
+        (lambda: di2(), {"strategy": "batched", "options": DAQP}, "strategy='batched' beside solver='daqp'"),
         (lambda: [dmpc.CondensedMPC(models.double_integrator(0.1 * (1 + (i % 2)), dim=2), 8, 3) for i in range(4)],
          {}, r"the controllers differ in T \(\[0.1, 0.2\]\)"),
         (lambda: [dmpc.CondensedMPC(models.double_integrator(0.1, dim=2), 3, 1, u_bounds=(-1 - 0.1 * i, 1))
@@ -173,11 +180,11 @@ def test_qp_data_that_overflow_exclude_the_same_agents_at_the_same_steps(exchang
     assert a.meta["excluded"] == b.meta["excluded"]
     assert any("solver's input" in e["what"] for e in a.meta["excluded"].values())
     with pytest.raises(NonFiniteError) as err_a:
-        dmpc.simulate(mpc, graphs.ring(3), [[1e-60], [0.0], [1.0]], 4, exchange=exchange, solver="daqp",
-                      engine="arrays", progress=False)  # fmt: skip
+        dmpc.simulate(mpc, graphs.ring(3), [[1e-60], [0.0], [1.0]], 4,
+                      dmpc.TeamOptions(exchange=exchange, solver="daqp"), engine="arrays", progress=False)  # fmt: skip
     with pytest.raises(NonFiniteError) as err_b:
-        dmpc.simulate(mpc, graphs.ring(3), [[1e-60], [0.0], [1.0]], 4, exchange=exchange, solver="daqp",
-                      engine="agents", progress=False)  # fmt: skip
+        dmpc.simulate(mpc, graphs.ring(3), [[1e-60], [0.0], [1.0]], 4,
+                      dmpc.TeamOptions(exchange=exchange, solver="daqp"), engine="agents", progress=False)  # fmt: skip
     assert str(err_a.value) == str(err_b.value)
 
 
@@ -191,17 +198,18 @@ def test_the_nonfinite_policy_is_the_same(policy):
             d[2] = np.nan
         return d
 
-    kw = {"steps": 60, "disturbance": dist, "on_nonfinite": policy}
+    kw = {"disturbance": dist, "on_nonfinite": policy}
     if policy == "raise":
         messages = []
         for engine in ("arrays", "agents"):
             with pytest.raises(NonFiniteError) as err:
-                dmpc.simulate(di2(), graphs.ring(4), di2_x0(4), engine=engine, solver="daqp", progress=False, **kw)
+                dmpc.simulate(di2(), graphs.ring(4), di2_x0(4), 60, dmpc.TeamOptions(solver="daqp", **kw),
+                              engine=engine, progress=False)  # fmt: skip
             messages.append(str(err.value))
         assert messages[0] == messages[1]
         assert re.search(r"the disturbance of agent 2 is not finite at step 30", messages[0])
         return
-    a, b = both(di2(), graphs.ring(4), di2_x0(4), **kw)
+    a, b = both(di2(), graphs.ring(4), di2_x0(4), steps=60, **kw)
     assert_same_run(a, b)
     assert a.meta["excluded"] == {"2": {"step": 30, "what": "the disturbance"}}
     assert (a.status[30:, 2] == "excluded").all() and np.isnan(a.x[31:, 2]).all()
@@ -212,8 +220,9 @@ def test_a_leader_that_is_not_finite_stops_both_engines_alike():
     messages = []
     for engine in ("arrays", "agents"):
         with pytest.raises(NonFiniteError, match=r"leader\(t\) is not finite at step") as err:
-            dmpc.simulate(di2(), graphs.ring(4), di2_x0(4), 20, leader=leader, pinning=[1, 0, 0, 0], engine=engine,
-                          leader_preview=False, progress=False)  # fmt: skip
+            dmpc.simulate(di2(), graphs.ring(4), di2_x0(4), 20,
+                          dmpc.TeamOptions(leader=leader, pinning=[1, 0, 0, 0], leader_preview=False), engine=engine,
+                          progress=False)  # fmt: skip
         messages.append(str(err.value))
     assert messages[0] == messages[1]
 
@@ -300,14 +309,14 @@ def test_simulate_batch_equals_separate_simulate_calls():
     x0s = np.stack([di2_x0(N, seed=r) for r in range(R)])
     seeds = [11, 12, 13, 14, 15]
     leaders = [lambda t, w=w: np.array([np.sin(w * t), 0.0]) for w in np.linspace(0.2, 1.0, R)]
-    kw = {"channel": dmpc.Channel(0.2, 1, seed=0, stats=True), "pinning": [1, 0, 0, 0, 0], "strategy": "batched",
-          "max_age": 3, "progress": False}  # fmt: skip
-    batch = studies.simulate_batch(di2(), graphs.ring(N), x0s, 80, seeds=seeds, leaders=leaders, **kw)
+    options = dmpc.TeamOptions(pinning=[1, 0, 0, 0, 0], max_age=3)
+    kw = {"channel": dmpc.Channel(0.2, 1, seed=0, stats=True), "strategy": "batched", "progress": False}
+    batch = studies.simulate_batch(di2(), graphs.ring(N), x0s, 80, seeds=seeds, leaders=leaders, options=options, **kw)
     assert len(batch) == R and all(r.meta["engine"] == "arrays" for r in batch)
     assert batch[0].meta["strategy"]["runs"] == R
     for r, res in enumerate(batch):
         ch = dataclasses.replace(kw["channel"], seed=seeds[r])
-        one = dmpc.simulate(di2(), graphs.ring(N), x0s[r], 80, seed=seeds[r], leader=leaders[r],
+        one = dmpc.simulate(di2(), graphs.ring(N), x0s[r], 80, options.replace(leader=leaders[r]), seed=seeds[r],
                             **{**kw, "channel": ch})  # fmt: skip
         for name in ("x", "u"):
             np.testing.assert_allclose(getattr(res, name), getattr(one, name), rtol=0, atol=1e-12, err_msg=name)
@@ -317,8 +326,8 @@ def test_simulate_batch_equals_separate_simulate_calls():
             np.testing.assert_array_equal(res.extras[name], value, err_msg=name)
         assert res.meta["seed"] == seeds[r] and res.meta["channel"] == ch.describe()
         np.testing.assert_array_equal(res.meta["x0"], x0s[r])
-        agents = dmpc.simulate(di2(), graphs.ring(N), x0s[r], 80, seed=seeds[r], leader=leaders[r], engine="agents",
-                               **{**kw, "channel": ch})  # fmt: skip
+        agents = dmpc.simulate(di2(), graphs.ring(N), x0s[r], 80, options.replace(leader=leaders[r]), seed=seeds[r],
+                               engine="agents", **{**kw, "channel": ch})  # fmt: skip
         np.testing.assert_allclose(res.x, agents.x, rtol=0, atol=EXACT)
 
 
@@ -361,9 +370,9 @@ def test_fault_matrix_batches_give_the_per_agent_rows():
     for cell, row in zip(cells, rows):
         mpc = dmpc.CondensedMPC(models.single_integrator(cell.T), Hp=cell.Hp, Hu=cell.Hu)
         plant = dmpc.plants.NoisyPlant(mpc.plant(), cell.process_noise, cell.seed)
-        ref = dmpc.simulate(mpc, thesis_topology(), fm.SETUPS["si"]["x0"], cell.steps, channel=cell.channel(),
-                            max_age=cell.max_age, dropout=cell.dropout_map(), plant=plant, engine="agents",
-                            progress=False)  # fmt: skip
+        ref = dmpc.simulate(mpc, thesis_topology(), fm.SETUPS["si"]["x0"], cell.steps,
+                            dmpc.TeamOptions(max_age=cell.max_age, dropout=cell.dropout_map(), plant=plant),
+                            channel=cell.channel(), engine="agents", progress=False)  # fmt: skip
         tol = cell.tol_frac * float(np.ptp(np.asarray(fm.SETUPS["si"]["x0"])[:, 0]))
         spread = ref.spread([0])
         assert row["settling_time_s"] == ref.settling_time(tol, "spread", [0])

@@ -100,15 +100,15 @@ def teams(draw):
 
 
 def _runs(mpc, topology, x0, options, solver=None, strategy=None):
+    options = dict(options)
+    kw = {"channel": options.pop("channel", None), "strategy": strategy, "progress": False}
+    team = dmpc.TeamOptions(solver=solver, **options)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # spanning-tree and fallback warnings: the same on both sides
-        arrays = dmpc.simulate(mpc, topology, x0, STEPS, solver=solver, strategy=strategy, engine="arrays",
-                               progress=False, **options)  # fmt: skip
-        agents = dmpc.simulate(mpc, topology, x0, STEPS, solver=solver, strategy=strategy, engine="agents",
-                               progress=False, **options)  # fmt: skip
+        arrays = dmpc.simulate(mpc, topology, x0, STEPS, team, engine="arrays", **kw)
+        agents = dmpc.simulate(mpc, topology, x0, STEPS, team, engine="agents", **kw)
         if _gap(arrays, agents) > EXACT:
-            shaken = dmpc.simulate(mpc, topology, x0 + 1e-13, STEPS, solver=solver, strategy=strategy,
-                                   engine="agents", progress=False, **options)  # fmt: skip
+            shaken = dmpc.simulate(mpc, topology, x0 + 1e-13, STEPS, team, engine="agents", **kw)
             if _gap(shaken, agents) > EXACT:
                 event("discarded: the closed loop amplifies a 1e-13 change beyond 1e-9")
                 reject()
