@@ -22,7 +22,14 @@ import dmpc  # noqa: E402
 from dmpc import graphs, models  # noqa: E402
 from dmpc.errors import ParameterError  # noqa: E402
 from dmpc.messages import StateMessage  # noqa: E402
-from dmpc.runtime import COMMUNICATION, ZenohTransport, free_port_block, run_fleet, state_topic  # noqa: E402
+from dmpc.runtime import (  # noqa: E402
+    COMMUNICATION,
+    FleetOptions,
+    ZenohTransport,
+    free_port_block,
+    run_fleet,
+    state_topic,
+)
 
 pytestmark = pytest.mark.runtime
 # Tests that start fleets of processes (about 6 to 9 s each, most of it interpreter start-up).
@@ -52,8 +59,10 @@ def nmpc_runs():
     pytest.importorskip("casadi")
     ctrl = dmpc.UnicycleNMPC(Hp=8, collision_radius=0.4)
     topo = graphs.ring(3)
-    res = run_fleet(ctrl, topo, NMPC_X0, 15, mode="sync", timeout=5.0, **NMPC_KW, **FAST)
-    ref = dmpc.simulate(ctrl, topo, NMPC_X0, 15, **NMPC_KW)
+    res = run_fleet(
+        ctrl, topo, NMPC_X0, 15, dmpc.TeamOptions(**NMPC_KW), FleetOptions(mode="sync", timeout=5.0, **FAST)
+    )
+    ref = dmpc.simulate(ctrl, topo, NMPC_X0, 15, dmpc.TeamOptions(**NMPC_KW))
     return res, ref
 
 
@@ -68,8 +77,8 @@ def async_faulty(setup):
     mpc, topo = setup
     a = ASYNC
     faults = {3: {"crash_at": a["crash"]}, 1: {"stall_at": a["stall_at"], "stall_seconds": a["stall"]}}
-    return run_fleet(mpc, topo, X0, a["steps"], mode="async", period=a["period"], faults=faults, finish_timeout=1.0,
-                     **FAST)  # fmt: skip
+    fleet = FleetOptions(mode="async", period=a["period"], faults=faults, finish_timeout=1.0, **FAST)
+    return run_fleet(mpc, topo, X0, a["steps"], fleet=fleet)
 
 
 def _children() -> set[int]:
@@ -201,7 +210,7 @@ def test_transport_refuses_an_unknown_mode():
 @fleet
 def test_sync_fleet_of_processes_matches_simulate(setup):
     mpc, topo = setup
-    res = run_fleet(mpc, topo, X0, 30, mode="sync", timeout=5.0, **FAST)
+    res = run_fleet(mpc, topo, X0, 30, fleet=FleetOptions(mode="sync", timeout=5.0, **FAST))
     ref = dmpc.simulate(mpc, topo, X0, 30)
     assert type(res) is dmpc.SimulationResult and res.kind == "linear-mpc"
     pids = res.meta["runtime"]["pids"]
@@ -245,7 +254,7 @@ def test_sync_fleet_of_mixed_kinds_matches_simulate():
     nmpc = dmpc.UnicycleNMPC(Hp=8, collision_radius=0.3)
     planar = dmpc.CondensedMPC(models.single_integrator(0.1, dim=2), Hp=8, Hu=2, u_bounds=(-0.5, 0.5))
     ctrls, x0 = [nmpc, planar, nmpc], [[0.0, 0.0, 0.0], [1.0, 1.0], [1.0, 0.0, 1.0]]
-    res = run_fleet(ctrls, graphs.ring(3), x0, 12, timeout=5.0, **FAST)
+    res = run_fleet(ctrls, graphs.ring(3), x0, 12, fleet=FleetOptions(timeout=5.0, **FAST))
     ref = dmpc.simulate(ctrls, graphs.ring(3), x0, 12)
     assert res.kind == "mixed" and res.x is None and res.u.shape == ref.u.shape == (12, 3, 2)
     for i in range(3):
@@ -263,8 +272,8 @@ def test_sync_fleet_with_formation_and_leader_process_matches_simulate(setup):
     mpc, topo = setup
     # A ramp leader y_0(t) = t: numpy.atleast_1d is an importable module-level function of t of shape (1,).
     kw = {"leader": np.atleast_1d, "pinning": [1.0, 0.0, 0.0, 1.0], "offsets": [[0.0], [2.0], [-2.0], [4.0]]}
-    res = run_fleet(mpc, topo, X0, 20, timeout=5.0, **kw, **FAST)
-    ref = dmpc.simulate(mpc, topo, X0, 20, **kw)
+    res = run_fleet(mpc, topo, X0, 20, dmpc.TeamOptions(**kw), FleetOptions(timeout=5.0, **FAST))
+    ref = dmpc.simulate(mpc, topo, X0, 20, dmpc.TeamOptions(**kw))
     assert res.meta["runtime"]["processes"] == 5 and res.meta["runtime"]["leader_exit_code"] == 0
     assert res.meta["runtime"]["leader"] == {"kind": "function", "ref": "numpy:atleast_1d"}
     _assert_same_run(res, ref)
@@ -286,7 +295,7 @@ def test_what_the_recorder_missed_is_merged_from_the_agents_own_records(setup, t
     monkeypatch.setenv(DROP_ENV, "0,2:5:15")
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)  # nothing is missing after the merge: no warning
-        res = run_fleet(mpc, topo, X0, 20, mode="sync", timeout=5.0, workdir=tmp_path, **FAST)
+        res = run_fleet(mpc, topo, X0, 20, fleet=FleetOptions(mode="sync", timeout=5.0, workdir=tmp_path, **FAST))
     _assert_same_run(res, dmpc.simulate(mpc, topo, X0, 20))  # states, inputs, statuses: the whole run
     assert res.extras["completed"].tolist() == [20] * 4 and res.meta["runtime"]["stopped"] == {}
     merged, ranges = res.meta["runtime"]["merged_from_agent_files"], res.meta["runtime"]["merged_steps"]
@@ -383,9 +392,9 @@ def test_sync_fleet_times_out_on_a_dead_neighbour_then_forgets_it(setup):
     mpc, topo = setup
     steps, crash, max_age = 60, 5, 3
     # 0.5 s: a loaded 2-core machine can hold a message back for a few tenths of a second at the start.
-    res = run_fleet(mpc, topo, X0, steps, mode="sync", timeout=0.5, max_age=max_age, faults={3: {"crash_at": crash}},
-                    finish_timeout=0.5, **FAST)  # fmt: skip
-    ref = dmpc.simulate(mpc, topo, X0, steps, max_age=max_age)
+    fleet = FleetOptions(mode="sync", timeout=0.5, faults={3: {"crash_at": crash}}, finish_timeout=0.5, **FAST)
+    res = run_fleet(mpc, topo, X0, steps, dmpc.TeamOptions(max_age=max_age), fleet)
+    ref = dmpc.simulate(mpc, topo, X0, steps, dmpc.TeamOptions(max_age=max_age))
     timed_out = res.extras["timed_out"]
     # Lockstep runs steps 0..4 within tens of ms of the start; SIGKILL loses what is still in the killed
     # process's transmit queue, which under load can be every step record it sent: completed[3] <= crash only.
@@ -433,21 +442,21 @@ def test_runtime_result_save_load_round_trip_is_exact(which, request, tmp_path):
 def test_run_fleet_rejects_bad_arguments(setup):
     mpc, topo = setup
     with pytest.raises(ParameterError, match="period"):
-        run_fleet(mpc, topo, X0, 5, mode="async")
+        run_fleet(mpc, topo, X0, 5, fleet=FleetOptions(mode="async"))
     with pytest.raises(ParameterError, match="mode"):
-        run_fleet(mpc, topo, X0, 5, mode="lockstep")
+        run_fleet(mpc, topo, X0, 5, fleet=FleetOptions(mode="lockstep"))
     with pytest.raises(ParameterError, match="module-level"):
-        run_fleet(mpc, topo, X0, 5, leader=lambda t: np.zeros(1), pinning=[1, 0, 0, 0])
+        run_fleet(mpc, topo, X0, 5, dmpc.TeamOptions(leader=lambda t: np.zeros(1), pinning=[1, 0, 0, 0]))
     with pytest.raises(ParameterError, match="unknown keys"):
-        run_fleet(mpc, topo, X0, 5, faults={0: {"explode_at": 3}})
+        run_fleet(mpc, topo, X0, 5, fleet=FleetOptions(faults={0: {"explode_at": 3}}))
     with pytest.raises(ParameterError, match="faults agent"):
-        run_fleet(mpc, topo, X0, 5, faults={4: {"crash_at": 3}})
+        run_fleet(mpc, topo, X0, 5, fleet=FleetOptions(faults={4: {"crash_at": 3}}))
     with pytest.raises(dmpc.DimensionError, match="x0"):
         run_fleet(mpc, topo, X0[:3], 5)  # validated by build_team, before any process starts
     with pytest.raises(ParameterError, match="pinning"):
-        run_fleet(mpc, topo, X0, 5, leader=[1.0])
+        run_fleet(mpc, topo, X0, 5, dmpc.TeamOptions(leader=[1.0]))
     with pytest.raises((ParameterError, TypeError)):  # not JSON-able (the solver settings check may see it first)
-        run_fleet(mpc, topo, X0, 5, solver_settings={"eps_abs": np.float32})
+        run_fleet(mpc, topo, X0, 5, dmpc.TeamOptions(solver_settings={"eps_abs": np.float32}))
 
 
 def test_run_fleet_refuses_what_a_decentralised_runtime_cannot_honour(setup):
