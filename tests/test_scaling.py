@@ -37,6 +37,11 @@ def _x0(N: int, seed: int = 0) -> np.ndarray:
     return x0
 
 
+def _solved_by(solver: str) -> dict:
+    """The arguments of dmpc.simulate for a benchmark label: ``"batched"`` is the strategy, else the QP backend."""
+    return {"strategy": "batched"} if solver == "batched" else {"options": dmpc.TeamOptions(solver=solver)}
+
+
 def _assert_same_run(a: dmpc.SimulationResult, b: dmpc.SimulationResult) -> None:
     for name in ("x", "y", "u", "du", "iterations", "fallback", "graph_index", "status"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
@@ -48,7 +53,7 @@ def test_dense_sparse_and_networkx_topologies_give_identical_runs(solver):
     N = 12
     dense = graphs.ring(N, directed=False, chords=(4,))
     forms = [dense, graphs.ring(N, directed=False, chords=(4,), sparse=True), nx.from_numpy_array(dense)]
-    runs = [dmpc.simulate(_mpc(), form, _x0(N), 15, solver=solver) for form in forms]
+    runs = [dmpc.simulate(_mpc(), form, _x0(N), 15, **_solved_by(solver)) for form in forms]
     for other in runs[1:]:
         _assert_same_run(runs[0], other)
 
@@ -59,9 +64,9 @@ def test_switching_weighted_leader_team_is_identical_with_sparse_graphs():
     mats = [graphs.ring(N) * rng.uniform(0.5, 2.0, size=(N, N)), graphs.ring(N, directed=False, chords=(9,))]
     pinning = np.zeros(N)
     pinning[[0, 35]] = 1.0
-    options = {"solver": "daqp", "weighted": True, "leader": np.array([1.0, -1.0]), "pinning": pinning}
-    dense = dmpc.simulate(_mpc(), graphs.periodic(mats, dwell=2), _x0(N, 2), 8, **options)
-    sparse = dmpc.simulate(_mpc(), graphs.periodic([sp.csr_array(m) for m in mats], dwell=2), _x0(N, 2), 8, **options)
+    options = dmpc.TeamOptions(solver="daqp", weighted=True, leader=np.array([1.0, -1.0]), pinning=pinning)
+    dense = dmpc.simulate(_mpc(), graphs.periodic(mats, dwell=2), _x0(N, 2), 8, options)
+    sparse = dmpc.simulate(_mpc(), graphs.periodic([sp.csr_array(m) for m in mats], dwell=2), _x0(N, 2), 8, options)
     _assert_same_run(dense, sparse)
     assert set(dense.meta["topology"]["graphs"][0]) == {"n", "receivers", "senders", "weights"}
     rebuilt = graphs.from_description(json.loads(json.dumps(dense.meta["topology"])))
@@ -168,9 +173,11 @@ def test_benchmark_loop_is_the_simulate_loop():
     for solver in ("daqp", "batched"):
         measured = bench.run(16, solver, 4)
         args = (bench.controller(), bench.topology(16), bench.initial_states(16, 0), 4)
-        res = dmpc.simulate(*args, solver=solver, engine="agents")  # the loop the benchmark times, bit for bit
+        res = dmpc.simulate(*args, engine="agents", **_solved_by(solver))  # the loop the benchmark times, bit for bit
         np.testing.assert_array_equal(measured["y"], res.y)
-        arrays = dmpc.simulate(*args, solver=solver)  # what dmpc.simulate chooses for this team: the array engine
+        arrays = dmpc.simulate(
+            *args, **_solved_by(solver)
+        )  # what dmpc.simulate chooses for this team: the array engine
         assert arrays.meta["engine"] == "arrays"
         np.testing.assert_allclose(measured["y"], arrays.y, rtol=0, atol=1e-9)
         assert measured["row"]["N"] == 16 and len(measured["step_s"]) == 4
