@@ -119,9 +119,9 @@ def test_warm_start_reduces_iterations() -> None:
 
 
 def test_warm_start_reduces_iterations_closed_loop() -> None:
-    kw = dict(leader=[1.5, 1.0, 0.0], pinning=[1.0], steps=25)
-    warm = dmpc.simulate(UnicycleNMPC(Hp=10, warm_start=True), np.zeros((1, 1)), [[0.0, 0.0, 0.0]], **kw)
-    cold = dmpc.simulate(UnicycleNMPC(Hp=10, warm_start=False), np.zeros((1, 1)), [[0.0, 0.0, 0.0]], **kw)
+    options = dmpc.TeamOptions(leader=[1.5, 1.0, 0.0], pinning=[1.0])
+    warm = dmpc.simulate(UnicycleNMPC(Hp=10, warm_start=True), np.zeros((1, 1)), [[0.0, 0.0, 0.0]], 25, options)
+    cold = dmpc.simulate(UnicycleNMPC(Hp=10, warm_start=False), np.zeros((1, 1)), [[0.0, 0.0, 0.0]], 25, options)
     assert warm.iterations[1:].mean() < 0.7 * cold.iterations[1:].mean()
     assert np.allclose(warm.x[-1], cold.x[-1], atol=1e-3)
 
@@ -142,10 +142,9 @@ def test_input_and_rate_bounds_hold_in_closed_loop() -> None:
     c = UnicycleNMPC(Hp=10, v_bounds=(-0.3, 0.5), omega_bounds=1.0, dv_bounds=0.08, domega_bounds=0.3)
     x0 = [[0.0, 0.0, 0.0], [0.0, -1.0, 1.0], [-1.0, 0.5, -2.0]]
     offsets = [[0.0, 0.0], [0.0, -0.8], [-0.8, 0.0]]
-    res = dmpc.simulate(
-        c, np.ones((3, 3)) - np.eye(3), x0, 40, leader=lambda t: [0.3 * t, 0.0, 0.0], pinning=[1, 0, 0],
-        offsets=offsets,
-    )  # fmt: skip
+    res = dmpc.simulate(c, np.ones((3, 3)) - np.eye(3), x0, 40,
+                        dmpc.TeamOptions(leader=lambda t: [0.3 * t, 0.0, 0.0], pinning=[1, 0, 0],
+                                         offsets=offsets))  # fmt: skip
     v, w = res.u[:, :, 0], res.u[:, :, 1]
     assert v.max() <= 0.5 + 1e-9 and v.min() >= -0.3 - 1e-9
     assert np.abs(w).max() <= 1.0 + 1e-9
@@ -168,8 +167,8 @@ def test_leader_follower_formation_reached() -> None:
     def leader(t: float) -> list[float]:
         return [0.3 * t, 0.5, 0.0]
 
-    res = dmpc.simulate(c, adj, [[0.0, 0.0, 0.0], [0.2, -0.4, 0.5]], 100, leader=leader, pinning=[1, 1],
-                        offsets=offsets)  # fmt: skip
+    res = dmpc.simulate(c, adj, [[0.0, 0.0, 0.0], [0.2, -0.4, 0.5]], 100,
+                        dmpc.TeamOptions(leader=leader, pinning=[1, 1], offsets=offsets))  # fmt: skip
     target = np.asarray(leader(10.0))[:2] + offsets
     assert np.allclose(res.x[-1, :, :2], target, atol=0.05)
     assert np.allclose(res.x[-1, :, 2], 0.0, atol=0.05)
@@ -181,8 +180,9 @@ def _head_on(radius: float | None, Hp: int = 10, steps: int = 60):
     c = UnicycleNMPC(Hp=Hp, collision_radius=radius)
     x0 = [[-1.5, 0.0, 0.0], [1.5, 0.0, np.pi]]
     # Each robot is pinned to a static leader at the origin, with its goal on the other's start.
-    return dmpc.simulate(c, np.zeros((2, 2)), x0, steps, leader=[0.0, 0.0, 0.0], pinning=[1, 1],
-                              offsets=[[1.5, 0.0], [-1.5, 0.0]])  # fmt: skip
+    return dmpc.simulate(c, np.zeros((2, 2)), x0, steps,
+                         dmpc.TeamOptions(leader=[0.0, 0.0, 0.0], pinning=[1, 1],
+                                          offsets=[[1.5, 0.0], [-1.5, 0.0]]))  # fmt: skip
 
 
 def test_head_on_collision_avoided_with_avoidance_and_not_without() -> None:
@@ -230,7 +230,8 @@ def test_failing_agent_keeps_the_run_going_and_is_recorded() -> None:
     bad = UnicycleNMPC(Hp=8, collision_radius=0.3, solver_options={"max_iter": 1})
     with pytest.warns(dmpc.FallbackWarning, match="agent 0: 10 of 10 steps"):
         res = dmpc.simulate([bad, good], np.array([[0, 1.0], [1.0, 0]]), [[0, 0, 0], [0, 1, 0]], 10,
-                             leader=[1.0, 0.0, 0.0], pinning=[1, 1], offsets=[[0, 0], [0, 1]])  # fmt: skip
+                            dmpc.TeamOptions(leader=[1.0, 0.0, 0.0], pinning=[1, 1],
+                                             offsets=[[0, 0], [0, 1]]))  # fmt: skip
     assert res.fallback[:, 0].all() and not res.fallback[:, 1].any()
     assert res.solver_failures() == 10
     assert all("Maximum_Iterations" in s for s in res.status[:, 0])
@@ -287,18 +288,18 @@ def test_bad_simulation_inputs_raise_naming_the_parameter() -> None:
     with pytest.raises(ParameterError, match="x0"):
         dmpc.simulate(c, adj, [[0, 0, 0], [0, np.nan, 0]], 3)
     with pytest.raises(DimensionError, match="offsets"):
-        dmpc.simulate(c, adj, np.zeros((2, 3)), 3, offsets=np.zeros((3, 2)))
+        dmpc.simulate(c, adj, np.zeros((2, 3)), 3, dmpc.TeamOptions(offsets=np.zeros((3, 2))))
     with pytest.raises(ParameterError, match="steps"):
         dmpc.simulate(c, adj, np.zeros((2, 3)), 0)
     with pytest.raises(ParameterError, match="pinning"):
-        dmpc.simulate(c, adj, np.zeros((2, 3)), 3, leader=[0.0, 0.0, 0.0])
+        dmpc.simulate(c, adj, np.zeros((2, 3)), 3, dmpc.TeamOptions(leader=[0.0, 0.0, 0.0]))
     with pytest.raises(ParameterError, match="collision_graph= was given, but no controller of the team avoids"):
-        dmpc.simulate(c, adj, np.zeros((2, 3)), 3, collision_graph="communication")
+        dmpc.simulate(c, adj, np.zeros((2, 3)), 3, dmpc.TeamOptions(collision_graph="communication"))
     with pytest.raises(DimensionError, match="collision_graph"):
         dmpc.simulate(UnicycleNMPC(Hp=5, collision_radius=0.3), adj, np.zeros((2, 3)), 3,
-                      collision_graph=np.zeros((3, 3)))  # fmt: skip
+                      dmpc.TeamOptions(collision_graph=np.zeros((3, 3))))  # fmt: skip
     with pytest.raises(ParameterError, match="UnicycleNMPC does not take the loop option"):
-        dmpc.simulate(c, adj, np.zeros((2, 3)), 3, solver="daqp")
+        dmpc.simulate(c, adj, np.zeros((2, 3)), 3, dmpc.TeamOptions(solver="daqp"))
 
 
 # ----------------------------------------------------------------------------- messages and records
@@ -395,7 +396,8 @@ def test_lossy_channel_run() -> None:
 
     c = UnicycleNMPC(Hp=6, collision_radius=0.4)
     res = dmpc.simulate(c, np.array([[0, 1.0], [1.0, 0]]), [[0, 0, 0], [0, 1, 0]], 15,
-                             leader=lambda t: [0.3 * t, 0.5, 0.0], pinning=[1, 0], offsets=[[0, -0.5], [0, 0.5]],
-                             channel=Channel(loss=0.3, delay=1, seed=3))  # fmt: skip
+                        dmpc.TeamOptions(leader=lambda t: [0.3 * t, 0.5, 0.0], pinning=[1, 0],
+                                         offsets=[[0, -0.5], [0, 0.5]]),
+                        channel=Channel(loss=0.3, delay=1, seed=3))  # fmt: skip
     assert res.meta["channel"] == {"loss": 0.3, "delay": 1, "seed": 3}
     assert np.all(np.isfinite(res.x)) and not res.fallback.any()

@@ -350,8 +350,9 @@ def _formation(method: str, steps: int, radius: float | None) -> dmpc.Simulation
     adj, pin = formation_graph()
     ctrl = UnicycleNMPC(Hp=20, v_bounds=0.8, omega_bounds=2.0, collision_radius=radius, max_neighbors=3,
                         consistency=5.0, method=method, **KW)  # fmt: skip
-    return dmpc.simulate(ctrl, adj, np.array(FORMATION_X0), steps, leader=lambda t: np.array([0.3 * t, 0, 0]),
-                         pinning=pin, offsets=np.array(FORMATION_OFFSETS))  # fmt: skip
+    return dmpc.simulate(ctrl, adj, np.array(FORMATION_X0), steps,
+                         dmpc.TeamOptions(leader=lambda t: np.array([0.3 * t, 0, 0]), pinning=pin,
+                                          offsets=np.array(FORMATION_OFFSETS)))  # fmt: skip
 
 
 @pytest.mark.slow
