@@ -318,21 +318,21 @@ def test_process_noise_has_the_given_mean_and_variance():
 def test_process_noise_in_the_loop_is_reproducible_and_checked():
     mpc = dmpc.CondensedMPC(models.double_integrator(0.1, output="state"), Hp=9, Hu=2)
     x0 = [[10.0, 0.0], [0.0, 0.0], [-2.0, 0.0], [6.0, 0.0]]
-    a = dmpc.simulate(mpc, TOPO, x0, 100, plant=NoisyPlant(mpc.plant(), 0.01, seed=5))
-    b = dmpc.simulate(mpc, TOPO, x0, 100, plant=NoisyPlant(mpc.plant(), 0.01, seed=5))
-    c = dmpc.simulate(mpc, TOPO, x0, 100, plant=NoisyPlant(mpc.plant(), 0.01, seed=6))
+    a = dmpc.simulate(mpc, TOPO, x0, 100, dmpc.TeamOptions(plant=NoisyPlant(mpc.plant(), 0.01, seed=5)))
+    b = dmpc.simulate(mpc, TOPO, x0, 100, dmpc.TeamOptions(plant=NoisyPlant(mpc.plant(), 0.01, seed=5)))
+    c = dmpc.simulate(mpc, TOPO, x0, 100, dmpc.TeamOptions(plant=NoisyPlant(mpc.plant(), 0.01, seed=6)))
     np.testing.assert_array_equal(a.x, b.x)
     assert not np.array_equal(a.x, c.x) and a.meta["plant"]["type"] == "NoisyPlant"
     with pytest.raises(ParameterError, match="sigma must be finite and >= 0"):
         NoisyPlant(mpc.plant(), -0.1)
     with pytest.raises(DimensionError, match=r"sigma has shape \(3,\), but agent 0 has 2 states"):
-        dmpc.simulate(mpc, TOPO, x0, 2, plant=NoisyPlant(mpc.plant(), [0.1, 0.1, 0.1]))
+        dmpc.simulate(mpc, TOPO, x0, 2, dmpc.TeamOptions(plant=NoisyPlant(mpc.plant(), [0.1, 0.1, 0.1])))
 
 
 # ----------------------------------------------------------------------------- dropout (extends test_honest)
 def test_dropout_over_a_lossy_channel_stops_and_resumes_the_record_and_the_messages():
     ch = dmpc.Channel(0.2, 1, 3, stats=True)
-    res = dmpc.simulate(_si(), TOPO, X0, 300, channel=ch, dropout={3: (20, 120)}, max_age=20)
+    res = dmpc.simulate(_si(), TOPO, X0, 300, dmpc.TeamOptions(dropout={3: (20, 120)}, max_age=20), channel=ch)
     alive = res.alive
     assert alive[:20, 3].all() and not alive[20:120, 3].any() and alive[120:, 3].all()
     assert np.isnan(res.x[20:120, 3]).all() and np.isfinite(res.x[120:, 3]).all()
@@ -348,11 +348,11 @@ def test_dropout_over_a_lossy_channel_stops_and_resumes_the_record_and_the_messa
 
 def test_when_the_hub_leaves_the_rest_cannot_agree_and_the_condition_says_so():
     ch = dmpc.Channel(0.0, 0, 0, stats=True)
-    res = dmpc.simulate(_si(), TOPO, X0, 200, channel=ch, dropout={1: 10}, max_age=20)
+    res = dmpc.simulate(_si(), TOPO, X0, 200, dmpc.TeamOptions(dropout={1: 10}, max_age=20), channel=ch)
     check = fm.check_condition(res, window=50, max_age=20)
     assert check["condition"] is False and check["checked_from_step"] == 10
     assert res.spread()[-1] > 0.01 * res.spread()[0]  # agent 0 hears nobody once the hub's message is too old
-    leaf = dmpc.simulate(_si(), TOPO, X0, 200, channel=ch, dropout={3: 10}, max_age=20)
+    leaf = dmpc.simulate(_si(), TOPO, X0, 200, dmpc.TeamOptions(dropout={3: 10}, max_age=20), channel=ch)
     assert fm.check_condition(leaf, window=50, max_age=20)["condition"] is True
     assert leaf.spread()[-1] < 0.01 * leaf.spread()[0]
 

@@ -25,8 +25,9 @@ UNIT = re.compile(r"^.+ \(([^()]+)\)$")  # "quantity (unit)", the one style
 TOPO = graphs.periodic(graphs.thesis_ch3_switching())
 
 
-def _team(model, x0, steps=40, **kw):
-    return dmpc.simulate(dmpc.CondensedMPC(model, Hp=6, Hu=2), TOPO, x0, steps, progress=False, **kw)
+def _team(model, x0, steps=40, **options):
+    return dmpc.simulate(dmpc.CondensedMPC(model, Hp=6, Hu=2), TOPO, x0, steps, dmpc.TeamOptions(**options),
+                         progress=False)  # fmt: skip
 
 
 @pytest.fixture(scope="module")

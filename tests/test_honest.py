@@ -45,10 +45,10 @@ def test_a_diverging_team_stops_with_a_named_error_instead_of_reporting_consensu
         np.errstate(over="ignore", invalid="ignore"),
         pytest.raises(NonFiniteError, match=r"the next state of agent \d is not finite at step \d+") as err,
     ):
-        dmpc.simulate(unstable, TOPO, X0, 3000, solver="daqp")
+        dmpc.simulate(unstable, TOPO, X0, 3000, dmpc.TeamOptions(solver="daqp"))
     assert err.value.step > 100 and err.value.agent in range(4)
     with np.errstate(over="ignore", invalid="ignore"), pytest.warns(dmpc.FallbackWarning):
-        res = dmpc.simulate(unstable, TOPO, X0, 3000, solver="daqp", on_nonfinite="exclude")
+        res = dmpc.simulate(unstable, TOPO, X0, 3000, dmpc.TeamOptions(solver="daqp", on_nonfinite="exclude"))
     assert set(res.excluded) == {0, 1, 2, 3}
     assert res.settling_time(1.0) == float("inf")  # main reported consensus at 173.1 s
     assert res.summary()["excluded_agents"] == "0 1 2 3"
@@ -58,9 +58,11 @@ def test_a_diverging_team_stops_with_a_named_error_instead_of_reporting_consensu
 def test_a_leader_that_returns_nan_stops_the_run():
     leader = lambda t: np.array([1.0]) if t == 0 else np.array([np.nan])  # noqa: E731
     with pytest.raises(NonFiniteError, match=r"leader\(t\) is not finite at step 1"):
-        dmpc.simulate(_si(), graphs.chain(4), X0, 10, leader=leader, pinning=[1, 0, 0, 0], leader_preview=False)
+        dmpc.simulate(
+            _si(), graphs.chain(4), X0, 10, dmpc.TeamOptions(leader=leader, pinning=[1, 0, 0, 0], leader_preview=False)
+        )
     with pytest.raises(NonFiniteError, match="leader"):  # a NaN in the preview counts too
-        dmpc.simulate(_si(), graphs.chain(4), X0, 10, leader=leader, pinning=[1, 0, 0, 0])
+        dmpc.simulate(_si(), graphs.chain(4), X0, 10, dmpc.TeamOptions(leader=leader, pinning=[1, 0, 0, 0]))
 
 
 def test_a_nonfinite_disturbance_excludes_only_that_agent():
@@ -71,8 +73,8 @@ def test_a_nonfinite_disturbance_excludes_only_that_agent():
         return out
 
     with pytest.raises(NonFiniteError, match="the disturbance of agent 2 is not finite at step 10"):
-        dmpc.simulate(_si(), TOPO, X0, 50, disturbance=d)
-    res = dmpc.simulate(_si(), graphs.ring(4), X0, 200, disturbance=d, on_nonfinite="exclude")
+        dmpc.simulate(_si(), TOPO, X0, 50, dmpc.TeamOptions(disturbance=d))
+    res = dmpc.simulate(_si(), graphs.ring(4), X0, 200, dmpc.TeamOptions(disturbance=d, on_nonfinite="exclude"))
     assert res.excluded == [2] and res.meta["excluded"] == {"2": {"step": 10, "what": "the disturbance"}}
     assert res.alive[:11, 2].all() and not res.alive[11:, 2].any()
     # The others go on without it and agree (measured over the agents still in the team).
@@ -112,7 +114,7 @@ def test_nonfinite_messages_are_refused_and_counted():
 
 # ----------------------------------------------------------------------------- dropout and rejoin
 def test_dropout_and_rejoin_leave_a_gap_and_the_rest_keeps_running():
-    res = dmpc.simulate(_si(), graphs.complete(4), X0, 120, dropout={3: (20, 60)}, max_age=2)
+    res = dmpc.simulate(_si(), graphs.complete(4), X0, 120, dmpc.TeamOptions(dropout={3: (20, 60)}, max_age=2))
     # Out of the team from sample 20 to 59, back at 60, from the state it had reached.
     assert res.alive[:20, 3].all() and not res.alive[20:60, 3].any() and res.alive[60:, 3].all()
     assert (res.status[20:60, 3] == "dropped out").all() and (res.status[60:, 3] == "solved").all()
@@ -122,7 +124,7 @@ def test_dropout_and_rejoin_leave_a_gap_and_the_rest_keeps_running():
     assert np.ptp(res.x[59, :3, 0]) < 1e-2 * np.ptp(res.x[20, :3, 0])
     assert res.spread()[-1] < 1e-2
     with pytest.raises(ParameterError, match=r"dropout\[3\] rejoin step must be in >= 21"):
-        dmpc.simulate(_si(), graphs.complete(4), X0, 5, dropout={3: (20, 10)})
+        dmpc.simulate(_si(), graphs.complete(4), X0, 5, dmpc.TeamOptions(dropout={3: (20, 10)}))
 
 
 # ----------------------------------------------------------------------------- fallbacks
@@ -132,12 +134,12 @@ def test_a_run_that_mostly_falls_back_warns_and_says_so():
     # passes, which it then does for most steps; those answers are exact.)
     mpc = _si(u_bounds=(-1, 1), solver_settings={"daqp": {"iter_limit": 1}})
     with pytest.warns(dmpc.FallbackWarning, match="fell back"):
-        res = dmpc.simulate(mpc, TOPO, X0, 40, solver="daqp")
+        res = dmpc.simulate(mpc, TOPO, X0, 40, dmpc.TeamOptions(solver="daqp"))
     assert (res.status == "max_iter").all()
     row = res.summary()
     assert row["fallback_share"] > 0.5 and "fell back" in row["note"]
     with pytest.raises(ParameterError, match="fallback_warning is a share"):
-        dmpc.simulate(mpc, TOPO, X0, 4, fallback_warning=2.0)
+        dmpc.simulate(mpc, TOPO, X0, 4, dmpc.TeamOptions(fallback_warning=2.0))
 
 
 # ----------------------------------------------------------------------------- settings refused before the first step
@@ -145,11 +147,11 @@ def test_bad_bounds_solver_and_tolerance_are_refused():
     with pytest.raises(InfeasibleBoundsError, match=r"u_bounds has lower\[0\] = inf"):
         _si(u_bounds=(np.inf, np.inf))
     with pytest.raises(solvers.SolverNotFound, match="unknown solver 'gurobi'"):
-        dmpc.simulate(_si(), TOPO, X0, 2, solver="gurobi")  # unconstrained: main accepted it
+        dmpc.simulate(_si(), TOPO, X0, 2, dmpc.TeamOptions(solver="gurobi"))  # unconstrained: main accepted it
     with pytest.raises(ParameterError, match="tol must be > 0"):
-        dmpc.simulate(_si(), TOPO, X0, 2, tol=-1)
+        dmpc.simulate(_si(), TOPO, X0, 2, dmpc.TeamOptions(tol=-1))
     with pytest.raises(ParameterError, match="on_nonfinite must be one of"):
-        dmpc.simulate(_si(), TOPO, X0, 2, on_nonfinite="ignore")
+        dmpc.simulate(_si(), TOPO, X0, 2, dmpc.TeamOptions(on_nonfinite="ignore"))
 
 
 def test_ideal_channel_is_bitwise_the_ideal_loop():
@@ -176,7 +178,9 @@ def test_wall_clock_budget_turns_a_stall_into_a_named_error():
     mpc = dmpc.CondensedMPC(models.single_integrator(T=0.1), Hp=3, Hu=1)
     topo = graphs.periodic(graphs.thesis_ch3_switching())
     with pytest.raises(BudgetExceeded, match=r"max_wall_s = 0\.2 s: .* after step \d+ of 1000") as caught:
-        dmpc.simulate(mpc, topo, [[1.0], [2.0], [3.0], [4.0]], 1000, plant=SlowPlant(), max_wall_s=0.2)
+        dmpc.simulate(
+            mpc, topo, [[1.0], [2.0], [3.0], [4.0]], 1000, dmpc.TeamOptions(plant=SlowPlant()), max_wall_s=0.2
+        )
     # stopped by the budget, not at the end: each step sleeps 50 ms, so the run stops at the first step whose
     # end is past 0.2 s, whatever the machine's load (a slower step only stops it earlier)
     reached = int(re.search(r"after step (\d+) of", str(caught.value)).group(1))

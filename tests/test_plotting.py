@@ -11,9 +11,9 @@ from dmpc.plotting import plot_comparison, plot_run
 TOPO = graphs.thesis_ch3_switching()
 
 
-def _run(model, x0, steps=60, Hp=6, **kw):
+def _run(model, x0, steps=60, Hp=6, **options):
     mpc = dmpc.CondensedMPC(model, Hp=Hp, Hu=2)
-    return dmpc.simulate(mpc, graphs.periodic(TOPO), x0, steps, progress=False, **kw)
+    return dmpc.simulate(mpc, graphs.periodic(TOPO), x0, steps, dmpc.TeamOptions(**options), progress=False)
 
 
 @pytest.fixture(scope="module")

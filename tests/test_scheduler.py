@@ -60,7 +60,7 @@ def test_jacobi_update_uses_only_neighbour_states_at_k():
 def test_constraints_hold_along_closed_loop(form, solver, soft):
     mpc = dmpc.CondensedMPC(di_state(), Hp=10, Hu=4, form=form, u_bounds=(-0.5, 0.5),
                             du_bounds=(-0.1, 0.1), x_bounds=([-20, -0.8], [20, 0.8]), soft_state=soft)  # fmt: skip
-    res = dmpc.simulate(mpc, thesis_topology(), X0_DI, steps=150, solver=solver)
+    res = dmpc.simulate(mpc, thesis_topology(), X0_DI, steps=150, options=dmpc.TeamOptions(solver=solver))
     assert np.all(res.fallback == False)  # noqa: E712
     assert np.abs(res.u).max() <= 0.5 + FEASIBILITY
     assert np.abs(res.du).max() <= 0.1 + FEASIBILITY
@@ -149,9 +149,9 @@ def test_leader_follower_tracks_a_moving_leader():
     model = di_state()
     mpc = dmpc.CondensedMPC(model, Hp=10, Hu=3, Q=[10.0, 1.0], u_bounds=(-3, 3))
     leader = lambda t: np.array([2.0 + 0.5 * t, 0.5])  # noqa: E731  constant-velocity reference
-    kw = {"leader": leader, "pinning": [1.0, 0, 0, 0], "steps": 400}
-    held = dmpc.simulate(mpc, graphs.chain(4), X0_DI, **kw)  # thesis reference: current states, held
-    plans = dmpc.simulate(mpc, graphs.chain(4), X0_DI, exchange="plan", **kw)
+    held_opts = dmpc.TeamOptions(leader=leader, pinning=[1.0, 0, 0, 0])
+    held = dmpc.simulate(mpc, graphs.chain(4), X0_DI, 400, held_opts)  # thesis reference: current states, held
+    plans = dmpc.simulate(mpc, graphs.chain(4), X0_DI, 400, held_opts.replace(exchange="plan"))
     np.testing.assert_allclose(plans.leader[-1], leader(40.0))
     # With states only, the chain lags the moving leader by a constant (velocity times the averaging delay);
     # the velocities still agree with the leader's.
@@ -232,9 +232,11 @@ def test_metrics_against_hand_computation():
 )
 def test_simulate_validation(kwargs, error, match):
     mpc = dmpc.CondensedMPC(models.single_integrator(0.1), Hp=3, Hu=2)
-    args = {"x0": X0_SI, "steps": 3, **kwargs}
+    args = {"x0": X0_SI, "steps": 3}
+    args.update({k: kwargs[k] for k in kwargs if k in args})
+    options = {k: v for k, v in kwargs.items() if k not in args}
     with pytest.raises(error, match=match):
-        dmpc.simulate(mpc, thesis_topology(), **args)
+        dmpc.simulate(mpc, thesis_topology(), **args, options=dmpc.TeamOptions(**options))
 
 
 def test_batched_needs_shared_controller():
@@ -252,12 +254,12 @@ def test_constant_disturbance_offset_and_its_removal():
     that must cancel the disturbance.
     """
     d = lambda t, x: np.full((4, 1), 0.5)  # noqa: E731
-    kw = {"leader": [1.0], "pinning": [1.0, 0, 0, 0], "steps": 600, "disturbance": d}
+    options = dmpc.TeamOptions(leader=[1.0], pinning=[1.0, 0, 0, 0], disturbance=d)
     final = {}
     for form in ("incremental", "positional"):
         mpc = dmpc.CondensedMPC(models.single_integrator(0.1), Hp=10, Hu=3, form=form)
         for est in (False, True):
-            run = dmpc.simulate(mpc, graphs.chain(4), X0_SI, estimate_disturbance=est, **kw)
+            run = dmpc.simulate(mpc, graphs.chain(4), X0_SI, 600, options.replace(estimate_disturbance=est))
             final[form, est] = run.tracking_error()[-20:]
     assert final["incremental", False].min() > 0.1
     assert final["incremental", True].max() < 1e-6
@@ -267,7 +269,9 @@ def test_constant_disturbance_offset_and_its_removal():
 def test_disturbance_shape_is_checked():
     mpc = dmpc.CondensedMPC(models.single_integrator(0.1), Hp=3, Hu=2)
     with pytest.raises(DimensionError, match=r"disturbance\(t, x\) must return an array of shape \(4, 1\)"):
-        dmpc.simulate(mpc, thesis_topology(), X0_SI, steps=2, disturbance=lambda t, x: np.zeros(4))
+        dmpc.simulate(
+            mpc, thesis_topology(), X0_SI, steps=2, options=dmpc.TeamOptions(disturbance=lambda t, x: np.zeros(4))
+        )
 
 
 def test_batched_fleet_solver_reproduces_per_agent_daqp():
@@ -276,7 +280,7 @@ def test_batched_fleet_solver_reproduces_per_agent_daqp():
     x0 = np.hstack([rng.uniform(-10, 10, size=(12, 2)), np.zeros((12, 2))])
     topo = graphs.random_switching([graphs.ring(12), graphs.chain(12), graphs.star(12, 3)], seed=2)
     batched = dmpc.simulate(mpc, topo, x0, steps=60, strategy="batched")
-    daqp = dmpc.simulate(mpc, topo, x0, steps=60, solver="daqp")
+    daqp = dmpc.simulate(mpc, topo, x0, steps=60, options=dmpc.TeamOptions(solver="daqp"))
     assert not batched.fallback.any()
     np.testing.assert_allclose(batched.u, daqp.u, atol=1e-8)
     np.testing.assert_allclose(batched.x, daqp.x, atol=1e-8)
@@ -289,9 +293,11 @@ def test_leader_followers_without_links_warn_only_when_the_leader_misses_someone
     empty = np.zeros((3, 3))
     with warnings.catch_warnings():
         warnings.simplefilter("error", NoSpanningTreeWarning)
-        res = dmpc.simulate(mpc, empty, [[1.0], [2.0], [3.0]], 5, leader=np.zeros(1), pinning=[1, 1, 1])
+        res = dmpc.simulate(
+            mpc, empty, [[1.0], [2.0], [3.0]], 5, dmpc.TeamOptions(leader=np.zeros(1), pinning=[1, 1, 1])
+        )
     assert np.all(np.abs(res.x[-1]) < np.abs(res.x[0]))
     with pytest.warns(NoSpanningTreeWarning, match="leader does not reach every follower"):
-        dmpc.simulate(mpc, empty, [[1.0], [2.0], [3.0]], 5, leader=np.zeros(1), pinning=[1, 1, 0])
+        dmpc.simulate(mpc, empty, [[1.0], [2.0], [3.0]], 5, dmpc.TeamOptions(leader=np.zeros(1), pinning=[1, 1, 0]))
     with pytest.warns(NoSpanningTreeWarning, match="no directed spanning tree"):
         dmpc.simulate(mpc, empty, [[1.0], [2.0], [3.0]], 5)

@@ -14,9 +14,9 @@ from dmpc.results import SUMMARY_KINDS, format_summary, summary_kind, summary_ta
 TOPO = graphs.periodic(graphs.thesis_ch3_switching())
 
 
-def _team(x0, steps=30, **kw):
+def _team(x0, steps=30, **options):
     return dmpc.simulate(dmpc.CondensedMPC(models.single_integrator(0.1), Hp=6, Hu=2), TOPO, x0, steps,
-                         progress=False, **kw)  # fmt: skip
+                         dmpc.TeamOptions(**options), progress=False)  # fmt: skip
 
 
 def _unicycles(N: int, leader: bool, d_min: float | None = None) -> UnicycleResult:

@@ -73,7 +73,9 @@ def test_several_periods_need_integer_multiples_and_no_plan_exchange():
     with pytest.raises(ParameterError, match="not an integer multiple"):
         dmpc.simulate([_di(0.1), odd, _di(0.1), odd], TOPO, np.zeros((4, 2)), 3)
     with pytest.raises(ParameterError, match="cannot exchange plans"):
-        dmpc.simulate([_di(0.1), _di(0.2), _di(0.1), _di(0.2)], TOPO, np.zeros((4, 2)), 3, exchange="plan")
+        dmpc.simulate(
+            [_di(0.1), _di(0.2), _di(0.1), _di(0.2)], TOPO, np.zeros((4, 2)), 3, dmpc.TeamOptions(exchange="plan")
+        )
 
 
 def test_a_model_without_continuous_matrices_cannot_be_stepped_at_another_rate():
@@ -93,12 +95,12 @@ def test_team_must_share_the_output_size():
 
 def test_formation_offsets_for_a_linear_team():
     offsets = np.array([[0.0], [1.0], [2.0], [3.0]])
-    res = dmpc.simulate(_si(), TOPO, [[50.0], [-35.0], [60.0], [-200.0]], 300, offsets=offsets)
+    res = dmpc.simulate(_si(), TOPO, [[50.0], [-35.0], [60.0], [-200.0]], 300, dmpc.TeamOptions(offsets=offsets))
     gaps = np.diff(res.y[-1, :, 0])
     np.testing.assert_allclose(gaps, 1.0, atol=1e-3)  # agents agree on y_i - delta_i
     assert res.spread()[-1] < 1e-3  # the measures use y - delta
     with pytest.raises(DimensionError, match=r"offsets must have shape \(4, 1\)"):
-        dmpc.simulate(_si(), TOPO, np.zeros((4, 1)), 2, offsets=np.zeros((4, 2)))
+        dmpc.simulate(_si(), TOPO, np.zeros((4, 1)), 2, dmpc.TeamOptions(offsets=np.zeros((4, 2))))
 
 
 # ----------------------------------------------------------------------------- any Controller
