@@ -183,8 +183,8 @@ def _team(strategy: str | None, steps: int, u0=None, alone: bool = False) -> dmp
     adj, pin = np.array(graphs.ring(N_TEAM), dtype=float), np.ones(N_TEAM)
     if alone:
         adj[4], pin[4] = 0.0, 0.0
-    return dmpc.simulate(c, adj, x0, steps, u0=u0, leader=line_circle_pose(10.0), pinning=pin, offsets=offsets,
-                         strategy=strategy)  # fmt: skip
+    options = dmpc.TeamOptions(u0=u0, leader=line_circle_pose(10.0), pinning=pin, offsets=offsets)
+    return dmpc.simulate(c, adj, x0, steps, options, strategy=strategy)
 
 
 def _bounds_hold(run: dmpc.SimulationResult) -> None:
