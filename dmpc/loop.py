@@ -32,7 +32,7 @@ from .errors import (
     ParameterTypeError,
 )
 from .frozen import maker
-from .messages import LEADER, StateMessage
+from .messages import LEADER, StateMessage, plan_arrays
 from .plants.base import Plant, check_states
 from .record import StepLog
 from .strategies import PerAgent, TeamStrategy, make_strategy
@@ -299,9 +299,33 @@ def _disturbance(fn: Callable, t: float, x: np.ndarray, N: int, m: int) -> np.nd
 
 
 def _finite_message(msg: StateMessage) -> bool:
-    """Whether every number a message carries is finite and within :data:`~dmpc.validation.MAX_MAGNITUDE`."""
-    values = [msg.state, msg.output or (), *(msg.plan or ()), *(msg.output_plan or ()), *msg.extras.values()]
-    return all(-MAX_MAGNITUDE <= v <= MAX_MAGNITUDE for row in values for v in row)
+    """Whether every number a message carries is finite and within :data:`~dmpc.validation.MAX_MAGNITUDE`.
+
+    The vectors are read one number at a time; the predictions as the message's arrays (made once per
+    message, shared with its receivers): a sum of squares at most :data:`_SURE_SQUARE` has every entry in
+    range, anything else (NaN included) is decided by :func:`~dmpc.validation.in_range`.
+    """
+    values = [msg.state, msg.output or (), *msg.extras.values()]
+    if not all(-MAX_MAGNITUDE <= v <= MAX_MAGNITUDE for row in values for v in row):
+        return False
+    if msg.plan is None and msg.output_plan is None:
+        return True
+    try:
+        plans = plan_arrays(msg)
+    except ValueError:  # ragged predictions: every number read alone
+        rows = [*(msg.plan or ()), *(msg.output_plan or ())]
+        return all(-MAX_MAGNITUDE <= v <= MAX_MAGNITUDE for row in rows for v in row)
+    for arr in plans:
+        flat = arr.reshape(-1)
+        with np.errstate(over="ignore", invalid="ignore"):
+            sure = flat.dot(flat) <= _SURE_SQUARE
+        if not sure and not in_range(arr):
+            return False
+    return True
+
+
+#: A sum of squares at most this has every entry within MAX_MAGNITUDE (with room for the rounding of the squares).
+_SURE_SQUARE = 0.25 * MAX_MAGNITUDE**2
 
 
 def _zero(agent: Agent) -> np.ndarray:

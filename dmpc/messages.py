@@ -81,6 +81,9 @@ class StateMessage:
     output_plan: tuple[tuple[float, ...], ...] | None = None
     kind: str = ""
     extras: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
+    #: The numbers as arrays, made once per message (from the sender's arrays, or from the tuples on first use)
+    #: and shared by its receivers; in process only (never on a wire, not compared, not copied by ``replace``).
+    _arrays: tuple[np.ndarray | None, ...] | None = field(default=None, init=False, repr=False, compare=False)
 
     @classmethod
     def from_arrays(
@@ -100,35 +103,38 @@ class StateMessage:
 
         ``state`` (n,), ``plan`` (Hp, n), ``output`` (p,), ``output_plan`` (Hp, p).
         """
-        make = _make_message if cls is StateMessage else cls
-        return make(
+        values = (
             int(agent), int(step), _vector(state), None if plan is None else _matrix(plan), float(time),
             None if output is None else _vector(output), None if output_plan is None else _matrix(output_plan),
             str(kind), {str(k): _vector(v) for k, v in extras.items()} if extras else {},
         )  # fmt: skip
+        if cls is not StateMessage:
+            return cls(*values)
+        # The sender's arrays, copied (the tuples are their exact values): the receivers need not rebuild them.
+        return _make_message(*values, (_copy(state, 1), _copy(plan, 2), _copy(output, 1), _copy(output_plan, 2)))
 
     @property
     def state_array(self) -> np.ndarray:
-        """``state`` as an array of shape (n,)."""
-        return np.array(self.state, dtype=float)
+        """``state`` as an array of shape (n,) (a new array)."""
+        return _cached(self, 0).copy()
 
     @property
     def plan_array(self) -> np.ndarray | None:
-        """``plan`` as an array of shape (Hp, n), or ``None``."""
-        return None if self.plan is None else np.array(self.plan, dtype=float)
+        """``plan`` as an array of shape (Hp, n) (a new array), or ``None``."""
+        return None if self.plan is None else _cached(self, 1).copy()
 
     @property
     def output_array(self) -> np.ndarray:
-        """The shared output (p,): ``output``, or the state when the output is the state."""
-        return np.array(self.state if self.output is None else self.output, dtype=float)
+        """The shared output (p,): ``output``, or the state when the output is the state (a new array)."""
+        return _cached(self, 0 if self.output is None else 2).copy()
 
     @property
     def output_plan_array(self) -> np.ndarray | None:
-        """Predicted outputs (Hp, p), or ``None`` without a plan."""
+        """Predicted outputs (Hp, p) (a new array), or ``None`` without a plan."""
         if self.output_plan is not None:
-            return np.array(self.output_plan, dtype=float)
+            return _cached(self, 3).copy()
         if self.output is None and self.plan is not None:
-            return np.array(self.plan, dtype=float)
+            return _cached(self, 1).copy()
         return None
 
     def extra(self, name: str) -> np.ndarray | None:
@@ -172,6 +178,50 @@ class StateMessage:
 
 
 _make_message = maker(StateMessage)
+
+#: The fields ``StateMessage._arrays`` holds, by index.
+_FIELDS = ("state", "plan", "output", "output_plan")
+
+
+def _copy(values: object, ndim: int) -> np.ndarray | None:
+    """Return a read-only copy of a float64 array of ``ndim`` dimensions (``None`` for anything else)."""
+    if type(values) is not np.ndarray or values.dtype != np.float64 or values.ndim != ndim:
+        return None  # made from the tuple on first use
+    out = values.copy()
+    out.flags.writeable = False
+    return out
+
+
+def _cached(msg: StateMessage, index: int) -> np.ndarray:
+    """Return field ``_FIELDS[index]`` of ``msg`` (not ``None``) as a read-only array, made once per message.
+
+    Raises what ``numpy.array(field, dtype=float)`` raises (a ragged plan), every time it is asked.
+    """
+    cache = msg._arrays
+    arr = None if cache is None else cache[index]
+    if arr is None:
+        arr = np.array(getattr(msg, _FIELDS[index]), dtype=float)
+        arr.flags.writeable = False
+        values = list(cache or (None,) * len(_FIELDS))
+        values[index] = arr
+        object.__setattr__(msg, "_arrays", tuple(values))  # one tuple of arrays: no container for the collector
+    return arr
+
+
+def plan_arrays(msg: StateMessage) -> list[np.ndarray]:
+    """Return the message's predicted states and outputs present, as read-only arrays (not to be written).
+
+    Raises
+    ------
+    ValueError
+        If a plan is ragged (rows of different lengths).
+    """
+    out = []
+    if msg.plan is not None:
+        out.append(_cached(msg, 1))
+    if msg.output_plan is not None:
+        out.append(_cached(msg, 3))
+    return out
 
 
 class EnvelopeError(ValueError):
