@@ -157,12 +157,21 @@ class Agent(AgentData):
         return None if self.offsets is None else self.offsets[self.id]
 
     def message(self, step: int, time: float = 0.0) -> StateMessage:
-        """Return the broadcast of the current state (with the predictions when the agent exchanges plans)."""
+        """Return the broadcast of the current state (with the predictions when the agent exchanges plans).
+
+        The predicted outputs are ``controller.output`` of each predicted state, in one call on the stacked
+        states when the controller says that gives the same numbers (``output_by_rows``: a selection).
+        """
         ctrl = self.controller
         states = self.plan.states if self.exchange == "plan" and self.plan is not None else None
         same = getattr(ctrl, "output_is_state", False)
         output = None if same else self.y
-        output_plan = None if same or states is None else np.array([ctrl.output(s) for s in states])
+        if same or states is None:
+            output_plan = None
+        elif getattr(ctrl, "output_by_rows", False) and type(states) is np.ndarray and states.ndim == 2:
+            output_plan = ctrl.output(states)
+        else:
+            output_plan = np.array([ctrl.output(s) for s in states])
         return StateMessage.from_arrays(self.id, step, self.x, states, time, output=output, output_plan=output_plan,
                                         kind=ctrl.kind, extras=ctrl.message_extras(self))  # fmt: skip
 

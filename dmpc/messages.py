@@ -110,8 +110,10 @@ class StateMessage:
         )  # fmt: skip
         if cls is not StateMessage:
             return cls(*values)
-        # The sender's arrays, copied (the tuples are their exact values): the receivers need not rebuild them.
-        return _make_message(*values, (_copy(state, 1), _copy(plan, 2), _copy(output, 1), _copy(output_plan, 2)))
+        # The sender's predictions, copied (the tuples hold their exact values): receivers need not rebuild them
+        # (a vector's array is made from its tuple on first use: as cheap as the copy, and often not asked for).
+        arrays = None if plan is None and output_plan is None else (None, _copy(plan, 2), None, _copy(output_plan, 2))
+        return _make_message(*values, arrays)
 
     @property
     def state_array(self) -> np.ndarray:

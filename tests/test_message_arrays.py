@@ -88,3 +88,23 @@ def test_finiteness_of_many_large_entries_in_range():
 def test_finiteness_of_a_ragged_plan_reads_every_number():
     assert _finite_message(StateMessage(1, 0, (0.0, 0.0), plan=((1.0, 2.0), (3.0,))))
     assert not _finite_message(StateMessage(1, 0, (0.0, 0.0), plan=((1.0, 2.0), (math.nan,))))
+
+
+def test_a_controller_claiming_output_by_rows_gives_each_rows_output():
+    from dmpc.controllers.nmpc.controller import UnicycleNMPC
+
+    ctrl = UnicycleNMPC(T=0.1, Hp=5, method="rti")
+    assert ctrl.output_by_rows
+    states = np.random.default_rng(0).normal(size=(5, 3))
+    stacked = np.asarray(ctrl.output(states))
+    assert stacked.tobytes() == np.array([ctrl.output(s) for s in states]).tobytes()
+
+
+def test_an_agents_predicted_outputs_are_the_outputs_of_its_predicted_states():
+    import dmpc
+
+    ctrl = dmpc.controllers.nmpc.controller.UnicycleNMPC(T=0.1, Hp=6, method="rti")
+    agent = dmpc.Agent(0, ctrl, [0.0, 0.0, 0.1])
+    agent.plan = type("P", (), {"states": np.random.default_rng(1).normal(size=(6, 3))})()
+    msg = agent.message(1, 0.1)
+    assert msg.output_plan == tuple(tuple(row[:2]) for row in agent.plan.states.tolist())

@@ -463,6 +463,8 @@ class UnicycleNMPC:
     #: The team agrees on positions ``(x, y)``; formation offsets are (N, 2).
     p = 2
     exchange = "plan"
+    #: ``output`` of stacked poses (..., 3) is, row for row, ``output`` of each pose (a selection of columns).
+    output_by_rows = True
     record_fields: Mapping[str, tuple[int, ...]] = {"reference": (3,), "slack": ()}
     state_names = ("x", "y", "theta")
     output_names = ("x", "y")
