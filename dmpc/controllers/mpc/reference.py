@@ -85,7 +85,7 @@ def _state_reference(own: np.ndarray, inbox: Inbox) -> np.ndarray | None:
     w = np.array(weights, dtype=float)
     # numpy sums fewer than 8 entries one after the other (pairwise beyond): the same float as float(w.sum())
     mass = 1.0 + (sum(weights, 0.0) if len(weights) < 8 else float(w.sum()))
-    return (own + np.dot(w, neighbors)) / mass
+    return (own + w.dot(neighbors)) / mass  # ndarray.dot: numpy.dot itself, fewer steps to call
 
 
 def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.ndarray:
