@@ -599,14 +599,18 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
                                   max_iter, W, S, lam, lstar, G, R, g, t, Az, col)  # fmt: skip
         if not _record(st, it, status, iters, Z, Y, work, i):
             continue
-        for a in range(n):  # z = z0 - H^-1 A' y
-            s = 0.0
-            for r in range(m):
-                s += Ai[r, a] * Y[i, r]
-            col[a] = s
-        _chol_solve(L, n, col, g)
-        for a in range(n):
-            Z[i, a] = z0[a] - g[a]
+        if k == 0:  # no active row: y = 0, z = z0 (what the products below give, exactly)
+            for a in range(n):
+                Z[i, a] = z0[a]
+        else:
+            for a in range(n):  # z = z0 - H^-1 A' y
+                s = 0.0
+                for r in range(m):
+                    s += Ai[r, a] * Y[i, r]
+                col[a] = s
+            _chol_solve(L, n, col, g)
+            for a in range(n):
+                Z[i, a] = z0[a] - g[a]
         limit = min(dual_tol, accuracy / cond[i]) if cond[i] * n * 2.220446049250313e-16 <= accuracy else -1.0
         ok[i] = _check_member(Hi, Ai, f[i], lo[i], hi[i], Z[i], Y[i], W, k, primal_tol, limit, comp_tol, v, col,
                               raw[i])  # fmt: skip
@@ -651,8 +655,37 @@ def _asymmetry(H, worst, scale):  # pragma: no cover - compiled
         scale[i] = sc
 
 
+def _inspect(H, worst, scale, out):  # pragma: no cover - compiled
+    """One pass over ``H`` (N, n, n): asymmetry and scale per member (as :func:`_asymmetry`), ``out = (H + H') / 2``.
+
+    Returns whether every entry is finite (``scale`` is then ``max(1, max |H_i|)``; undefined otherwise).
+    """
+    N, n = H.shape[0], H.shape[1]
+    finite = True
+    for i in range(N):
+        w = 0.0
+        sc = 1.0
+        for a in range(n):
+            d = H[i, a, a]
+            finite = finite and np.isfinite(d)
+            sc = max(sc, abs(d))
+            out[i, a, a] = d
+            for b in range(a):
+                p, q = H[i, a, b], H[i, b, a]
+                finite = finite and np.isfinite(p) and np.isfinite(q)
+                w = max(w, abs(p - q))
+                sc = max(sc, abs(p), abs(q))
+                h = 0.5 * (p + q)
+                out[i, a, b] = h
+                out[i, b, a] = h
+        worst[i] = w
+        scale[i] = sc
+    return finite
+
+
 if AVAILABLE:
     _asymmetry = njit(cache=True, nogil=True, error_model="numpy")(_asymmetry)
+    _inspect = njit(cache=True, nogil=True, error_model="numpy")(_inspect)
 
 
 #: Largest magnitude of an entry of ``H``, ``f``, ``A`` or a finite bound: beyond it the products the solvers
@@ -696,13 +729,30 @@ def _check_batch(H, f, A, lo, hi, working):
     hi = _real_array("hi", hi)
     if lo.shape != (N, m) or hi.shape != (N, m):
         raise QPError(f"lo and hi must have shape ({N}, {m}), got {lo.shape} and {hi.shape}")
+    # H in one compiled pass where it can (finite, magnitude, symmetry; symmetrised into a new array), with
+    # the checks and messages of the plain path, in the same order.
+    fast_H = AVAILABLE and H.size > 0
+    if fast_H:
+        H3 = H if H.ndim == 3 else H[None]
+        worst, scale, Hs = np.empty(H3.shape[0]), np.empty(H3.shape[0]), np.empty_like(H3)
+        if not _inspect(H3, worst, scale, Hs):
+            raise QPError("H must be finite")
+        if scale.max() > MAX_MAGNITUDE:
+            raise QPError(f"H must be at most {MAX_MAGNITUDE:g} in magnitude (beyond it the solver's products "
+                          f"overflow), got {np.abs(H).max():g}")  # fmt: skip
     for name, arr in (("H", H), ("f", f), ("A", A)):
+        if name == "H" and fast_H:
+            continue
         if not np.isfinite(arr).all():
             raise QPError(f"{name} must be finite")
         if arr.size and np.abs(arr).max() > MAX_MAGNITUDE:
             raise QPError(f"{name} must be at most {MAX_MAGNITUDE:g} in magnitude (beyond it the solver's products "
                           f"overflow), got {np.abs(arr).max():g}")  # fmt: skip
-    H = symmetric(H)
+    if fast_H:
+        _refuse_asymmetry(H, worst if H.ndim == 3 else worst[0], scale if H.ndim == 3 else scale[0])
+        H = H if not np.any(worst) else (Hs if H.ndim == 3 else Hs[0])
+    else:
+        H = symmetric(H)
     check_bounds(lo, hi)
     for name, arr in (("lo", lo), ("hi", hi)):
         fin = arr[np.isfinite(arr)]
@@ -711,6 +761,10 @@ def _check_batch(H, f, A, lo, hi, working):
                           f"got {np.abs(fin).max():g}")  # fmt: skip
     if working is None:
         working = np.zeros((N, m), dtype=np.int8)
+    elif isinstance(working, np.ndarray) and working.dtype == np.int8 and working.shape == (N, m):
+        if working.size and (working.min() < -1 or working.max() > 1):  # int8: -1, 0, 1 are the values in [-1, 1]
+            raise QPError("working must hold -1 (lower bound active), 0 or +1 (upper bound active) only")
+        working = working.copy()
     else:
         w = _real_array("working", working)
         if w.shape != (N, m):
@@ -742,6 +796,14 @@ def symmetric(H: np.ndarray, name: str = "H") -> np.ndarray:
     else:
         worst = np.abs(H - np.swapaxes(H, -1, -2)).max(axis=(-2, -1))
         scale = np.maximum(1.0, np.abs(H).max(axis=(-2, -1)))
+    _refuse_asymmetry(H, worst, scale, name)
+    if not np.any(worst):
+        return H
+    return np.ascontiguousarray(0.5 * (H + np.swapaxes(H, -1, -2)))
+
+
+def _refuse_asymmetry(H: np.ndarray, worst: np.ndarray, scale: np.ndarray, name: str = "H") -> None:
+    """Raise the :class:`QPError` of :func:`symmetric` where ``worst > SYMMETRY_TOL * scale`` (per member)."""
     bad = worst > SYMMETRY_TOL * scale
     if np.any(bad):
         Ht = np.swapaxes(H, -1, -2)
@@ -757,9 +819,6 @@ def symmetric(H: np.ndarray, name: str = "H") -> np.ndarray:
         raise QPError(f"{name} must be symmetric: {where}{name}[{a}, {b}] = {hab:.6g} but {name}[{b}, {a}] = "
                       f"{hba:.6g} (asymmetries up to {SYMMETRY_TOL:g} max(1, |{name}|) are rounding, "
                       "and symmetrised)")  # fmt: skip
-    if not np.any(worst):
-        return H
-    return np.ascontiguousarray(0.5 * (H + np.swapaxes(H, -1, -2)))
 
 
 def check_bounds(lo: np.ndarray, hi: np.ndarray, names: tuple[str, str] = ("lo", "hi"), member: str = "member") -> None:

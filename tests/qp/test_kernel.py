@@ -246,3 +246,44 @@ def test_fallback_without_numba_gives_the_same_answers(tmp_path: Path):
     here = BatchedQP(seq.P, seq.C, backend="kernel").solve(q, l, u)
     np.testing.assert_allclose(child["z"], here.z, atol=EXACT)
     np.testing.assert_allclose(child["zm"], solve_batch(H, f, A, lo, hi).z, atol=EXACT)
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_the_one_pass_hessian_check_refuses_what_the_plain_checks_refuse(batched: bool) -> None:
+    # The compiled pass over H (finite, magnitude, symmetry, symmetrised copy) against the numpy rules it
+    # replaces: the same refusals and messages, and (H + H') / 2 bit for bit.
+    rng = np.random.default_rng(7)
+    B = rng.standard_normal((3, 4, 4))
+    H = B @ B.transpose(0, 2, 1) + 4.0 * np.eye(4)
+    H[1, 0, 2] += 1e-13  # rounding asymmetry: symmetrised
+    f, A, lo, hi = np.zeros((3, 4)), np.eye(4), -np.ones((3, 4)), np.ones((3, 4))
+    Hb = H if batched else H[1]
+    Hs = kernel._check_batch(Hb, f, A, lo, hi, None)[0]
+    ref = 0.5 * (Hb + np.swapaxes(Hb, -1, -2))
+    assert np.array_equal(Hs, ref) and np.array_equal(Hs, np.swapaxes(Hs, -1, -2))
+    exact = 0.5 * (H + H.transpose(0, 2, 1))
+    assert kernel._check_batch(exact, f, A, lo, hi, None)[0] is exact  # already symmetric: no copy
+    for where in [(0, 0), (2, 3), (3, 1)]:  # the diagonal, the lower and the upper triangle
+        for value, match in [(np.nan, "H must be finite"), (np.inf, "H must be finite"), (-np.inf, "H must be finite"),
+                             (1e200, r"H must be at most 1e\+150 in magnitude .* got 1e\+200")]:  # fmt: skip
+            bad = Hb.copy()
+            bad[(..., *where)] = value
+            with pytest.raises(QPError, match=match):
+                solve_batch(bad, f, A, lo, hi)
+    skew = Hb.copy()
+    skew[(..., 3, 1)] += 1e-3
+    with pytest.raises(QPError, match=r"H must be symmetric: (member 0, )?H\[1, 3\]"):
+        solve_batch(skew, f, A, lo, hi)
+
+
+def test_an_int8_working_set_is_checked_and_not_modified() -> None:
+    H, A = np.eye(2), np.eye(2)
+    f, lo, hi = np.array([[-5.0, 5.0]]), -np.ones((1, 2)), np.ones((1, 2))
+    for bad in ([[2, 0]], [[0, -2]], [[127, 0]], [[-128, 1]]):
+        with pytest.raises(QPError, match="working must hold -1"):
+            solve_batch(H, f, A, lo, hi, np.array(bad, dtype=np.int8))
+    warm = np.array([[0, 0]], dtype=np.int8)
+    sol = solve_batch(H, f, A, lo, hi, warm)
+    assert warm.tolist() == [[0, 0]]  # the caller's array is the input, not the output
+    assert sol.working.tolist() == [[1, -1]] and list(sol.status) == ["solved"]
+    np.testing.assert_allclose(sol.z[0], [1.0, -1.0], atol=1e-12)
