@@ -199,7 +199,7 @@ def iterate(
         lin = problem.step(active, X[active], U[active], S[active])
         steps[active] += 1
         qp_its[active] += lin.qp_iterations
-        for j in np.flatnonzero(~lin.ok):
+        for j in np.flatnonzero(~lin.ok).tolist():
             status[active[j]] = lin.status[j]
         idx = active[lin.ok]
         if not idx.size:
@@ -217,14 +217,13 @@ def iterate(
         if rest.size:
             # The true cost of the current point, once per member (NaN: it breaks the bounds, or is not finite).
             need = rest[~known[idx[rest]]]
-            keep_X = {}
+            kept = np.zeros(0, dtype=np.int64)  # members whose current rollout was just evaluated (Xc, Sc rows)
             if need.size:
-                i = idx[need]
-                Xc, pc, Sc = problem.evaluate(i, U[i])
-                feas = problem.feasible(i, U[i])
-                cost[i] = np.where(feas & np.isfinite(pc), pc, np.nan)
-                known[i] = True
-                keep_X = {int(m): (Xc[j], Sc[j]) for j, m in enumerate(i)}
+                kept = idx[need]
+                Xc, pc, Sc = problem.evaluate(kept, U[kept])
+                feas = problem.feasible(kept, U[kept])
+                cost[kept] = np.where(feas & np.isfinite(pc), pc, np.nan)
+                known[kept] = True
             ii = idx[rest]
             phi = cost[ii]
             restore = ~np.isfinite(phi)  # an inadmissible start: the full step restores the bounds
@@ -235,8 +234,8 @@ def iterate(
                 better = pn[rest[off]] < phi[off]
                 take[rest[off][better]] = True
                 for m in ii[off][~better]:  # refused: the next QP is linearised at the rollout of U
-                    Xc, Sc = keep_X[int(m)] if int(m) in keep_X else problem_rollout(problem, m, U)
-                    X[m], S[m] = Xc, Sc
+                    row = np.flatnonzero(kept == m)
+                    X[m], S[m] = (Xc[row[0]], Sc[row[0]]) if row.size else problem_rollout(problem, m, U)
             ls = ~restore & at[ii]
             if ls.any():
                 r = rest[ls]
@@ -253,10 +252,10 @@ def iterate(
             known[m] = True
             at[m] = True
         at[idx[~conv & ~stalled]] = True
-        for j in np.flatnonzero(conv):
-            status[idx[j]] = "rti_solved"
-        for j in np.flatnonzero(stalled):
-            status[idx[j]] = "rti_line_search_failed"
+        for m in idx[conv].tolist():
+            status[m] = "rti_solved"
+        for m in idx[stalled].tolist():
+            status[m] = "rti_line_search_failed"
         success[idx[conv]] = True
         go = ~conv & ~stalled & (steps[idx] < tol.max_iter)
         active = idx[go]

@@ -423,14 +423,15 @@ class TeamRTI:
             cost[members] = out.cost
             timing["sweeps"] = float(out.steps.max()) if out.steps.size else 0.0
         details: list[dict[str, Any]] = [
-            {"step_norm": float(norm[i]), "first_step_norm": float(first[i]), "defect": float(defect[i]),
-             "rti_status": status[i], "rti_steps": int(steps[i]), "fallback": None} for i in range(N)
+            {"step_norm": nm, "first_step_norm": fi, "defect": de, "rti_status": st, "rti_steps": sp, "fallback": None}
+            for nm, fi, de, st, sp in zip(norm.tolist(), first.tolist(), defect.tolist(), status, steps.tolist())
         ]  # fmt: skip
         t1 = time.perf_counter()
         if keys is not None and working is not None:
-            for i, key in enumerate(keys):
-                if ok[i]:
-                    self._working[key] = working[i].copy()
+            # rows of this call's own array (never written again: the next call allocates its own)
+            for key, solved, row in zip(keys, ok.tolist(), working):
+                if solved:
+                    self._working[key] = row
                 else:
                     self._working.pop(key, None)
         # Members the iteration did not solve: the controller's fallback (IPOPT), as the per-agent mode.
@@ -537,7 +538,7 @@ class TeamRTI:
             sol = self.solve_batch(H, f, self.A, lo, hi, working=w0)
             z = np.asarray(sol.z, dtype=float).reshape(ns, nU)
             found = np.asarray(sol.found, dtype=bool).reshape(ns) & np.isfinite(z).all(1)
-            kstat = [str(v) for v in np.asarray(sol.status).reshape(ns)]
+            kstat = np.asarray(sol.status).reshape(ns).astype(str).tolist()
             kits = np.asarray(sol.iterations, dtype=int).reshape(ns)
             kwork = np.asarray(sol.working, dtype=np.int8).reshape(ns, self.m)
         except Exception:  # a kernel that throws fails the members of this call, never the run
@@ -547,8 +548,8 @@ class TeamRTI:
         t3 = time.perf_counter()
         timing["kernel"] += t3 - t2
         its[sel] = kits
-        for j, i in enumerate(sel):
-            status[i] = "rti_solved" if found[j] else "rti_qp_" + (kstat[j] if kstat[j] != _SOLVED else "failed")
+        for i, fd, ks in zip(sel.tolist(), found.tolist(), kstat):
+            status[i] = "rti_solved" if fd else "rti_qp_" + (ks if ks != _SOLVED else "failed")
         good[sel] = found
         fs = np.flatnonzero(found)
         if fs.size:
