@@ -54,6 +54,7 @@ import functools
 import time
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass, field
+from itertools import chain
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -736,14 +737,19 @@ class TeamRTI:
         heard = np.zeros(n, dtype=bool)
         headings = np.zeros(n, dtype=bool)
         if e_row:
-            from scipy.sparse import csr_matrix
-
             rows = np.asarray(e_row)
             ci = np.asarray(e_col)
             w = np.asarray(e_w)
-            E = csr_matrix((w, (rows, ci)), shape=(n, len(msgs)))  # duplicates (one sender twice) are summed
-            pos = (E @ P.reshape(len(msgs), -1)).reshape(n, Hp, 2)
-            cs = (E @ C.reshape(len(msgs), -1)).reshape(n, Hp, 2)
+            # The weighted sums over each agent's edges: the edges are listed agent by agent (rows ascending),
+            # so each agent's are one contiguous run, summed by one reduceat (one sender twice: both terms).
+            counts = np.bincount(rows, minlength=n)
+            has = np.flatnonzero(counts)
+            starts = (np.cumsum(counts) - counts)[has]
+            PC = np.concatenate([P, C], axis=2).reshape(len(msgs), -1)  # (M, Hp * 4)
+            sums = np.zeros((n, Hp * 4))
+            sums[has] = np.add.reduceat(w[:, None] * PC[ci], starts, axis=0)
+            sums = sums.reshape(n, Hp, 4)
+            pos, cs = sums[:, :, :2], sums[:, :, 2:]
             total = np.bincount(rows, weights=w, minlength=n)
             if off_rows:  # sum_j a_ij delta_j, subtracted from the weighted positions
                 er = rows[off_rows]
@@ -780,7 +786,11 @@ class TeamRTI:
         fast = [j for j, m in enumerate(msgs) if not leaders[j] and m.kind in POSE_KINDS and m.plan is not None
                 and len(m.plan) == Hp and len(m.plan[0]) == 3]  # fmt: skip
         if fast:
-            poses = np.array([msgs[j].plan for j in fast], dtype=float)  # (F, Hp, 3)
+            rows = list(chain.from_iterable(msgs[j].plan for j in fast))
+            if set(map(len, rows)) == {3}:  # every pose a triple: one flat read of the numbers (no nested parsing)
+                poses = np.fromiter(chain.from_iterable(rows), float, count=3 * len(rows)).reshape(len(fast), Hp, 3)
+            else:
+                poses = np.array([msgs[j].plan for j in fast], dtype=float)  # (F, Hp, 3)
             P[fast] = poses[:, :, :2]
             th = poses[:, :, 2]
             C[fast, :, 0], C[fast, :, 1] = np.cos(th), np.sin(th)
