@@ -691,8 +691,8 @@ class TeamRTI:
         Each distinct message (a neighbour's broadcast, heard by several agents, or the leader's) is read
         once: the predicted poses of all the unicycle broadcasts of horizon ``Hp`` in one array
         conversion, any other message as ``team._positions`` / ``team._poses`` read it; the weighted
-        averages of positions and of heading vectors are sparse products over the edges, the headings'
-        unwrapping and alignment are array operations.  Without avoidance slots (``M = 0``) there are no
+        averages of positions and of heading vectors are sums over each agent's edges (one reduceat), the
+        headings' unwrapping and alignment are array operations.  Without avoidance slots (``M = 0``) there are no
         obstacles and no keep-right shift, so this is the whole of the per-agent reference.
         """
         Hp = self.Hp
