@@ -287,3 +287,29 @@ def test_an_int8_working_set_is_checked_and_not_modified() -> None:
     assert warm.tolist() == [[0, 0]]  # the caller's array is the input, not the output
     assert sol.working.tolist() == [[1, -1]] and list(sol.status) == ["solved"]
     np.testing.assert_allclose(sol.z[0], [1.0, -1.0], atol=1e-12)
+
+
+def test_members_with_and_without_active_rows_in_one_batch_match_independent_answers() -> None:
+    # Per-member H (the team RTI's case): members whose optimum is interior (no active row: z = -H^-1 f) and
+    # members with active rows, in one call, warm and cold, against numpy's solve and against DAQP.
+    rng = np.random.default_rng(11)
+    N, n = 6, 5
+    B = rng.standard_normal((N, n, n))
+    H = B @ B.transpose(0, 2, 1) + n * np.eye(n)
+    A = np.vstack([np.eye(n), np.diff(np.eye(n), axis=0)])
+    m = A.shape[0]
+    f = rng.standard_normal((N, n)) * np.array([0.1, 0.1, 0.1, 30.0, 30.0, 30.0])[:, None]
+    lo, hi = -np.ones((N, m)), np.ones((N, m))
+    for warm in (None, np.ones((N, m), dtype=np.int8)):
+        sol = solve_batch(H, f, A, lo, hi, warm, engine="numba")
+        assert list(sol.status) == ["solved"] * N
+        for i in range(N):
+            z_free = np.linalg.solve(H[i], -f[i])
+            if np.all(np.abs(A @ z_free) < 1 - 1e-6):  # interior: the unconstrained optimum, no active row
+                np.testing.assert_allclose(sol.z[i], z_free, atol=1e-12)
+                assert not np.any(sol.working[i])
+            x, _, exitflag, _ = daqp.solve(H[i], f[i], A, hi[i], lo[i], np.zeros(m, dtype=np.int32))
+            assert exitflag == 1
+            np.testing.assert_allclose(sol.z[i], x, atol=1e-8)
+    interior = [np.all(np.abs(A @ np.linalg.solve(H[i], -f[i])) < 1 - 1e-6) for i in range(N)]
+    assert any(interior) and not all(interior)  # both kinds are in the batch
