@@ -54,6 +54,7 @@ import functools
 import time
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass, field
+from itertools import chain
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -423,14 +424,15 @@ class TeamRTI:
             cost[members] = out.cost
             timing["sweeps"] = float(out.steps.max()) if out.steps.size else 0.0
         details: list[dict[str, Any]] = [
-            {"step_norm": float(norm[i]), "first_step_norm": float(first[i]), "defect": float(defect[i]),
-             "rti_status": status[i], "rti_steps": int(steps[i]), "fallback": None} for i in range(N)
+            {"step_norm": nm, "first_step_norm": fi, "defect": de, "rti_status": st, "rti_steps": sp, "fallback": None}
+            for nm, fi, de, st, sp in zip(norm.tolist(), first.tolist(), defect.tolist(), status, steps.tolist())
         ]  # fmt: skip
         t1 = time.perf_counter()
         if keys is not None and working is not None:
-            for i, key in enumerate(keys):
-                if ok[i]:
-                    self._working[key] = working[i].copy()
+            # rows of this call's own array (never written again: the next call allocates its own)
+            for key, solved, row in zip(keys, ok.tolist(), working):
+                if solved:
+                    self._working[key] = row
                 else:
                     self._working.pop(key, None)
         # Members the iteration did not solve: the controller's fallback (IPOPT), as the per-agent mode.
@@ -537,7 +539,7 @@ class TeamRTI:
             sol = self.solve_batch(H, f, self.A, lo, hi, working=w0)
             z = np.asarray(sol.z, dtype=float).reshape(ns, nU)
             found = np.asarray(sol.found, dtype=bool).reshape(ns) & np.isfinite(z).all(1)
-            kstat = [str(v) for v in np.asarray(sol.status).reshape(ns)]
+            kstat = np.asarray(sol.status).reshape(ns).astype(str).tolist()
             kits = np.asarray(sol.iterations, dtype=int).reshape(ns)
             kwork = np.asarray(sol.working, dtype=np.int8).reshape(ns, self.m)
         except Exception:  # a kernel that throws fails the members of this call, never the run
@@ -547,8 +549,8 @@ class TeamRTI:
         t3 = time.perf_counter()
         timing["kernel"] += t3 - t2
         its[sel] = kits
-        for j, i in enumerate(sel):
-            status[i] = "rti_solved" if found[j] else "rti_qp_" + (kstat[j] if kstat[j] != _SOLVED else "failed")
+        for i, fd, ks in zip(sel.tolist(), found.tolist(), kstat):
+            status[i] = "rti_solved" if fd else "rti_qp_" + (ks if ks != _SOLVED else "failed")
         good[sel] = found
         fs = np.flatnonzero(found)
         if fs.size:
@@ -689,8 +691,8 @@ class TeamRTI:
         Each distinct message (a neighbour's broadcast, heard by several agents, or the leader's) is read
         once: the predicted poses of all the unicycle broadcasts of horizon ``Hp`` in one array
         conversion, any other message as ``team._positions`` / ``team._poses`` read it; the weighted
-        averages of positions and of heading vectors are sparse products over the edges, the headings'
-        unwrapping and alignment are array operations.  Without avoidance slots (``M = 0``) there are no
+        averages of positions and of heading vectors are sums over each agent's edges (one reduceat), the
+        headings' unwrapping and alignment are array operations.  Without avoidance slots (``M = 0``) there are no
         obstacles and no keep-right shift, so this is the whole of the per-agent reference.
         """
         Hp = self.Hp
@@ -735,14 +737,19 @@ class TeamRTI:
         heard = np.zeros(n, dtype=bool)
         headings = np.zeros(n, dtype=bool)
         if e_row:
-            from scipy.sparse import csr_matrix
-
             rows = np.asarray(e_row)
             ci = np.asarray(e_col)
             w = np.asarray(e_w)
-            E = csr_matrix((w, (rows, ci)), shape=(n, len(msgs)))  # duplicates (one sender twice) are summed
-            pos = (E @ P.reshape(len(msgs), -1)).reshape(n, Hp, 2)
-            cs = (E @ C.reshape(len(msgs), -1)).reshape(n, Hp, 2)
+            # The weighted sums over each agent's edges: the edges are listed agent by agent (rows ascending),
+            # so each agent's are one contiguous run, summed by one reduceat (one sender twice: both terms).
+            counts = np.bincount(rows, minlength=n)
+            has = np.flatnonzero(counts)
+            starts = (np.cumsum(counts) - counts)[has]
+            PC = np.concatenate([P, C], axis=2).reshape(len(msgs), -1)  # (M, Hp * 4)
+            sums = np.zeros((n, Hp * 4))
+            sums[has] = np.add.reduceat(w[:, None] * PC[ci], starts, axis=0)
+            sums = sums.reshape(n, Hp, 4)
+            pos, cs = sums[:, :, :2], sums[:, :, 2:]
             total = np.bincount(rows, weights=w, minlength=n)
             if off_rows:  # sum_j a_ij delta_j, subtracted from the weighted positions
                 er = rows[off_rows]
@@ -779,7 +786,11 @@ class TeamRTI:
         fast = [j for j, m in enumerate(msgs) if not leaders[j] and m.kind in POSE_KINDS and m.plan is not None
                 and len(m.plan) == Hp and len(m.plan[0]) == 3]  # fmt: skip
         if fast:
-            poses = np.array([msgs[j].plan for j in fast], dtype=float)  # (F, Hp, 3)
+            rows = list(chain.from_iterable(msgs[j].plan for j in fast))
+            if set(map(len, rows)) == {3}:  # every pose a triple: one flat read of the numbers (no nested parsing)
+                poses = np.fromiter(chain.from_iterable(rows), float, count=3 * len(rows)).reshape(len(fast), Hp, 3)
+            else:
+                poses = np.array([msgs[j].plan for j in fast], dtype=float)  # (F, Hp, 3)
             P[fast] = poses[:, :, :2]
             th = poses[:, :, 2]
             C[fast, :, 0], C[fast, :, 1] = np.cos(th), np.sin(th)
