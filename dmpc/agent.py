@@ -190,9 +190,7 @@ class Agent(AgentData):
     def commit(self, decision: Decision, x_next: np.ndarray) -> StepRecord:
         """Apply the decided input's outcome: the plant moved the agent to ``x_next``."""
         plan = decision.plan
-        u = plan.first_input
-        if type(u) is not np.ndarray or u.dtype != np.float64:
-            u = np.asarray(u, dtype=float)
+        u = np.asarray(plan.first_input, dtype=float)
         self.controller.observe(self, u, x_next)
         du = u - self.u_prev
         self.x = x_next

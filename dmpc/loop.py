@@ -35,7 +35,7 @@ from .frozen import maker
 from .messages import LEADER, StateMessage, plan_arrays
 from .plants.base import Plant, check_states
 from .record import StepLog
-from .strategies import PerAgent, TeamStrategy, make_strategy
+from .strategies import TeamStrategy, make_strategy
 from .team import Team
 from .validation import MAX_MAGNITUDE, in_range, numbers
 
@@ -148,13 +148,7 @@ class Scheduler:
         got = self.transport.collect(i, sources, k)
         if team.max_age is not None:
             got = {j: m for j, m in got.items() if k - m.step <= team.max_age}
-        checked, refused = self._checked, 0
-        for j, m in got.items():  # _finite(j, m), inline: computed once per message, shared by its receivers
-            seen = checked.get(j)
-            if seen is None or seen[0] is not m:
-                seen = checked[j] = (m, _finite_message(m))
-            if not seen[1]:
-                refused += 1
+        refused = sum(not self._finite(j, m) for j, m in got.items())
         if refused:  # a message that is not finite never reaches a controller
             self._refused[i] = self._refused.get(i, 0) + refused
             got = {j: m for j, m in got.items() if self._finite(j, m)}
@@ -201,10 +195,7 @@ class Scheduler:
             if team.dropout.get(a.id) is not None and team.dropout[a.id][1] == k:
                 a.plan = None  # back from a dropout: the old plan is stale
         acting = [a for a in present if k % a.period == 0]
-        if type(self.strategy) is PerAgent:  # each inbox is used by its agent's decision alone: made, used, dropped
-            decisions = [a.decide(self.inbox(a, g, k, t)) for a in acting]
-        else:
-            decisions = self.strategy.decide(acting, [self.inbox(a, g, k, t) for a in acting]) if acting else []
+        decisions = self.strategy.decide(acting, [self.inbox(a, g, k, t) for a in acting]) if acting else []
         for agent, decision in zip(acting, decisions):
             if decision.info.status == NONFINITE_STATUS:
                 self._exclude(agent, k, "the solver's input (its reference or QP data overflowed)")
@@ -226,11 +217,9 @@ class Scheduler:
                        for a, ui, di in zip(self.agents, u, d)]  # fmt: skip
         x_next = check_states("plant.step", self.plant.step(t, team.dt, [a.x for a in self.agents], applied),
                               self._sizes)  # fmt: skip
-        # in_team(agent, k), with the exclusions of this step: without dropouts, "not excluded"
-        member = self.in_team if team.dropout else lambda agent, _k: agent.id not in excluded
         records: list[StepRecord | None] = []
         for agent, xn in zip(self.agents, x_next):
-            if not member(agent, k):
+            if not self.in_team(agent, k):
                 records.append(None)  # out of the team: its state is frozen, nothing is recorded
                 continue
             if not in_range(xn) or not _output_in_range(agent, xn):
@@ -241,7 +230,7 @@ class Scheduler:
             records.append(agent.commit(decision, xn) if decision is not None else agent.hold(xn))
         if self.publish_leader:
             self._publish_leader(k + 1)
-        alive = [member(a, k + 1) for a in self.agents]
+        alive = [self.in_team(a, k + 1) for a in self.agents]
         for agent, ok in zip(self.agents, alive):
             if ok:
                 self.transport.publish(agent.message(k + 1, t + team.dt))
