@@ -3,8 +3,9 @@
 A frozen dataclass's ``__init__`` sets each field through ``object.__setattr__`` (looked up and called per
 field); on the per-agent path, where a message, an inbox and a step record are made for every agent at
 every step, that is a measurable share of the step.  :func:`maker` returns a constructor that sets the
-slots directly (the slots' own descriptors), with every field given positionally: the same object,
-for records without ``__post_init__``.
+slots directly (the slots' own descriptors, called from one generated straight-line function, as
+:mod:`dataclasses` generates ``__init__``), with every field given positionally: the same object, for
+records without ``__post_init__``.
 """
 
 from __future__ import annotations
@@ -39,17 +40,13 @@ def maker(cls: type[R]) -> Callable[..., R]:
     params = getattr(cls, "__dataclass_params__", None)
     if params is None or not params.frozen or "__slots__" not in cls.__dict__ or hasattr(cls, "__post_init__"):
         raise TypeError(f"maker() needs a frozen, slotted dataclass without __post_init__, got {cls.__name__}")
-    setters = tuple(getattr(cls, f.name).__set__ for f in dataclasses.fields(cls))  # type: ignore[arg-type]
-    count = len(setters)
-    new = object.__new__
-
-    def make(*values: Any) -> R:
-        if len(values) != count:
-            raise TypeError(f"{cls.__name__} takes {count} fields, got {len(values)}")
-        obj = new(cls)
-        for put, value in zip(setters, values):
-            put(obj, value)
-        return obj
-
+    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    scope: dict[str, Any] = {"_new_": object.__new__, "_cls_": cls}
+    scope.update({f"_put{i}_": getattr(cls, name).__set__ for i, name in enumerate(names)})
+    # One straight-line function per record type, its arguments the fields (as dataclasses writes __init__):
+    # no loop and no packing; a missing or extra value is Python's own TypeError naming the fields.
+    body = "".join(f"    _put{i}_(_obj_, {name})\n" for i, name in enumerate(names))
+    exec(f"def make({', '.join(names)}):\n    _obj_ = _new_(_cls_)\n{body}    return _obj_\n", scope)
+    make = scope["make"]
     make.__doc__ = f"Return ``{cls.__name__}(*values)`` (every field given, in order)."
     return make

@@ -32,7 +32,7 @@ from .errors import (
     ParameterTypeError,
 )
 from .frozen import maker
-from .messages import LEADER, StateMessage, plan_arrays
+from .messages import LEADER, numbers_in_range
 from .plants.base import Plant, check_states
 from .record import StepLog
 from .strategies import TeamStrategy, make_strategy
@@ -97,24 +97,26 @@ class Scheduler:
         self.hooks = list(hooks)
         self.publish_leader = publish_leader and team.leader is not None
         self.plant = plant or team.plant
-        # In-neighbour lists (indices, weights) as Python tuples, converted once per distinct graph.
+        # In-neighbour lists (indices, weights, and the indices with the leader's) as Python tuples, converted
+        # once per distinct graph.
         topo, lists = team.topology, {}
-        self._neighbors: list[list[tuple[tuple[int, ...], tuple[float, ...]]]] = []
+        self._neighbors: list[list[tuple[tuple[int, ...], tuple[float, ...], tuple[int, ...]]]] = []
         for g in range(topo.n_graphs):
             nb = topo.neighbors(g)
             if id(nb) not in lists:
-                lists[id(nb)] = [(tuple(idx.tolist()), tuple(w.tolist())) for idx, w in nb]
+                lists[id(nb)] = [(tuple(idx.tolist()), tuple(w.tolist()), (*idx.tolist(), LEADER)) for idx, w in nb]
             self._neighbors.append(lists[id(nb)])
         self._avoid = None
         if team.collision is not None:
             self._avoid = [[int(j) for j in np.flatnonzero(team.collision[i] > 0) if j != i] for i in range(team.N)]
         self.record = StepLog(team, self.local)
         self._sizes = [a.controller.n for a in self.agents]
+        self._every_step = all(a.period == 1 for a in self.agents)  # every local agent decides at every step
+        self._everyone = [True] * len(self.agents)  # who is in the team, when nobody is out
+        self._outputs_differ = not all(getattr(a.controller, "output_is_state", False) for a in self.agents)
         #: Agents taken out of the team by the non-finite policy: id -> (step, what was not finite).
         self.excluded: dict[int, tuple[int, str]] = {}
         self._refused: dict[int, int] = {}
-        #: The newest message checked for finiteness per sender, and the answer.
-        self._checked: dict[int, tuple[StateMessage, bool]] = {}
 
     # ------------------------------------------------------------------ step pieces
     def start(self) -> None:
@@ -129,44 +131,34 @@ class Scheduler:
         """Collect agent's messages of step ``k`` through the transport (graph ``g`` active)."""
         team = self.team
         i = agent.id
-        nbrs, weights = self._neighbors[g][i]
+        nbrs, weights, with_leader = self._neighbors[g][i]
         pinned = agent.pinning > 0.0 and team.leader is not None
         avoids = getattr(agent.controller, "avoids_collisions", False)
         avoid = self._avoid[i] if self._avoid is not None and avoids else None
-        sources: Sequence[int] = nbrs
-        if avoid is not None:
-            sources = sorted(set(nbrs) | set(avoid))
-        elif avoids:
-            sources = avoid = list(nbrs)  # collision_graph="communication": avoid the in-neighbours
-        if pinned:
-            if sources is nbrs:
-                sources = [*nbrs, LEADER]
-            else:  # a list of this call's own (with "communication", the one avoid is too)
-                sources.append(LEADER)  # type: ignore[union-attr]
+        sources: Sequence[int] = with_leader if pinned else nbrs
+        if avoids:
+            if avoid is not None:
+                sources = sorted(set(nbrs) | set(avoid))
+            else:  # collision_graph="communication": avoid the in-neighbours
+                sources = avoid = list(nbrs)
+            if pinned:  # a list of this call's own (with "communication", the one avoid is too)
+                sources.append(LEADER)
         if self.excluded:
             sources = [j for j in sources if j not in self.excluded]
         got = self.transport.collect(i, sources, k)
         if team.max_age is not None:
             got = {j: m for j, m in got.items() if k - m.step <= team.max_age}
-        refused = sum(not self._finite(j, m) for j, m in got.items())
-        if refused:  # a message that is not finite never reaches a controller
-            self._refused[i] = self._refused.get(i, 0) + refused
-            got = {j: m for j, m in got.items() if self._finite(j, m)}
+        if not all([m._in_range or numbers_in_range(m) for m in got.values()]):
+            # a message that is not finite never reaches a controller
+            kept = {j: m for j, m in got.items() if numbers_in_range(m)}
+            self._refused[i] = self._refused.get(i, 0) + len(got) - len(kept)
+            got = kept
         if team.weighted:
             neighbors = {j: (w, got[j]) for j, w in zip(nbrs, weights) if j in got}
         else:
             neighbors = {j: (1.0, got[j]) for j in nbrs if j in got}
         obstacles = {j: got[j] for j in avoid if j in got and j != i} if avoid is not None else {}
         return _make_inbox(k, t, neighbors, got.get(LEADER) if pinned else None, obstacles)
-
-    def _finite(self, sender: int, msg: StateMessage) -> bool:
-        """``_finite_message(msg)``, computed once per message: the receivers of one broadcast share the answer."""
-        seen = self._checked.get(sender)
-        if seen is not None and seen[0] is msg:
-            return seen[1]
-        ok = _finite_message(msg)
-        self._checked[sender] = (msg, ok)
-        return ok
 
     def in_team(self, agent: Agent, k: int) -> bool:
         """Whether ``agent`` takes part in step ``k`` (not excluded, not in a dropout gap)."""
@@ -190,11 +182,14 @@ class Scheduler:
         team = self.team
         t = k * team.dt
         g = team.topology.index(k)
-        present = [a for a in self.agents if self.in_team(a, k)]
+        agents = self.agents
+        excluded = self.excluded
+        whole = not excluded and not team.dropout  # every local agent takes part in step k
+        present = agents if whole else [a for a in agents if self.in_team(a, k)]
         for a in present if team.dropout else ():
             if team.dropout.get(a.id) is not None and team.dropout[a.id][1] == k:
                 a.plan = None  # back from a dropout: the old plan is stale
-        acting = [a for a in present if k % a.period == 0]
+        acting = present if self._every_step else [a for a in present if k % a.period == 0]
         decisions = self.strategy.decide(acting, [self.inbox(a, g, k, t) for a in acting]) if acting else []
         for agent, decision in zip(acting, decisions):
             if decision.info.status == NONFINITE_STATUS:
@@ -202,21 +197,46 @@ class Scheduler:
         for hook in self.hooks:
             for agent, decision in zip(acting, decisions):
                 hook(k, agent, decision)
-        by_id = {a.id: d for a, d in zip(acting, decisions)}
-        excluded = self.excluded
-        u = [_zero(a) if a.id in excluded else by_id[a.id].plan.first_input if a.id in by_id else a.u_prev
-             for a in self.agents]  # fmt: skip
+        by_id: dict[int, Decision] | None = None  # None: every local agent decided, in order, and none is excluded
+        if excluded or acting is not agents:
+            by_id = {a.id: d for a, d in zip(acting, decisions)}
+            u = [_zero(a) if a.id in excluded else by_id[a.id].plan.first_input if a.id in by_id else a.u_prev
+                 for a in agents]  # fmt: skip
+        else:
+            u = [d.plan.first_input for d in decisions]
         applied = u
         if team.disturbance is not None:
-            d = _disturbance(team.disturbance, t, np.array([a.x for a in self.agents]), len(self.agents),
-                             self.agents[0].controller.m)  # fmt: skip
-            for agent, di in zip(self.agents, d):
+            d = _disturbance(team.disturbance, t, np.array([a.x for a in agents]), len(agents),
+                             agents[0].controller.m)  # fmt: skip
+            for agent, di in zip(agents, d):
                 if not in_range(di) and self.in_team(agent, k):
                     self._exclude(agent, k, "the disturbance")
             applied = [ui if a.id in excluded else np.asarray(ui, dtype=float) + di
-                       for a, ui, di in zip(self.agents, u, d)]  # fmt: skip
-        x_next = check_states("plant.step", self.plant.step(t, team.dt, [a.x for a in self.agents], applied),
+                       for a, ui, di in zip(agents, u, d)]  # fmt: skip
+            if excluded and by_id is None:
+                by_id = {a.id: d for a, d in zip(acting, decisions)}
+        x_next = check_states("plant.step", self.plant.step(t, team.dt, [a.x for a in agents], applied),
                               self._sizes)  # fmt: skip
+        if by_id is None and _all_in_range(agents, x_next, self._outputs_differ):  # the usual step: all commit
+            records: list[StepRecord | None] = [a.commit(d, xn) for a, d, xn in zip(agents, decisions, x_next)]
+        else:
+            if by_id is None:
+                by_id = {a.id: d for a, d in zip(acting, decisions)}
+            records = self._commit_each(k, x_next, by_id)
+        if self.publish_leader:
+            self._publish_leader(k + 1)
+        whole_next = not excluded and not team.dropout
+        alive = self._everyone if whole_next else [self.in_team(a, k + 1) for a in agents]
+        publish, step_next, t_next = self.transport.publish, k + 1, t + team.dt
+        for agent, ok in zip(agents, alive):
+            if ok:
+                publish(agent.message(step_next, t_next))
+        stats = [self.transport.stats(a.id) for a in agents]
+        refused, self._refused = self._refused, {}
+        self.record.add(k, g, records, stats, alive, refused)
+
+    def _commit_each(self, k: int, x_next: list[np.ndarray], by_id: dict[int, Decision]) -> list[StepRecord | None]:
+        """Commit agent by agent: those out of the team record nothing, a next state out of range excludes its agent."""
         records: list[StepRecord | None] = []
         for agent, xn in zip(self.agents, x_next):
             if not self.in_team(agent, k):
@@ -228,24 +248,12 @@ class Scheduler:
                 continue
             decision = by_id.get(agent.id)
             records.append(agent.commit(decision, xn) if decision is not None else agent.hold(xn))
-        if self.publish_leader:
-            self._publish_leader(k + 1)
-        alive = [self.in_team(a, k + 1) for a in self.agents]
-        for agent, ok in zip(self.agents, alive):
-            if ok:
-                self.transport.publish(agent.message(k + 1, t + team.dt))
-        stats = []
-        for a in self.agents:
-            st = self.transport.stats(a.id)
-            st = dict(st) if st else {}
-            st["refused_messages"] = self._refused.pop(a.id, 0)
-            stats.append(st)
-        self.record.add(k, g, records, stats, alive)
+        return records
 
     def _publish_leader(self, k: int) -> None:
         """Publish the leader's message of step ``k``; a sample that is not finite stops the run."""
         msg = self.team.leader_message(k)
-        if msg is not None and not _finite_message(msg):
+        if msg is not None and not numbers_in_range(msg):
             raise NonFiniteError(f"leader(t) is not finite at step {k} (t = {k * self.team.dt:g} s, or in its "
                                  f"preview; NaN, infinite or beyond {MAX_MAGNITUDE:g}): the run stopped",
                                  step=k)  # fmt: skip
@@ -287,39 +295,31 @@ def _disturbance(fn: Callable, t: float, x: np.ndarray, N: int, m: int) -> np.nd
     return d
 
 
-def _finite_message(msg: StateMessage) -> bool:
-    """Whether every number a message carries is finite and within :data:`~dmpc.validation.MAX_MAGNITUDE`.
-
-    The vectors are read one number at a time; the predictions as the message's arrays (made once per
-    message, shared with its receivers): a sum of squares at most :data:`_SURE_SQUARE` has every entry in
-    range, anything else (NaN included) is decided by :func:`~dmpc.validation.in_range`.
-    """
-    values = [msg.state, msg.output or (), *msg.extras.values()]
-    if not all(-MAX_MAGNITUDE <= v <= MAX_MAGNITUDE for row in values for v in row):
-        return False
-    if msg.plan is None and msg.output_plan is None:
-        return True
-    try:
-        plans = plan_arrays(msg)
-    except ValueError:  # ragged predictions: every number read alone
-        rows = [*(msg.plan or ()), *(msg.output_plan or ())]
-        return all(-MAX_MAGNITUDE <= v <= MAX_MAGNITUDE for row in rows for v in row)
-    for arr in plans:
-        flat = arr.reshape(-1)
-        with np.errstate(over="ignore", invalid="ignore"):
-            sure = flat.dot(flat) <= _SURE_SQUARE
-        if not sure and not in_range(arr):
-            return False
-    return True
-
-
-#: A sum of squares at most this has every entry within MAX_MAGNITUDE (with room for the rounding of the squares).
-_SURE_SQUARE = 0.25 * MAX_MAGNITUDE**2
-
-
 def _zero(agent: Agent) -> np.ndarray:
     """Return the input of an agent out of the team: zero (the plant's answer for it is not used)."""
     return np.zeros(agent.controller.m)
+
+
+def _all_in_range(agents: Sequence[Agent], x_next: Sequence[np.ndarray], outputs: bool) -> bool:
+    """Whether every next state (and, with ``outputs``, its shared output) is in range, decided for all at once.
+
+    The same answer as :func:`in_range` on each state and :func:`_output_in_range` on each agent, from one
+    range test over the stacked states and one over the stacked outputs (computed only when every state is
+    in range, and kept by each agent); ``False`` sends the step to the agent-by-agent commit, which finds
+    the agents out of range.
+    """
+    if not _stack_in_range(x_next):
+        return False
+    return not outputs or _stack_in_range([a.output_of(xn) for a, xn in zip(agents, x_next)])
+
+
+def _stack_in_range(rows: Sequence[np.ndarray]) -> bool:
+    """Whether every vector of ``rows`` is in range (:func:`in_range`), tested stacked when their sizes agree."""
+    try:
+        stacked = np.array(rows, dtype=float)
+    except ValueError:  # vectors of several sizes
+        return all(in_range(np.asarray(r, dtype=float)) for r in rows)
+    return in_range(stacked)
 
 
 def _output_in_range(agent: Agent, x: np.ndarray) -> bool:

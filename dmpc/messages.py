@@ -22,19 +22,23 @@ from typing import Any
 import numpy as np
 
 from .frozen import maker
+from .validation import MAX_MAGNITUDE, in_range
 
 #: Agent id used by the leader (agents are 0..N-1).
 LEADER = -1
 
-__all__ = ["ENVELOPE_VERSION", "LEADER", "Envelope", "EnvelopeError", "StateMessage"]
+__all__ = ["ENVELOPE_VERSION", "LEADER", "Envelope", "EnvelopeError", "StateMessage", "numbers_in_range"]
 
 #: Version of the :class:`Envelope` format written by this code (receivers refuse any other).
 #: Version 2 added the run identity (:attr:`Envelope.run`).
 ENVELOPE_VERSION = 2
 
 
+_FLOAT64 = np.dtype(np.float64)
+
+
 def _vector(values: object) -> tuple[float, ...]:
-    if type(values) is np.ndarray and values.dtype == np.float64 and values.ndim == 1:  # an agent's state
+    if type(values) is np.ndarray and values.dtype is _FLOAT64 and values.ndim == 1:  # an agent's state
         return tuple(values.tolist())
     return tuple(np.asarray(values, dtype=float).reshape(-1).tolist())  # tolist: Python floats, exactly
 
@@ -84,6 +88,8 @@ class StateMessage:
     #: The numbers as arrays, made once per message (from the sender's arrays, or from the tuples on first use)
     #: and shared by its receivers; in process only (never on a wire, not compared, not copied by ``replace``).
     _arrays: tuple[np.ndarray | None, ...] | None = field(default=None, init=False, repr=False, compare=False)
+    #: Whether every number is finite and in range (:func:`numbers_in_range`), decided once per message.
+    _in_range: bool | None = field(default=None, init=False, repr=False, compare=False)
 
     @classmethod
     def from_arrays(
@@ -113,7 +119,7 @@ class StateMessage:
         # The sender's predictions, copied (the tuples hold their exact values): receivers need not rebuild them
         # (a vector's array is made from its tuple on first use: as cheap as the copy, and often not asked for).
         arrays = None if plan is None and output_plan is None else (None, _copy(plan, 2), None, _copy(output_plan, 2))
-        return _make_message(*values, arrays)
+        return _make_message(*values, arrays, None)
 
     @property
     def state_array(self) -> np.ndarray:
@@ -224,6 +230,46 @@ def plan_arrays(msg: StateMessage) -> list[np.ndarray]:
     if msg.output_plan is not None:
         out.append(_cached(msg, 3))
     return out
+
+
+def numbers_in_range(msg: StateMessage) -> bool:
+    """Whether every number a message carries is finite and within :data:`~dmpc.validation.MAX_MAGNITUDE`.
+
+    Decided once per message (its receivers share the answer).  The vectors are read one number at a
+    time; the predictions as the message's arrays: a sum of squares at most :data:`_SURE_SQUARE` has every
+    entry in range, anything else (NaN included) is decided by :func:`~dmpc.validation.in_range`.
+    """
+    ok = msg._in_range
+    if ok is None:
+        ok = _numbers_in_range(msg)
+        object.__setattr__(msg, "_in_range", ok)
+    return ok
+
+
+def _numbers_in_range(msg: StateMessage) -> bool:
+    for row in (msg.state, msg.output or (), *msg.extras.values()):
+        # min and max bound every entry but skip a NaN they meet late; the sum of entries that are all
+        # within MAX_MAGNITUDE is finite, and is NaN exactly when an entry is
+        if row and not (-MAX_MAGNITUDE <= min(row) and max(row) <= MAX_MAGNITUDE and (total := sum(row)) == total):
+            return False
+    if msg.plan is None and msg.output_plan is None:
+        return True
+    try:
+        plans = plan_arrays(msg)
+    except ValueError:  # ragged predictions: every number read alone
+        rows = [*(msg.plan or ()), *(msg.output_plan or ())]
+        return all(-MAX_MAGNITUDE <= v <= MAX_MAGNITUDE for row in rows for v in row)
+    for arr in plans:
+        flat = arr.reshape(-1)
+        with np.errstate(over="ignore", invalid="ignore"):
+            sure = flat.dot(flat) <= _SURE_SQUARE
+        if not sure and not in_range(arr):
+            return False
+    return True
+
+
+#: A sum of squares at most this has every entry within MAX_MAGNITUDE (with room for the rounding of the squares).
+_SURE_SQUARE = 0.25 * MAX_MAGNITUDE**2
 
 
 class EnvelopeError(ValueError):

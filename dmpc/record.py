@@ -57,6 +57,8 @@ class StepLog:
         self._table: dict[str, list[list[Any]]] = {"status": [], "solve_time": [], "iterations": [], "fallback": []}
         self._extras: list[dict[str, np.ndarray]] = []
         self._stats: list[dict[str, np.ndarray]] = []
+        self._refused: list[dict[int, int]] = []  # per step: messages refused, by agent id (most steps: none)
+        self._agents = agents
         self._sample(agents, [not (a.id in gaps and gaps[a.id][0] == 0) for a in agents])
 
     def _column(self, values: list[np.ndarray], sizes: list[int]) -> Any:
@@ -73,19 +75,25 @@ class StepLog:
         self._y.append(self._column(ys, self._p))
 
     def add(
-        self, k: int, g: int, records: Sequence[StepRecord | None], stats: Sequence[dict[str, Any]],
-        alive: Sequence[bool],
+        self, k: int, g: int, records: Sequence[StepRecord | None], stats: Sequence[Mapping[str, Any]],
+        alive: Sequence[bool], refused: Mapping[int, int] | None = None,
     ) -> None:  # fmt: skip
-        """Record step ``k`` (``None`` for an agent out of the team) and who is in the team at ``k + 1``."""
+        """Record step ``k`` (``None`` for an agent out of the team) and who is in the team at ``k + 1``.
+
+        ``stats`` holds the transport's statistics of each local agent (empty dicts without them);
+        ``refused`` the messages each agent refused at ``k``, by agent id (absent: none).
+        """
         self.graph_index.append(g)
-        agents = [self.team.agents[i] for i in self.local]
-        rows: list[StepRecord] = []
-        for agent, rec in zip(agents, records):
-            if rec is None:
-                status = "excluded" if agent.id in self.excluded_ids else "dropped out"
-                nan = np.full(agent.controller.m, np.nan)
-                rec = StepRecord(nan, nan, status, float("nan"), 0, False, {})
-            rows.append(rec)
+        agents = self._agents
+        rows: Sequence[StepRecord] = records  # type: ignore[assignment]
+        if any(rec is None for rec in records):
+            rows = []
+            for agent, rec in zip(agents, records):
+                if rec is None:
+                    status = "excluded" if agent.id in self.excluded_ids else "dropped out"
+                    nan = np.full(agent.controller.m, np.nan)
+                    rec = StepRecord(nan, nan, status, float("nan"), 0, False, {})
+                rows.append(rec)
         self._u.append(self._column([r.u for r in rows], self._m))
         self._du.append(self._column([r.du for r in rows], self._m))
         table = self._table
@@ -95,9 +103,22 @@ class StepLog:
         table["fallback"].append([r.fallback for r in rows])
         if self.fields:
             self._extras.append(_fill(self.fields, [r.extras for r in rows]))
-        shapes = {name: _shape(v) for st in stats for name, v in st.items()}
-        self._stats.append(_fill(shapes, stats))
+        if any(stats):
+            shapes = {name: _shape(v) for st in stats for name, v in st.items()}
+            self._stats.append(_fill(shapes, stats))
+        else:
+            self._stats.append({})
+        self._refused.append(dict(refused) if refused else {})
         self._sample(agents, alive)
+
+    def _refused_counts(self, steps: int, L: int) -> np.ndarray:
+        """Return the messages each local agent refused at each step, (steps, L) floats (0 where none)."""
+        column = {agent_id: j for j, agent_id in enumerate(self.local)}
+        counts = np.zeros((steps, L))
+        for k, per in enumerate(self._refused):
+            for agent_id, count in per.items():
+                counts[k, column[agent_id]] = count
+        return counts
 
     @property
     def steps(self) -> int:
@@ -120,12 +141,15 @@ class StepLog:
         extras: dict[str, np.ndarray] = {}
         for name, shape in self.fields.items():
             extras[name] = _steps_of(name, self._extras, steps, L, shape)
-        names = sorted({name for per in self._stats for name in per})
-        for name in names:
+        names = {name for per in self._stats for name in per}
+        if any(self._refused):  # recorded only when some message was refused
+            names.add("refused_messages")
+        for name in sorted(names):
+            if name == "refused_messages":  # (steps, L): the count of each step, 0 where nothing was refused
+                extras[name] = self._refused_counts(steps, L)
+                continue
             shape = next(per[name].shape[1:] for per in self._stats if name in per)
             extras[name] = _steps_of(name, self._stats, steps, L, shape)
-        if "refused_messages" in extras and not np.nansum(extras["refused_messages"]):
-            del extras["refused_messages"]  # recorded only when some message was refused
         alive = np.array(self._alive, dtype=bool).reshape(steps + 1, L)
         if not alive.all():
             extras["alive"] = alive

@@ -9,9 +9,10 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from dmpc.loop import _finite_message
-from dmpc.messages import StateMessage
+from dmpc.messages import StateMessage, numbers_in_range
 from dmpc.validation import MAX_MAGNITUDE
 
 
@@ -76,18 +77,50 @@ def test_finiteness_of_predictions_agrees_with_reading_each_number(bad, where, m
     else:
         msg = StateMessage.from_dict(StateMessage.from_arrays(0, 0, np.zeros(3), plan, output=np.zeros(2),
                                                               output_plan=output_plan).to_dict())  # fmt: skip
-    assert _finite_message(msg) is _by_numbers(msg)
+    assert numbers_in_range(msg) is _by_numbers(msg)
 
 
 def test_finiteness_of_many_large_entries_in_range():
     big = np.full((20, 3), 0.99 * MAX_MAGNITUDE)  # the sum of squares overflows, every entry is in range
     msg = StateMessage.from_arrays(0, 0, np.zeros(3), big)
-    assert _finite_message(msg) and _by_numbers(msg)
+    assert numbers_in_range(msg) and _by_numbers(msg)
 
 
 def test_finiteness_of_a_ragged_plan_reads_every_number():
-    assert _finite_message(StateMessage(1, 0, (0.0, 0.0), plan=((1.0, 2.0), (3.0,))))
-    assert not _finite_message(StateMessage(1, 0, (0.0, 0.0), plan=((1.0, 2.0), (math.nan,))))
+    assert numbers_in_range(StateMessage(1, 0, (0.0, 0.0), plan=((1.0, 2.0), (3.0,))))
+    assert not numbers_in_range(StateMessage(1, 0, (0.0, 0.0), plan=((1.0, 2.0), (math.nan,))))
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 1.0000001 * MAX_MAGNITUDE, -2 * MAX_MAGNITUDE,
+                                 MAX_MAGNITUDE, -MAX_MAGNITUDE, 0.9 * MAX_MAGNITUDE, 0.0])  # fmt: skip
+@pytest.mark.parametrize("where", ["state", "output", "extras"])
+@pytest.mark.parametrize("at", [0, 1, 3])
+def test_finiteness_of_vectors_agrees_with_reading_each_number(bad, where, at):
+    # min and max meet a NaN at every position (first, middle, last): a NaN anywhere is refused
+    row = [1.0, -2.0, 3.0, 0.5]
+    row[at] = bad
+    fields = {"state": (0.0,) * 4, "output": (0.0, 0.0), "extras": {}}
+    fields["extras" if where == "extras" else where] = {"estimate": tuple(row)} if where == "extras" else tuple(row)
+    msg = StateMessage(0, 0, fields["state"], output=fields["output"], extras=fields["extras"])
+    assert numbers_in_range(msg) is _by_numbers(msg)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                          st.sampled_from([MAX_MAGNITUDE, -MAX_MAGNITUDE, 1.0000001 * MAX_MAGNITUDE])),
+                min_size=1, max_size=6))  # fmt: skip
+def test_finiteness_of_any_state_agrees_with_reading_each_number(values):
+    msg = StateMessage(0, 0, tuple(values), output=tuple(reversed(values)))
+    assert numbers_in_range(msg) is _by_numbers(msg)
+
+
+def test_finiteness_is_decided_once_per_message_and_again_for_a_changed_copy():
+    msg = StateMessage(0, 0, (1.0, 2.0))
+    assert numbers_in_range(msg) and msg._in_range is True
+    bad = dataclasses.replace(msg, state=(1.0, math.nan))  # a new message: its own answer
+    assert bad._in_range is None and not numbers_in_range(bad) and bad._in_range is False
+    assert numbers_in_range(msg)
+    assert StateMessage.from_bytes(bad.to_bytes())._in_range is None  # off the wire: decided on first use
 
 
 def test_a_controller_claiming_output_by_rows_gives_each_rows_output():

@@ -80,8 +80,10 @@ def test_record_maker_builds_the_dataclass_object():
         assert getattr(made, f.name) is getattr(built, f.name)
     with pytest.raises(dataclasses.FrozenInstanceError):
         made.status = "x"  # type: ignore[misc]
-    with pytest.raises(TypeError, match="takes 7 fields, got 2"):
+    with pytest.raises(TypeError, match="missing 5 required positional arguments: 'status', 'solve_time'"):
         make(1, 2)
+    with pytest.raises(TypeError, match="takes 7 positional arguments but 8 were given"):
+        make(*args, None)
     msg = StateMessage.from_arrays(3, 4, np.array([1.0, 2.0]), None, 0.4, output=np.array([1.0]), kind="k")
     assert msg == StateMessage(3, 4, (1.0, 2.0), None, 0.4, (1.0,), None, "k", {})
 

@@ -147,6 +147,9 @@ def step_length(dt: object) -> float:
     return positive_float("dt", dt)
 
 
+_FLOAT64 = np.dtype(np.float64)
+
+
 def agent_step_arrays(x: object, u: object, n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
     """Validate one agent plant call: ``x`` (n,) and ``u`` (m,), or stacks (K, n) and (K, m).
 
@@ -154,7 +157,7 @@ def agent_step_arrays(x: object, u: object, n: int, m: int) -> tuple[np.ndarray,
     converted or refused with a named error.  Values are not checked: a plant propagates NaN, and the
     loop's non-finite policy decides.
     """
-    if type(x) is np.ndarray and type(u) is np.ndarray and x.dtype == np.float64 and u.dtype == np.float64 \
+    if type(x) is np.ndarray and type(u) is np.ndarray and x.dtype is _FLOAT64 and u.dtype is _FLOAT64 \
             and x.ndim == u.ndim and x.shape[-1:] == (n,) and u.shape[-1:] == (m,) and x.shape[:-1] == u.shape[:-1] \
             and x.ndim <= 2:  # fmt: skip
         return x, u
@@ -177,7 +180,7 @@ def team_step_arrays(x: object, u: object, N: int) -> tuple[list[np.ndarray], li
             raise ParameterTypeError(f"{name} must be a sequence of {N} vectors (one per agent), got {value!r}")
         if len(value) != N:
             raise DimensionError(f"{name} must hold one vector per agent ({N}), got {len(value)}")
-        rows.append([v if type(v) is np.ndarray and v.dtype == np.float64 and v.ndim == 1
+        rows.append([v if type(v) is np.ndarray and v.dtype is _FLOAT64 and v.ndim == 1
                      else _vector(f"{name}[{i}]", v) for i, v in enumerate(value)])  # fmt: skip
     return rows[0], rows[1]
 

@@ -35,6 +35,7 @@ class LinearPlant:
         self.n, self.m = model.n, model.m
         self._own = (model.A, model.B)
         self._other: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._last: tuple[float, tuple[np.ndarray, np.ndarray]] = (float("nan"), self._own)  # NaN: no call yet
 
     def _matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         if abs(dt - self.model.T) <= 1e-12 * self.model.T:
@@ -53,7 +54,12 @@ class LinearPlant:
     def step(self, t: float, dt: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Return ``A x + B u`` for ``x`` (n,) or (K, n) and ``u`` (m,) or (K, m)."""
         x, u = agent_step_arrays(x, u, self.n, self.m)
-        A, B = self._matrices(step_length(dt))
+        last = self._last
+        if dt == last[0]:  # the step of the previous call (already checked): its matrices
+            A, B = last[1]
+        else:
+            A, B = self._matrices(step_length(dt))
+            self._last = (dt, (A, B))
         if x.ndim == 1:
             return A.dot(x) + B.dot(u)  # the numbers of A @ x + B @ u, with less call overhead
         return x @ A.T + u @ B.T

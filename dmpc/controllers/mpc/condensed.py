@@ -312,14 +312,14 @@ class CondensedMPC:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return ``(q, l, u)`` for validated inputs with ``ref`` of shape (n,) or (Hp, n) (the hot path)."""
         if ref.ndim == 1:
-            v, M = self._v_const, self._M_const
+            M, v, vx, vu, vd, vr = self._const_parts
         else:
-            v, M, ref = self._v_traj, self._M_traj, ref.reshape(-1)
-        n, m = self.n, self.m
-        v[:n] = x
-        v[n : n + m] = u_prev
-        v[n + m : n + 2 * m] = 0.0 if d_hat is None else d_hat
-        v[n + 2 * m :] = ref
+            M, v, vx, vu, vd, vr = self._traj_parts
+            ref = ref.reshape(-1)
+        vx[...] = x  # v = [x; u_prev; d_hat; ref], written through views made once
+        vu[...] = u_prev
+        vd[...] = 0.0 if d_hat is None else d_hat
+        vr[...] = ref
         return self._split(M.dot(v))  # M.dot(v): the numbers of M @ v, with less call overhead
 
     def batch_vectors(
@@ -354,8 +354,31 @@ class CondensedMPC:
         tile = np.kron(np.ones((Hp, 1)), np.eye(n))
         self._M_const = np.vstack([np.hstack([*top, -self._F @ tile]), np.hstack([*bottom, np.zeros((nc, n))])])
         self._zero_m = np.zeros(m)
-        self._v_const = np.zeros(self._M_const.shape[1])  # work buffers of step_vectors
-        self._v_traj = np.zeros(self._M_traj.shape[1])
+        self._work_buffers()
+
+    def _work_buffers(self) -> None:
+        """Make the work buffers of :meth:`step_vectors`: ``(M, v, and v's views of x, u_prev, d_hat, ref)``.
+
+        One per reference shape (constant, per step).  Views do not survive a copy or a pickle (each array
+        is copied alone), so the buffers are not part of the state (:meth:`__getstate__`): made again.
+        """
+        n, m = self.n, self.m
+        self._const_parts, self._traj_parts = (
+            (M, v, v[:n], v[n : n + m], v[n + m : n + 2 * m], v[n + 2 * m :])
+            for M, v in ((M, np.zeros(M.shape[1])) for M in (self._M_const, self._M_traj))
+        )
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Return the controller's state without the work buffers of :meth:`step_vectors` (views, made again)."""
+        state = dict(self.__dict__)
+        state.pop("_const_parts", None)
+        state.pop("_traj_parts", None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Restore the state and make the work buffers again."""
+        self.__dict__.update(state)
+        self._work_buffers()
 
     def _split(self, out: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         nw = self.n_w

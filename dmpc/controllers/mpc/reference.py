@@ -61,7 +61,7 @@ def _output_trajectory(message: StateMessage, Hp: int) -> np.ndarray:
     plan = message.output_plan_array
     if plan is not None and plan.shape[0] == Hp:
         return plan
-    return np.tile(message.output_array, (Hp, 1))
+    return _held(message.output_array, Hp)
 
 
 def _state_reference(own: np.ndarray, inbox: Inbox) -> np.ndarray | None:
@@ -71,21 +71,45 @@ def _state_reference(own: np.ndarray, inbox: Inbox) -> np.ndarray | None:
     messages' outputs read in one array (k, p); ``None`` (the general path) without neighbours or
     when an output is not of the agent's size ``p``.
     """
-    received = inbox.neighbors.values()
-    if not received or own.ndim != 1:
+    received = inbox.neighbors
+    k = len(received)
+    if not k or own.ndim != 1:
         return None
-    weights = [w for w, _ in received]
-    others = [m.state if m.output is None else m.output for _, m in received]
+    pairs = received.values()
+    others = [m.state if m.output is None else m.output for _, m in pairs]
     try:
         neighbors = np.array(others, dtype=float)
     except ValueError:  # outputs of different sizes: the general path words it
         return None
-    if neighbors.shape != (len(others), own.shape[0]):
+    if neighbors.shape != (k, own.shape[0]):
         return None
-    w = np.array(weights, dtype=float)
-    # numpy sums fewer than 8 entries one after the other (pairwise beyond): the same float as float(w.sum())
-    mass = 1.0 + (sum(weights, 0.0) if len(weights) < 8 else float(w.sum()))
+    weights = [w for w, _ in pairs]
+    if weights.count(1.0) == k:  # unit weights (the thesis's (3.14)): ones, and a mass of exactly 1 + k
+        w, mass = _unit_weights(k)
+    else:
+        w = np.array(weights, dtype=float)
+        # numpy sums fewer than 8 entries one after the other (pairwise beyond): the same float as float(w.sum())
+        mass = 1.0 + (sum(weights, 0.0) if k < 8 else float(w.sum()))
     return (own + w.dot(neighbors)) / mass  # ndarray.dot: numpy.dot itself, fewer steps to call
+
+
+#: ``k -> (ones(k), 1 + k)``: the weights and mass of unit weights, made once per neighbour count.
+_UNIT_WEIGHTS: dict[int, tuple[np.ndarray, float]] = {}
+
+
+def _unit_weights(k: int) -> tuple[np.ndarray, float]:
+    """Return ``(numpy.ones(k), 1.0 + k)`` (read-only, cached): ``1 + sum`` of ``k`` ones is exact."""
+    cached = _UNIT_WEIGHTS.get(k)
+    if cached is None:
+        ones = np.ones(k)
+        ones.flags.writeable = False
+        cached = _UNIT_WEIGHTS[k] = (ones, 1.0 + k)
+    return cached
+
+
+def _held(value: np.ndarray, Hp: int) -> np.ndarray:
+    """Return ``value`` (p,) held over the horizon, (Hp, p): ``numpy.tile(value, (Hp, 1))``, in one call."""
+    return value[None, :].repeat(Hp, axis=0)
 
 
 def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.ndarray:
@@ -125,14 +149,15 @@ def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.nda
     offsets = agent.offsets
     if agent.exchange == "plan":
         # Reference per prediction step, from predicted trajectories (own output held when there is no plan yet).
-        own = ctrl.output(agent.plan.states) if agent.plan is not None else np.tile(ctrl.output(agent.x), (Hp, 1))
+        own = ctrl.output(agent.plan.states) if agent.plan is not None else _held(ctrl.output(agent.x), Hp)
         values = [_output_trajectory(m, Hp) for _, (_, m) in entries]
         others = np.stack(values) if values else np.zeros((0, Hp, own.shape[-1]))
     else:
         own = ctrl.output(agent.x)
-        others = np.array([m.output_array for _, (_, m) in entries]) if entries else np.zeros((0, own.shape[-1]))
+        outputs = [m.state if m.output is None else m.output for _, (_, m) in entries]  # the numbers of output_array
+        others = np.array(outputs, dtype=float) if entries else np.zeros((0, own.shape[-1]))
         if target is not None and target.ndim == 2:
-            own, others = np.tile(own, (Hp, 1)), np.repeat(others[:, None, :], Hp, axis=1)
+            own, others = _held(own, Hp), others[:, None, :].repeat(Hp, axis=1)
     if offsets is not None:
         ids = [j for j, _ in entries]
         own = own - offsets[agent.id]

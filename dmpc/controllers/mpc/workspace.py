@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 import weakref
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -25,6 +26,8 @@ __all__ = ["MPCWorkspace", "SolveInfo", "usable_qp_vectors"]
 
 #: Inputs whose squared norm passes this take the validators' path (which refuse entries beyond MAX_MAGNITUDE).
 _MAX_SQUARE = MAX_MAGNITUDE**2
+#: The largest hypot(*q) whose square q.q is finite: sqrt of the largest float.
+_ROOT_MAX = math.sqrt(sys.float_info.max)
 #: Backend of a workspace created without ``solver=``.
 DEFAULT_SOLVER = "osqp"
 
@@ -153,7 +156,6 @@ class MPCWorkspace:
         self._sx, self._su_shape, self._sr = (n,), (m,), {1: (n,), 2: (mpc.Hp, n)}
         self._sq, self._sl, self._su = slice(0, nz), slice(nz, nz + nc), slice(nz + nc, nz + 2 * nc)
         self._nw, self._plan_shape = nw, (mpc.Hu, m)
-        self._ones = np.ones(nc)
 
     @property
     def backend(self) -> Any:
@@ -223,11 +225,10 @@ class MPCWorkspace:
         exception in ``extras["exception"]``): the agent falls back and the run goes on.
         """
         backend = self._backend if self._ready else self.backend
-        ones = self._ones
-        # usable_qp_vectors(q, lo, hi), in three BLAS dots: q.q finite; sum(l) - sum(u) < inf (see there)
-        with np.errstate(over="ignore", invalid="ignore"):
-            usable = math.isfinite(q.dot(q)) and float(lo.dot(ones)) - float(hi.dot(ones)) < math.inf
-        if not usable:
+        # usable_qp_vectors(q, lo, hi) on Python floats (no floating-point flags to silence): q.q is finite
+        # (hypot(*q) <= sqrt(max float): NaN fails it, an infinity or an overflowing square too), and
+        # sum(l) - sum(u) < inf (open sides make it -inf; a NaN, l = +inf or u = -inf make it NaN or +inf)
+        if not (math.hypot(*q.tolist()) <= _ROOT_MAX and sum(lo.tolist()) - sum(hi.tolist()) < math.inf):
             return self._failed(NONFINITE_STATUS, backend.name, (q, lo, hi), {})
         try:
             sol: Solution = backend.solve(q, lo, hi, warm=warm)
