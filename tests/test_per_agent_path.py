@@ -10,6 +10,7 @@ finite one does not).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -143,3 +144,92 @@ def test_settle_falls_back_exactly_on_a_failed_or_non_finite_plan(u, success, us
     assert decision.fallback is (not usable)
     assert decision.plan is (plan if usable else "fallback")
     assert settle(_Controller(), agent, None, None, StepInfo("solved", True)).plan == "fallback"
+
+
+@pytest.mark.parametrize("first", [np.array([1.0, np.nan]), np.array([np.inf, 0.0]), [1.0, 2.0], (np.nan,),
+                                   np.array([1.0, 2.0], dtype=np.float32), np.array([[1.0, np.nan]])])  # fmt: skip
+def test_settle_reads_any_first_input_form(first):
+    expected = all(math.isfinite(v) for v in np.asarray(first, dtype=float).reshape(-1))
+    decision = settle(_Controller(), AgentData(0, np.zeros(2), np.zeros(2)), None, _Plan(first),
+                      StepInfo("solved", True))  # fmt: skip
+    assert decision.fallback is (not expected)
+
+
+_edge = st.sampled_from([0.0, 1.0, -3.5, 1e150, -1e150, 1e154, 1.3e154, 1.35e154, 1e200, -1e300, 1.7e308,
+                         math.inf, -math.inf, math.nan])  # fmt: skip
+
+
+@functools.cache
+def _bounded_workspace():
+    mpc = dmpc.CondensedMPC(models.double_integrator(0.1, dim=2), Hp=10, Hu=5, u_bounds=(-1.0, 1.0),
+                            du_bounds=(-0.2, 0.2))  # fmt: skip
+    assert (mpc.nz, mpc.nc) == (10, 20)
+    return mpc.workspace(solver="daqp")
+
+
+@settings(max_examples=400, deadline=None)
+@given(q=st.lists(_edge, min_size=10, max_size=10), lo=st.lists(_edge, min_size=20, max_size=20),
+       hi=st.lists(_edge, min_size=20, max_size=20))  # fmt: skip
+def test_workspace_refuses_exactly_the_vectors_usable_qp_vectors_refuses(q, lo, hi):
+    # the per-agent check (Python floats, no floating-point flags) and the array engine's (numpy, batched)
+    from dmpc.controllers.contract import NONFINITE_STATUS
+    from dmpc.controllers.mpc.workspace import usable_qp_vectors
+
+    ws = _bounded_workspace()
+    q, lo, hi = np.array(q), np.array(lo), np.array(hi)
+    expected = bool(usable_qp_vectors(q, lo, hi))
+    batched = usable_qp_vectors(q[None], lo[None], hi[None])[0]
+    assert batched == expected
+    with np.errstate(all="raise"):  # the check itself raises no floating-point error
+        _, info = ws.solve_vectors(q, lo, hi)
+    assert (info.status == NONFINITE_STATUS) is (not expected)
+
+
+@functools.cache
+def _scaled_team(scale):
+    C = np.array([[scale, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])  # an output that scales a state up
+    mpc = dmpc.CondensedMPC(models.LinearModel(np.eye(4), np.ones((4, 1)), 0.1, C), Hp=3, Hu=1)
+    return [dmpc.Agent(i, mpc, x0=np.zeros(4)) for i in range(6)]
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    rows=st.lists(st.lists(_edge, min_size=4, max_size=4), min_size=1, max_size=6), scale=st.sampled_from([1.0, 1e10])
+)
+def test_team_range_check_is_each_agents_check(rows, scale):
+    from dmpc.loop import _all_in_range, _output_in_range
+
+    agents = _scaled_team(scale)[: len(rows)]
+    states = [np.array(r) for r in rows]
+    expected = all(in_range(x) and _output_in_range(a, x) for a, x in zip(agents, states))
+    with np.errstate(over="ignore", invalid="ignore"):  # a huge state's output overflows in both checks alike
+        assert _all_in_range(agents, states, True) is expected
+    if all(in_range(x) for x in states):  # the outputs were computed once, and kept for the messages
+        assert all(a.output_of(x) is not None for a, x in zip(agents, states))
+
+
+def test_unit_weights_and_held_outputs_are_the_general_arithmetic():
+    from dmpc.controllers.mpc.reference import _held, _unit_weights
+
+    for k in (1, 3, 7, 8, 9, 40):
+        ones, mass = _unit_weights(k)
+        assert np.array_equal(ones, np.array([1.0] * k)) and not ones.flags.writeable
+        assert mass == 1.0 + float(np.array([1.0] * k).sum()) == 1.0 + sum([1.0] * k, 0.0)
+    y = np.array([0.1, -2.7])
+    assert np.array_equal(_held(y, 6), np.tile(y, (6, 1))) and _held(y, 6).flags.c_contiguous
+
+
+def test_step_vectors_buffers_survive_copies_and_pickles():
+    import copy
+    import pickle
+
+    mpc = dmpc.CondensedMPC(models.double_integrator(0.1, dim=2), Hp=5, Hu=2, u_bounds=(-1.0, 1.0))
+    x, u, r = np.array([1.0, 2.0, 0.5, -0.5]), np.array([0.1, 0.2]), np.array([3.0, 3.0, 0.0, 0.0])
+    expected = [v.copy() for v in mpc.step_vectors(x, u, r)]
+    for other in (pickle.loads(pickle.dumps(mpc)), copy.deepcopy(mpc), copy.copy(mpc)):
+        other.step_vectors(2 * x, u, r)  # a call with other inputs between: nothing stale is kept
+        for got, want in zip(other.step_vectors(x, u, r), expected):
+            assert np.array_equal(got, want)
+        assert np.array_equal(
+            other.step_vectors(x, u, np.tile(r, (5, 1)))[0], mpc.step_vectors(x, u, np.tile(r, (5, 1)))[0]
+        )

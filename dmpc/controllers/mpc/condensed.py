@@ -594,10 +594,11 @@ class CondensedMPC:
     def decide(self, agent: AgentData, reference: np.ndarray) -> tuple[LinearPlan | None, StepInfo]:
         """Solve this step's QP with the agent's workspace."""
         ws: MPCWorkspace = agent.workspace
-        q, lo, hi = self.step_vectors(agent.x, agent.u_prev, reference, ws.disturbance_estimate)
+        d_hat = ws.d_hat if ws.estimate_disturbance else self._zero_m  # ws.disturbance_estimate
+        q, lo, hi = self.step_vectors(agent.x, agent.u_prev, reference, d_hat)
         decision, info = ws.solve_vectors(q, lo, hi)
         plan = LinearPlan(self, agent.x, agent.u_prev, decision) if info.success else None
-        return plan, StepInfo(info.status, info.success, info.solve_time, info.iterations, detail=info)
+        return plan, StepInfo(info.status, info.success, info.solve_time, info.iterations, {}, info)
 
     def fallback(self, agent: AgentData) -> LinearPlan:
         """Return the previous plan shifted by one step, or the held input when there is none.
