@@ -16,6 +16,7 @@ per process, over Zenoh: runtime equals simulate by construction.
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -178,7 +179,25 @@ class Scheduler:
         self.record.excluded_ids.add(agent.id)
 
     def step(self, k: int) -> None:
-        """Run step ``k`` for the local agents."""
+        """Run step ``k`` for the local agents.
+
+        The cyclic garbage collector waits for the end of the step (:func:`gc.disable` during it, the
+        collector's state restored after it): what a step makes lives until its agents commit and is then
+        freed by reference counting, so a collection inside the step would only walk objects that are about
+        to go (and move them to older generations, whose collections walk every object of the process).
+        The collector runs between steps, on what outlives them; a step's cyclic garbage (a hook's, say)
+        waits at most one step.
+        """
+        if not gc.isenabled():
+            self._step(k)
+            return
+        gc.disable()
+        try:
+            self._step(k)
+        finally:
+            gc.enable()
+
+    def _step(self, k: int) -> None:
         team = self.team
         t = k * team.dt
         g = team.topology.index(k)

@@ -233,3 +233,59 @@ def test_step_vectors_buffers_survive_copies_and_pickles():
         assert np.array_equal(
             other.step_vectors(x, u, np.tile(r, (5, 1)))[0], mpc.step_vectors(x, u, np.tile(r, (5, 1)))[0]
         )
+
+
+def _small_scheduler(hooks=(), **options):
+    from dmpc.scheduler import Scheduler, prepare_run
+    from dmpc.transports import InProcessBus
+
+    mpc = dmpc.CondensedMPC(models.double_integrator(0.1, dim=2), Hp=4, Hu=2, u_bounds=(-1.0, 1.0))
+    run = prepare_run(mpc, dmpc.graphs.ring(5), np.arange(20.0).reshape(5, 4), 3,
+                      dmpc.TeamOptions(solver="daqp", **options))  # fmt: skip
+    sched = Scheduler(run.team, InProcessBus(None, N=5), hooks=hooks)
+    sched.start()
+    return sched
+
+
+def test_the_collector_waits_for_the_end_of_a_step_and_is_restored():
+    import gc
+
+    collections = []
+
+    def count(phase, info):
+        if phase == "start":
+            collections.append(info["generation"])
+
+    def cyclic_garbage(step, agent, decision):  # a hook that makes cycles and asks the collector to run
+        for _ in range(3000):
+            a = []
+            a.append(a)
+
+    sched = _small_scheduler(hooks=[cyclic_garbage])
+    gc.callbacks.append(count)
+    try:
+        assert gc.isenabled()
+        sched.step(0)
+        assert collections == [] and gc.isenabled()  # 15,000 cycles made in the step: no collection inside it
+        gc.collect()
+        assert collections  # after the step, the collector runs as before
+        gc.disable()  # a caller that holds the collector off keeps it off
+        try:
+            sched.step(1)
+            assert not gc.isenabled()
+        finally:
+            gc.enable()
+    finally:
+        gc.callbacks.remove(count)
+
+
+def test_the_collector_is_restored_when_a_step_raises():
+    import gc
+
+    def failing(step, agent, decision):
+        raise RuntimeError("a hook failed")
+
+    sched = _small_scheduler(hooks=[failing])
+    with pytest.raises(RuntimeError, match="a hook failed"):
+        sched.step(0)
+    assert gc.isenabled()

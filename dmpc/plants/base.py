@@ -157,10 +157,12 @@ def agent_step_arrays(x: object, u: object, n: int, m: int) -> tuple[np.ndarray,
     converted or refused with a named error.  Values are not checked: a plant propagates NaN, and the
     loop's non-finite policy decides.
     """
-    if type(x) is np.ndarray and type(u) is np.ndarray and x.dtype is _FLOAT64 and u.dtype is _FLOAT64 \
-            and x.ndim == u.ndim and x.shape[-1:] == (n,) and u.shape[-1:] == (m,) and x.shape[:-1] == u.shape[:-1] \
-            and x.ndim <= 2:  # fmt: skip
-        return x, u
+    if type(x) is np.ndarray and type(u) is np.ndarray and x.dtype is _FLOAT64 and u.dtype is _FLOAT64:
+        xs, us = x.shape, u.shape
+        if (len(xs) == 1 and xs[0] == n and len(us) == 1 and us[0] == m) or (  # one agent, or a stack of K
+            len(xs) == len(us) == 2 and xs[1] == n and us[1] == m and xs[0] == us[0]
+        ):
+            return x, u
     xa = numbers("x", x, f"({n},) or (K, {n})")
     ua = numbers("u", u, f"({m},) or (K, {m})")
     if xa.ndim not in (1, 2) or xa.shape[-1] != n:
