@@ -260,8 +260,11 @@ def _numbers_in_range(msg: StateMessage) -> bool:
         rows = [*(msg.plan or ()), *(msg.output_plan or ())]
         return all(-MAX_MAGNITUDE <= v <= MAX_MAGNITUDE for row in rows for v in row)
     with np.errstate(over="ignore", invalid="ignore"):  # one floating-point context for the message's plans
-        sure = [flat.dot(flat) <= _SURE_SQUARE for flat in (arr.reshape(-1) for arr in plans)]
-    return all(ok or in_range(arr) for ok, arr in zip(sure, plans))
+        for arr in plans:
+            flat = arr.reshape(-1)
+            if not flat.dot(flat) <= _SURE_SQUARE and not in_range(arr):
+                return False
+    return True
 
 
 #: A sum of squares at most this has every entry within MAX_MAGNITUDE (with room for the rounding of the squares).
