@@ -178,15 +178,15 @@ def _append(W, S, lam, G, R, k, j, s, new_lam, g, gpp, r, delta, factor):  # pra
         R[k, k] = np.sqrt(delta)
 
 
-def _solve_member(Kc, have, lazy, L, A, Az0, lo, hi, work, lam_row, primal_tol, dep_tol, max_iter,
+def _solve_member(Kc, have, lazy, L, A, Ap, Aj, Ax, Az0, lo, hi, work, lam_row, primal_tol, dep_tol, max_iter,
                   W, S, lam, lstar, G, R, g, t, Az, col):  # pragma: no cover - compiled  # fmt: skip
     """Dual active-set iterations of one member; returns ``(status, iterations, working-set size)``.
 
-    ``Kc[j]`` is row ``j`` of the symmetric ``K = A H^-1 A'`` (computed on demand when ``lazy``, from
-    the Cholesky factor ``L`` of ``H`` and ``A``).  ``work`` (m,) holds the warm working set on entry and
-    the final one on exit; ``lam_row`` (m,) receives the multipliers (OSQP convention).  ``R`` is the
-    Cholesky factor of the working set's Gram matrix ``G``: extended by one row when a row is added,
-    recomputed after a removal.
+    ``Kc[j]`` is row ``j`` of the symmetric ``K = A H^-1 A'`` (computed on demand when ``lazy``, from the
+    Cholesky factor ``L`` of ``H``, ``A`` and its rows in CSR form ``Ap, Aj, Ax``; unused otherwise).
+    ``work`` (m,) holds the warm working set on entry and the final one on exit; ``lam_row`` (m,)
+    receives the multipliers (OSQP convention).  ``R`` is the Cholesky factor of the working set's Gram
+    matrix ``G``: extended by one row when a row is added, recomputed after a removal.
     """
     m = Az0.shape[0]
     n = L.shape[0]
@@ -201,7 +201,7 @@ def _solve_member(Kc, have, lazy, L, A, Az0, lo, hi, work, lam_row, primal_tol, 
         if not np.isfinite(bnd):
             continue
         if lazy and not have[j]:
-            _column(Kc, have, L, A, j, col)
+            _column(Kc, have, L, A, Ap, Aj, Ax, j, col)
         for a in range(k):
             g[a] = S[a] * s * Kc[j, W[a]]
         gpp = Kc[j, j]
@@ -268,7 +268,7 @@ def _solve_member(Kc, have, lazy, L, A, Az0, lo, hi, work, lam_row, primal_tol, 
             break
         # 4. Add row p; if it depends on the working set, step along the dependency direction first.
         if lazy and not have[p]:
-            _column(Kc, have, L, A, p, col)
+            _column(Kc, have, L, A, Ap, Aj, Ax, p, col)
         for a in range(k):
             g[a] = S[a] * sp * Kc[p, W[a]]
         gpp = Kc[p, p]
@@ -325,12 +325,37 @@ def _remove(W, S, lam, G, k, b):  # pragma: no cover - compiled
             G[a, c] = G[a, c + 1]
 
 
-def _column(Kc, have, L, A, j, col):  # pragma: no cover - compiled
-    """Row ``j`` of ``K = A H^-1 A'`` (= column ``j``) from the Cholesky factor ``L`` of ``H``: ``A (H^-1 a_j)``."""
+def _column(Kc, have, L, A, Ap, Aj, Ax, j, col):  # pragma: no cover - compiled
+    """Row ``j`` of ``K = A H^-1 A'`` (= column ``j``) from the Cholesky factor ``L`` of ``H``: ``A (H^-1 a_j)``.
+
+    The product with ``A`` runs over its nonzeros (CSR rows ``Ap, Aj, Ax``).
+    """
     n = L.shape[0]
     _chol_solve(L, n, A[j], col)
-    _matvec(A, col, Kc[j])  # stored as row j: the on-demand K holds valid rows, read as columns by symmetry
+    _csr_matvec(Ap, Aj, Ax, col, Kc[j])  # stored as row j: the on-demand K holds valid rows, read as columns
     have[j] = True
+
+
+def _csr(A, Ap, Aj, Ax):  # pragma: no cover - compiled
+    """Write the nonzeros of ``A`` (m, n) row by row into ``Ap`` (m + 1,), ``Aj``, ``Ax`` (at least m n)."""
+    q = 0
+    Ap[0] = 0
+    for r in range(A.shape[0]):
+        for a in range(A.shape[1]):
+            if A[r, a] != 0.0:
+                Aj[q] = a
+                Ax[q] = A[r, a]
+                q += 1
+        Ap[r + 1] = q
+
+
+def _csr_matvec(Ap, Aj, Ax, x, out):  # pragma: no cover - compiled
+    """``out = A x`` for ``A`` in CSR form (``out`` has one entry per row)."""
+    for r in range(out.shape[0]):
+        s = 0.0
+        for q in range(Ap[r], Ap[r + 1]):
+            s += Ax[q] * x[Aj[q]]
+        out[r] = s
 
 
 def _matvec(A, x, out):  # pragma: no cover - compiled
@@ -531,6 +556,7 @@ def _shared_batch(Hinv, AHi, K, A, f, lo, hi, work, Z, Y, status, iters, primal_
     m = A.shape[0]
     have = np.ones(m, dtype=np.bool_)
     L = np.eye(n)
+    Ap, Aj, Ax = np.zeros(m + 1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0)  # K is given: unused
     W, S, G, R, lam, lstar, g, t, Az, col, z0, Az0 = _scratch(n, m)
     for i in range(N):
         ok[i] = False
@@ -544,8 +570,8 @@ def _shared_batch(Hinv, AHi, K, A, f, lo, hi, work, Z, Y, status, iters, primal_
             F = max(F, abs(f[i, a]))
             Z0 = max(Z0, abs(s))
         _matvec(A, z0, Az0)
-        st, it, k = _solve_member(K, have, False, L, A, Az0, lo[i], hi[i], work[i], Y[i], 0.5 * primal_tol, dep_tol,
-                                  max_iter, W, S, lam, lstar, G, R, g, t, Az, col)  # fmt: skip
+        st, it, k = _solve_member(K, have, False, L, A, Ap, Aj, Ax, Az0, lo[i], hi[i], work[i], Y[i], 0.5 * primal_tol,
+                                  dep_tol, max_iter, W, S, lam, lstar, G, R, g, t, Az, col)  # fmt: skip
         if not _record(st, it, status, iters, Z, Y, work, i):
             continue
         for a in range(n):  # z = z0 - H^-1 A_W' y_W (the rows of AHi = A H^-1 are contiguous)
@@ -572,12 +598,15 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
     have = np.zeros(m, dtype=np.bool_)
     K = np.empty((m, m))
     L = np.zeros((n, n))
+    Ap, Aj, Ax = np.zeros(m + 1, dtype=np.int64), np.zeros(m * n, dtype=np.int64), np.zeros(m * n)
     W, S, G, R, lam, lstar, g, t, Az, col, z0, Az0 = _scratch(n, m)
     v = np.empty(m)
     for i in range(N):
         ok[i] = False
         Ai = A[0] if A.shape[0] == 1 else A[i]
         Hi = H[0] if H.shape[0] == 1 else H[i]
+        if i == 0 or A.shape[0] > 1:
+            _csr(Ai, Ap, Aj, Ax)
         if not _chol(Hi, n, L, 0):
             status[i] = _FAILED
             iters[i] = 0
@@ -593,21 +622,23 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
         for a in range(n):
             col[a] = -f[i, a]
         _chol_solve(L, n, col, z0)  # z0 = -H^-1 f
-        _matvec(Ai, z0, Az0)
+        _csr_matvec(Ap, Aj, Ax, z0, Az0)
         have[:] = False
-        st, it, k = _solve_member(K, have, True, L, Ai, Az0, lo[i], hi[i], work[i], Y[i], primal_tol, dep_tol,
-                                  max_iter, W, S, lam, lstar, G, R, g, t, Az, col)  # fmt: skip
+        st, it, k = _solve_member(K, have, True, L, Ai, Ap, Aj, Ax, Az0, lo[i], hi[i], work[i], Y[i], primal_tol,
+                                  dep_tol, max_iter, W, S, lam, lstar, G, R, g, t, Az, col)  # fmt: skip
         if not _record(st, it, status, iters, Z, Y, work, i):
             continue
         if k == 0:  # no active row: y = 0, z = z0 (what the products below give, exactly)
             for a in range(n):
                 Z[i, a] = z0[a]
         else:
-            for a in range(n):  # z = z0 - H^-1 A' y
-                s = 0.0
-                for r in range(m):
-                    s += Ai[r, a] * Y[i, r]
-                col[a] = s
+            for a in range(n):  # z = z0 - H^-1 A' y, A' y over the working set's rows (y is zero elsewhere)
+                col[a] = 0.0
+            for b in range(k):
+                j = W[b]
+                c = Y[i, j]
+                for q in range(Ap[j], Ap[j + 1]):
+                    col[Aj[q]] += Ax[q] * c
             _chol_solve(L, n, col, g)
             for a in range(n):
                 Z[i, a] = z0[a] - g[a]
@@ -626,6 +657,8 @@ if AVAILABLE:
     _append = _jit(_append)
     _remove = _jit(_remove)
     _column = _jit(_column)
+    _csr = _jit(_csr)
+    _csr_matvec = _jit(_csr_matvec)
     _scratch = _jit(_scratch)
     _matvec = _jit(_matvec)
     _fail = _jit(_fail)
@@ -655,10 +688,11 @@ def _asymmetry(H, worst, scale):  # pragma: no cover - compiled
         scale[i] = sc
 
 
-def _inspect(H, worst, scale, out):  # pragma: no cover - compiled
-    """One pass over ``H`` (N, n, n): asymmetry and scale per member (as :func:`_asymmetry`), ``out = (H + H') / 2``.
+def _inspect(H, worst, scale):  # pragma: no cover - compiled
+    """One pass over ``H`` (N, n, n): asymmetry and scale per member (as :func:`_asymmetry`), and finiteness.
 
     Returns whether every entry is finite (``scale`` is then ``max(1, max |H_i|)``; undefined otherwise).
+    Nothing is written: a Hessian symmetric to the last bit (``G' W G`` built as ``X X'``) is used as given.
     """
     N, n = H.shape[0], H.shape[1]
     finite = True
@@ -669,23 +703,32 @@ def _inspect(H, worst, scale, out):  # pragma: no cover - compiled
             d = H[i, a, a]
             finite = finite and np.isfinite(d)
             sc = max(sc, abs(d))
-            out[i, a, a] = d
             for b in range(a):
                 p, q = H[i, a, b], H[i, b, a]
                 finite = finite and np.isfinite(p) and np.isfinite(q)
                 w = max(w, abs(p - q))
                 sc = max(sc, abs(p), abs(q))
-                h = 0.5 * (p + q)
-                out[i, a, b] = h
-                out[i, b, a] = h
         worst[i] = w
         scale[i] = sc
     return finite
 
 
+def _symmetrized(H, out):  # pragma: no cover - compiled
+    """``out = (H + H') / 2`` of ``H`` (N, n, n), in one pass."""
+    N, n = H.shape[0], H.shape[1]
+    for i in range(N):
+        for a in range(n):
+            out[i, a, a] = H[i, a, a]
+            for b in range(a):
+                h = 0.5 * (H[i, a, b] + H[i, b, a])
+                out[i, a, b] = h
+                out[i, b, a] = h
+
+
 if AVAILABLE:
     _asymmetry = njit(cache=True, nogil=True, error_model="numpy")(_asymmetry)
     _inspect = njit(cache=True, nogil=True, error_model="numpy")(_inspect)
+    _symmetrized = njit(cache=True, nogil=True, error_model="numpy")(_symmetrized)
 
 
 #: Largest magnitude of an entry of ``H``, ``f``, ``A`` or a finite bound: beyond it the products the solvers
@@ -729,13 +772,14 @@ def _check_batch(H, f, A, lo, hi, working):
     hi = _real_array("hi", hi)
     if lo.shape != (N, m) or hi.shape != (N, m):
         raise QPError(f"lo and hi must have shape ({N}, {m}), got {lo.shape} and {hi.shape}")
-    # H in one compiled pass where it can (finite, magnitude, symmetry; symmetrised into a new array), with
-    # the checks and messages of the plain path, in the same order.
+    # H in one compiled pass where it can (finite, magnitude, symmetry; symmetrised into a new array in a second
+    # pass where it is not symmetric to the last bit), with the checks and messages of the plain path, in the same
+    # order.
     fast_H = AVAILABLE and H.size > 0
     if fast_H:
         H3 = H if H.ndim == 3 else H[None]
-        worst, scale, Hs = np.empty(H3.shape[0]), np.empty(H3.shape[0]), np.empty_like(H3)
-        if not _inspect(H3, worst, scale, Hs):
+        worst, scale = np.empty(H3.shape[0]), np.empty(H3.shape[0])
+        if not _inspect(H3, worst, scale):
             raise QPError("H must be finite")
         if scale.max() > MAX_MAGNITUDE:
             raise QPError(f"H must be at most {MAX_MAGNITUDE:g} in magnitude (beyond it the solver's products "
@@ -750,7 +794,10 @@ def _check_batch(H, f, A, lo, hi, working):
                           f"overflow), got {np.abs(arr).max():g}")  # fmt: skip
     if fast_H:
         _refuse_asymmetry(H, worst if H.ndim == 3 else worst[0], scale if H.ndim == 3 else scale[0])
-        H = H if not np.any(worst) else (Hs if H.ndim == 3 else Hs[0])
+        if np.any(worst):
+            Hs = np.empty_like(H3)
+            _symmetrized(H3, Hs)
+            H = Hs if H.ndim == 3 else Hs[0]
     else:
         H = symmetric(H)
     check_bounds(lo, hi)

@@ -245,6 +245,9 @@ class TeamRTI:
         self.rate_rows, self.du_lo, self.du_hi, self.u_lo, self.u_hi = (rti.rate_rows, rti.du_lo, rti.du_hi, rti.u_lo,
                                                                         rti.u_hi)  # fmt: skip
         D = self.D
+        # 2 W_u, symmetric to the last bit (so is the condensed Hessian 2 (G' W G + W_u) built from it).
+        self._Wu2 = self.Wu + self.Wu.T
+        self._wd_nonneg = rti._wd is not None and bool(np.all(rti._wd >= 0))
         #: The constraint matrix shared by the team: input boxes (identity) then the rate rows, (m, nU).
         self.A = np.vstack([np.eye(nU), D[self.rate_rows]])
         self.m = self.A.shape[0]
@@ -510,9 +513,17 @@ class TeamRTI:
         a = Xb[:, 1:].reshape(ns, -1) + c  # states at dU = 0
         Wc_s = Wc[rows]
         wd = self.rti._wd
-        if wd is not None:  # diagonal W (the default): G' W G = (G' diag(w)) G, no products with the blocks
-            w = wd + Wc_s  # (ns, 3 Hp): the stage weights plus the consistency weights
-            GW = GfT * w[:, None, :]
+        if wd is not None and self._wd_nonneg:  # diagonal W >= 0 (the default): 2 G' W G = X X', X = G' diag(sqrt(2 w))
+            w = wd + Wc_s  # (ns, 3 Hp): the stage weights plus the consistency weights (members' cw >= 0: checked)
+            X = GfT * np.sqrt(2.0 * w)[:, None, :]
+            H = X @ X.transpose(0, 2, 1)  # one symmetric rank-k product per member: symmetric to the last bit
+            H += self._Wu2
+            r = w * a - b[rows]
+        elif wd is not None:  # diagonal W with a negative weight: G' W G = (G' diag(w)) G
+            w = wd + Wc_s
+            H = (GfT * w[:, None, :]) @ GfT.transpose(0, 2, 1)
+            H += self.Wu
+            H *= 2.0
             r = w * a - b[rows]
         else:
             # (G' W) per agent; W is block diagonal (Q per stage, Qf last): products with the 3 x 3 blocks.
@@ -522,9 +533,9 @@ class TeamRTI:
             GW = GW4.reshape(ns, nU, 3 * Hp)
             GW += GfT * Wc_s[:, None, :]
             r = a @ self.Wfull - b[rows] + Wc_s * a
-        H = GW @ GfT.transpose(0, 2, 1)
-        H += self.Wu
-        H *= 2.0
+            H = GW @ GfT.transpose(0, 2, 1)
+            H += self.Wu
+            H *= 2.0
         Ub_f = Ub.reshape(ns, -1)
         f = 2.0 * (np.matmul(GfT, r[:, :, None])[:, :, 0] + Ub_f @ self.Wu) + fu0[rows]
         DU = Ub_f @ self.D.T
