@@ -55,12 +55,14 @@ import time
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass, field
 from itertools import chain
+from operator import itemgetter
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ...errors import DimensionError, ParameterError, ParameterTypeError
+from ...messages import plan_arrays
 from ...plants.kinematics import rk4_step
 from ...validation import as_array
 from ..contract import StepInfo, settle
@@ -708,49 +710,58 @@ class TeamRTI:
         """
         Hp = self.Hp
         n = len(agents)
-        cols: dict[int, int] = {}
-        msgs: list[Any] = []  # one per column
-        leaders: list[bool] = []
-        e_row: list[int] = []
-        e_col: list[int] = []
-        e_w: list[float] = []
-        off_rows: list[int] = []  # edges with a formation offset, and the offsets' rows
-        off_of: list[np.ndarray] = []
-
-        def column(msg: Any, leader: bool) -> int:
-            j = cols.get(id(msg))
-            if j is None:
-                j = cols[id(msg)] = len(msgs)
-                msgs.append(msg)
-                leaders.append(leader)
-            return j
-
+        # The edges, gathered by C-level passes over the inboxes: the neighbours' (in each inbox's order), then the
+        # pinned agents' leader edges; a stable sort by receiver puts each agent's leader edge after its
+        # neighbours' (the order the per-agent reference sums them in).
+        nbs = [inbox.neighbors for inbox in inboxes]
+        pairs = list(chain.from_iterable(nb.values() for nb in nbs))  # (a_ij, message) per neighbour edge
+        pinned = [i for i, (a, inbox) in enumerate(zip(agents, inboxes)) if inbox.leader is not None and a.pinning > 0]
+        nb_rows = np.repeat(np.arange(n), list(map(len, nbs)))
+        nb_msgs = list(map(itemgetter(1), pairs))
+        ld_msgs = [inboxes[i].leader for i in pinned]
+        # Each distinct message one column (the leader's keyed apart: its message object is never a neighbour's).
+        msgs: list[Any] = []
+        e_cols = []
+        for group in (nb_msgs, ld_msgs):
+            ids = np.fromiter(map(id, group), dtype=np.int64, count=len(group))
+            _, first, inverse = np.unique(ids, return_index=True, return_inverse=True)
+            e_cols.append(inverse.reshape(-1) + len(msgs))
+            msgs.extend(group[q] for q in first)
+        leaders = [False] * (len(msgs) - len(set(map(id, ld_msgs)))) + [True] * len(set(map(id, ld_msgs)))
+        e_row_all = np.concatenate([nb_rows, np.asarray(pinned, dtype=np.intp)])
+        order = np.argsort(e_row_all, kind="stable")
+        e_row = e_row_all[order]
+        e_col = np.concatenate(e_cols)[order]
+        e_w = np.concatenate([np.fromiter(map(itemgetter(0), pairs), dtype=float, count=len(pairs)),
+                              np.array([agents[i].pinning for i in pinned], dtype=float)])[order]  # fmt: skip
+        # the sender of each edge (its formation offset), -1 for the leader
+        e_from = np.concatenate([np.fromiter(chain.from_iterable(nbs), dtype=np.intp, count=len(pairs)),
+                                 np.full(len(pinned), -1, dtype=np.intp)])[order]  # fmt: skip
+        # Formation offsets: each edge's sender's offset (in its receiver's table) and each agent's own.
         own_off = np.zeros((n, 2))
-        for i, (agent, inbox) in enumerate(zip(agents, inboxes)):
-            offsets = agent.offsets
-            for j, (a_ij, msg) in inbox.neighbors.items():
-                if offsets is not None:
-                    off_rows.append(len(e_row))
-                    off_of.append(offsets[j])
-                e_row.append(i)
-                e_col.append(column(msg, False))
-                e_w.append(float(a_ij))
-            leader = inbox.leader
-            if leader is not None and agent.pinning > 0:
-                # The leader is keyed apart from the neighbours (its message object is never one of theirs).
-                e_row.append(i)
-                e_col.append(column(leader, True))
-                e_w.append(float(agent.pinning))
-            if offsets is not None:
-                own_off[i] = offsets[agent.id]
+        off_rows = np.zeros(0, dtype=np.intp)  # edges with a formation offset
+        off_of = np.zeros((0, 2))  # their offsets
+        if any(a.offsets is not None for a in agents):
+            table = agents[0].offsets
+            shared = table is not None and all(a.offsets is table for a in agents)
+            if shared:  # one table for the team (the loop's): fancy indexing
+                own_off[:] = table[[a.id for a in agents]]
+                off_rows = np.flatnonzero(e_from >= 0)
+                off_of = np.asarray(table, dtype=float)[e_from[off_rows]].reshape(-1, 2)
+            else:
+                has = np.array([a.offsets is not None for a in agents], dtype=bool)
+                off_rows = np.flatnonzero((e_from >= 0) & has[e_row])
+                off_of = np.array([agents[e_row[q]].offsets[e_from[q]] for q in off_rows.tolist()],
+                                  dtype=float).reshape(-1, 2)  # fmt: skip
+                for i, a in enumerate(agents):
+                    if a.offsets is not None:
+                        own_off[i] = a.offsets[a.id]
         P, C, pose = self._columns(msgs, leaders)
         R = np.empty((n, Hp, 3))
         heard = np.zeros(n, dtype=bool)
         headings = np.zeros(n, dtype=bool)
-        if e_row:
-            rows = np.asarray(e_row)
-            ci = np.asarray(e_col)
-            w = np.asarray(e_w)
+        if e_row.size:
+            rows, ci, w = e_row, e_col, e_w
             # The weighted sums over each agent's edges: the edges are listed agent by agent (rows ascending),
             # so each agent's are one contiguous run, summed by one reduceat (one sender twice: both terms).
             counts = np.bincount(rows, minlength=n)
@@ -762,9 +773,9 @@ class TeamRTI:
             sums = sums.reshape(n, Hp, 4)
             pos, cs = sums[:, :, :2], sums[:, :, 2:]
             total = np.bincount(rows, weights=w, minlength=n)
-            if off_rows:  # sum_j a_ij delta_j, subtracted from the weighted positions
+            if off_rows.size:  # sum_j a_ij delta_j, subtracted from the weighted positions
                 er = rows[off_rows]
-                shift = np.stack([np.bincount(er, weights=w[off_rows] * np.asarray(off_of)[:, c], minlength=n)
+                shift = np.stack([np.bincount(er, weights=w[off_rows] * off_of[:, c], minlength=n)
                                   for c in range(2)], axis=1)  # fmt: skip
                 pos -= shift[:, None, :]
             headings[rows[pose[ci]]] = True
@@ -794,14 +805,12 @@ class TeamRTI:
         P = np.zeros((M, Hp, 2))
         C = np.zeros((M, Hp, 2))
         has = np.zeros(M, dtype=bool)
-        fast = [j for j, m in enumerate(msgs) if not leaders[j] and m.kind in POSE_KINDS and m.plan is not None
-                and len(m.plan) == Hp and len(m.plan[0]) == 3]  # fmt: skip
+        # the messages' own arrays of their plans (made once per message, shared by its receivers)
+        plans = [plan_arrays(m)[0] if not ld and m.kind in POSE_KINDS and m.plan is not None else None
+                 for m, ld in zip(msgs, leaders)]  # fmt: skip
+        fast = [j for j, a in enumerate(plans) if a is not None and a.shape == (Hp, 3)]
         if fast:
-            rows = list(chain.from_iterable(msgs[j].plan for j in fast))
-            if set(map(len, rows)) == {3}:  # every pose a triple: one flat read of the numbers (no nested parsing)
-                poses = np.fromiter(chain.from_iterable(rows), float, count=3 * len(rows)).reshape(len(fast), Hp, 3)
-            else:
-                poses = np.array([msgs[j].plan for j in fast], dtype=float)  # (F, Hp, 3)
+            poses = np.stack([plans[j] for j in fast])  # (F, Hp, 3)
             P[fast] = poses[:, :, :2]
             th = poses[:, :, 2]
             C[fast, :, 0], C[fast, :, 1] = np.cos(th), np.sin(th)
