@@ -178,12 +178,13 @@ def _append(W, S, lam, G, R, k, j, s, new_lam, g, gpp, r, delta, factor):  # pra
         R[k, k] = np.sqrt(delta)
 
 
-def _solve_member(Kc, have, lazy, L, A, Ap, Aj, Ax, Az0, lo, hi, work, lam_row, primal_tol, dep_tol, max_iter,
+def _solve_member(Kc, have, lazy, L, rinv, A, Ap, Aj, Ax, Az0, lo, hi, work, lam_row, primal_tol, dep_tol, max_iter,
                   W, S, lam, lstar, G, R, g, t, Az, col):  # pragma: no cover - compiled  # fmt: skip
     """Dual active-set iterations of one member; returns ``(status, iterations, working-set size)``.
 
     ``Kc[j]`` is row ``j`` of the symmetric ``K = A H^-1 A'`` (computed on demand when ``lazy``, from the
-    Cholesky factor ``L`` of ``H``, ``A`` and its rows in CSR form ``Ap, Aj, Ax``; unused otherwise).
+    Cholesky factor ``L`` of ``H`` with its reciprocal pivots ``rinv`` (:func:`_factor`), ``A`` and its rows in
+    CSR form ``Ap, Aj, Ax``; unused otherwise).
     ``work`` (m,) holds the warm working set on entry and the final one on exit; ``lam_row`` (m,)
     receives the multipliers (OSQP convention).  ``R`` is the Cholesky factor of the working set's Gram
     matrix ``G``: extended by one row when a row is added, recomputed after a removal.
@@ -201,7 +202,7 @@ def _solve_member(Kc, have, lazy, L, A, Ap, Aj, Ax, Az0, lo, hi, work, lam_row, 
         if not np.isfinite(bnd):
             continue
         if lazy and not have[j]:
-            _column(Kc, have, L, A, Ap, Aj, Ax, j, col)
+            _column(Kc, have, L, rinv, A, Ap, Aj, Ax, j, col)
         for a in range(k):
             g[a] = S[a] * s * Kc[j, W[a]]
         gpp = Kc[j, j]
@@ -268,7 +269,7 @@ def _solve_member(Kc, have, lazy, L, A, Ap, Aj, Ax, Az0, lo, hi, work, lam_row, 
             break
         # 4. Add row p; if it depends on the working set, step along the dependency direction first.
         if lazy and not have[p]:
-            _column(Kc, have, L, A, Ap, Aj, Ax, p, col)
+            _column(Kc, have, L, rinv, A, Ap, Aj, Ax, p, col)
         for a in range(k):
             g[a] = S[a] * sp * Kc[p, W[a]]
         gpp = Kc[p, p]
@@ -325,15 +326,51 @@ def _remove(W, S, lam, G, k, b):  # pragma: no cover - compiled
             G[a, c] = G[a, c + 1]
 
 
-def _column(Kc, have, L, A, Ap, Aj, Ax, j, col):  # pragma: no cover - compiled
-    """Row ``j`` of ``K = A H^-1 A'`` (= column ``j``) from the Cholesky factor ``L`` of ``H``: ``A (H^-1 a_j)``.
+def _column(Kc, have, L, rinv, A, Ap, Aj, Ax, j, col):  # pragma: no cover - compiled
+    """Row ``j`` of ``K = A H^-1 A'`` (= column ``j``) from the factor ``L``, ``rinv`` of ``H`` (:func:`_factor`).
 
-    The product with ``A`` runs over its nonzeros (CSR rows ``Ap, Aj, Ax``).
+    ``A (H^-1 a_j)``; the product with ``A`` runs over its nonzeros (CSR rows ``Ap, Aj, Ax``).
     """
     n = L.shape[0]
-    _chol_solve(L, n, A[j], col)
+    _factor_solve(L, rinv, n, A[j], col)
     _csr_matvec(Ap, Aj, Ax, col, Kc[j])  # stored as row j: the on-demand K holds valid rows, read as columns
     have[j] = True
+
+
+def _factor(H, n, L, rinv):  # pragma: no cover - compiled
+    """Write the lower Cholesky factor of ``H[:n, :n]`` into ``L`` and its reciprocal pivots into ``rinv``.
+
+    :func:`_chol` with each division by a pivot a product with its reciprocal (no division on the
+    dependency chain); False on a pivot <= 0.
+    """
+    for a in range(n):
+        for b in range(a + 1):
+            s = H[a, b]
+            for c in range(b):
+                s -= L[a, c] * L[b, c]
+            if a == b:
+                if s <= 0.0:
+                    return False
+                d = np.sqrt(s)
+                L[a, a] = d
+                rinv[a] = 1.0 / d
+            else:
+                L[a, b] = s * rinv[b]
+    return True
+
+
+def _factor_solve(L, rinv, n, rhs, out):  # pragma: no cover - compiled
+    """Solve ``(L L') out = rhs`` with the factor of :func:`_factor` (products with the reciprocal pivots)."""
+    for a in range(n):
+        s = rhs[a]
+        for b in range(a):
+            s -= L[a, b] * out[b]
+        out[a] = s * rinv[a]
+    for a in range(n - 1, -1, -1):
+        s = out[a]
+        for b in range(a + 1, n):
+            s -= L[b, a] * out[b]
+        out[a] = s * rinv[a]
 
 
 def _csr(A, Ap, Aj, Ax):  # pragma: no cover - compiled
@@ -556,7 +593,8 @@ def _shared_batch(Hinv, AHi, K, A, f, lo, hi, work, Z, Y, status, iters, primal_
     m = A.shape[0]
     have = np.ones(m, dtype=np.bool_)
     L = np.eye(n)
-    Ap, Aj, Ax = np.zeros(m + 1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0)  # K is given: unused
+    # K is given: no rows computed on demand (the factor's reciprocal pivots and A's CSR rows are unused)
+    rinv, Ap, Aj, Ax = np.ones(n), np.zeros(m + 1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0)
     W, S, G, R, lam, lstar, g, t, Az, col, z0, Az0 = _scratch(n, m)
     for i in range(N):
         ok[i] = False
@@ -570,8 +608,9 @@ def _shared_batch(Hinv, AHi, K, A, f, lo, hi, work, Z, Y, status, iters, primal_
             F = max(F, abs(f[i, a]))
             Z0 = max(Z0, abs(s))
         _matvec(A, z0, Az0)
-        st, it, k = _solve_member(K, have, False, L, A, Ap, Aj, Ax, Az0, lo[i], hi[i], work[i], Y[i], 0.5 * primal_tol,
-                                  dep_tol, max_iter, W, S, lam, lstar, G, R, g, t, Az, col)  # fmt: skip
+        st, it, k = _solve_member(K, have, False, L, rinv, A, Ap, Aj, Ax, Az0, lo[i], hi[i], work[i], Y[i],
+                                  0.5 * primal_tol, dep_tol, max_iter, W, S, lam, lstar, G, R, g, t, Az,
+                                  col)  # fmt: skip
         if not _record(st, it, status, iters, Z, Y, work, i):
             continue
         for a in range(n):  # z = z0 - H^-1 A_W' y_W (the rows of AHi = A H^-1 are contiguous)
@@ -598,6 +637,7 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
     have = np.zeros(m, dtype=np.bool_)
     K = np.empty((m, m))
     L = np.zeros((n, n))
+    rinv = np.zeros(n)
     Ap, Aj, Ax = np.zeros(m + 1, dtype=np.int64), np.zeros(m * n, dtype=np.int64), np.zeros(m * n)
     W, S, G, R, lam, lstar, g, t, Az, col, z0, Az0 = _scratch(n, m)
     v = np.empty(m)
@@ -607,7 +647,7 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
         Hi = H[0] if H.shape[0] == 1 else H[i]
         if i == 0 or A.shape[0] > 1:
             _csr(Ai, Ap, Aj, Ax)
-        if not _chol(Hi, n, L, 0):
+        if not _factor(Hi, n, L, rinv):
             status[i] = _FAILED
             iters[i] = 0
             cond[i] = np.inf
@@ -621,10 +661,10 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
         cond[i] = pmax / pmin if pmin > 0.0 else np.inf
         for a in range(n):
             col[a] = -f[i, a]
-        _chol_solve(L, n, col, z0)  # z0 = -H^-1 f
+        _factor_solve(L, rinv, n, col, z0)  # z0 = -H^-1 f
         _csr_matvec(Ap, Aj, Ax, z0, Az0)
         have[:] = False
-        st, it, k = _solve_member(K, have, True, L, Ai, Ap, Aj, Ax, Az0, lo[i], hi[i], work[i], Y[i], primal_tol,
+        st, it, k = _solve_member(K, have, True, L, rinv, Ai, Ap, Aj, Ax, Az0, lo[i], hi[i], work[i], Y[i], primal_tol,
                                   dep_tol, max_iter, W, S, lam, lstar, G, R, g, t, Az, col)  # fmt: skip
         if not _record(st, it, status, iters, Z, Y, work, i):
             continue
@@ -639,7 +679,7 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
                 c = Y[i, j]
                 for q in range(Ap[j], Ap[j + 1]):
                     col[Aj[q]] += Ax[q] * c
-            _chol_solve(L, n, col, g)
+            _factor_solve(L, rinv, n, col, g)
             for a in range(n):
                 Z[i, a] = z0[a] - g[a]
         limit = min(dual_tol, accuracy / cond[i]) if cond[i] * n * 2.220446049250313e-16 <= accuracy else -1.0
@@ -658,6 +698,8 @@ if AVAILABLE:
     _remove = _jit(_remove)
     _column = _jit(_column)
     _csr = _jit(_csr)
+    _factor = _jit(_factor)
+    _factor_solve = _jit(_factor_solve)
     _csr_matvec = _jit(_csr_matvec)
     _scratch = _jit(_scratch)
     _matvec = _jit(_matvec)

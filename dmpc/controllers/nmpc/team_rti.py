@@ -230,7 +230,7 @@ class TeamRTI:
         self.interpreted = self.rti.interpreted
         self.agent_function = self.rti.linearize
         self.compiled = self.rti.compiled
-        self._maps: dict[int, tuple[Any, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._maps: dict[int, tuple[Any, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
         self._evals: dict[int, tuple[Any, ...]] = {}
         self.solve_batch, self.kernel = kernel_solver(kernel)
         self._constants()
@@ -264,7 +264,7 @@ class TeamRTI:
             idx.append(rows)
         self._shift_rows = np.concatenate(idx).astype(int)
 
-    def _mapped(self, n: int) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray]:
+    def _mapped(self, n: int) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Return the linearisation mapped over at least ``n`` agents with its bound arrays (cached per size).
 
         A size seen before is reused exactly; a smaller one (the agents still iterating a cold start) reuses
@@ -288,7 +288,8 @@ class TeamRTI:
             buf.set_arg(1, memoryview(dx0.reshape(-1)))
             buf.set_res(0, memoryview(lin.reshape(-1)))
             buf.set_res(1, memoryview(Gt.reshape(-1)))
-            got = ((buf, ev, lin), inp, dx0, Gt)
+            # scratch of the QP building: X = G' diag(sqrt(2 w)) and the Hessians (reused: no fresh pages per call)
+            got = ((buf, ev, lin), inp, dx0, Gt, np.empty((n, nU, 3 * Hp)), np.empty((n, nU, nU)))
             if len(self._maps) >= 8:  # many different team sizes: keep the cache small
                 self._maps.clear()
             self._maps[n] = got
@@ -497,7 +498,7 @@ class TeamRTI:
             Xb, Ub, x0 = Xb[sel], Ub[sel], x0[sel]
         rows = idx[sel]
         ns = sel.size
-        (_, ev, _), inp_all, dx0_all, Gt_all = self._mapped(ns)
+        (_, ev, _), inp_all, dx0_all, Gt_all, X_all, H_all = self._mapped(ns)
         inp, dx0, Gt = inp_all[:ns], dx0_all[:ns], Gt_all[:ns]
         inp[:, :, 0:3] = Xb[:, :-1]
         inp[:, :, 3:5] = Ub
@@ -517,8 +518,9 @@ class TeamRTI:
         wd = self.rti._wd
         if wd is not None and self._wd_nonneg:  # diagonal W >= 0 (the default): 2 G' W G = X X', X = G' diag(sqrt(2 w))
             w = wd + Wc_s  # (ns, 3 Hp): the stage weights plus the consistency weights (members' cw >= 0: checked)
-            X = GfT * np.sqrt(2.0 * w)[:, None, :]
-            H = X @ X.transpose(0, 2, 1)  # one symmetric rank-k product per member: symmetric to the last bit
+            X = np.multiply(GfT, np.sqrt(2.0 * w)[:, None, :], out=X_all[:ns])
+            # one symmetric rank-k product per member (numpy's X X' is BLAS syrk): symmetric to the last bit
+            H = np.matmul(X, X.transpose(0, 2, 1), out=H_all[:ns])
             H += self._Wu2
             r = w * a - b[rows]
         elif wd is not None:  # diagonal W with a negative weight: G' W G = (G' diag(w)) G
@@ -623,13 +625,17 @@ class TeamRTI:
     ) -> np.ndarray:  # fmt: skip
         """NLP cost (n,) of the points ``X (n, Hp+1, 3)``, ``U (n, Hp, 2)`` (see ``RTISolver.cost``)."""
         n = X.shape[0]
+        rti = self.rti
         e = X[:, 1:].reshape(n, -1) - ref.reshape(n, -1)
-        J = np.einsum("ij,ij->i", e @ self.Wfull, e)
+        # diagonal weights (the default) as the per-agent cost takes them: sums of w e^2, no dense products
+        J = np.einsum("ij,ij->i", e * rti._wd if rti._wd is not None else e @ self.Wfull, e)
         Uf = U.reshape(n, -1)
         du = Uf - ur.reshape(n, -1)
-        dd = Uf @ self.D.T
+        dd = Uf.copy()
+        dd[:, 2:] -= Uf[:, :-2]
         dd[:, :2] -= up
-        J += np.einsum("ij,ij->i", du @ self.Rt, du) + np.einsum("ij,ij->i", dd @ self.St, dd)
+        J += np.einsum("ij,ij->i", du * rti._rd if rti._rd is not None else du @ self.Rt, du)
+        J += np.einsum("ij,ij->i", dd * rti._sd if rti._sd is not None else dd @ self.St, dd)
         ep = X[:, 1 : self.Hp, :2] - own[:, : self.Hp - 1]
         J += cw * np.sum(ep * ep, axis=(1, 2))
         return J
