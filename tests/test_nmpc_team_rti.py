@@ -553,3 +553,43 @@ def test_batched_plan_states_hold_through_a_step_where_every_member_falls_back(m
     assert fb[FAIL].all() and not np.delete(fb, FAIL, axis=0).any()
     assert set(np.asarray(run.status)[FAIL].tolist()) == {"rti_qp_failed"}
     assert len(checked) == 7 * N and max(checked) < 1e-12
+
+
+def test_the_team_hessians_are_symmetric_to_the_last_bit_and_equal_the_per_agent_ones(monkeypatch) -> None:
+    # The team builds 2 (G' W G + W_u) as X X' + 2 W_u (one symmetric product per member); reference: the
+    # Hessians of the per-agent mode's first QPs (its own dense product, given to DAQP), from the same cold start.
+    import daqp
+
+    from solvers import kernel
+
+    c = UnicycleNMPC(Hp=8, **KW)
+    fl = TeamRTI(c)
+    p = _problems(c, 4, seed=29)
+    own = np.random.default_rng(2).uniform(-2, 2, (4, c.Hp, 2))
+    cw = np.array([0.0, 5.0, 1.0, 0.0])
+    team_H, agent_H = [], []
+    solve_batch, daqp_solve = fl.solve_batch, daqp.solve
+
+    def spy_team(H, f, A, lo, hi, working=None):
+        team_H.append(H.copy())
+        assert kernel._check_batch(H, f, A, lo, hi, working)[0] is H  # symmetric: used as given, no copy
+        return solve_batch(H, f, A, lo, hi, working=working)
+
+    def spy_agent(H, *args, **kwargs):
+        agent_H.append(np.array(H, copy=True))
+        return daqp_solve(H, *args, **kwargs)
+
+    monkeypatch.setattr(fl, "solve_batch", spy_team)
+    monkeypatch.setattr(daqp, "solve", spy_agent)
+    got = fl.solve(p["x"], p["ref"], p["up"], p["ur"], None, own, cw)
+    firsts = []
+    for i in range(4):
+        agent_H.clear()
+        _per_agent(c, p["x"][i : i + 1], p["ref"][i : i + 1], p["up"][i : i + 1], p["ur"][i : i + 1], None,
+                   own[i : i + 1], cw[i : i + 1])  # fmt: skip
+        firsts.append(agent_H[0])
+    assert got.success.all()
+    H0 = team_H[0]
+    assert np.array_equal(H0, H0.transpose(0, 2, 1))
+    for i in range(4):
+        assert np.abs(H0[i] - firsts[i]).max() <= 1e-12 * np.abs(firsts[i]).max()

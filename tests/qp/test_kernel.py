@@ -313,3 +313,21 @@ def test_members_with_and_without_active_rows_in_one_batch_match_independent_ans
             np.testing.assert_allclose(sol.z[i], x, atol=1e-8)
     interior = [np.all(np.abs(A @ np.linalg.solve(H[i], -f[i])) < 1 - 1e-6) for i in range(N)]
     assert any(interior) and not all(interior)  # both kinds are in the batch
+
+
+def test_per_member_sparse_rows_of_different_patterns_equal_daqp() -> None:
+    # The per-member path multiplies by A over its nonzeros (CSR rows, rebuilt for each member's own A):
+    # members whose rows have different zero patterns (an all-zero row among them, bounds around 0) against DAQP.
+    N, n, m = 12, 8, 14
+    rng, H, f, A = random_members(23, N, n, m, ridge=0.5, scale=4.0)
+    A[rng.random(A.shape) < 0.6] = 0.0
+    A[:, 3, :] = 0.0  # a row with no nonzero: 0 within [lo, hi], never active
+    lo, hi = -rng.uniform(0.1, 1.0, (N, m)), rng.uniform(0.1, 1.0, (N, m))
+    ref, flags = daqp_each(H, f, A, lo, hi)
+    for A_in in (A, A[0]):  # per member, and the first member's rows shared by all
+        want = ref if A_in is A else daqp_each(H, f, np.broadcast_to(A[0], A.shape).copy(), lo, hi)[0]
+        sol = solve_batch(H, f, A_in, lo, hi, engine="numba")
+        assert sol.found.all() and (flags == 1).all()
+        assert np.max(np.abs(sol.z - want)) < EXACT
+        assert_kkt(H, f, A if A_in is A else np.broadcast_to(A[0], A.shape), lo, hi, sol)
+        assert not np.any(sol.working[:, 3])

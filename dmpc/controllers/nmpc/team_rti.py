@@ -249,7 +249,6 @@ class TeamRTI:
         D = self.D
         # 2 W_u, symmetric to the last bit (so is the condensed Hessian 2 (G' W G + W_u) built from it).
         self._Wu2 = self.Wu + self.Wu.T
-        self._wd_nonneg = rti._wd is not None and bool(np.all(rti._wd >= 0))
         #: The constraint matrix shared by the team: input boxes (identity) then the rate rows, (m, nU).
         self.A = np.vstack([np.eye(nU), D[self.rate_rows]])
         self.m = self.A.shape[0]
@@ -386,7 +385,8 @@ class TeamRTI:
                    & np.isfinite(ur).reshape(N, -1).all(1) & np.isfinite(cw) & (cw >= 0)
                    & np.isfinite(own).reshape(N, -1).all(1))  # fmt: skip
         # The linear terms that do not change over the iterations.
-        b = ref.reshape(N, -1) @ self.Wfull  # W symmetric: (W r)' = r' W
+        wd = self.rti._wd
+        b = ref.reshape(N, -1) * wd if wd is not None else ref.reshape(N, -1) @ self.Wfull  # W symmetric
         target = np.zeros((N, Hp, 3))
         target[:, :, :2] = own
         Wc = cw[:, None] * self.cmask  # (N, 3 Hp)
@@ -516,18 +516,14 @@ class TeamRTI:
         a = Xb[:, 1:].reshape(ns, -1) + c  # states at dU = 0
         Wc_s = Wc[rows]
         wd = self.rti._wd
-        if wd is not None and self._wd_nonneg:  # diagonal W >= 0 (the default): 2 G' W G = X X', X = G' diag(sqrt(2 w))
-            w = wd + Wc_s  # (ns, 3 Hp): the stage weights plus the consistency weights (members' cw >= 0: checked)
+        if wd is not None:  # diagonal W (the default): 2 G' W G = X X', X = G' diag(sqrt(2 w))
+            # (ns, 3 Hp): the stage weights (Q, Qf positive semidefinite: checked by the settings) plus the
+            # consistency weights (cw >= 0: members with another are left out), so w >= 0
+            w = wd + Wc_s
             X = np.multiply(GfT, np.sqrt(2.0 * w)[:, None, :], out=X_all[:ns])
             # one symmetric rank-k product per member (numpy's X X' is BLAS syrk): symmetric to the last bit
             H = np.matmul(X, X.transpose(0, 2, 1), out=H_all[:ns])
             H += self._Wu2
-            r = w * a - b[rows]
-        elif wd is not None:  # diagonal W with a negative weight: G' W G = (G' diag(w)) G
-            w = wd + Wc_s
-            H = (GfT * w[:, None, :]) @ GfT.transpose(0, 2, 1)
-            H += self.Wu
-            H *= 2.0
             r = w * a - b[rows]
         else:
             # (G' W) per agent; W is block diagonal (Q per stage, Qf last): products with the 3 x 3 blocks.
@@ -663,10 +659,10 @@ class TeamRTI:
         own = np.zeros((n, Hp, 2))
         cw = np.zeros(n)
         if s.consistency > 0:
-            for i, a in enumerate(agents):
-                if a.plan is not None:
-                    own[i] = a.plan.states[:, :2]
-                    cw[i] = s.consistency
+            planned = [i for i, a in enumerate(agents) if a.plan is not None]
+            if planned:
+                own[planned] = np.array([agents[i].plan.states for i in planned])[:, :, :2]
+                cw[planned] = s.consistency
         t1 = time.perf_counter()
         res = self._solve(x, R, up, ur, own, cw, Xw.copy(), Uw.copy(), cold, [a.id for a in agents], t1)
         t2 = time.perf_counter()
