@@ -723,13 +723,14 @@ class TeamRTI:
         ld_msgs = [inboxes[i].leader for i in pinned]
         # Each distinct message one column (the leader's keyed apart: its message object is never a neighbour's).
         msgs: list[Any] = []
+        leaders: list[bool] = []
         e_cols = []
-        for group in (nb_msgs, ld_msgs):
+        for group, is_leader in ((nb_msgs, False), (ld_msgs, True)):
             ids = np.fromiter(map(id, group), dtype=np.int64, count=len(group))
             _, first, inverse = np.unique(ids, return_index=True, return_inverse=True)
             e_cols.append(inverse.reshape(-1) + len(msgs))
-            msgs.extend(group[q] for q in first)
-        leaders = [False] * (len(msgs) - len(set(map(id, ld_msgs)))) + [True] * len(set(map(id, ld_msgs)))
+            msgs.extend(group[q] for q in first.tolist())
+            leaders.extend([is_leader] * first.size)
         e_row_all = np.concatenate([nb_rows, np.asarray(pinned, dtype=np.intp)])
         order = np.argsort(e_row_all, kind="stable")
         e_row = e_row_all[order]
