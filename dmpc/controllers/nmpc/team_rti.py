@@ -14,7 +14,9 @@ once:
    buffer interface;
 2. **QP building**: the condensed Hessians ``2 (G' W G + W_u)`` (N, 2 Hp, 2 Hp),
    gradients (N, 2 Hp) and bounds (N, m) of all agents as batched numpy
-   products over the agent axis (no Python loop per agent);
+   products over the agent axis (no Python loop per agent); with diagonal
+   weights (the default) each Hessian is ``X X' + 2 W_u``, ``X = G' diag(sqrt(2 w))``,
+   one symmetric product per agent, symmetric to the last bit;
 3. **solve**: the N QPs in one call of the batch kernel
    ``solvers.kernel.solve_batch`` (the input boxes and the rate rows form one
    constraint matrix shared by the team), warm-started from each agent's
@@ -55,12 +57,14 @@ import time
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass, field
 from itertools import chain
+from operator import itemgetter
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ...errors import DimensionError, ParameterError, ParameterTypeError
+from ...messages import plan_arrays
 from ...plants.kinematics import rk4_step
 from ...validation import as_array
 from ..contract import StepInfo, settle
@@ -228,7 +232,7 @@ class TeamRTI:
         self.interpreted = self.rti.interpreted
         self.agent_function = self.rti.linearize
         self.compiled = self.rti.compiled
-        self._maps: dict[int, tuple[Any, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._maps: dict[int, tuple[Any, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
         self._evals: dict[int, tuple[Any, ...]] = {}
         self.solve_batch, self.kernel = kernel_solver(kernel)
         self._constants()
@@ -245,6 +249,8 @@ class TeamRTI:
         self.rate_rows, self.du_lo, self.du_hi, self.u_lo, self.u_hi = (rti.rate_rows, rti.du_lo, rti.du_hi, rti.u_lo,
                                                                         rti.u_hi)  # fmt: skip
         D = self.D
+        # 2 W_u, symmetric to the last bit (so is the condensed Hessian 2 (G' W G + W_u) built from it).
+        self._Wu2 = self.Wu + self.Wu.T
         #: The constraint matrix shared by the team: input boxes (identity) then the rate rows, (m, nU).
         self.A = np.vstack([np.eye(nU), D[self.rate_rows]])
         self.m = self.A.shape[0]
@@ -259,7 +265,7 @@ class TeamRTI:
             idx.append(rows)
         self._shift_rows = np.concatenate(idx).astype(int)
 
-    def _mapped(self, n: int) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray]:
+    def _mapped(self, n: int) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Return the linearisation mapped over at least ``n`` agents with its bound arrays (cached per size).
 
         A size seen before is reused exactly; a smaller one (the agents still iterating a cold start) reuses
@@ -283,7 +289,8 @@ class TeamRTI:
             buf.set_arg(1, memoryview(dx0.reshape(-1)))
             buf.set_res(0, memoryview(lin.reshape(-1)))
             buf.set_res(1, memoryview(Gt.reshape(-1)))
-            got = ((buf, ev, lin), inp, dx0, Gt)
+            # scratch of the QP building: X = G' diag(sqrt(2 w)) and the Hessians (reused: no fresh pages per call)
+            got = ((buf, ev, lin), inp, dx0, Gt, np.empty((n, nU, 3 * Hp)), np.empty((n, nU, nU)))
             if len(self._maps) >= 8:  # many different team sizes: keep the cache small
                 self._maps.clear()
             self._maps[n] = got
@@ -380,7 +387,8 @@ class TeamRTI:
                    & np.isfinite(ur).reshape(N, -1).all(1) & np.isfinite(cw) & (cw >= 0)
                    & np.isfinite(own).reshape(N, -1).all(1))  # fmt: skip
         # The linear terms that do not change over the iterations.
-        b = ref.reshape(N, -1) @ self.Wfull  # W symmetric: (W r)' = r' W
+        wd = self.rti._wd
+        b = ref.reshape(N, -1) * wd if wd is not None else ref.reshape(N, -1) @ self.Wfull  # W symmetric
         target = np.zeros((N, Hp, 3))
         target[:, :, :2] = own
         Wc = cw[:, None] * self.cmask  # (N, 3 Hp)
@@ -492,7 +500,7 @@ class TeamRTI:
             Xb, Ub, x0 = Xb[sel], Ub[sel], x0[sel]
         rows = idx[sel]
         ns = sel.size
-        (_, ev, _), inp_all, dx0_all, Gt_all = self._mapped(ns)
+        (_, ev, _), inp_all, dx0_all, Gt_all, X_all, H_all = self._mapped(ns)
         inp, dx0, Gt = inp_all[:ns], dx0_all[:ns], Gt_all[:ns]
         inp[:, :, 0:3] = Xb[:, :-1]
         inp[:, :, 3:5] = Ub
@@ -510,9 +518,14 @@ class TeamRTI:
         a = Xb[:, 1:].reshape(ns, -1) + c  # states at dU = 0
         Wc_s = Wc[rows]
         wd = self.rti._wd
-        if wd is not None:  # diagonal W (the default): G' W G = (G' diag(w)) G, no products with the blocks
-            w = wd + Wc_s  # (ns, 3 Hp): the stage weights plus the consistency weights
-            GW = GfT * w[:, None, :]
+        if wd is not None:  # diagonal W (the default): 2 G' W G = X X', X = G' diag(sqrt(2 w))
+            # (ns, 3 Hp): the stage weights (Q, Qf positive semidefinite: checked by the settings) plus the
+            # consistency weights (cw >= 0: members with another are left out), so w >= 0
+            w = wd + Wc_s
+            X = np.multiply(GfT, np.sqrt(2.0 * w)[:, None, :], out=X_all[:ns])
+            # one symmetric rank-k product per member (numpy's X X' is BLAS syrk): symmetric to the last bit
+            H = np.matmul(X, X.transpose(0, 2, 1), out=H_all[:ns])
+            H += self._Wu2
             r = w * a - b[rows]
         else:
             # (G' W) per agent; W is block diagonal (Q per stage, Qf last): products with the 3 x 3 blocks.
@@ -522,9 +535,9 @@ class TeamRTI:
             GW = GW4.reshape(ns, nU, 3 * Hp)
             GW += GfT * Wc_s[:, None, :]
             r = a @ self.Wfull - b[rows] + Wc_s * a
-        H = GW @ GfT.transpose(0, 2, 1)
-        H += self.Wu
-        H *= 2.0
+            H = GW @ GfT.transpose(0, 2, 1)
+            H += self.Wu
+            H *= 2.0
         Ub_f = Ub.reshape(ns, -1)
         f = 2.0 * (np.matmul(GfT, r[:, :, None])[:, :, 0] + Ub_f @ self.Wu) + fu0[rows]
         DU = Ub_f @ self.D.T
@@ -610,13 +623,17 @@ class TeamRTI:
     ) -> np.ndarray:  # fmt: skip
         """NLP cost (n,) of the points ``X (n, Hp+1, 3)``, ``U (n, Hp, 2)`` (see ``RTISolver.cost``)."""
         n = X.shape[0]
+        rti = self.rti
         e = X[:, 1:].reshape(n, -1) - ref.reshape(n, -1)
-        J = np.einsum("ij,ij->i", e @ self.Wfull, e)
+        # diagonal weights (the default) as the per-agent cost takes them: sums of w e^2, no dense products
+        J = np.einsum("ij,ij->i", e * rti._wd if rti._wd is not None else e @ self.Wfull, e)
         Uf = U.reshape(n, -1)
         du = Uf - ur.reshape(n, -1)
-        dd = Uf @ self.D.T
+        dd = Uf.copy()
+        dd[:, 2:] -= Uf[:, :-2]
         dd[:, :2] -= up
-        J += np.einsum("ij,ij->i", du @ self.Rt, du) + np.einsum("ij,ij->i", dd @ self.St, dd)
+        J += np.einsum("ij,ij->i", du * rti._rd if rti._rd is not None else du @ self.Rt, du)
+        J += np.einsum("ij,ij->i", dd * rti._sd if rti._sd is not None else dd @ self.St, dd)
         ep = X[:, 1 : self.Hp, :2] - own[:, : self.Hp - 1]
         J += cw * np.sum(ep * ep, axis=(1, 2))
         return J
@@ -644,10 +661,10 @@ class TeamRTI:
         own = np.zeros((n, Hp, 2))
         cw = np.zeros(n)
         if s.consistency > 0:
-            for i, a in enumerate(agents):
-                if a.plan is not None:
-                    own[i] = a.plan.states[:, :2]
-                    cw[i] = s.consistency
+            planned = [i for i, a in enumerate(agents) if a.plan is not None]
+            if planned:
+                own[planned] = np.array([agents[i].plan.states for i in planned])[:, :, :2]
+                cw[planned] = s.consistency
         t1 = time.perf_counter()
         res = self._solve(x, R, up, ur, own, cw, Xw.copy(), Uw.copy(), cold, [a.id for a in agents], t1)
         t2 = time.perf_counter()
@@ -697,49 +714,59 @@ class TeamRTI:
         """
         Hp = self.Hp
         n = len(agents)
-        cols: dict[int, int] = {}
-        msgs: list[Any] = []  # one per column
+        # The edges, gathered by C-level passes over the inboxes: the neighbours' (in each inbox's order), then the
+        # pinned agents' leader edges; a stable sort by receiver puts each agent's leader edge after its
+        # neighbours' (the order the per-agent reference sums them in).
+        nbs = [inbox.neighbors for inbox in inboxes]
+        pairs = list(chain.from_iterable(nb.values() for nb in nbs))  # (a_ij, message) per neighbour edge
+        pinned = [i for i, (a, inbox) in enumerate(zip(agents, inboxes)) if inbox.leader is not None and a.pinning > 0]
+        nb_rows = np.repeat(np.arange(n), list(map(len, nbs)))
+        nb_msgs = list(map(itemgetter(1), pairs))
+        ld_msgs = [inboxes[i].leader for i in pinned]
+        # Each distinct message one column (the leader's keyed apart: its message object is never a neighbour's).
+        msgs: list[Any] = []
         leaders: list[bool] = []
-        e_row: list[int] = []
-        e_col: list[int] = []
-        e_w: list[float] = []
-        off_rows: list[int] = []  # edges with a formation offset, and the offsets' rows
-        off_of: list[np.ndarray] = []
-
-        def column(msg: Any, leader: bool) -> int:
-            j = cols.get(id(msg))
-            if j is None:
-                j = cols[id(msg)] = len(msgs)
-                msgs.append(msg)
-                leaders.append(leader)
-            return j
-
+        e_cols = []
+        for group, is_leader in ((nb_msgs, False), (ld_msgs, True)):
+            ids = np.fromiter(map(id, group), dtype=np.int64, count=len(group))
+            _, first, inverse = np.unique(ids, return_index=True, return_inverse=True)
+            e_cols.append(inverse.reshape(-1) + len(msgs))
+            msgs.extend(group[q] for q in first.tolist())
+            leaders.extend([is_leader] * first.size)
+        e_row_all = np.concatenate([nb_rows, np.asarray(pinned, dtype=np.intp)])
+        order = np.argsort(e_row_all, kind="stable")
+        e_row = e_row_all[order]
+        e_col = np.concatenate(e_cols)[order]
+        e_w = np.concatenate([np.fromiter(map(itemgetter(0), pairs), dtype=float, count=len(pairs)),
+                              np.array([agents[i].pinning for i in pinned], dtype=float)])[order]  # fmt: skip
+        # the sender of each edge (its formation offset), -1 for the leader
+        e_from = np.concatenate([np.fromiter(chain.from_iterable(nbs), dtype=np.intp, count=len(pairs)),
+                                 np.full(len(pinned), -1, dtype=np.intp)])[order]  # fmt: skip
+        # Formation offsets: each edge's sender's offset (in its receiver's table) and each agent's own.
         own_off = np.zeros((n, 2))
-        for i, (agent, inbox) in enumerate(zip(agents, inboxes)):
-            offsets = agent.offsets
-            for j, (a_ij, msg) in inbox.neighbors.items():
-                if offsets is not None:
-                    off_rows.append(len(e_row))
-                    off_of.append(offsets[j])
-                e_row.append(i)
-                e_col.append(column(msg, False))
-                e_w.append(float(a_ij))
-            leader = inbox.leader
-            if leader is not None and agent.pinning > 0:
-                # The leader is keyed apart from the neighbours (its message object is never one of theirs).
-                e_row.append(i)
-                e_col.append(column(leader, True))
-                e_w.append(float(agent.pinning))
-            if offsets is not None:
-                own_off[i] = offsets[agent.id]
+        off_rows = np.zeros(0, dtype=np.intp)  # edges with a formation offset
+        off_of = np.zeros((0, 2))  # their offsets
+        if any(a.offsets is not None for a in agents):
+            table = agents[0].offsets
+            shared = table is not None and all(a.offsets is table for a in agents)
+            if shared:  # one table for the team (the loop's): fancy indexing
+                own_off[:] = table[[a.id for a in agents]]
+                off_rows = np.flatnonzero(e_from >= 0)
+                off_of = np.asarray(table, dtype=float)[e_from[off_rows]].reshape(-1, 2)
+            else:
+                has = np.array([a.offsets is not None for a in agents], dtype=bool)
+                off_rows = np.flatnonzero((e_from >= 0) & has[e_row])
+                off_of = np.array([agents[e_row[q]].offsets[e_from[q]] for q in off_rows.tolist()],
+                                  dtype=float).reshape(-1, 2)  # fmt: skip
+                for i, a in enumerate(agents):
+                    if a.offsets is not None:
+                        own_off[i] = a.offsets[a.id]
         P, C, pose = self._columns(msgs, leaders)
         R = np.empty((n, Hp, 3))
         heard = np.zeros(n, dtype=bool)
         headings = np.zeros(n, dtype=bool)
-        if e_row:
-            rows = np.asarray(e_row)
-            ci = np.asarray(e_col)
-            w = np.asarray(e_w)
+        if e_row.size:
+            rows, ci, w = e_row, e_col, e_w
             # The weighted sums over each agent's edges: the edges are listed agent by agent (rows ascending),
             # so each agent's are one contiguous run, summed by one reduceat (one sender twice: both terms).
             counts = np.bincount(rows, minlength=n)
@@ -751,9 +778,9 @@ class TeamRTI:
             sums = sums.reshape(n, Hp, 4)
             pos, cs = sums[:, :, :2], sums[:, :, 2:]
             total = np.bincount(rows, weights=w, minlength=n)
-            if off_rows:  # sum_j a_ij delta_j, subtracted from the weighted positions
+            if off_rows.size:  # sum_j a_ij delta_j, subtracted from the weighted positions
                 er = rows[off_rows]
-                shift = np.stack([np.bincount(er, weights=w[off_rows] * np.asarray(off_of)[:, c], minlength=n)
+                shift = np.stack([np.bincount(er, weights=w[off_rows] * off_of[:, c], minlength=n)
                                   for c in range(2)], axis=1)  # fmt: skip
                 pos -= shift[:, None, :]
             headings[rows[pose[ci]]] = True
@@ -783,14 +810,12 @@ class TeamRTI:
         P = np.zeros((M, Hp, 2))
         C = np.zeros((M, Hp, 2))
         has = np.zeros(M, dtype=bool)
-        fast = [j for j, m in enumerate(msgs) if not leaders[j] and m.kind in POSE_KINDS and m.plan is not None
-                and len(m.plan) == Hp and len(m.plan[0]) == 3]  # fmt: skip
+        # the messages' own arrays of their plans (made once per message, shared by its receivers)
+        plans = [plan_arrays(m)[0] if not ld and m.kind in POSE_KINDS and m.plan is not None else None
+                 for m, ld in zip(msgs, leaders)]  # fmt: skip
+        fast = [j for j, a in enumerate(plans) if a is not None and a.shape == (Hp, 3)]
         if fast:
-            rows = list(chain.from_iterable(msgs[j].plan for j in fast))
-            if set(map(len, rows)) == {3}:  # every pose a triple: one flat read of the numbers (no nested parsing)
-                poses = np.fromiter(chain.from_iterable(rows), float, count=3 * len(rows)).reshape(len(fast), Hp, 3)
-            else:
-                poses = np.array([msgs[j].plan for j in fast], dtype=float)  # (F, Hp, 3)
+            poses = np.stack([plans[j] for j in fast])  # (F, Hp, 3)
             P[fast] = poses[:, :, :2]
             th = poses[:, :, 2]
             C[fast, :, 0], C[fast, :, 1] = np.cos(th), np.sin(th)
