@@ -75,6 +75,7 @@ from ..transports.zenoh import (
 )
 
 __all__ = [
+    "END_DELAY_ENV",
     "ROLES",
     "CheckpointError",
     "MemberConfig",
@@ -536,6 +537,8 @@ class _Stop:
         self.reason: str | None = None
         #: Wall time of the stop request.
         self.t_stop: float | None = None
+        #: Stop requests so far (a second one, a second Ctrl-C, cuts a recorder's wait for the last records short).
+        self.count = 0
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGTERM, signal.SIGINT):
                 signal.signal(sig, self._handle)
@@ -550,6 +553,7 @@ class _Stop:
                 return
 
     def _handle(self, *_: object, reason: str = "signal") -> None:
+        self.count += 1
         if self.reason is None:
             self.reason, self.t_stop = reason, time.time()
         self.flag.set()
@@ -562,6 +566,30 @@ class _Stop:
 
 #: Seconds a member that was asked to stop waits at most for the others' goodbyes.
 STOP_GRACE = 1.0
+
+#: Fault injection for tests: ``DMPC_END_DELAY="3:1.5,2:600"`` makes agent 3 publish its end record 1.5 s late
+#: and agent 2 600 s late (as if the record were held up on its way, or the agent died before sending it).
+END_DELAY_ENV = "DMPC_END_DELAY"
+
+
+def _end_delay(text: str | None, agent: int) -> float:
+    """Parse :data:`END_DELAY_ENV` and return agent ``agent``'s delay in seconds (0 when it has none)."""
+    delays: dict[int, float] = {}
+    for item in (text or "").replace(" ", "").split(","):
+        if not item:
+            continue
+        who, sep, seconds = item.partition(":")
+        try:
+            if not sep:
+                raise ValueError
+            delays[int(who)] = value = float(seconds)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError
+        except ValueError:
+            raise ParameterError(f"{END_DELAY_ENV} must be a comma-separated list of AGENT:SECONDS (seconds finite "
+                                 f"and >= 0), got {text!r}") from None  # fmt: skip
+    return delays.get(int(agent), 0.0)
+
 
 #: Seconds from the end of the start handshake to the first step of a paced fleet: every member leaves the
 #: handshake within a few hello periods of the last ``ready``, and a loaded machine may hold one back for a
@@ -750,7 +778,9 @@ def run_agent(config: MemberConfig | Mapping[str, Any]) -> dict[str, np.ndarray]
         ``extras.wait_time``, ``extras.timed_out``, ``extras.refused``), plus
         ``extras.step_time`` (K, 1) wall seconds per step, ``extras.lag`` (K, 1) seconds
         each step started after its slot ``t0 + k * period`` (``nan`` without a period), ``first_step``,
-        ``completed`` (the step it stopped at), the handshake times and the ``pid``.
+        ``completed`` (the step it stopped at), the handshake times, the ``pid``, and ``stop_reason`` (``""``,
+        ``"signal"`` or ``"launcher_gone"``) and ``stop_latency`` (seconds, ``nan`` when it ran to the end): what
+        its end record says.
     """
     cfg = config if isinstance(config, MemberConfig) else MemberConfig.from_dict(config)
     if cfg.role != "agent":
@@ -766,6 +796,7 @@ def run_agent(config: MemberConfig | Mapping[str, Any]) -> dict[str, np.ndarray]
         run = run or saved["run"]
         agent.x = saved["x"]
         agent.u_prev = saved["u_prev"]
+    end_delay = _end_delay(os.environ.get(END_DELAY_ENV), i)
     stop = _Stop(cfg.parent)
     t_open = time.time()
     sources = member_sources(team, i)
@@ -824,9 +855,12 @@ def run_agent(config: MemberConfig | Mapping[str, Any]) -> dict[str, np.ndarray]
             if cfg.checkpoint:
                 _checkpoint(cfg.checkpoint, k + 1, agent, t0, cfg.period, transport.run)
         t_end = time.time()
+        stop_reason, stop_latency = stop.reason, None if stop.t_stop is None else t_end - stop.t_stop
+        if end_delay:
+            time.sleep(end_delay)  # the fault injected: the end record leaves late
         transport.publish_record(json.dumps({
-            "kind": "end", "completed": k_end, "t_end": t_end, "stopped": bool(stop), "stop_reason": stop.reason,
-            "stop_latency": None if stop.t_stop is None else t_end - stop.t_stop, "received": transport.received_count,
+            "kind": "end", "completed": k_end, "t_end": t_end, "stopped": stop_reason is not None,
+            "stop_reason": stop_reason, "stop_latency": stop_latency, "received": transport.received_count,
             "refused": dict(transport.refused)}).encode())  # fmt: skip
         # Stopping on a signal, the others stop too: a short goodbye, not the whole finish_timeout.
         unfinished = transport.finish(min(cfg.finish_timeout, STOP_GRACE) if stop else cfg.finish_timeout,
@@ -841,7 +875,8 @@ def run_agent(config: MemberConfig | Mapping[str, Any]) -> dict[str, np.ndarray]
         "first_step": np.array(first), "completed": np.array(k_end), "t_open": np.array(t_open),
         "t_ready": np.array(t_ready), "t0": np.array(t0), "t_end": np.array(t_end),
         "unfinished_peers": np.array(unfinished, dtype=int), "messages_received": np.array(transport.received_count),
-        "pid": np.array(os.getpid()),
+        "pid": np.array(os.getpid()), "stop_reason": np.array(stop_reason or ""),
+        "stop_latency": np.array(math.nan if stop_latency is None else stop_latency),
     })  # fmt: skip
     if cfg.record:
         _write(cfg.record, record)

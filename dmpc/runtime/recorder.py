@@ -387,6 +387,7 @@ class RecordBuilder:
         ready = [float(s["t_ready"]) if s else None for s in first]
         opened = [float(s["t_open"]) if s else None for s in first]
         done = [r for r in ready if r is not None]
+        ended = self.ended()
         return {
             "pids": [int(s["pid"]) if s else None for s in first],
             "t_ready": ready,
@@ -408,6 +409,8 @@ class RecordBuilder:
                              if e and e.get("stop_reason")},
             "stop_latency": {member_name(i): e.get("stop_latency") for i, e in enumerate(last_end)
                              if e and e.get("stop_latency") is not None},
+            # Agents whose end record (after their last start) the record lacks: it cannot say why they stopped.
+            "ends_missing": [member_name(i) for i in range(N) if i not in ended],
         }  # fmt: skip
 
     def truncate(self) -> int | None:
@@ -508,7 +511,8 @@ def agent_file_records(path: str | Path) -> tuple[dict[str, Any], list[dict[str,
         One step record per step it ran (``kind="step"``, ``k``, ``x``, ``y``, ``u``, ``du``, ``status``,
         ``solve_time``, ``iterations``, ``fallback``, ``extras``, ``alive``), exactly what it published.
     end : dict
-        The end record (``completed``, ``t_end``, ``received``, ``refused`` per reason).
+        The end record (``completed``, ``t_end``, ``received``, ``refused`` per reason; ``stop_reason`` and
+        ``stop_latency`` when it stopped on a request).
     """
     with np.load(Path(path), allow_pickle=False) as z:
         data = {name: z[name] for name in z.files}
@@ -533,6 +537,10 @@ def agent_file_records(path: str | Path) -> tuple[dict[str, Any], list[dict[str,
     end = {"kind": "end", "completed": done, "t_end": float(data["t_end"]),
            "received": int(data["messages_received"]),
            "refused": {r: int(c) for r, c in zip(REFUSALS, refused) if c}}  # fmt: skip
+    if str(data.get("stop_reason", "")):  # stopped on a request (files of earlier versions do not say)
+        end.update(stopped=True, stop_reason=str(data["stop_reason"]))
+        latency = float(data.get("stop_latency", math.nan))
+        end["stop_latency"] = latency if math.isfinite(latency) else None
     return start, rows, end
 
 
@@ -920,8 +928,9 @@ def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
     linger = cfg.finish_timeout + 1.0
     t_last_progress = 0.0
     stopped_by = None
+    lingered: dict[str, Any] | None = None
     try:
-        while not stop:
+        while True:
             hellos = transport.hellos()
             if ready_at is None and all(m in hellos for m in others):
                 ready_at = time.time()
@@ -938,6 +947,19 @@ def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
                                            "ended": sorted(member_name(i) for i in ended), "run": transport.run,
                                            "pid": os.getpid()}))  # fmt: skip
                 os.replace(tmp, progress)
+            if stop:
+                # Stopped (a signal, or the launcher gone: the members stop too, each noticing it on its own, a
+                # step later, say): it keeps listening for the end record of every member that started, at most
+                # `linger` after the stop request (a second request cuts that short), so that no end record sent
+                # in that time is lost, and the result says which never came.
+                with lock_state:
+                    unended = [i for i in range(team.N) if (builder.starts[i] or builder.rows[i]) and i not in ended]
+                waited = now - (stop.t_stop if stop.t_stop is not None else now)
+                if not unended or waited >= linger or stop.count > 1:
+                    lingered = {"bound": linger, "seconds": waited, "gave_up_on": [member_name(i) for i in unended]}
+                    break
+                time.sleep(_PERIOD)
+                continue
             silent = {i for i in range(team.N) if now - heard.get(i, 0.0) > linger}
             if len(ended) == team.N or (ended and all(i in ended or i in silent for i in range(team.N))):
                 stopped_by = "fleet_done" if len(ended) == team.N else "agents_silent"
@@ -962,7 +984,8 @@ def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
     with lock_state:
         planned = builder.truncate()
         meta = _meta(team, cfg, builder, desc, gaps, refused, saved_by="recorder", stopped_by=stop.reason or stopped_by,
-                     journal={"torn_lines": log.torn, "bad_entries": log.bad})  # fmt: skip
+                     journal={"torn_lines": log.torn, "bad_entries": log.bad},
+                     **({} if lingered is None else {"linger": lingered}))  # fmt: skip
         if planned is not None:
             meta["runtime"]["planned_steps"] = planned
         result = builder.result(meta)

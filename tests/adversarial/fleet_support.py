@@ -31,7 +31,7 @@ timeout = {timeout}
 max_age = 3
 solver = "osqp"
 start_timeout = 90.0
-finish_timeout = 1.0
+finish_timeout = {finish_timeout}
 {extra}
 [topology]
 kind = "periodic"
@@ -112,7 +112,7 @@ def free_port(hosts: list[str] = HOSTS) -> int:
 
 def si_fleet(tmp_path: Path, name: str = "si", steps: int = 60, mode: str = "lockstep", rate: float = 20.0, *,
              insecure: bool = False, mcap: bool = False, leader: bool = False, timeout: float = 20.0,
-             port: int | None = None) -> Path:  # fmt: skip
+             port: int | None = None, finish_timeout: float = 1.0) -> Path:  # fmt: skip
     """Write the thesis ch. 3 SI team as a fleet file: agents on 127.0.0.2..5, one free port.
 
     ``leader``: a constant leader at 0 (its own process, on 127.0.0.6) pinning agent 0.
@@ -127,7 +127,7 @@ def si_fleet(tmp_path: Path, name: str = "si", steps: int = 60, mode: str = "loc
     lead = f'[leader]\nkind = "constant"\nvalue = [0.0]\nendpoint = "{HOSTS[4]}:{port}"\n' if leader else ""
     path = tmp_path / f"{name}.toml"
     path.write_text(SI_FLEET.format(name=name, steps=steps, mode=mode, rate=rate, timeout=timeout, agents=agents,
-                                    leader=lead, recorder=f"{HOSTS[5]}:{port}", mcap=str(mcap).lower(),
+                                    leader=lead, recorder=f"{HOSTS[5]}:{port}", mcap=str(mcap).lower(), finish_timeout=finish_timeout,
                                     extra="insecure = true" if insecure else ""))  # fmt: skip
     return path
 

@@ -109,6 +109,86 @@ def test_the_launcher_killed_stops_every_member_and_the_recorder_saves(tmp_path)
     np.testing.assert_array_equal(res.x[: head + 1], ref.x)  # what was recorded is the run's
 
 
+def _running(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, exited and not yet reaped, does not)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _wait_gone(pid: int, timeout: float = 60.0) -> bool:
+    """Wait (at most ``timeout``) until process ``pid`` has exited; return whether it has."""
+    deadline = time.monotonic() + timeout
+    while _running(pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return not _running(pid)
+
+
+@slow
+def test_the_launcher_killed_a_late_end_record_is_kept_and_a_missing_one_named(tmp_path):
+    # Agent 3 sends its end record 1 s late (STOP_GRACE: as late as a stopping member waits for the recorder);
+    # agent 2 holds its end far beyond any bound (as if it died before sending it), and is killed once the
+    # recorder has saved.  The recorder, stopped by the launcher's death like every member, keeps listening
+    # after its stop for finish_timeout + 1 s = 5 s at most: agent 3's reason is in the record, agent 2 is named.
+    from dmpc.runtime.node import END_DELAY_ENV
+
+    finish_timeout = 4.0
+    path = si_fleet(tmp_path, "lateend", steps=5000, finish_timeout=finish_timeout)
+    out = tmp_path / "run"
+    launcher = popen("fleet", "up", str(path), "--out", str(out), "--no-progress",
+                     env={**os.environ, END_DELAY_ENV: "3:1.0,2:3600"})  # fmt: skip
+    try:
+        wait_progress(out, 20)
+        recorder, holder = member_pid(path, "fleet", "record"), member_pid(path, "agent", "--id", "2")
+        launcher.kill()
+        launcher.wait()
+        assert _wait_gone(recorder)  # the recorder saved without agent 2's end record
+        assert _running(holder)  # agent 2 still holds it: it never arrived
+    finally:
+        for pid in procs_with(str(path)):
+            os.kill(pid, signal.SIGKILL)
+    res = dmpc.load(out / "record")
+    rec, runtime = res.meta["recorder"], res.meta["runtime"]
+    assert rec["saved_by"] == "recorder" and rec["stopped_by"] == "launcher_gone"
+    assert runtime["stop_reasons"] == {"0": "launcher_gone", "1": "launcher_gone", "3": "launcher_gone"}
+    assert runtime["ends_missing"] == ["2"]  # said, not silently left out
+    # It listened for agent 2's end until its bound, and left at the first look after it (a loaded machine's
+    # scheduling delay aside).
+    bound = rec["linger"]["bound"]
+    assert bound == finish_timeout + 1.0 and rec["linger"]["gave_up_on"] == ["2"]
+    assert bound <= rec["linger"]["seconds"] < bound + 3.0
+    assert np.all(res.extras["completed"] >= 20)  # agent 2's steps are recorded: only its end is missing
+    head = min(int(res.extras["completed"].min()), 200)
+    np.testing.assert_array_equal(res.x[: head + 1], load_fleet(path).simulate(head).x)
+
+
+@slow
+def test_the_recorder_stopped_alone_saves_within_its_bound_naming_every_running_member(tmp_path):
+    # SIGTERM to the recorder only: the agents run on (none sends an end record), and the recorder does not
+    # wait for them longer than its bound, finish_timeout + 1 s after the signal.
+    path = si_fleet(tmp_path, "recalone", steps=5000)
+    out = tmp_path / "run"
+    launcher = popen("fleet", "up", str(path), "--out", str(out), "--no-progress")
+    try:
+        wait_progress(out, 20)
+        recorder = member_pid(path, "fleet", "record")
+        os.kill(recorder, signal.SIGTERM)
+        assert _wait_gone(recorder)
+        assert all(member_pid(path, "agent", "--id", str(i)) for i in range(4))  # the agents still run
+    finally:
+        launcher.send_signal(signal.SIGINT)
+        finish(launcher)
+    res = dmpc.load(out / "record")
+    rec, runtime = res.meta["recorder"], res.meta["runtime"]
+    assert rec["stopped_by"] == "signal" and rec["saved_by"] == "recorder"
+    assert runtime["ends_missing"] == ["0", "1", "2", "3"] and runtime["stop_reasons"] == {}
+    # It listened until its bound, finish_timeout + 1 s (the agents were heard all along), and no longer.
+    bound = rec["linger"]["bound"]
+    assert bound == 1.0 + 1.0 and rec["linger"]["gave_up_on"] == ["0", "1", "2", "3"]
+    assert bound <= rec["linger"]["seconds"] < bound + 3.0
+
+
 @slow
 def test_the_leader_killed_leaves_the_followers_running_to_the_end(tmp_path):
     path = si_fleet(tmp_path, "noleader", steps=120, mode="free", rate=20.0, leader=True)
