@@ -10,11 +10,20 @@ appends each to a journal, ``journal.jsonl`` in its output directory, as it
 arrives.  When every agent has finished (or stopped: an agent silent for
 ``finish_timeout + 1`` s after another finished; or every agent silent for three
 times that; or no agent heard at all for ``start_timeout`` and that, a recorder
-restarted after the fleet ended), or on ``SIGTERM``/``SIGINT``,
-it assembles the records with :func:`~dmpc.scheduler.team_result` into the
+restarted after the fleet ended), or on ``SIGTERM``/``SIGINT`` or its launcher's
+death, it assembles the records with :func:`~dmpc.scheduler.team_result` into the
 result of the team's kind and saves it to ``<out>/record`` with
 ``result.save`` (``dmpc.load`` reads it back), and, with ``mcap=True``,
 ``<out>/run.mcap`` (JSON messages on the fleet's topics, which Foxglove opens).
+
+Stopped by a signal or its launcher's death (the members stop then too, each
+noticing it on its own, a step or a watch period later), the recorder first keeps
+listening, until every agent that started has sent its end record (with its stop
+reason) or ``finish_timeout + 1`` s have passed since the stop request (a second
+request ends the wait at once).  ``meta["runtime"]["ends_missing"]`` names the
+agents whose end record the result lacks (so ``stop_reasons`` cannot say why they
+stopped), and ``meta["recorder"]["linger"]`` says how long it listened
+(``seconds``), its ``bound``, and whom it gave up on (``gave_up_on``).
 
 Killed and restarted on the same output directory, the recorder reads its
 journal back and carries on: what it heard before is kept, what was published
@@ -945,7 +954,7 @@ def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
                 tmp = progress.with_name(progress.name + ".tmp")
                 tmp.write_text(json.dumps({"steps": cfg.steps, "t": now, "completed": have, "started": started,
                                            "ended": sorted(member_name(i) for i in ended), "run": transport.run,
-                                           "pid": os.getpid()}))  # fmt: skip
+                                           "pid": os.getpid(), "stopping": stop.reason}))  # fmt: skip
                 os.replace(tmp, progress)
             if stop:
                 # Stopped (a signal, or the launcher gone: the members stop too, each noticing it on its own, a

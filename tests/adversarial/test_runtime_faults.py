@@ -103,6 +103,7 @@ def test_the_launcher_killed_stops_every_member_and_the_recorder_saves(tmp_path)
     completed = res.extras["completed"]
     assert res.meta["recorder"]["stopped_by"] == "launcher_gone" and np.all(completed >= 20)
     assert res.meta["runtime"]["stop_reasons"] == {str(i): "launcher_gone" for i in range(4)}
+    assert res.meta["runtime"]["ends_missing"] == [] and res.meta["recorder"]["linger"]["gave_up_on"] == []
     assert all(s < 20.0 for s in res.meta["runtime"]["stop_latency"].values())  # none waited out its timeout
     head = min(int(completed.min()), 200)
     ref = load_fleet(path).simulate(head)
@@ -164,16 +165,25 @@ def test_the_launcher_killed_a_late_end_record_is_kept_and_a_missing_one_named(t
 
 
 @slow
-def test_the_recorder_stopped_alone_saves_within_its_bound_naming_every_running_member(tmp_path):
+@pytest.mark.parametrize("signals, finish_timeout", [(1, 1.0), (2, 30.0)], ids=["one SIGTERM", "a second one"])
+def test_the_recorder_stopped_alone_saves_within_its_bound_naming_every_running_member(tmp_path, signals,
+                                                                                        finish_timeout):  # fmt: skip
     # SIGTERM to the recorder only: the agents run on (none sends an end record), and the recorder does not
-    # wait for them longer than its bound, finish_timeout + 1 s after the signal.
-    path = si_fleet(tmp_path, "recalone", steps=5000)
+    # wait for them longer than its bound, finish_timeout + 1 s after the signal; a second SIGTERM (sent once
+    # its progress file says it is stopping) ends the wait at once, long before a bound of 31 s.
+    path = si_fleet(tmp_path, "recalone", steps=5000, finish_timeout=finish_timeout)
     out = tmp_path / "run"
     launcher = popen("fleet", "up", str(path), "--out", str(out), "--no-progress")
     try:
         wait_progress(out, 20)
         recorder = member_pid(path, "fleet", "record")
         os.kill(recorder, signal.SIGTERM)
+        if signals == 2:
+            deadline = time.monotonic() + 60.0
+            while json.loads((out / "progress.json").read_text()).get("stopping") != "signal":
+                assert time.monotonic() < deadline, "the recorder never said it was stopping"
+                time.sleep(0.05)
+            os.kill(recorder, signal.SIGTERM)
         assert _wait_gone(recorder)
         assert all(member_pid(path, "agent", "--id", str(i)) for i in range(4))  # the agents still run
     finally:
@@ -183,10 +193,12 @@ def test_the_recorder_stopped_alone_saves_within_its_bound_naming_every_running_
     rec, runtime = res.meta["recorder"], res.meta["runtime"]
     assert rec["stopped_by"] == "signal" and rec["saved_by"] == "recorder"
     assert runtime["ends_missing"] == ["0", "1", "2", "3"] and runtime["stop_reasons"] == {}
-    # It listened until its bound, finish_timeout + 1 s (the agents were heard all along), and no longer.
     bound = rec["linger"]["bound"]
-    assert bound == 1.0 + 1.0 and rec["linger"]["gave_up_on"] == ["0", "1", "2", "3"]
-    assert bound <= rec["linger"]["seconds"] < bound + 3.0
+    assert bound == finish_timeout + 1.0 and rec["linger"]["gave_up_on"] == ["0", "1", "2", "3"]
+    if signals == 1:  # it listened until its bound (the agents were heard all along), and no longer
+        assert bound <= rec["linger"]["seconds"] < bound + 3.0
+    else:
+        assert rec["linger"]["seconds"] < bound
 
 
 @slow
@@ -233,6 +245,7 @@ def test_a_signal_ends_the_fleet_without_anyone_waiting_out_a_timeout(tmp_path, 
                for name, code in launch["exit_codes"].items()), launch  # fmt: skip
     res = dmpc.load(out / "record")
     assert res.meta["runtime"]["stop_reasons"] == {str(i): "signal" for i in range(4)}  # each stopped on the signal
+    assert res.meta["runtime"]["ends_missing"] == []
     latency = res.meta["runtime"]["stop_latency"]
     assert set(latency) == {"0", "1", "2", "3"} and all(s < timeout for s in latency.values())  # none waited it out
 
@@ -326,6 +339,70 @@ def _record_line(i: int, k: int, t: float) -> str:
         "alive": True,
     }
     return json.dumps({"t": t, "from": i, "record": json.dumps(rec)})  # fmt: skip
+
+
+def _start_line(k: int, t: float) -> str:
+    return json.dumps({"kind": "start", "k": k, "x": [1.0], "y": [1.0], "resumed": k > 0, "pid": 1, "t_open": t,
+                       "t_ready": t, "t0": t})  # fmt: skip
+
+
+def _end_line(completed: int, t: float, reason: str | None = None) -> str:
+    return json.dumps({"kind": "end", "completed": completed, "t_end": t, "stopped": reason is not None,
+                       "stop_reason": reason, "stop_latency": None if reason is None else 0.1, "received": 0,
+                       "refused": {}})  # fmt: skip
+
+
+def test_the_record_names_the_agents_whose_end_record_it_lacks():
+    builder = RecordBuilder(_team(), 10)
+    assert builder.add(0, _start_line(0, 1.0), 1.0) is None and builder.add(1, _start_line(0, 1.0), 1.0) is None
+    runtime = builder.runtime()
+    assert runtime["ends_missing"] == ["0", "1"] and runtime["stop_reasons"] == {}  # neither has ended yet
+    assert builder.add(0, _end_line(4, 2.0, "launcher_gone"), 2.0) is None
+    runtime = builder.runtime()
+    assert runtime["ends_missing"] == ["1"] and runtime["stop_reasons"] == {"0": "launcher_gone"}
+    assert runtime["stop_latency"] == {"0": 0.1}
+    assert builder.add(0, _start_line(4, 3.0), 3.0) is None  # agent 0 restarted: its earlier end is not its last
+    assert builder.runtime()["ends_missing"] == ["0", "1"]
+    assert builder.add(1, _end_line(10, 4.0), 4.0) is None and builder.add(0, _end_line(10, 5.0), 5.0) is None
+    runtime = builder.runtime()
+    assert runtime["ends_missing"] == [] and runtime["stop_reasons"] == {}  # both ran to the end
+
+
+@pytest.mark.parametrize("text", ["3", "3:", "x:1", "3:-1", "3:nan", "3:inf", "3:1:2"])
+def test_a_bad_end_delay_rule_is_refused_naming_the_variable(text):
+    from dmpc.runtime.node import END_DELAY_ENV, _end_delay
+
+    with pytest.raises(dmpc.ParameterError, match=f"{END_DELAY_ENV} must be a comma-separated list of AGENT:SECONDS"):
+        _end_delay(text, 3)
+
+
+def test_an_end_delay_rule_applies_to_its_agent_only():
+    from dmpc.runtime.node import _end_delay
+
+    assert _end_delay("3:1.5, 2:600", 3) == 1.5 and _end_delay("3:1.5,2:600", 2) == 600.0
+    assert _end_delay("3:1.5", 0) == 0.0 and _end_delay(None, 0) == 0.0 and _end_delay("", 1) == 0.0
+
+
+@pytest.mark.parametrize("reason, latency", [("signal", 0.25), ("", math.nan)], ids=["stopped", "ran to the end"])
+def test_an_agent_file_keeps_its_stop_reason_for_a_merge(tmp_path, reason, latency):
+    from dmpc.runtime.recorder import agent_file_records
+
+    path = tmp_path / "agent-0.npz"
+    np.savez(path, x=np.zeros((3, 1, 1)), y=np.zeros((3, 1, 1)), u=np.zeros((2, 1, 1)), du=np.zeros((2, 1, 1)),
+             status=np.array([["solved"], ["solved"]]), solve_time=np.zeros((2, 1)), iterations=np.ones((2, 1), int),
+             fallback=np.zeros((2, 1), bool), graph_index=np.zeros(2, int), first_step=np.array(0),
+             completed=np.array(2), t_open=np.array(1.0), t_ready=np.array(1.0), t0=np.array(1.0),
+             t_end=np.array(2.0), messages_received=np.array(4), pid=np.array(7), stop_reason=np.array(reason),
+             stop_latency=np.array(latency))  # fmt: skip
+    _, rows, end = agent_file_records(path)
+    assert len(rows) == 2 and end["completed"] == 2
+    builder = RecordBuilder(_team(), 10)
+    assert builder.add(0, json.dumps(end), 2.0) is None  # what a merge adds: a valid end record
+    if reason:
+        assert end["stop_reason"] == "signal" and end["stop_latency"] == 0.25
+        assert builder.runtime()["stop_reasons"] == {"0": "signal"}
+    else:
+        assert "stop_reason" not in end and builder.runtime()["stop_reasons"] == {}
 
 
 def test_a_torn_last_journal_line_costs_only_itself(tmp_path):
