@@ -961,8 +961,9 @@ def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
                 # step later, say): it keeps listening for the end record of every member that started, at most
                 # `linger` after the stop request (a second request cuts that short), so that no end record sent
                 # in that time is lost, and the result says which never came.
-                with lock_state:
-                    unended = [i for i in range(team.N) if (builder.starts[i] or builder.rows[i]) and i not in ended]
+                with lock_state:  # as of now (an end record may have come since `ended`): what the result will say
+                    done = builder.ended()
+                    unended = [i for i in range(team.N) if (builder.starts[i] or builder.rows[i]) and i not in done]
                 waited = now - (stop.t_stop if stop.t_stop is not None else now)
                 if not unended or waited >= linger or stop.count > 1:
                     lingered = {"bound": linger, "seconds": waited, "gave_up_on": [member_name(i) for i in unended]}
