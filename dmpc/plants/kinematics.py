@@ -187,8 +187,8 @@ def _rk4_rollout(x0: np.ndarray, u: np.ndarray, h: float, substeps: int) -> np.n
 def rollouts(x0: np.ndarray, u: np.ndarray, T: float, substeps: int = 1) -> np.ndarray:
     """Return the RK4 rollouts of many poses at once: :func:`rollout` of every row, as array operations.
 
-    The arithmetic of :func:`rollout` (the scalar RK4 of one pose) on arrays over the first axis (numpy per
-    RK4 stage instead of a Python loop per pose), so the rows agree with it to rounding.
+    The arithmetic of :func:`rollout` (the scalar RK4 of one pose) on arrays over the poses and the horizon
+    (a few numpy passes instead of a Python loop per pose, or per stage), so the rows agree with it to rounding.
 
     Parameters
     ----------
@@ -213,17 +213,30 @@ def rollouts(x0: np.ndarray, u: np.ndarray, T: float, substeps: int = 1) -> np.n
     substeps = int(substeps)
     h = float(T) / substeps
     N, K = u.shape[:2]
+    S = K * substeps  # RK4 steps of every row
+    v, w = u[:, :, 0], u[:, :, 1]
+    if substeps > 1:
+        v, w = np.repeat(v, substeps, axis=1), np.repeat(w, substeps, axis=1)
+    # The loop of the per-pose RK4 as passes over the whole horizon (the same operations on the same operands,
+    # so the same bits): the headings th_0..th_S, th_{j+1} = th_j + h w_j, summed left to right (a cumulative sum
+    # adds in the loop's order); the last stage's heading th_j + h w_j is th_{j+1}; then the position increments
+    # of every step, summed left to right.
+    th = np.empty((N, S + 1))
+    th[:, 0] = x0[:, 2]
+    np.multiply(h, w, out=th[:, 1:])
+    np.add.accumulate(th, axis=1, out=th)
+    t2 = th[:, :-1] + h / 2 * w
+    c, s = np.cos(th), np.sin(th)
+    c2, s2 = np.cos(t2), np.sin(t2)
+    px, py = np.empty((N, S + 1)), np.empty((N, S + 1))
+    px[:, 0], py[:, 0] = x0[:, 0], x0[:, 1]
+    px[:, 1:] = h / 6 * (v * c[:, :-1] + 4 * (v * c2) + v * c[:, 1:])
+    py[:, 1:] = h / 6 * (v * s[:, :-1] + 4 * (v * s2) + v * s[:, 1:])
+    np.add.accumulate(px, axis=1, out=px)
+    np.add.accumulate(py, axis=1, out=py)
     out = np.empty((N, K, 3))
-    px, py, th = x0[:, 0].copy(), x0[:, 1].copy(), x0[:, 2].copy()
-    for k in range(K):
-        v, w = u[:, k, 0], u[:, k, 1]
-        for _ in range(substeps):
-            t2 = th + h / 2 * w
-            t4 = th + h * w
-            px = px + h / 6 * (v * np.cos(th) + 4 * (v * np.cos(t2)) + v * np.cos(t4))
-            py = py + h / 6 * (v * np.sin(th) + 4 * (v * np.sin(t2)) + v * np.sin(t4))
-            th = th + h * w
-        out[:, k, 0], out[:, k, 1], out[:, k, 2] = px, py, th
+    ends = slice(substeps, None, substeps)  # the pose after each period
+    out[:, :, 0], out[:, :, 1], out[:, :, 2] = px[:, ends], py[:, ends], th[:, ends]
     return out
 
 
