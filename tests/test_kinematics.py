@@ -45,7 +45,7 @@ def _rollouts_stage_by_stage(x0: np.ndarray, u: np.ndarray, T: float, substeps: 
     """The RK4 of many poses as a Python loop over the stages, numpy over the poses (an independent spelling)."""
     h = T / substeps
     px, py, th = (x0[:, c].copy() for c in range(3))
-    out = np.empty(u.shape[:2] + (3,))
+    out = np.empty((*u.shape[:2], 3))
     for k in range(u.shape[1]):
         v, w = u[:, k, 0], u[:, k, 1]
         for _ in range(substeps):

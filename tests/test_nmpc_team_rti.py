@@ -356,6 +356,55 @@ def test_batched_plan_states_equal_each_plans_rollout() -> None:
     assert alone._batch is None
 
 
+def test_shifted_plans_are_the_shifted_inputs_however_they_are_read() -> None:
+    from dmpc.controllers.nmpc.team import NMPCPlan, PlanBatch
+    from dmpc.plants.kinematics import rollout
+
+    c = UnicycleNMPC(Hp=6, **KW)
+    rng = np.random.default_rng(11)
+    xs = rng.uniform(-2, 2, (4, 3))
+    Us = rng.uniform(-0.5, 0.5, (4, c.Hp, 2))
+    batch = PlanBatch()
+    plans = [NMPCPlan(c, xs[i], Us[i], batch) for i in range(4)]
+    first = plans[0].first_input
+    assert np.array_equal(first, Us[0, 0]) and first is plans[0].first_input  # computed once
+    with pytest.raises(ValueError, match="read-only"):
+        first[0] = 1.0
+    once = [p.shifted(xs[i] + 0.1, p.first_input) for i, p in enumerate(plans)]
+    twice = once[2].shifted(xs[2] + 0.2, once[2].first_input)  # shifted again before its inputs were read
+    assert np.array_equal(once[1].inputs, np.vstack([Us[1, 1:], Us[1, -1:]]))  # one read alone, the others in the batch
+    for i, p in enumerate(once):  # reading one plan's states rolls out the batch (inputs formed there for the rest)
+        want = np.vstack([Us[i, 1:], Us[i, -1:]])
+        np.testing.assert_allclose(p.states, rollout(xs[i] + 0.1, want, c.T), rtol=0, atol=1e-12)  # array RK4
+        assert np.array_equal(p.inputs, want) and np.array_equal(p.first_input, want[0])
+    want2 = np.vstack([Us[2, 2:], Us[2, -1:], Us[2, -1:]])
+    assert np.array_equal(twice.inputs, want2)
+    np.testing.assert_allclose(twice.states, rollout(xs[2] + 0.2, want2, c.T), rtol=0, atol=1e-12)
+    alone = NMPCPlan(c, xs[3], Us[3]).shifted(xs[3], Us[3, 0])  # no batch: rolled out alone
+    assert alone._batch is None
+    assert np.array_equal(alone.states, rollout(xs[3], np.vstack([Us[3, 1:], Us[3, -1:]]), c.T))
+
+
+def test_the_team_steps_solution_and_info_are_the_dataclasses_built_as_usual() -> None:
+    import dataclasses
+
+    from dmpc.controllers.nmpc.solution import NMPCInfo, NMPCSolution
+    from dmpc.controllers.nmpc.team_rti import _info, _solution
+
+    X, U, S = np.ones((4, 3)), np.ones((3, 2)), np.zeros((3, 0))
+    sol, ref = _solution(X, U, S), NMPCSolution(X, U, S)
+    assert vars(sol).keys() == vars(ref).keys() == {f.name for f in dataclasses.fields(NMPCSolution)}
+    assert all(getattr(sol, k) is getattr(ref, k) for k in vars(ref))
+    args = ("rti_solved", True, 0.01, 2, 1.5, X, 0.0, True, sol, {"fallback": None})
+    info, want = _info(*args), NMPCInfo(*args)
+    assert vars(info).keys() == vars(want).keys() == {f.name for f in dataclasses.fields(NMPCInfo)}
+    assert all(getattr(info, k) is getattr(want, k) for k in vars(want))
+    for obj in (sol, info):  # still frozen, and nothing the usual __init__ would run is skipped
+        assert not hasattr(type(obj), "__post_init__")
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            obj.X = None  # type: ignore[misc]
+
+
 def test_rollouts_of_many_poses_equal_each_rollout() -> None:
     from dmpc.errors import DimensionError as DimErr
     from dmpc.plants.kinematics import rk4_step, rollout, rollouts

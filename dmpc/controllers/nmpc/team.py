@@ -92,7 +92,8 @@ class PlanBatch:
     batch; the first plan whose :attr:`NMPCPlan.states` is read rolls out every member still without
     states in one call of :func:`~dmpc.plants.kinematics.rollouts` (the arithmetic of the per-plan
     rollout, on arrays over the members).  A member's shifted plan joins the batch's successor, so the
-    plans broadcast one step later are rolled out together too.
+    plans broadcast one step later are rolled out together too (their inputs, the shifted ones, formed
+    there in one array operation).
     """
 
     __slots__ = ("_next", "plans")
@@ -113,9 +114,17 @@ class PlanBatch:
         self.plans = []
         if not pending:
             return
+        lazy = [p for p in pending if p._inputs is None]  # shifted plans whose inputs were not read yet
+        U = None
+        if lazy:  # their parents' inputs, shifted in one operation
+            U = np.array([p._parent.inputs for p in lazy], dtype=float)  # type: ignore[union-attr]
+            U = np.concatenate((U[:, 1:], U[:, -1:]), axis=1)
+            for p, inputs in zip(lazy, U):
+                p._inputs, p._parent = inputs, None
+        if len(lazy) < len(pending):
+            U = np.array([p._inputs for p in pending], dtype=float)
         ctrl = pending[0].ctrl
-        X = rollouts(np.array([p.x for p in pending], dtype=float), np.array([p.inputs for p in pending], dtype=float),
-                     ctrl.T, ctrl.settings.substeps)  # fmt: skip
+        X = rollouts(np.array([p.x for p in pending], dtype=float), U, ctrl.T, ctrl.settings.substeps)
         for p, Xi in zip(pending, X):
             p._states = Xi
 
@@ -126,24 +135,38 @@ class NMPCPlan:
     ``states`` is the RK4 rollout of ``U`` from ``x`` (the controller's
     prediction model), computed on first use (for all the members of its
     :class:`PlanBatch` at once when it has one); ``shifted`` drops the first
-    input and repeats the last.
+    input and repeats the last (formed on first use too); ``first_input`` is
+    computed once (read-only).
     """
 
-    __slots__ = ("_batch", "_states", "ctrl", "inputs", "x")
+    __slots__ = ("_batch", "_first", "_inputs", "_parent", "_states", "ctrl", "x")
 
     def __init__(self, ctrl: UnicycleNMPC, x: np.ndarray, inputs: np.ndarray, batch: PlanBatch | None = None):
         self.ctrl = ctrl
         self.x = x
-        self.inputs = inputs
+        self._inputs: np.ndarray | None = inputs  # None for a shifted plan until read: its parent's, shifted
+        self._parent: NMPCPlan | None = None
+        self._first: np.ndarray | None = None
         self._states: np.ndarray | None = None
         self._batch = batch
         if batch is not None:
             batch.plans.append(self)
 
     @property
+    def inputs(self) -> np.ndarray:
+        """Planned inputs ``u(k..k+Hp-1)`` (Hp, 2)."""
+        if self._inputs is None:
+            self._inputs, self._parent = _shift_inputs(self._parent.inputs), None  # type: ignore[union-attr]
+        return self._inputs
+
+    @property
     def first_input(self) -> np.ndarray:
-        """``(v, omega)`` applied now."""
-        return self.inputs[0].copy()
+        """``(v, omega)`` applied now (2,), computed once (read-only)."""
+        if self._first is None:
+            first = self.inputs[0].copy()
+            first.setflags(write=False)
+            self._first = first
+        return self._first
 
     @property
     def states(self) -> np.ndarray:
@@ -157,8 +180,19 @@ class NMPCPlan:
 
     def shifted(self, x: np.ndarray, u_prev: np.ndarray) -> NMPCPlan:
         """Return the plan one step later from pose ``x``: ``[U[1:], U[-1]]`` (in its batch's successor)."""
-        inputs = np.concatenate((self.inputs[1:], self.inputs[-1:]))
-        return NMPCPlan(self.ctrl, x, inputs, None if self._batch is None else self._batch.successor())
+        if self._inputs is None:  # shifted twice before a read: this plan's inputs now (the chain stays one link)
+            self._inputs, self._parent = _shift_inputs(self._parent.inputs), None  # type: ignore[union-attr]
+        plan = NMPCPlan.__new__(NMPCPlan)
+        plan.ctrl, plan.x, plan._inputs, plan._parent, plan._first, plan._states = self.ctrl, x, None, self, None, None
+        plan._batch = batch = None if self._batch is None else self._batch.successor()
+        if batch is not None:
+            batch.plans.append(plan)
+        return plan
+
+
+def _shift_inputs(U: np.ndarray) -> np.ndarray:
+    """Return the inputs ``U`` (Hp, 2) one step later: ``[U[1:], U[-1]]``."""
+    return np.concatenate((U[1:], U[-1:]))
 
 
 def _poses(message: StateMessage, Hp: int) -> np.ndarray:

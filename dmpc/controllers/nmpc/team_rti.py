@@ -67,14 +67,14 @@ from ...errors import DimensionError, ParameterError, ParameterTypeError
 from ...messages import plan_arrays
 from ...plants.kinematics import rk4_step
 from ...validation import as_array
-from ..contract import StepInfo, settle
+from ..contract import Decision, StepInfo, settle
 from .rti import RTISolver
 from .solution import NMPCInfo, NMPCSolution
 from .sqp import Linearised, iterate
 from .team import POSE_KINDS, NMPCPlan, NMPCReference, PlanBatch, _poses, _positions
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ..contract import AgentData, Decision, Inbox
+    from ..contract import AgentData, Inbox
     from .controller import UnicycleNMPC
 
 __all__ = ["TeamRTI", "TeamRTIStep", "kernel_solver"]
@@ -112,6 +112,29 @@ class _TeamProblem:
 
     def feasible(self, idx: np.ndarray, U: np.ndarray) -> np.ndarray:
         return self.team.rti.feasible(U, self.up[self.members[idx]])
+
+
+_new = object.__new__
+_set = object.__setattr__
+
+
+def _solution(X: np.ndarray, U: np.ndarray, slack: np.ndarray) -> NMPCSolution:
+    """``NMPCSolution(X, U, slack)``, its fields set at once (its frozen ``__init__`` sets them one by one)."""
+    sol = _new(NMPCSolution)
+    _set(sol, "__dict__", {"X": X, "U": U, "slack": slack, "lam_x": None, "lam_g": None})
+    return sol
+
+
+def _info(
+    status: str, success: bool, solve_time: float, iterations: int, cost: float, predicted: np.ndarray,
+    max_slack: float, warm: bool, solution: NMPCSolution, details: dict[str, Any],
+) -> NMPCInfo:  # fmt: skip
+    """``NMPCInfo(...)`` of the same arguments, its fields set at once (as :func:`_solution`)."""
+    info = _new(NMPCInfo)
+    _set(info, "__dict__", {"status": status, "success": success, "solve_time": solve_time, "iterations": iterations,
+                            "cost": cost, "predicted": predicted, "max_slack": max_slack, "warm": warm,
+                            "solution": solution, "details": details})  # fmt: skip
+    return info
 
 
 def kernel_solver(kernel: str = "auto") -> tuple[Any, str]:
@@ -653,7 +676,6 @@ class TeamRTI:
         n = len(agents)
         x = np.array([a.x for a in agents], dtype=float).reshape(n, 3)
         R = self._references(agents, inboxes, x)
-        refs = [NMPCReference(R[i]) for i in range(n)]
         up = np.array([a.u_prev for a in agents], dtype=float).reshape(n, 2)
         prev = [a.workspace.solution if s.warm_start else None for a in agents]
         Xw, Uw, cold = self._shift(prev, x)
@@ -675,15 +697,37 @@ class TeamRTI:
         success, status, cost = res.success.tolist(), res.status, res.cost.tolist()
         steps, qp_its = res.steps.tolist(), res.qp_iterations.tolist()
         first = R[:, 0].copy()
-        out = []
+        X, U, fell_of, compiled = res.X, res.U, res.infos, self.compiled  # X, U: this call's own arrays
+        predicted = X.copy()  # the rows of each member's NMPCInfo.predicted (the workspace keeps X's)
+        # The plans' first inputs, computed once for the team (read-only, as NMPCPlan.first_input keeps them); a
+        # plan is usable (settle's rule) where its member succeeded and its first input is finite.
+        u0 = U[:, 0].copy()
+        u0.setflags(write=False)
+        usable = (res.success & np.isfinite(u0).all(axis=1)).tolist()
+        out: list[Decision] = []
         for i, agent in enumerate(agents):
-            ok = success[i]
-            fell = res.infos.get(i)
             details = res.details[i]  # this call's own dict, completed here
-            details.update(qp_iterations=qp_its[i], compiled=self.compiled, team_rti=True)
+            details["qp_iterations"], details["compiled"], details["team_rti"] = qp_its[i], compiled, True
+            fell = fell_of.get(i) if fell_of else None
+            if usable[i] and fell is None:  # the usual member: solved by the iteration, its plan usable
+                sol = _solution(X[i], U[i], empty)
+                ws = agent.workspace
+                ws.solution = sol
+                info = _info(status[i], True, per_agent, steps[i], cost[i], predicted[i], 0.0, not cold[i], sol,
+                             details)  # fmt: skip
+                if ws.warned or 2 * ws.rti_fallbacks <= ws.decisions + 1:  # this decision cannot make it warn
+                    ws.decisions += 1
+                else:
+                    ws.count(info, agent.id)
+                step = StepInfo(info.status, True, per_agent, steps[i], {"reference": first[i], "slack": 0.0}, info)
+                plan = NMPCPlan(ctrl, agent.x, U[i], batch)
+                plan._first = u0[i]
+                out.append(Decision(NMPCReference(R[i]), plan, step, False))
+                continue
+            ok = success[i]
             t_i = per_agent + (fell.solve_time if fell is not None else 0.0)
             if ok:
-                Ui, Xi = res.U[i].copy(), res.X[i]
+                Ui, Xi = U[i].copy(), X[i]
                 sol = fell.solution if fell is not None else NMPCSolution(Xi, Ui, empty)
                 agent.workspace.solution = sol
             else:  # a failed member keeps its shifted point (the pose held and zero inputs without one)
@@ -694,7 +738,8 @@ class TeamRTI:
                             not cold[i], sol, details)  # fmt: skip
             agent.workspace.count(info, agent.id)
             step = StepInfo(info.status, ok, t_i, info.iterations, {"reference": first[i], "slack": 0.0}, info)
-            out.append(settle(ctrl, agent, refs[i], NMPCPlan(ctrl, agent.x, Ui, batch) if ok else None, step))
+            plan = NMPCPlan(ctrl, agent.x, Ui, batch) if ok else None
+            out.append(settle(ctrl, agent, NMPCReference(R[i]), plan, step))
         t3 = time.perf_counter()
         self.last_timing = {"prepare": t1 - t0, "lin": res.timing["lin"], "build": res.timing["build"],
                             "kernel": res.timing["kernel"], "eval": res.timing["eval"],
