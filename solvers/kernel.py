@@ -54,6 +54,7 @@ AVAILABLE = njit is not None
 #: Status codes of the kernel, as :data:`solvers.base.STATUSES` strings.
 _SOLVED, _INFEASIBLE, _MAX_ITER, _FAILED, _INACCURATE = 0, 1, 2, 3, 4
 STATUS_NAMES = np.array(["solved", "infeasible", "max_iter", "failed", "inaccurate"])
+_STATUS_KEYS = tuple(str(name) for name in STATUS_NAMES)  # the keys of KernelSolution.stats, in this order
 
 __all__ = ["AVAILABLE", "KernelSolution", "SharedKernel", "kkt_residuals", "solve_batch"]
 
@@ -735,23 +736,33 @@ def _inspect(H, worst, scale):  # pragma: no cover - compiled
 
     Returns whether every entry is finite (``scale`` is then ``max(1, max |H_i|)``; undefined otherwise).
     Nothing is written: a Hessian symmetric to the last bit (``G' W G`` built as ``X X'``) is used as given.
+    ``H`` is C-contiguous.  Magnitude and finiteness come from the bits, over each member's contiguous entries
+    (an integer maximum, which compiles to vector code): without the sign bit, a finite double's bits order
+    as its magnitude does, and the non-finite ones (exponent all ones) lie above every finite one.
     """
     N, n = H.shape[0], H.shape[1]
     finite = True
+    as_bits = np.empty(1, dtype=np.uint64)
+    as_float = as_bits.view(np.float64)
+    magnitude = np.uint64(0x7FFFFFFFFFFFFFFF)
     for i in range(N):
+        Hi = H[i]
+        bits = Hi.reshape(n * n).view(np.uint64)
+        top = np.uint64(0)
+        for k in range(n * n):
+            v = bits[k] & magnitude
+            top = v if v > top else top
         w = 0.0
-        sc = 1.0
         for a in range(n):
-            d = H[i, a, a]
-            finite = finite and np.isfinite(d)
-            sc = max(sc, abs(d))
             for b in range(a):
-                p, q = H[i, a, b], H[i, b, a]
-                finite = finite and np.isfinite(p) and np.isfinite(q)
-                w = max(w, abs(p - q))
-                sc = max(sc, abs(p), abs(q))
+                d = abs(Hi[a, b] - Hi[b, a])
+                w = d if d > w else w
+        if top >= np.uint64(0x7FF0000000000000):
+            finite = False
+        as_bits[0] = top
+        m = as_float[0]
         worst[i] = w
-        scale[i] = sc
+        scale[i] = m if m > 1.0 else 1.0
     return finite
 
 
@@ -939,10 +950,11 @@ def _outputs(N: int, n: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 def _result(Z, Y, code, iters, working, warm_in, start, engine, res, how, cond):
     """Return the :class:`KernelSolution` of a call (a warm hit: solved, with its warm set kept unchanged)."""
-    warm_hits = np.sum((code == _SOLVED) & (iters == 0) & np.all(warm_in == working, axis=1))
+    hit = np.flatnonzero((code == _SOLVED) & (iters == 0))  # solved without a working-set change...
+    warm_hits = int(np.count_nonzero(np.all(warm_in[hit] == working[hit], axis=1))) if hit.size else 0  # ...kept
     status = STATUS_NAMES[code]
-    stats = {str(name): int(np.sum(code == c)) for c, name in enumerate(STATUS_NAMES)}
-    stats["warm_hits"] = int(warm_hits)
+    stats = dict(zip(_STATUS_KEYS, np.bincount(code, minlength=len(_STATUS_KEYS)).tolist()))
+    stats["warm_hits"] = warm_hits
     if how is None:
         how = np.full(code.shape[0], "", dtype="<U11")
     stats["recovered"] = int(np.count_nonzero(how))

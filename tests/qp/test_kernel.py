@@ -331,3 +331,23 @@ def test_per_member_sparse_rows_of_different_patterns_equal_daqp() -> None:
         assert np.max(np.abs(sol.z - want)) < EXACT
         assert_kkt(H, f, A if A_in is A else np.broadcast_to(A[0], A.shape), lo, hi, sol)
         assert not np.any(sol.working[:, 3])
+
+
+def test_the_hessian_check_reads_magnitude_finiteness_and_asymmetry_as_numpy_does():
+    rng = np.random.default_rng(21)
+    for trial in range(40):
+        N, n = int(rng.integers(1, 12)), int(rng.integers(1, 30))
+        G = rng.normal(size=(N, n, n + 3)) * 10.0 ** rng.uniform(-150, 150, (N, 1, 1))  # H finite
+        H = G @ G.transpose(0, 2, 1)
+        if trial % 4 == 1:  # rounding-level asymmetry and signed zeros
+            H[:, 0, -1] *= 1 + 1e-15
+            H[:, -1, 0] = -0.0
+        if trial % 4 == 2:  # subnormal members
+            H *= 1e-320
+        worst, scale = np.empty(N), np.empty(N)
+        assert kernel._inspect(np.ascontiguousarray(H), worst, scale)
+        assert np.array_equal(worst, np.abs(H - H.transpose(0, 2, 1)).max(axis=(1, 2)))
+        assert np.array_equal(scale, np.maximum(1.0, np.abs(H).max(axis=(1, 2))))
+        bad = np.ascontiguousarray(H)
+        bad[rng.integers(N), rng.integers(n), rng.integers(n)] = rng.choice([np.inf, -np.inf, np.nan])
+        assert not kernel._inspect(bad, worst, scale)
