@@ -201,10 +201,13 @@ def iterate(
         qp_its[active] += lin.qp_iterations
         for j in np.flatnonzero(~lin.ok).tolist():
             status[active[j]] = lin.status[j]
-        idx = active[lin.ok]
-        if not idx.size:
-            break
-        Xl, Un, nrm, model = lin.X[lin.ok], lin.U[lin.ok], lin.norm[lin.ok], lin.model[lin.ok]
+        if lin.ok.all():  # every QP solved (the usual sweep): no selection to copy
+            idx, Xl, Un, nrm, model = active, lin.X, lin.U, lin.norm, lin.model
+        else:
+            idx = active[lin.ok]
+            if not idx.size:
+                break
+            Xl, Un, nrm, model = lin.X[lin.ok], lin.U[lin.ok], lin.norm[lin.ok], lin.model[lin.ok]
         new = steps[idx] == 1
         first[idx[new]] = nrm[new]
         Xn, pn, Sn = problem.evaluate(idx, Un)

@@ -65,7 +65,7 @@ import numpy as np
 
 from ...errors import DimensionError, ParameterError, ParameterTypeError
 from ...messages import plan_arrays
-from ...plants.kinematics import rk4_step
+from ...plants.kinematics import rk4_step, rollouts
 from ...validation import as_array
 from ..contract import Decision, StepInfo, settle
 from .rti import RTISolver
@@ -96,10 +96,13 @@ class _TeamProblem:
         fl, rows = self.team, self.members[idx]
         ok, status, Xl, Un, norm, its = fl._step(rows, self.x, self.up, self.fu0, self.b, self.Wc, X, U,
                                                  self.working, self.timing)  # fmt: skip
-        model = np.full(idx.size, np.nan)
-        if ok.any():
-            r = rows[ok]
-            model[ok] = fl._cost(Xl[ok], Un[ok], self.ref[r], self.ur[r], self.up[r], self.own[r], self.cw[r])
+        if ok.all() and rows.size == self.x.shape[0]:  # every member, every QP solved: no selection to copy
+            model = fl._cost(Xl, Un, self.ref, self.ur, self.up, self.own, self.cw)
+        else:
+            model = np.full(idx.size, np.nan)
+            if ok.any():
+                r = rows[ok]
+                model[ok] = fl._cost(Xl[ok], Un[ok], self.ref[r], self.ur[r], self.up[r], self.own[r], self.cw[r])
         return Linearised(ok, status, Xl, Un, norm, model, its)
 
     def evaluate(self, idx: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -425,10 +428,10 @@ class TeamRTI:
             if len(keys) != N:
                 raise DimensionError(f"keys must hold {N} entries (one per agent), got {len(keys)}")
             working = np.zeros((N, self.m), dtype=np.int8)
-            for i, key in enumerate(keys):
-                w = self._working.get(key)
-                if w is not None and not cold[i]:
-                    working[i] = w[self._shift_rows]
+            kept = list(map(self._working.get, keys))
+            have = [i for i, (w, c) in enumerate(zip(kept, cold.tolist())) if w is not None and not c]
+            if have:  # each kept set shifted by one stage (one gather for the team)
+                working[have] = np.array([kept[i] for i in have])[:, self._shift_rows]
         # The parameter vectors of the members (the controller's layout; no avoidance slots).
         P = np.zeros((N, self.ctrl._np))
         o = self.ctrl._poffsets
@@ -448,8 +451,11 @@ class TeamRTI:
             out = iterate(problem, X[members], U[members], np.zeros((members.size, Hp, 0)), self.single,
                           self.rti.tolerances)  # fmt: skip
             X[members], U[members] = out.X, out.U
-            for j, i in enumerate(members):
-                status[i] = out.status[j]
+            if members.size == N:
+                status = list(out.status)
+            else:
+                for j, i in enumerate(members.tolist()):
+                    status[i] = out.status[j]
             ok[members], steps[members], qp_its[members] = out.success, out.steps, out.qp_iterations
             norm[members], first[members], defect[members] = out.norm, out.first_norm, out.defect
             cost[members] = out.cost
@@ -575,7 +581,7 @@ class TeamRTI:
             sol = self.solve_batch(H, f, self.A, lo, hi, working=w0)
             z = np.asarray(sol.z, dtype=float).reshape(ns, nU)
             found = np.asarray(sol.found, dtype=bool).reshape(ns) & np.isfinite(z).all(1)
-            kstat = np.asarray(sol.status).reshape(ns).astype(str).tolist()
+            kstat = None if found.all() else np.asarray(sol.status).reshape(ns).astype(str).tolist()
             kits = np.asarray(sol.iterations, dtype=int).reshape(ns)
             kwork = np.asarray(sol.working, dtype=np.int8).reshape(ns, self.m)
         except Exception:  # a kernel that throws fails the members of this call, never the run
@@ -585,8 +591,15 @@ class TeamRTI:
         t3 = time.perf_counter()
         timing["kernel"] += t3 - t2
         its[sel] = kits
-        for i, fd, ks in zip(sel.tolist(), found.tolist(), kstat):
-            status[i] = "rti_solved" if fd else "rti_qp_" + (ks if ks != _SOLVED else "failed")
+        if kstat is None:  # every QP solved (the usual call)
+            if sel.size == n:
+                status = ["rti_solved"] * n
+            else:
+                for i in sel.tolist():
+                    status[i] = "rti_solved"
+        else:
+            for i, fd, ks in zip(sel.tolist(), found.tolist(), kstat):
+                status[i] = "rti_solved" if fd else "rti_qp_" + (ks if ks != _SOLVED else "failed")
         good[sel] = found
         fs = np.flatnonzero(found)
         if fs.size:
@@ -773,11 +786,11 @@ class TeamRTI:
         leaders: list[bool] = []
         e_cols = []
         for group, is_leader in ((nb_msgs, False), (ld_msgs, True)):
-            ids = np.fromiter(map(id, group), dtype=np.int64, count=len(group))
-            _, first, inverse = np.unique(ids, return_index=True, return_inverse=True)
-            e_cols.append(inverse.reshape(-1) + len(msgs))
-            msgs.extend(group[q] for q in first.tolist())
-            leaders.extend([is_leader] * first.size)
+            distinct = list({id(m): m for m in group}.values())  # in order of first appearance
+            col_of = {id(m): j for j, m in enumerate(distinct, len(msgs))}
+            e_cols.append(np.fromiter(map(col_of.__getitem__, map(id, group)), dtype=np.intp, count=len(group)))
+            msgs.extend(distinct)
+            leaders.extend([is_leader] * len(distinct))
         e_row_all = np.concatenate([nb_rows, np.asarray(pinned, dtype=np.intp)])
         order = np.argsort(e_row_all, kind="stable")
         e_row = e_row_all[order]
@@ -830,7 +843,10 @@ class TeamRTI:
                 pos -= shift[:, None, :]
             headings[rows[pose[ci]]] = True
             heard = total != 0.0
-            R[heard, :, :2] = pos[heard] / total[heard, None, None] + own_off[heard, None, :]
+            if heard.all():  # the usual team: every agent heard someone
+                R[:, :, :2] = pos / total[:, None, None] + own_off[:, None, :]
+            else:
+                R[heard, :, :2] = pos[heard] / total[heard, None, None] + own_off[heard, None, :]
         if np.any(heard & headings):
             k = heard & headings
             th = np.unwrap(np.arctan2(cs[k, :, 1], cs[k, :, 0]), axis=1)
@@ -856,19 +872,21 @@ class TeamRTI:
         C = np.zeros((M, Hp, 2))
         has = np.zeros(M, dtype=bool)
         # the messages' own arrays of their plans (made once per message, shared by its receivers)
-        plans = [plan_arrays(m)[0] if not ld and m.kind in POSE_KINDS and m.plan is not None else None
+        plans = [plan_arrays(m)[0] if m.plan is not None and not ld and m.kind in POSE_KINDS else None
                  for m, ld in zip(msgs, leaders)]  # fmt: skip
         fast = [j for j, a in enumerate(plans) if a is not None and a.shape == (Hp, 3)]
         if fast:
-            poses = np.stack([plans[j] for j in fast])  # (F, Hp, 3)
-            P[fast] = poses[:, :, :2]
+            poses = np.array([plans[j] for j in fast])  # (F, Hp, 3)
+            at = slice(0, len(fast)) if fast[-1] == len(fast) - 1 else fast  # the neighbours' come first
+            P[at] = poses[:, :, :2]
             th = poses[:, :, 2]
-            C[fast, :, 0], C[fast, :, 1] = np.cos(th), np.sin(th)
-            has[fast] = True
+            C[at, :, 0], C[at, :, 1] = np.cos(th), np.sin(th)
+            has[at] = True
         done = set(fast)
-        for j, msg in enumerate(msgs):
+        for j in range(M):
             if j in done:
                 continue
+            msg = msgs[j]
             if leaders[j]:
                 traj = _poses(msg, Hp) if msg.state_array.size == 3 else None
                 P[j] = traj[:, :2] if traj is not None else _positions(msg, Hp)
@@ -898,7 +916,8 @@ class TeamRTI:
         Us = np.array([prev[i].U for i in have])  # type: ignore[union-attr]
         U[have, :-1], U[have, -1] = Us[:, 1:], Us[:, -1]
         X[have, 1:-1] = Xs[:, 2:]
-        X[have, -1] = rk4_step(Xs[:, -1], Us[:, -1], self.settings.T, self.settings.substeps)
+        # the last pose one RK4 step on: the rollout's arithmetic (the per-agent shift's, rk4_pose)
+        X[have, -1] = rollouts(Xs[:, -1], Us[:, -1:], self.settings.T, self.settings.substeps)[:, 0]
         return X, U, cold
 
     def _input_reference(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
