@@ -108,8 +108,8 @@ class _TeamProblem:
     def evaluate(self, idx: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         t0 = time.perf_counter()
         rows = self.members[idx]
-        Xr, J = self.team._evaluate(self.P[rows], U)
-        X = np.concatenate([self.x[rows][:, None, :], Xr], axis=1)
+        every = rows.size == self.P.shape[0]  # every member, in order: no selection to copy
+        X, J = self.team._evaluate(self.P if every else self.P[rows], U, self.x if every else self.x[rows])
         self.timing["eval"] += time.perf_counter() - t0
         return X, J, np.zeros((idx.size, self.team.Hp, 0))
 
@@ -614,8 +614,10 @@ class TeamRTI:
         timing["build"] += time.perf_counter() - t3
         return good, status, Xl, Un, norm, its
 
-    def _evaluate(self, P: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Rollouts (k, Hp, 3) and true costs (k,) of inputs ``U`` (k, Hp, 2) for the parameter rows ``P`` (k, n_p).
+    def _evaluate(self, P: np.ndarray, U: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rollouts (k, Hp+1, 3) from ``x`` (k, 3) and true costs (k,) of inputs ``U`` (k, Hp, 2), parameters ``P``.
+
+        ``P`` (k, n_p) are the members' parameter rows.
 
         The controller's true-cost function (:func:`~dmpc.controllers.nmpc.objective.true_cost_function`,
         the one the per-agent mode evaluates) mapped over the members in one call.
@@ -626,7 +628,9 @@ class TeamRTI:
         if Ub.shape[0] > k:
             Ub[k:], Pb[k:] = U[0], P[0]
         ev()
-        return Xb[:k].copy(), Jb[:k].copy()
+        X = np.empty((k, self.Hp + 1, 3))
+        X[:, 0], X[:, 1:] = x, Xb[:k]
+        return X, Jb[:k].copy()
 
     def _evaluator(self, n: int) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Return the true-cost function mapped over at least ``n`` members with its bound arrays (cached per size)."""
