@@ -65,16 +65,16 @@ import numpy as np
 
 from ...errors import DimensionError, ParameterError, ParameterTypeError
 from ...messages import plan_arrays
-from ...plants.kinematics import rk4_step
+from ...plants.kinematics import rk4_step, rollouts
 from ...validation import as_array
-from ..contract import StepInfo, settle
+from ..contract import Decision, StepInfo, settle
 from .rti import RTISolver
 from .solution import NMPCInfo, NMPCSolution
 from .sqp import Linearised, iterate
 from .team import POSE_KINDS, NMPCPlan, NMPCReference, PlanBatch, _poses, _positions
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ..contract import AgentData, Decision, Inbox
+    from ..contract import AgentData, Inbox
     from .controller import UnicycleNMPC
 
 __all__ = ["TeamRTI", "TeamRTIStep", "kernel_solver"]
@@ -96,22 +96,48 @@ class _TeamProblem:
         fl, rows = self.team, self.members[idx]
         ok, status, Xl, Un, norm, its = fl._step(rows, self.x, self.up, self.fu0, self.b, self.Wc, X, U,
                                                  self.working, self.timing)  # fmt: skip
-        model = np.full(idx.size, np.nan)
-        if ok.any():
-            r = rows[ok]
-            model[ok] = fl._cost(Xl[ok], Un[ok], self.ref[r], self.ur[r], self.up[r], self.own[r], self.cw[r])
+        if ok.all() and rows.size == self.x.shape[0]:  # every member, every QP solved: no selection to copy
+            model = fl._cost(Xl, Un, self.ref, self.ur, self.up, self.own, self.cw)
+        else:
+            model = np.full(idx.size, np.nan)
+            if ok.any():
+                r = rows[ok]
+                model[ok] = fl._cost(Xl[ok], Un[ok], self.ref[r], self.ur[r], self.up[r], self.own[r], self.cw[r])
         return Linearised(ok, status, Xl, Un, norm, model, its)
 
     def evaluate(self, idx: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         t0 = time.perf_counter()
         rows = self.members[idx]
-        Xr, J = self.team._evaluate(self.P[rows], U)
-        X = np.concatenate([self.x[rows][:, None, :], Xr], axis=1)
+        every = rows.size == self.P.shape[0]  # every member, in order: no selection to copy
+        X, J = self.team._evaluate(self.P if every else self.P[rows], U, self.x if every else self.x[rows])
         self.timing["eval"] += time.perf_counter() - t0
         return X, J, np.zeros((idx.size, self.team.Hp, 0))
 
     def feasible(self, idx: np.ndarray, U: np.ndarray) -> np.ndarray:
         return self.team.rti.feasible(U, self.up[self.members[idx]])
+
+
+_new = object.__new__
+_set = object.__setattr__
+
+
+def _solution(X: np.ndarray, U: np.ndarray, slack: np.ndarray) -> NMPCSolution:
+    """``NMPCSolution(X, U, slack)``, its fields set at once (its frozen ``__init__`` sets them one by one)."""
+    sol = _new(NMPCSolution)
+    _set(sol, "__dict__", {"X": X, "U": U, "slack": slack, "lam_x": None, "lam_g": None})
+    return sol
+
+
+def _info(
+    status: str, success: bool, solve_time: float, iterations: int, cost: float, predicted: np.ndarray,
+    max_slack: float, warm: bool, solution: NMPCSolution, details: dict[str, Any],
+) -> NMPCInfo:  # fmt: skip
+    """``NMPCInfo(...)`` of the same arguments, its fields set at once (as :func:`_solution`)."""
+    info = _new(NMPCInfo)
+    _set(info, "__dict__", {"status": status, "success": success, "solve_time": solve_time, "iterations": iterations,
+                            "cost": cost, "predicted": predicted, "max_slack": max_slack, "warm": warm,
+                            "solution": solution, "details": details})  # fmt: skip
+    return info
 
 
 def kernel_solver(kernel: str = "auto") -> tuple[Any, str]:
@@ -402,10 +428,10 @@ class TeamRTI:
             if len(keys) != N:
                 raise DimensionError(f"keys must hold {N} entries (one per agent), got {len(keys)}")
             working = np.zeros((N, self.m), dtype=np.int8)
-            for i, key in enumerate(keys):
-                w = self._working.get(key)
-                if w is not None and not cold[i]:
-                    working[i] = w[self._shift_rows]
+            kept = list(map(self._working.get, keys))
+            have = [i for i, (w, c) in enumerate(zip(kept, cold.tolist())) if w is not None and not c]
+            if have:  # each kept set shifted by one stage (one gather for the team)
+                working[have] = np.array([kept[i] for i in have])[:, self._shift_rows]
         # The parameter vectors of the members (the controller's layout; no avoidance slots).
         P = np.zeros((N, self.ctrl._np))
         o = self.ctrl._poffsets
@@ -425,8 +451,11 @@ class TeamRTI:
             out = iterate(problem, X[members], U[members], np.zeros((members.size, Hp, 0)), self.single,
                           self.rti.tolerances)  # fmt: skip
             X[members], U[members] = out.X, out.U
-            for j, i in enumerate(members):
-                status[i] = out.status[j]
+            if members.size == N:
+                status = list(out.status)
+            else:
+                for j, i in enumerate(members.tolist()):
+                    status[i] = out.status[j]
             ok[members], steps[members], qp_its[members] = out.success, out.steps, out.qp_iterations
             norm[members], first[members], defect[members] = out.norm, out.first_norm, out.defect
             cost[members] = out.cost
@@ -552,7 +581,7 @@ class TeamRTI:
             sol = self.solve_batch(H, f, self.A, lo, hi, working=w0)
             z = np.asarray(sol.z, dtype=float).reshape(ns, nU)
             found = np.asarray(sol.found, dtype=bool).reshape(ns) & np.isfinite(z).all(1)
-            kstat = np.asarray(sol.status).reshape(ns).astype(str).tolist()
+            kstat = None if found.all() else np.asarray(sol.status).reshape(ns).astype(str).tolist()
             kits = np.asarray(sol.iterations, dtype=int).reshape(ns)
             kwork = np.asarray(sol.working, dtype=np.int8).reshape(ns, self.m)
         except Exception:  # a kernel that throws fails the members of this call, never the run
@@ -562,8 +591,15 @@ class TeamRTI:
         t3 = time.perf_counter()
         timing["kernel"] += t3 - t2
         its[sel] = kits
-        for i, fd, ks in zip(sel.tolist(), found.tolist(), kstat):
-            status[i] = "rti_solved" if fd else "rti_qp_" + (ks if ks != _SOLVED else "failed")
+        if kstat is None:  # every QP solved (the usual call)
+            if sel.size == n:
+                status = ["rti_solved"] * n
+            else:
+                for i in sel.tolist():
+                    status[i] = "rti_solved"
+        else:
+            for i, fd, ks in zip(sel.tolist(), found.tolist(), kstat):
+                status[i] = "rti_solved" if fd else "rti_qp_" + (ks if ks != _SOLVED else "failed")
         good[sel] = found
         fs = np.flatnonzero(found)
         if fs.size:
@@ -578,8 +614,10 @@ class TeamRTI:
         timing["build"] += time.perf_counter() - t3
         return good, status, Xl, Un, norm, its
 
-    def _evaluate(self, P: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Rollouts (k, Hp, 3) and true costs (k,) of inputs ``U`` (k, Hp, 2) for the parameter rows ``P`` (k, n_p).
+    def _evaluate(self, P: np.ndarray, U: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rollouts (k, Hp+1, 3) from ``x`` (k, 3) and true costs (k,) of inputs ``U`` (k, Hp, 2), parameters ``P``.
+
+        ``P`` (k, n_p) are the members' parameter rows.
 
         The controller's true-cost function (:func:`~dmpc.controllers.nmpc.objective.true_cost_function`,
         the one the per-agent mode evaluates) mapped over the members in one call.
@@ -590,7 +628,9 @@ class TeamRTI:
         if Ub.shape[0] > k:
             Ub[k:], Pb[k:] = U[0], P[0]
         ev()
-        return Xb[:k].copy(), Jb[:k].copy()
+        X = np.empty((k, self.Hp + 1, 3))
+        X[:, 0], X[:, 1:] = x, Xb[:k]
+        return X, Jb[:k].copy()
 
     def _evaluator(self, n: int) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Return the true-cost function mapped over at least ``n`` members with its bound arrays (cached per size)."""
@@ -653,7 +693,6 @@ class TeamRTI:
         n = len(agents)
         x = np.array([a.x for a in agents], dtype=float).reshape(n, 3)
         R = self._references(agents, inboxes, x)
-        refs = [NMPCReference(R[i]) for i in range(n)]
         up = np.array([a.u_prev for a in agents], dtype=float).reshape(n, 2)
         prev = [a.workspace.solution if s.warm_start else None for a in agents]
         Xw, Uw, cold = self._shift(prev, x)
@@ -675,15 +714,37 @@ class TeamRTI:
         success, status, cost = res.success.tolist(), res.status, res.cost.tolist()
         steps, qp_its = res.steps.tolist(), res.qp_iterations.tolist()
         first = R[:, 0].copy()
-        out = []
+        X, U, fell_of, compiled = res.X, res.U, res.infos, self.compiled  # X, U: this call's own arrays
+        predicted = X.copy()  # the rows of each member's NMPCInfo.predicted (the workspace keeps X's)
+        # The plans' first inputs, computed once for the team (read-only, as NMPCPlan.first_input keeps them); a
+        # plan is usable (settle's rule) where its member succeeded and its first input is finite.
+        u0 = U[:, 0].copy()
+        u0.setflags(write=False)
+        usable = (res.success & np.isfinite(u0).all(axis=1)).tolist()
+        out: list[Decision] = []
         for i, agent in enumerate(agents):
-            ok = success[i]
-            fell = res.infos.get(i)
             details = res.details[i]  # this call's own dict, completed here
-            details.update(qp_iterations=qp_its[i], compiled=self.compiled, team_rti=True)
+            details["qp_iterations"], details["compiled"], details["team_rti"] = qp_its[i], compiled, True
+            fell = fell_of.get(i) if fell_of else None
+            if usable[i] and fell is None:  # the usual member: solved by the iteration, its plan usable
+                sol = _solution(X[i], U[i], empty)
+                ws = agent.workspace
+                ws.solution = sol
+                info = _info(status[i], True, per_agent, steps[i], cost[i], predicted[i], 0.0, not cold[i], sol,
+                             details)  # fmt: skip
+                if ws.warned or 2 * ws.rti_fallbacks <= ws.decisions + 1:  # this decision cannot make it warn
+                    ws.decisions += 1
+                else:
+                    ws.count(info, agent.id)
+                step = StepInfo(info.status, True, per_agent, steps[i], {"reference": first[i], "slack": 0.0}, info)
+                plan = NMPCPlan(ctrl, agent.x, U[i], batch)
+                plan._first = u0[i]
+                out.append(Decision(NMPCReference(R[i]), plan, step, False))
+                continue
+            ok = success[i]
             t_i = per_agent + (fell.solve_time if fell is not None else 0.0)
             if ok:
-                Ui, Xi = res.U[i].copy(), res.X[i]
+                Ui, Xi = U[i].copy(), X[i]
                 sol = fell.solution if fell is not None else NMPCSolution(Xi, Ui, empty)
                 agent.workspace.solution = sol
             else:  # a failed member keeps its shifted point (the pose held and zero inputs without one)
@@ -694,7 +755,8 @@ class TeamRTI:
                             not cold[i], sol, details)  # fmt: skip
             agent.workspace.count(info, agent.id)
             step = StepInfo(info.status, ok, t_i, info.iterations, {"reference": first[i], "slack": 0.0}, info)
-            out.append(settle(ctrl, agent, refs[i], NMPCPlan(ctrl, agent.x, Ui, batch) if ok else None, step))
+            plan = NMPCPlan(ctrl, agent.x, Ui, batch) if ok else None
+            out.append(settle(ctrl, agent, NMPCReference(R[i]), plan, step))
         t3 = time.perf_counter()
         self.last_timing = {"prepare": t1 - t0, "lin": res.timing["lin"], "build": res.timing["build"],
                             "kernel": res.timing["kernel"], "eval": res.timing["eval"],
@@ -728,11 +790,11 @@ class TeamRTI:
         leaders: list[bool] = []
         e_cols = []
         for group, is_leader in ((nb_msgs, False), (ld_msgs, True)):
-            ids = np.fromiter(map(id, group), dtype=np.int64, count=len(group))
-            _, first, inverse = np.unique(ids, return_index=True, return_inverse=True)
-            e_cols.append(inverse.reshape(-1) + len(msgs))
-            msgs.extend(group[q] for q in first.tolist())
-            leaders.extend([is_leader] * first.size)
+            distinct = list({id(m): m for m in group}.values())  # in order of first appearance
+            col_of = {id(m): j for j, m in enumerate(distinct, len(msgs))}
+            e_cols.append(np.fromiter(map(col_of.__getitem__, map(id, group)), dtype=np.intp, count=len(group)))
+            msgs.extend(distinct)
+            leaders.extend([is_leader] * len(distinct))
         e_row_all = np.concatenate([nb_rows, np.asarray(pinned, dtype=np.intp)])
         order = np.argsort(e_row_all, kind="stable")
         e_row = e_row_all[order]
@@ -785,7 +847,10 @@ class TeamRTI:
                 pos -= shift[:, None, :]
             headings[rows[pose[ci]]] = True
             heard = total != 0.0
-            R[heard, :, :2] = pos[heard] / total[heard, None, None] + own_off[heard, None, :]
+            if heard.all():  # the usual team: every agent heard someone
+                R[:, :, :2] = pos / total[:, None, None] + own_off[:, None, :]
+            else:
+                R[heard, :, :2] = pos[heard] / total[heard, None, None] + own_off[heard, None, :]
         if np.any(heard & headings):
             k = heard & headings
             th = np.unwrap(np.arctan2(cs[k, :, 1], cs[k, :, 0]), axis=1)
@@ -811,19 +876,21 @@ class TeamRTI:
         C = np.zeros((M, Hp, 2))
         has = np.zeros(M, dtype=bool)
         # the messages' own arrays of their plans (made once per message, shared by its receivers)
-        plans = [plan_arrays(m)[0] if not ld and m.kind in POSE_KINDS and m.plan is not None else None
+        plans = [plan_arrays(m)[0] if m.plan is not None and not ld and m.kind in POSE_KINDS else None
                  for m, ld in zip(msgs, leaders)]  # fmt: skip
         fast = [j for j, a in enumerate(plans) if a is not None and a.shape == (Hp, 3)]
         if fast:
-            poses = np.stack([plans[j] for j in fast])  # (F, Hp, 3)
-            P[fast] = poses[:, :, :2]
+            poses = np.array([plans[j] for j in fast])  # (F, Hp, 3)
+            at = slice(0, len(fast)) if fast[-1] == len(fast) - 1 else fast  # the neighbours' come first
+            P[at] = poses[:, :, :2]
             th = poses[:, :, 2]
-            C[fast, :, 0], C[fast, :, 1] = np.cos(th), np.sin(th)
-            has[fast] = True
+            C[at, :, 0], C[at, :, 1] = np.cos(th), np.sin(th)
+            has[at] = True
         done = set(fast)
-        for j, msg in enumerate(msgs):
+        for j in range(M):
             if j in done:
                 continue
+            msg = msgs[j]
             if leaders[j]:
                 traj = _poses(msg, Hp) if msg.state_array.size == 3 else None
                 P[j] = traj[:, :2] if traj is not None else _positions(msg, Hp)
@@ -853,7 +920,8 @@ class TeamRTI:
         Us = np.array([prev[i].U for i in have])  # type: ignore[union-attr]
         U[have, :-1], U[have, -1] = Us[:, 1:], Us[:, -1]
         X[have, 1:-1] = Xs[:, 2:]
-        X[have, -1] = rk4_step(Xs[:, -1], Us[:, -1], self.settings.T, self.settings.substeps)
+        # the last pose one RK4 step on: the rollout's arithmetic (the per-agent shift's, rk4_pose)
+        X[have, -1] = rollouts(Xs[:, -1], Us[:, -1:], self.settings.T, self.settings.substeps)[:, 0]
         return X, U, cold
 
     def _input_reference(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
