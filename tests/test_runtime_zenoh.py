@@ -475,3 +475,39 @@ def test_run_fleet_refuses_what_a_decentralised_runtime_cannot_honour(setup):
         run_fleet(mpc, topo, X0, 5, strategy="batched")
     with pytest.raises(ParameterError, match="hooks="):
         run_fleet(mpc, topo, X0, 5, hooks=[lambda k, agent, decision: None])
+
+
+def test_a_port_block_is_drawn_below_the_kernels_ephemeral_range():
+    # outgoing connections (the members' own, while the later ones start) take their source ports from the
+    # ephemeral range: a block there could lose a port before its member listens on it
+    import socket
+
+    from dmpc.transports.zenoh import ephemeral_ports
+
+    low, _ = ephemeral_ports()
+    for count in (1, 3, 8):
+        base = free_port_block(count)
+        assert base + count <= low
+        for port in range(base, base + count):  # every port of the block can be listened on
+            with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+                s.bind(("127.0.0.1", port))
+
+
+def test_a_port_block_falls_back_to_the_kernels_pick_when_nothing_is_below_the_range(monkeypatch):
+    import dmpc.transports.zenoh as zt
+
+    monkeypatch.setattr(zt, "ephemeral_ports", lambda: (zt._FIRST_UNPRIVILEGED_BLOCK, 65535))
+    base = zt.free_port_block(2)
+    assert base >= zt._FIRST_UNPRIVILEGED_BLOCK and base + 2 <= 65535
+
+
+@pytest.mark.parametrize(("text", "expected"), [("32768\t60999\n", (32768, 60999)), ("1024 65000", (1024, 65000)),
+                                                ("", None), ("abc def", None), ("70000 80000", None),
+                                                ("500 400", None), ("1 2 3", None)])  # fmt: skip
+def test_the_ephemeral_range_is_read_or_the_linux_default(tmp_path, text, expected):
+    from dmpc.transports.zenoh import _DEFAULT_EPHEMERAL, ephemeral_ports
+
+    path = tmp_path / "ip_local_port_range"
+    path.write_text(text)
+    assert ephemeral_ports(str(path)) == (expected or _DEFAULT_EPHEMERAL)
+    assert ephemeral_ports(str(tmp_path / "missing")) == _DEFAULT_EPHEMERAL

@@ -115,6 +115,7 @@ __all__ = [
     "describe_member",
     "describe_transport",
     "endpoint",
+    "ephemeral_ports",
     "free_port_block",
     "hello_topic",
     "is_loopback",
@@ -365,12 +366,38 @@ def check_endpoint_free(address: str, who: str = "member", *, hint: str = "") ->
     raise EndpointInUseError(text + (f"; {hint}" if hint else "")) from why
 
 
+#: Ports below this are not drawn for a fleet (the well-known and commonly registered services' ports).
+_FIRST_UNPRIVILEGED_BLOCK = 10000
+
+#: The kernel's ephemeral port range where it cannot be read: Linux's default.
+_DEFAULT_EPHEMERAL = (32768, 60999)
+
+
+def ephemeral_ports(path: str = "/proc/sys/net/ipv4/ip_local_port_range") -> tuple[int, int]:
+    """Return the kernel's ephemeral port range ``(first, last)``: where outgoing connections get their port.
+
+    Read from ``path`` (Linux); Linux's default ``(32768, 60999)`` where it cannot be read or parsed.
+    """
+    try:
+        with open(path, encoding="ascii") as f:
+            first, last = (int(v) for v in f.read().split())
+    except (OSError, ValueError):
+        return _DEFAULT_EPHEMERAL
+    if not 1 <= first <= last <= 65535:
+        return _DEFAULT_EPHEMERAL
+    return first, last
+
+
 def free_port_block(count: int, host: str = HOST, attempts: int = 64, *, hosts: Sequence[str] | None = None) -> int:
     """Find ``count`` consecutive free TCP ports on ``host`` (on every one of ``hosts``) and return the first.
 
-    The kernel picks a free port, then the following ``count - 1`` are probed
-    by binding them.  The ports are released before returning, so another
-    process may still take one; the caller should use them at once.
+    The block is drawn below the kernel's ephemeral port range (:func:`ephemeral_ports`), from which the
+    kernel takes the source port of every outgoing connection: the members of a fleet connect to each
+    other while the later ones start, and a block inside that range could lose a port to one of those
+    connections before its member listens on it.  Each candidate block is probed by binding its ports;
+    they are released before returning, so another program may still take one, and the caller should
+    use them at once.  When no block below the range is free, the kernel's own pick (inside it) is
+    probed as before.
 
     Parameters
     ----------
@@ -379,7 +406,7 @@ def free_port_block(count: int, host: str = HOST, attempts: int = 64, *, hosts: 
     host : str
         Address to probe; loopback by default.
     attempts : int
-        Kernel picks to try before giving up.
+        Candidate blocks to try (each way) before giving up.
     hosts : sequence of str, optional
         Probe every one of these addresses instead of ``host`` (the block must be free on each).
 
@@ -393,10 +420,15 @@ def free_port_block(count: int, host: str = HOST, attempts: int = 64, *, hosts: 
     OSError
         If no block was found.
     """
-    for _ in range(attempts):
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-            probe.bind((host, 0))
-            base = probe.getsockname()[1]
+    low = ephemeral_ports()[0]
+    below = range(_FIRST_UNPRIVILEGED_BLOCK, low - count + 1)
+    # drawn at random, so that runs started together draw different blocks
+    candidates = [below[secrets.randbelow(len(below))] for _ in range(attempts)] if len(below) else []
+    for base in [*candidates, *(None for _ in range(attempts))]:
+        if base is None:  # below the range nothing was free: the kernel's pick, as before
+            with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+                probe.bind((host, 0))
+                base = probe.getsockname()[1]
         if base + count > 65535:
             continue
         if hosts is not None:
