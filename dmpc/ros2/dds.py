@@ -245,10 +245,10 @@ class DdsWire:
         with self._mutex:
             for pub in self._pubs:
                 if pub.topic == topic:
-                    count += len(pub._writer.get_matched_subscriptions())
+                    count += _matched_count(pub._writer.get_matched_subscriptions)
             for sub in self._subs:
                 if sub.topic == topic and not sub.closed:
-                    count += len(sub.reader.get_matched_publications())
+                    count += _matched_count(sub.reader.get_matched_publications)
         return count
 
     def _drop(self, sub: _Subscription) -> None:
@@ -371,3 +371,22 @@ def wait_matched(wire: DdsWire, topics: Sequence[str], timeout: float) -> list[s
         if not missing or time.monotonic() >= deadline:
             return missing
         time.sleep(0.01)
+
+
+#: How many times a matched-entities query is asked again when an entity matched during it.
+_MATCH_RETRIES = 50
+
+
+def _matched_count(query: Callable[[], list[Any]]) -> int:
+    """Return ``len(query())`` of a cyclonedds matched-entities query, asked again while discovery races it.
+
+    cyclonedds sizes the list by one call and fills it by a second, which returns the count of *now*: an
+    entity that matched in between makes it index past its buffer (``IndexError: invalid index``).  Each
+    retry is a fresh pair of calls; the race needs a match inside that window, so it ends within a few.
+    """
+    for _ in range(_MATCH_RETRIES - 1):
+        try:
+            return len(query())
+        except IndexError:
+            continue
+    return len(query())
