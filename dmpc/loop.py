@@ -216,9 +216,8 @@ class Scheduler:
         for hook in self.hooks:
             for agent, decision in zip(acting, decisions):
                 hook(k, agent, decision)
-        by_id: dict[int, Decision] | None = None  # None: every local agent decided, in order, and none is excluded
+        by_id = {a.id: d for a, d in zip(acting, decisions)}
         if excluded or acting is not agents:
-            by_id = {a.id: d for a, d in zip(acting, decisions)}
             u = [_zero(a) if a.id in excluded else by_id[a.id].plan.first_input if a.id in by_id else a.u_prev
                  for a in agents]  # fmt: skip
         else:
@@ -232,15 +231,12 @@ class Scheduler:
                     self._exclude(agent, k, "the disturbance")
             applied = [ui if a.id in excluded else np.asarray(ui, dtype=float) + di
                        for a, ui, di in zip(agents, u, d)]  # fmt: skip
-            if excluded and by_id is None:
-                by_id = {a.id: d for a, d in zip(acting, decisions)}
         x_next = check_states("plant.step", self.plant.step(t, team.dt, [a.x for a in agents], applied),
                               self._sizes)  # fmt: skip
-        if by_id is None and _all_in_range(agents, x_next, self._outputs_differ):  # the usual step: all commit
+        usual = not excluded and acting is agents  # every local agent decided, in order, and none is excluded
+        if usual and _all_in_range(agents, x_next, self._outputs_differ):  # the usual step: all commit
             records: list[StepRecord | None] = [a.commit(d, xn) for a, d, xn in zip(agents, decisions, x_next)]
         else:
-            if by_id is None:
-                by_id = {a.id: d for a, d in zip(acting, decisions)}
             records = self._commit_each(k, x_next, by_id)
         if self.publish_leader:
             self._publish_leader(k + 1)
