@@ -329,12 +329,12 @@ def _all_in_range(agents: Sequence[Agent], x_next: Sequence[np.ndarray], outputs
 
 
 def _stack_in_range(rows: Sequence[np.ndarray]) -> bool:
-    """Whether every vector of ``rows`` is in range (:func:`in_range`), tested stacked when their sizes agree."""
+    """Whether every vector of ``rows`` is in range (:func:`in_range`), tested on their concatenation."""
     try:
-        stacked = np.array(rows, dtype=float)
-    except ValueError:  # vectors of several sizes
+        joined = np.concatenate(rows, dtype=float) if rows else np.zeros(0)
+    except (ValueError, TypeError):  # not all vectors: each tested alone
         return all(in_range(np.asarray(r, dtype=float)) for r in rows)
-    return in_range(stacked)
+    return in_range(joined)
 
 
 def _output_in_range(agent: Agent, x: np.ndarray) -> bool:

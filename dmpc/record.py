@@ -42,6 +42,8 @@ class StepLog:
         self._n = [a.controller.n for a in agents]
         self._m = [a.controller.m for a in agents]
         self._p = [a.controller.p for a in agents]
+        # the size the local agents share (their columns are (L, size) arrays), None when sizes differ
+        self._size_n, self._size_m, self._size_p = (_shared(sizes) for sizes in (self._n, self._m, self._p))
         self.graph_index: list[int] = []
         self.fields: dict[str, tuple[int, ...]] = {}
         for a in agents:
@@ -61,18 +63,23 @@ class StepLog:
         self._agents = agents
         self._sample(agents, [not (a.id in gaps and gaps[a.id][0] == 0) for a in agents])
 
-    def _column(self, values: list[np.ndarray], sizes: list[int]) -> Any:
-        """Return one step's vectors of the local agents: an (L, size) array when the sizes agree, else the list."""
-        return np.array(values).reshape(len(values), sizes[0]) if len(set(sizes)) <= 1 and values else values
+    def _column(self, values: list[np.ndarray], size: int | None) -> Any:
+        """Return one step's vectors of the local agents: an (L, size) array when they share ``size``, else the list."""
+        if size is None or not values:
+            return values
+        try:  # one copy of the vectors (those of np.array, in fewer steps)
+            return np.concatenate(values).reshape(len(values), size)
+        except ValueError:  # not all vectors (scalars, mixed dimensions): numpy's general conversion
+            return np.array(values).reshape(len(values), size)
 
     def _sample(self, agents: Sequence[Agent], alive: Sequence[bool]) -> None:
         """Record the agents' states and outputs (NaN for those out of the team) and who is in the team."""
         self._alive.append([bool(ok) for ok in alive])
-        same_n = len(set(self._n)) <= 1  # one (L, n) array copies the states; a list of them needs its own copies
+        same_n = self._size_n is not None  # one (L, n) array copies the states; a list of them needs its own copies
         self._x.append(self._column([(a.x if same_n else a.x.copy()) if ok else np.full(a.x.shape, np.nan)
-                                     for a, ok in zip(agents, alive)], self._n))  # fmt: skip
+                                     for a, ok in zip(agents, alive)], self._size_n))  # fmt: skip
         ys = [a.y if ok else np.full(a.controller.p, np.nan) for a, ok in zip(agents, alive)]
-        self._y.append(self._column(ys, self._p))
+        self._y.append(self._column(ys, self._size_p))
 
     def add(
         self, k: int, g: int, records: Sequence[StepRecord | None], stats: Sequence[Mapping[str, Any]],
@@ -94,8 +101,8 @@ class StepLog:
                     nan = np.full(agent.controller.m, np.nan)
                     rec = StepRecord(nan, nan, status, float("nan"), 0, False, {})
                 rows.append(rec)
-        self._u.append(self._column([r.u for r in rows], self._m))
-        self._du.append(self._column([r.du for r in rows], self._m))
+        self._u.append(self._column([r.u for r in rows], self._size_m))
+        self._du.append(self._column([r.du for r in rows], self._size_m))
         table = self._table
         table["status"].append([r.status for r in rows])
         table["solve_time"].append([r.solve_time for r in rows])
@@ -190,6 +197,11 @@ def _steps_of(name: str, per_step: Sequence[Mapping[str, np.ndarray]], steps: in
 def _stacked(columns: Sequence[Any], samples: int, L: int, sizes: Sequence[int]) -> np.ndarray:
     """Stack per-sample (L, size) columns of agents of one size into (samples, L, size)."""
     return np.stack(columns) if columns and L else np.zeros((samples, L, sizes[0] if sizes else 0))
+
+
+def _shared(sizes: Sequence[int]) -> int | None:
+    """Return the size every entry of ``sizes`` has, or ``None`` when they differ (or there are none)."""
+    return sizes[0] if sizes and len(set(sizes)) == 1 else None
 
 
 def _per_agent_arrays(columns: Sequence[Any], sizes: Sequence[int]) -> tuple[np.ndarray, ...]:

@@ -289,3 +289,98 @@ def test_the_collector_is_restored_when_a_step_raises():
     with pytest.raises(RuntimeError, match="a hook failed"):
         sched.step(0)
     assert gc.isenabled()
+
+
+@settings(max_examples=150, deadline=None)
+@given(rows=st.lists(st.lists(_edge, min_size=1, max_size=5), min_size=0, max_size=6))
+def test_stacked_range_check_of_vectors_of_several_sizes_is_each_vectors_check(rows):
+    from dmpc.loop import _stack_in_range
+
+    vectors = [np.array(r, dtype=float) for r in rows]
+    assert _stack_in_range(vectors) is all(in_range(v) for v in vectors)
+
+
+def test_stacked_range_check_reads_scalars_one_by_one():
+    from dmpc.loop import _stack_in_range
+
+    assert _stack_in_range([np.array(1.0), np.array([2.0, 3.0])]) is True
+    assert _stack_in_range([np.array(np.nan), np.array([2.0, 3.0])]) is False
+
+
+_plant_values = st.one_of(_edge, st.sampled_from([-0.0, 0.0, 5e-324, -1e300, 1e300, math.nan, math.inf]))
+
+
+@settings(max_examples=150, deadline=None)
+@given(data=st.data(), K=st.integers(0, 6), dt=st.sampled_from([0.1, 0.05, 0.2]))
+def test_linear_plant_rows_are_one_call_per_agent_bit_for_bit(data, K, dt):
+    from dmpc.plants.linear import LinearPlant
+
+    plant = LinearPlant(models.double_integrator(0.1, dim=2))
+    xs = [np.array(data.draw(st.lists(_plant_values, min_size=4, max_size=4))) for _ in range(K)]
+    us = [np.array(data.draw(st.lists(_plant_values, min_size=2, max_size=2))) for _ in range(K)]
+    with np.errstate(all="ignore"):  # NaN, infinities and overflows propagate alike in both forms
+        rows = plant.step_rows(0.0, dt, xs, us)
+        one_by_one = [plant.step(0.0, dt, x, u) for x, u in zip(xs, us)]
+    assert [r.tobytes() for r in rows] == [r.tobytes() for r in one_by_one]
+
+
+def test_linear_plant_rows_word_a_bad_vector_as_one_call_does():
+    from dmpc.errors import DimensionError
+    from dmpc.plants.linear import LinearPlant
+
+    plant = LinearPlant(models.double_integrator(0.1, dim=2))
+    with pytest.raises(DimensionError, match="x must have shape"):
+        plant.step_rows(0.0, 0.1, [np.zeros(4), np.zeros(3)], [np.zeros(2), np.zeros(2)])
+    with pytest.raises(DimensionError, match="one vector per agent"):
+        plant.step_rows(0.0, 0.1, [np.zeros(4)], [])
+    rows = plant.step_rows(0.0, 0.1, [[1.0, 0.0, 0.0, 0.0]], [np.array([1, 0])])  # a list, integers: converted
+    assert np.array_equal(rows[0], plant.step(0.0, 0.1, np.array([1.0, 0.0, 0.0, 0.0]), np.array([1.0, 0.0])))
+
+
+def test_team_plant_steps_a_shared_plant_by_rows_and_others_one_by_one():
+    from dmpc.plants.base import AgentPlants
+    from dmpc.plants.linear import LinearPlant
+
+    calls = []
+
+    class Counted(LinearPlant):
+        def step(self, t, dt, x, u):
+            calls.append(1)
+            return super().step(t, dt, x, u)
+
+    model = models.double_integrator(0.1, dim=2)
+    rng = np.random.default_rng(3)
+    xs, us = list(rng.normal(size=(5, 4))), list(rng.normal(size=(5, 2)))
+    shared = Counted(model)
+    out = AgentPlants([shared] * 5).step(0.0, 0.1, xs, us)
+    assert not calls  # one call of the rows
+    own = AgentPlants([Counted(model) for _ in range(5)]).step(0.0, 0.1, xs, us)
+    assert len(calls) == 5  # five plants: one call each
+    expected = [model.A @ x + model.B @ u for x, u in zip(xs, us)]
+    assert all(a.tobytes() == b.tobytes() == c.tobytes() for a, b, c in zip(out, own, expected))
+
+
+def test_checked_plant_states_are_the_plants_own_arrays_or_a_named_error():
+    from dmpc.errors import DimensionError
+    from dmpc.plants.base import check_states
+
+    states = [np.zeros(4), np.ones(2)]
+    assert check_states("plant.step", states, [4, 2]) is states  # float vectors of the right sizes: as they are
+    converted = check_states("plant.step", ([0, 1], np.ones(2)), [2, 2])  # anything else: converted, checked
+    assert converted[0].dtype == np.float64 and np.array_equal(converted[0], [0.0, 1.0])
+    with pytest.raises(DimensionError, match=r"state of shape \(3,\) for agent 1, expected \(2,\)"):
+        check_states("plant.step", [np.zeros(4), np.ones(3)], [4, 2])
+    with pytest.raises(DimensionError, match="returned 1 states for 2 agents"):
+        check_states("plant.step", [np.zeros(4)], [4, 2])
+
+
+def test_record_columns_are_numpys_stack_of_the_vectors():
+    from dmpc.record import StepLog
+
+    rng = np.random.default_rng(5)
+    rows = [rng.normal(size=3) for _ in range(7)] + [np.array([np.nan, -0.0, np.inf])]
+    log = object.__new__(StepLog)  # the column builder alone
+    assert log._column(rows, 3).tobytes() == np.array(rows).tobytes()
+    assert log._column(rows, None) is rows and log._column([], 3) == []
+    scalars = [np.array(1.5), np.array(2.5)]  # one value per agent (size 1): numpy's general conversion
+    assert np.array_equal(log._column(scalars, 1), [[1.5], [2.5]])

@@ -78,6 +78,12 @@ class AgentPlant(Protocol):
         ...
 
 
+# An agent plant may also offer ``step_rows(t, dt, xs, us) -> list[numpy.ndarray]``: the states of several agents
+# given as lists of float vectors ``xs[i]`` (n,) and ``us[i]`` (m,), each the numbers of ``step(t, dt, xs[i],
+# us[i])`` (one agent at a time, not a stack), in one call; :class:`AgentPlants` uses it for agents that share
+# the plant.
+
+
 class AgentPlants:
     """A team plant made of one :class:`AgentPlant` per agent.
 
@@ -104,11 +110,19 @@ class AgentPlants:
                 raise ParameterError(f"plant[{i}] must have a step(t, dt, x, u) method, got {type(p).__name__}")
             groups.setdefault(id(p), []).append(i)
         self._groups = [(self.plants[idx[0]], np.array(idx)) for idx in groups.values()]
+        shared = self._groups[0][0] if len(self._groups) == 1 else None
+        self._rows = getattr(shared, "step_rows", None)
 
     def step(self, t: float, dt: float, x: Sequence[np.ndarray], u: Sequence[np.ndarray]) -> list[np.ndarray]:
-        """Advance every agent (see :meth:`Plant.step`)."""
+        """Advance every agent (see :meth:`Plant.step`).
+
+        Without ``vectorize``, agents that share one plant offering ``step_rows`` (see :class:`AgentPlant`) are
+        stepped by one call of it: each its own product, the numbers of one call per agent.
+        """
         x, u = team_step_arrays(x, u, len(self.plants))
         if not self.vectorize:
+            if self._rows is not None:  # every agent shares one plant that steps rows one by one
+                return self._rows(t, dt, x, u)
             return [np.asarray(p.step(t, dt, xi, ui), dtype=float) for p, xi, ui in zip(self.plants, x, u)]
         out: list[np.ndarray] = [None] * len(self.plants)  # type: ignore[list-item]
         for plant, idx in self._groups:
@@ -131,6 +145,9 @@ def check_states(name: str, states: Sequence[np.ndarray], sizes: Sequence[int]) 
     """Validate a plant's output: one finite-or-not float vector of the right size per agent."""
     if len(states) != len(sizes):
         raise DimensionError(f"{name} returned {len(states)} states for {len(sizes)} agents")
+    if type(states) is list and all([type(xi) is np.ndarray and xi.dtype is _FLOAT64 and xi.shape == (n,)
+                                     for xi, n in zip(states, sizes)]):  # fmt: skip
+        return states  # float vectors of the right sizes (what the plants return): as they are
     out = []
     for i, (xi, n) in enumerate(zip(states, sizes)):
         arr = np.asarray(xi, dtype=float)

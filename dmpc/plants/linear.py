@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from ..errors import ParameterError
+from ..errors import DimensionError, ParameterError
 from ..models import LinearModel, discretize
 from .base import agent_step_arrays, step_length
 
 __all__ = ["LinearPlant"]
+
+_FLOAT64 = np.dtype(np.float64)
 
 
 class LinearPlant:
@@ -51,18 +54,43 @@ class LinearPlant:
             self._other[key] = (d.A, d.B)
         return self._other[key]
 
+    def _step_matrices(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Return ``(A, B)`` of a step of ``dt`` seconds (checked once: a repeated ``dt`` reuses them)."""
+        last = self._last
+        if dt == last[0]:  # the step of the previous call (already checked): its matrices
+            return last[1]
+        matrices = self._matrices(step_length(dt))
+        self._last = (dt, matrices)
+        return matrices
+
     def step(self, t: float, dt: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Return ``A x + B u`` for ``x`` (n,) or (K, n) and ``u`` (m,) or (K, m)."""
         x, u = agent_step_arrays(x, u, self.n, self.m)
-        last = self._last
-        if dt == last[0]:  # the step of the previous call (already checked): its matrices
-            A, B = last[1]
-        else:
-            A, B = self._matrices(step_length(dt))
-            self._last = (dt, (A, B))
+        A, B = self._step_matrices(dt)
         if x.ndim == 1:
             return A.dot(x) + B.dot(u)  # the numbers of A @ x + B @ u, with less call overhead
         return x @ A.T + u @ B.T
+
+    def step_rows(self, t: float, dt: float, xs: Sequence[np.ndarray], us: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """Return ``A x_i + B u_i`` for each pair of float vectors ``xs[i]`` (n,), ``us[i]`` (m,): :meth:`step` on each.
+
+        Vectors that are not float arrays of their sizes go through :meth:`step` one by one, which converts
+        them or words what is wrong.
+
+        Raises
+        ------
+        DimensionError
+            If the lists differ in length, or a vector has the wrong size.
+        """
+        if len(xs) != len(us):
+            raise DimensionError(f"xs and us must hold one vector per agent, got {len(xs)} and {len(us)}")
+        n, m = self.n, self.m
+        if not all([type(x) is np.ndarray and type(u) is np.ndarray and x.dtype is _FLOAT64 and u.dtype is _FLOAT64
+                    and x.shape == (n,) and u.shape == (m,) for x, u in zip(xs, us)]):  # fmt: skip
+            return [self.step(t, dt, x, u) for x, u in zip(xs, us)]  # the one-agent call words what is wrong
+        A, B = self._step_matrices(dt)
+        Adot, Bdot = A.dot, B.dot
+        return [Adot(x) + Bdot(u) for x, u in zip(xs, us)]
 
     def describe(self) -> dict[str, Any]:
         """JSON-able description."""
