@@ -81,7 +81,8 @@ class DAQPBackend:
 
         The warm-started step after the first is the hot path: one ``Model.update`` with the three
         vectors, one ``Model.solve``, and the answer is trusted only on exit flag 1 or 2 with a finite
-        ``z`` (DAQP reports flag 1 with a NaN ``z`` for a NaN ``q``); anything else is decided by
+        ``z`` (DAQP reports flag 1 with a NaN ``z`` for a NaN ``q``), read as ``hypot(*z) < inf`` (NaN or
+        infinite exactly when an entry is: ``hypot`` does not overflow); anything else is decided by
         :meth:`solve_from`'s full handling.
         """
         model = self._model
@@ -95,7 +96,7 @@ class DAQPBackend:
             nc, nz = self._C.shape  # type: ignore[union-attr]
             return failed_solution(nz, nc, FAILED, error=repr(exc))
         wall = time.perf_counter() - start
-        if (flag == 1 or flag == 2) and math.isfinite(x.dot(x)):  # an overflowing square only takes the slow path
+        if (flag == 1 or flag == 2) and math.hypot(*x.tolist()) < math.inf:  # every entry finite (hypot: no overflow)
             self._lam = y = info["lam"]
             return Solution(x, y, SOLVED, info["iterations"], info["solve_time"], True,
                             {"daqp_exitflag": flag, "wall_time": wall})  # fmt: skip
@@ -128,17 +129,17 @@ class DAQPBackend:
             nc, nz = self._C.shape
             return failed_solution(nz, nc, FAILED, error=repr(exc))
         wall = time.perf_counter() - start
-        if (flag == 1 or flag == 2) and math.isfinite(x.dot(x)):
+        if (flag == 1 or flag == 2) and math.hypot(*x.tolist()) < math.inf:
             self._lam = y = info["lam"]
             return Solution(x, y, SOLVED, info["iterations"], info["solve_time"], True,
                             {"daqp_exitflag": flag, "wall_time": wall})  # fmt: skip
         return self._unsolved(x, flag, info, wall)
 
     def _unsolved(self, x: np.ndarray, flag: int, info: dict[str, Any], wall: float) -> Solution:
-        """Return the result of a solve whose flag is not 1 or 2, or whose ``z`` (nz,) did not square finitely.
+        """Return the result of a solve whose flag is not 1 or 2, or whose ``z`` (nz,) is not finite.
 
-        A solved flag with a finite ``z`` whose square overflowed is kept; a non-finite
-        ``z`` is a failure (never a number counted as success).
+        A solved flag with a finite ``z`` is kept; a non-finite ``z`` is a failure (never a number counted
+        as success).
         """
         nc, nz = self._C.shape  # type: ignore[union-attr]
         if (flag == 1 or flag == 2) and bool(np.all(np.isfinite(x))):

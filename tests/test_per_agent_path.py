@@ -384,3 +384,23 @@ def test_record_columns_are_numpys_stack_of_the_vectors():
     assert log._column(rows, None) is rows and log._column([], 3) == []
     scalars = [np.array(1.5), np.array(2.5)]  # one value per agent (size 1): numpy's general conversion
     assert np.array_equal(log._column(scalars, 1), [[1.5], [2.5]])
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data(), pinned=st.booleans(), exchange=st.sampled_from(["state", "plan"]))
+def test_reference_from_an_agents_kept_output_is_the_reference_of_its_data(data, pinned, exchange):
+    """An :class:`~dmpc.Agent` gives the reference its kept output ``y``; bare :class:`AgentData` (no output kept)
+    has it computed: the same references, bit for bit, also after the agent's state was replaced."""
+    C = np.array([[1.0, 0.0, 0.5, 0.0], [0.0, 1.0, 0.0, -0.25]])  # not a selection: a real product
+    mpc = dmpc.CondensedMPC(models.LinearModel(np.eye(4), np.ones((4, 2)), 0.1, C), Hp=3, Hu=2)
+    values = st.lists(st.floats(-1e3, 1e3), min_size=4, max_size=4)
+    agent = dmpc.Agent(0, mpc, x0=data.draw(values), pinning=1.0 if pinned else 0.0, exchange=exchange)
+    others = [StateMessage.from_arrays(j, 0, np.array(data.draw(values)), output=C @ np.array(data.draw(values)))
+              for j in (1, 2)]  # fmt: skip
+    leader = StateMessage.from_arrays(-1, 0, np.array(data.draw(st.lists(st.floats(-10, 10), min_size=2, max_size=2))))
+    inbox = Inbox(0, 0.0, {1: (1.0, others[0]), 2: (0.5, others[1])}, leader if pinned else None)
+    for _ in range(2):
+        bare = AgentData(agent.id, agent.x, agent.u_prev, agent.plan, None, agent.pinning, agent.offsets, exchange)
+        kept, computed = mpc.reference(agent, inbox), mpc.reference(bare, inbox)
+        assert kept.tobytes() == computed.tobytes()
+        agent.x = np.array(data.draw(values))  # a new state: its output is computed anew

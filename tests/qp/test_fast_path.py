@@ -233,3 +233,21 @@ def test_daqp_solved_flag_with_non_finite_z_is_a_failure():
 def test_invalid_settings_are_refused_before_any_solve(solver, settings):
     with pytest.raises(SettingsError):
         _mpc().workspace(solver, **settings)
+
+
+@pytest.mark.parametrize("position", [0, 1, 2])
+def test_daqp_finite_z_is_a_success_however_large_and_a_nan_anywhere_is_not(position):
+    """The hot path reads ``z`` as finite by ``hypot`` (no overflow): a solution near 1e200 (whose square overflows)
+    is a success, warm and cold; a NaN ``q`` entry at any position (DAQP's flag 1 with a NaN ``z``) is not."""
+    ws = solvers.make("daqp")
+    ws.setup(np.eye(3), np.eye(3))
+    wide = np.full(3, 1e300)
+    for _ in range(2):  # cold (the first call), then warm (the hot path)
+        q = np.zeros(3)
+        q[position] = -1e200
+        sol = ws.solve(q, -wide, wide)
+        assert sol.found and sol.status == "solved" and sol.z[position] == 1e200
+    bad = np.zeros(3)
+    bad[position] = np.nan
+    sol = ws.solve(bad, -wide, wide)
+    assert not sol.found and sol.status == "failed" and np.isnan(sol.z).all()

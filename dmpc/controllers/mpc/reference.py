@@ -112,6 +112,16 @@ def _held(value: np.ndarray, Hp: int) -> np.ndarray:
     return value[None, :].repeat(Hp, axis=0)
 
 
+def _own_output(ctrl: Controller, agent: AgentData) -> np.ndarray:
+    """Return the agent's shared output (p,) of its current state (not to be written).
+
+    The one an agent keeps (its ``y``, computed once per state by ``ctrl.output``), or ``ctrl.output(agent.x)``
+    for data that keep none.
+    """
+    y = getattr(agent, "y", None)
+    return ctrl.output(agent.x) if y is None else y
+
+
 def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.ndarray:
     """Return the agent's reference on the shared output, from its own output and its inbox.
 
@@ -137,7 +147,7 @@ def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.nda
     Hp = ctrl.Hp
     leader = inbox.leader
     if agent.exchange == "state" and agent.offsets is None and (leader is None or agent.pinning <= 0.0):
-        fast = _state_reference(ctrl.output(agent.x), inbox)
+        fast = _state_reference(_own_output(ctrl, agent), inbox)
         if fast is not None:
             return fast
     entries = list(inbox.neighbors.items())
@@ -149,11 +159,11 @@ def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.nda
     offsets = agent.offsets
     if agent.exchange == "plan":
         # Reference per prediction step, from predicted trajectories (own output held when there is no plan yet).
-        own = ctrl.output(agent.plan.states) if agent.plan is not None else _held(ctrl.output(agent.x), Hp)
+        own = ctrl.output(agent.plan.states) if agent.plan is not None else _held(_own_output(ctrl, agent), Hp)
         values = [_output_trajectory(m, Hp) for _, (_, m) in entries]
         others = np.stack(values) if values else np.zeros((0, Hp, own.shape[-1]))
     else:
-        own = ctrl.output(agent.x)
+        own = _own_output(ctrl, agent)
         outputs = [m.state if m.output is None else m.output for _, (_, m) in entries]  # the numbers of output_array
         others = np.array(outputs, dtype=float) if entries else np.zeros((0, own.shape[-1]))
         if target is not None and target.ndim == 2:
