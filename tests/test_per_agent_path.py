@@ -343,21 +343,33 @@ def test_team_plant_steps_a_shared_plant_by_rows_and_others_one_by_one():
 
     calls = []
 
-    class Counted(LinearPlant):
+    class Rows(LinearPlant):  # counts the calls of either form
         def step(self, t, dt, x, u):
-            calls.append(1)
+            calls.append("step")
             return super().step(t, dt, x, u)
+
+        def step_rows(self, t, dt, xs, us):
+            calls.append("rows")
+            return super().step_rows(t, dt, xs, us)
+
+    class OwnStep(LinearPlant):  # overrides step alone: its step_rows would skip it
+        def step(self, t, dt, x, u):
+            calls.append("own")
+            return super().step(t, dt, x, u) + 1.0
 
     model = models.double_integrator(0.1, dim=2)
     rng = np.random.default_rng(3)
     xs, us = list(rng.normal(size=(5, 4))), list(rng.normal(size=(5, 2)))
-    shared = Counted(model)
-    out = AgentPlants([shared] * 5).step(0.0, 0.1, xs, us)
-    assert not calls  # one call of the rows
-    own = AgentPlants([Counted(model) for _ in range(5)]).step(0.0, 0.1, xs, us)
-    assert len(calls) == 5  # five plants: one call each
     expected = [model.A @ x + model.B @ u for x, u in zip(xs, us)]
-    assert all(a.tobytes() == b.tobytes() == c.tobytes() for a, b, c in zip(out, own, expected))
+    out = AgentPlants([Rows(model)] * 5).step(0.0, 0.1, xs, us)
+    assert calls == ["rows"]  # one shared plant: one call of its rows
+    calls.clear()
+    each = AgentPlants([Rows(model) for _ in range(5)]).step(0.0, 0.1, xs, us)
+    assert calls == ["step"] * 5  # five plants: one call each
+    assert all(a.tobytes() == b.tobytes() == c.tobytes() for a, b, c in zip(out, each, expected))
+    calls.clear()
+    own = AgentPlants([OwnStep(model)] * 5).step(0.0, 0.1, xs, us)
+    assert calls == ["own"] * 5 and all(np.array_equal(a, b + 1.0) for a, b in zip(own, expected))
 
 
 def test_checked_plant_states_are_the_plants_own_arrays_or_a_named_error():

@@ -111,7 +111,7 @@ class AgentPlants:
             groups.setdefault(id(p), []).append(i)
         self._groups = [(self.plants[idx[0]], np.array(idx)) for idx in groups.values()]
         shared = self._groups[0][0] if len(self._groups) == 1 else None
-        self._rows = getattr(shared, "step_rows", None)
+        self._rows = _rows_of(shared) if shared is not None else None
 
     def step(self, t: float, dt: float, x: Sequence[np.ndarray], u: Sequence[np.ndarray]) -> list[np.ndarray]:
         """Advance every agent (see :meth:`Plant.step`).
@@ -139,6 +139,19 @@ class AgentPlants:
         """Describe the distinct plants and which agents use them."""
         return {"type": "AgentPlants", "vectorize": self.vectorize,
                 "plants": [{"agents": idx.tolist(), **plant.describe()} for plant, idx in self._groups]}  # fmt: skip
+
+
+def _rows_of(plant: object) -> Any:
+    """Return ``plant.step_rows`` when it steps rows as ``plant.step`` steps one agent, else ``None``.
+
+    That is, when the class that defines ``step_rows`` also defines the ``step`` the plant uses: a subclass that
+    overrides ``step`` alone (a plant of its own built on a linear one) is called agent by agent.
+    """
+    mro = type(plant).__mro__
+    owner = next((c for c in mro if "step_rows" in c.__dict__), None)
+    if owner is None or not callable(getattr(plant, "step_rows", None)):
+        return None
+    return plant.step_rows if owner is next(c for c in mro if "step" in c.__dict__) else None  # type: ignore[attr-defined]
 
 
 def check_states(name: str, states: Sequence[np.ndarray], sizes: Sequence[int]) -> list[np.ndarray]:
