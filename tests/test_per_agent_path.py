@@ -416,3 +416,16 @@ def test_reference_from_an_agents_kept_output_is_the_reference_of_its_data(data,
         kept, computed = mpc.reference(agent, inbox), mpc.reference(bare, inbox)
         assert kept.tobytes() == computed.tobytes()
         agent.x = np.array(data.draw(values))  # a new state: its output is computed anew
+
+
+def test_reference_of_an_agent_for_another_controller_uses_that_controllers_output():
+    """A controller building the reference of an agent that is not its own reads its own output map, not the
+    output the agent kept from its controller."""
+    C2 = np.array([[2.0, 0.0, 0.0, 0.0], [0.0, 3.0, 0.0, 0.0]])  # other multiples of the positions
+    own = dmpc.CondensedMPC(models.double_integrator(0.1, dim=2), Hp=3, Hu=2)
+    other = dmpc.CondensedMPC(models.LinearModel(own.model.A, own.model.B, 0.1, C2), Hp=3, Hu=2)
+    agent = dmpc.Agent(0, own, x0=[1.0, 2.0, 3.0, 4.0])
+    assert np.array_equal(agent.y, [1.0, 2.0])  # kept by its own controller
+    inbox = Inbox(0, 0.0, {1: (1.0, StateMessage.from_arrays(1, 0, np.zeros(4), output=np.zeros(2)))})
+    bare = AgentData(0, agent.x, agent.u_prev)
+    assert other.reference(agent, inbox).tobytes() == other.reference(bare, inbox).tobytes()

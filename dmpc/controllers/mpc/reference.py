@@ -115,11 +115,14 @@ def _held(value: np.ndarray, Hp: int) -> np.ndarray:
 def _own_output(ctrl: Controller, agent: AgentData) -> np.ndarray:
     """Return the agent's shared output (p,) of its current state (not to be written).
 
-    The one an agent keeps (its ``y``, computed once per state by ``ctrl.output``), or ``ctrl.output(agent.x)``
-    for data that keep none.
+    The one an agent of ``ctrl`` keeps (its ``y``, computed once per state by its controller's ``output``), or
+    ``ctrl.output(agent.x)`` for data that keep none (or that another controller's output kept).
     """
-    y = getattr(agent, "y", None)
-    return ctrl.output(agent.x) if y is None else y
+    if getattr(agent, "controller", None) is ctrl:
+        y = getattr(agent, "y", None)
+        if y is not None:
+            return y
+    return ctrl.output(agent.x)
 
 
 def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.ndarray:
