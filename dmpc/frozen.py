@@ -6,6 +6,10 @@ every step, that is a measurable share of the step.  :func:`maker` returns a con
 slots directly (the slots' own descriptors, called from one generated straight-line function, as
 :mod:`dataclasses` generates ``__init__``), with every field given positionally: the same object, for
 records without ``__post_init__``.
+
+A class may put a data descriptor of its own in front of a slot (a field formed on first read, say); such a
+descriptor names the slot it stands for as its ``raw_slot`` attribute, and :func:`maker` sets that slot itself
+(the value given is stored as it is, as the descriptor's ``__set__`` would store it).
 """
 
 from __future__ import annotations
@@ -42,7 +46,8 @@ def maker(cls: type[R]) -> Callable[..., R]:
         raise TypeError(f"maker() needs a frozen, slotted dataclass without __post_init__, got {cls.__name__}")
     names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
     scope: dict[str, Any] = {"_new_": object.__new__, "_cls_": cls}
-    scope.update({f"_put{i}_": getattr(cls, name).__set__ for i, name in enumerate(names)})
+    descriptors = [getattr(cls, name) for name in names]
+    scope.update({f"_put{i}_": getattr(d, "raw_slot", d).__set__ for i, d in enumerate(descriptors)})
     # One straight-line function per record type, its arguments the fields (as dataclasses writes __init__):
     # no loop and no packing; a missing or extra value is Python's own TypeError naming the fields.
     body = "".join(f"    _put{i}_(_obj_, {name})\n" for i, name in enumerate(names))

@@ -17,7 +17,7 @@ import base64
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -27,7 +27,10 @@ from .validation import MAX_MAGNITUDE, in_range
 #: Agent id used by the leader (agents are 0..N-1).
 LEADER = -1
 
-__all__ = ["ENVELOPE_VERSION", "LEADER", "Envelope", "EnvelopeError", "StateMessage", "numbers_in_range"]
+__all__ = [
+    "ENVELOPE_VERSION", "LEADER", "Envelope", "EnvelopeError", "StateMessage", "numbers_in_range", "plan_arrays",
+    "predicted_states",
+]  # fmt: skip
 
 #: Version of the :class:`Envelope` format written by this code (receivers refuse any other).
 #: Version 2 added the run identity (:attr:`Envelope.run`).
@@ -109,17 +112,24 @@ class StateMessage:
 
         ``state`` (n,), ``plan`` (Hp, n), ``output`` (p,), ``output_plan`` (Hp, p).
         """
-        values = (
-            int(agent), int(step), _vector(state), None if plan is None else _matrix(plan), float(time),
-            None if output is None else _vector(output), None if output_plan is None else _matrix(output_plan),
-            str(kind), {str(k): _vector(v) for k, v in extras.items()} if extras else {},
-        )  # fmt: skip
         if cls is not StateMessage:
-            return cls(*values)
-        # The sender's predictions, copied (the tuples hold their exact values): receivers need not rebuild them
-        # (a vector's array is made from its tuple on first use: as cheap as the copy, and often not asked for).
-        arrays = None if plan is None and output_plan is None else (None, _copy(plan, 2), None, _copy(output_plan, 2))
-        return _make_message(*values, arrays, None)
+            return cls(int(agent), int(step), _vector(state), None if plan is None else _matrix(plan), float(time),
+                       None if output is None else _vector(output),
+                       None if output_plan is None else _matrix(output_plan), str(kind),
+                       {str(k): _vector(v) for k, v in extras.items()} if extras else {})  # fmt: skip
+        # The sender's predictions, copied: receivers in process read these arrays, and the tuples of ``plan`` and
+        # ``output_plan`` are formed from them when first read (by then the sender may have changed its arrays).
+        # A prediction that is not a float64 array of two dimensions is converted now (a vector's array is made
+        # from its tuple on first use: as cheap as the copy, and often not asked for).
+        plan_arr, out_arr = _copy(plan, 2), _copy(output_plan, 2)
+        arrays = None if plan is None and output_plan is None else (None, plan_arr, None, out_arr)
+        return _make_message(
+            int(agent), int(step), _vector(state),
+            None if plan is None else _ON_READ if plan_arr is not None else _matrix(plan), float(time),
+            None if output is None else _vector(output),
+            None if output_plan is None else _ON_READ if out_arr is not None else _matrix(output_plan),
+            str(kind), {str(k): _vector(v) for k, v in extras.items()} if extras else {}, arrays, None,
+        )  # fmt: skip
 
     @property
     def state_array(self) -> np.ndarray:
@@ -129,7 +139,7 @@ class StateMessage:
     @property
     def plan_array(self) -> np.ndarray | None:
         """``plan`` as an array of shape (Hp, n) (a new array), or ``None``."""
-        return None if self.plan is None else _cached(self, 1).copy()
+        return None if _RAW_PLAN.__get__(self) is None else _cached(self, 1).copy()
 
     @property
     def output_array(self) -> np.ndarray:
@@ -139,9 +149,9 @@ class StateMessage:
     @property
     def output_plan_array(self) -> np.ndarray | None:
         """Predicted outputs (Hp, p) (a new array), or ``None`` without a plan."""
-        if self.output_plan is not None:
+        if _RAW_OUTPUT_PLAN.__get__(self) is not None:
             return _cached(self, 3).copy()
-        if self.output is None and self.plan is not None:
+        if self.output is None and _RAW_PLAN.__get__(self) is not None:
             return _cached(self, 1).copy()
         return None
 
@@ -153,12 +163,13 @@ class StateMessage:
     def to_dict(self) -> dict[str, Any]:
         """Return a JSON-able dict."""
 
-        def rows(p: Any) -> Any:
-            return None if p is None else [list(r) for r in p]
+        def rows(raw: _RawSlot, index: int) -> Any:
+            p = raw.__get__(self)  # a prediction formed on read is read from its array: the same lists
+            return None if p is None else self._arrays[index].tolist() if p is _ON_READ else [list(r) for r in p]
 
-        return {"agent": self.agent, "step": self.step, "state": list(self.state), "plan": rows(self.plan),
+        return {"agent": self.agent, "step": self.step, "state": list(self.state), "plan": rows(_RAW_PLAN, 1),
                 "time": self.time, "output": None if self.output is None else list(self.output),
-                "output_plan": rows(self.output_plan), "kind": self.kind,
+                "output_plan": rows(_RAW_OUTPUT_PLAN, 3), "kind": self.kind,
                 "extras": {k: list(v) for k, v in self.extras.items()}}  # fmt: skip
 
     @classmethod
@@ -184,6 +195,59 @@ class StateMessage:
         """Inverse of :meth:`to_bytes`."""
         return cls.from_dict(json.loads(payload.decode()))
 
+
+class _OnRead:
+    """The value of a prediction field whose tuples are not formed yet (they are formed from its array when read)."""
+
+    __slots__ = ()
+
+    def __repr__(self) -> str:
+        return "<formed on read>"
+
+
+_ON_READ = _OnRead()
+
+
+class _RawSlot(Protocol):
+    def __get__(self, obj: Any, owner: Any = None) -> Any: ...
+
+    def __set__(self, obj: Any, value: Any) -> None: ...
+
+
+class _FormedOnRead:
+    """The field ``plan`` or ``output_plan`` of :class:`StateMessage`: its slot, its tuples formed on first read.
+
+    A message made by :meth:`StateMessage.from_arrays` keeps its predictions as arrays (``_arrays``, what the
+    receivers in process read) and holds :data:`_ON_READ` in the field's slot; the first read of the field
+    forms the tuples from the array (``tolist``: Python floats, exactly the values the eager conversion gives)
+    and stores them in the slot.  Every reader (attribute access, ``==``, ``repr``, ``dataclasses.replace``,
+    ``asdict``, pickling) sees the tuples; the value is never anything else.
+    """
+
+    def __init__(self, raw_slot: _RawSlot, index: int, doc: str) -> None:
+        self.raw_slot, self.index, self.__doc__ = raw_slot, index, doc
+
+    def __get__(self, msg: Any, owner: Any = None) -> Any:
+        if msg is None:
+            return self
+        value = self.raw_slot.__get__(msg, owner)
+        if value is _ON_READ:
+            value = tuple(map(tuple, msg._arrays[self.index].tolist()))  # tolist: Python floats, exactly
+            self.raw_slot.__set__(msg, value)
+        return value
+
+    def __set__(self, msg: Any, value: Any) -> None:
+        self.raw_slot.__set__(msg, value)
+
+    def __delete__(self, msg: Any) -> None:
+        raise AttributeError("cannot delete a field of a StateMessage")
+
+
+#: The slots of the predictions, read as they are (``_ON_READ`` before the tuples are formed).
+_RAW_PLAN: _RawSlot = StateMessage.__dict__["plan"]
+_RAW_OUTPUT_PLAN: _RawSlot = StateMessage.__dict__["output_plan"]
+StateMessage.plan = _FormedOnRead(_RAW_PLAN, 1, "Predicted states (Hp, n) as tuples, or ``None``.")  # type: ignore[assignment, misc]
+StateMessage.output_plan = _FormedOnRead(_RAW_OUTPUT_PLAN, 3, "Predicted outputs (Hp, p) as tuples, or ``None``.")  # type: ignore[assignment, misc]
 
 _make_message = maker(StateMessage)
 
@@ -225,11 +289,22 @@ def plan_arrays(msg: StateMessage) -> list[np.ndarray]:
         If a plan is ragged (rows of different lengths).
     """
     out = []
-    if msg.plan is not None:
+    if _RAW_PLAN.__get__(msg) is not None:
         out.append(_cached(msg, 1))
-    if msg.output_plan is not None:
+    if _RAW_OUTPUT_PLAN.__get__(msg) is not None:
         out.append(_cached(msg, 3))
     return out
+
+
+def predicted_states(msg: StateMessage) -> np.ndarray | None:
+    """Return the message's predicted states (Hp, n) as its read-only array (not to be written), or ``None``.
+
+    Raises
+    ------
+    ValueError
+        If the plan is ragged (rows of different lengths).
+    """
+    return None if _RAW_PLAN.__get__(msg) is None else _cached(msg, 1)
 
 
 def numbers_in_range(msg: StateMessage) -> bool:
@@ -252,7 +327,7 @@ def _numbers_in_range(msg: StateMessage) -> bool:
         # within MAX_MAGNITUDE is finite, and is NaN exactly when an entry is
         if row and not (-MAX_MAGNITUDE <= min(row) and max(row) <= MAX_MAGNITUDE and (total := sum(row)) == total):
             return False
-    if msg.plan is None and msg.output_plan is None:
+    if _RAW_PLAN.__get__(msg) is None and _RAW_OUTPUT_PLAN.__get__(msg) is None:
         return True
     try:
         plans = plan_arrays(msg)

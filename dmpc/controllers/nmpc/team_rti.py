@@ -64,7 +64,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ...errors import DimensionError, ParameterError, ParameterTypeError
-from ...messages import plan_arrays
+from ...messages import predicted_states
 from ...plants.kinematics import rk4_step, rollouts
 from ...validation import as_array
 from ..contract import Decision, StepInfo, settle
@@ -876,8 +876,7 @@ class TeamRTI:
         C = np.zeros((M, Hp, 2))
         has = np.zeros(M, dtype=bool)
         # the messages' own arrays of their plans (made once per message, shared by its receivers)
-        plans = [plan_arrays(m)[0] if m.plan is not None and not ld and m.kind in POSE_KINDS else None
-                 for m, ld in zip(msgs, leaders)]  # fmt: skip
+        plans = [predicted_states(m) if not ld and m.kind in POSE_KINDS else None for m, ld in zip(msgs, leaders)]
         fast = [j for j, a in enumerate(plans) if a is not None and a.shape == (Hp, 3)]
         if fast:
             poses = np.array([plans[j] for j in fast])  # (F, Hp, 3)
