@@ -123,13 +123,19 @@ class StateMessage:
         # from its tuple on first use: as cheap as the copy, and often not asked for).
         plan_arr, out_arr = _copy(plan, 2), _copy(output_plan, 2)
         arrays = None if plan is None and output_plan is None else (None, plan_arr, None, out_arr)
-        return _make_message(
+        msg = _make_message(
             int(agent), int(step), _vector(state),
             None if plan is None else _ON_READ if plan_arr is not None else _matrix(plan), float(time),
             None if output is None else _vector(output),
             None if output_plan is None else _ON_READ if out_arr is not None else _matrix(output_plan),
             str(kind), {str(k): _vector(v) for k, v in extras.items()} if extras else {}, arrays, None,
         )  # fmt: skip
+        every = (plan is None) is (plan_arr is None) and (output_plan is None) is (out_arr is None)  # arrays for all
+        if arrays is not None and every:
+            if len(_unchecked) >= _UNCHECKED_MAX:  # never asked about (a sender off the loop): start again
+                _unchecked.clear()
+            _unchecked.append(msg)  # its range decided with the others' (numbers_in_range)
+        return msg
 
     @property
     def state_array(self) -> np.ndarray:
@@ -312,21 +318,34 @@ def numbers_in_range(msg: StateMessage) -> bool:
 
     Decided once per message (its receivers share the answer).  The vectors are read one number at a
     time; the predictions as the message's arrays: a sum of squares at most :data:`_SURE_SQUARE` has every
-    entry in range, anything else (NaN included) is decided by :func:`~dmpc.validation.in_range`.
+    entry in range, anything else (NaN included) is decided by :func:`~dmpc.validation.in_range`.  The
+    messages :meth:`StateMessage.from_arrays` made since the last call are decided together (the sum of the
+    squares of all their predictions at once, each one's vectors read alone); when that sum is not small
+    enough (a NaN, an infinity, large numbers anywhere among them), each message is decided alone.
     """
     ok = msg._in_range
     if ok is None:
-        ok = _numbers_in_range(msg)
-        object.__setattr__(msg, "_in_range", ok)
+        if _unchecked:
+            _decide_together()
+            ok = msg._in_range
+        if ok is None:
+            ok = _numbers_in_range(msg)
+            _set_in_range(msg, ok)
     return ok
 
 
-def _numbers_in_range(msg: StateMessage) -> bool:
+def _vectors_in_range(msg: StateMessage) -> bool:
     for row in (msg.state, msg.output or (), *msg.extras.values()):
         # min and max bound every entry but skip a NaN they meet late; the sum of entries that are all
         # within MAX_MAGNITUDE is finite, and is NaN exactly when an entry is
         if row and not (-MAX_MAGNITUDE <= min(row) and max(row) <= MAX_MAGNITUDE and (total := sum(row)) == total):
             return False
+    return True
+
+
+def _numbers_in_range(msg: StateMessage) -> bool:
+    if not _vectors_in_range(msg):
+        return False
     if _RAW_PLAN.__get__(msg) is None and _RAW_OUTPUT_PLAN.__get__(msg) is None:
         return True
     try:
@@ -340,6 +359,30 @@ def _numbers_in_range(msg: StateMessage) -> bool:
             if not flat.dot(flat) <= _SURE_SQUARE and not in_range(arr):
                 return False
     return True
+
+
+#: The messages ``from_arrays`` made (with predictions, every one an array of the message's own) whose range is not
+#: decided yet: the next :func:`numbers_in_range` call decides them together.  Only a saving: a message left out (the
+#: list is cleared when it grows long, or replaced by another thread) is decided alone when asked.
+_unchecked: list[StateMessage] = []
+_UNCHECKED_MAX = 4096
+_set_in_range = StateMessage.__dict__["_in_range"].__set__
+
+
+def _decide_together() -> None:
+    """Decide the range of the messages of :data:`_unchecked` with one sum of squares over all their arrays."""
+    global _unchecked
+    batch, _unchecked = _unchecked, []
+    batch = [m for m in batch if m._in_range is None]
+    if not batch:
+        return
+    # every array of every message (its predictions, and its vectors where they were asked for: its numbers too)
+    flat = np.concatenate([a for m in batch for a in m._arrays if a is not None], axis=None)  # type: ignore[union-attr]
+    with np.errstate(over="ignore", invalid="ignore"):
+        sure = flat.dot(flat) <= _SURE_SQUARE  # every entry of every message within MAX_MAGNITUDE (NaN: False)
+    if sure:
+        for m in batch:
+            _set_in_range(m, _vectors_in_range(m))
 
 
 #: A sum of squares at most this has every entry within MAX_MAGNITUDE (with room for the rounding of the squares).

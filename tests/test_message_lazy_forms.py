@@ -102,8 +102,8 @@ def test_equal_messages_are_equal_before_and_after_the_tuples_are_formed():
         {k: v for k, v in dataclasses.asdict(eager).items() if not k.startswith("_")}  # fmt: skip
     d, _ = _pair(plan + 1.0, out)
     assert d != eager and d != a
-    assert [f.name for f in dataclasses.fields(StateMessage)] == [
-        "agent", "step", "state", "plan", "time", "output", "output_plan", "kind", "extras", "_arrays", "_in_range"]
+    names = ["agent", "step", "state", "plan", "time", "output", "output_plan", "kind", "extras", "_arrays", "_in_range"]  # fmt: skip
+    assert [f.name for f in dataclasses.fields(StateMessage)] == names
     with pytest.raises(TypeError, match="unhashable"):  # a dict field (extras): unhashable, as before
         hash(a)
     with pytest.raises(dataclasses.FrozenInstanceError):
