@@ -17,6 +17,7 @@ import base64
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from itertools import chain
 from typing import Any, Protocol
 
 import numpy as np
@@ -370,19 +371,39 @@ _set_in_range = StateMessage.__dict__["_in_range"].__set__
 
 
 def _decide_together() -> None:
-    """Decide the range of the messages of :data:`_unchecked` with one sum of squares over all their arrays."""
+    """Decide the range of the messages of :data:`_unchecked` together.
+
+    Their predictions: one sum of squares over all of them (the arrays of each shape stacked, the usual team
+    sends one shape of plans); their vectors: the least and greatest number and the sum over all of them (as
+    :func:`_vectors_in_range` reads one vector).  When the predictions are not surely in range, each message
+    is decided alone (:func:`_numbers_in_range`, when asked); when only the vectors are not, each message's
+    vectors are read alone.
+    """
     global _unchecked
     batch, _unchecked = _unchecked, []
     batch = [m for m in batch if m._in_range is None]
     if not batch:
         return
     # every array of every message (its predictions, and its vectors where they were asked for: its numbers too)
-    flat = np.concatenate([a for m in batch for a in m._arrays if a is not None], axis=None)  # type: ignore[union-attr]
+    by_shape: dict[tuple[int, ...], list[np.ndarray]] = {}
+    for m in batch:
+        for arr in m._arrays:  # type: ignore[union-attr]
+            if arr is not None:
+                by_shape.setdefault(arr.shape, []).append(arr)
     with np.errstate(over="ignore", invalid="ignore"):
-        sure = flat.dot(flat) <= _SURE_SQUARE  # every entry of every message within MAX_MAGNITUDE (NaN: False)
-    if sure:
-        for m in batch:
-            _set_in_range(m, _vectors_in_range(m))
+        total = 0.0
+        for arrays in by_shape.values():
+            flat = np.array(arrays).reshape(-1)
+            total += flat.dot(flat)
+    if not total <= _SURE_SQUARE:  # a NaN, an infinity or large numbers somewhere: each message alone
+        return
+    rows = [m.state for m in batch]
+    rows += [m.output for m in batch if m.output]
+    rows += [v for m in batch if m.extras for v in m.extras.values()]
+    vals = list(chain.from_iterable(rows))
+    together = not vals or (-MAX_MAGNITUDE <= min(vals) and max(vals) <= MAX_MAGNITUDE and (t := sum(vals)) == t)
+    for m in batch:
+        _set_in_range(m, True if together else _vectors_in_range(m))
 
 
 #: A sum of squares at most this has every entry within MAX_MAGNITUDE (with room for the rounding of the squares).

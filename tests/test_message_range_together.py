@@ -86,3 +86,14 @@ def test_messages_whose_plans_were_converted_at_once_are_decided_alone(plan):
     msg = StateMessage.from_arrays(0, 0, np.zeros(3), plan)
     assert all(m is not msg for m in messages._unchecked)
     assert numbers_in_range(msg) is _by_numbers(msg)
+
+
+def test_messages_of_different_shapes_are_decided_together_rightly():
+    rng = np.random.default_rng(4)
+    numbers_in_range(StateMessage(0, 0, (0.0,)))
+    msgs = [_make(rng, hp, None, "") for hp in (3, 5, 3, 8)]
+    msgs.append(StateMessage.from_arrays(1, 1, np.zeros(2), rng.normal(size=(4, 2))))  # another state size, no output
+    msgs.append(_make(rng, 5, math.inf, "plan"))
+    assert numbers_in_range(msgs[2])
+    assert [numbers_in_range(m) for m in msgs] == [True] * 5 + [False]
+    assert [numbers_in_range(m) for m in msgs] == [_by_numbers(m) for m in msgs]
