@@ -83,6 +83,26 @@ __all__ = ["TeamRTI", "TeamRTIStep", "kernel_solver"]
 _SOLVED = "solved"
 
 
+#: Mapped functions kept per team step (the team's size, and the powers of two below it: see _map_size).
+_MAPS_KEPT = 12
+
+
+def _map_size(n: int, cached: dict[int, Any]) -> int:
+    """Return the size of the map that evaluates ``n`` members (``cached``: the maps made, by size).
+
+    ``n`` itself when made (or when no larger map is: a team's first call); else the smallest map made that
+    is at most twice ``n``, or the next power of two from ``n`` (a sweep of the few members still
+    iterating pads at most to twice its size, with a few maps made once).
+    """
+    if n in cached:
+        return n
+    larger = [k for k in cached if k > n]
+    if not larger:
+        return n
+    near = min(larger)
+    return near if near <= 2 * n else 1 << (n - 1).bit_length()
+
+
 class _TeamProblem:
     """The team's members as :func:`~dmpc.controllers.nmpc.sqp.iterate` sees them (batch index -> member)."""
 
@@ -294,15 +314,16 @@ class TeamRTI:
     def _mapped(self, n: int) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Return the linearisation mapped over at least ``n`` agents with its bound arrays (cached per size).
 
-        A size seen before is reused exactly; a smaller one (the agents still iterating a cold start) reuses
-        the smallest cached map that is large enough (the caller pads the extra rows), so a cold start
-        builds no new map per sweep.
+        A size seen before is reused exactly; a smaller one (the members still iterating after the team's
+        sweep, or a cold start) reuses a cached map at most twice as large (the caller pads the extra rows), or
+        gets one of the next power of two (:func:`_map_size`): a sweep of a few members evaluates a few rows,
+        not the team's, and the maps stay few.
         """
         got = self._maps.get(n)
         if got is None:
-            larger = [k for k in self._maps if k > n]
-            if larger:
-                return self._maps[min(larger)]
+            n = _map_size(n, self._maps)
+            got = self._maps.get(n)
+        if got is None:
             Hp, nU = self.Hp, self.nU
             fun = self.agent_function.map(n, self.parallel)
             # numpy (a, b) in C order is the column-major (b, a) layout of CasADi.
@@ -317,7 +338,7 @@ class TeamRTI:
             buf.set_res(1, memoryview(Gt.reshape(-1)))
             # scratch of the QP building: X = G' diag(sqrt(2 w)) and the Hessians (reused: no fresh pages per call)
             got = ((buf, ev, lin), inp, dx0, Gt, np.empty((n, nU, 3 * Hp)), np.empty((n, nU, nU)))
-            if len(self._maps) >= 8:  # many different team sizes: keep the cache small
+            if len(self._maps) >= _MAPS_KEPT:  # many different team sizes: keep the cache small
                 self._maps.clear()
             self._maps[n] = got
         return got
@@ -636,9 +657,9 @@ class TeamRTI:
         """Return the true-cost function mapped over at least ``n`` members with its bound arrays (cached per size)."""
         got = self._evals.get(n)
         if got is None:
-            larger = [k for k in self._evals if k > n]
-            if larger:
-                return self._evals[min(larger)][:5]
+            n = _map_size(n, self._evals)  # as the linearisation's maps (_mapped)
+            got = self._evals.get(n)
+        if got is None:
             fun = self.rti.true_cost.map(n, self.parallel)
             Ub = np.zeros((n, self.Hp, 2))
             Pb = np.zeros((n, self.ctrl._np))
@@ -652,7 +673,7 @@ class TeamRTI:
             for i, arr in enumerate((Xb, Jb, Sb)):
                 buf.set_res(i, memoryview(arr.reshape(-1)))
             got = (ev, Ub, Pb, Xb, Jb, W, Sb, buf)  # W, Sb, buf: kept alive with the buffers bound to them
-            if len(self._evals) >= 8:
+            if len(self._evals) >= _MAPS_KEPT:
                 self._evals.clear()
             self._evals[n] = got
         return got[:5]
