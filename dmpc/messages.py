@@ -264,10 +264,10 @@ _FIELDS = ("state", "plan", "output", "output_plan")
 
 def _copy(values: object, ndim: int) -> np.ndarray | None:
     """Return a read-only copy of a float64 array of ``ndim`` dimensions (``None`` for anything else)."""
-    if type(values) is not np.ndarray or values.dtype != np.float64 or values.ndim != ndim:
+    if type(values) is not np.ndarray or values.dtype is not _FLOAT64 or values.ndim != ndim:
         return None  # made from the tuple on first use
     out = values.copy()
-    out.flags.writeable = False
+    out.setflags(write=False)
     return out
 
 
