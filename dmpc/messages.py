@@ -326,7 +326,7 @@ def numbers_in_range(msg: StateMessage) -> bool:
     """
     ok = msg._in_range
     if ok is None:
-        if _unchecked:
+        if _unchecked and (len(_unchecked) > 1 or _unchecked[0] is not msg):  # others to decide with it
             _decide_together()
             ok = msg._in_range
         if ok is None:
@@ -373,9 +373,10 @@ _set_in_range = StateMessage.__dict__["_in_range"].__set__
 def _decide_together() -> None:
     """Decide the range of the messages of :data:`_unchecked` together.
 
-    Their predictions: one sum of squares over all of them (the arrays of each shape stacked, the usual team
-    sends one shape of plans); their vectors: the least and greatest number and the sum over all of them (as
-    :func:`_vectors_in_range` reads one vector).  When the predictions are not surely in range, each message
+    Their predictions: one sum of squares over all of them (the predicted states stacked, then the predicted
+    outputs: the usual team sends one shape of each; several shapes are stacked shape by shape); their
+    vectors: the least and greatest number and the sum over all of them (as :func:`_vectors_in_range` reads
+    one vector).  When the predictions are not surely in range, each message
     is decided alone (:func:`_numbers_in_range`, when asked); when only the vectors are not, each message's
     vectors are read alone.
     """
@@ -384,16 +385,20 @@ def _decide_together() -> None:
     batch = [m for m in batch if m._in_range is None]
     if not batch:
         return
-    # every array of every message (its predictions, and its vectors where they were asked for: its numbers too)
-    by_shape: dict[tuple[int, ...], list[np.ndarray]] = {}
-    for m in batch:
-        for arr in m._arrays:  # type: ignore[union-attr]
-            if arr is not None:
-                by_shape.setdefault(arr.shape, []).append(arr)
+    total = 0.0
     with np.errstate(over="ignore", invalid="ignore"):
-        total = 0.0
-        for arrays in by_shape.values():
-            flat = np.array(arrays).reshape(-1)
+        for index in (1, 3):  # the predicted states, then the predicted outputs (the vectors are read below)
+            arrays = [a for m in batch if (a := m._arrays[index]) is not None]  # type: ignore[index]
+            if not arrays:
+                continue
+            try:
+                stacked = np.array(arrays)  # one shape for all (the usual team): one array
+            except ValueError:  # several shapes: the arrays of each shape stacked
+                by_shape: dict[tuple[int, ...], list[np.ndarray]] = {}
+                for a in arrays:
+                    by_shape.setdefault(a.shape, []).append(a)
+                stacked = np.concatenate([np.array(group).reshape(-1) for group in by_shape.values()])
+            flat = stacked.reshape(-1)
             total += flat.dot(flat)
     if not total <= _SURE_SQUARE:  # a NaN, an infinity or large numbers somewhere: each message alone
         return
