@@ -103,6 +103,22 @@ def _map_size(n: int, cached: dict[int, Any]) -> int:
     return near if near <= 2 * n else 1 << (n - 1).bit_length()
 
 
+def _add_diagonals(H: np.ndarray, diagonals: list[tuple[int, np.ndarray]] | None, dense: np.ndarray) -> None:
+    """``H += dense`` for a C-contiguous stack ``H`` (k, n, n), adding only ``dense``'s nonzero ``diagonals``.
+
+    ``diagonals`` holds ``(offset, values)`` of every diagonal of ``dense`` with a nonzero entry (``None``: add
+    ``dense`` whole); an entry off them would gain exactly ``0.0`` (the same number, a zero's sign aside).
+    """
+    if diagonals is None or not H.flags.c_contiguous:
+        H += dense
+        return
+    n = H.shape[-1]
+    flat = H.reshape(H.shape[0], n * n)  # a view (H is contiguous)
+    for offset, values in diagonals:
+        start = offset if offset >= 0 else -offset * n
+        flat[:, start : start + values.size * (n + 1) : n + 1] += values
+
+
 class _TeamProblem:
     """The team's members as :func:`~dmpc.controllers.nmpc.sqp.iterate` sees them (batch index -> member)."""
 
@@ -297,6 +313,11 @@ class TeamRTI:
         D = self.D
         # 2 W_u, symmetric to the last bit (so is the condensed Hessian 2 (G' W G + W_u) built from it).
         self._Wu2 = self.Wu + self.Wu.T
+        # Its nonzero diagonals (offset, values): W_u is banded (the input weights and the rate coupling of
+        # consecutive stages), so adding it to the team's Hessians touches those entries only (every other entry
+        # of 2 W_u is zero); a dense 2 W_u is added whole.
+        offsets = [o for o in range(1 - nU, nU) if np.diagonal(self._Wu2, o).any()]
+        self._Wu2_diagonals = [(o, np.diagonal(self._Wu2, o).copy()) for o in offsets] if len(offsets) <= 7 else None
         #: The constraint matrix shared by the team: input boxes (identity) then the rate rows, (m, nU).
         self.A = np.vstack([np.eye(nU), D[self.rate_rows]])
         self.m = self.A.shape[0]
@@ -575,7 +596,7 @@ class TeamRTI:
             X = np.multiply(GfT, np.sqrt(2.0 * w)[:, None, :], out=X_all[:ns])
             # one symmetric rank-k product per member (numpy's X X' is BLAS syrk): symmetric to the last bit
             H = np.matmul(X, X.transpose(0, 2, 1), out=H_all[:ns])
-            H += self._Wu2
+            _add_diagonals(H, self._Wu2_diagonals, self._Wu2)
             r = w * a - b[rows]
         else:
             # (G' W) per agent; W is block diagonal (Q per stage, Qf last): products with the 3 x 3 blocks.
