@@ -78,6 +78,14 @@ class StateMessage:
         Controller kind of the sender (``"linear-mpc"``, ``"unicycle-nmpc"``...; ``"leader"``).
     extras : mapping of str to tuple of float
         Controller-specific values (e.g. ``"estimate"``, a fixed-time observer's estimate of the leader).
+
+    Notes
+    -----
+    A message made by :meth:`from_arrays` keeps copies of its predictions as arrays (what receivers in
+    process read: :func:`plan_arrays`, :func:`predicted_states`) and forms the tuples of ``plan`` and
+    ``output_plan`` when they are first read: every reader (the attributes, ``==``, ``repr``,
+    :func:`dataclasses.replace`, pickling, :meth:`to_dict`) sees exactly the tuples an eager conversion
+    gives.
     """
 
     agent: int
