@@ -374,7 +374,7 @@ def _numbers_in_range(msg: StateMessage) -> bool:
 #: decided yet: the next :func:`numbers_in_range` call decides them together.  Only a saving: a message left out (the
 #: list is cleared when it grows long, or replaced by another thread) is decided alone when asked.
 _unchecked: list[StateMessage] = []
-_UNCHECKED_MAX = 4096
+_UNCHECKED_MAX = 2048  # a sender whose messages nobody checks here (a fleet process) keeps at most this many
 _set_in_range = StateMessage.__dict__["_in_range"].__set__
 
 
