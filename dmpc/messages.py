@@ -17,7 +17,8 @@ import base64
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from itertools import chain
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -27,7 +28,10 @@ from .validation import MAX_MAGNITUDE, in_range
 #: Agent id used by the leader (agents are 0..N-1).
 LEADER = -1
 
-__all__ = ["ENVELOPE_VERSION", "LEADER", "Envelope", "EnvelopeError", "StateMessage", "numbers_in_range"]
+__all__ = [
+    "ENVELOPE_VERSION", "LEADER", "Envelope", "EnvelopeError", "StateMessage", "numbers_in_range", "plan_arrays",
+    "predicted_states",
+]  # fmt: skip
 
 #: Version of the :class:`Envelope` format written by this code (receivers refuse any other).
 #: Version 2 added the run identity (:attr:`Envelope.run`).
@@ -74,6 +78,14 @@ class StateMessage:
         Controller kind of the sender (``"linear-mpc"``, ``"unicycle-nmpc"``...; ``"leader"``).
     extras : mapping of str to tuple of float
         Controller-specific values (e.g. ``"estimate"``, a fixed-time observer's estimate of the leader).
+
+    Notes
+    -----
+    A message made by :meth:`from_arrays` keeps copies of its predictions as arrays (what receivers in
+    process read: :func:`plan_arrays`, :func:`predicted_states`) and forms the tuples of ``plan`` and
+    ``output_plan`` when they are first read: every reader (the attributes, ``==``, ``repr``,
+    :func:`dataclasses.replace`, pickling, :meth:`to_dict`) sees exactly the tuples an eager conversion
+    gives.
     """
 
     agent: int
@@ -109,17 +121,30 @@ class StateMessage:
 
         ``state`` (n,), ``plan`` (Hp, n), ``output`` (p,), ``output_plan`` (Hp, p).
         """
-        values = (
-            int(agent), int(step), _vector(state), None if plan is None else _matrix(plan), float(time),
-            None if output is None else _vector(output), None if output_plan is None else _matrix(output_plan),
-            str(kind), {str(k): _vector(v) for k, v in extras.items()} if extras else {},
-        )  # fmt: skip
         if cls is not StateMessage:
-            return cls(*values)
-        # The sender's predictions, copied (the tuples hold their exact values): receivers need not rebuild them
-        # (a vector's array is made from its tuple on first use: as cheap as the copy, and often not asked for).
-        arrays = None if plan is None and output_plan is None else (None, _copy(plan, 2), None, _copy(output_plan, 2))
-        return _make_message(*values, arrays, None)
+            return cls(int(agent), int(step), _vector(state), None if plan is None else _matrix(plan), float(time),
+                       None if output is None else _vector(output),
+                       None if output_plan is None else _matrix(output_plan), str(kind),
+                       {str(k): _vector(v) for k, v in extras.items()} if extras else {})  # fmt: skip
+        # The sender's predictions, copied: receivers in process read these arrays, and the tuples of ``plan`` and
+        # ``output_plan`` are formed from them when first read (by then the sender may have changed its arrays).
+        # A prediction that is not a float64 array of two dimensions is converted now (a vector's array is made
+        # from its tuple on first use: as cheap as the copy, and often not asked for).
+        plan_arr, out_arr = _copy(plan, 2), _copy(output_plan, 2)
+        arrays = None if plan is None and output_plan is None else (None, plan_arr, None, out_arr)
+        msg = _make_message(
+            int(agent), int(step), _vector(state),
+            None if plan is None else _ON_READ if plan_arr is not None else _matrix(plan), float(time),
+            None if output is None else _vector(output),
+            None if output_plan is None else _ON_READ if out_arr is not None else _matrix(output_plan),
+            str(kind), {str(k): _vector(v) for k, v in extras.items()} if extras else {}, arrays, None,
+        )  # fmt: skip
+        every = (plan is None) is (plan_arr is None) and (output_plan is None) is (out_arr is None)  # arrays for all
+        if arrays is not None and every:
+            if len(_unchecked) >= _UNCHECKED_MAX:  # never asked about (a sender off the loop): start again
+                _unchecked.clear()
+            _unchecked.append(msg)  # its range decided with the others' (numbers_in_range)
+        return msg
 
     @property
     def state_array(self) -> np.ndarray:
@@ -129,7 +154,7 @@ class StateMessage:
     @property
     def plan_array(self) -> np.ndarray | None:
         """``plan`` as an array of shape (Hp, n) (a new array), or ``None``."""
-        return None if self.plan is None else _cached(self, 1).copy()
+        return None if _RAW_PLAN.__get__(self) is None else _cached(self, 1).copy()
 
     @property
     def output_array(self) -> np.ndarray:
@@ -139,9 +164,9 @@ class StateMessage:
     @property
     def output_plan_array(self) -> np.ndarray | None:
         """Predicted outputs (Hp, p) (a new array), or ``None`` without a plan."""
-        if self.output_plan is not None:
+        if _RAW_OUTPUT_PLAN.__get__(self) is not None:
             return _cached(self, 3).copy()
-        if self.output is None and self.plan is not None:
+        if self.output is None and _RAW_PLAN.__get__(self) is not None:
             return _cached(self, 1).copy()
         return None
 
@@ -153,12 +178,13 @@ class StateMessage:
     def to_dict(self) -> dict[str, Any]:
         """Return a JSON-able dict."""
 
-        def rows(p: Any) -> Any:
-            return None if p is None else [list(r) for r in p]
+        def rows(raw: _RawSlot, index: int) -> Any:
+            p = raw.__get__(self)  # a prediction formed on read is read from its array: the same lists
+            return None if p is None else self._arrays[index].tolist() if p is _ON_READ else [list(r) for r in p]
 
-        return {"agent": self.agent, "step": self.step, "state": list(self.state), "plan": rows(self.plan),
+        return {"agent": self.agent, "step": self.step, "state": list(self.state), "plan": rows(_RAW_PLAN, 1),
                 "time": self.time, "output": None if self.output is None else list(self.output),
-                "output_plan": rows(self.output_plan), "kind": self.kind,
+                "output_plan": rows(_RAW_OUTPUT_PLAN, 3), "kind": self.kind,
                 "extras": {k: list(v) for k, v in self.extras.items()}}  # fmt: skip
 
     @classmethod
@@ -185,6 +211,59 @@ class StateMessage:
         return cls.from_dict(json.loads(payload.decode()))
 
 
+class _OnRead:
+    """The value of a prediction field whose tuples are not formed yet (they are formed from its array when read)."""
+
+    __slots__ = ()
+
+    def __repr__(self) -> str:
+        return "<formed on read>"
+
+
+_ON_READ = _OnRead()
+
+
+class _RawSlot(Protocol):
+    def __get__(self, obj: Any, owner: Any = None) -> Any: ...
+
+    def __set__(self, obj: Any, value: Any) -> None: ...
+
+
+class _FormedOnRead:
+    """The field ``plan`` or ``output_plan`` of :class:`StateMessage`: its slot, its tuples formed on first read.
+
+    A message made by :meth:`StateMessage.from_arrays` keeps its predictions as arrays (``_arrays``, what the
+    receivers in process read) and holds :data:`_ON_READ` in the field's slot; the first read of the field
+    forms the tuples from the array (``tolist``: Python floats, exactly the values the eager conversion gives)
+    and stores them in the slot.  Every reader (attribute access, ``==``, ``repr``, ``dataclasses.replace``,
+    ``asdict``, pickling) sees the tuples; the value is never anything else.
+    """
+
+    def __init__(self, raw_slot: _RawSlot, index: int, doc: str) -> None:
+        self.raw_slot, self.index, self.__doc__ = raw_slot, index, doc
+
+    def __get__(self, msg: Any, owner: Any = None) -> Any:
+        if msg is None:
+            return self
+        value = self.raw_slot.__get__(msg, owner)
+        if value is _ON_READ:
+            value = tuple(map(tuple, msg._arrays[self.index].tolist()))  # tolist: Python floats, exactly
+            self.raw_slot.__set__(msg, value)
+        return value
+
+    def __set__(self, msg: Any, value: Any) -> None:
+        self.raw_slot.__set__(msg, value)
+
+    def __delete__(self, msg: Any) -> None:
+        raise AttributeError("cannot delete a field of a StateMessage")
+
+
+#: The slots of the predictions, read as they are (``_ON_READ`` before the tuples are formed).
+_RAW_PLAN: _RawSlot = StateMessage.__dict__["plan"]
+_RAW_OUTPUT_PLAN: _RawSlot = StateMessage.__dict__["output_plan"]
+StateMessage.plan = _FormedOnRead(_RAW_PLAN, 1, "Predicted states (Hp, n) as tuples, or ``None``.")  # type: ignore[assignment, misc]
+StateMessage.output_plan = _FormedOnRead(_RAW_OUTPUT_PLAN, 3, "Predicted outputs (Hp, p) as tuples, or ``None``.")  # type: ignore[assignment, misc]
+
 _make_message = maker(StateMessage)
 
 #: The fields ``StateMessage._arrays`` holds, by index.
@@ -193,10 +272,10 @@ _FIELDS = ("state", "plan", "output", "output_plan")
 
 def _copy(values: object, ndim: int) -> np.ndarray | None:
     """Return a read-only copy of a float64 array of ``ndim`` dimensions (``None`` for anything else)."""
-    if type(values) is not np.ndarray or values.dtype != np.float64 or values.ndim != ndim:
+    if type(values) is not np.ndarray or values.dtype is not _FLOAT64 or values.ndim != ndim:
         return None  # made from the tuple on first use
     out = values.copy()
-    out.flags.writeable = False
+    out.setflags(write=False)
     return out
 
 
@@ -225,11 +304,22 @@ def plan_arrays(msg: StateMessage) -> list[np.ndarray]:
         If a plan is ragged (rows of different lengths).
     """
     out = []
-    if msg.plan is not None:
+    if _RAW_PLAN.__get__(msg) is not None:
         out.append(_cached(msg, 1))
-    if msg.output_plan is not None:
+    if _RAW_OUTPUT_PLAN.__get__(msg) is not None:
         out.append(_cached(msg, 3))
     return out
+
+
+def predicted_states(msg: StateMessage) -> np.ndarray | None:
+    """Return the message's predicted states (Hp, n) as its read-only array (not to be written), or ``None``.
+
+    Raises
+    ------
+    ValueError
+        If the plan is ragged (rows of different lengths).
+    """
+    return None if _RAW_PLAN.__get__(msg) is None else _cached(msg, 1)
 
 
 def numbers_in_range(msg: StateMessage) -> bool:
@@ -237,22 +327,35 @@ def numbers_in_range(msg: StateMessage) -> bool:
 
     Decided once per message (its receivers share the answer).  The vectors are read one number at a
     time; the predictions as the message's arrays: a sum of squares at most :data:`_SURE_SQUARE` has every
-    entry in range, anything else (NaN included) is decided by :func:`~dmpc.validation.in_range`.
+    entry in range, anything else (NaN included) is decided by :func:`~dmpc.validation.in_range`.  The
+    messages :meth:`StateMessage.from_arrays` made since the last call are decided together (the sum of the
+    squares of all their predictions at once, each one's vectors read alone); when that sum is not small
+    enough (a NaN, an infinity, large numbers anywhere among them), each message is decided alone.
     """
     ok = msg._in_range
     if ok is None:
-        ok = _numbers_in_range(msg)
-        object.__setattr__(msg, "_in_range", ok)
+        if _unchecked and (len(_unchecked) > 1 or _unchecked[0] is not msg):  # others to decide with it
+            _decide_together()
+            ok = msg._in_range
+        if ok is None:
+            ok = _numbers_in_range(msg)
+            _set_in_range(msg, ok)
     return ok
 
 
-def _numbers_in_range(msg: StateMessage) -> bool:
+def _vectors_in_range(msg: StateMessage) -> bool:
     for row in (msg.state, msg.output or (), *msg.extras.values()):
         # min and max bound every entry but skip a NaN they meet late; the sum of entries that are all
         # within MAX_MAGNITUDE is finite, and is NaN exactly when an entry is
         if row and not (-MAX_MAGNITUDE <= min(row) and max(row) <= MAX_MAGNITUDE and (total := sum(row)) == total):
             return False
-    if msg.plan is None and msg.output_plan is None:
+    return True
+
+
+def _numbers_in_range(msg: StateMessage) -> bool:
+    if not _vectors_in_range(msg):
+        return False
+    if _RAW_PLAN.__get__(msg) is None and _RAW_OUTPUT_PLAN.__get__(msg) is None:
         return True
     try:
         plans = plan_arrays(msg)
@@ -265,6 +368,55 @@ def _numbers_in_range(msg: StateMessage) -> bool:
             if not flat.dot(flat) <= _SURE_SQUARE and not in_range(arr):
                 return False
     return True
+
+
+#: The messages ``from_arrays`` made (with predictions, every one an array of the message's own) whose range is not
+#: decided yet: the next :func:`numbers_in_range` call decides them together.  Only a saving: a message left out (the
+#: list is cleared when it grows long, or replaced by another thread) is decided alone when asked.
+_unchecked: list[StateMessage] = []
+_UNCHECKED_MAX = 2048  # a sender whose messages nobody checks here (a fleet process) keeps at most this many
+_set_in_range = StateMessage.__dict__["_in_range"].__set__
+
+
+def _decide_together() -> None:
+    """Decide the range of the messages of :data:`_unchecked` together.
+
+    Their predictions: one sum of squares over all of them (the predicted states stacked, then the predicted
+    outputs: the usual team sends one shape of each; several shapes are stacked shape by shape); their
+    vectors: the least and greatest number and the sum over all of them (as :func:`_vectors_in_range` reads
+    one vector).  When the predictions are not surely in range, each message
+    is decided alone (:func:`_numbers_in_range`, when asked); when only the vectors are not, each message's
+    vectors are read alone.
+    """
+    global _unchecked
+    batch, _unchecked = _unchecked, []
+    batch = [m for m in batch if m._in_range is None]
+    if not batch:
+        return
+    total = 0.0
+    with np.errstate(over="ignore", invalid="ignore"):
+        for index in (1, 3):  # the predicted states, then the predicted outputs (the vectors are read below)
+            arrays = [a for m in batch if (a := m._arrays[index]) is not None]  # type: ignore[index]
+            if not arrays:
+                continue
+            try:
+                stacked = np.array(arrays)  # one shape for all (the usual team): one array
+            except ValueError:  # several shapes: the arrays of each shape stacked
+                by_shape: dict[tuple[int, ...], list[np.ndarray]] = {}
+                for a in arrays:
+                    by_shape.setdefault(a.shape, []).append(a)
+                stacked = np.concatenate([np.array(group).reshape(-1) for group in by_shape.values()])
+            flat = stacked.reshape(-1)
+            total += flat.dot(flat)
+    if not total <= _SURE_SQUARE:  # a NaN, an infinity or large numbers somewhere: each message alone
+        return
+    rows = [m.state for m in batch]
+    rows += [m.output for m in batch if m.output]
+    rows += [v for m in batch if m.extras for v in m.extras.values()]
+    vals = list(chain.from_iterable(rows))
+    together = not vals or (-MAX_MAGNITUDE <= min(vals) and max(vals) <= MAX_MAGNITUDE and (t := sum(vals)) == t)
+    for m in batch:
+        _set_in_range(m, True if together else _vectors_in_range(m))
 
 
 #: A sum of squares at most this has every entry within MAX_MAGNITUDE (with room for the rounding of the squares).

@@ -64,7 +64,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ...errors import DimensionError, ParameterError, ParameterTypeError
-from ...messages import plan_arrays
+from ...messages import predicted_states
 from ...plants.kinematics import rk4_step, rollouts
 from ...validation import as_array
 from ..contract import Decision, StepInfo, settle
@@ -81,6 +81,42 @@ __all__ = ["TeamRTI", "TeamRTIStep", "kernel_solver"]
 
 #: Kernel statuses -> statuses of the RTI mode (``"rti_qp_<status>"``).
 _SOLVED = "solved"
+
+
+#: Mapped functions kept per team step (the team's size, and the powers of two below it: see _map_size).
+_MAPS_KEPT = 12
+
+
+def _map_size(n: int, cached: dict[int, Any]) -> int:
+    """Return the size of the map that evaluates ``n`` members (``cached``: the maps made, by size).
+
+    ``n`` itself when made (or when no larger map is: a team's first call); else the smallest map made that
+    is at most twice ``n``, or the next power of two from ``n`` (a sweep of the few members still
+    iterating pads at most to twice its size, with a few maps made once).
+    """
+    if n in cached:
+        return n
+    larger = [k for k in cached if k > n]
+    if not larger:
+        return n
+    near = min(larger)
+    return near if near <= 2 * n else 1 << (n - 1).bit_length()
+
+
+def _add_diagonals(H: np.ndarray, diagonals: list[tuple[int, np.ndarray]] | None, dense: np.ndarray) -> None:
+    """``H += dense`` for a C-contiguous stack ``H`` (k, n, n), adding only ``dense``'s nonzero ``diagonals``.
+
+    ``diagonals`` holds ``(offset, values)`` of every diagonal of ``dense`` with a nonzero entry (``None``: add
+    ``dense`` whole); an entry off them would gain exactly ``0.0`` (the same number, a zero's sign aside).
+    """
+    if diagonals is None or not H.flags.c_contiguous:
+        H += dense
+        return
+    n = H.shape[-1]
+    flat = H.reshape(H.shape[0], n * n)  # a view (H is contiguous)
+    for offset, values in diagonals:
+        start = offset if offset >= 0 else -offset * n
+        flat[:, start : start + values.size * (n + 1) : n + 1] += values
 
 
 class _TeamProblem:
@@ -277,6 +313,11 @@ class TeamRTI:
         D = self.D
         # 2 W_u, symmetric to the last bit (so is the condensed Hessian 2 (G' W G + W_u) built from it).
         self._Wu2 = self.Wu + self.Wu.T
+        # Its nonzero diagonals (offset, values): W_u is banded (the input weights and the rate coupling of
+        # consecutive stages), so adding it to the team's Hessians touches those entries only (every other entry
+        # of 2 W_u is zero); a dense 2 W_u is added whole.
+        offsets = [o for o in range(1 - nU, nU) if np.diagonal(self._Wu2, o).any()]
+        self._Wu2_diagonals = [(o, np.diagonal(self._Wu2, o).copy()) for o in offsets] if len(offsets) <= 7 else None
         #: The constraint matrix shared by the team: input boxes (identity) then the rate rows, (m, nU).
         self.A = np.vstack([np.eye(nU), D[self.rate_rows]])
         self.m = self.A.shape[0]
@@ -294,15 +335,16 @@ class TeamRTI:
     def _mapped(self, n: int) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Return the linearisation mapped over at least ``n`` agents with its bound arrays (cached per size).
 
-        A size seen before is reused exactly; a smaller one (the agents still iterating a cold start) reuses
-        the smallest cached map that is large enough (the caller pads the extra rows), so a cold start
-        builds no new map per sweep.
+        A size seen before is reused exactly; a smaller one (the members still iterating after the team's
+        sweep, or a cold start) reuses a cached map at most twice as large (the caller pads the extra rows), or
+        gets one of the next power of two (:func:`_map_size`): a sweep of a few members evaluates a few rows,
+        not the team's, and the maps stay few.
         """
         got = self._maps.get(n)
         if got is None:
-            larger = [k for k in self._maps if k > n]
-            if larger:
-                return self._maps[min(larger)]
+            n = _map_size(n, self._maps)
+            got = self._maps.get(n)
+        if got is None:
             Hp, nU = self.Hp, self.nU
             fun = self.agent_function.map(n, self.parallel)
             # numpy (a, b) in C order is the column-major (b, a) layout of CasADi.
@@ -317,7 +359,7 @@ class TeamRTI:
             buf.set_res(1, memoryview(Gt.reshape(-1)))
             # scratch of the QP building: X = G' diag(sqrt(2 w)) and the Hessians (reused: no fresh pages per call)
             got = ((buf, ev, lin), inp, dx0, Gt, np.empty((n, nU, 3 * Hp)), np.empty((n, nU, nU)))
-            if len(self._maps) >= 8:  # many different team sizes: keep the cache small
+            if len(self._maps) >= _MAPS_KEPT:  # many different team sizes: keep the cache small
                 self._maps.clear()
             self._maps[n] = got
         return got
@@ -554,7 +596,7 @@ class TeamRTI:
             X = np.multiply(GfT, np.sqrt(2.0 * w)[:, None, :], out=X_all[:ns])
             # one symmetric rank-k product per member (numpy's X X' is BLAS syrk): symmetric to the last bit
             H = np.matmul(X, X.transpose(0, 2, 1), out=H_all[:ns])
-            H += self._Wu2
+            _add_diagonals(H, self._Wu2_diagonals, self._Wu2)
             r = w * a - b[rows]
         else:
             # (G' W) per agent; W is block diagonal (Q per stage, Qf last): products with the 3 x 3 blocks.
@@ -636,9 +678,9 @@ class TeamRTI:
         """Return the true-cost function mapped over at least ``n`` members with its bound arrays (cached per size)."""
         got = self._evals.get(n)
         if got is None:
-            larger = [k for k in self._evals if k > n]
-            if larger:
-                return self._evals[min(larger)][:5]
+            n = _map_size(n, self._evals)  # as the linearisation's maps (_mapped)
+            got = self._evals.get(n)
+        if got is None:
             fun = self.rti.true_cost.map(n, self.parallel)
             Ub = np.zeros((n, self.Hp, 2))
             Pb = np.zeros((n, self.ctrl._np))
@@ -652,7 +694,7 @@ class TeamRTI:
             for i, arr in enumerate((Xb, Jb, Sb)):
                 buf.set_res(i, memoryview(arr.reshape(-1)))
             got = (ev, Ub, Pb, Xb, Jb, W, Sb, buf)  # W, Sb, buf: kept alive with the buffers bound to them
-            if len(self._evals) >= 8:
+            if len(self._evals) >= _MAPS_KEPT:
                 self._evals.clear()
             self._evals[n] = got
         return got[:5]
@@ -876,7 +918,8 @@ class TeamRTI:
         C = np.zeros((M, Hp, 2))
         has = np.zeros(M, dtype=bool)
         # the messages' own arrays of their plans (made once per message, shared by its receivers)
-        plans = [plan_arrays(m)[0] if m.plan is not None and not ld and m.kind in POSE_KINDS else None
+        plans = [None if ld or m.kind not in POSE_KINDS else
+                 a[1] if (a := m._arrays) is not None and a[1] is not None else predicted_states(m)
                  for m, ld in zip(msgs, leaders)]  # fmt: skip
         fast = [j for j, a in enumerate(plans) if a is not None and a.shape == (Hp, 3)]
         if fast:
