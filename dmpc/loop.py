@@ -33,7 +33,7 @@ from .errors import (
     ParameterTypeError,
 )
 from .frozen import maker
-from .messages import LEADER, numbers_in_range
+from .messages import LEADER, StateMessage, decide_in_range, numbers_in_range
 from .plants.base import Plant, check_states
 from .record import StepLog
 from .strategies import TeamStrategy, make_strategy
@@ -124,9 +124,7 @@ class Scheduler:
         """Publish the local agents' states of step 0 (and the leader's)."""
         if self.publish_leader:
             self._publish_leader(0)
-        for agent in self.agents:
-            if self.in_team(agent, 0):
-                self.transport.publish(agent.message(0, 0.0))
+        self._broadcast([agent.message(0, 0.0) for agent in self.agents if self.in_team(agent, 0)])
 
     def inbox(self, agent: Agent, g: int, k: int, t: float) -> Inbox:
         """Collect agent's messages of step ``k`` through the transport (graph ``g`` active)."""
@@ -242,10 +240,8 @@ class Scheduler:
             self._publish_leader(k + 1)
         whole_next = not excluded and not team.dropout
         alive = self._everyone if whole_next else [self.in_team(a, k + 1) for a in agents]
-        publish, step_next, t_next = self.transport.publish, k + 1, t + team.dt
-        for agent, ok in zip(agents, alive):
-            if ok:
-                publish(agent.message(step_next, t_next))
+        step_next, t_next = k + 1, t + team.dt
+        self._broadcast([agent.message(step_next, t_next) for agent, ok in zip(agents, alive) if ok])
         stats = [self.transport.stats(a.id) for a in agents]
         refused, self._refused = self._refused, {}
         self.record.add(k, g, records, stats, alive, refused)
@@ -264,6 +260,13 @@ class Scheduler:
             decision = by_id.get(agent.id)
             records.append(agent.commit(decision, xn) if decision is not None else agent.hold(xn))
         return records
+
+    def _broadcast(self, sent: list[StateMessage]) -> None:
+        """Publish the local agents' messages of one step, their range decided together first (for the receivers)."""
+        decide_in_range(sent)
+        publish = self.transport.publish
+        for msg in sent:
+            publish(msg)
 
     def _publish_leader(self, k: int) -> None:
         """Publish the leader's message of step ``k``; a sample that is not finite stops the run."""

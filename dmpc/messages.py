@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import base64
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from itertools import chain
 from typing import Any, Protocol
@@ -29,8 +29,8 @@ from .validation import MAX_MAGNITUDE, in_range
 LEADER = -1
 
 __all__ = [
-    "ENVELOPE_VERSION", "LEADER", "Envelope", "EnvelopeError", "StateMessage", "numbers_in_range", "plan_arrays",
-    "predicted_states",
+    "ENVELOPE_VERSION", "LEADER", "Envelope", "EnvelopeError", "StateMessage", "decide_in_range", "numbers_in_range",
+    "plan_arrays", "predicted_states",
 ]  # fmt: skip
 
 #: Version of the :class:`Envelope` format written by this code (receivers refuse any other).
@@ -139,11 +139,6 @@ class StateMessage:
             None if output_plan is None else _ON_READ if out_arr is not None else _matrix(output_plan),
             str(kind), {str(k): _vector(v) for k, v in extras.items()} if extras else {}, arrays, None,
         )  # fmt: skip
-        every = (plan is None) is (plan_arr is None) and (output_plan is None) is (out_arr is None)  # arrays for all
-        if arrays is not None and every:
-            if len(_unchecked) >= _UNCHECKED_MAX:  # never asked about (a sender off the loop): start again
-                _unchecked.clear()
-            _unchecked.append(msg)  # its range decided with the others' (numbers_in_range)
         return msg
 
     @property
@@ -327,19 +322,13 @@ def numbers_in_range(msg: StateMessage) -> bool:
 
     Decided once per message (its receivers share the answer).  The vectors are read one number at a
     time; the predictions as the message's arrays: a sum of squares at most :data:`_SURE_SQUARE` has every
-    entry in range, anything else (NaN included) is decided by :func:`~dmpc.validation.in_range`.  The
-    messages :meth:`StateMessage.from_arrays` made since the last call are decided together (the sum of the
-    squares of all their predictions at once, each one's vectors read alone); when that sum is not small
-    enough (a NaN, an infinity, large numbers anywhere among them), each message is decided alone.
+    entry in range, anything else (NaN included) is decided by :func:`~dmpc.validation.in_range`.  Messages
+    made together (a team's broadcasts of one step) can be decided together first: :func:`decide_in_range`.
     """
     ok = msg._in_range
     if ok is None:
-        if _unchecked and (len(_unchecked) > 1 or _unchecked[0] is not msg):  # others to decide with it
-            _decide_together()
-            ok = msg._in_range
-        if ok is None:
-            ok = _numbers_in_range(msg)
-            _set_in_range(msg, ok)
+        ok = _numbers_in_range(msg)
+        _set_in_range(msg, ok)
     return ok
 
 
@@ -370,33 +359,33 @@ def _numbers_in_range(msg: StateMessage) -> bool:
     return True
 
 
-#: The messages ``from_arrays`` made (with predictions, every one an array of the message's own) whose range is not
-#: decided yet: the next :func:`numbers_in_range` call decides them together.  Only a saving: a message left out (the
-#: list is cleared when it grows long, or replaced by another thread) is decided alone when asked.
-_unchecked: list[StateMessage] = []
-_UNCHECKED_MAX = 2048  # a sender whose messages nobody checks here (a fleet process) keeps at most this many
 _set_in_range = StateMessage.__dict__["_in_range"].__set__
 
 
-def _decide_together() -> None:
-    """Decide the range of the messages of :data:`_unchecked` together.
+def decide_in_range(messages: Sequence[StateMessage]) -> None:
+    """Decide :func:`numbers_in_range` of several messages together (each one's answer kept on it).
 
-    Their predictions: one sum of squares over all of them (the predicted states stacked, then the predicted
-    outputs: the usual team sends one shape of each; several shapes are stacked shape by shape); their
-    vectors: the least and greatest number and the sum over all of them (as :func:`_vectors_in_range` reads
-    one vector).  When the predictions are not surely in range, each message
-    is decided alone (:func:`_numbers_in_range`, when asked); when only the vectors are not, each message's
-    vectors are read alone.
+    For the messages not decided yet whose predictions are arrays of their own (what
+    :meth:`StateMessage.from_arrays` makes from float arrays; messages without predictions too): one sum of
+    squares over all their predictions (stacked shape by shape) and the least and greatest number and the sum
+    over all their vectors (as :func:`numbers_in_range` reads one vector).  When the predictions are surely in
+    range and so are the vectors, every such message is in range; when only the vectors are not, each
+    message's vectors are read alone; when the predictions are not surely in range (a NaN, an infinity, large
+    numbers anywhere), nothing is decided here and each message is decided alone when asked.  The answers
+    are those of :func:`numbers_in_range` on each message alone.
+
+    Parameters
+    ----------
+    messages : sequence of StateMessage
+        The messages (the loop passes the broadcasts of one step, before they are published).
     """
-    global _unchecked
-    batch, _unchecked = _unchecked, []
-    batch = [m for m in batch if m._in_range is None]
+    batch = [m for m in messages if m._in_range is None and _own_prediction_arrays(m)]
     if not batch:
         return
     total = 0.0
     with np.errstate(over="ignore", invalid="ignore"):
         for index in (1, 3):  # the predicted states, then the predicted outputs (the vectors are read below)
-            arrays = [a for m in batch if (a := m._arrays[index]) is not None]  # type: ignore[index]
+            arrays = [own[index] for m in batch if (own := m._arrays) is not None and own[index] is not None]
             if not arrays:
                 continue
             try:
@@ -417,6 +406,15 @@ def _decide_together() -> None:
     together = not vals or (-MAX_MAGNITUDE <= min(vals) and max(vals) <= MAX_MAGNITUDE and (t := sum(vals)) == t)
     for m in batch:
         _set_in_range(m, True if together else _vectors_in_range(m))
+
+
+def _own_prediction_arrays(msg: StateMessage) -> bool:
+    """Whether each prediction the message carries is an array of its own (``_arrays``), or it carries none."""
+    arrays = msg._arrays
+    plan, out = _RAW_PLAN.__get__(msg), _RAW_OUTPUT_PLAN.__get__(msg)
+    if plan is None and out is None:
+        return True
+    return arrays is not None and (plan is None or arrays[1] is not None) and (out is None or arrays[3] is not None)
 
 
 #: A sum of squares at most this has every entry within MAX_MAGNITUDE (with room for the rounding of the squares).

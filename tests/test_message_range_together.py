@@ -1,7 +1,7 @@
-"""The messages made from arrays since the last range check are decided together (one sum of squares over all
-their predictions, each one's vectors read alone): every message's verdict is still the one a number-by-number
-reading gives, whatever the mix of good and bad messages, the order they are asked in, or a message asked that
-is not among them."""
+"""Messages decided together (``decide_in_range``: one sum of squares over all their predictions, the least,
+greatest and sum of all their vectors): every message's verdict is still the one a number-by-number reading
+gives, whatever the mix of good and bad messages, the order they are asked in, or a message that cannot be
+decided with the others."""
 
 from __future__ import annotations
 
@@ -12,8 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dmpc import messages
-from dmpc.messages import StateMessage, numbers_in_range
+from dmpc.messages import StateMessage, decide_in_range, numbers_in_range
 from dmpc.validation import MAX_MAGNITUDE
 
 BAD = [math.nan, -math.nan, math.inf, -math.inf, 1.0000001 * MAX_MAGNITUDE, -2 * MAX_MAGNITUDE, 1e300]
@@ -44,56 +43,70 @@ def test_messages_decided_together_agree_with_reading_each_number(seed, count, h
     rng = np.random.default_rng(seed)
     spoilt = dict(zip(rng.choice(count, size=min(len(bad), count), replace=False).tolist(), bad))
     msgs = [_make(rng, hp, *spoilt.get(i, (None, ""))) for i in range(count)]
-    extra = StateMessage(0, 1, (0.0, math.nan))  # asked first, not among the messages made from arrays
+    extra = StateMessage(0, 1, (0.0, math.nan))  # no predictions, made by hand: decided with the others
+    decide_in_range([*msgs, extra])
+    assert all(m._in_range in (None, _by_numbers(m)) for m in [*msgs, extra])  # decided rightly, or left alone
     assert not numbers_in_range(extra)
     for j in rng.permutation(count).tolist():
         assert numbers_in_range(msgs[j]) is _by_numbers(msgs[j])
     assert all(m._in_range is _by_numbers(m) for m in msgs)
 
 
-def test_a_good_team_is_decided_by_the_first_question_and_a_bad_member_spoils_no_verdict():
+def test_a_good_team_is_decided_by_one_call_and_a_bad_member_spoils_no_verdict():
     rng = np.random.default_rng(1)
-    numbers_in_range(StateMessage(0, 0, (0.0,)))  # nothing left pending from other tests
     good = [_make(rng, 20, None, "") for _ in range(50)]
-    assert numbers_in_range(good[7])
+    decide_in_range(good)
     assert all(m._in_range is True for m in good)  # decided together
     mixed = [_make(rng, 20, None, "") for _ in range(20)] + [_make(rng, 20, math.nan, "output_plan")]
     mixed += [_make(rng, 20, -math.inf, "state"), _make(rng, 20, 0.99 * MAX_MAGNITUDE, "plan")]
-    assert numbers_in_range(mixed[0])
+    decide_in_range(mixed)
     assert [numbers_in_range(m) for m in mixed] == [True] * 20 + [False, False, True]
+
+
+def test_a_team_of_states_alone_is_decided_together():
+    rng = np.random.default_rng(5)
+    team = [StateMessage.from_arrays(i, 3, rng.normal(size=4), output=rng.normal(size=2)) for i in range(30)]
+    decide_in_range(team)
+    assert all(m._in_range is True for m in team)
+    bad = [StateMessage.from_arrays(i, 3, rng.normal(size=4), output=rng.normal(size=2)) for i in range(5)]
+    bad[3] = StateMessage.from_arrays(3, 3, np.array([0.0, 1.0, math.nan, 0.0]))
+    decide_in_range(bad)
+    assert [m._in_range for m in bad] == [True, True, True, False, True]
 
 
 def test_bad_vectors_with_good_predictions_are_refused_when_decided_together():
     rng = np.random.default_rng(2)
     msgs = [_make(rng, 5, None, "") for _ in range(5)] + [_make(rng, 5, math.nan, "extras")]
     msgs.append(_make(rng, 5, 2 * MAX_MAGNITUDE, "output"))
-    assert numbers_in_range(msgs[0])
+    decide_in_range(msgs)
     assert msgs[5]._in_range is False and msgs[6]._in_range is False
+    assert all(m._in_range is True for m in msgs[:5])
     assert not numbers_in_range(msgs[5]) and not numbers_in_range(msgs[6])
 
 
-def test_the_pending_messages_stay_few_when_nobody_asks():
-    rng = np.random.default_rng(3)
-    for _ in range(messages._UNCHECKED_MAX + 10):
-        StateMessage.from_arrays(0, 0, np.zeros(3), rng.normal(size=(2, 3)))
-    assert len(messages._unchecked) <= messages._UNCHECKED_MAX
-    late = StateMessage.from_arrays(0, 0, np.zeros(3), np.full((2, 3), math.nan))
-    assert not numbers_in_range(late) and not messages._unchecked
+def test_a_message_decided_before_keeps_its_answer():
+    rng = np.random.default_rng(6)
+    first = _make(rng, 4, math.nan, "plan")
+    assert not numbers_in_range(first)
+    decide_in_range([first, _make(rng, 4, None, "")])
+    assert first._in_range is False
 
 
 @pytest.mark.parametrize("plan", [[[1.0, 2.0, 3.0]], np.array([[1, 2, 3]]), np.array([[math.nan, 0.0, 0.0]], "f4")])
 def test_messages_whose_plans_were_converted_at_once_are_decided_alone(plan):
     msg = StateMessage.from_arrays(0, 0, np.zeros(3), plan)
-    assert all(m is not msg for m in messages._unchecked)
+    decide_in_range([msg])
+    assert msg._in_range is None  # its predictions are tuples: left to the question
     assert numbers_in_range(msg) is _by_numbers(msg)
 
 
 def test_messages_of_different_shapes_are_decided_together_rightly():
     rng = np.random.default_rng(4)
-    numbers_in_range(StateMessage(0, 0, (0.0,)))
     msgs = [_make(rng, hp, None, "") for hp in (3, 5, 3, 8)]
     msgs.append(StateMessage.from_arrays(1, 1, np.zeros(2), rng.normal(size=(4, 2))))  # another state size, no output
+    decide_in_range(msgs)
+    assert all(m._in_range is True for m in msgs)
     msgs.append(_make(rng, 5, math.inf, "plan"))
-    assert numbers_in_range(msgs[2])
+    decide_in_range(msgs)
     assert [numbers_in_range(m) for m in msgs] == [True] * 5 + [False]
     assert [numbers_in_range(m) for m in msgs] == [_by_numbers(m) for m in msgs]

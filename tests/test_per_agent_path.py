@@ -429,3 +429,12 @@ def test_reference_of_an_agent_for_another_controller_uses_that_controllers_outp
     inbox = Inbox(0, 0.0, {1: (1.0, StateMessage.from_arrays(1, 0, np.zeros(4), output=np.zeros(2)))})
     bare = AgentData(0, agent.x, agent.u_prev)
     assert other.reference(agent, inbox).tobytes() == other.reference(bare, inbox).tobytes()
+
+
+def test_a_steps_broadcasts_are_decided_together_before_anyone_asks():
+    sched = _small_scheduler()  # started: the start's broadcasts published
+    latest = sched.transport._latest
+    assert all(latest[i]._in_range is True for i in range(5))
+    sched.step(0)
+    sent = [latest[i] for i in range(5)]
+    assert [m.step for m in sent] == [1] * 5 and all(m._in_range is True for m in sent)
