@@ -23,7 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from .frozen import maker
-from .validation import MAX_MAGNITUDE, in_range
+from .validation import FLOAT64, MAX_MAGNITUDE, in_range
 
 #: Agent id used by the leader (agents are 0..N-1).
 LEADER = -1
@@ -38,11 +38,8 @@ __all__ = [
 ENVELOPE_VERSION = 2
 
 
-_FLOAT64 = np.dtype(np.float64)
-
-
 def _vector(values: object) -> tuple[float, ...]:
-    if type(values) is np.ndarray and values.dtype is _FLOAT64 and values.ndim == 1:  # an agent's state
+    if type(values) is np.ndarray and values.dtype is FLOAT64 and values.ndim == 1:  # an agent's state
         return tuple(values.tolist())
     return tuple(np.asarray(values, dtype=float).reshape(-1).tolist())  # tolist: Python floats, exactly
 
@@ -132,14 +129,13 @@ class StateMessage:
         # from its tuple on first use: as cheap as the copy, and often not asked for).
         plan_arr, out_arr = _copy(plan, 2), _copy(output_plan, 2)
         arrays = None if plan is None and output_plan is None else (None, plan_arr, None, out_arr)
-        msg = _make_message(
+        return _make_message(
             int(agent), int(step), _vector(state),
             None if plan is None else _ON_READ if plan_arr is not None else _matrix(plan), float(time),
             None if output is None else _vector(output),
             None if output_plan is None else _ON_READ if out_arr is not None else _matrix(output_plan),
             str(kind), {str(k): _vector(v) for k, v in extras.items()} if extras else {}, arrays, None,
         )  # fmt: skip
-        return msg
 
     @property
     def state_array(self) -> np.ndarray:
@@ -267,7 +263,7 @@ _FIELDS = ("state", "plan", "output", "output_plan")
 
 def _copy(values: object, ndim: int) -> np.ndarray | None:
     """Return a read-only copy of a float64 array of ``ndim`` dimensions (``None`` for anything else)."""
-    if type(values) is not np.ndarray or values.dtype is not _FLOAT64 or values.ndim != ndim:
+    if type(values) is not np.ndarray or values.dtype is not FLOAT64 or values.ndim != ndim:
         return None  # made from the tuple on first use
     out = values.copy()
     out.setflags(write=False)
@@ -332,13 +328,15 @@ def numbers_in_range(msg: StateMessage) -> bool:
     return ok
 
 
+def _values_in_range(values: Sequence[float]) -> bool:
+    """Whether every float of ``values`` is finite and within MAX_MAGNITUDE (an empty sequence is)."""
+    # min and max bound every entry but skip a NaN they meet late; the sum of entries that are all within
+    # MAX_MAGNITUDE is finite, and is NaN exactly when an entry is
+    return not values or (-MAX_MAGNITUDE <= min(values) and max(values) <= MAX_MAGNITUDE and (t := sum(values)) == t)
+
+
 def _vectors_in_range(msg: StateMessage) -> bool:
-    for row in (msg.state, msg.output or (), *msg.extras.values()):
-        # min and max bound every entry but skip a NaN they meet late; the sum of entries that are all
-        # within MAX_MAGNITUDE is finite, and is NaN exactly when an entry is
-        if row and not (-MAX_MAGNITUDE <= min(row) and max(row) <= MAX_MAGNITUDE and (total := sum(row)) == total):
-            return False
-    return True
+    return all(_values_in_range(row) for row in (msg.state, msg.output or (), *msg.extras.values()))
 
 
 def _numbers_in_range(msg: StateMessage) -> bool:
@@ -367,7 +365,7 @@ def decide_in_range(messages: Sequence[StateMessage]) -> None:
 
     For the messages not decided yet whose predictions are arrays of their own (what
     :meth:`StateMessage.from_arrays` makes from float arrays; messages without predictions too): one sum of
-    squares over all their predictions (stacked shape by shape) and the least and greatest number and the sum
+    squares over all their predictions and the least and greatest number and the sum
     over all their vectors (as :func:`numbers_in_range` reads one vector).  When the predictions are surely in
     range and so are the vectors, every such message is in range; when only the vectors are not, each
     message's vectors are read alone; when the predictions are not surely in range (a NaN, an infinity, large
@@ -388,22 +386,14 @@ def decide_in_range(messages: Sequence[StateMessage]) -> None:
             arrays = [own[index] for m in batch if (own := m._arrays) is not None and own[index] is not None]
             if not arrays:
                 continue
-            try:
-                stacked = np.array(arrays)  # one shape for all (the usual team): one array
-            except ValueError:  # several shapes: the arrays of each shape stacked
-                by_shape: dict[tuple[int, ...], list[np.ndarray]] = {}
-                for a in arrays:
-                    by_shape.setdefault(a.shape, []).append(a)
-                stacked = np.concatenate([np.array(group).reshape(-1) for group in by_shape.values()])
-            flat = stacked.reshape(-1)
+            flat = np.concatenate([a.reshape(-1) for a in arrays])  # of any shapes
             total += flat.dot(flat)
     if not total <= _SURE_SQUARE:  # a NaN, an infinity or large numbers somewhere: each message alone
         return
     rows = [m.state for m in batch]
     rows += [m.output for m in batch if m.output]
     rows += [v for m in batch if m.extras for v in m.extras.values()]
-    vals = list(chain.from_iterable(rows))
-    together = not vals or (-MAX_MAGNITUDE <= min(vals) and max(vals) <= MAX_MAGNITUDE and (t := sum(vals)) == t)
+    together = _values_in_range(list(chain.from_iterable(rows)))
     for m in batch:
         _set_in_range(m, True if together else _vectors_in_range(m))
 

@@ -21,6 +21,10 @@ Shape = Sequence[int | None]
 MAX_MAGNITUDE = 1e150
 
 
+#: The dtype of float64 arrays, compared by identity (``arr.dtype is FLOAT64``) on the hot paths.
+FLOAT64 = np.dtype(np.float64)
+
+
 def in_range(values: np.ndarray) -> bool:
     """Whether every entry of ``values`` is finite and at most :data:`MAX_MAGNITUDE` in magnitude.
 

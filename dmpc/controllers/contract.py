@@ -36,6 +36,8 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from ..validation import FLOAT64
+
 if TYPE_CHECKING:  # pragma: no cover
     from ..messages import StateMessage
     from ..plants.base import AgentPlant
@@ -210,12 +212,9 @@ def settle(controller: Controller, agent: AgentData, reference: Any, plan: Plan 
 
 def _finite(u: np.ndarray) -> bool:
     """Whether every entry of ``u`` (m,) is finite (``numpy.isfinite`` on each, as Python floats)."""
-    if type(u) is np.ndarray and u.ndim == 1 and u.dtype is _FLOAT64:  # a plan's first input: no conversion
+    if type(u) is np.ndarray and u.ndim == 1 and u.dtype is FLOAT64:  # a plan's first input: no conversion
         return all(map(math.isfinite, u.tolist()))
     return all(map(math.isfinite, np.asarray(u, dtype=float).reshape(-1).tolist()))
-
-
-_FLOAT64 = np.dtype(np.float64)
 
 
 @runtime_checkable

@@ -23,7 +23,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from ..errors import DimensionError, ParameterError, ParameterTypeError
-from ..validation import flag, numbers, positive_float
+from ..validation import FLOAT64, flag, numbers, positive_float
 
 __all__ = ["AgentPlant", "AgentPlants", "Plant", "agent_step_arrays", "step_length", "team_step_arrays"]
 
@@ -158,7 +158,7 @@ def check_states(name: str, states: Sequence[np.ndarray], sizes: Sequence[int]) 
     """Validate a plant's output: one finite-or-not float vector of the right size per agent."""
     if len(states) != len(sizes):
         raise DimensionError(f"{name} returned {len(states)} states for {len(sizes)} agents")
-    if type(states) is list and all([type(xi) is np.ndarray and xi.dtype is _FLOAT64 and xi.shape == (n,)
+    if type(states) is list and all([type(xi) is np.ndarray and xi.dtype is FLOAT64 and xi.shape == (n,)
                                      for xi, n in zip(states, sizes)]):  # fmt: skip
         return states  # float vectors of the right sizes (what the plants return): as they are
     out = []
@@ -177,9 +177,6 @@ def step_length(dt: object) -> float:
     return positive_float("dt", dt)
 
 
-_FLOAT64 = np.dtype(np.float64)
-
-
 def agent_step_arrays(x: object, u: object, n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
     """Validate one agent plant call: ``x`` (n,) and ``u`` (m,), or stacks (K, n) and (K, m).
 
@@ -187,7 +184,7 @@ def agent_step_arrays(x: object, u: object, n: int, m: int) -> tuple[np.ndarray,
     converted or refused with a named error.  Values are not checked: a plant propagates NaN, and the
     loop's non-finite policy decides.
     """
-    if type(x) is np.ndarray and type(u) is np.ndarray and x.dtype is _FLOAT64 and u.dtype is _FLOAT64:
+    if type(x) is np.ndarray and type(u) is np.ndarray and x.dtype is FLOAT64 and u.dtype is FLOAT64:
         xs, us = x.shape, u.shape
         if (len(xs) == 1 and xs[0] == n and len(us) == 1 and us[0] == m) or (  # one agent, or a stack of K
             len(xs) == len(us) == 2 and xs[1] == n and us[1] == m and xs[0] == us[0]
@@ -212,7 +209,7 @@ def team_step_arrays(x: object, u: object, N: int) -> tuple[list[np.ndarray], li
             raise ParameterTypeError(f"{name} must be a sequence of {N} vectors (one per agent), got {value!r}")
         if len(value) != N:
             raise DimensionError(f"{name} must hold one vector per agent ({N}), got {len(value)}")
-        rows.append([v if type(v) is np.ndarray and v.dtype is _FLOAT64 and v.ndim == 1
+        rows.append([v if type(v) is np.ndarray and v.dtype is FLOAT64 and v.ndim == 1
                      else _vector(f"{name}[{i}]", v) for i, v in enumerate(value)])  # fmt: skip
     return rows[0], rows[1]
 

@@ -9,11 +9,10 @@ import numpy as np
 
 from ..errors import DimensionError, ParameterError
 from ..models import LinearModel, discretize
+from ..validation import FLOAT64
 from .base import agent_step_arrays, step_length
 
 __all__ = ["LinearPlant"]
-
-_FLOAT64 = np.dtype(np.float64)
 
 
 class LinearPlant:
@@ -85,7 +84,7 @@ class LinearPlant:
         if len(xs) != len(us):
             raise DimensionError(f"xs and us must hold one vector per agent, got {len(xs)} and {len(us)}")
         n, m = self.n, self.m
-        if not all([type(x) is np.ndarray and type(u) is np.ndarray and x.dtype is _FLOAT64 and u.dtype is _FLOAT64
+        if not all([type(x) is np.ndarray and type(u) is np.ndarray and x.dtype is FLOAT64 and u.dtype is FLOAT64
                     and x.shape == (n,) and u.shape == (m,) for x, u in zip(xs, us)]):  # fmt: skip
             return [self.step(t, dt, x, u) for x, u in zip(xs, us)]  # the one-agent call words what is wrong
         A, B = self._step_matrices(dt)

@@ -141,7 +141,7 @@ class NMPCPlan:
 
     __slots__ = ("_batch", "_first", "_inputs", "_parent", "_states", "ctrl", "x")
 
-    def __init__(self, ctrl: UnicycleNMPC, x: np.ndarray, inputs: np.ndarray, batch: PlanBatch | None = None):
+    def __init__(self, ctrl: UnicycleNMPC, x: np.ndarray, inputs: np.ndarray | None, batch: PlanBatch | None = None):
         self.ctrl = ctrl
         self.x = x
         self._inputs: np.ndarray | None = inputs  # None for a shifted plan until read: its parent's, shifted
@@ -155,8 +155,11 @@ class NMPCPlan:
     @property
     def inputs(self) -> np.ndarray:
         """Planned inputs ``u(k..k+Hp-1)`` (Hp, 2)."""
-        if self._inputs is None:
-            self._inputs, self._parent = _shift_inputs(self._parent.inputs), None  # type: ignore[union-attr]
+        return self._inputs if self._inputs is not None else self._form_inputs()
+
+    def _form_inputs(self) -> np.ndarray:
+        """Form a shifted plan's inputs from its parent's (once; the link to the parent is dropped)."""
+        self._inputs, self._parent = _shift_inputs(self._parent.inputs), None  # type: ignore[union-attr]
         return self._inputs
 
     @property
@@ -181,12 +184,9 @@ class NMPCPlan:
     def shifted(self, x: np.ndarray, u_prev: np.ndarray) -> NMPCPlan:
         """Return the plan one step later from pose ``x``: ``[U[1:], U[-1]]`` (in its batch's successor)."""
         if self._inputs is None:  # shifted twice before a read: this plan's inputs now (the chain stays one link)
-            self._inputs, self._parent = _shift_inputs(self._parent.inputs), None  # type: ignore[union-attr]
-        plan = NMPCPlan.__new__(NMPCPlan)
-        plan.ctrl, plan.x, plan._inputs, plan._parent, plan._first, plan._states = self.ctrl, x, None, self, None, None
-        plan._batch = batch = None if self._batch is None else self._batch.successor()
-        if batch is not None:
-            batch.plans.append(plan)
+            self._form_inputs()
+        plan = NMPCPlan(self.ctrl, x, None, None if self._batch is None else self._batch.successor())
+        plan._parent = self  # its inputs: this plan's, shifted when first read
         return plan
 
 

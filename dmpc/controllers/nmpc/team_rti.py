@@ -918,9 +918,7 @@ class TeamRTI:
         C = np.zeros((M, Hp, 2))
         has = np.zeros(M, dtype=bool)
         # the messages' own arrays of their plans (made once per message, shared by its receivers)
-        plans = [None if ld or m.kind not in POSE_KINDS else
-                 a[1] if (a := m._arrays) is not None and a[1] is not None else predicted_states(m)
-                 for m, ld in zip(msgs, leaders)]  # fmt: skip
+        plans = [None if ld or m.kind not in POSE_KINDS else predicted_states(m) for m, ld in zip(msgs, leaders)]
         fast = [j for j, a in enumerate(plans) if a is not None and a.shape == (Hp, 3)]
         if fast:
             poses = np.array([plans[j] for j in fast])  # (F, Hp, 3)
