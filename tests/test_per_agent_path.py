@@ -438,3 +438,55 @@ def test_a_steps_broadcasts_are_decided_together_before_anyone_asks():
     sched.step(0)
     sent = [latest[i] for i in range(5)]
     assert [m.step for m in sent] == [1] * 5 and all(m._in_range is True for m in sent)
+
+
+def _eager_shift(w: np.ndarray, form: str) -> np.ndarray:
+    """The shifted decision written out independently: ``[w[1:], 0]`` (incremental) or ``[w[1:], w[-1]]``."""
+    return np.concatenate([w[1:], np.zeros((1, w.shape[1])) if form == "incremental" else w[-1:]], axis=0)
+
+
+@pytest.mark.parametrize("form", ["incremental", "positional"])
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_a_shifted_plan_forms_its_decision_when_read_with_the_eager_numbers(form, data):
+    ctrl = dmpc.CondensedMPC(models.double_integrator(0.1), 6, 3, form=form, u_bounds=(-1.0, 1.0))
+    w = np.array(data.draw(st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=3, max_size=3)))[:, None]
+    x, u = np.array([0.5, -0.2]), np.array([0.1])
+    plan = ctrl.plan_from(x, u, w)
+    once = plan.shifted(x, u)
+    twice = once.shifted(x, u)  # a shift of a shift: formed from the first when read
+    expected = _eager_shift(w, form)
+    assert once.decision.tobytes() == expected.tobytes()
+    assert once.decision is once.decision  # formed once
+    assert twice.decision.tobytes() == _eager_shift(expected, form).tobytes()
+    assert twice.first_input.tobytes() == ctrl.first_input(u, _eager_shift(expected, form)).tobytes()
+
+
+def test_a_shifted_plan_read_first_through_its_states_or_a_copy_is_the_eager_one():
+    import copy
+    import pickle
+
+    ctrl = dmpc.CondensedMPC(models.double_integrator(0.1), 6, 3, u_bounds=(-1.0, 1.0))
+    w = np.array([[0.3], [-0.1], [0.2]])
+    x, u = np.array([0.5, -0.2]), np.array([0.1])
+    expected = _eager_shift(w, "incremental")
+    states = ctrl.Px @ x + ctrl.Pu @ u + ctrl.Pd @ expected.reshape(-1)
+    assert np.array_equal(ctrl.plan_from(x, u, w).shifted(x, u).states.reshape(-1), states)
+    for clone in (copy.copy, copy.deepcopy, lambda p: pickle.loads(pickle.dumps(p))):
+        assert np.array_equal(clone(ctrl.plan_from(x, u, w).shifted(x, u)).decision, expected)
+
+
+@pytest.mark.parametrize("solver", ["daqp", "osqp"])
+def test_the_fallback_after_later_solves_is_the_shift_of_the_committed_plan(solver):
+    """The shifted decision is formed late: the solver's answer it shifts must still hold the committed numbers."""
+    from dmpc.agent import Agent
+
+    ctrl = dmpc.CondensedMPC(models.double_integrator(0.1), 6, 3, u_bounds=(-1.0, 1.0), du_bounds=(-0.3, 0.3))
+    agent = Agent(0, ctrl, [1.0, 0.0], solver=solver)
+    inbox = Inbox(0, 0.0, {})
+    decision = agent.decide(inbox)
+    committed = np.array(decision.plan.decision, copy=True)
+    agent.commit(decision, ctrl.model.step(agent.x, decision.plan.first_input))
+    for _ in range(3):  # the workspace solves again (other references) before the fallback is read
+        ctrl.decide(agent, np.array([0.3 * _, 0.0]))
+    assert ctrl.fallback(agent).decision.tobytes() == _eager_shift(committed, "incremental").tobytes()

@@ -27,15 +27,25 @@ class LinearPlan:
         ``dU`` (incremental form) or ``U`` (positional form).
     """
 
-    __slots__ = ("_first", "_states", "decision", "mpc", "u_prev", "x")
+    __slots__ = ("_decision", "_first", "_states", "_unshifted", "mpc", "u_prev", "x")
 
     def __init__(self, mpc: CondensedMPC, x: np.ndarray, u_prev: np.ndarray, decision: np.ndarray):
         self.mpc = mpc
         self.x = x
         self.u_prev = u_prev
-        self.decision = decision
+        self._decision: np.ndarray | None = decision
+        self._unshifted: np.ndarray | None = None  # the decision this plan shifts, until it is read
         self._states: np.ndarray | None = None
         self._first: np.ndarray | None = None
+
+    @property
+    def decision(self) -> np.ndarray:
+        """``dU`` or ``U`` (Hu, m); a shifted plan's is formed when first read (most are never read)."""
+        decision = self._decision
+        if decision is None:
+            decision = self._decision = self.mpc.shifted_plan(self._unshifted)  # type: ignore[arg-type]
+            self._unshifted = None
+        return decision
 
     @property
     def first_input(self) -> np.ndarray:
@@ -63,8 +73,15 @@ class LinearPlan:
         return self._states
 
     def shifted(self, x: np.ndarray, u_prev: np.ndarray) -> LinearPlan:
-        """Return the plan one step later from ``(x, u_prev)``: ``[dU[1:], 0]`` or ``[U[1:], U[-1]]``."""
-        return LinearPlan(self.mpc, x, u_prev, self.mpc.shifted_plan(self.decision))
+        """Return the plan one step later from ``(x, u_prev)``: ``[dU[1:], 0]`` or ``[U[1:], U[-1]]``.
+
+        The shifted decision is formed when it is first read (:attr:`decision`): a plan that is replaced by the
+        next step's solution, as most are, never forms it.  The decision it shifts is not written by anyone (a
+        solver's answer, or a decision formed here).
+        """
+        plan = LinearPlan(self.mpc, x, u_prev, None)  # type: ignore[arg-type]
+        plan._unshifted = self.decision
+        return plan
 
     def __repr__(self) -> str:
         return f"LinearPlan(form={self.mpc.form!r}, first_input={self.first_input.tolist()})"
