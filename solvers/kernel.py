@@ -342,21 +342,24 @@ def _factor(H, n, L, rinv):  # pragma: no cover - compiled
     """Write the lower Cholesky factor of ``H[:n, :n]`` into ``L`` and its reciprocal pivots into ``rinv``.
 
     :func:`_chol` with each division by a pivot a product with its reciprocal (no division on the
-    dependency chain); False on a pivot <= 0.
+    dependency chain); False on a pivot <= 0.  Column by column: the entries of one column below its
+    pivot do not depend on each other, so their sums overlap (row by row, each entry waits for the one
+    before it); every entry is the same sum, in the same order, as row by row.
     """
-    for a in range(n):
-        for b in range(a + 1):
+    for b in range(n):
+        s = H[b, b]
+        for c in range(b):
+            s -= L[b, c] * L[b, c]
+        if s <= 0.0:
+            return False
+        d = np.sqrt(s)
+        L[b, b] = d
+        rinv[b] = 1.0 / d
+        for a in range(b + 1, n):
             s = H[a, b]
             for c in range(b):
                 s -= L[a, c] * L[b, c]
-            if a == b:
-                if s <= 0.0:
-                    return False
-                d = np.sqrt(s)
-                L[a, a] = d
-                rinv[a] = 1.0 / d
-            else:
-                L[a, b] = s * rinv[b]
+            L[a, b] = s * rinv[b]
     return True
 
 
@@ -385,6 +388,18 @@ def _csr(A, Ap, Aj, Ax):  # pragma: no cover - compiled
                 Ax[q] = A[r, a]
                 q += 1
         Ap[r + 1] = q
+
+
+def _exact_rows(Ap, Ax, exact):  # pragma: no cover - compiled
+    """Mark the CSR rows whose product with any finite vector is one rounding of the exact value, in any order.
+
+    ``exact[r]``: row ``r`` has at most one nonzero, or two of magnitude 1 (both products exact: their sum is
+    rounded once, whatever the order).  The dense sum over such a row (its other terms exact zeros) and the
+    sum over its nonzeros are then the same number, a zero's sign aside.
+    """
+    for r in range(exact.shape[0]):
+        k = Ap[r + 1] - Ap[r]
+        exact[r] = k <= 1 or (k == 2 and abs(Ax[Ap[r]]) == 1.0 and abs(Ax[Ap[r] + 1]) == 1.0)
 
 
 def _csr_matvec(Ap, Aj, Ax, x, out):  # pragma: no cover - compiled
@@ -432,21 +447,38 @@ def _fail(Z, Y, work, i):  # pragma: no cover - compiled
     work[i, :] = 0
 
 
-def _check_member(Hi, Ai, fi, loi, hii, z, y, W, k, primal_tol, dual_limit, comp_tol, v, r, out):  # pragma: no cover
+def _check_member(Hi, Ai, Ap, Aj, Ax, exact, fi, loi, hii, z, y, W, k, primal_tol, dual_limit, comp_tol, v, r,
+                  out):  # pragma: no cover  # fmt: skip
     """Check one answer right after it is formed; return ``True`` when it certainly passes.
 
     Unscaled residuals (upper bounds of the scaled ones of :mod:`solvers.verify`, whose scales are
     >= 1) from the data: the bound violation of ``v = A z`` computed directly, ``|H z + f + A_W' y_W|``
     and ``|y_j| |v_j - bound_j|`` over the working set ``W[:k]``; written to ``out`` (3,).  ``False``
     means "check in full" (the caller computes the scaled residuals), not "wrong".
+
+    ``Ap, Aj, Ax`` are ``A``'s rows in CSR form and ``exact`` (m,) its rows of :func:`_exact_rows`: with ``z``
+    and ``y_W`` finite, those rows' products run over their nonzeros (the numbers of the dense products, a
+    zero's sign aside, which none of the three residuals keeps); every other row, or any row when a value is
+    not finite (``0 * inf`` is NaN in the dense product), runs over all ``n`` entries.
     """
     n = z.shape[0]
     m = Ai.shape[0]
+    sparse = True
+    for a in range(n):
+        if not np.isfinite(z[a]):
+            sparse = False
+    for q in range(k):
+        if not np.isfinite(y[W[q]]):
+            sparse = False
     pviol = 0.0
     for j in range(m):
         t = 0.0
-        for a in range(n):
-            t += Ai[j, a] * z[a]
+        if sparse and exact[j]:
+            for q in range(Ap[j], Ap[j + 1]):
+                t += Ax[q] * z[Aj[q]]
+        else:
+            for a in range(n):
+                t += Ai[j, a] * z[a]
         v[j] = t
         d = max(t - hii[j], loi[j] - t)
         if d > pviol:
@@ -459,8 +491,12 @@ def _check_member(Hi, Ai, fi, loi, hii, z, y, W, k, primal_tol, dual_limit, comp
     for q in range(k):
         j = W[q]
         c = y[j]
-        for a in range(n):
-            r[a] += Ai[j, a] * c
+        if sparse and exact[j]:
+            for p in range(Ap[j], Ap[j + 1]):
+                r[Aj[p]] += Ax[p] * c
+        else:
+            for a in range(n):
+                r[a] += Ai[j, a] * c
     dres = 0.0
     for a in range(n):
         dres = max(dres, abs(r[a]))
@@ -640,6 +676,7 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
     L = np.zeros((n, n))
     rinv = np.zeros(n)
     Ap, Aj, Ax = np.zeros(m + 1, dtype=np.int64), np.zeros(m * n, dtype=np.int64), np.zeros(m * n)
+    exact = np.zeros(m, dtype=np.bool_)
     W, S, G, R, lam, lstar, g, t, Az, col, z0, Az0 = _scratch(n, m)
     v = np.empty(m)
     for i in range(N):
@@ -648,6 +685,7 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
         Hi = H[0] if H.shape[0] == 1 else H[i]
         if i == 0 or A.shape[0] > 1:
             _csr(Ai, Ap, Aj, Ax)
+            _exact_rows(Ap, Ax, exact)
         if not _factor(Hi, n, L, rinv):
             status[i] = _FAILED
             iters[i] = 0
@@ -684,8 +722,8 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
             for a in range(n):
                 Z[i, a] = z0[a] - g[a]
         limit = min(dual_tol, accuracy / cond[i]) if cond[i] * n * 2.220446049250313e-16 <= accuracy else -1.0
-        ok[i] = _check_member(Hi, Ai, f[i], lo[i], hi[i], Z[i], Y[i], W, k, primal_tol, limit, comp_tol, v, col,
-                              raw[i])  # fmt: skip
+        ok[i] = _check_member(Hi, Ai, Ap, Aj, Ax, exact, f[i], lo[i], hi[i], Z[i], Y[i], W, k, primal_tol, limit,
+                              comp_tol, v, col, raw[i])  # fmt: skip
 
 
 if AVAILABLE:
@@ -699,6 +737,7 @@ if AVAILABLE:
     _remove = _jit(_remove)
     _column = _jit(_column)
     _csr = _jit(_csr)
+    _exact_rows = _jit(_exact_rows)
     _factor = _jit(_factor)
     _factor_solve = _jit(_factor_solve)
     _csr_matvec = _jit(_csr_matvec)

@@ -1,0 +1,204 @@
+"""The per-member kernel's column-ordered Cholesky factor and its sparse fast check against dense references.
+
+``solvers.kernel._factor`` (column by column) must give the bits of the row-by-row factor (each entry the
+same sum in the same order) and the factor numpy computes within rounding; ``_check_member`` runs its
+products over the nonzeros of the rows ``_exact_rows`` marks, and must give the residuals of the dense
+products (the check before it) bit for bit, NaN and infinities included.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from solvers import kernel
+
+pytestmark = pytest.mark.skipif(not kernel.AVAILABLE, reason="needs numba")
+
+if kernel.AVAILABLE:
+    from numba import njit
+
+    _flags = dict(cache=False, nogil=True, error_model="numpy", fastmath={"reassoc", "contract"})
+
+    @njit(**_flags)
+    def _factor_by_rows(H, n, L, rinv):  # pragma: no cover - compiled
+        """The row-by-row factor (the kernel's order before the columns): the reference of the bits."""
+        for a in range(n):
+            for b in range(a + 1):
+                s = H[a, b]
+                for c in range(b):
+                    s -= L[a, c] * L[b, c]
+                if a == b:
+                    if s <= 0.0:
+                        return False
+                    d = np.sqrt(s)
+                    L[a, a] = d
+                    rinv[a] = 1.0 / d
+                else:
+                    L[a, b] = s * rinv[b]
+        return True
+
+    @njit(**_flags)
+    def _dense_check(Hi, Ai, fi, loi, hii, z, y, W, k, primal_tol, dual_limit, comp_tol, v, r, out):  # pragma: no cover
+        """The fast check with every product over all ``n`` entries (the reference of the residuals)."""
+        n = z.shape[0]
+        m = Ai.shape[0]
+        pviol = 0.0
+        for j in range(m):
+            t = 0.0
+            for a in range(n):
+                t += Ai[j, a] * z[a]
+            v[j] = t
+            d = max(t - hii[j], loi[j] - t)
+            if d > pviol:
+                pviol = d
+        for a in range(n):
+            t = fi[a]
+            for b in range(n):
+                t += Hi[a, b] * z[b]
+            r[a] = t
+        for q in range(k):
+            j = W[q]
+            c = y[j]
+            for a in range(n):
+                r[a] += Ai[j, a] * c
+        dres = 0.0
+        for a in range(n):
+            dres = max(dres, abs(r[a]))
+        cres = 0.0
+        for q in range(k):
+            j = W[q]
+            c = y[j]
+            if c > 0.0:
+                cres = max(cres, c * abs(hii[j] - v[j]))
+            elif c < 0.0:
+                cres = max(cres, -c * abs(v[j] - loi[j]))
+        out[0] = pviol
+        out[1] = dres
+        out[2] = cres
+        return pviol <= primal_tol and dres <= dual_limit and cres <= comp_tol
+
+    @njit(**_flags)
+    def _sparse_check(Hi, Ai, Ap, Aj, Ax, exact, fi, loi, hii, z, y, W, k, primal_tol, dual_limit, comp_tol, v, r,
+                      out):  # pragma: no cover  # fmt: skip
+        return kernel._check_member(Hi, Ai, Ap, Aj, Ax, exact, fi, loi, hii, z, y, W, k, primal_tol, dual_limit,
+                                    comp_tol, v, r, out)  # fmt: skip
+
+
+def _spd(rng: np.random.Generator, n: int, shift: float = 1e-3) -> np.ndarray:
+    M = rng.standard_normal((n, n))
+    H = M @ M.T + shift * np.eye(n)
+    return 0.5 * (H + H.T)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 7, 16, 17, 31, 40, 65])
+def test_factor_by_columns_has_the_bits_of_the_factor_by_rows(n: int) -> None:
+    rng = np.random.default_rng(n)
+    for trial in range(20):
+        H = _spd(rng, n, shift=10.0 ** -rng.integers(0, 8))
+        L1, r1 = np.zeros((n, n)), np.zeros(n)
+        L2, r2 = np.zeros((n, n)), np.zeros(n)
+        assert kernel._factor(H, n, L1, r1) and _factor_by_rows(H, n, L2, r2)
+        assert L1.tobytes() == L2.tobytes() and r1.tobytes() == r2.tobytes(), (n, trial)
+        ref = np.linalg.cholesky(H)  # an independent factorisation: the same factor within rounding
+        assert np.allclose(L1, ref, rtol=1e-8, atol=1e-8 * np.abs(ref).max())
+        assert np.array_equal(r1, 1.0 / np.diag(L1))
+
+
+@pytest.mark.parametrize("n", [1, 4, 20])
+def test_factor_by_columns_refuses_what_is_not_positive_definite(n: int) -> None:
+    rng = np.random.default_rng(3)
+    H = _spd(rng, n)
+    H[n - 1, n - 1] = -1.0  # the last pivot goes negative
+    assert not kernel._factor(H, n, np.zeros((n, n)), np.zeros(n))
+    assert not _factor_by_rows(H, n, np.zeros((n, n)), np.zeros(n))
+    Z = np.zeros((n, n))  # a zero first pivot
+    assert not kernel._factor(Z, n, np.zeros((n, n)), np.zeros(n))
+
+
+def _csr(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    m, n = A.shape
+    Ap, Aj, Ax = np.zeros(m + 1, dtype=np.int64), np.zeros(m * n, dtype=np.int64), np.zeros(m * n)
+    kernel._csr(A, Ap, Aj, Ax)
+    exact = np.zeros(m, dtype=np.bool_)
+    kernel._exact_rows(Ap, Ax, exact)
+    return Ap, Aj, Ax, exact
+
+
+def test_exact_rows_marks_single_entries_and_pairs_of_unit_magnitude_only() -> None:
+    A = np.array([[0.0, 0.0, 0.0],  # no entry
+                  [0.0, 0.3, 0.0],  # one entry, any value
+                  [1.0, 0.0, -1.0],  # two of magnitude 1
+                  [-1.0, -1.0, 0.0],
+                  [1.0, 0.0, 2.0],  # two, one not of magnitude 1: its rounding depends on the order
+                  [1.0, 1.0, 1.0]])  # fmt: skip
+    assert _csr(A)[3].tolist() == [True, True, True, True, False, False]
+
+
+def _constraint_rows(rng: np.random.Generator, n: int, m: int) -> np.ndarray:
+    """Rows of every kind: unit boxes, rate rows (two unit entries), single scaled entries, dense rows."""
+    A = np.zeros((m, n))
+    for r in range(m):
+        kind = r % 4
+        if kind == 0:
+            A[r, rng.integers(n)] = 1.0
+        elif kind == 1 and n > 1:
+            a, b = rng.choice(n, 2, replace=False)
+            A[r, a], A[r, b] = rng.choice([1.0, -1.0]), rng.choice([1.0, -1.0])
+        elif kind == 2:
+            A[r, rng.integers(n)] = rng.standard_normal() * 10.0 ** rng.integers(-3, 4)
+        else:
+            A[r] = rng.standard_normal(n) * (rng.random(n) < 0.5)
+    return A
+
+
+@pytest.mark.parametrize("special", ["finite", "nan_z", "inf_z", "inf_y", "nan_y", "tiny"])
+def test_sparse_check_gives_the_residuals_of_the_dense_products(special: str) -> None:
+    rng = np.random.default_rng(["finite", "nan_z", "inf_z", "inf_y", "nan_y", "tiny"].index(special))
+    for trial in range(40):
+        n = int(rng.integers(1, 30))
+        m = int(rng.integers(1, 50))
+        A = _constraint_rows(rng, n, m)
+        Ap, Aj, Ax, exact = _csr(A)
+        H = _spd(rng, n)
+        f = rng.standard_normal(n)
+        z = rng.standard_normal(n) * 10.0 ** rng.integers(-2, 3, size=n)
+        if special == "tiny":  # products that underflow, and exact zeros
+            z *= 1e-300
+            z[rng.random(n) < 0.3] = 0.0
+        lo = rng.standard_normal(m) - 1.0
+        hi = lo + rng.random(m) * 3.0
+        lo[rng.random(m) < 0.2] = -np.inf
+        hi[rng.random(m) < 0.2] = np.inf
+        k = int(rng.integers(0, min(n, m) + 1))
+        W = rng.choice(m, k, replace=False).astype(np.int64)
+        y = np.zeros(m)
+        y[W] = rng.standard_normal(k)
+        if special == "nan_z":
+            z[rng.integers(n)] = np.nan
+        elif special == "inf_z":
+            z[rng.integers(n)] = np.inf
+        elif special in ("inf_y", "nan_y") and k:
+            y[W[rng.integers(k)]] = np.inf if special == "inf_y" else np.nan
+        tols = (1e-9, 1e-6, 1e-6) if trial % 2 else (1.0, 1e3, 1e3)  # both outcomes of the check
+        out1, out2 = np.empty(3), np.empty(3)
+        ok1 = _sparse_check(H, A, Ap, Aj, Ax, exact, f, lo, hi, z, y, W, k, *tols, np.empty(m), np.empty(n), out1)
+        ok2 = _dense_check(H, A, f, lo, hi, z, y, W, k, *tols, np.empty(m), np.empty(n), out2)
+        assert ok1 == ok2 and out1.tobytes() == out2.tobytes(), (special, trial, out1, out2)
+
+
+def test_solve_batch_answers_are_the_kkt_points_with_unit_and_rate_rows() -> None:
+    """The batch kernel with per-member Hessians on the team RTI's row structure: KKT conditions hold."""
+    rng = np.random.default_rng(11)
+    N, n = 30, 12
+    A = np.vstack([np.eye(n), (np.eye(n) - np.eye(n, k=-2))[2:]])
+    m = A.shape[0]
+    H = np.stack([_spd(rng, n, 0.5) for _ in range(N)])
+    f = rng.standard_normal((N, n)) * 4.0
+    lo = -np.ones((N, m)) * rng.random((N, 1))
+    hi = np.ones((N, m)) * rng.random((N, 1))
+    sol = kernel.solve_batch(H, f, A, lo, hi)
+    assert sol.found.all()
+    res = kernel.kkt_residuals(H, f, A, lo, hi, sol.z, sol.y)
+    for key in ("stationarity", "primal", "dual", "complementarity"):
+        assert res[key].max() <= 1e-8, key
