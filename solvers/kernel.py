@@ -333,7 +333,8 @@ def _column(Kc, have, L, rinv, A, Ap, Aj, Ax, j, col):  # pragma: no cover - com
     ``A (H^-1 a_j)``; the product with ``A`` runs over its nonzeros (CSR rows ``Ap, Aj, Ax``).
     """
     n = L.shape[0]
-    _factor_solve(L, rinv, n, A[j], col)
+    first = Aj[Ap[j]] if Ap[j + 1] > Ap[j] else n  # the row's first nonzero (CSR lists a row's columns in order)
+    _factor_solve(L, rinv, n, A[j], col, first)
     _csr_matvec(Ap, Aj, Ax, col, Kc[j])  # stored as row j: the on-demand K holds valid rows, read as columns
     have[j] = True
 
@@ -363,9 +364,16 @@ def _factor(H, n, L, rinv):  # pragma: no cover - compiled
     return True
 
 
-def _factor_solve(L, rinv, n, rhs, out):  # pragma: no cover - compiled
-    """Solve ``(L L') out = rhs`` with the factor of :func:`_factor` (products with the reciprocal pivots)."""
-    for a in range(n):
+def _factor_solve(L, rinv, n, rhs, out, first=0):  # pragma: no cover - compiled
+    """Solve ``(L L') out = rhs`` with the factor of :func:`_factor` (products with the reciprocal pivots).
+
+    ``rhs[:first]`` is zero (a constraint row's entries before its first nonzero): the forward substitution's
+    first ``first`` entries are then zero, set without their sums (whose terms are all zero); the later entries
+    are the same sums as from ``first = 0``, zero terms included.
+    """
+    for a in range(first):
+        out[a] = 0.0
+    for a in range(first, n):
         s = rhs[a]
         for b in range(a):
             s -= L[a, b] * out[b]
