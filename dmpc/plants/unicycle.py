@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from operator import attrgetter
 from typing import Any
 
 import numpy as np
@@ -54,14 +55,12 @@ class UnicyclePlant:
         """
         if len(xs) != len(us):
             raise DimensionError(f"xs and us must hold one vector per agent, got {len(xs)} and {len(us)}")
-        if not all([type(x) is np.ndarray and type(u) is np.ndarray and x.dtype is FLOAT64 and u.dtype is FLOAT64
-                    and x.shape == (3,) and u.shape == (2,) for x, u in zip(xs, us)]):  # fmt: skip
-            return [self.step(t, dt, x, u) for x, u in zip(xs, us)]
         if not xs:
             return []
+        X, U = _stack(xs, 3), _stack(us, 2)  # (K, 3), (K, 2)
+        if X is None or U is None:
+            return [self.step(t, dt, x, u) for x, u in zip(xs, us)]
         T = step_length(dt)
-        X = np.array(xs)  # (K, 3)
-        U = np.array(us)  # (K, 2)
         if not (np.isfinite(X).all() and np.isfinite(U).all()):
             return [self.step(t, dt, x, u) for x, u in zip(xs, us)]
         th, v, w = X[:, 2], U[:, 0], U[:, 1]
@@ -83,3 +82,11 @@ class UnicyclePlant:
     def describe(self) -> dict[str, Any]:
         """JSON-able description."""
         return {"type": "UnicyclePlant", "integration": "exact arc, inputs held over the step"}
+
+
+def _stack(vectors: Sequence[np.ndarray], size: int) -> np.ndarray | None:
+    """Return the float vectors ``vectors`` of shape (size,) stacked to (K, size); ``None`` if one is not one."""
+    if set(map(type, vectors)) != {np.ndarray} or set(map(attrgetter("dtype"), vectors)) != {FLOAT64} \
+            or set(map(attrgetter("shape"), vectors)) != {(size,)}:  # fmt: skip
+        return None
+    return np.concatenate(vectors).reshape(len(vectors), size)
