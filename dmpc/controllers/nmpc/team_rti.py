@@ -357,8 +357,9 @@ class TeamRTI:
             buf.set_arg(1, memoryview(dx0.reshape(-1)))
             buf.set_res(0, memoryview(lin.reshape(-1)))
             buf.set_res(1, memoryview(Gt.reshape(-1)))
-            # scratch of the QP building: X = G' diag(sqrt(2 w)) and the Hessians (reused: no fresh pages per call)
-            got = ((buf, ev, lin), inp, dx0, Gt, np.empty((n, nU, 3 * Hp)), np.empty((n, nU, nU)))
+            # scratch of the QP building: X = G' diag(sqrt(2 w)) (with the row of c: Gt's layout, see _step) and the
+            # Hessians (reused: no fresh pages per call)
+            got = ((buf, ev, lin), inp, dx0, Gt, np.empty((n, nU + 1, 3 * Hp)), np.empty((n, nU, nU)))
             if len(self._maps) >= _MAPS_KEPT:  # many different team sizes: keep the cache small
                 self._maps.clear()
             self._maps[n] = got
@@ -593,7 +594,8 @@ class TeamRTI:
             # (ns, 3 Hp): the stage weights (Q, Qf positive semidefinite: checked by the settings) plus the
             # consistency weights (cw >= 0: members with another are left out), so w >= 0
             w = wd + Wc_s
-            X = np.multiply(GfT, np.sqrt(2.0 * w)[:, None, :], out=X_all[:ns])
+            # all of Gt scaled (its last row, c's, unused): one contiguous pass, faster than the strided rows of G'
+            X = np.multiply(Gt, np.sqrt(2.0 * w)[:, None, :], out=X_all[:ns])[:, :nU, :]
             # one symmetric rank-k product per member (numpy's X X' is BLAS syrk): symmetric to the last bit
             H = np.matmul(X, X.transpose(0, 2, 1), out=H_all[:ns])
             _add_diagonals(H, self._Wu2_diagonals, self._Wu2)
@@ -614,8 +616,11 @@ class TeamRTI:
         DU = Ub_f @ self.D.T
         DU[:, :2] -= up[rows]
         DUr = DU[:, self.rate_rows]
-        lo = np.concatenate([self.u_lo - Ub_f, self.du_lo - DUr], axis=1)
-        hi = np.concatenate([self.u_hi - Ub_f, self.du_hi - DUr], axis=1)
+        lo, hi = np.empty((ns, self.m)), np.empty((ns, self.m))  # the input boxes' rows, then the rate rows'
+        np.subtract(self.u_lo, Ub_f, out=lo[:, :nU])
+        np.subtract(self.du_lo, DUr, out=lo[:, nU:])
+        np.subtract(self.u_hi, Ub_f, out=hi[:, :nU])
+        np.subtract(self.du_hi, DUr, out=hi[:, nU:])
         t2 = time.perf_counter()
         timing["build"] += t2 - t1
         w0 = None if working is None else working[rows]
@@ -643,14 +648,17 @@ class TeamRTI:
             for i, fd, ks in zip(sel.tolist(), found.tolist(), kstat):
                 status[i] = "rti_solved" if fd else "rti_qp_" + (ks if ks != _SOLVED else "failed")
         good[sel] = found
-        fs = np.flatnonzero(found)
-        if fs.size:
+        every = sel.size == n and bool(found.all())  # every member solved (the usual call): slices, not selections
+        fs = slice(None) if every else np.flatnonzero(found)
+        to = slice(None) if every else sel[fs]  # type: ignore[index]
+        count = n if every else fs.size  # type: ignore[union-attr]
+        if count:
             dU = z[fs]
-            G_f = GfT if fs.size == ns else GfT[fs]
-            Xl[sel[fs], 0] = x0[fs]
-            Xl[sel[fs], 1:] = (a[fs] + (dU[:, None, :] @ G_f)[:, 0]).reshape(fs.size, Hp, 3)
-            Un[sel[fs]] = np.clip(Ub[fs] + dU.reshape(fs.size, Hp, 2), self.settings.u_lower, self.settings.u_upper)
-            norm[sel[fs]] = np.max(np.abs(dU), axis=1)
+            G_f = GfT if count == ns else GfT[fs]
+            Xl[to, 0] = x0[fs]
+            Xl[to, 1:] = (a[fs] + (dU[:, None, :] @ G_f)[:, 0]).reshape(count, Hp, 3)
+            Un[to] = np.clip(Ub[fs] + dU.reshape(count, Hp, 2), self.settings.u_lower, self.settings.u_upper)
+            norm[to] = np.max(np.abs(dU), axis=1)
             if working is not None and kwork is not None:
                 working[rows[fs]] = kwork[fs]
         timing["build"] += time.perf_counter() - t3
