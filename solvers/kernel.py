@@ -333,10 +333,48 @@ def _column(Kc, have, L, rinv, A, Ap, Aj, Ax, j, col):  # pragma: no cover - com
     ``A (H^-1 a_j)``; the product with ``A`` runs over its nonzeros (CSR rows ``Ap, Aj, Ax``).
     """
     n = L.shape[0]
-    first = Aj[Ap[j]] if Ap[j + 1] > Ap[j] else n  # the row's first nonzero (CSR lists a row's columns in order)
-    _factor_solve(L, rinv, n, A[j], col, first)
+    _factor_solve(L, rinv, n, A[j], col, _first(Ap, Aj, j, n))
     _csr_matvec(Ap, Aj, Ax, col, Kc[j])  # stored as row j: the on-demand K holds valid rows, read as columns
     have[j] = True
+
+
+def _first(Ap, Aj, j, n):  # pragma: no cover - compiled
+    """Return the column of row ``j``'s first nonzero (CSR lists a row's columns in order), ``n`` for an empty row."""
+    return Aj[Ap[j]] if Ap[j + 1] > Ap[j] else n
+
+
+def _warm_columns(Kc, have, L, rinv, A, Ap, Aj, Ax, negf, z0, work, lo, hi, cand, col, col2):  # pragma: no cover
+    """Compute ``z0 = H^-1 negf`` and the rows of ``K`` the warm start reads (:func:`_solve_member`), in pairs.
+
+    The warm start's rows are those of ``work`` with a finite bound (the first ``n``); each pair of
+    substitutions runs interleaved (:func:`_factor_solve2`: their sums overlap, each the sum it is alone),
+    ``z0`` paired with the first row.  ``have`` marks the rows computed.
+    """
+    n = L.shape[0]
+    nw = 0
+    for j in range(work.shape[0]):
+        s = work[j]
+        if s != 0 and nw < n and np.isfinite(hi[j] if s > 0 else lo[j]):
+            cand[nw] = j
+            nw += 1
+    if nw == 0:
+        _factor_solve(L, rinv, n, negf, z0)
+        return
+    j = cand[0]
+    _factor_solve2(L, rinv, n, negf, z0, 0, A[j], col, _first(Ap, Aj, j, n))
+    _csr_matvec(Ap, Aj, Ax, col, Kc[j])
+    have[j] = True
+    q = 1
+    while q + 1 < nw:
+        j0, j1 = cand[q], cand[q + 1]
+        _factor_solve2(L, rinv, n, A[j0], col, _first(Ap, Aj, j0, n), A[j1], col2, _first(Ap, Aj, j1, n))
+        _csr_matvec(Ap, Aj, Ax, col, Kc[j0])
+        _csr_matvec(Ap, Aj, Ax, col2, Kc[j1])
+        have[j0] = True
+        have[j1] = True
+        q += 2
+    if q < nw:
+        _column(Kc, have, L, rinv, A, Ap, Aj, Ax, cand[q], col)
 
 
 def _factor(H, n, L, rinv):  # pragma: no cover - compiled
@@ -383,6 +421,38 @@ def _factor_solve(L, rinv, n, rhs, out, first=0):  # pragma: no cover - compiled
         for b in range(a + 1, n):
             s -= L[b, a] * out[b]
         out[a] = s * rinv[a]
+
+
+def _factor_solve2(L, rinv, n, rhs0, out0, first0, rhs1, out1, first1):  # pragma: no cover - compiled
+    """Two :func:`_factor_solve` at once, ``(L L') out0 = rhs0`` and ``(L L') out1 = rhs1``.
+
+    The two substitutions are interleaved row by row, so that the sums of one overlap those of the other (each
+    alone waits for its previous row); every sum is the one :func:`_factor_solve` forms, in the same order.
+    """
+    for a in range(n):
+        if a < first0:
+            out0[a] = 0.0
+        else:
+            s = rhs0[a]
+            for b in range(a):
+                s -= L[a, b] * out0[b]
+            out0[a] = s * rinv[a]
+        if a < first1:
+            out1[a] = 0.0
+        else:
+            s = rhs1[a]
+            for b in range(a):
+                s -= L[a, b] * out1[b]
+            out1[a] = s * rinv[a]
+    for a in range(n - 1, -1, -1):
+        s = out0[a]
+        for b in range(a + 1, n):
+            s -= L[b, a] * out0[b]
+        out0[a] = s * rinv[a]
+        s = out1[a]
+        for b in range(a + 1, n):
+            s -= L[b, a] * out1[b]
+        out1[a] = s * rinv[a]
 
 
 def _csr(A, Ap, Aj, Ax):  # pragma: no cover - compiled
@@ -687,6 +757,7 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
     exact = np.zeros(m, dtype=np.bool_)
     W, S, G, R, lam, lstar, g, t, Az, col, z0, Az0 = _scratch(n, m)
     v = np.empty(m)
+    negf, col2, cand = np.empty(n), np.empty(n), np.empty(m, dtype=np.int64)
     for i in range(N):
         ok[i] = False
         Ai = A[0] if A.shape[0] == 1 else A[i]
@@ -707,10 +778,10 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
             pmin = min(pmin, L[a, a] * L[a, a])
         cond[i] = pmax / pmin if pmin > 0.0 else np.inf
         for a in range(n):
-            col[a] = -f[i, a]
-        _factor_solve(L, rinv, n, col, z0)  # z0 = -H^-1 f
+            negf[a] = -f[i, a]
+        have[:] = False  # z0 = -H^-1 f, with the rows of K of the warm start
+        _warm_columns(K, have, L, rinv, Ai, Ap, Aj, Ax, negf, z0, work[i], lo[i], hi[i], cand, col, col2)
         _csr_matvec(Ap, Aj, Ax, z0, Az0)
-        have[:] = False
         st, it, k = _solve_member(K, have, True, L, rinv, Ai, Ap, Aj, Ax, Az0, lo[i], hi[i], work[i], Y[i], primal_tol,
                                   dep_tol, max_iter, W, S, lam, lstar, G, R, g, t, Az, col)  # fmt: skip
         if not _record(st, it, status, iters, Z, Y, work, i):
@@ -748,6 +819,9 @@ if AVAILABLE:
     _exact_rows = _jit(_exact_rows)
     _factor = _jit(_factor)
     _factor_solve = _jit(_factor_solve)
+    _factor_solve2 = _jit(_factor_solve2)
+    _first = _jit(_first)
+    _warm_columns = _jit(_warm_columns)
     _csr_matvec = _jit(_csr_matvec)
     _scratch = _jit(_scratch)
     _matvec = _jit(_matvec)

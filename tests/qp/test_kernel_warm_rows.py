@@ -3,7 +3,9 @@
 ``solvers.kernel._factor`` (column by column) must give the bits of the row-by-row factor (each entry the
 same sum in the same order) and the factor numpy computes within rounding; ``_check_member`` runs its
 products over the nonzeros of the rows ``_exact_rows`` marks, and must give the residuals of the dense
-products (the check before it) bit for bit, NaN and infinities included.
+products (the check before it) bit for bit, NaN and infinities included.  The warm start's rows of
+``K = A H^-1 A'`` and ``z0 = -H^-1 f``, computed ahead two substitutions at a time (``_warm_columns``,
+``_factor_solve2``), are the numbers of one substitution each, and numpy's solves within rounding.
 """
 
 from __future__ import annotations
@@ -202,3 +204,64 @@ def test_solve_batch_answers_are_the_kkt_points_with_unit_and_rate_rows() -> Non
     res = kernel.kkt_residuals(H, f, A, lo, hi, sol.z, sol.y)
     for key in ("stationarity", "primal", "dual", "complementarity"):
         assert res[key].max() <= 1e-8, key
+
+
+def _factor_of(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = H.shape[0]
+    L, rinv = np.zeros((n, n)), np.zeros(n)
+    assert kernel._factor(H, n, L, rinv)
+    return L, rinv
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 16, 40, 63])
+def test_paired_substitutions_are_each_the_single_one(n: int) -> None:
+    """``_factor_solve2`` gives the bits of two ``_factor_solve`` calls; a leading zero block may be skipped."""
+    rng = np.random.default_rng(100 + n)
+    for _ in range(20):
+        H = _spd(rng, n)
+        L, rinv = _factor_of(H)
+        r0, r1 = rng.standard_normal(n), rng.standard_normal(n)
+        f0, f1 = int(rng.integers(0, n + 1)), int(rng.integers(0, n + 1))
+        r0[:f0], r1[:f1] = 0.0, 0.0
+        a0, a1, b0, b1 = (np.empty(n) for _ in range(4))
+        kernel._factor_solve(L, rinv, n, r0, a0)
+        kernel._factor_solve(L, rinv, n, r1, a1)
+        kernel._factor_solve2(L, rinv, n, r0, b0, f0, r1, b1, f1)
+        assert np.array_equal(a0, b0) and np.array_equal(a1, b1)  # equal numbers (a zero's sign aside)
+        c0 = np.empty(n)
+        kernel._factor_solve(L, rinv, n, r0, c0, f0)  # the single solve skipping the same zero block
+        assert np.array_equal(a0, c0)
+        ref = np.linalg.solve(H, np.stack([r0, r1], axis=1))  # an independent solve
+        assert np.allclose(np.stack([b0, b1], axis=1), ref, rtol=1e-6, atol=1e-6 * np.abs(ref).max())
+
+
+def test_warm_columns_are_the_rows_of_a_hinv_at_and_z0() -> None:
+    """The rows of K = A H^-1 A' computed ahead for the warm start: those of ``_column``, and numpy's within rounding."""
+    rng = np.random.default_rng(21)
+    n = 12
+    A = np.vstack([np.eye(n), (np.eye(n) - np.eye(n, k=-2))[2:], rng.standard_normal((3, n))])
+    m = A.shape[0]
+    Ap, Aj, Ax, _ = _csr(A)
+    for trial in range(30):
+        H = _spd(rng, n, 0.5)
+        L, rinv = _factor_of(H)
+        f = rng.standard_normal(n)
+        work = rng.integers(-1, 2, size=m).astype(np.int8) * (rng.random(m) < 0.4)
+        lo, hi = -np.ones(m), np.ones(m)
+        lo[rng.random(m) < 0.2] = -np.inf  # a warm row whose bound is infinite is not read
+        hi[rng.random(m) < 0.2] = np.inf
+        K1, have1 = np.full((m, m), np.nan), np.zeros(m, dtype=np.bool_)
+        z0 = np.empty(n)
+        kernel._warm_columns(K1, have1, L, rinv, A, Ap, Aj, Ax, -f, z0, work, lo, hi, np.empty(m, dtype=np.int64),
+                             np.empty(n), np.empty(n))  # fmt: skip
+        expected = [j for j in range(m) if work[j] and np.isfinite(hi[j] if work[j] > 0 else lo[j])][:n]
+        assert np.flatnonzero(have1).tolist() == expected, trial
+        z_ref = np.empty(n)
+        kernel._factor_solve(L, rinv, n, -f, z_ref)
+        assert np.array_equal(z0, z_ref)
+        K2, have2 = np.full((m, m), np.nan), np.zeros(m, dtype=np.bool_)
+        Kd = A @ np.linalg.solve(H, A.T)
+        for j in expected:
+            kernel._column(K2, have2, L, rinv, A, Ap, Aj, Ax, j, np.empty(n))
+            assert np.array_equal(K1[j], K2[j])
+            assert np.allclose(K1[j], Kd[j], rtol=1e-8, atol=1e-8 * np.abs(Kd).max())
