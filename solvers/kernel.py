@@ -887,6 +887,27 @@ def _inspect(H, worst, scale):  # pragma: no cover - compiled
     return finite
 
 
+def _plain_data(f, A, lo, hi, max_magnitude):  # pragma: no cover - compiled
+    """Return whether :func:`_check_batch` accepts ``f``, ``A``, ``lo``, ``hi`` (flattened) without a message.
+
+    ``f`` and ``A`` finite and at most ``max_magnitude`` in magnitude; every bound row admits a point
+    (``lo <= hi``, NaN failing, ``lo < inf``, ``hi > -inf``: :func:`check_bounds`) with its finite bounds at most
+    ``max_magnitude`` in magnitude.  One pass, no temporaries; ``False`` means "check in the usual way".
+    """
+    for arr in (f, A):
+        for k in range(arr.shape[0]):
+            if not abs(arr[k]) <= max_magnitude:  # NaN and infinities fail
+                return False
+    for k in range(lo.shape[0]):
+        a = lo[k]
+        b = hi[k]
+        if not (a <= b and a < np.inf and b > -np.inf):
+            return False
+        if (abs(a) > max_magnitude and a != -np.inf) or (abs(b) > max_magnitude and b != np.inf):
+            return False
+    return True
+
+
 def _symmetrized(H, out):  # pragma: no cover - compiled
     """``out = (H + H') / 2`` of ``H`` (N, n, n), in one pass."""
     N, n = H.shape[0], H.shape[1]
@@ -903,6 +924,7 @@ if AVAILABLE:
     _asymmetry = njit(cache=True, nogil=True, error_model="numpy")(_asymmetry)
     _inspect = njit(cache=True, nogil=True, error_model="numpy")(_inspect)
     _symmetrized = njit(cache=True, nogil=True, error_model="numpy")(_symmetrized)
+    _plain_data = njit(cache=True, nogil=True, error_model="numpy")(_plain_data)
 
 
 #: Largest magnitude of an entry of ``H``, ``f``, ``A`` or a finite bound: beyond it the products the solvers
@@ -958,8 +980,11 @@ def _check_batch(H, f, A, lo, hi, working):
         if scale.max() > MAX_MAGNITUDE:
             raise QPError(f"H must be at most {MAX_MAGNITUDE:g} in magnitude (beyond it the solver's products "
                           f"overflow), got {np.abs(H).max():g}")  # fmt: skip
+    # f, A and the bounds in one compiled pass where H took one: valid data skip the checks below (whose messages, in
+    # their order, are what anything else gets)
+    plain = fast_H and _plain_data(f.reshape(-1), A.reshape(-1), lo.reshape(-1), hi.reshape(-1), MAX_MAGNITUDE)
     for name, arr in (("H", H), ("f", f), ("A", A)):
-        if name == "H" and fast_H:
+        if (name == "H" and fast_H) or plain:
             continue
         if not np.isfinite(arr).all():
             raise QPError(f"{name} must be finite")
@@ -974,12 +999,13 @@ def _check_batch(H, f, A, lo, hi, working):
             H = Hs if H.ndim == 3 else Hs[0]
     else:
         H = symmetric(H)
-    check_bounds(lo, hi)
-    for name, arr in (("lo", lo), ("hi", hi)):
-        fin = arr[np.isfinite(arr)]
-        if fin.size and np.abs(fin).max() > MAX_MAGNITUDE:
-            raise QPError(f"finite {name} must be at most {MAX_MAGNITUDE:g} in magnitude (use inf for no bound), "
-                          f"got {np.abs(fin).max():g}")  # fmt: skip
+    if not plain:
+        check_bounds(lo, hi)
+        for name, arr in (("lo", lo), ("hi", hi)):
+            fin = arr[np.isfinite(arr)]
+            if fin.size and np.abs(fin).max() > MAX_MAGNITUDE:
+                raise QPError(f"finite {name} must be at most {MAX_MAGNITUDE:g} in magnitude (use inf for no "
+                              f"bound), got {np.abs(fin).max():g}")  # fmt: skip
     if working is None:
         working = np.zeros((N, m), dtype=np.int8)
     elif isinstance(working, np.ndarray) and working.dtype == np.int8 and working.shape == (N, m):
@@ -1072,13 +1098,18 @@ def _outputs(N: int, n: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
 def _result(Z, Y, code, iters, working, warm_in, start, engine, res, how, cond):
     """Return the :class:`KernelSolution` of a call (a warm hit: solved, with its warm set kept unchanged)."""
     hit = np.flatnonzero((code == _SOLVED) & (iters == 0))  # solved without a working-set change...
-    warm_hits = int(np.count_nonzero(np.all(warm_in[hit] == working[hit], axis=1))) if hit.size else 0  # ...kept
+    if hit.size == code.shape[0]:  # every member (no selection to copy)
+        warm_hits = int(np.count_nonzero((warm_in == working).all(axis=1)))  # ...kept
+    else:
+        warm_hits = int(np.count_nonzero(np.all(warm_in[hit] == working[hit], axis=1))) if hit.size else 0
     status = STATUS_NAMES[code]
     stats = dict(zip(_STATUS_KEYS, np.bincount(code, minlength=len(_STATUS_KEYS)).tolist()))
     stats["warm_hits"] = warm_hits
-    if how is None:
-        how = np.full(code.shape[0], "", dtype="<U11")
-    stats["recovered"] = int(np.count_nonzero(how))
+    if how is None:  # nothing recovered
+        how = np.zeros(code.shape[0], dtype="<U11")
+        stats["recovered"] = 0
+    else:
+        stats["recovered"] = int(np.count_nonzero(how))
     return KernelSolution(Z, Y, status, code == _SOLVED, iters, working, time.perf_counter() - start, engine, stats,
                           res, how, cond)  # fmt: skip
 
