@@ -333,36 +333,85 @@ def _column(Kc, have, L, rinv, A, Ap, Aj, Ax, j, col):  # pragma: no cover - com
     ``A (H^-1 a_j)``; the product with ``A`` runs over its nonzeros (CSR rows ``Ap, Aj, Ax``).
     """
     n = L.shape[0]
-    _factor_solve(L, rinv, n, A[j], col)
+    _factor_solve(L, rinv, n, A[j], col, _first(Ap, Aj, j, n))
     _csr_matvec(Ap, Aj, Ax, col, Kc[j])  # stored as row j: the on-demand K holds valid rows, read as columns
     have[j] = True
+
+
+def _first(Ap, Aj, j, n):  # pragma: no cover - compiled
+    """Return the column of row ``j``'s first nonzero (CSR lists a row's columns in order), ``n`` for an empty row."""
+    return Aj[Ap[j]] if Ap[j + 1] > Ap[j] else n
+
+
+def _warm_columns(Kc, have, L, rinv, A, Ap, Aj, Ax, negf, z0, work, lo, hi, cand, col, col2):  # pragma: no cover
+    """Compute ``z0 = H^-1 negf`` and the rows of ``K`` the warm start reads (:func:`_solve_member`), in pairs.
+
+    The warm start's rows are those of ``work`` with a finite bound (the first ``n``); each pair of
+    substitutions runs interleaved (:func:`_factor_solve2`: their sums overlap, each the sum it is alone),
+    ``z0`` paired with the first row.  ``have`` marks the rows computed.
+    """
+    n = L.shape[0]
+    nw = 0
+    for j in range(work.shape[0]):
+        s = work[j]
+        if s != 0 and nw < n and np.isfinite(hi[j] if s > 0 else lo[j]):
+            cand[nw] = j
+            nw += 1
+    if nw == 0:
+        _factor_solve(L, rinv, n, negf, z0)
+        return
+    j = cand[0]
+    _factor_solve2(L, rinv, n, negf, z0, 0, A[j], col, _first(Ap, Aj, j, n))
+    _csr_matvec(Ap, Aj, Ax, col, Kc[j])
+    have[j] = True
+    q = 1
+    while q + 1 < nw:
+        j0, j1 = cand[q], cand[q + 1]
+        _factor_solve2(L, rinv, n, A[j0], col, _first(Ap, Aj, j0, n), A[j1], col2, _first(Ap, Aj, j1, n))
+        _csr_matvec(Ap, Aj, Ax, col, Kc[j0])
+        _csr_matvec(Ap, Aj, Ax, col2, Kc[j1])
+        have[j0] = True
+        have[j1] = True
+        q += 2
+    if q < nw:
+        _column(Kc, have, L, rinv, A, Ap, Aj, Ax, cand[q], col)
 
 
 def _factor(H, n, L, rinv):  # pragma: no cover - compiled
     """Write the lower Cholesky factor of ``H[:n, :n]`` into ``L`` and its reciprocal pivots into ``rinv``.
 
     :func:`_chol` with each division by a pivot a product with its reciprocal (no division on the
-    dependency chain); False on a pivot <= 0.
+    dependency chain); False on a pivot <= 0.  Column by column: the entries of one column below its
+    pivot do not depend on each other, so their sums overlap (row by row, each entry waits for the one
+    before it); every entry is the same sum, in the same order, as row by row.
     """
-    for a in range(n):
-        for b in range(a + 1):
+    for b in range(n):
+        s = H[b, b]
+        for c in range(b):
+            s -= L[b, c] * L[b, c]
+        if s <= 0.0:
+            return False
+        d = np.sqrt(s)
+        L[b, b] = d
+        rinv[b] = 1.0 / d
+        for a in range(b + 1, n):
             s = H[a, b]
             for c in range(b):
                 s -= L[a, c] * L[b, c]
-            if a == b:
-                if s <= 0.0:
-                    return False
-                d = np.sqrt(s)
-                L[a, a] = d
-                rinv[a] = 1.0 / d
-            else:
-                L[a, b] = s * rinv[b]
+            L[a, b] = s * rinv[b]
     return True
 
 
-def _factor_solve(L, rinv, n, rhs, out):  # pragma: no cover - compiled
-    """Solve ``(L L') out = rhs`` with the factor of :func:`_factor` (products with the reciprocal pivots)."""
-    for a in range(n):
+def _factor_solve(L, rinv, n, rhs, out, first=0):  # pragma: no cover - compiled
+    """Solve ``(L L') out = rhs`` with the factor of :func:`_factor` (products with the reciprocal pivots).
+
+    ``rhs[:first]`` is zero (a constraint row's entries before its first nonzero): the forward substitution's
+    first ``first`` entries are then zero, set without their sums (whose terms are all zero); the later entries
+    are the same sums as from ``first = 0``, zero terms included.
+    """
+    for a in range(first):
+        out[a] = 0.0
+    for a in range(first, n):
         s = rhs[a]
         for b in range(a):
             s -= L[a, b] * out[b]
@@ -372,6 +421,38 @@ def _factor_solve(L, rinv, n, rhs, out):  # pragma: no cover - compiled
         for b in range(a + 1, n):
             s -= L[b, a] * out[b]
         out[a] = s * rinv[a]
+
+
+def _factor_solve2(L, rinv, n, rhs0, out0, first0, rhs1, out1, first1):  # pragma: no cover - compiled
+    """Two :func:`_factor_solve` at once, ``(L L') out0 = rhs0`` and ``(L L') out1 = rhs1``.
+
+    The two substitutions are interleaved row by row, so that the sums of one overlap those of the other (each
+    alone waits for its previous row); every sum is the one :func:`_factor_solve` forms, in the same order.
+    """
+    for a in range(n):
+        if a < first0:
+            out0[a] = 0.0
+        else:
+            s = rhs0[a]
+            for b in range(a):
+                s -= L[a, b] * out0[b]
+            out0[a] = s * rinv[a]
+        if a < first1:
+            out1[a] = 0.0
+        else:
+            s = rhs1[a]
+            for b in range(a):
+                s -= L[a, b] * out1[b]
+            out1[a] = s * rinv[a]
+    for a in range(n - 1, -1, -1):
+        s = out0[a]
+        for b in range(a + 1, n):
+            s -= L[b, a] * out0[b]
+        out0[a] = s * rinv[a]
+        s = out1[a]
+        for b in range(a + 1, n):
+            s -= L[b, a] * out1[b]
+        out1[a] = s * rinv[a]
 
 
 def _csr(A, Ap, Aj, Ax):  # pragma: no cover - compiled
@@ -385,6 +466,18 @@ def _csr(A, Ap, Aj, Ax):  # pragma: no cover - compiled
                 Ax[q] = A[r, a]
                 q += 1
         Ap[r + 1] = q
+
+
+def _exact_rows(Ap, Ax, exact):  # pragma: no cover - compiled
+    """Mark the CSR rows whose product with any finite vector is one rounding of the exact value, in any order.
+
+    ``exact[r]``: row ``r`` has at most one nonzero, or two of magnitude 1 (both products exact: their sum is
+    rounded once, whatever the order).  The dense sum over such a row (its other terms exact zeros) and the
+    sum over its nonzeros are then the same number, a zero's sign aside.
+    """
+    for r in range(exact.shape[0]):
+        k = Ap[r + 1] - Ap[r]
+        exact[r] = k <= 1 or (k == 2 and abs(Ax[Ap[r]]) == 1.0 and abs(Ax[Ap[r] + 1]) == 1.0)
 
 
 def _csr_matvec(Ap, Aj, Ax, x, out):  # pragma: no cover - compiled
@@ -432,21 +525,38 @@ def _fail(Z, Y, work, i):  # pragma: no cover - compiled
     work[i, :] = 0
 
 
-def _check_member(Hi, Ai, fi, loi, hii, z, y, W, k, primal_tol, dual_limit, comp_tol, v, r, out):  # pragma: no cover
+def _check_member(Hi, Ai, Ap, Aj, Ax, exact, fi, loi, hii, z, y, W, k, primal_tol, dual_limit, comp_tol, v, r,
+                  out):  # pragma: no cover  # fmt: skip
     """Check one answer right after it is formed; return ``True`` when it certainly passes.
 
     Unscaled residuals (upper bounds of the scaled ones of :mod:`solvers.verify`, whose scales are
     >= 1) from the data: the bound violation of ``v = A z`` computed directly, ``|H z + f + A_W' y_W|``
     and ``|y_j| |v_j - bound_j|`` over the working set ``W[:k]``; written to ``out`` (3,).  ``False``
     means "check in full" (the caller computes the scaled residuals), not "wrong".
+
+    ``Ap, Aj, Ax`` are ``A``'s rows in CSR form and ``exact`` (m,) its rows of :func:`_exact_rows`: with ``z``
+    and ``y_W`` finite, those rows' products run over their nonzeros (the numbers of the dense products, a
+    zero's sign aside, which none of the three residuals keeps); every other row, or any row when a value is
+    not finite (``0 * inf`` is NaN in the dense product), runs over all ``n`` entries.
     """
     n = z.shape[0]
     m = Ai.shape[0]
+    sparse = True
+    for a in range(n):
+        if not np.isfinite(z[a]):
+            sparse = False
+    for q in range(k):
+        if not np.isfinite(y[W[q]]):
+            sparse = False
     pviol = 0.0
     for j in range(m):
         t = 0.0
-        for a in range(n):
-            t += Ai[j, a] * z[a]
+        if sparse and exact[j]:
+            for q in range(Ap[j], Ap[j + 1]):
+                t += Ax[q] * z[Aj[q]]
+        else:
+            for a in range(n):
+                t += Ai[j, a] * z[a]
         v[j] = t
         d = max(t - hii[j], loi[j] - t)
         if d > pviol:
@@ -459,8 +569,12 @@ def _check_member(Hi, Ai, fi, loi, hii, z, y, W, k, primal_tol, dual_limit, comp
     for q in range(k):
         j = W[q]
         c = y[j]
-        for a in range(n):
-            r[a] += Ai[j, a] * c
+        if sparse and exact[j]:
+            for p in range(Ap[j], Ap[j + 1]):
+                r[Aj[p]] += Ax[p] * c
+        else:
+            for a in range(n):
+                r[a] += Ai[j, a] * c
     dres = 0.0
     for a in range(n):
         dres = max(dres, abs(r[a]))
@@ -640,14 +754,17 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
     L = np.zeros((n, n))
     rinv = np.zeros(n)
     Ap, Aj, Ax = np.zeros(m + 1, dtype=np.int64), np.zeros(m * n, dtype=np.int64), np.zeros(m * n)
+    exact = np.zeros(m, dtype=np.bool_)
     W, S, G, R, lam, lstar, g, t, Az, col, z0, Az0 = _scratch(n, m)
     v = np.empty(m)
+    negf, col2, cand = np.empty(n), np.empty(n), np.empty(m, dtype=np.int64)
     for i in range(N):
         ok[i] = False
         Ai = A[0] if A.shape[0] == 1 else A[i]
         Hi = H[0] if H.shape[0] == 1 else H[i]
         if i == 0 or A.shape[0] > 1:
             _csr(Ai, Ap, Aj, Ax)
+            _exact_rows(Ap, Ax, exact)
         if not _factor(Hi, n, L, rinv):
             status[i] = _FAILED
             iters[i] = 0
@@ -661,10 +778,10 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
             pmin = min(pmin, L[a, a] * L[a, a])
         cond[i] = pmax / pmin if pmin > 0.0 else np.inf
         for a in range(n):
-            col[a] = -f[i, a]
-        _factor_solve(L, rinv, n, col, z0)  # z0 = -H^-1 f
+            negf[a] = -f[i, a]
+        have[:] = False  # z0 = -H^-1 f, with the rows of K of the warm start
+        _warm_columns(K, have, L, rinv, Ai, Ap, Aj, Ax, negf, z0, work[i], lo[i], hi[i], cand, col, col2)
         _csr_matvec(Ap, Aj, Ax, z0, Az0)
-        have[:] = False
         st, it, k = _solve_member(K, have, True, L, rinv, Ai, Ap, Aj, Ax, Az0, lo[i], hi[i], work[i], Y[i], primal_tol,
                                   dep_tol, max_iter, W, S, lam, lstar, G, R, g, t, Az, col)  # fmt: skip
         if not _record(st, it, status, iters, Z, Y, work, i):
@@ -684,8 +801,8 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
             for a in range(n):
                 Z[i, a] = z0[a] - g[a]
         limit = min(dual_tol, accuracy / cond[i]) if cond[i] * n * 2.220446049250313e-16 <= accuracy else -1.0
-        ok[i] = _check_member(Hi, Ai, f[i], lo[i], hi[i], Z[i], Y[i], W, k, primal_tol, limit, comp_tol, v, col,
-                              raw[i])  # fmt: skip
+        ok[i] = _check_member(Hi, Ai, Ap, Aj, Ax, exact, f[i], lo[i], hi[i], Z[i], Y[i], W, k, primal_tol, limit,
+                              comp_tol, v, col, raw[i])  # fmt: skip
 
 
 if AVAILABLE:
@@ -699,8 +816,12 @@ if AVAILABLE:
     _remove = _jit(_remove)
     _column = _jit(_column)
     _csr = _jit(_csr)
+    _exact_rows = _jit(_exact_rows)
     _factor = _jit(_factor)
     _factor_solve = _jit(_factor_solve)
+    _factor_solve2 = _jit(_factor_solve2)
+    _first = _jit(_first)
+    _warm_columns = _jit(_warm_columns)
     _csr_matvec = _jit(_csr_matvec)
     _scratch = _jit(_scratch)
     _matvec = _jit(_matvec)
@@ -766,6 +887,27 @@ def _inspect(H, worst, scale):  # pragma: no cover - compiled
     return finite
 
 
+def _plain_data(f, A, lo, hi, max_magnitude):  # pragma: no cover - compiled
+    """Return whether :func:`_check_batch` accepts ``f``, ``A``, ``lo``, ``hi`` (flattened) without a message.
+
+    ``f`` and ``A`` finite and at most ``max_magnitude`` in magnitude; every bound row admits a point
+    (``lo <= hi``, NaN failing, ``lo < inf``, ``hi > -inf``: :func:`check_bounds`) with its finite bounds at most
+    ``max_magnitude`` in magnitude.  One pass, no temporaries; ``False`` means "check in the usual way".
+    """
+    for arr in (f, A):
+        for k in range(arr.shape[0]):
+            if not abs(arr[k]) <= max_magnitude:  # NaN and infinities fail
+                return False
+    for k in range(lo.shape[0]):
+        a = lo[k]
+        b = hi[k]
+        if not (a <= b and a < np.inf and b > -np.inf):
+            return False
+        if (abs(a) > max_magnitude and a != -np.inf) or (abs(b) > max_magnitude and b != np.inf):
+            return False
+    return True
+
+
 def _symmetrized(H, out):  # pragma: no cover - compiled
     """``out = (H + H') / 2`` of ``H`` (N, n, n), in one pass."""
     N, n = H.shape[0], H.shape[1]
@@ -782,6 +924,7 @@ if AVAILABLE:
     _asymmetry = njit(cache=True, nogil=True, error_model="numpy")(_asymmetry)
     _inspect = njit(cache=True, nogil=True, error_model="numpy")(_inspect)
     _symmetrized = njit(cache=True, nogil=True, error_model="numpy")(_symmetrized)
+    _plain_data = njit(cache=True, nogil=True, error_model="numpy")(_plain_data)
 
 
 #: Largest magnitude of an entry of ``H``, ``f``, ``A`` or a finite bound: beyond it the products the solvers
@@ -837,8 +980,11 @@ def _check_batch(H, f, A, lo, hi, working):
         if scale.max() > MAX_MAGNITUDE:
             raise QPError(f"H must be at most {MAX_MAGNITUDE:g} in magnitude (beyond it the solver's products "
                           f"overflow), got {np.abs(H).max():g}")  # fmt: skip
+    # f, A and the bounds in one compiled pass where H took one: valid data skip the checks below (whose messages, in
+    # their order, are what anything else gets)
+    plain = fast_H and _plain_data(f.reshape(-1), A.reshape(-1), lo.reshape(-1), hi.reshape(-1), MAX_MAGNITUDE)
     for name, arr in (("H", H), ("f", f), ("A", A)):
-        if name == "H" and fast_H:
+        if (name == "H" and fast_H) or plain:
             continue
         if not np.isfinite(arr).all():
             raise QPError(f"{name} must be finite")
@@ -853,12 +999,13 @@ def _check_batch(H, f, A, lo, hi, working):
             H = Hs if H.ndim == 3 else Hs[0]
     else:
         H = symmetric(H)
-    check_bounds(lo, hi)
-    for name, arr in (("lo", lo), ("hi", hi)):
-        fin = arr[np.isfinite(arr)]
-        if fin.size and np.abs(fin).max() > MAX_MAGNITUDE:
-            raise QPError(f"finite {name} must be at most {MAX_MAGNITUDE:g} in magnitude (use inf for no bound), "
-                          f"got {np.abs(fin).max():g}")  # fmt: skip
+    if not plain:
+        check_bounds(lo, hi)
+        for name, arr in (("lo", lo), ("hi", hi)):
+            fin = arr[np.isfinite(arr)]
+            if fin.size and np.abs(fin).max() > MAX_MAGNITUDE:
+                raise QPError(f"finite {name} must be at most {MAX_MAGNITUDE:g} in magnitude (use inf for no "
+                              f"bound), got {np.abs(fin).max():g}")  # fmt: skip
     if working is None:
         working = np.zeros((N, m), dtype=np.int8)
     elif isinstance(working, np.ndarray) and working.dtype == np.int8 and working.shape == (N, m):
@@ -951,13 +1098,18 @@ def _outputs(N: int, n: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
 def _result(Z, Y, code, iters, working, warm_in, start, engine, res, how, cond):
     """Return the :class:`KernelSolution` of a call (a warm hit: solved, with its warm set kept unchanged)."""
     hit = np.flatnonzero((code == _SOLVED) & (iters == 0))  # solved without a working-set change...
-    warm_hits = int(np.count_nonzero(np.all(warm_in[hit] == working[hit], axis=1))) if hit.size else 0  # ...kept
+    if hit.size == code.shape[0]:  # every member (no selection to copy)
+        warm_hits = int(np.count_nonzero((warm_in == working).all(axis=1)))  # ...kept
+    else:
+        warm_hits = int(np.count_nonzero(np.all(warm_in[hit] == working[hit], axis=1))) if hit.size else 0
     status = STATUS_NAMES[code]
     stats = dict(zip(_STATUS_KEYS, np.bincount(code, minlength=len(_STATUS_KEYS)).tolist()))
     stats["warm_hits"] = warm_hits
-    if how is None:
-        how = np.full(code.shape[0], "", dtype="<U11")
-    stats["recovered"] = int(np.count_nonzero(how))
+    if how is None:  # nothing recovered
+        how = np.zeros(code.shape[0], dtype="<U11")
+        stats["recovered"] = 0
+    else:
+        stats["recovered"] = int(np.count_nonzero(how))
     return KernelSolution(Z, Y, status, code == _SOLVED, iters, working, time.perf_counter() - start, engine, stats,
                           res, how, cond)  # fmt: skip
 
