@@ -217,10 +217,11 @@ def rollouts(x0: np.ndarray, u: np.ndarray, T: float, substeps: int = 1) -> np.n
     v, w = u[:, :, 0], u[:, :, 1]
     if substeps > 1:
         v, w = np.repeat(v, substeps, axis=1), np.repeat(w, substeps, axis=1)
-    # The loop of the per-pose RK4 as passes over the whole horizon (the same operations on the same operands,
-    # so the same bits): the headings th_0..th_S, th_{j+1} = th_j + h w_j, summed left to right (a cumulative sum
-    # adds in the loop's order); the last stage's heading th_j + h w_j is th_{j+1}; then the position increments
-    # of every step, summed left to right.
+    # The loop of the per-pose RK4 as passes over the whole horizon (the same operations on the same operands:
+    # the same bits where numpy's sin and cos are the C library's; numpy's AVX-512 routines (SVML) can differ
+    # from them in the last bit, numpy issue 23523): the headings th_0..th_S, th_{j+1} = th_j + h w_j, summed
+    # left to right (a cumulative sum adds in the loop's order); the last stage's heading th_j + h w_j is
+    # th_{j+1}; then the position increments of every step, summed left to right.
     th = np.empty((N, S + 1))
     th[:, 0] = x0[:, 2]
     np.multiply(h, w, out=th[:, 1:])
