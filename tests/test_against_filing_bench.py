@@ -1,0 +1,74 @@
+"""The benchmark of today's code against the code at an issue's filing (benchmarks/against_filing.py) runs.
+
+Its quick mode runs this checkout as both trees: the files are written with one row per run, and the two trees'
+states agree exactly (same code, same numbers, whatever the timing).  A tree that is not a dmpc source tree is
+refused before anything runs.  No times are asserted: the script measures, the benchmark report reports.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "benchmarks" / "against_filing.py"
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("against_filing_bench", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_quick_run_of_one_tree_against_itself_writes_its_rows_and_finds_no_deviation(tmp_path):
+    bench = _script()
+    out = tmp_path / "out"
+    meta = bench.main(["--quick", "--pairs", "1", "--src", str(ROOT), str(ROOT), "--out", str(out)])
+    with open(out / "against_filing.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    saved = json.loads((out / "against_filing.json").read_text())
+    runs = [(r["workload"], r["label"], r["pair"]) for r in rows]
+    assert runs == [("per-agent", "old", "0"), ("per-agent", "new", "0"), ("team-rti", "old", "0"),
+                    ("team-rti", "new", "0")]  # fmt: skip
+    assert [(r["workload"], r["label"]) for r in saved["rows"]] == [(w, lab) for w, lab, _ in runs]
+    for r in saved["rows"]:
+        assert r["steps_timed"] == r["steps"] - 2  # the first interval and the last step's end are not timed
+        assert r["median_cpu_ms"] > 0 and r["finite"] and r["tree"] == str(ROOT)
+        assert r["load_1min"] >= 0 and r["utc"].startswith("20")
+    per_agent = [r for r in saved["rows"] if r["workload"] == "per-agent"]
+    assert all(r["engine"] == "agents" for r in per_agent)  # this tree has the choice: the per-agent loop forced
+    assert all(r["strategy"] == "Batched" for r in saved["rows"] if r["workload"] == "team-rti")
+    for workload in ("per-agent", "team-rti"):
+        summary = saved["summary"][workload]
+        assert summary["max_state_deviation"] == 0.0 and summary["max_final_state_deviation"] == 0.0
+        assert summary["max_deviation_between_repeats_of_one_tree"] == 0.0
+        assert len(summary["ratios_new_over_old"]) == 1 and not summary["estimate_comparable"]
+    assert saved["trees"]["old"]["path"] == saved["trees"]["new"]["path"] == str(ROOT)
+    assert "numpy" in json.dumps(saved["versions"]) and meta["pairs"] == 1
+
+
+@pytest.mark.parametrize("make", ["empty", "missing", "no-solvers"])
+def test_a_directory_that_is_not_a_source_tree_is_refused(tmp_path, capsys, make):
+    bench = _script()
+    bad = tmp_path / "tree"
+    if make != "missing":
+        bad.mkdir()
+    if make == "no-solvers":
+        (bad / "dmpc").mkdir()
+        (bad / "dmpc" / "__init__.py").write_text("")
+    with pytest.raises(SystemExit):
+        bench.main(["--quick", "--src", str(bad), str(ROOT)])
+    err = capsys.readouterr().err
+    expected = "is not a directory" if make == "missing" else "is not a dmpc source tree"
+    assert expected in err and str(bad) in err
+    if make == "no-solvers":
+        assert "no solvers package" in err
+    elif make == "empty":
+        assert "no dmpc and no solvers package" in err
