@@ -221,9 +221,10 @@ def run_child(tree: Path, workload: str, N: int, steps: int, save: Path) -> dict
     return out
 
 
-def ratios(rows: list[dict[str, Any]], workload: str, labels: tuple[str, str]) -> list[float]:
-    """NEW/OLD ratios of the medians, one per pair."""
-    by = {(r["label"], r["pair"]): r["median_cpu_ms"] for r in rows if r["workload"] == workload}
+def ratios(rows: list[dict[str, Any]], workload: str, labels: tuple[str, str], key: str = "median_cpu_ms"
+           ) -> list[float]:  # fmt: skip
+    """Return the NEW/OLD ratios of ``key`` (the runs' medians by default), one per pair."""
+    by = {(r["label"], r["pair"]): r[key] for r in rows if r["workload"] == workload}
     pairs = sorted({p for _, p in by})
     return [by[(labels[1], p)] / by[(labels[0], p)] for p in pairs if (labels[0], p) in by and (labels[1], p) in by]
 
@@ -239,6 +240,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--steps", type=int, default=None, help=f"steps per run (default {STEPS}; 2 are not timed)")
     ap.add_argument("--workloads", nargs="+", choices=WORKLOADS, default=list(WORKLOADS))
     ap.add_argument("--out", type=Path, default=None, help="directory of against_filing.csv and .json")
+    ap.add_argument(
+        "--commits",
+        nargs="+",
+        default=None,
+        metavar="SHA",
+        help="the commits of OLD [NEW] where git cannot tell (an unpacked archive), recorded as given",
+    )
     ap.add_argument("--quick", action="store_true", help="tiny teams and few steps (a smoke test)")
     args = ap.parse_args(argv)
     if len(args.src) > 2:
@@ -311,8 +319,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         lo, hi = issue["value"]
         N = sizes[workload]
         comparable = N == SIZES[workload] and not args.quick
+        fastest = ratios(rows, workload, labels, "min_cpu_ms")
         summary[workload] = {"ratios_new_over_old": rs, "ratio_median": ratio, "ratio_min": min(rs),
-                             "ratio_max": max(rs), **deviations[workload],
+                             "ratio_max": max(rs), "ratios_of_fastest_steps": fastest,
+                             "ratio_of_fastest_steps_median": statistics.median(fastest), **deviations[workload],
                              "issue_old_value": [lo, hi], "unit": issue["unit"], "target": issue["target"],
                              "estimate_new": [ratio * lo, ratio * hi],
                              "estimate_new_from_ratio_range": [min(rs) * lo, max(rs) * hi],
@@ -321,7 +331,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         print(f"\n{workload}: NEW/OLD = {ratio:.3f} (median of {len(rs)} pairs; range {min(rs):.3f}-{max(rs):.3f}); "
               f"max state deviation {dev['max_state_deviation']:.2e} "
               f"(final states {dev['max_final_state_deviation']:.2e}; between repeats of one tree "
-              f"{dev['max_deviation_between_repeats_of_one_tree']:.1e})")  # fmt: skip
+              f"{dev['max_deviation_between_repeats_of_one_tree']:.1e}); "
+              f"ratio of the runs' fastest steps {statistics.median(fastest):.3f}")  # fmt: skip
         what = "" if comparable else "  [NOT comparable: not the issue's size]"
         span = f"{lo:g}" if lo == hi else f"{lo:g}-{hi:g}"
         print(f"  ESTIMATE scaled to the issue's measurement ({span} {issue['unit']} on OLD): "
@@ -331,7 +342,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     meta = {"benchmark": "benchmarks/against_filing.py", "started": start,
             "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "quick": args.quick,
             "pairs": args.pairs, "steps": steps, "steps_left_out": 2, "sizes": sizes,
-            "trees": {lab: {"path": str(trees[lab]), "commit": commit_of(trees[lab])} for lab in labels},
+            "trees": {lab: {"path": str(trees[lab]), "commit": commit_of(trees[lab]),
+                            "commit_given": (args.commits or [])[i] if i < len(args.commits or []) else None}
+                      for i, lab in enumerate(labels)},
             "timed": "process CPU time of whole steps, from the first decision of one step to the first decision "
                      "of the next (a hook), the first interval left out; median per run",
             "workloads": {"per-agent": "dmpc.bench.engines' team, solver='daqp', the per-agent loop",

@@ -30,7 +30,9 @@ def _script():
 def test_quick_run_of_one_tree_against_itself_writes_its_rows_and_finds_no_deviation(tmp_path):
     bench = _script()
     out = tmp_path / "out"
-    meta = bench.main(["--quick", "--pairs", "1", "--src", str(ROOT), str(ROOT), "--out", str(out)])
+    meta = bench.main(
+        ["--quick", "--pairs", "1", "--src", str(ROOT), str(ROOT), "--out", str(out), "--commits", "abc1234"]
+    )
     with open(out / "against_filing.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     saved = json.loads((out / "against_filing.json").read_text())
@@ -51,6 +53,7 @@ def test_quick_run_of_one_tree_against_itself_writes_its_rows_and_finds_no_devia
         assert summary["max_deviation_between_repeats_of_one_tree"] == 0.0
         assert len(summary["ratios_new_over_old"]) == 1 and not summary["estimate_comparable"]
     assert saved["trees"]["old"]["path"] == saved["trees"]["new"]["path"] == str(ROOT)
+    assert saved["trees"]["old"]["commit_given"] == "abc1234" and saved["trees"]["new"]["commit_given"] is None
     assert "numpy" in json.dumps(saved["versions"]) and meta["pairs"] == 1
 
 
