@@ -42,7 +42,7 @@ Usage::
     python benchmarks/against_filing.py --quick --src . .                     # a smoke test (seconds)
 
 Writes ``against_filing.csv`` (one row per run) and ``against_filing.json`` (parameters, versions, the trees'
-commits where known, the rows, the ratios and the estimates) to ``--out``.
+commits where known, the rows, every timed step's CPU time, the ratios and the estimates) to ``--out``.
 """
 
 from __future__ import annotations
@@ -270,6 +270,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
     start = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     rows: list[dict[str, Any]] = []
+    every_step: list[dict[str, Any]] = []
     deviations: dict[str, dict[str, float]] = {}
     runs = [(w, p, lab) for w in args.workloads for p in range(args.pairs) for lab in labels]
     with tempfile.TemporaryDirectory() as tmp:
@@ -289,6 +290,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                    "engine": out["engine"], "strategy": out["strategy"], "fallbacks": out["fallbacks"],
                    "finite": out["finite"], "tree": str(trees[label])}  # fmt: skip
             rows.append(row)
+            every_step.append({"workload": workload, "label": label, "pair": pair, "cpu_ms": [c * 1e3 for c in cpu]})
             print(f"[{i}/{len(runs)}] {workload} {label} pair {pair}: {med:.3f} ms per step "
                   f"({row['median_cpu_us_per_agent_step']:.1f} us per agent-step), load {row['load_1min']:.2f}",
                   file=sys.stderr, flush=True)  # fmt: skip
@@ -352,7 +354,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             "issue": {w: {"value": list(v["value"]), "unit": v["unit"], "target": v["target"]}
                       for w, v in ISSUE.items()},
             "blas_threads": 1, "cpu_count": os.cpu_count(), "versions": versions(), "summary": summary,
-            "rows": rows}  # fmt: skip
+            "rows": rows, "steps_cpu_ms": every_step}  # fmt: skip
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         with open(args.out / "against_filing.csv", "w", newline="") as fh:

@@ -55,6 +55,7 @@ def test_quick_run_of_one_tree_against_itself_writes_its_rows_and_finds_no_devia
     assert saved["trees"]["old"]["path"] == saved["trees"]["new"]["path"] == str(ROOT)
     assert saved["trees"]["old"]["commit_given"] == "abc1234" and saved["trees"]["new"]["commit_given"] is None
     assert "numpy" in json.dumps(saved["versions"]) and meta["pairs"] == 1
+    assert [len(s["cpu_ms"]) for s in saved["steps_cpu_ms"]] == [r["steps_timed"] for r in saved["rows"]]
 
 
 @pytest.mark.parametrize("make", ["empty", "missing", "no-solvers"])
