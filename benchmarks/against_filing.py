@@ -29,11 +29,17 @@ every wrapper included.  A hook (``hooks=[clock]``, called by both trees' loops 
 stamp to the next is one full turn of the loop (plant, commits, records, messages of one step, then the
 inboxes and decisions of the next), whatever the tree does inside it.  The first interval (it holds the end
 of the cold first step) is left out, and the median of the others is reported.  The hook costs one Python
-call per agent-step on both trees (about 0.1 us), and it does not change the path: the array engine that
-refuses hooks is not in play (``per-agent`` forces ``engine="agents"``, and the array engine does not step
-unicycles).  The trees' results are checked against each other: the largest absolute deviation between the
-states of OLD and NEW in a pair, over the whole run and at its end (about 1e-9 or less where the trees compute
-the same thing), and between the repeated runs of one tree (zero: the loop is deterministic).
+call per agent-step (a comparison and a return) on both trees alike, and it does not change the path: the
+array engine that refuses hooks is not in play (``per-agent`` forces ``engine="agents"``, and the array
+engine does not step unicycles).  (:class:`StepClock` is ``benchmarks/nmpc_team.py``'s clock without the wall
+time: the child imports nothing the old tree lacks.)  The trees' results are checked against each other: the
+largest absolute deviation between the states of OLD and NEW in a pair, over the whole run and at its end
+(about 1e-9 or less where the trees compute the same thing), and between the repeated runs of one tree (zero:
+the loop is deterministic).  Against the code at issue 18's filing (``01befb0``) the per-agent team agrees
+exactly; the team RTI does not, by design: since ``5fe8a75`` an RTI step iterates its Gauss-Newton QPs (with
+a line search) until the step norm and the dynamics defect meet their tolerances, where the old warm step
+took one Gauss-Newton QP, so the unicycles' states differ by about 1e-2 m (the commit before it gives the
+old states exactly).  The ratio then compares each tree's team RTI step as it is.
 
 Usage::
 
