@@ -41,14 +41,23 @@ a line search) until the step norm and the dynamics defect meet their tolerances
 took one Gauss-Newton QP, so the unicycles' states differ by about 1e-2 m (the commit before it gives the
 old states exactly).  The ratio then compares each tree's team RTI step as it is.
 
+With ``--instructions`` the per-agent workload is also counted by Valgrind (cachegrind, ``--cache-sim=no``),
+a measure the host's speed does not move: each tree's child runs ``COUNT_WARMUP`` steps and then
+``--count-steps`` more, at ``--count-N`` agents (300 by default, the size of ``benchmarks/instructions.py``);
+the difference of the two counts over ``N * count_steps`` is the tree's instructions per agent-step, whole
+loop included (the hook too, on both trees).  Two counts of one tree agree to about 0.1%.  The team RTI is not
+counted: its first (cold) step alone is tens of billions of instructions on the old tree, an hour of Valgrind.
+
 Usage::
 
     python benchmarks/against_filing.py --src /tmp/filing-src                 # OLD against this checkout
     python benchmarks/against_filing.py --src OLD NEW --pairs 3 --out docs/benchmarks/against_filing
     python benchmarks/against_filing.py --quick --src . .                     # a smoke test (seconds)
+    python benchmarks/against_filing.py --src /tmp/filing-src --instructions --workloads per-agent
 
 Writes ``against_filing.csv`` (one row per run) and ``against_filing.json`` (parameters, versions, the trees'
-commits where known, the rows, every timed step's CPU time, the ratios and the estimates) to ``--out``.
+commits where known, the rows, every timed step's CPU time, the ratios and the estimates; with
+``--instructions`` the counts) to ``--out``.  ``--instructions`` needs ``valgrind`` on the ``PATH``.
 """
 
 from __future__ import annotations
@@ -58,6 +67,8 @@ import csv
 import json
 import math
 import os
+import re
+import shutil
 import statistics
 import subprocess
 import sys
@@ -77,6 +88,9 @@ STEPS, QUICK_STEPS = 32, 5
 ISSUE = {"per-agent": {"value": (190.0, 230.0), "unit": "us per agent-step", "target": 60.0},
          "team-rti": {"value": (148.0, 148.0), "unit": "ms per team step", "target": 15.0}}  # fmt: skip
 BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+#: Steps of the instruction count's base run (the steps of the counted run come on top), and the default size
+#: and counted steps (those of ``benchmarks/instructions.py``; ``--quick``: a smoke test).
+COUNT_WARMUP, COUNT_N, COUNT_STEPS, QUICK_COUNT = 4, 300, 20, (4, 2)
 HERE = Path(__file__).resolve().parent.parent
 
 
@@ -213,17 +227,64 @@ def commit_of(tree: Path) -> str | None:
     return lines[1] + (" (with uncommitted changes)" if dirty else "")
 
 
-def run_child(tree: Path, workload: str, N: int, steps: int, save: Path) -> dict[str, Any]:
-    """Run one child process on ``tree``; return what it printed."""
+def _child_env(tree: Path) -> dict[str, str]:
+    """Return the environment of a child on ``tree``: the tree first on ``PYTHONPATH``, one BLAS thread."""
     env = {**os.environ, **dict.fromkeys(BLAS_THREADS, "1"), "PYTHONHASHSEED": "0"}
     env["PYTHONPATH"] = os.pathsep.join([str(tree), *filter(None, [os.environ.get("PYTHONPATH")])])
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", workload, str(N), str(steps), str(save)]
+    return env
+
+
+def _child_command(workload: str, N: int, steps: int, save: Path) -> list[str]:
+    return [sys.executable, str(Path(__file__).resolve()), "--child", workload, str(N), str(steps), str(save)]
+
+
+def run_child(tree: Path, workload: str, N: int, steps: int, save: Path, env: dict[str, str] | None = None
+              ) -> dict[str, Any]:  # fmt: skip
+    """Run one child process on ``tree`` (in ``env``, :func:`_child_env` by default); return what it printed."""
+    env = _child_env(tree) if env is None else env
+    cmd = _child_command(workload, N, steps, save)
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False, cwd=tempfile.gettempdir())
     if done.returncode != 0:
         raise RuntimeError(f"the {workload} run on {tree} failed (exit {done.returncode}):\n{done.stderr[-3000:]}")
     out = json.loads(done.stdout.strip().splitlines()[-1])
     if Path(out["dmpc_file"]).resolve().parent.parent != tree:
         raise RuntimeError(f"the {workload} run on {tree} imported dmpc from {out['dmpc_file']}, not from the tree")
+    return out
+
+
+def count_instructions(tree: Path, N: int, steps: int, tmp: Path, label: str) -> int:
+    """Return the instructions Valgrind counts in one per-agent child run of ``steps`` steps on ``tree``.
+
+    The compiled functions' cache is a directory of the tree's own (``label``) in ``tmp`` (numba finds no cache location
+    of its own for a source tree under Valgrind), filled by one run without Valgrind first: the counted runs
+    load what they would otherwise compile.
+    """
+    cache = tmp / f"numba-cache-{label}"
+    env = {**_child_env(tree), "NUMBA_CACHE_DIR": str(cache)}
+    save = tmp / "count.npy"
+    if not cache.exists():
+        run_child(tree, "per-agent", N, 3, save, env)
+    cmd = ["valgrind", "--tool=cachegrind", "--cache-sim=no", "--cachegrind-out-file=/dev/null",
+           *_child_command("per-agent", N, steps, save)]  # fmt: skip
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False, cwd=tempfile.gettempdir())
+    hit = re.search(r"I\s+refs:\s+([\d,]+)", done.stderr)
+    if done.returncode != 0 or hit is None:
+        raise RuntimeError(f"valgrind failed (exit {done.returncode}) on {tree}:\n{done.stderr[-2000:]}")
+    return int(hit.group(1).replace(",", ""))
+
+
+def instructions_per_agent_step(trees: dict[str, Path], N: int, steps: int) -> dict[str, Any]:
+    """Count each tree's per-agent loop (:func:`count_instructions` at ``COUNT_WARMUP`` and ``+ steps`` steps)."""
+    out: dict[str, Any] = {"N": N, "steps": steps, "warmup_steps": COUNT_WARMUP}
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, tree in trees.items():
+            base = count_instructions(tree, N, COUNT_WARMUP, Path(tmp), label)
+            more = count_instructions(tree, N, COUNT_WARMUP + steps, Path(tmp), label)
+            out[label] = {"instructions_base": base, "instructions_with_steps": more,
+                          "per_agent_step": (more - base) / (N * steps)}  # fmt: skip
+            print(f"[instructions] {label}: {out[label]['per_agent_step']:,.0f} per agent-step", file=sys.stderr,
+                  flush=True)  # fmt: skip
+    out["ratio_new_over_old"] = out["new"]["per_agent_step"] / out["old"]["per_agent_step"]
     return out
 
 
@@ -254,6 +315,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         help="the commits of OLD [NEW] where git cannot tell (an unpacked archive), recorded as given",
     )
     ap.add_argument("--quick", action="store_true", help="tiny teams and few steps (a smoke test)")
+    ap.add_argument(
+        "--instructions",
+        action="store_true",
+        help="also count the per-agent loop's instructions per agent-step with Valgrind (both trees)",
+    )
+    ap.add_argument("--count-N", type=int, default=None, help=f"agents of the count (default {COUNT_N})")
+    ap.add_argument("--count-steps", type=int, default=None, help=f"counted steps (default {COUNT_STEPS})")
     args = ap.parse_args(argv)
     if len(args.src) > 2:
         ap.error(f"--src takes OLD and optionally NEW, got {len(args.src)} trees")
@@ -270,6 +338,15 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     steps = args.steps or (QUICK_STEPS if args.quick else STEPS)
     if args.pairs < 1 or steps < 3 or min(sizes.values()) < 4:
         ap.error(f"--pairs >= 1, --steps >= 3 and team sizes >= 4 are needed, got {args.pairs}, {steps}, {sizes}")
+    count_N = args.count_N or (QUICK_COUNT[0] if args.quick else COUNT_N)
+    count_steps = args.count_steps or (QUICK_COUNT[1] if args.quick else COUNT_STEPS)
+    if args.instructions:
+        if shutil.which("valgrind") is None:
+            ap.error("--instructions needs valgrind on the PATH (it is not installed here)")
+        if "per-agent" not in args.workloads:
+            ap.error("--instructions counts the per-agent workload: add it to --workloads")
+        if count_N < 4 or count_steps < 1:
+            ap.error(f"--count-N >= 4 and --count-steps >= 1 are needed, got {count_N} and {count_steps}")
     labels = ("old", "new")
     trees = {"old": old, "new": new}
     from dmpc.io import to_jsonable, versions
@@ -347,6 +424,16 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
               f"{ratio * lo:.3g}{'' if lo == hi else f'-{ratio * hi:.3g}'} {issue['unit']} "
               f"(from the ratio range: {min(rs) * lo:.3g}-{max(rs) * hi:.3g}); "
               f"target <= {issue['target']:g}{what}")  # fmt: skip
+    counts = instructions_per_agent_step(trees, count_N, count_steps) if args.instructions else None
+    if counts is not None:
+        lo, hi = ISSUE["per-agent"]["value"]
+        ratio = counts["ratio_new_over_old"]
+        counts["estimate_new"] = [ratio * lo, ratio * hi]
+        print(f"\nper-agent instructions per agent-step (N = {count_N}, {count_steps} steps counted): "
+              f"old {counts['old']['per_agent_step']:,.0f}, new {counts['new']['per_agent_step']:,.0f}, "
+              f"NEW/OLD = {ratio:.3f}\n  ESTIMATE scaled to the issue's measurement ({lo:g}-{hi:g} us per "
+              f"agent-step on OLD): {ratio * lo:.3g}-{ratio * hi:.3g} us per agent-step at this host's speed, "
+              f"the same instructions per cycle assumed; target <= {ISSUE['per-agent']['target']:g}")  # fmt: skip
     meta = {"benchmark": "benchmarks/against_filing.py", "started": start,
             "finished": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "quick": args.quick,
             "pairs": args.pairs, "steps": steps, "steps_left_out": 2, "sizes": sizes,
@@ -360,6 +447,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             "issue": {w: {"value": list(v["value"]), "unit": v["unit"], "target": v["target"]}
                       for w, v in ISSUE.items()},
             "blas_threads": 1, "cpu_count": os.cpu_count(), "versions": versions(), "summary": summary,
+            "instructions": counts,
             "rows": rows, "steps_cpu_ms": every_step}  # fmt: skip
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
@@ -367,6 +455,14 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             w = csv.DictWriter(fh, fieldnames=list(rows[0]))
             w.writeheader()
             w.writerows(rows)
+        if counts is not None:
+            with open(args.out / "instructions.csv", "w", newline="") as fh:
+                w = csv.writer(fh)
+                w.writerow(["label", "N", "steps", "instructions_base", "instructions_with_steps", "per_agent_step"])
+                for label in labels:
+                    c = counts[label]
+                    w.writerow([label, count_N, count_steps, c["instructions_base"], c["instructions_with_steps"],
+                                c["per_agent_step"]])  # fmt: skip
         (args.out / "against_filing.json").write_text(json.dumps(to_jsonable(meta), indent=1) + "\n")
     return meta
 

@@ -2,7 +2,9 @@
 
 Its quick mode runs this checkout as both trees: the files are written with one row per run, and the two trees'
 states agree exactly (same code, same numbers, whatever the timing).  A tree that is not a dmpc source tree is
-refused before anything runs.  No times are asserted: the script measures, the benchmark report reports.
+refused before anything runs, and so is a count without Valgrind; where Valgrind is installed, one tree counted
+twice gives the same instructions per agent-step.  No times are asserted: the script measures, the benchmark
+report reports.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import csv
 import importlib.util
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -76,3 +79,35 @@ def test_a_directory_that_is_not_a_source_tree_is_refused(tmp_path, capsys, make
         assert "no solvers package" in err
     elif make == "empty":
         assert "no dmpc and no solvers package" in err
+
+
+def test_instructions_need_valgrind_and_the_per_agent_workload(monkeypatch, capsys):
+    bench = _script()
+    monkeypatch.setattr(bench.shutil, "which", lambda name: None)
+    with pytest.raises(SystemExit):
+        bench.main(["--quick", "--src", str(ROOT), str(ROOT), "--instructions"])
+    assert "--instructions needs valgrind on the PATH" in capsys.readouterr().err
+    monkeypatch.setattr(bench.shutil, "which", lambda name: "/usr/bin/valgrind")
+    with pytest.raises(SystemExit):
+        bench.main(["--quick", "--src", str(ROOT), str(ROOT), "--instructions", "--workloads", "team-rti"])
+    assert "--instructions counts the per-agent workload" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        bench.main(["--quick", "--src", str(ROOT), str(ROOT), "--instructions", "--count-N", "2"])
+    assert "--count-N >= 4" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
+def test_one_tree_counted_twice_gives_the_same_instructions(tmp_path):
+    # Valgrind counts a deterministic loop: the same tree as OLD and NEW differs only by the few thousand
+    # instructions of the interpreter's start-up that vary from run to run, far below 1% of an agent-step's.
+    bench = _script()
+    meta = bench.main(["--quick", "--pairs", "1", "--src", str(ROOT), str(ROOT), "--workloads", "per-agent",
+                       "--instructions", "--out", str(tmp_path)])  # fmt: skip
+    counts = meta["instructions"]
+    old, new = counts["old"]["per_agent_step"], counts["new"]["per_agent_step"]
+    assert 1e4 < old < 1e7 and abs(counts["ratio_new_over_old"] - 1.0) < 0.01
+    assert counts["estimate_new"][0] == pytest.approx(190.0 * new / old)
+    with open(tmp_path / "instructions.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["label"] for r in rows] == ["old", "new"] and int(rows[0]["N"]) == bench.QUICK_COUNT[0]
+    assert json.loads((tmp_path / "against_filing.json").read_text())["instructions"]["N"] == bench.QUICK_COUNT[0]
