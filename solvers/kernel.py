@@ -343,12 +343,13 @@ def _first(Ap, Aj, j, n):  # pragma: no cover - compiled
     return Aj[Ap[j]] if Ap[j + 1] > Ap[j] else n
 
 
-def _warm_columns(Kc, have, L, rinv, A, Ap, Aj, Ax, negf, z0, work, lo, hi, cand, col, col2):  # pragma: no cover
-    """Compute ``z0 = H^-1 negf`` and the rows of ``K`` the warm start reads (:func:`_solve_member`), in pairs.
+def _warm_columns(Kc, have, L, rinv, A, Ap, Aj, Ax, negf, z0, work, lo, hi, cand, col, B4, O4,
+                  first4):  # pragma: no cover  # fmt: skip
+    """Compute ``z0 = H^-1 negf`` and the rows of ``K`` the warm start reads (:func:`_solve_member`), four at a time.
 
-    The warm start's rows are those of ``work`` with a finite bound (the first ``n``); each pair of
-    substitutions runs interleaved (:func:`_factor_solve2`: their sums overlap, each the sum it is alone),
-    ``z0`` paired with the first row.  ``have`` marks the rows computed.
+    The warm start's rows are those of ``work`` with a finite bound (the first ``n``); ``z0`` and the rows' columns
+    ``H^-1 a_j`` are solved in groups of four (:func:`_factor_solve4`, scratch ``B4``, ``O4`` (n, 4) and ``first4``
+    (4,)), ``z0`` with the first three rows.  ``have`` marks the rows computed.
     """
     n = L.shape[0]
     nw = 0
@@ -360,45 +361,121 @@ def _warm_columns(Kc, have, L, rinv, A, Ap, Aj, Ax, negf, z0, work, lo, hi, cand
     if nw == 0:
         _factor_solve(L, rinv, n, negf, z0)
         return
-    j = cand[0]
-    _factor_solve2(L, rinv, n, negf, z0, 0, A[j], col, _first(Ap, Aj, j, n))
-    _csr_matvec(Ap, Aj, Ax, col, Kc[j])
-    have[j] = True
-    q = 1
-    while q + 1 < nw:
-        j0, j1 = cand[q], cand[q + 1]
-        _factor_solve2(L, rinv, n, A[j0], col, _first(Ap, Aj, j0, n), A[j1], col2, _first(Ap, Aj, j1, n))
-        _csr_matvec(Ap, Aj, Ax, col, Kc[j0])
-        _csr_matvec(Ap, Aj, Ax, col2, Kc[j1])
-        have[j0] = True
-        have[j1] = True
-        q += 2
-    if q < nw:
-        _column(Kc, have, L, rinv, A, Ap, Aj, Ax, cand[q], col)
+    q = -1  # entry -1 is z0's right-hand side, entries 0 .. nw - 1 the rows cand[:nw]
+    while q < nw:
+        for u in range(4):
+            e = q + u
+            if e < 0:
+                first4[u] = 0
+                for a in range(n):
+                    B4[a, u] = negf[a]
+            elif e < nw:
+                j = cand[e]
+                first4[u] = _first(Ap, Aj, j, n)
+                for a in range(n):
+                    B4[a, u] = A[j, a]
+            else:  # an unused slot: a zero right-hand side
+                first4[u] = n
+                for a in range(n):
+                    B4[a, u] = 0.0
+        _factor_solve4(L, rinv, n, B4, O4, first4)
+        for u in range(4):
+            e = q + u
+            if e < 0:
+                for a in range(n):
+                    z0[a] = O4[a, u]
+            elif e < nw:
+                j = cand[e]
+                for a in range(n):
+                    col[a] = O4[a, u]
+                _csr_matvec(Ap, Aj, Ax, col, Kc[j])
+                have[j] = True
+        q += 4
+
+
+def _factor_solve4(L, rinv, n, B, O, first):  # pragma: no cover - compiled
+    """Four :func:`_factor_solve` at once: ``(L L') O[:, u] = B[:, u]`` for ``u < 4``, ``B[:first[u], u]`` zero.
+
+    ``L`` holds the factor of :func:`_factor` in its lower triangle and its transpose in the upper one.  Column
+    ``u`` of ``O`` (n, 4) is zero above ``first[u]``; every other entry is a sum over the terms
+    :func:`_factor_solve` forms (zero terms included), the four columns' sums in one loop (each entry of ``L``
+    read once for the four, along a row: the factor's for the forward substitution, its transpose's for the
+    backward one; the four dependency chains overlap).
+    """
+    for a in range(n):
+        s0, s1, s2, s3 = _subtract4(L[a], O, 0, a, B[a, 0], B[a, 1], B[a, 2], B[a, 3])
+        r = rinv[a]
+        O[a, 0] = s0 * r if a >= first[0] else 0.0
+        O[a, 1] = s1 * r if a >= first[1] else 0.0
+        O[a, 2] = s2 * r if a >= first[2] else 0.0
+        O[a, 3] = s3 * r if a >= first[3] else 0.0
+    for a in range(n - 1, -1, -1):
+        Oa = O[a]
+        s0, s1, s2, s3 = _subtract4(L[a], O, a + 1, n, Oa[0], Oa[1], Oa[2], Oa[3])
+        r = rinv[a]
+        Oa[0] = s0 * r
+        Oa[1] = s1 * r
+        Oa[2] = s2 * r
+        Oa[3] = s3 * r
+
+
+def _subtract4(La, O, start, stop, s0, s1, s2, s3):  # pragma: no cover - compiled
+    """Return ``s_u - sum_b La[b] O[b, u]`` over ``start <= b < stop`` for the four columns ``u`` of ``O``."""
+    for b in range(start, stop):
+        t = La[b]
+        Ob = O[b]
+        s0 -= t * Ob[0]
+        s1 -= t * Ob[1]
+        s2 -= t * Ob[2]
+        s3 -= t * Ob[3]
+    return s0, s1, s2, s3
 
 
 def _factor(H, n, L, rinv):  # pragma: no cover - compiled
-    """Write the lower Cholesky factor of ``H[:n, :n]`` into ``L`` and its reciprocal pivots into ``rinv``.
+    """Write the Cholesky factor of ``H[:n, :n]`` into ``L`` (mirrored above the diagonal), ``1 / pivot`` in ``rinv``.
 
     :func:`_chol` with each division by a pivot a product with its reciprocal (no division on the
     dependency chain); False on a pivot <= 0.  Column by column: the entries of one column below its
-    pivot do not depend on each other, so their sums overlap (row by row, each entry waits for the one
-    before it); every entry is the same sum, in the same order, as row by row.
+    pivot do not depend on each other, so they are formed four rows at a time, their four sums in one loop
+    (each reads the pivot row's entry once, and the four overlap), then the rows left one by one.  ``H`` is
+    symmetric (the kernel's callers check it): its row ``b`` is read for its column ``b`` (contiguous).  Each
+    entry below the diagonal is also written to its mirror above it, so that the substitutions with ``L'`` read
+    rows too (:func:`_factor_solve`).
     """
     for b in range(n):
-        s = H[b, b]
+        Lb = L[b]
+        Hb = H[b]
+        s = Hb[b]
         for c in range(b):
-            s -= L[b, c] * L[b, c]
+            s -= Lb[c] * Lb[c]
         if s <= 0.0:
             return False
         d = np.sqrt(s)
         L[b, b] = d
-        rinv[b] = 1.0 / d
-        for a in range(b + 1, n):
-            s = H[a, b]
+        r = 1.0 / d
+        rinv[b] = r
+        a = b + 1
+        while a + 3 < n:
+            L0, L1, L2, L3 = L[a], L[a + 1], L[a + 2], L[a + 3]
+            s0, s1, s2, s3 = Hb[a], Hb[a + 1], Hb[a + 2], Hb[a + 3]
             for c in range(b):
-                s -= L[a, c] * L[b, c]
-            L[a, b] = s * rinv[b]
+                t = Lb[c]
+                s0 -= L0[c] * t
+                s1 -= L1[c] * t
+                s2 -= L2[c] * t
+                s3 -= L3[c] * t
+            L0[b] = Lb[a] = s0 * r
+            L1[b] = Lb[a + 1] = s1 * r
+            L2[b] = Lb[a + 2] = s2 * r
+            L3[b] = Lb[a + 3] = s3 * r
+            a += 4
+        while a < n:
+            La = L[a]
+            s = Hb[a]
+            for c in range(b):
+                s -= La[c] * Lb[c]
+            La[b] = Lb[a] = s * r
+            a += 1
     return True
 
 
@@ -407,7 +484,8 @@ def _factor_solve(L, rinv, n, rhs, out, first=0):  # pragma: no cover - compiled
 
     ``rhs[:first]`` is zero (a constraint row's entries before its first nonzero): the forward substitution's
     first ``first`` entries are then zero, set without their sums (whose terms are all zero); the later entries
-    are the same sums as from ``first = 0``, zero terms included.
+    are the same sums as from ``first = 0``, zero terms included.  The backward substitution reads ``L'`` along
+    the rows of ``L``'s upper triangle (the mirror :func:`_factor` writes).
     """
     for a in range(first):
         out[a] = 0.0
@@ -418,41 +496,10 @@ def _factor_solve(L, rinv, n, rhs, out, first=0):  # pragma: no cover - compiled
         out[a] = s * rinv[a]
     for a in range(n - 1, -1, -1):
         s = out[a]
+        La = L[a]
         for b in range(a + 1, n):
-            s -= L[b, a] * out[b]
+            s -= La[b] * out[b]
         out[a] = s * rinv[a]
-
-
-def _factor_solve2(L, rinv, n, rhs0, out0, first0, rhs1, out1, first1):  # pragma: no cover - compiled
-    """Two :func:`_factor_solve` at once, ``(L L') out0 = rhs0`` and ``(L L') out1 = rhs1``.
-
-    The two substitutions are interleaved row by row, so that the sums of one overlap those of the other (each
-    alone waits for its previous row); every sum is the one :func:`_factor_solve` forms, in the same order.
-    """
-    for a in range(n):
-        if a < first0:
-            out0[a] = 0.0
-        else:
-            s = rhs0[a]
-            for b in range(a):
-                s -= L[a, b] * out0[b]
-            out0[a] = s * rinv[a]
-        if a < first1:
-            out1[a] = 0.0
-        else:
-            s = rhs1[a]
-            for b in range(a):
-                s -= L[a, b] * out1[b]
-            out1[a] = s * rinv[a]
-    for a in range(n - 1, -1, -1):
-        s = out0[a]
-        for b in range(a + 1, n):
-            s -= L[b, a] * out0[b]
-        out0[a] = s * rinv[a]
-        s = out1[a]
-        for b in range(a + 1, n):
-            s -= L[b, a] * out1[b]
-        out1[a] = s * rinv[a]
 
 
 def _csr(A, Ap, Aj, Ax):  # pragma: no cover - compiled
@@ -757,7 +804,8 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
     exact = np.zeros(m, dtype=np.bool_)
     W, S, G, R, lam, lstar, g, t, Az, col, z0, Az0 = _scratch(n, m)
     v = np.empty(m)
-    negf, col2, cand = np.empty(n), np.empty(n), np.empty(m, dtype=np.int64)
+    negf, cand = np.empty(n), np.empty(m, dtype=np.int64)
+    B4, O4, first4 = np.empty((n, 4)), np.empty((n, 4)), np.empty(4, dtype=np.int64)
     for i in range(N):
         ok[i] = False
         Ai = A[0] if A.shape[0] == 1 else A[i]
@@ -780,7 +828,7 @@ def _member_batch(H, A, f, lo, hi, work, Z, Y, status, iters, primal_tol, dep_to
         for a in range(n):
             negf[a] = -f[i, a]
         have[:] = False  # z0 = -H^-1 f, with the rows of K of the warm start
-        _warm_columns(K, have, L, rinv, Ai, Ap, Aj, Ax, negf, z0, work[i], lo[i], hi[i], cand, col, col2)
+        _warm_columns(K, have, L, rinv, Ai, Ap, Aj, Ax, negf, z0, work[i], lo[i], hi[i], cand, col, B4, O4, first4)
         _csr_matvec(Ap, Aj, Ax, z0, Az0)
         st, it, k = _solve_member(K, have, True, L, rinv, Ai, Ap, Aj, Ax, Az0, lo[i], hi[i], work[i], Y[i], primal_tol,
                                   dep_tol, max_iter, W, S, lam, lstar, G, R, g, t, Az, col)  # fmt: skip
@@ -819,7 +867,7 @@ if AVAILABLE:
     _exact_rows = _jit(_exact_rows)
     _factor = _jit(_factor)
     _factor_solve = _jit(_factor_solve)
-    _factor_solve2 = _jit(_factor_solve2)
+    _factor_solve4 = _jit(_factor_solve4)
     _first = _jit(_first)
     _warm_columns = _jit(_warm_columns)
     _csr_matvec = _jit(_csr_matvec)
@@ -831,6 +879,7 @@ if AVAILABLE:
     # The checks run once per member, right after its answer: inlined into the members' loops.
     _inline = njit(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc", "contract"}, inline="always")
     _check_member = _inline(_check_member)
+    _subtract4 = _inline(_subtract4)
     _certify = _inline(_certify)
     _shared_batch = _jit(_shared_batch)
     _member_batch = _jit(_member_batch)

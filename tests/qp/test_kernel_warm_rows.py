@@ -1,11 +1,12 @@
 """The per-member kernel's column-ordered Cholesky factor and its sparse fast check against dense references.
 
-``solvers.kernel._factor`` (column by column) must give the bits of the row-by-row factor (each entry the
-same sum in the same order) and the factor numpy computes within rounding; ``_check_member`` runs its
-products over the nonzeros of the rows ``_exact_rows`` marks, and must give the residuals of the dense
+``solvers.kernel._factor`` (column by column, four rows at a time) must give the factor numpy computes (and a
+plain row-by-row factor) within rounding, with its transpose mirrored in the upper triangle; ``_check_member``
+runs its products over the nonzeros of the rows ``_exact_rows`` marks, and must give the residuals of the dense
 products (the check before it) bit for bit, NaN and infinities included.  The warm start's rows of
-``K = A H^-1 A'`` and ``z0 = -H^-1 f``, computed ahead two substitutions at a time (``_warm_columns``,
-``_factor_solve2``), are the numbers of one substitution each, and numpy's solves within rounding.
+``K = A H^-1 A'`` and ``z0 = -H^-1 f``, computed ahead four substitutions at a time (``_warm_columns``,
+``_factor_solve4``), are numpy's solves within rounding, and those of one substitution each (``_column``,
+``_factor_solve``) within rounding.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ if kernel.AVAILABLE:
 
     @njit(**_flags)
     def _factor_by_rows(H, n, L, rinv):  # pragma: no cover - compiled
-        """The row-by-row factor (the kernel's order before the columns): the reference of the bits."""
+        """A plain row-by-row factor (one sum per entry, as written): a second reference."""
         for a in range(n):
             for b in range(a + 1):
                 s = H[a, b]
@@ -53,18 +54,23 @@ def _spd(rng: np.random.Generator, n: int, shift: float = 1e-3) -> np.ndarray:
     return 0.5 * (H + H.T)
 
 
-@pytest.mark.parametrize("n", [1, 2, 3, 7, 16, 17, 31, 40, 65])
-def test_factor_by_columns_has_the_bits_of_the_factor_by_rows(n: int) -> None:
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 7, 8, 9, 16, 17, 31, 40, 41, 65])
+def test_factor_by_columns_is_the_cholesky_factor_with_its_transpose_mirrored(n: int) -> None:
+    """Sizes around the blocks of four rows: the factor within rounding of numpy's and of the row-by-row one."""
     rng = np.random.default_rng(n)
     for trial in range(20):
         H = _spd(rng, n, shift=10.0 ** -rng.integers(0, 8))
-        L1, r1 = np.zeros((n, n)), np.zeros(n)
+        L1, r1 = np.full((n, n), np.nan), np.zeros(n)  # every entry written: no NaN left
         L2, r2 = np.zeros((n, n)), np.zeros(n)
         assert kernel._factor(H, n, L1, r1) and _factor_by_rows(H, n, L2, r2)
-        assert L1.tobytes() == L2.tobytes() and r1.tobytes() == r2.tobytes(), (n, trial)
+        assert np.array_equal(L1, L1.T), (n, trial)  # the upper triangle is the lower one's transpose
+        low = np.tril(L1)
         ref = np.linalg.cholesky(H)  # an independent factorisation: the same factor within rounding
-        assert np.allclose(L1, ref, rtol=1e-8, atol=1e-8 * np.abs(ref).max())
+        scale = np.abs(ref).max()
+        assert np.allclose(low, ref, rtol=1e-8, atol=1e-8 * scale), (n, trial)
+        assert np.allclose(low, L2, rtol=1e-8, atol=1e-8 * scale), (n, trial)
         assert np.array_equal(r1, 1.0 / np.diag(L1))
+        assert np.abs(low @ low.T - H).max() <= 1e-12 * np.abs(H).max() * n, (n, trial)  # it reproduces H
 
 
 @pytest.mark.parametrize("n", [1, 4, 20])
@@ -167,6 +173,31 @@ def test_solve_batch_answers_are_the_kkt_points_with_unit_and_rate_rows() -> Non
         assert res[key].max() <= 1e-8, key
 
 
+@pytest.mark.parametrize("n", [3, 8, 13])
+def test_warm_started_batch_with_working_sets_of_every_size_is_daqps_answer(n: int) -> None:
+    """Warm sets of 0 to n rows (groups of four solves and every remainder): DAQP's answers and the KKT points."""
+    rng = np.random.default_rng(40 + n)
+    N = 48
+    A = np.vstack([np.eye(n), (np.eye(n) - np.eye(n, k=-2))[2:]])
+    m = A.shape[0]
+    H = np.stack([_spd(rng, n, 0.5) for _ in range(N)])
+    f = rng.standard_normal((N, n)) * rng.uniform(0.5, 8.0, size=(N, 1))  # from no active row to many
+    lo = -np.ones((N, m)) * rng.uniform(0.05, 1.0, size=(N, 1))
+    hi = np.ones((N, m)) * rng.uniform(0.05, 1.0, size=(N, 1))
+    cold = kernel.solve_batch(H, f, A, lo, hi, engine="numba")
+    assert cold.found.all()
+    sizes = set(np.count_nonzero(cold.working, axis=1).tolist())
+    assert len(sizes) >= 3, sizes  # warm sets of several sizes below
+    f2 = f + 0.05 * rng.standard_normal((N, n))  # the next problem: nearly the same active rows
+    warm = kernel.solve_batch(H, f2, A, lo, hi, working=cold.working, engine="numba")
+    ref = kernel.solve_batch(H, f2, A, lo, hi, engine="daqp-loop")  # an independent solver
+    assert warm.found.all() and ref.found.all()
+    assert np.allclose(warm.z, ref.z, rtol=1e-7, atol=1e-8)
+    res = kernel.kkt_residuals(H, f2, A, lo, hi, warm.z, warm.y)
+    for key in ("stationarity", "primal", "dual", "complementarity"):
+        assert res[key].max() <= 1e-8, key
+
+
 def _factor_of(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     n = H.shape[0]
     L, rinv = np.zeros((n, n)), np.zeros(n)
@@ -174,26 +205,28 @@ def _factor_of(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return L, rinv
 
 
-@pytest.mark.parametrize("n", [1, 2, 5, 16, 40, 63])
-def test_paired_substitutions_are_each_the_single_one(n: int) -> None:
-    """``_factor_solve2`` gives the bits of two ``_factor_solve`` calls; a leading zero block may be skipped."""
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 16, 40, 63])
+def test_four_substitutions_are_numpys_solves(n: int) -> None:
+    """``_factor_solve4``: each column numpy's solve (and the single ``_factor_solve``'s) within rounding."""
     rng = np.random.default_rng(100 + n)
     for _ in range(20):
-        H = _spd(rng, n)
+        H = _spd(rng, n, shift=10.0 ** -rng.integers(0, 4))
         L, rinv = _factor_of(H)
-        r0, r1 = rng.standard_normal(n), rng.standard_normal(n)
-        f0, f1 = int(rng.integers(0, n + 1)), int(rng.integers(0, n + 1))
-        r0[:f0], r1[:f1] = 0.0, 0.0
-        a0, a1, b0, b1 = (np.empty(n) for _ in range(4))
-        kernel._factor_solve(L, rinv, n, r0, a0)
-        kernel._factor_solve(L, rinv, n, r1, a1)
-        kernel._factor_solve2(L, rinv, n, r0, b0, f0, r1, b1, f1)
-        assert np.array_equal(a0, b0) and np.array_equal(a1, b1)  # equal numbers (a zero's sign aside)
-        c0 = np.empty(n)
-        kernel._factor_solve(L, rinv, n, r0, c0, f0)  # the single solve skipping the same zero block
-        assert np.array_equal(a0, c0)
-        ref = np.linalg.solve(H, np.stack([r0, r1], axis=1))  # an independent solve
-        assert np.allclose(np.stack([b0, b1], axis=1), ref, rtol=1e-6, atol=1e-6 * np.abs(ref).max())
+        B = rng.standard_normal((n, 4))
+        first = rng.integers(0, n + 1, size=4).astype(np.int64)  # a column may be all zero (first = n)
+        for u in range(4):
+            B[: first[u], u] = 0.0
+        O = np.full((n, 4), np.nan)
+        kernel._factor_solve4(L, rinv, n, B, O, first)
+        ref = np.linalg.solve(H, B)  # an independent solve
+        scale = max(np.abs(ref).max(), 1e-300)
+        assert np.allclose(O, ref, rtol=1e-7, atol=1e-9 * scale)
+        for u in range(4):
+            single = np.empty(n)
+            kernel._factor_solve(L, rinv, n, B[:, u].copy(), single, int(first[u]))
+            assert np.allclose(O[:, u], single, rtol=1e-7, atol=1e-9 * scale)
+            if first[u] == n:
+                assert not O[:, u].any()  # a zero right-hand side: a zero solution
 
 
 def test_warm_columns_are_the_rows_of_a_hinv_at_and_z0() -> None:
@@ -214,15 +247,18 @@ def test_warm_columns_are_the_rows_of_a_hinv_at_and_z0() -> None:
         K1, have1 = np.full((m, m), np.nan), np.zeros(m, dtype=np.bool_)
         z0 = np.empty(n)
         kernel._warm_columns(K1, have1, L, rinv, A, Ap, Aj, Ax, -f, z0, work, lo, hi, np.empty(m, dtype=np.int64),
-                             np.empty(n), np.empty(n))  # fmt: skip
+                             np.empty(n), np.empty((n, 4)), np.empty((n, 4)), np.empty(4, dtype=np.int64))  # fmt: skip
         expected = [j for j in range(m) if work[j] and np.isfinite(hi[j] if work[j] > 0 else lo[j])][:n]
         assert np.flatnonzero(have1).tolist() == expected, trial
+        z_np = np.linalg.solve(H, -f)  # independent solves
+        assert np.allclose(z0, z_np, rtol=1e-8, atol=1e-10 * np.abs(z_np).max())
         z_ref = np.empty(n)
         kernel._factor_solve(L, rinv, n, -f, z_ref)
-        assert np.array_equal(z0, z_ref)
+        assert np.allclose(z0, z_ref, rtol=1e-10, atol=1e-13 * np.abs(z_ref).max())
         K2, have2 = np.full((m, m), np.nan), np.zeros(m, dtype=np.bool_)
         Kd = A @ np.linalg.solve(H, A.T)
         for j in expected:
             kernel._column(K2, have2, L, rinv, A, Ap, Aj, Ax, j, np.empty(n))
-            assert np.array_equal(K1[j], K2[j])
+            assert np.allclose(K1[j], K2[j], rtol=1e-10, atol=1e-13 * np.abs(Kd).max())
             assert np.allclose(K1[j], Kd[j], rtol=1e-8, atol=1e-8 * np.abs(Kd).max())
+        assert np.isnan(K1[~have1]).all()  # rows not in the warm set are not written
