@@ -90,7 +90,7 @@ ISSUE = {"per-agent": {"value": (190.0, 230.0), "unit": "us per agent-step", "ta
 BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 #: Steps of the instruction count's base run (the steps of the counted run come on top), and the default size
 #: and counted steps (those of ``benchmarks/instructions.py``; ``--quick``: a smoke test).
-COUNT_WARMUP, COUNT_N, COUNT_STEPS, QUICK_COUNT = 4, 300, 20, (4, 2)
+COUNT_WARMUP, COUNT_N, COUNT_STEPS, QUICK_COUNT = 4, 300, 20, (8, 4)
 HERE = Path(__file__).resolve().parent.parent
 
 

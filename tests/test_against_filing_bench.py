@@ -3,7 +3,7 @@
 Its quick mode runs this checkout as both trees: the files are written with one row per run, and the two trees'
 states agree exactly (same code, same numbers, whatever the timing).  A tree that is not a dmpc source tree is
 refused before anything runs, and so is a count without Valgrind; where Valgrind is installed, one tree counted
-twice gives the same instructions per agent-step.  No times are asserted: the script measures, the benchmark
+twice gives the same counts.  No times are asserted: the script measures, the benchmark
 report reports.
 """
 
@@ -98,15 +98,21 @@ def test_instructions_need_valgrind_and_the_per_agent_workload(monkeypatch, caps
 
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
 def test_one_tree_counted_twice_gives_the_same_instructions(tmp_path):
-    # Valgrind counts a deterministic loop: the same tree as OLD and NEW differs only by the few thousand
-    # instructions of the interpreter's start-up that vary from run to run, far below 1% of an agent-step's.
+    # Valgrind counts a deterministic loop: the same tree as OLD and NEW gives the same totals but for the tens of
+    # thousands of instructions of a process's start-up that vary from run to run (about 1e-5 of a total of
+    # billions).  Over the quick mode's few agent-steps that variation is a visible share of the difference, so the
+    # totals are compared, and the counts per agent-step only for their size.
     bench = _script()
     meta = bench.main(["--quick", "--pairs", "1", "--src", str(ROOT), str(ROOT), "--workloads", "per-agent",
                        "--instructions", "--out", str(tmp_path)])  # fmt: skip
     counts = meta["instructions"]
-    old, new = counts["old"]["per_agent_step"], counts["new"]["per_agent_step"]
-    assert 1e4 < old < 1e7 and abs(counts["ratio_new_over_old"] - 1.0) < 0.01
-    assert counts["estimate_new"][0] == pytest.approx(190.0 * new / old)
+    old, new = counts["old"], counts["new"]
+    for key in ("instructions_base", "instructions_with_steps"):
+        assert old[key] > 1e8 and abs(new[key] - old[key]) < 1e-3 * old[key]
+    assert old["instructions_with_steps"] > old["instructions_base"]
+    assert 1e4 < old["per_agent_step"] < 1e7 and 1e4 < new["per_agent_step"] < 1e7
+    assert counts["ratio_new_over_old"] == pytest.approx(new["per_agent_step"] / old["per_agent_step"])
+    assert counts["estimate_new"][0] == pytest.approx(190.0 * counts["ratio_new_over_old"])
     with open(tmp_path / "instructions.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert [r["label"] for r in rows] == ["old", "new"] and int(rows[0]["N"]) == bench.QUICK_COUNT[0]
