@@ -252,18 +252,8 @@ def run_child(tree: Path, workload: str, N: int, steps: int, save: Path, env: di
     return out
 
 
-def count_instructions(tree: Path, N: int, steps: int, tmp: Path, label: str) -> int:
-    """Return the instructions Valgrind counts in one per-agent child run of ``steps`` steps on ``tree``.
-
-    The compiled functions' cache is a directory of the tree's own (``label``) in ``tmp`` (numba finds no cache location
-    of its own for a source tree under Valgrind), filled by one run without Valgrind first: the counted runs
-    load what they would otherwise compile.
-    """
-    cache = tmp / f"numba-cache-{label}"
-    env = {**_child_env(tree), "NUMBA_CACHE_DIR": str(cache)}
-    save = tmp / "count.npy"
-    if not cache.exists():
-        run_child(tree, "per-agent", N, 3, save, env)
+def count_instructions(tree: Path, N: int, steps: int, env: dict[str, str], save: Path) -> int:
+    """Return the instructions Valgrind counts in one per-agent child run of ``steps`` steps on ``tree``, in ``env``."""
     cmd = ["valgrind", "--tool=cachegrind", "--cache-sim=no", "--cachegrind-out-file=/dev/null",
            *_child_command("per-agent", N, steps, save)]  # fmt: skip
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False, cwd=tempfile.gettempdir())
@@ -274,12 +264,20 @@ def count_instructions(tree: Path, N: int, steps: int, tmp: Path, label: str) ->
 
 
 def instructions_per_agent_step(trees: dict[str, Path], N: int, steps: int) -> dict[str, Any]:
-    """Count each tree's per-agent loop (:func:`count_instructions` at ``COUNT_WARMUP`` and ``+ steps`` steps)."""
+    """Count each tree's per-agent loop (:func:`count_instructions` at ``COUNT_WARMUP`` and ``+ steps`` steps).
+
+    The compiled functions' cache of each tree is a directory of its own in a temporary one (numba finds no cache
+    location of its own for a source tree under Valgrind), filled by one run without Valgrind first: the counted
+    runs load what they would otherwise compile.
+    """
     out: dict[str, Any] = {"N": N, "steps": steps, "warmup_steps": COUNT_WARMUP}
     with tempfile.TemporaryDirectory() as tmp:
+        save = Path(tmp) / "count.npy"
         for label, tree in trees.items():
-            base = count_instructions(tree, N, COUNT_WARMUP, Path(tmp), label)
-            more = count_instructions(tree, N, COUNT_WARMUP + steps, Path(tmp), label)
+            env = {**_child_env(tree), "NUMBA_CACHE_DIR": str(Path(tmp) / f"numba-cache-{label}")}
+            run_child(tree, "per-agent", N, 3, save, env)  # fills the cache
+            base = count_instructions(tree, N, COUNT_WARMUP, env, save)
+            more = count_instructions(tree, N, COUNT_WARMUP + steps, env, save)
             out[label] = {"instructions_base": base, "instructions_with_steps": more,
                           "per_agent_step": (more - base) / (N * steps)}  # fmt: skip
             print(f"[instructions] {label}: {out[label]['per_agent_step']:,.0f} per agent-step", file=sys.stderr,
