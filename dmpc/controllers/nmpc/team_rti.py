@@ -68,6 +68,7 @@ from ...messages import predicted_states
 from ...plants.kinematics import rk4_step, rollouts
 from ...validation import as_array
 from ..contract import Decision, StepInfo, settle
+from . import team_qp
 from .rti import RTISolver
 from .solution import NMPCInfo, NMPCSolution
 from .sqp import Linearised, iterate
@@ -318,6 +319,14 @@ class TeamRTI:
         # of 2 W_u is zero); a dense 2 W_u is added whole.
         offsets = [o for o in range(1 - nU, nU) if np.diagonal(self._Wu2, o).any()]
         self._Wu2_diagonals = [(o, np.diagonal(self._Wu2, o).copy()) for o in offsets] if len(offsets) <= 7 else None
+        # The sparse constants of the compiled QP passes (team_qp): W_u' (the gradient's U W_u), D's rate rows
+        # and 2 W_u in CSR form; the input bounds per stage.
+        self._WuT_csr = team_qp.csr(self.Wu.T)
+        self._Drate_csr = team_qp.csr(D[self.rate_rows])
+        self._Wu2_csr = team_qp.csr(self._Wu2)
+        self._u_bounds = (np.asarray(s.u_lower, dtype=float).reshape(2).copy(),
+                          np.asarray(s.u_upper, dtype=float).reshape(2).copy())  # fmt: skip
+        self._ranges: dict[int, np.ndarray] = {}
         #: The constraint matrix shared by the team: input boxes (identity) then the rate rows, (m, nU).
         self.A = np.vstack([np.eye(nU), D[self.rate_rows]])
         self.m = self.A.shape[0]
@@ -331,6 +340,16 @@ class TeamRTI:
                 rows = np.concatenate([rows[per:], rows[size - per :]])
             idx.append(rows)
         self._shift_rows = np.concatenate(idx).astype(int)
+
+    def _arange(self, n: int) -> np.ndarray:
+        """``np.arange(n)`` (int64), made once per size (read-only)."""
+        got = self._ranges.get(n)
+        if got is None:
+            if len(self._ranges) >= _MAPS_KEPT:
+                self._ranges.clear()
+            got = self._ranges[n] = np.arange(n, dtype=np.int64)
+            got.setflags(write=False)
+        return got
 
     def _mapped(self, n: int) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Return the linearisation mapped over at least ``n`` agents with its bound arrays (cached per size).
@@ -586,41 +605,22 @@ class TeamRTI:
         timing["lin"] += t1 - t0
         # Batched condensing: GfT = G' (ns, nU, 3 Hp), c = dX at dU = 0 (ns, 3 Hp).
         GfT = Gt[:, :nU, :]
-        c = Gt[:, nU, :]
-        a = Xb[:, 1:].reshape(ns, -1) + c  # states at dU = 0
         Wc_s = Wc[rows]
         wd = self.rti._wd
-        if wd is not None:  # diagonal W (the default): 2 G' W G = X X', X = G' diag(sqrt(2 w))
-            # (ns, 3 Hp): the stage weights (Q, Qf positive semidefinite: checked by the settings) plus the
-            # consistency weights (cw >= 0: members with another are left out), so w >= 0
-            w = wd + Wc_s
-            # all of Gt scaled (its last row, c's, unused): one contiguous pass, faster than the strided rows of G'
-            X = np.multiply(Gt, np.sqrt(2.0 * w)[:, None, :], out=X_all[:ns])[:, :nU, :]
-            # one symmetric rank-k product per member (numpy's X X' is BLAS syrk): symmetric to the last bit
-            H = np.matmul(X, X.transpose(0, 2, 1), out=H_all[:ns])
-            _add_diagonals(H, self._Wu2_diagonals, self._Wu2)
-            r = w * a - b[rows]
-        else:
-            # (G' W) per agent; W is block diagonal (Q per stage, Qf last): products with the 3 x 3 blocks.
-            Gr = GfT.reshape(ns, nU, Hp, 3)
-            GW4 = Gr @ self.settings.Q
-            GW4[:, :, -1, :] = Gr[:, :, -1, :] @ self.settings.Qf
-            GW = GW4.reshape(ns, nU, 3 * Hp)
-            GW += GfT * Wc_s[:, None, :]
-            r = a @ self.Wfull - b[rows] + Wc_s * a
-            H = GW @ GfT.transpose(0, 2, 1)
-            H += self.Wu
-            H *= 2.0
         Ub_f = Ub.reshape(ns, -1)
-        f = 2.0 * (np.matmul(GfT, r[:, :, None])[:, :, 0] + Ub_f @ self.Wu) + fu0[rows]
-        DU = Ub_f @ self.D.T
-        DU[:, :2] -= up[rows]
-        DUr = DU[:, self.rate_rows]
-        lo, hi = np.empty((ns, self.m)), np.empty((ns, self.m))  # the input boxes' rows, then the rate rows'
-        np.subtract(self.u_lo, Ub_f, out=lo[:, :nU])
-        np.subtract(self.du_lo, DUr, out=lo[:, nU:])
-        np.subtract(self.u_hi, Ub_f, out=hi[:, :nU])
-        np.subtract(self.du_hi, DUr, out=hi[:, nU:])
+        if wd is not None and team_qp.AVAILABLE:  # diagonal W, compiled: the same products in three passes
+            X = X_all[:ns]
+            a, f = np.empty((ns, 3 * Hp)), np.empty((ns, nU))
+            lo, hi = np.empty((ns, self.m)), np.empty((ns, self.m))  # the input boxes' rows, then the rate rows'
+            team_qp.qp_vectors(Gt, Xb, wd + Wc_s, b[rows], Ub_f, up[rows], fu0[rows], *self._WuT_csr,
+                               *self._Drate_csr, self.rate_rows, self.u_lo, self.u_hi, self.du_lo, self.du_hi,
+                               X, a, f, lo, hi)  # fmt: skip
+            # one symmetric rank-k product per member (numpy's X X' is BLAS syrk): symmetric to the last bit
+            Xv = X[:, :nU, :]
+            H = np.matmul(Xv, Xv.transpose(0, 2, 1), out=H_all[:ns])
+            team_qp.add_pattern(H, *self._Wu2_csr)
+        else:
+            a, H, f, lo, hi = self._qp_numpy(Gt, Xb, Wc_s, b[rows], Ub_f, up[rows], fu0[rows], X_all[:ns], H_all[:ns])
         t2 = time.perf_counter()
         timing["build"] += t2 - t1
         w0 = None if working is None else working[rows]
@@ -652,17 +652,69 @@ class TeamRTI:
         fs = slice(None) if every else np.flatnonzero(found)
         to = slice(None) if every else sel[fs]  # type: ignore[index]
         count = n if every else fs.size  # type: ignore[union-attr]
-        if count:
+        if count and team_qp.AVAILABLE:
+            fi = self._arange(ns) if every else fs
+            team_qp.apply_steps(Gt, a, x0, Ub, z, fi, self._arange(n) if every else to, self._u_bounds[0],
+                                self._u_bounds[1], Xl, Un, norm)  # fmt: skip
+        elif count:
             dU = z[fs]
             G_f = GfT if count == ns else GfT[fs]
             Xl[to, 0] = x0[fs]
             Xl[to, 1:] = (a[fs] + (dU[:, None, :] @ G_f)[:, 0]).reshape(count, Hp, 3)
             Un[to] = np.clip(Ub[fs] + dU.reshape(count, Hp, 2), self.settings.u_lower, self.settings.u_upper)
             norm[to] = np.max(np.abs(dU), axis=1)
-            if working is not None and kwork is not None:
-                working[rows[fs]] = kwork[fs]
+        if count and working is not None and kwork is not None:
+            working[rows[fs]] = kwork[fs]
         timing["build"] += time.perf_counter() - t3
         return good, status, Xl, Un, norm, its
+
+    def _qp_numpy(
+        self, Gt: np.ndarray, Xb: np.ndarray, Wc_s: np.ndarray, b: np.ndarray, Ub_f: np.ndarray, up: np.ndarray,
+        fu0: np.ndarray, X_all: np.ndarray, H_all: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+        """Build the QPs of :meth:`_step` as batched numpy products (dense weights, or no numba).
+
+        ``Gt`` (ns, nU + 1, 3 Hp) is ``G'`` with the row of ``c``; ``Wc_s``, ``b``, ``Ub_f``, ``up``, ``fu0`` the
+        members' rows; ``X_all``, ``H_all`` scratch of the sizes of ``Gt`` and of the Hessians.  Returns
+        ``(a, H, f, lo, hi)``: the states at ``dU = 0`` (ns, 3 Hp), the Hessians, gradients and bounds.
+        """
+        Hp, nU = self.Hp, self.nU
+        ns = Gt.shape[0]
+        GfT = Gt[:, :nU, :]
+        c = Gt[:, nU, :]
+        a = Xb[:, 1:].reshape(ns, -1) + c  # states at dU = 0
+        wd = self.rti._wd
+        if wd is not None:  # diagonal W (the default): 2 G' W G = X X', X = G' diag(sqrt(2 w))
+            # (ns, 3 Hp): the stage weights (Q, Qf positive semidefinite: checked by the settings) plus the
+            # consistency weights (cw >= 0: members with another are left out), so w >= 0
+            w = wd + Wc_s
+            # all of Gt scaled (its last row, c's, unused): one contiguous pass, faster than the strided rows of G'
+            X = np.multiply(Gt, np.sqrt(2.0 * w)[:, None, :], out=X_all)[:, :nU, :]
+            # one symmetric rank-k product per member (numpy's X X' is BLAS syrk): symmetric to the last bit
+            H = np.matmul(X, X.transpose(0, 2, 1), out=H_all)
+            _add_diagonals(H, self._Wu2_diagonals, self._Wu2)
+            r = w * a - b
+        else:
+            # (G' W) per agent; W is block diagonal (Q per stage, Qf last): products with the 3 x 3 blocks.
+            Gr = GfT.reshape(ns, nU, Hp, 3)
+            GW4 = Gr @ self.settings.Q
+            GW4[:, :, -1, :] = Gr[:, :, -1, :] @ self.settings.Qf
+            GW = GW4.reshape(ns, nU, 3 * Hp)
+            GW += GfT * Wc_s[:, None, :]
+            r = a @ self.Wfull - b + Wc_s * a
+            H = np.matmul(GW, GfT.transpose(0, 2, 1), out=H_all)
+            H += self.Wu
+            H *= 2.0
+        f = 2.0 * (np.matmul(GfT, r[:, :, None])[:, :, 0] + Ub_f @ self.Wu) + fu0
+        DU = Ub_f @ self.D.T
+        DU[:, :2] -= up
+        DUr = DU[:, self.rate_rows]
+        lo, hi = np.empty((ns, self.m)), np.empty((ns, self.m))  # the input boxes' rows, then the rate rows'
+        np.subtract(self.u_lo, Ub_f, out=lo[:, :nU])
+        np.subtract(self.du_lo, DUr, out=lo[:, nU:])
+        np.subtract(self.u_hi, Ub_f, out=hi[:, :nU])
+        np.subtract(self.du_hi, DUr, out=hi[:, nU:])
+        return a, H, f, lo, hi
 
     def _evaluate(self, P: np.ndarray, U: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rollouts (k, Hp+1, 3) from ``x`` (k, 3) and true costs (k,) of inputs ``U`` (k, Hp, 2), parameters ``P``.
