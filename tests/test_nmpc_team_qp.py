@@ -142,3 +142,60 @@ def _solution(step, i: int):  # type: ignore[no-untyped-def]
     from dmpc.controllers.nmpc.controller import NMPCSolution
 
     return NMPCSolution(step.X[i], step.U[i], np.zeros((step.U.shape[1], 0)))
+
+
+def _brute_cost(X, U, ref, ur, up, own, cw, Q, Qf, R, S) -> float:  # type: ignore[no-untyped-def]
+    """The NLP cost of one point written out stage by stage (the controller's weights as matrices)."""
+    Hp = U.shape[0]
+    J = 0.0
+    for t in range(Hp):
+        e = X[1 + t] - ref[t]
+        J += e @ (Qf if t == Hp - 1 else Q) @ e
+        du = U[t] - ur[t]
+        J += du @ R @ du
+        d = U[t] - (U[t - 1] if t > 0 else up)
+        J += d @ S @ d
+        if t < Hp - 1:
+            p = X[1 + t, :2] - own[t]
+            J += cw * (p @ p)
+    return float(J)
+
+
+@pytest.mark.parametrize("Hp", [2, 3, 7])
+def test_model_costs_equal_the_cost_written_out(Hp: int) -> None:
+    c = UnicycleNMPC(T=0.1, Hp=Hp, dv_bounds=0.1, domega_bounds=0.4, consistency=2.0, method="rti")
+    team = TeamRTI(c)
+    rng = np.random.default_rng(Hp)
+    n, k = 6, 4
+    ref, ur, up = rng.standard_normal((n, Hp, 3)), rng.standard_normal((n, Hp, 2)), rng.standard_normal((n, 2))
+    own, cw = rng.standard_normal((n, Hp, 2)), rng.uniform(0, 3, n)
+    X, U = rng.standard_normal((k, Hp + 1, 3)), rng.standard_normal((k, Hp, 2))
+    rows = np.array([5, 0, 3, 3], dtype=np.int64)
+    J = np.empty(k)
+    team_qp.model_costs(X, U, ref, ur, up, own, cw, rows, team.rti._wd, team.rti._rd, team.rti._sd, J)
+    s = c.settings
+    for e, i in enumerate(rows.tolist()):
+        want = _brute_cost(X[e], U[e], ref[i], ur[i], up[i], own[i], cw[i], s.Q, s.Qf, s.R, s.S)
+        assert J[e] == pytest.approx(want, rel=1e-13, abs=1e-13)
+    numpy_form = team._cost(X, U, ref[rows], ur[rows], up[rows], own[rows], cw[rows])
+    np.testing.assert_allclose(J, numpy_form, rtol=1e-13)
+
+
+@pytest.mark.parametrize("rates", [True, False])
+def test_feasible_inputs_equal_the_per_agent_check(rates: bool) -> None:
+    kw = dict(dv_bounds=0.1, domega_bounds=0.4) if rates else {}
+    c = UnicycleNMPC(T=0.1, Hp=5, v_bounds=0.8, omega_bounds=2.0, method="rti", **kw)
+    team = TeamRTI(c)
+    rng = np.random.default_rng(7)
+    k = 400
+    up = rng.uniform(-0.9, 0.9, (k, 2))
+    U = up[:, None, :] + np.cumsum(rng.uniform(-0.12, 0.12, (k, 5, 2)) * [1.0, 4.0], axis=1)
+    U[::7, 2, 0] = 0.8 + 1e-9 * rng.uniform(0.5, 1.5, U[::7].shape[0])  # at the bound, within or beyond the tolerance
+    U[5, 3, 1] = np.nan
+    U[6, 4, 0] = np.inf
+    want = team.rti.feasible(U, up)  # the per-agent RTI's check
+    ok = np.empty(k, dtype=bool)
+    team_qp.feasible_inputs(U, up, np.arange(k, dtype=np.int64), *team._u_bounds, *team._du_bounds,
+                            team.rti._n_rate > 0, 1e-9, ok)  # fmt: skip
+    np.testing.assert_array_equal(ok, want)
+    assert 0 < ok.sum() < k  # both outcomes occur

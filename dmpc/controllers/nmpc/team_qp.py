@@ -24,7 +24,7 @@ import numpy as np
 
 from solvers.kernel import AVAILABLE
 
-__all__ = ["add_pattern", "apply_steps", "csr", "qp_vectors"]
+__all__ = ["add_pattern", "apply_steps", "csr", "feasible_inputs", "model_costs", "qp_vectors"]
 
 
 def csr(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -198,6 +198,59 @@ def apply_steps(Gt, a, x0, Ub, z, fs, to, u_lower, u_upper, Xl, Un, norm):  # pr
         norm[o] = m
 
 
+def model_costs(X, U, ref, ur, up, own, cw, rows, wd, rd, sd, J):  # pragma: no cover - compiled
+    """Write the NLP costs ``J`` (k,) of points ``X`` (k, Hp+1, 3), ``U`` (k, Hp, 2) of members ``rows`` (k,).
+
+    Diagonal weights ``wd`` (3 Hp,), ``rd``, ``sd`` (2 Hp,): ``sum wd e^2 + sum rd (U - u_ref)^2 + sum sd dU^2
+    + cw sum |p - own|^2`` with ``e = X_1.. - ref``, ``dU`` the input changes from ``up`` and ``p`` the positions
+    ``X_1 .. X_{Hp-1}`` (the cost of ``TeamRTI._cost``); ``ref``, ``ur``, ``up``, ``own``, ``cw`` are read at ``rows``.
+    """
+    Hp = U.shape[1]
+    for e in range(X.shape[0]):
+        i = rows[e]
+        se = 0.0
+        for t in range(Hp):
+            for c in range(3):
+                d = X[e, 1 + t, c] - ref[i, t, c]
+                se += d * wd[3 * t + c] * d
+        su = 0.0
+        sd_ = 0.0
+        for t in range(Hp):
+            for c in range(2):
+                u = U[e, t, c]
+                d = u - ur[i, t, c]
+                su += d * rd[2 * t + c] * d
+                d = u - (U[e, t - 1, c] if t > 0 else up[i, c])
+                sd_ += d * sd[2 * t + c] * d
+        sp = 0.0
+        for t in range(Hp - 1):
+            for c in range(2):
+                d = X[e, 1 + t, c] - own[i, t, c]
+                sp += d * d
+        J[e] = se + su + sd_ + cw[i] * sp
+
+
+def feasible_inputs(U, up, rows, u_lower, u_upper, du_lower, du_upper, rates, tol, ok):  # pragma: no cover - compiled
+    """Write whether inputs ``U`` (k, Hp, 2) of members ``rows`` meet the input boxes and rates from ``up``, to ``tol``.
+
+    ``u_lower``, ``u_upper``, ``du_lower``, ``du_upper`` (2,) per stage (infinite: no bound), the rates checked
+    where ``rates`` (some rate is bounded); the comparisons of ``RTISolver.feasible`` (NaN fails).
+    """
+    Hp = U.shape[1]
+    for e in range(U.shape[0]):
+        i = rows[e]
+        good = True
+        for t in range(Hp):
+            for c in range(2):
+                u = U[e, t, c]
+                d = u - (U[e, t - 1, c] if t > 0 else up[i, c])
+                if not (u >= u_lower[c] - tol and u <= u_upper[c] + tol):
+                    good = False
+                if rates and not (d >= du_lower[c] - tol and d <= du_upper[c] + tol):
+                    good = False
+        ok[e] = good
+
+
 if AVAILABLE:
     from numba import njit
 
@@ -206,3 +259,5 @@ if AVAILABLE:
     qp_vectors = _jit(qp_vectors)
     add_pattern = _jit(add_pattern)
     apply_steps = _jit(apply_steps)
+    model_costs = _jit(model_costs)
+    feasible_inputs = _jit(feasible_inputs)

@@ -133,7 +133,16 @@ class _TeamProblem:
         fl, rows = self.team, self.members[idx]
         ok, status, Xl, Un, norm, its = fl._step(rows, self.x, self.up, self.fu0, self.b, self.Wc, X, U,
                                                  self.working, self.timing)  # fmt: skip
-        if ok.all() and rows.size == self.x.shape[0]:  # every member, every QP solved: no selection to copy
+        if fl._compiled_cost:  # diagonal weights: one compiled pass, the members' rows read by index
+            model = np.full(idx.size, np.nan)
+            got = np.flatnonzero(ok)
+            if got.size:
+                J = np.empty(got.size)
+                Xg, Ug = (Xl, Un) if got.size == ok.size else (Xl[got], Un[got])
+                team_qp.model_costs(Xg, Ug, self.ref, self.ur, self.up, self.own, self.cw, rows[got],
+                                    fl.rti._wd, fl.rti._rd, fl.rti._sd, J)  # fmt: skip
+                model[got] = J
+        elif ok.all() and rows.size == self.x.shape[0]:  # every member, every QP solved: no selection to copy
             model = fl._cost(Xl, Un, self.ref, self.ur, self.up, self.own, self.cw)
         else:
             model = np.full(idx.size, np.nan)
@@ -151,7 +160,13 @@ class _TeamProblem:
         return X, J, np.zeros((idx.size, self.team.Hp, 0))
 
     def feasible(self, idx: np.ndarray, U: np.ndarray) -> np.ndarray:
-        return self.team.rti.feasible(U, self.up[self.members[idx]])
+        team = self.team
+        if not team_qp.AVAILABLE:
+            return team.rti.feasible(U, self.up[self.members[idx]])
+        ok = np.empty(idx.size, dtype=bool)
+        team_qp.feasible_inputs(np.ascontiguousarray(U), self.up, self.members[idx], *team._u_bounds,
+                                *team._du_bounds, team.rti._n_rate > 0, 1e-9, ok)  # fmt: skip
+        return ok
 
 
 _new = object.__new__
@@ -326,7 +341,13 @@ class TeamRTI:
         self._Wu2_csr = team_qp.csr(self._Wu2)
         self._u_bounds = (np.asarray(s.u_lower, dtype=float).reshape(2).copy(),
                           np.asarray(s.u_upper, dtype=float).reshape(2).copy())  # fmt: skip
+        self._du_bounds = (np.asarray(s.du_lower, dtype=float).reshape(2).copy(),
+                           np.asarray(s.du_upper, dtype=float).reshape(2).copy())  # fmt: skip
         self._ranges: dict[int, np.ndarray] = {}
+        #: Whether the model costs take the compiled pass (diagonal weights, numba available).
+        self._compiled_cost = team_qp.AVAILABLE and all(
+            v is not None for v in (self.rti._wd, self.rti._rd, self.rti._sd)
+        )
         #: The constraint matrix shared by the team: input boxes (identity) then the rate rows, (m, nU).
         self.A = np.vstack([np.eye(nU), D[self.rate_rows]])
         self.m = self.A.shape[0]
