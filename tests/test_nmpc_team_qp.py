@@ -199,3 +199,38 @@ def test_feasible_inputs_equal_the_per_agent_check(rates: bool) -> None:
                             team.rti._n_rate > 0, 1e-9, ok)  # fmt: skip
     np.testing.assert_array_equal(ok, want)
     assert 0 < ok.sum() < k  # both outcomes occur
+
+
+def test_compiled_references_are_numpys_to_the_bit(monkeypatch) -> None:
+    """The team's references from the inboxes of a real run (ring, leader, formation offsets): the compiled sums
+    and headings give numpy's numbers exactly (the same operations, in the same order)."""
+    import dmpc
+    from dmpc import graphs
+    from dmpc.scenarios.nmpc_unicycle import line_circle_pose
+    from dmpc.strategies import Batched
+
+    seen = []
+    real = TeamRTI.decide
+
+    def spy(self, agents, inboxes):  # type: ignore[no-untyped-def]
+        seen.append((self, list(agents), list(inboxes), np.array([a.x for a in agents])))
+        return real(self, agents, inboxes)
+
+    monkeypatch.setattr(TeamRTI, "decide", spy)
+    N = 12
+    offsets = np.array([(-0.8 * (i // 4), 0.8 * (i % 4 - 1.5)) for i in range(N)])
+    rng = np.random.default_rng(2)
+    x0 = np.column_stack([offsets - 0.5 + rng.uniform(-0.1, 0.1, (N, 2)), rng.uniform(-3.0, 3.0, N)])
+    c = UnicycleNMPC(T=0.1, Hp=6, v_bounds=0.8, omega_bounds=2.0, dv_bounds=0.1, domega_bounds=0.4, method="rti",
+                     consistency=2.0)  # fmt: skip
+    pinning = np.where(np.arange(N) % 3 == 0, 1.0, 0.0)
+    options = dmpc.TeamOptions(leader=line_circle_pose(10.0), pinning=pinning, offsets=offsets)
+    dmpc.simulate(c, graphs.ring(N), x0, 4, options, strategy=Batched(), progress=False)
+    assert len(seen) == 4
+    for team, agents, inboxes, x in seen:
+        got = team._references(agents, inboxes, x)
+        monkeypatch.setattr(team_qp, "AVAILABLE", False)
+        want = team._references(agents, inboxes, x)
+        monkeypatch.setattr(team_qp, "AVAILABLE", True)
+        assert got.tobytes() == want.tobytes()
+        assert np.isfinite(got).all()

@@ -263,8 +263,15 @@ def _message(agent: int, kind: str, state, plan=None, output=None, output_plan=N
                                     output_plan=output_plan)  # fmt: skip
 
 
-def test_team_references_equal_each_agents_own_reference() -> None:
-    """``TeamRTI._references`` against ``team.reference`` per agent, over every kind of message an inbox holds."""
+@pytest.mark.parametrize("compiled", [True, False])
+def test_team_references_equal_each_agents_own_reference(compiled: bool, monkeypatch) -> None:
+    """``TeamRTI._references`` against ``team.reference`` per agent, over every kind of message an inbox holds.
+
+    Both forms of the team's sums: the compiled pass (``team_qp.combine_references``) and numpy's.
+    """
+    from dmpc.controllers.nmpc import team_qp
+
+    monkeypatch.setattr(team_qp, "AVAILABLE", compiled and team_qp.AVAILABLE)
     from dmpc.agent import Agent
     from dmpc.controllers.contract import Inbox
     from dmpc.controllers.nmpc.team import NMPCPlan, reference

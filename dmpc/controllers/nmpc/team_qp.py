@@ -24,7 +24,7 @@ import numpy as np
 
 from solvers.kernel import AVAILABLE
 
-__all__ = ["add_pattern", "apply_steps", "csr", "feasible_inputs", "model_costs", "qp_vectors"]
+__all__ = ["add_pattern", "apply_steps", "combine_references", "csr", "feasible_inputs", "model_costs", "qp_vectors"]
 
 
 def csr(M: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -251,6 +251,82 @@ def feasible_inputs(U, up, rows, u_lower, u_upper, du_lower, du_upper, rates, to
         ok[e] = good
 
 
+def combine_references(
+    P, C, pose, e_row, e_col, e_w, off_w, off_of, own_off, x, R, heard, headings
+):  # pragma: no cover
+    """Write the weighted averages of the agents' sources into ``R`` (n, Hp, 3): ``TeamRTI._references``'s sums.
+
+    Edges ``q`` (``e_row`` ascending: each agent's edges one contiguous run) carry weight ``e_w[q]`` from column
+    ``e_col[q]`` of the sources' positions ``P`` (M, Hp, 2), heading vectors ``C`` (M, Hp, 2) and "has headings"
+    ``pose`` (M,); ``off_w[q] * off_of[q]`` (zero without a formation offset) is each edge's term of
+    ``sum_j a_ij delta_j``.  Per agent ``i`` heard (a nonzero total weight, ``heard[i]``): the positions
+    ``(sum w P - sum w delta) / sum w + own_off[i]``; where a source has headings (``headings[i]``) the heading
+    of ``sum w C``, unwrapped along the horizon (``numpy.unwrap``) and moved by whole turns next to ``x[i, 2]``.
+    Other rows of ``R`` are left as they are; the sums run in edge order, as ``numpy.add.reduceat`` and
+    ``numpy.bincount`` take them.
+    """
+    n, Hp = R.shape[0], R.shape[1]
+    E = e_row.shape[0]
+    pos = np.empty((Hp, 2))
+    cs = np.empty((Hp, 2))
+    th = np.empty(Hp)
+    q = 0
+    two_pi = 2.0 * np.pi
+    for i in range(n):
+        heard[i] = False
+        headings[i] = False
+        if q >= E or e_row[q] != i:
+            continue
+        total = 0.0
+        sh0 = 0.0
+        sh1 = 0.0
+        first = True
+        while q < E and e_row[q] == i:
+            j = e_col[q]
+            w = e_w[q]
+            if pose[j]:
+                headings[i] = True
+            for t in range(Hp):
+                for c in range(2):
+                    if first:
+                        pos[t, c] = w * P[j, t, c]
+                        cs[t, c] = w * C[j, t, c]
+                    else:
+                        pos[t, c] += w * P[j, t, c]
+                        cs[t, c] += w * C[j, t, c]
+            first = False
+            total += w
+            sh0 += off_w[q] * off_of[q, 0]
+            sh1 += off_w[q] * off_of[q, 1]
+            q += 1
+        if total == 0.0:
+            continue
+        heard[i] = True
+        for t in range(Hp):
+            R[i, t, 0] = (pos[t, 0] - sh0) / total + own_off[i, 0]
+            R[i, t, 1] = (pos[t, 1] - sh1) / total + own_off[i, 1]
+        if not headings[i]:
+            continue
+        for t in range(Hp):
+            th[t] = np.arctan2(cs[t, 1], cs[t, 0])
+        # numpy.unwrap (discont = pi, period = 2 pi): the running sum of the corrections of the steps
+        correction = 0.0
+        R[i, 0, 2] = th[0]
+        for t in range(1, Hp):
+            dd = th[t] - th[t - 1]
+            ddmod = np.mod(dd + np.pi, two_pi) - np.pi
+            if ddmod == -np.pi and dd > 0:
+                ddmod = np.pi
+            fix = ddmod - dd
+            if abs(dd) < np.pi:
+                fix = 0.0
+            correction += fix
+            R[i, t, 2] = th[t] + correction
+        turn = two_pi * np.round((R[i, 0, 2] - x[i, 2]) / two_pi)
+        for t in range(Hp):
+            R[i, t, 2] = R[i, t, 2] - turn
+
+
 if AVAILABLE:
     from numba import njit
 
@@ -261,3 +337,5 @@ if AVAILABLE:
     apply_steps = _jit(apply_steps)
     model_costs = _jit(model_costs)
     feasible_inputs = _jit(feasible_inputs)
+    # no fast-math: the references' sums, quotients and headings are numpy's operations, one by one
+    combine_references = njit(cache=True, nogil=True, error_model="numpy")(combine_references)

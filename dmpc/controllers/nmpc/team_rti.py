@@ -950,7 +950,14 @@ class TeamRTI:
         R = np.empty((n, Hp, 3))
         heard = np.zeros(n, dtype=bool)
         headings = np.zeros(n, dtype=bool)
-        if e_row.size:
+        if team_qp.AVAILABLE:  # the sums, quotients and headings below in one compiled pass (the same operations)
+            off_w = np.zeros(e_row.size)
+            off_all = np.zeros((e_row.size, 2))
+            off_w[off_rows] = e_w[off_rows]
+            off_all[off_rows] = off_of
+            team_qp.combine_references(P, C, pose, e_row.astype(np.int64), e_col.astype(np.int64), e_w, off_w,
+                                       off_all, own_off, x, R, heard, headings)  # fmt: skip
+        elif e_row.size:
             rows, ci, w = e_row, e_col, e_w
             # The weighted sums over each agent's edges: the edges are listed agent by agent (rows ascending),
             # so each agent's are one contiguous run, summed by one reduceat (one sender twice: both terms).
@@ -974,7 +981,7 @@ class TeamRTI:
                 R[:, :, :2] = pos / total[:, None, None] + own_off[:, None, :]
             else:
                 R[heard, :, :2] = pos[heard] / total[heard, None, None] + own_off[heard, None, :]
-        if np.any(heard & headings):
+        if not team_qp.AVAILABLE and np.any(heard & headings):
             k = heard & headings
             th = np.unwrap(np.arctan2(cs[k, :, 1], cs[k, :, 0]), axis=1)
             R[k, :, 2] = th - 2 * np.pi * np.round((th[:, :1] - x[k, 2:3]) / (2 * np.pi))
