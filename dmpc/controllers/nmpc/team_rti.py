@@ -13,10 +13,12 @@ once:
    agents (``Function.map(N, "serial")``) and called once through CasADi's
    buffer interface;
 2. **QP building**: the condensed Hessians ``2 (G' W G + W_u)`` (N, 2 Hp, 2 Hp),
-   gradients (N, 2 Hp) and bounds (N, m) of all agents as batched numpy
-   products over the agent axis (no Python loop per agent); with diagonal
-   weights (the default) each Hessian is ``X X' + 2 W_u``, ``X = G' diag(sqrt(2 w))``,
-   one symmetric product per agent, symmetric to the last bit;
+   gradients (N, 2 Hp) and bounds (N, m) of all agents over the agent axis (no Python
+   loop per agent); with diagonal weights (the default) each Hessian is
+   ``X X' + 2 W_u``, ``X = G' diag(sqrt(2 w))``, one symmetric product per agent
+   (BLAS), symmetric to the last bit, and ``X``, the gradients, the bounds and the
+   update of the iterates are compiled passes (:mod:`~dmpc.controllers.nmpc.team_qp`;
+   batched numpy products with dense weights or without numba);
 3. **solve**: the N QPs in one call of the batch kernel
    ``solvers.kernel.solve_batch`` (the input boxes and the rate rows form one
    constraint matrix shared by the team), warm-started from each agent's
