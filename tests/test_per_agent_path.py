@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -21,7 +22,7 @@ from hypothesis import strategies as st
 import dmpc
 from dmpc import models
 from dmpc.controllers.contract import AgentData, Inbox, StepInfo, settle
-from dmpc.controllers.mpc.reference import _state_reference, consensus_reference, output_reference
+from dmpc.controllers.mpc.reference import StateLift, _state_reference, consensus_reference, exact_sum, output_reference
 from dmpc.frozen import maker
 from dmpc.messages import StateMessage
 from dmpc.validation import MAX_MAGNITUDE, in_range
@@ -29,28 +30,103 @@ from dmpc.validation import MAX_MAGNITUDE, in_range
 floats = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
 
 
+def _oracle(columns, weights):
+    """The reference's definition in exact rational arithmetic: each product rounded to a float, each sum of
+    products and the mass rounded once (``float`` of a :class:`~fractions.Fraction` is correctly rounded)."""
+    mass = float(sum(Fraction(w) for w in weights))
+    return [float(sum(Fraction(a * w) for a, w in zip(col, weights))) / mass for col in columns]
+
+
 @settings(max_examples=200, deadline=None)
-@given(k=st.integers(1, 12), p=st.integers(1, 3), data=st.data())
-def test_state_reference_is_consensus_reference_bit_for_bit(k, p, data):
+@given(k=st.integers(0, 12), p=st.integers(1, 3), pinned=st.booleans(), unit=st.booleans(), data=st.data())
+def test_state_reference_is_consensus_reference_bit_for_bit(k, p, pinned, unit, data):
+    """The per-agent shortcut (Python floats) and the general path (arrays) give the same bits, which are the
+    definition's: correctly rounded sums of the rounded products, independent of the messages' order."""
     own = np.array(data.draw(st.lists(floats, min_size=p, max_size=p)))
     ys = [data.draw(st.lists(floats, min_size=p, max_size=p)) for _ in range(k)]
-    w = data.draw(st.lists(st.floats(0.0, 5.0), min_size=k, max_size=k))
+    w = [1.0] * k if unit else data.draw(st.lists(st.floats(0.0, 5.0), min_size=k, max_size=k))
+    y0 = data.draw(st.lists(floats, min_size=p, max_size=p))
+    b = data.draw(st.floats(0.1, 5.0)) if pinned else 0.0
+    leader = StateMessage(-1, 0, tuple(y0)) if pinned else None
     inbox = Inbox(0, 0.0, {j + 1: (w[j], StateMessage(j + 1, 0, tuple(ys[j]), output=None)) for j in range(k)})
-    fast = _state_reference(own, inbox)
-    general = consensus_reference(own, np.array(ys), np.array(w))
+    fast = _state_reference(own, inbox, leader, b)
+    general = consensus_reference(own, np.array(ys).reshape(k, p), np.array(w), np.array(y0) if pinned else None, b)
     assert fast is not None
-    assert np.array_equal(fast, general)  # the same float operations: equal bits, not just close
+    assert np.array(fast).tobytes() == general.tobytes()  # the same float operations: equal bits, not just close
+    columns = list(zip(own.tolist(), *ys, *([y0] if pinned else [])))
+    assert fast == _oracle(columns, [1.0, *w, *([b] if pinned else [])])
+    order = data.draw(st.permutations(range(k)))  # the messages in another order: the same numbers
+    shuffled = Inbox(0, 0.0, {j + 1: inbox.neighbors[j + 1] for j in order})
+    assert _state_reference(own, shuffled, leader, b) == fast
+
+
+@settings(max_examples=100, deadline=None)
+@given(k=st.integers(0, 6), Hp=st.integers(1, 4), data=st.data())
+def test_trajectory_reference_is_the_definition_per_prediction_step(k, Hp, data):
+    """Predicted trajectories (k, Hp, p) and a leader preview (Hp, p): each entry by the definition."""
+    p = 2
+    traj = st.lists(st.lists(floats, min_size=p, max_size=p), min_size=Hp, max_size=Hp)
+    own = np.array(data.draw(traj))
+    others = np.array([data.draw(traj) for _ in range(k)]).reshape(k, Hp, p)
+    w = data.draw(st.lists(st.floats(0.0, 5.0), min_size=k, max_size=k))
+    preview = np.array(data.draw(traj))
+    got = consensus_reference(own, others, np.array(w), preview, 2.0)
+    for h in range(Hp):
+        columns = list(zip(own[h].tolist(), *others[:, h].tolist(), preview[h].tolist()))
+        assert got[h].tolist() == _oracle(columns, [1.0, *w, 2.0])
+    held = consensus_reference(own[0], others[:, 0] if k else np.zeros((0, p)), np.array(w), preview, 2.0)
+    assert held.shape == (Hp, p)  # a constant own value against a preview: one reference per step
+    for h in range(Hp):
+        columns = list(zip(own[0].tolist(), *others[:, 0].tolist(), preview[h].tolist()))
+        assert held[h].tolist() == _oracle(columns, [1.0, *w, 2.0])
+
+
+def test_reference_sums_beyond_fsum_give_the_plain_sums_non_finite_value():
+    """``fsum`` refuses an intermediate overflow and ``inf - inf``; the reference is then the plain sum's
+    infinity or NaN (which the loop's non-finite policy handles), never an exception."""
+    huge = np.array([1e308, -1e308])
+    ref = consensus_reference(huge, np.array([[1e308, -1e308]]))
+    assert ref.tolist() == [np.inf, -np.inf]
+    inbox = Inbox(0, 0.0, {1: (1.0, StateMessage(1, 0, (1e308, -1e308)))})
+    assert _state_reference(huge, inbox) == ref.tolist()
+    assert np.isnan(consensus_reference(np.array([np.inf]), np.array([[-np.inf]]))).all()
+    assert exact_sum([np.inf, -np.inf]) != exact_sum([np.inf, -np.inf])  # NaN
+    assert exact_sum([0.1] * 10) == 1.0 != sum([0.1] * 10, 0.0)  # correctly rounded, not left to right
+
+
+@settings(max_examples=100, deadline=None)
+@given(data=st.data())
+def test_state_lift_is_the_correctly_rounded_product(data):
+    """``L r`` entry by entry against exact arithmetic; a selection gives the entries themselves."""
+    n, p = data.draw(st.integers(1, 5)), data.draw(st.integers(1, 3))
+    L = np.array(data.draw(st.lists(st.lists(st.sampled_from([0.0, 1.0, -0.5, 2.5, 1e-3]), min_size=p, max_size=p),
+                                    min_size=n, max_size=n)))  # fmt: skip
+    r = data.draw(st.lists(floats, min_size=p, max_size=p))
+    lift = StateLift(L)
+    want = [float(sum(Fraction(c * x) for c, x in zip(row, r) if c != 0.0)) for row in L.tolist()]
+    assert lift.values(r) == want
+    assert lift(np.array(r)).tolist() == want
+    assert lift(np.array([r, r])).tolist() == [want, want]
+    select = np.zeros((4, 2))
+    select[0, 0] = select[1, 1] = 1.0  # positions of a double integrator
+    assert StateLift(select).values([-0.0, 3.0]) == [0.0, 3.0, 0.0, 0.0]  # no negative zero: a sum of one term
+    assert StateLift(select)._select == (0, 1, -1, -1)
+    traj = np.array([[-0.0, 3.0], [1.5, -2.0]])
+    assert StateLift(select)(traj).tolist() == [StateLift(select).values(row) for row in traj.tolist()]
 
 
 def test_state_reference_leaves_other_cases_to_the_general_path():
     own = np.array([1.0, 2.0])
-    assert _state_reference(own, Inbox(0, 0.0, {})) is None  # no neighbours
+    assert _state_reference(own, Inbox(0, 0.0, {})) == [1.0, 2.0]  # no neighbours: its own output
     odd = {1: (1.0, StateMessage(1, 0, (1.0, 2.0, 3.0)))}  # a sender of another output size
     assert _state_reference(own, Inbox(0, 0.0, odd)) is None
+    assert _state_reference(np.ones((3, 2)), Inbox(0, 0.0, {})) is None  # a trajectory
     # ... and the controller's reference then is the general one (own value, or the general path's error)
     mpc = dmpc.CondensedMPC(models.single_integrator(0.1, dim=2), Hp=4, Hu=2)
     agent = AgentData(0, own, np.zeros(2))
     assert np.array_equal(output_reference(mpc, agent, Inbox(0, 0.0, {})), own)
+    with pytest.raises(ValueError):
+        output_reference(mpc, agent, Inbox(0, 0.0, odd))
 
 
 @pytest.mark.parametrize(
@@ -208,13 +284,9 @@ def test_team_range_check_is_each_agents_check(rows, scale):
         assert all(a.output_of(x) is not None for a, x in zip(agents, states))
 
 
-def test_unit_weights_and_held_outputs_are_the_general_arithmetic():
-    from dmpc.controllers.mpc.reference import _held, _unit_weights
+def test_held_outputs_are_numpys_tile():
+    from dmpc.controllers.mpc.reference import _held
 
-    for k in (1, 3, 7, 8, 9, 40):
-        ones, mass = _unit_weights(k)
-        assert np.array_equal(ones, np.array([1.0] * k)) and not ones.flags.writeable
-        assert mass == 1.0 + float(np.array([1.0] * k).sum()) == 1.0 + sum([1.0] * k, 0.0)
     y = np.array([0.1, -2.7])
     assert np.array_equal(_held(y, 6), np.tile(y, (6, 1))) and _held(y, 6).flags.c_contiguous
 

@@ -27,7 +27,7 @@ from ...validation import MAX_MAGNITUDE, as_array, as_bounds, choice, flag, posi
 from ..contract import AgentData, Inbox, StepInfo
 from .plan import LinearPlan
 from .prediction import cumulative_sum_matrix, difference_matrix, incremental_matrices, positional_matrices
-from .reference import output_reference
+from .reference import StateLift, constant_reference, general_reference
 from .weights import weight_matrix
 from .workspace import MPCWorkspace, SolveInfo
 
@@ -150,6 +150,7 @@ class CondensedMPC:
         self.T = model.T
         self.output_is_state = model.output_is_state
         self.output_to_state = np.eye(n) if self.output_is_state else _steady_state_map(model)
+        self._lift = StateLift(self.output_to_state)
         self._B_pinv = np.linalg.pinv(model.B)
         #: Convenience workspaces of :meth:`solve` (one-off calls); agents in a loop own theirs.
         self._workspaces: dict[str, MPCWorkspace] = {}
@@ -376,8 +377,10 @@ class CondensedMPC:
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        """Restore the state and make the work buffers again."""
+        """Restore the state and make the work buffers again (and the state lift of a controller saved without it)."""
         self.__dict__.update(state)
+        if "_lift" not in state:
+            self._lift = StateLift(self.output_to_state)
         self._work_buffers()
 
     def _split(self, out: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -586,10 +589,11 @@ class CondensedMPC:
 
     def reference(self, agent: AgentData, inbox: Inbox) -> np.ndarray:
         """Return the state reference (n,) or (Hp, n) of this step: (3.14) on the outputs, lifted to the states."""
-        ref = output_reference(self, agent, inbox)
-        if self.output_is_state:
-            return ref
-        return self.output_to_state.dot(ref) if ref.ndim == 1 else ref @ self.output_to_state.T
+        fast = constant_reference(self, agent, inbox)  # the common case, on Python floats
+        if fast is not None:
+            return np.array(fast if self.output_is_state else self._lift.values(fast), dtype=float)
+        ref = general_reference(self, agent, inbox)
+        return ref if self.output_is_state else self._lift(ref)
 
     def decide(self, agent: AgentData, reference: np.ndarray) -> tuple[LinearPlan | None, StepInfo]:
         """Solve this step's QP with the agent's workspace."""

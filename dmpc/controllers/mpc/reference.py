@@ -1,7 +1,15 @@
-"""Consensus references built from received messages (thesis (3.14) and its variants)."""
+"""Consensus references built from received messages (thesis (3.14) and its variants).
+
+Every reference is ``r_i = S(x_i, a_ij x_j, b_i x_0) / S(1, a_ij, b_i)`` where ``S`` is the correctly
+rounded sum (:func:`math.fsum`) of the rounded products: the numbers do not depend on the order in which
+the messages arrived, nor on the machine's BLAS (whose blocked sums change with the processor), and the
+shortcut on Python floats of the per-agent loop gives the general path's numbers bit for bit.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from math import fsum
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -10,7 +18,33 @@ if TYPE_CHECKING:  # pragma: no cover
     from ...controllers.contract import AgentData, Controller, Inbox
     from ...messages import StateMessage
 
-__all__ = ["consensus_reference", "output_reference"]
+__all__ = [
+    "StateLift",
+    "consensus_reference",
+    "constant_reference",
+    "exact_sum",
+    "general_reference",
+    "output_reference",
+]
+
+
+def exact_sum(values: Sequence[float]) -> float:
+    """Return the correctly rounded sum of ``values`` (:func:`math.fsum`), or their plain sum when it is not finite.
+
+    ``fsum`` refuses ``inf - inf`` and an intermediate overflow; the plain sum then gives the NaN or the
+    infinity that the loop's non-finite policy deals with.
+    """
+    try:
+        return fsum(values)
+    except (OverflowError, ValueError):
+        return sum(values, 0.0)
+
+
+def _combine(columns: Sequence[Sequence[float]], weights: Sequence[float] | None, mass: float) -> list[float]:
+    """Return ``[S(w_0 c_0, w_1 c_1, ...) / mass for each column c]`` (``S``: :func:`exact_sum`; ``None``: unit)."""
+    if weights is None:
+        return [exact_sum(col) / mass for col in columns]
+    return [exact_sum([a * w for a, w in zip(col, weights)]) / mass for col in columns]
 
 
 def consensus_reference(
@@ -22,16 +56,16 @@ def consensus_reference(
 ) -> np.ndarray:
     """Return the reference of one agent.
 
-    ``r_i = (x_i + sum_j a_ij x_j + b_i x_0) / (1 + sum_j a_ij + b_i)``.
-    With unit weights and no leader this is the thesis's (3.14),
-    ``r_i = (x_i + sum_{j in N_i} x_j) / (|N_i| + 1)``.
+    ``r_i = (x_i + sum_j a_ij x_j + b_i x_0) / (1 + sum_j a_ij + b_i)``, each sum correctly rounded
+    (:func:`exact_sum`) over the rounded products.  With unit weights and no leader this is the thesis's
+    (3.14), ``r_i = (x_i + sum_{j in N_i} x_j) / (|N_i| + 1)``.
 
     Parameters
     ----------
     own : numpy.ndarray, shape (d,) or (Hp, d)
         The agent's own value, or its predicted values over the horizon.
     neighbors : numpy.ndarray, shape (k, d) or (k, Hp, d)
-        Values (or predicted trajectories) received from its ``k`` in-neighbours.
+        Values (or predicted trajectories) received from its ``k`` in-neighbours, of ``own``'s shape.
     weights : numpy.ndarray, shape (k,), optional
         ``a_ij``; ones by default.
     leader : numpy.ndarray, shape (d,) or (Hp, d), optional
@@ -42,18 +76,28 @@ def consensus_reference(
     Returns
     -------
     numpy.ndarray, shape (d,) or (Hp, d)
-        Constant reference, or one per prediction step when ``own``,
-        ``neighbors`` or ``leader`` are trajectories.
+        Constant reference, or one per prediction step when ``own``, ``neighbors`` or ``leader`` are
+        trajectories.
     """
     own = np.asarray(own, dtype=float)
     neighbors = np.asarray(neighbors, dtype=float)
     k = neighbors.size // max(own.size, 1)
-    w = np.ones(k) if weights is None else np.asarray(weights, dtype=float)
-    total = own + (w @ neighbors.reshape(k, own.size)).reshape(own.shape)
-    mass = 1.0 + float(w.sum())
-    if leader is None or pinning <= 0.0:
-        return total / mass
-    return (total + pinning * np.asarray(leader, dtype=float)) / (mass + pinning)
+    neighbors = neighbors.reshape(k, *own.shape)
+    wts = [1.0] + ([1.0] * k if weights is None else np.asarray(weights, dtype=float).reshape(-1).tolist())
+    parts = [own, neighbors]
+    shape = own.shape
+    if leader is not None and pinning > 0.0:
+        target = np.asarray(leader, dtype=float)
+        shape = np.broadcast_shapes(shape, target.shape)
+        lead = (1,) * (len(shape) - own.ndim)  # a constant own value against a preview: held over its steps
+        parts = [np.broadcast_to(own, shape), np.broadcast_to(neighbors.reshape(k, *lead, *own.shape), (k, *shape)),
+                 np.broadcast_to(target, shape)]  # fmt: skip
+        wts.append(float(pinning))
+    size = int(np.prod(shape))
+    stack = np.concatenate([part.reshape(len(part) if part.ndim > len(shape) else 1, size) for part in parts])
+    if any(w != 1.0 for w in wts):
+        stack = stack * np.array(wts)[:, None]  # the rounded products a_ij x_j (x 1.0 is exact)
+    return np.array(_combine(stack.T.tolist(), None, exact_sum(wts)), dtype=float).reshape(shape)
 
 
 def _output_trajectory(message: StateMessage, Hp: int) -> np.ndarray:
@@ -64,47 +108,34 @@ def _output_trajectory(message: StateMessage, Hp: int) -> np.ndarray:
     return _held(message.output_array, Hp)
 
 
-def _state_reference(own: np.ndarray, inbox: Inbox) -> np.ndarray | None:
-    """(3.14) on the outputs received at ``k``, no leader, no offsets: ``(y_i + sum_j a_ij y_j) / (1 + sum_j a_ij)``.
+def _state_reference(own: np.ndarray, inbox: Inbox, leader: StateMessage | None = None,
+                     pinning: float = 0.0) -> list[float] | None:  # fmt: skip
+    """(3.14) on the outputs received at ``k`` and the leader's constant output, no offsets, as Python floats.
 
-    The arithmetic of :func:`consensus_reference`, operation for operation (the same numbers), on the
-    messages' outputs read in one array (k, p); ``None`` (the general path) without neighbours or
-    when an output is not of the agent's size ``p``.
+    ``S(y_i, a_ij y_j, b_i y_0) / S(1, a_ij, b_i)`` on the messages' output tuples: the arithmetic of
+    :func:`consensus_reference` (the same rounded products, the same correctly rounded sums), without
+    arrays.  ``None`` (the general path) for an own output that is not one vector, or when an output is not
+    of the agent's size ``p``.
     """
-    received = inbox.neighbors
-    k = len(received)
-    if not k or own.ndim != 1:
+    if own.ndim != 1:
         return None
-    pairs = received.values()
-    others = [m.state if m.output is None else m.output for _, m in pairs]
-    try:
-        neighbors = np.array(others, dtype=float)
-    except ValueError:  # outputs of different sizes: the general path words it
-        return None
-    if neighbors.shape != (k, own.shape[0]):
-        return None
-    weights = [w for w, _ in pairs]
-    if weights.count(1.0) == k:  # unit weights (the thesis's (3.14)): ones, and a mass of exactly 1 + k
-        w, mass = _unit_weights(k)
-    else:
-        w = np.array(weights, dtype=float)
-        # numpy sums fewer than 8 entries one after the other (pairwise beyond): the same float as float(w.sum())
-        mass = 1.0 + (sum(weights, 0.0) if k < 8 else float(w.sum()))
-    return (own + w.dot(neighbors)) / mass  # ndarray.dot: numpy.dot itself, fewer steps to call
-
-
-#: ``k -> (ones(k), 1 + k)``: the weights and mass of unit weights, made once per neighbour count.
-_UNIT_WEIGHTS: dict[int, tuple[np.ndarray, float]] = {}
-
-
-def _unit_weights(k: int) -> tuple[np.ndarray, float]:
-    """Return ``(numpy.ones(k), 1.0 + k)`` (read-only, cached): ``1 + sum`` of ``k`` ones is exact."""
-    cached = _UNIT_WEIGHTS.get(k)
-    if cached is None:
-        ones = np.ones(k)
-        ones.flags.writeable = False
-        cached = _UNIT_WEIGHTS[k] = (ones, 1.0 + k)
-    return cached
+    received = inbox.neighbors.values()
+    others = [m.state if m.output is None else m.output for _, m in received]  # the numbers of output_array
+    weights = [w for w, _ in received]
+    if leader is not None:
+        others.append(leader.state if leader.output is None else leader.output)
+        weights.append(pinning)
+    if not all(map(own.shape[0].__eq__, map(len, others))):
+        return None  # outputs of another size: the general path words it
+    unit = weights.count(1.0) == len(weights)  # unit weights (the thesis's (3.14)): no products, a mass of 1 + k
+    wts = None if unit else [1.0, *weights]
+    mass = 1.0 + len(weights) if unit else exact_sum(wts)  # type: ignore[arg-type]
+    try:  # _combine, inlined: fsum itself where it can
+        if wts is None:
+            return [fsum(col) / mass for col in zip(own.tolist(), *others)]
+        return [fsum([a * w for a, w in zip(col, wts)]) / mass for col in zip(own.tolist(), *others)]
+    except (OverflowError, ValueError):  # beyond fsum (inf - inf, an overflow): the plain sums' NaN or inf
+        return _combine(list(zip(own.tolist(), *others)), wts, mass)
 
 
 def _held(value: np.ndarray, Hp: int) -> np.ndarray:
@@ -123,6 +154,34 @@ def _own_output(ctrl: Controller, agent: AgentData) -> np.ndarray:
         if y is not None:
             return y
     return ctrl.output(agent.x)
+
+
+def _leader_target(inbox: Inbox, pinning: float, Hp: int) -> np.ndarray | None:
+    """Return the leader's output (p,), or its preview (Hp, p) when it sends one of the horizon's length."""
+    leader = inbox.leader
+    if leader is None or pinning <= 0.0:
+        return None
+    plan = leader.output_plan_array
+    return plan if plan is not None and plan.shape[0] == Hp else leader.output_array
+
+
+def constant_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> list[float] | None:
+    """Return the agent's constant output reference (p,) as Python floats, or ``None`` where the general path runs.
+
+    The shortcut of :func:`output_reference` for the common case (states exchanged, no formation offsets,
+    and a leader, if heard, without a preview of the horizon's length): the same numbers.
+    """
+    if agent.exchange != "state" or agent.offsets is not None:
+        return None
+    leader = inbox.leader
+    pinning = agent.pinning
+    if leader is None or pinning <= 0.0:
+        leader = None
+    else:
+        plan = leader.output_plan_array
+        if plan is not None and plan.shape[0] == ctrl.Hp:
+            return None  # a preview: a reference per prediction step
+    return _state_reference(_own_output(ctrl, agent), inbox, leader, pinning)
 
 
 def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.ndarray:
@@ -147,18 +206,16 @@ def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.nda
     -------
     numpy.ndarray, shape (p,) or (Hp, p)
     """
+    fast = constant_reference(ctrl, agent, inbox)
+    return np.array(fast, dtype=float) if fast is not None else general_reference(ctrl, agent, inbox)
+
+
+def general_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.ndarray:
+    """Return :func:`output_reference` by the general path (every case; arrays throughout)."""
     Hp = ctrl.Hp
-    leader = inbox.leader
-    if agent.exchange == "state" and agent.offsets is None and (leader is None or agent.pinning <= 0.0):
-        fast = _state_reference(_own_output(ctrl, agent), inbox)
-        if fast is not None:
-            return fast
     entries = list(inbox.neighbors.items())
     weights = np.array([w for _, (w, _) in entries])
-    target = None
-    if leader is not None and agent.pinning > 0.0:
-        plan = leader.output_plan_array
-        target = plan if plan is not None and plan.shape[0] == Hp else leader.output_array
+    target = _leader_target(inbox, agent.pinning, Hp)
     offsets = agent.offsets
     if agent.exchange == "plan":
         # Reference per prediction step, from predicted trajectories (own output held when there is no plan yet).
@@ -177,3 +234,43 @@ def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.nda
         others = others - (offsets[ids][:, None, :] if others.ndim == 3 else offsets[ids])
     ref = consensus_reference(own, others, weights, target, agent.pinning)
     return ref if offsets is None else ref + offsets[agent.id]
+
+
+class StateLift:
+    """The state reference of an output reference: ``x_ref = L r`` for the steady-state map ``L`` (n, p).
+
+    Each entry is the correctly rounded sum (:func:`exact_sum`) of the products over the row's nonzero
+    entries (a zero row gives 0); a row whose one nonzero entry is 1 takes the reference's entry (plus
+    ``0.0``: the sum of one term, with no negative zero), which is what a selection of the output's
+    components (positions of a double integrator, say) reduces to.
+
+    Parameters
+    ----------
+    L : numpy.ndarray, shape (n, p)
+    """
+
+    def __init__(self, L: np.ndarray):
+        L = np.asarray(L, dtype=float)
+        self.n, self.p = L.shape
+        self._rows = tuple(tuple((int(j), float(L[i, j])) for j in np.flatnonzero(L[i])) for i in range(self.n))
+        single = all(len(r) <= 1 and all(c == 1.0 for _, c in r) for r in self._rows)
+        #: Per row, the output entry it selects (-1 for a zero row), when ``L`` is a selection; else ``None``.
+        self._select = tuple(r[0][0] if r else -1 for r in self._rows) if single else None
+
+    def values(self, r: Sequence[float]) -> list[float]:
+        """Return ``L r`` (n,) as Python floats for one output reference ``r`` (p,)."""
+        if self._select is not None:
+            return [r[j] + 0.0 if j >= 0 else 0.0 for j in self._select]
+        return [exact_sum([c * r[j] for j, c in row]) for row in self._rows]
+
+    def __call__(self, ref: np.ndarray) -> np.ndarray:
+        """Return the state reference (n,) or (Hp, n) of an output reference ``ref`` (p,) or (Hp, p)."""
+        ref = np.asarray(ref, dtype=float)
+        if ref.ndim == 1:
+            return np.array(self.values(ref.tolist()), dtype=float)
+        if self._select is not None:  # a selection: the selected columns (plus 0.0, as values() adds it), else 0
+            out = np.zeros((ref.shape[0], self.n))
+            rows = [i for i, j in enumerate(self._select) if j >= 0]
+            out[:, rows] = ref[:, [self._select[i] for i in rows]] + 0.0
+            return out
+        return np.array([self.values(row) for row in ref.tolist()], dtype=float).reshape(ref.shape[0], self.n)
