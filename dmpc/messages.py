@@ -161,6 +161,16 @@ class StateMessage:
             return _cached(self, 1).copy()
         return None
 
+    @property
+    def output_plan_length(self) -> int:
+        """The number of predicted outputs (the rows of :attr:`output_plan_array`), 0 without a plan; nothing formed."""
+        index, raw = 3, _RAW_OUTPUT_PLAN.__get__(self)
+        if raw is None and self.output is None:
+            index, raw = 1, _RAW_PLAN.__get__(self)
+        if raw is None:
+            return 0
+        return len(self._arrays[index]) if raw is _ON_READ else len(raw)  # type: ignore[index]
+
     def extra(self, name: str) -> np.ndarray | None:
         """Return ``extras[name]`` as an array, or ``None``."""
         value = self.extras.get(name)

@@ -188,3 +188,27 @@ def test_receivers_in_process_read_the_arrays_without_forming_the_tuples():
     assert planned and all(not isinstance(_raw(m, "plan"), tuple) for m in planned)
     assert all(m.plan is not None and len(m.plan) == 5 for m in planned)  # and formed when asked
     assert np.isfinite(np.asarray(res.x)).all()
+
+
+@settings(max_examples=60, deadline=None)
+@given(hp=st.integers(0, 6), with_output=st.booleans(), eager=st.booleans(), read=st.booleans())
+def test_output_plan_length_is_the_rows_of_the_output_plan_without_forming_it(hp, with_output, eager, read):
+    """``output_plan_length`` is ``len(output_plan_array)`` (0 without one), for tuples, arrays not yet formed
+    into tuples and arrays already formed, and reading it forms nothing."""
+    states = np.arange(hp * 3, dtype=float).reshape(hp, 3) if hp else None
+    outputs = None if states is None or not with_output else states[:, :2] * 0.5
+    out = np.array([1.0, 2.0]) if with_output else None
+    if eager:
+        msg = StateMessage(4, 1, (1.0, 2.0, 3.0), None if states is None else tuple(map(tuple, states.tolist())), 0.0,
+                           None if out is None else tuple(out.tolist()),
+                           None if outputs is None else tuple(map(tuple, outputs.tolist())))  # fmt: skip
+    else:
+        msg = StateMessage.from_arrays(4, 1, np.array([1.0, 2.0, 3.0]), states, 0.0, output=out, output_plan=outputs)
+    if read:
+        _ = msg.output_plan, msg.plan  # the tuples formed
+    length = msg.output_plan_length
+    if not eager and not read and hp:  # nothing formed by reading the length
+        for name in ("plan", "output_plan") if with_output else ("plan",):
+            assert repr(StateMessage.__dict__[name].raw_slot.__get__(msg)) == "<formed on read>"
+    arr = msg.output_plan_array
+    assert length == (0 if arr is None else len(arr))

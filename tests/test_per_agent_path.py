@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 import dmpc
 from dmpc import models
 from dmpc.controllers.contract import AgentData, Inbox, StepInfo, settle
-from dmpc.controllers.mpc.reference import StateLift, _state_reference, consensus_reference, exact_sum, output_reference
+from dmpc.controllers.mpc.reference import StateLift, _state_reference, consensus_reference, output_reference
 from dmpc.frozen import maker
 from dmpc.messages import StateMessage
 from dmpc.validation import MAX_MAGNITUDE, in_range
@@ -31,33 +31,51 @@ floats = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
 
 
 def _oracle(columns, weights):
-    """The reference's definition in exact rational arithmetic: each product rounded to a float, each sum of
-    products and the mass rounded once (``float`` of a :class:`~fractions.Fraction` is correctly rounded)."""
-    mass = float(sum(Fraction(w) for w in weights))
-    return [float(sum(Fraction(a * w) for a, w in zip(col, weights))) / mass for col in columns]
+    """The reference's definition, spelled out: per output entry, ``t = c[0] * w[0]``, then ``t = t + c[i] * w[i]``
+    for ``i = 1, 2, ...`` (own value, neighbours in order, leader last), divided by the weights summed the same
+    way; floats one operation at a time, no library sum."""
+    mass = weights[0]
+    for i in range(1, len(weights)):
+        mass = mass + weights[i]
+    out = []
+    for col in columns:
+        t = col[0] * weights[0]
+        for i in range(1, len(col)):
+            t = t + col[i] * weights[i]
+        out.append(t / mass)
+    return out
+
+
+def _close_to_exact(got, columns, weights):
+    """The sums left to right are within k ulps of the exact rational value (a check of the definition's use)."""
+    mass = sum(Fraction(w) for w in weights)
+    for g, col in zip(got, columns):
+        exact = sum(Fraction(a) * Fraction(w) for a, w in zip(col, weights)) / mass
+        assert abs(Fraction(g) - exact) <= len(col) * 2**-50 * max(1, abs(exact), *map(abs, col))
 
 
 @settings(max_examples=200, deadline=None)
 @given(k=st.integers(0, 12), p=st.integers(1, 3), pinned=st.booleans(), unit=st.booleans(), data=st.data())
 def test_state_reference_is_consensus_reference_bit_for_bit(k, p, pinned, unit, data):
     """The per-agent shortcut (Python floats) and the general path (arrays) give the same bits, which are the
-    definition's: correctly rounded sums of the rounded products, independent of the messages' order."""
+    definition's: rounded products summed left to right in the inbox's order (no BLAS: the same on any machine)."""
     own = np.array(data.draw(st.lists(floats, min_size=p, max_size=p)))
     ys = [data.draw(st.lists(floats, min_size=p, max_size=p)) for _ in range(k)]
     w = [1.0] * k if unit else data.draw(st.lists(st.floats(0.0, 5.0), min_size=k, max_size=k))
     y0 = data.draw(st.lists(floats, min_size=p, max_size=p))
-    b = data.draw(st.floats(0.1, 5.0)) if pinned else 0.0
+    b = (1.0 if unit else data.draw(st.floats(0.1, 5.0))) if pinned else 0.0
     leader = StateMessage(-1, 0, tuple(y0)) if pinned else None
-    inbox = Inbox(0, 0.0, {j + 1: (w[j], StateMessage(j + 1, 0, tuple(ys[j]), output=None)) for j in range(k)})
+    order = data.draw(st.permutations(range(k)))  # the inbox's order is the sums' order
+    inbox = Inbox(0, 0.0, {j + 1: (w[j], StateMessage(j + 1, 0, tuple(ys[j]), output=None)) for j in order})
     fast = _state_reference(own, inbox, leader, b)
-    general = consensus_reference(own, np.array(ys).reshape(k, p), np.array(w), np.array(y0) if pinned else None, b)
+    ws, rows = [w[j] for j in order], [ys[j] for j in order]
+    general = consensus_reference(own, np.array(rows).reshape(k, p), np.array(ws), np.array(y0) if pinned else None, b)
     assert fast is not None
     assert np.array(fast).tobytes() == general.tobytes()  # the same float operations: equal bits, not just close
-    columns = list(zip(own.tolist(), *ys, *([y0] if pinned else [])))
-    assert fast == _oracle(columns, [1.0, *w, *([b] if pinned else [])])
-    order = data.draw(st.permutations(range(k)))  # the messages in another order: the same numbers
-    shuffled = Inbox(0, 0.0, {j + 1: inbox.neighbors[j + 1] for j in order})
-    assert _state_reference(own, shuffled, leader, b) == fast
+    columns = list(zip(own.tolist(), *rows, *([y0] if pinned else [])))
+    weights = [1.0, *ws, *([b] if pinned else [])]
+    assert fast == _oracle(columns, weights)
+    _close_to_exact(fast, columns, weights)
 
 
 @settings(max_examples=100, deadline=None)
@@ -81,38 +99,45 @@ def test_trajectory_reference_is_the_definition_per_prediction_step(k, Hp, data)
         assert held[h].tolist() == _oracle(columns, [1.0, *w, 2.0])
 
 
-def test_reference_sums_beyond_fsum_give_the_plain_sums_non_finite_value():
-    """``fsum`` refuses an intermediate overflow and ``inf - inf``; the reference is then the plain sum's
-    infinity or NaN (which the loop's non-finite policy handles), never an exception."""
+def test_reference_of_huge_values_is_the_sums_infinity_never_an_exception():
+    """Sums beyond the float range give the infinity (or NaN) that the loop's non-finite policy handles."""
     huge = np.array([1e308, -1e308])
     ref = consensus_reference(huge, np.array([[1e308, -1e308]]))
     assert ref.tolist() == [np.inf, -np.inf]
     inbox = Inbox(0, 0.0, {1: (1.0, StateMessage(1, 0, (1e308, -1e308)))})
     assert _state_reference(huge, inbox) == ref.tolist()
     assert np.isnan(consensus_reference(np.array([np.inf]), np.array([[-np.inf]]))).all()
-    assert exact_sum([np.inf, -np.inf]) != exact_sum([np.inf, -np.inf])  # NaN
-    assert exact_sum([0.1] * 10) == 1.0 != sum([0.1] * 10, 0.0)  # correctly rounded, not left to right
 
 
 @settings(max_examples=100, deadline=None)
 @given(data=st.data())
-def test_state_lift_is_the_correctly_rounded_product(data):
-    """``L r`` entry by entry against exact arithmetic; a selection gives the entries themselves."""
+def test_state_lift_is_the_products_summed_left_to_right(data):
+    """``L r`` entry by entry, over the nonzero entries of each row of ``L``; a selection gives the entries."""
     n, p = data.draw(st.integers(1, 5)), data.draw(st.integers(1, 3))
     L = np.array(data.draw(st.lists(st.lists(st.sampled_from([0.0, 1.0, -0.5, 2.5, 1e-3]), min_size=p, max_size=p),
                                     min_size=n, max_size=n)))  # fmt: skip
     r = data.draw(st.lists(floats, min_size=p, max_size=p))
     lift = StateLift(L)
-    want = [float(sum(Fraction(c * x) for c, x in zip(row, r) if c != 0.0)) for row in L.tolist()]
+    want = []
+    for row in L.tolist():
+        terms = [c * x for c, x in zip(row, r) if c != 0.0]
+        t = terms[0] if terms else 0.0
+        for term in terms[1:]:
+            t = t + term
+        want.append(t)
     assert lift.values(r) == want
     assert lift(np.array(r)).tolist() == want
     assert lift(np.array([r, r])).tolist() == [want, want]
+    np.testing.assert_allclose(lift.values(r), L @ np.array(r), rtol=1e-12, atol=1e-9)  # numpy's product, to rounding
     select = np.zeros((4, 2))
     select[0, 0] = select[1, 1] = 1.0  # positions of a double integrator
-    assert StateLift(select).values([-0.0, 3.0]) == [0.0, 3.0, 0.0, 0.0]  # no negative zero: a sum of one term
     assert StateLift(select)._select == (0, 1, -1, -1)
+    assert StateLift(select).values([-0.5, 3.0]) == [-0.5, 3.0, 0.0, 0.0]
     traj = np.array([[-0.0, 3.0], [1.5, -2.0]])
-    assert StateLift(select)(traj).tolist() == [StateLift(select).values(row) for row in traj.tolist()]
+    assert (
+        StateLift(select)(traj).tobytes()
+        == np.array([StateLift(select).values(row) for row in traj.tolist()]).tobytes()
+    )
 
 
 def test_state_reference_leaves_other_cases_to_the_general_path():

@@ -1,15 +1,17 @@
 """Consensus references built from received messages (thesis (3.14) and its variants).
 
-Every reference is ``r_i = S(x_i, a_ij x_j, b_i x_0) / S(1, a_ij, b_i)`` where ``S`` is the correctly
-rounded sum (:func:`math.fsum`) of the rounded products: the numbers do not depend on the order in which
-the messages arrived, nor on the machine's BLAS (whose blocked sums change with the processor), and the
-shortcut on Python floats of the per-agent loop gives the general path's numbers bit for bit.
+Every reference is ``r_i = (x_i + a_i1 x_1 + ... + b_i x_0) / (1 + a_i1 + ... + b_i)`` with each product
+rounded and the sums taken left to right: the agent's own value, its in-neighbours in the inbox's order
+(the graph's order), the leader last.  No BLAS product is involved (a BLAS sums in blocks whose order
+depends on the processor), so the numbers are the same on every machine, and the per-agent shortcut on
+Python floats gives the general path's numbers bit for bit.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from math import fsum
+from functools import reduce
+from operator import add, mul
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -22,29 +24,9 @@ __all__ = [
     "StateLift",
     "consensus_reference",
     "constant_reference",
-    "exact_sum",
     "general_reference",
     "output_reference",
 ]
-
-
-def exact_sum(values: Sequence[float]) -> float:
-    """Return the correctly rounded sum of ``values`` (:func:`math.fsum`), or their plain sum when it is not finite.
-
-    ``fsum`` refuses ``inf - inf`` and an intermediate overflow; the plain sum then gives the NaN or the
-    infinity that the loop's non-finite policy deals with.
-    """
-    try:
-        return fsum(values)
-    except (OverflowError, ValueError):
-        return sum(values, 0.0)
-
-
-def _combine(columns: Sequence[Sequence[float]], weights: Sequence[float] | None, mass: float) -> list[float]:
-    """Return ``[S(w_0 c_0, w_1 c_1, ...) / mass for each column c]`` (``S``: :func:`exact_sum`; ``None``: unit)."""
-    if weights is None:
-        return [exact_sum(col) / mass for col in columns]
-    return [exact_sum([a * w for a, w in zip(col, weights)]) / mass for col in columns]
 
 
 def consensus_reference(
@@ -56,9 +38,9 @@ def consensus_reference(
 ) -> np.ndarray:
     """Return the reference of one agent.
 
-    ``r_i = (x_i + sum_j a_ij x_j + b_i x_0) / (1 + sum_j a_ij + b_i)``, each sum correctly rounded
-    (:func:`exact_sum`) over the rounded products.  With unit weights and no leader this is the thesis's
-    (3.14), ``r_i = (x_i + sum_{j in N_i} x_j) / (|N_i| + 1)``.
+    ``r_i = (x_i + sum_j a_ij x_j + b_i x_0) / (1 + sum_j a_ij + b_i)``, the products rounded and both
+    sums taken left to right (own value, neighbours in order, leader last).  With unit weights and no
+    leader this is the thesis's (3.14), ``r_i = (x_i + sum_{j in N_i} x_j) / (|N_i| + 1)``.
 
     Parameters
     ----------
@@ -69,7 +51,8 @@ def consensus_reference(
     weights : numpy.ndarray, shape (k,), optional
         ``a_ij``; ones by default.
     leader : numpy.ndarray, shape (d,) or (Hp, d), optional
-        The leader's value, or its known future values over the horizon.
+        The leader's value, or its known future values over the horizon (a constant ``own`` and
+        constant neighbours are then held over them).
     pinning : float
         ``b_i >= 0``; ignored without ``leader``.
 
@@ -83,21 +66,15 @@ def consensus_reference(
     neighbors = np.asarray(neighbors, dtype=float)
     k = neighbors.size // max(own.size, 1)
     neighbors = neighbors.reshape(k, *own.shape)
-    wts = [1.0] + ([1.0] * k if weights is None else np.asarray(weights, dtype=float).reshape(-1).tolist())
-    parts = [own, neighbors]
-    shape = own.shape
+    w = [1.0] * k if weights is None else np.asarray(weights, dtype=float).reshape(-1).tolist()
+    total = own
+    for wj, yj in zip(w, neighbors):
+        total = total + (yj if wj == 1.0 else wj * yj)  # wj * yj: exact for wj = 1
+    mass = reduce(add, w, 1.0)
     if leader is not None and pinning > 0.0:
-        target = np.asarray(leader, dtype=float)
-        shape = np.broadcast_shapes(shape, target.shape)
-        lead = (1,) * (len(shape) - own.ndim)  # a constant own value against a preview: held over its steps
-        parts = [np.broadcast_to(own, shape), np.broadcast_to(neighbors.reshape(k, *lead, *own.shape), (k, *shape)),
-                 np.broadcast_to(target, shape)]  # fmt: skip
-        wts.append(float(pinning))
-    size = int(np.prod(shape))
-    stack = np.concatenate([part.reshape(len(part) if part.ndim > len(shape) else 1, size) for part in parts])
-    if any(w != 1.0 for w in wts):
-        stack = stack * np.array(wts)[:, None]  # the rounded products a_ij x_j (x 1.0 is exact)
-    return np.array(_combine(stack.T.tolist(), None, exact_sum(wts)), dtype=float).reshape(shape)
+        total = total + (leader if pinning == 1.0 else pinning * np.asarray(leader, dtype=float))
+        mass = mass + pinning
+    return np.asarray(total / mass, dtype=float)
 
 
 def _output_trajectory(message: StateMessage, Hp: int) -> np.ndarray:
@@ -112,10 +89,9 @@ def _state_reference(own: np.ndarray, inbox: Inbox, leader: StateMessage | None 
                      pinning: float = 0.0) -> list[float] | None:  # fmt: skip
     """(3.14) on the outputs received at ``k`` and the leader's constant output, no offsets, as Python floats.
 
-    ``S(y_i, a_ij y_j, b_i y_0) / S(1, a_ij, b_i)`` on the messages' output tuples: the arithmetic of
-    :func:`consensus_reference` (the same rounded products, the same correctly rounded sums), without
-    arrays.  ``None`` (the general path) for an own output that is not one vector, or when an output is not
-    of the agent's size ``p``.
+    On the messages' output tuples: the arithmetic of :func:`consensus_reference` (the same rounded
+    products, the same sums left to right), without arrays.  ``None`` (the general path) for an own
+    output that is not one vector, or when an output is not of the agent's size ``p``.
     """
     if own.ndim != 1:
         return None
@@ -127,15 +103,12 @@ def _state_reference(own: np.ndarray, inbox: Inbox, leader: StateMessage | None 
         weights.append(pinning)
     if not all(map(own.shape[0].__eq__, map(len, others))):
         return None  # outputs of another size: the general path words it
-    unit = weights.count(1.0) == len(weights)  # unit weights (the thesis's (3.14)): no products, a mass of 1 + k
-    wts = None if unit else [1.0, *weights]
-    mass = 1.0 + len(weights) if unit else exact_sum(wts)  # type: ignore[arg-type]
-    try:  # _combine, inlined: fsum itself where it can
-        if wts is None:
-            return [fsum(col) / mass for col in zip(own.tolist(), *others)]
-        return [fsum([a * w for a, w in zip(col, wts)]) / mass for col in zip(own.tolist(), *others)]
-    except (OverflowError, ValueError):  # beyond fsum (inf - inf, an overflow): the plain sums' NaN or inf
-        return _combine(list(zip(own.tolist(), *others)), wts, mass)
+    if weights.count(1.0) == len(weights):  # unit weights (the thesis's (3.14)): no products, a mass of 1 + k
+        mass = 1.0 + len(weights)
+        return [reduce(add, col) / mass for col in zip(own.tolist(), *others)]
+    weights.insert(0, 1.0)  # the own value's weight: its product is exact
+    mass = reduce(add, weights)
+    return [reduce(add, map(mul, col, weights)) / mass for col in zip(own.tolist(), *others)]
 
 
 def _held(value: np.ndarray, Hp: int) -> np.ndarray:
@@ -177,10 +150,8 @@ def constant_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> list
     pinning = agent.pinning
     if leader is None or pinning <= 0.0:
         leader = None
-    else:
-        plan = leader.output_plan_array
-        if plan is not None and plan.shape[0] == ctrl.Hp:
-            return None  # a preview: a reference per prediction step
+    elif leader.output_plan_length == ctrl.Hp:
+        return None  # a preview: a reference per prediction step
     return _state_reference(_own_output(ctrl, agent), inbox, leader, pinning)
 
 
@@ -239,10 +210,10 @@ def general_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.nd
 class StateLift:
     """The state reference of an output reference: ``x_ref = L r`` for the steady-state map ``L`` (n, p).
 
-    Each entry is the correctly rounded sum (:func:`exact_sum`) of the products over the row's nonzero
-    entries (a zero row gives 0); a row whose one nonzero entry is 1 takes the reference's entry (plus
-    ``0.0``: the sum of one term, with no negative zero), which is what a selection of the output's
-    components (positions of a double integrator, say) reduces to.
+    Each entry is the sum, left to right, of the rounded products over the row's nonzero entries (a zero
+    row gives 0.0): no BLAS product (see the module's note).  A row whose one nonzero entry is 1 takes the
+    reference's entry itself, which is what a selection of the output's components (the positions of a
+    double integrator, say) reduces to.
 
     Parameters
     ----------
@@ -260,17 +231,17 @@ class StateLift:
     def values(self, r: Sequence[float]) -> list[float]:
         """Return ``L r`` (n,) as Python floats for one output reference ``r`` (p,)."""
         if self._select is not None:
-            return [r[j] + 0.0 if j >= 0 else 0.0 for j in self._select]
-        return [exact_sum([c * r[j] for j, c in row]) for row in self._rows]
+            return [r[j] if j >= 0 else 0.0 for j in self._select]
+        return [reduce(add, [c * r[j] for j, c in row]) if row else 0.0 for row in self._rows]
 
     def __call__(self, ref: np.ndarray) -> np.ndarray:
         """Return the state reference (n,) or (Hp, n) of an output reference ``ref`` (p,) or (Hp, p)."""
         ref = np.asarray(ref, dtype=float)
         if ref.ndim == 1:
             return np.array(self.values(ref.tolist()), dtype=float)
-        if self._select is not None:  # a selection: the selected columns (plus 0.0, as values() adds it), else 0
-            out = np.zeros((ref.shape[0], self.n))
-            rows = [i for i, j in enumerate(self._select) if j >= 0]
-            out[:, rows] = ref[:, [self._select[i] for i in rows]] + 0.0
-            return out
-        return np.array([self.values(row) for row in ref.tolist()], dtype=float).reshape(ref.shape[0], self.n)
+        out = np.zeros((ref.shape[0], self.n))
+        for i, row in enumerate(self._rows):  # column by column: the same products and sums as values()
+            for t, (j, c) in enumerate(row):
+                term = ref[:, j] if c == 1.0 else c * ref[:, j]
+                out[:, i] = term if t == 0 else out[:, i] + term
+        return out
