@@ -1,7 +1,17 @@
-"""Consensus references built from received messages (thesis (3.14) and its variants)."""
+"""Consensus references built from received messages (thesis (3.14) and its variants).
+
+Every reference is ``r_i = (x_i + a_i1 x_1 + ... + b_i x_0) / (1 + a_i1 + ... + b_i)`` with each product
+rounded and the sums taken left to right: the agent's own value, its in-neighbours in the inbox's order
+(the graph's order), the leader last.  No BLAS product is involved (a BLAS sums in blocks whose order
+depends on the processor), so the numbers are the same on every machine, and the per-agent shortcut on
+Python floats gives the general path's numbers bit for bit.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from functools import reduce
+from operator import add, mul
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -10,7 +20,13 @@ if TYPE_CHECKING:  # pragma: no cover
     from ...controllers.contract import AgentData, Controller, Inbox
     from ...messages import StateMessage
 
-__all__ = ["consensus_reference", "output_reference"]
+__all__ = [
+    "StateLift",
+    "consensus_reference",
+    "constant_reference",
+    "general_reference",
+    "output_reference",
+]
 
 
 def consensus_reference(
@@ -22,38 +38,43 @@ def consensus_reference(
 ) -> np.ndarray:
     """Return the reference of one agent.
 
-    ``r_i = (x_i + sum_j a_ij x_j + b_i x_0) / (1 + sum_j a_ij + b_i)``.
-    With unit weights and no leader this is the thesis's (3.14),
-    ``r_i = (x_i + sum_{j in N_i} x_j) / (|N_i| + 1)``.
+    ``r_i = (x_i + sum_j a_ij x_j + b_i x_0) / (1 + sum_j a_ij + b_i)``, the products rounded and both
+    sums taken left to right (own value, neighbours in order, leader last).  With unit weights and no
+    leader this is the thesis's (3.14), ``r_i = (x_i + sum_{j in N_i} x_j) / (|N_i| + 1)``.
 
     Parameters
     ----------
     own : numpy.ndarray, shape (d,) or (Hp, d)
         The agent's own value, or its predicted values over the horizon.
     neighbors : numpy.ndarray, shape (k, d) or (k, Hp, d)
-        Values (or predicted trajectories) received from its ``k`` in-neighbours.
+        Values (or predicted trajectories) received from its ``k`` in-neighbours, of ``own``'s shape.
     weights : numpy.ndarray, shape (k,), optional
         ``a_ij``; ones by default.
     leader : numpy.ndarray, shape (d,) or (Hp, d), optional
-        The leader's value, or its known future values over the horizon.
+        The leader's value, or its known future values over the horizon (a constant ``own`` and
+        constant neighbours are then held over them).
     pinning : float
         ``b_i >= 0``; ignored without ``leader``.
 
     Returns
     -------
     numpy.ndarray, shape (d,) or (Hp, d)
-        Constant reference, or one per prediction step when ``own``,
-        ``neighbors`` or ``leader`` are trajectories.
+        Constant reference, or one per prediction step when ``own``, ``neighbors`` or ``leader`` are
+        trajectories.
     """
     own = np.asarray(own, dtype=float)
     neighbors = np.asarray(neighbors, dtype=float)
     k = neighbors.size // max(own.size, 1)
-    w = np.ones(k) if weights is None else np.asarray(weights, dtype=float)
-    total = own + (w @ neighbors.reshape(k, own.size)).reshape(own.shape)
-    mass = 1.0 + float(w.sum())
-    if leader is None or pinning <= 0.0:
-        return total / mass
-    return (total + pinning * np.asarray(leader, dtype=float)) / (mass + pinning)
+    neighbors = neighbors.reshape(k, *own.shape)
+    w = [1.0] * k if weights is None else np.asarray(weights, dtype=float).reshape(-1).tolist()
+    total = own
+    for wj, yj in zip(w, neighbors):
+        total = total + (yj if wj == 1.0 else wj * yj)  # wj * yj: exact for wj = 1
+    mass = reduce(add, w, 1.0)
+    if leader is not None and pinning > 0.0:
+        total = total + (leader if pinning == 1.0 else pinning * np.asarray(leader, dtype=float))
+        mass = mass + pinning
+    return np.asarray(total / mass, dtype=float)
 
 
 def _output_trajectory(message: StateMessage, Hp: int) -> np.ndarray:
@@ -64,47 +85,30 @@ def _output_trajectory(message: StateMessage, Hp: int) -> np.ndarray:
     return _held(message.output_array, Hp)
 
 
-def _state_reference(own: np.ndarray, inbox: Inbox) -> np.ndarray | None:
-    """(3.14) on the outputs received at ``k``, no leader, no offsets: ``(y_i + sum_j a_ij y_j) / (1 + sum_j a_ij)``.
+def _state_reference(own: np.ndarray, inbox: Inbox, leader: StateMessage | None = None,
+                     pinning: float = 0.0) -> list[float] | None:  # fmt: skip
+    """(3.14) on the outputs received at ``k`` and the leader's constant output, no offsets, as Python floats.
 
-    The arithmetic of :func:`consensus_reference`, operation for operation (the same numbers), on the
-    messages' outputs read in one array (k, p); ``None`` (the general path) without neighbours or
-    when an output is not of the agent's size ``p``.
+    On the messages' output tuples: the arithmetic of :func:`consensus_reference` (the same rounded
+    products, the same sums left to right), without arrays.  ``None`` (the general path) for an own
+    output that is not one vector, or when an output is not of the agent's size ``p``.
     """
-    received = inbox.neighbors
-    k = len(received)
-    if not k or own.ndim != 1:
+    if own.ndim != 1:
         return None
-    pairs = received.values()
-    others = [m.state if m.output is None else m.output for _, m in pairs]
-    try:
-        neighbors = np.array(others, dtype=float)
-    except ValueError:  # outputs of different sizes: the general path words it
-        return None
-    if neighbors.shape != (k, own.shape[0]):
-        return None
-    weights = [w for w, _ in pairs]
-    if weights.count(1.0) == k:  # unit weights (the thesis's (3.14)): ones, and a mass of exactly 1 + k
-        w, mass = _unit_weights(k)
-    else:
-        w = np.array(weights, dtype=float)
-        # numpy sums fewer than 8 entries one after the other (pairwise beyond): the same float as float(w.sum())
-        mass = 1.0 + (sum(weights, 0.0) if k < 8 else float(w.sum()))
-    return (own + w.dot(neighbors)) / mass  # ndarray.dot: numpy.dot itself, fewer steps to call
-
-
-#: ``k -> (ones(k), 1 + k)``: the weights and mass of unit weights, made once per neighbour count.
-_UNIT_WEIGHTS: dict[int, tuple[np.ndarray, float]] = {}
-
-
-def _unit_weights(k: int) -> tuple[np.ndarray, float]:
-    """Return ``(numpy.ones(k), 1.0 + k)`` (read-only, cached): ``1 + sum`` of ``k`` ones is exact."""
-    cached = _UNIT_WEIGHTS.get(k)
-    if cached is None:
-        ones = np.ones(k)
-        ones.flags.writeable = False
-        cached = _UNIT_WEIGHTS[k] = (ones, 1.0 + k)
-    return cached
+    received = inbox.neighbors.values()
+    others = [m.state if m.output is None else m.output for _, m in received]  # the numbers of output_array
+    weights = [w for w, _ in received]
+    if leader is not None:
+        others.append(leader.state if leader.output is None else leader.output)
+        weights.append(pinning)
+    if not all(map(own.shape[0].__eq__, map(len, others))):
+        return None  # outputs of another size: the general path words it
+    if weights.count(1.0) == len(weights):  # unit weights (the thesis's (3.14)): no products, a mass of 1 + k
+        mass = 1.0 + len(weights)
+        return [reduce(add, col) / mass for col in zip(own.tolist(), *others)]
+    weights.insert(0, 1.0)  # the own value's weight: its product is exact
+    mass = reduce(add, weights)
+    return [reduce(add, map(mul, col, weights)) / mass for col in zip(own.tolist(), *others)]
 
 
 def _held(value: np.ndarray, Hp: int) -> np.ndarray:
@@ -123,6 +127,32 @@ def _own_output(ctrl: Controller, agent: AgentData) -> np.ndarray:
         if y is not None:
             return y
     return ctrl.output(agent.x)
+
+
+def _leader_target(inbox: Inbox, pinning: float, Hp: int) -> np.ndarray | None:
+    """Return the leader's output (p,), or its preview (Hp, p) when it sends one of the horizon's length."""
+    leader = inbox.leader
+    if leader is None or pinning <= 0.0:
+        return None
+    plan = leader.output_plan_array
+    return plan if plan is not None and plan.shape[0] == Hp else leader.output_array
+
+
+def constant_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> list[float] | None:
+    """Return the agent's constant output reference (p,) as Python floats, or ``None`` where the general path runs.
+
+    The shortcut of :func:`output_reference` for the common case (states exchanged, no formation offsets,
+    and a leader, if heard, without a preview of the horizon's length): the same numbers.
+    """
+    if agent.exchange != "state" or agent.offsets is not None:
+        return None
+    leader = inbox.leader
+    pinning = agent.pinning
+    if leader is None or pinning <= 0.0:
+        leader = None
+    elif leader.output_plan_length == ctrl.Hp:
+        return None  # a preview: a reference per prediction step
+    return _state_reference(_own_output(ctrl, agent), inbox, leader, pinning)
 
 
 def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.ndarray:
@@ -147,18 +177,16 @@ def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.nda
     -------
     numpy.ndarray, shape (p,) or (Hp, p)
     """
+    fast = constant_reference(ctrl, agent, inbox)
+    return np.array(fast, dtype=float) if fast is not None else general_reference(ctrl, agent, inbox)
+
+
+def general_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.ndarray:
+    """Return :func:`output_reference` by the general path (every case; arrays throughout)."""
     Hp = ctrl.Hp
-    leader = inbox.leader
-    if agent.exchange == "state" and agent.offsets is None and (leader is None or agent.pinning <= 0.0):
-        fast = _state_reference(_own_output(ctrl, agent), inbox)
-        if fast is not None:
-            return fast
     entries = list(inbox.neighbors.items())
     weights = np.array([w for _, (w, _) in entries])
-    target = None
-    if leader is not None and agent.pinning > 0.0:
-        plan = leader.output_plan_array
-        target = plan if plan is not None and plan.shape[0] == Hp else leader.output_array
+    target = _leader_target(inbox, agent.pinning, Hp)
     offsets = agent.offsets
     if agent.exchange == "plan":
         # Reference per prediction step, from predicted trajectories (own output held when there is no plan yet).
@@ -177,3 +205,43 @@ def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.nda
         others = others - (offsets[ids][:, None, :] if others.ndim == 3 else offsets[ids])
     ref = consensus_reference(own, others, weights, target, agent.pinning)
     return ref if offsets is None else ref + offsets[agent.id]
+
+
+class StateLift:
+    """The state reference of an output reference: ``x_ref = L r`` for the steady-state map ``L`` (n, p).
+
+    Each entry is the sum, left to right, of the rounded products over the row's nonzero entries (a zero
+    row gives 0.0): no BLAS product (see the module's note).  A row whose one nonzero entry is 1 takes the
+    reference's entry itself, which is what a selection of the output's components (the positions of a
+    double integrator, say) reduces to.
+
+    Parameters
+    ----------
+    L : numpy.ndarray, shape (n, p)
+    """
+
+    def __init__(self, L: np.ndarray):
+        L = np.asarray(L, dtype=float)
+        self.n, self.p = L.shape
+        self._rows = tuple(tuple((int(j), float(L[i, j])) for j in np.flatnonzero(L[i])) for i in range(self.n))
+        single = all(len(r) <= 1 and all(c == 1.0 for _, c in r) for r in self._rows)
+        #: Per row, the output entry it selects (-1 for a zero row), when ``L`` is a selection; else ``None``.
+        self._select = tuple(r[0][0] if r else -1 for r in self._rows) if single else None
+
+    def values(self, r: Sequence[float]) -> list[float]:
+        """Return ``L r`` (n,) as Python floats for one output reference ``r`` (p,)."""
+        if self._select is not None:
+            return [r[j] if j >= 0 else 0.0 for j in self._select]
+        return [reduce(add, [c * r[j] for j, c in row]) if row else 0.0 for row in self._rows]
+
+    def __call__(self, ref: np.ndarray) -> np.ndarray:
+        """Return the state reference (n,) or (Hp, n) of an output reference ``ref`` (p,) or (Hp, p)."""
+        ref = np.asarray(ref, dtype=float)
+        if ref.ndim == 1:
+            return np.array(self.values(ref.tolist()), dtype=float)
+        out = np.zeros((ref.shape[0], self.n))
+        for i, row in enumerate(self._rows):  # column by column: the same products and sums as values()
+            for t, (j, c) in enumerate(row):
+                term = ref[:, j] if c == 1.0 else c * ref[:, j]
+                out[:, i] = term if t == 0 else out[:, i] + term
+        return out
