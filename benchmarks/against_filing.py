@@ -35,11 +35,12 @@ engine does not step unicycles).  (:class:`StepClock` is ``benchmarks/nmpc_team.
 time: the child imports nothing the old tree lacks.)  The trees' results are checked against each other: the
 largest absolute deviation between the states of OLD and NEW in a pair, over the whole run and at its end
 (about 1e-9 or less where the trees compute the same thing), and between the repeated runs of one tree (zero:
-the loop is deterministic).  Against the code at issue 18's filing (``01befb0``) the per-agent team agrees
-exactly; the team RTI does not, by design: since ``5fe8a75`` an RTI step iterates its Gauss-Newton QPs (with
-a line search) until the step norm and the dynamics defect meet their tolerances, where the old warm step
-took one Gauss-Newton QP, so the unicycles' states differ by about 1e-2 m (the commit before it gives the
-old states exactly).  The ratio then compares each tree's team RTI step as it is.
+the loop is deterministic). Against the code at issue 18's filing (``01befb0``) the per-agent team agrees to
+rounding (6e-15: since ``cbf0bbb`` a reference sums its terms left to right, where the old code used a BLAS
+product; ``577443a`` gives the old states exactly); the team RTI does not, by design: since ``5fe8a75`` an RTI
+step iterates its Gauss-Newton QPs (with a line search) until the step norm and the dynamics defect meet their
+tolerances, where the old warm step took one Gauss-Newton QP, so the unicycles' states differ by about 1e-2 m
+(the commit before it gives the old states exactly). The ratio then compares each tree's team RTI step as it is.
 
 With ``--instructions`` the per-agent workload is also counted by Valgrind (cachegrind, ``--cache-sim=no``),
 a measure the host's speed does not move: each tree's child runs ``COUNT_WARMUP`` steps and then

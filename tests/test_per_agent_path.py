@@ -587,3 +587,17 @@ def test_the_fallback_after_later_solves_is_the_shift_of_the_committed_plan(solv
     for _ in range(3):  # the workspace solves again (other references) before the fallback is read
         ctrl.decide(agent, np.array([0.3 * _, 0.0]))
     assert ctrl.fallback(agent).decision.tobytes() == _eager_shift(committed, "incremental").tobytes()
+
+
+def test_a_controller_saved_without_its_state_lift_makes_it_again():
+    """A controller pickled before the state lift existed (no ``_lift`` in its state) gets one on loading,
+    and its references are those of a controller built now."""
+    mpc = dmpc.CondensedMPC(models.double_integrator(0.1, dim=2), Hp=4, Hu=2)
+    state = mpc.__getstate__()
+    state.pop("_lift")
+    old = dmpc.CondensedMPC.__new__(dmpc.CondensedMPC)
+    old.__setstate__(state)
+    agent = dmpc.Agent(0, mpc, [1.0, 2.0, 0.5, -0.5])
+    inbox = Inbox(0, 0.0, {1: (1.0, StateMessage(1, 0, (3.0, -1.0, 0.0, 0.0), output=(3.0, -1.0)))})
+    assert old.reference(agent, inbox).tobytes() == mpc.reference(agent, inbox).tobytes()
+    assert mpc.reference(agent, inbox).tolist() == [2.0, 0.5, 0.0, 0.0]
