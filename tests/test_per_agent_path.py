@@ -99,6 +99,15 @@ def test_trajectory_reference_is_the_definition_per_prediction_step(k, Hp, data)
         assert held[h].tolist() == _oracle(columns, [1.0, *w, 2.0])
 
 
+def test_reference_refuses_weights_that_are_not_one_per_neighbour():
+    from dmpc.errors import DimensionError
+
+    with pytest.raises(DimensionError, match=r"weights must hold one weight per neighbour, shape \(2,\)"):
+        consensus_reference(np.zeros(2), np.zeros((2, 2)), np.ones(3))
+    with pytest.raises(DimensionError, match="got 1 weights"):
+        consensus_reference(np.zeros(2), np.zeros((2, 2)), np.ones(1))
+
+
 def test_reference_of_huge_values_is_the_sums_infinity_never_an_exception():
     """Sums beyond the float range give the infinity (or NaN) that the loop's non-finite policy handles."""
     huge = np.array([1e308, -1e308])

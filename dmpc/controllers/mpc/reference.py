@@ -16,6 +16,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ...errors import DimensionError
+
 if TYPE_CHECKING:  # pragma: no cover
     from ...controllers.contract import AgentData, Controller, Inbox
     from ...messages import StateMessage
@@ -67,6 +69,8 @@ def consensus_reference(
     k = neighbors.size // max(own.size, 1)
     neighbors = neighbors.reshape(k, *own.shape)
     w = [1.0] * k if weights is None else np.asarray(weights, dtype=float).reshape(-1).tolist()
+    if len(w) != k:
+        raise DimensionError(f"weights must hold one weight per neighbour, shape ({k},), got {len(w)} weights")
     total = own
     for wj, yj in zip(w, neighbors):
         total = total + (yj if wj == 1.0 else wj * yj)  # wj * yj: exact for wj = 1
