@@ -155,19 +155,14 @@ class StateMessage:
     @property
     def output_plan_array(self) -> np.ndarray | None:
         """Predicted outputs (Hp, p) (a new array), or ``None`` without a plan."""
-        if _RAW_OUTPUT_PLAN.__get__(self) is not None:
-            return _cached(self, 3).copy()
-        if self.output is None and _RAW_PLAN.__get__(self) is not None:
-            return _cached(self, 1).copy()
-        return None
+        index, _ = _output_plan_field(self)
+        return None if index is None else _cached(self, index).copy()
 
     @property
     def output_plan_length(self) -> int:
         """The number of predicted outputs (the rows of :attr:`output_plan_array`), 0 without a plan; nothing formed."""
-        index, raw = 3, _RAW_OUTPUT_PLAN.__get__(self)
-        if raw is None and self.output is None:
-            index, raw = 1, _RAW_PLAN.__get__(self)
-        if raw is None:
+        index, raw = _output_plan_field(self)
+        if index is None:
             return 0
         return len(self._arrays[index]) if raw is _ON_READ else len(raw)  # type: ignore[index]
 
@@ -278,6 +273,21 @@ def _copy(values: object, ndim: int) -> np.ndarray | None:
     out = values.copy()
     out.setflags(write=False)
     return out
+
+
+def _output_plan_field(msg: StateMessage) -> tuple[int | None, Any]:
+    """Return the index in ``_FIELDS`` of the field holding ``msg``'s predicted outputs and its raw slot value.
+
+    ``output_plan`` (3), or the predicted states (1) when the output is the state; ``(None, None)`` without one.
+    """
+    raw = _RAW_OUTPUT_PLAN.__get__(msg)
+    if raw is not None:
+        return 3, raw
+    if msg.output is None:
+        raw = _RAW_PLAN.__get__(msg)
+        if raw is not None:
+            return 1, raw
+    return None, None
 
 
 def _cached(msg: StateMessage, index: int) -> np.ndarray:

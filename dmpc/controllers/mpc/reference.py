@@ -133,13 +133,22 @@ def _own_output(ctrl: Controller, agent: AgentData) -> np.ndarray:
     return ctrl.output(agent.x)
 
 
+def _heard_leader(inbox: Inbox, pinning: float) -> StateMessage | None:
+    """Return the leader's message when the agent is pinned (``pinning > 0``) and heard it, else ``None``."""
+    return inbox.leader if inbox.leader is not None and pinning > 0.0 else None
+
+
+def _previews(leader: StateMessage, Hp: int) -> bool:
+    """Whether the leader's message holds a preview of the horizon's length (a reference per prediction step)."""
+    return leader.output_plan_length == Hp
+
+
 def _leader_target(inbox: Inbox, pinning: float, Hp: int) -> np.ndarray | None:
     """Return the leader's output (p,), or its preview (Hp, p) when it sends one of the horizon's length."""
-    leader = inbox.leader
-    if leader is None or pinning <= 0.0:
+    leader = _heard_leader(inbox, pinning)
+    if leader is None:
         return None
-    plan = leader.output_plan_array
-    return plan if plan is not None and plan.shape[0] == Hp else leader.output_array
+    return leader.output_plan_array if _previews(leader, Hp) else leader.output_array
 
 
 def constant_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> list[float] | None:
@@ -150,13 +159,10 @@ def constant_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> list
     """
     if agent.exchange != "state" or agent.offsets is not None:
         return None
-    leader = inbox.leader
-    pinning = agent.pinning
-    if leader is None or pinning <= 0.0:
-        leader = None
-    elif leader.output_plan_length == ctrl.Hp:
-        return None  # a preview: a reference per prediction step
-    return _state_reference(_own_output(ctrl, agent), inbox, leader, pinning)
+    leader = _heard_leader(inbox, agent.pinning)
+    if leader is not None and _previews(leader, ctrl.Hp):
+        return None  # a reference per prediction step
+    return _state_reference(_own_output(ctrl, agent), inbox, leader, agent.pinning)
 
 
 def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.ndarray:
