@@ -3,8 +3,9 @@
 A run's plant is recognised when it is the default (each controller's
 :class:`~dmpc.plants.LinearPlant`, through :class:`~dmpc.plants.base.AgentPlants`), a
 :class:`~dmpc.plants.LinearPlant` given for the whole team, or a :class:`~dmpc.plants.NoisyPlant` around
-one of these: then ``x+ = x A' + u B'`` for all its agents at once (plus the noise plant's own draw of
-the step).  Any other plant is called exactly as the per-agent loop calls it, with the list of the
+one of these: then ``x+ = x A' + u B'`` for all its agents at once (:func:`~dmpc.plants.linear.affine_rows`:
+the numbers of the per-agent loop's plant, whatever the number of rows), plus the noise plant's own draw of
+the step.  Any other plant is called exactly as the per-agent loop calls it, with the list of the
 run's states and inputs.
 """
 
@@ -16,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..plants.base import AgentPlants, check_states
-from ..plants.linear import LinearPlant
+from ..plants.linear import LinearPlant, affine_rows
 from ..plants.noise import NoisyPlant
 
 __all__ = ["RunPlant"]
@@ -81,11 +82,11 @@ class RunPlant:
             return np.array(out).reshape(X.shape)
         if len(self.pieces) == 1:
             A, B, _ = self.pieces[0]
-            nxt = X @ A.T + U @ B.T
+            nxt = affine_rows(A, B, X, U)
         else:
             nxt = np.empty_like(X)
             for A, B, idx in self.pieces:
-                nxt[idx] = X[idx] @ A.T + U[idx] @ B.T
+                nxt[idx] = affine_rows(A, B, X[idx], U[idx])
         if self.noise is not None:
             k = round(t / dt) if dt > 0 else 0
             nxt = nxt + np.array(self.noise.noise(k, [X.shape[1]] * X.shape[0])).reshape(X.shape)

@@ -25,6 +25,7 @@ import numpy as np
 
 from ..controllers.contract import NONFINITE_STATUS
 from ..errors import DimensionError, NonFiniteError
+from ..plants.linear import affine_rows
 from ..transports.inprocess import Channel
 from ..validation import MAX_MAGNITUDE, numbers
 from .graphs import TeamGraphs
@@ -471,7 +472,7 @@ class TeamArrays:
             return self.plants[0].step(t, self.dt, self.X, applied)
         if self._one_product is not None:  # every run is the same noise-free linear plant: one product
             A, B = self._one_product
-            return self.X @ A.T + applied @ B.T
+            return affine_rows(A, B, self.X, applied)
         out = np.empty_like(self.X)
         for r, plant in enumerate(self.plants):
             rows = slice(r * N, (r + 1) * N)

@@ -1,4 +1,11 @@
-"""Linear plants ``x(k+1) = A x(k) + B u(k)`` (the prediction model by default)."""
+"""Linear plants ``x(k+1) = A x(k) + B u(k)`` (the prediction model by default).
+
+Every entry of the next state is a sum taken left to right, ``A_i1 x_1 + ... + A_in x_n + B_i1 u_1 + ... +
+B_im u_m``, each product rounded (:func:`affine_rows`, elementwise operations).  No BLAS product is
+involved: a BLAS sums in blocks whose order depends on the processor and on how many agents are stacked,
+while these numbers are the same for one agent (the runtime's process), for a team's agents stepped
+together (the per-agent loop) and for a stack of runs (the array engine).
+"""
 
 from __future__ import annotations
 
@@ -12,7 +19,30 @@ from ..models import LinearModel, discretize
 from ..validation import FLOAT64
 from .base import agent_step_arrays, step_length
 
-__all__ = ["LinearPlant"]
+__all__ = ["LinearPlant", "affine_rows"]
+
+
+def affine_rows(A: np.ndarray, B: np.ndarray, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """Return ``X A' + U B'`` (K, r), each entry summed left to right over the columns of ``[A, B]``.
+
+    Parameters
+    ----------
+    A : numpy.ndarray, shape (r, n)
+    B : numpy.ndarray, shape (r, m)
+    X : numpy.ndarray, shape (K, n)
+        One state per row.
+    U : numpy.ndarray, shape (K, m)
+        One input per row.
+
+    Returns
+    -------
+    numpy.ndarray, shape (K, r)
+        Row ``k`` is ``A X[k] + B U[k]``: every product rounded, then the running sum
+        ``A_i1 x_1 + A_i2 x_2 + ... + B_im u_m`` (:func:`numpy.cumsum`, a sequential sum).  Elementwise
+        operations only, so the numbers (NaN included) do not depend on ``K`` or on the processor.
+    """
+    XU = np.concatenate([X, U], axis=1)
+    return (XU[:, None, :] * np.concatenate([A, B], axis=1)).cumsum(axis=2)[:, :, -1].copy()
 
 
 class LinearPlant:
@@ -67,8 +97,8 @@ class LinearPlant:
         x, u = agent_step_arrays(x, u, self.n, self.m)
         A, B = self._step_matrices(dt)
         if x.ndim == 1:
-            return A.dot(x) + B.dot(u)  # the numbers of A @ x + B @ u, with less call overhead
-        return x @ A.T + u @ B.T
+            return affine_rows(A, B, x[None], u[None])[0]
+        return affine_rows(A, B, x, u)
 
     def step_rows(self, t: float, dt: float, xs: Sequence[np.ndarray], us: Sequence[np.ndarray]) -> list[np.ndarray]:
         """Return ``A x_i + B u_i`` for each pair of float vectors ``xs[i]`` (n,), ``us[i]`` (m,): :meth:`step` on each.
@@ -88,8 +118,9 @@ class LinearPlant:
                     and x.shape == (n,) and u.shape == (m,) for x, u in zip(xs, us)]):  # fmt: skip
             return [self.step(t, dt, x, u) for x, u in zip(xs, us)]  # the one-agent call words what is wrong
         A, B = self._step_matrices(dt)
-        Adot, Bdot = A.dot, B.dot
-        return [Adot(x) + Bdot(u) for x, u in zip(xs, us)]
+        if not xs:
+            return []
+        return list(affine_rows(A, B, np.concatenate(xs).reshape(-1, n), np.concatenate(us).reshape(-1, m)))
 
     def describe(self) -> dict[str, Any]:
         """JSON-able description."""

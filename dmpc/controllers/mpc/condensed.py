@@ -23,7 +23,7 @@ from solvers.qp import check_hessian
 
 from ...errors import ParameterError, ParameterTypeError
 from ...models import LinearModel
-from ...validation import MAX_MAGNITUDE, as_array, as_bounds, choice, flag, positive_float, positive_int
+from ...validation import FLOAT64, MAX_MAGNITUDE, as_array, as_bounds, choice, flag, positive_float, positive_int
 from ..contract import AgentData, Inbox, StepInfo
 from .plan import LinearPlan
 from .prediction import cumulative_sum_matrix, difference_matrix, incremental_matrices, positional_matrices
@@ -151,6 +151,7 @@ class CondensedMPC:
         self.output_is_state = model.output_is_state
         self.output_to_state = np.eye(n) if self.output_is_state else _steady_state_map(model)
         self._lift = StateLift(self.output_to_state)
+        self._select = _selection(model.C)
         self._B_pinv = np.linalg.pinv(model.B)
         #: Convenience workspaces of :meth:`solve` (one-off calls); agents in a loop own theirs.
         self._workspaces: dict[str, MPCWorkspace] = {}
@@ -381,6 +382,8 @@ class CondensedMPC:
         self.__dict__.update(state)
         if "_lift" not in state:
             self._lift = StateLift(self.output_to_state)
+        if "_select" not in state:
+            self._select = _selection(self.model.C)
         self._work_buffers()
 
     def _split(self, out: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -571,8 +574,12 @@ class CondensedMPC:
         """Return ``y = C x`` for ``x`` (n,) or stacked (..., n)."""
         if self.output_is_state:
             return x
-        if type(x) is np.ndarray and x.ndim == 1:  # one state: C.dot(x), the same numbers as x @ C.T
-            return self.model.C.dot(x)
+        select = self._select
+        if type(x) is np.ndarray and x.dtype is FLOAT64 and x.ndim and x.shape[-1] == self.n:
+            if select is not None:  # C picks states: y = x[select] (a copy), the same for one state or a stack
+                return x[select] if x.ndim == 1 else x[..., select]
+            if x.ndim == 1:  # one state: C.dot(x), the same numbers as x @ C.T
+                return self.model.C.dot(x)
         return x @ self.model.C.T
 
     def plan_from(self, x: np.ndarray, u_prev: np.ndarray, decision: np.ndarray) -> LinearPlan:
@@ -650,6 +657,24 @@ class CondensedMPC:
             f"CondensedMPC(form={self.form!r}, n={self.n}, m={self.m}, Hp={self.Hp}, Hu={self.Hu}, "
             f"nz={self.nz}, nc={self.nc})"
         )
+
+
+def _selection(C: np.ndarray) -> np.ndarray | None:
+    """Return the state each output picks (p,) when every row of ``C`` (p, n) is one entry 1 among zeros, else ``None``.
+
+    Then ``C x`` is ``x[selection]``: a product by 1 and sums with products by 0 are exact for a finite state
+    (only the sign of a zero output may differ), and a state that is not finite is refused by the loop
+    whatever its output.
+    """
+    picks = []
+    for row in np.asarray(C, dtype=float):
+        hits = np.flatnonzero(row)
+        if hits.size != 1 or row[hits[0]] != 1.0:
+            return None
+        picks.append(int(hits[0]))
+    out = np.array(picks, dtype=np.intp)
+    out.setflags(write=False)
+    return out
 
 
 def _solver_settings(value: object) -> dict[str, dict[str, Any]]:
