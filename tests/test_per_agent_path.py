@@ -610,3 +610,51 @@ def test_a_controller_saved_without_its_state_lift_makes_it_again():
     inbox = Inbox(0, 0.0, {1: (1.0, StateMessage(1, 0, (3.0, -1.0, 0.0, 0.0), output=(3.0, -1.0)))})
     assert old.reference(agent, inbox).tobytes() == mpc.reference(agent, inbox).tobytes()
     assert mpc.reference(agent, inbox).tolist() == [2.0, 0.5, 0.0, 0.0]
+
+
+@settings(max_examples=150, deadline=None)
+@given(k=st.integers(0, 8), p=st.integers(1, 3), Hp=st.integers(1, 5), unit=st.booleans(), b=st.sampled_from([1.0, 0.3, 2.5]),
+       data=st.data())  # fmt: skip
+def test_preview_reference_is_the_general_path_bit_for_bit(k, p, Hp, unit, b, data):
+    """A pinned agent hearing the leader's preview: the shortcut (the constant part summed once on Python floats)
+    gives the general path's bits, which are the definition's at every prediction step."""
+    from dmpc.controllers.mpc.reference import general_reference, preview_reference
+
+    mpc = dmpc.CondensedMPC(models.single_integrator(0.1, dim=p), Hp=Hp, Hu=1)
+    own = np.array(data.draw(st.lists(floats, min_size=p, max_size=p)))
+    ys = [data.draw(st.lists(floats, min_size=p, max_size=p)) for _ in range(k)]
+    w = [1.0] * k if unit else data.draw(st.lists(st.floats(0.0, 5.0), min_size=k, max_size=k))
+    preview = np.array(data.draw(st.lists(st.lists(floats, min_size=p, max_size=p), min_size=Hp, max_size=Hp)))
+    leader = StateMessage.from_arrays(-1, 0, preview[0], output_plan=preview)
+    order = data.draw(st.permutations(range(k)))
+    inbox = Inbox(0, 0.0, {j + 1: (w[j], StateMessage(j + 1, 0, tuple(ys[j]))) for j in order}, leader)
+    agent = AgentData(0, own, np.zeros(p), pinning=b)
+    fast = preview_reference(mpc, agent, inbox)
+    general = general_reference(mpc, agent, inbox)
+    assert fast is not None and fast.shape == (Hp, p)
+    assert fast.tobytes() == general.tobytes()
+    assert mpc.reference(agent, inbox).tobytes() == general.tobytes()  # the controller takes the shortcut
+    ws, rows = [w[j] for j in order], [ys[j] for j in order]
+    for h in range(Hp):
+        columns = list(zip(own.tolist(), *rows, preview[h].tolist()))
+        assert fast[h].tolist() == _oracle(columns, [1.0, *ws, b])
+
+
+def test_preview_reference_leaves_other_cases_to_the_general_path():
+    from dmpc.controllers.mpc.reference import preview_reference
+
+    mpc = dmpc.CondensedMPC(models.single_integrator(0.1, dim=2), Hp=3, Hu=1)
+    own = np.array([1.0, 2.0])
+    preview = np.arange(6.0).reshape(3, 2)
+    leader = StateMessage.from_arrays(-1, 0, preview[0], output_plan=preview)
+    inbox = Inbox(0, 0.0, {}, leader)
+    assert preview_reference(mpc, AgentData(0, own, np.zeros(2), pinning=1.0), inbox) is not None
+    assert preview_reference(mpc, AgentData(0, own, np.zeros(2), pinning=0.0), inbox) is None  # not pinned
+    short = StateMessage.from_arrays(-1, 0, preview[0], output_plan=preview[:2])  # not the horizon's length
+    assert preview_reference(mpc, AgentData(0, own, np.zeros(2), pinning=1.0), Inbox(0, 0.0, {}, short)) is None
+    offsets = np.zeros((1, 2))
+    assert preview_reference(mpc, AgentData(0, own, np.zeros(2), pinning=1.0, offsets=offsets), inbox) is None
+    plans = AgentData(0, own, np.zeros(2), pinning=1.0, exchange="plan")
+    assert preview_reference(mpc, plans, inbox) is None
+    odd = Inbox(0, 0.0, {1: (1.0, StateMessage(1, 0, (1.0, 2.0, 3.0)))}, leader)  # a sender of another size
+    assert preview_reference(mpc, AgentData(0, own, np.zeros(2), pinning=1.0), odd) is None

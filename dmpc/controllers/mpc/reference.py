@@ -28,6 +28,7 @@ __all__ = [
     "constant_reference",
     "general_reference",
     "output_reference",
+    "preview_reference",
 ]
 
 
@@ -97,6 +98,20 @@ def _state_reference(own: np.ndarray, inbox: Inbox, leader: StateMessage | None 
     products, the same sums left to right), without arrays.  ``None`` (the general path) for an own
     output that is not one vector, or when an output is not of the agent's size ``p``.
     """
+    sums = _weighted_sums(own, inbox, leader, pinning)
+    if sums is None:
+        return None
+    total, mass = sums
+    return [t / mass for t in total]
+
+
+def _weighted_sums(own: np.ndarray, inbox: Inbox, leader: StateMessage | None = None,
+                   pinning: float = 0.0) -> tuple[list[float], float] | None:  # fmt: skip
+    """Return the numerator (p floats) and the mass of :func:`_state_reference`, before the quotient.
+
+    ``own + a_i1 y_1 + ... (+ b_i y_0)`` summed left to right, and ``1 + a_i1 + ... (+ b_i)`` the same way;
+    ``None`` where :func:`_state_reference` leaves the case to the general path.
+    """
     if own.ndim != 1:
         return None
     received = inbox.neighbors.values()
@@ -108,11 +123,9 @@ def _state_reference(own: np.ndarray, inbox: Inbox, leader: StateMessage | None 
     if not all(map(own.shape[0].__eq__, map(len, others))):
         return None  # outputs of another size: the general path words it
     if weights.count(1.0) == len(weights):  # unit weights (the thesis's (3.14)): no products, a mass of 1 + k
-        mass = 1.0 + len(weights)
-        return [reduce(add, col) / mass for col in zip(own.tolist(), *others)]
+        return [reduce(add, col) for col in zip(own.tolist(), *others)], 1.0 + len(weights)
     weights.insert(0, 1.0)  # the own value's weight: its product is exact
-    mass = reduce(add, weights)
-    return [reduce(add, map(mul, col, weights)) / mass for col in zip(own.tolist(), *others)]
+    return [reduce(add, map(mul, col, weights)) for col in zip(own.tolist(), *others)], reduce(add, weights)
 
 
 def _held(value: np.ndarray, Hp: int) -> np.ndarray:
@@ -165,6 +178,32 @@ def constant_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> list
     return _state_reference(_own_output(ctrl, agent), inbox, leader, agent.pinning)
 
 
+def preview_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.ndarray | None:
+    """Return the agent's reference (Hp, p) against the leader's preview, or ``None`` where the general path runs.
+
+    The shortcut of :func:`output_reference` for a pinned agent that hears a preview of the horizon's length
+    (states exchanged, no formation offsets): the own value and the neighbours' are constant over the horizon,
+    so their weighted sum is taken once on Python floats (:func:`_weighted_sums`) and each prediction step
+    adds the leader's term to it and divides, elementwise: the float operations of the general path on
+    the held values, hence its bits.
+    """
+    if agent.exchange != "state" or agent.offsets is not None:
+        return None
+    leader = _heard_leader(inbox, agent.pinning)
+    if leader is None or not _previews(leader, ctrl.Hp):
+        return None
+    own = _own_output(ctrl, agent)
+    sums = _weighted_sums(own, inbox)
+    if sums is None:
+        return None
+    total, mass = sums
+    preview = leader.output_plan_array
+    if preview.ndim != 2 or preview.shape[1] != len(total):
+        return None  # a preview of another size: the general path words it
+    b = agent.pinning
+    return (np.array(total) + (preview if b == 1.0 else b * preview)) / (mass + b)
+
+
 def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.ndarray:
     """Return the agent's reference on the shared output, from its own output and its inbox.
 
@@ -188,7 +227,10 @@ def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.nda
     numpy.ndarray, shape (p,) or (Hp, p)
     """
     fast = constant_reference(ctrl, agent, inbox)
-    return np.array(fast, dtype=float) if fast is not None else general_reference(ctrl, agent, inbox)
+    if fast is not None:
+        return np.array(fast, dtype=float)
+    preview = preview_reference(ctrl, agent, inbox)
+    return preview if preview is not None else general_reference(ctrl, agent, inbox)
 
 
 def general_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.ndarray:
