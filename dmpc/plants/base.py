@@ -113,8 +113,8 @@ class AgentPlants:
         shared = self._groups[0][0] if len(self._groups) == 1 else None
         self._rows = _rows_of(shared) if shared is not None else None
         #: Per distinct plant that steps rows: its ``step_rows`` and its agents (the others are called one by one).
-        self._group_rows = [(_rows_of(p), idx.tolist()) for p, idx in self._groups if idx.size > 1]
-        self._group_rows = [(rows, idx) for rows, idx in self._group_rows if rows is not None]
+        self._group_rows = [(rows, idx.tolist()) for p, idx in self._groups
+                            if idx.size > 1 and (rows := _rows_of(p)) is not None]  # fmt: skip
 
     def step(self, t: float, dt: float, x: Sequence[np.ndarray], u: Sequence[np.ndarray]) -> list[np.ndarray]:
         """Advance every agent (see :meth:`Plant.step`).
@@ -126,12 +126,12 @@ class AgentPlants:
         if not self.vectorize:
             if self._rows is not None:  # every agent shares one plant that steps rows one by one
                 return self._rows(t, dt, x, u)
-            out = [None] * len(self.plants)
+            moved: list[np.ndarray | None] = [None] * len(self.plants)
             for rows, idx in self._group_rows:  # a plant shared by several agents: their rows in one call
                 for i, xi in zip(idx, rows(t, dt, [x[i] for i in idx], [u[i] for i in idx])):
-                    out[i] = xi
-            return [np.asarray(p.step(t, dt, xi, ui), dtype=float) if xo is None else xo
-                    for p, xi, ui, xo in zip(self.plants, x, u, out)]  # fmt: skip
+                    moved[i] = xi
+            return [np.asarray(p.step(t, dt, xi, ui), dtype=float) if xm is None else xm
+                    for p, xi, ui, xm in zip(self.plants, x, u, moved)]  # fmt: skip
         out: list[np.ndarray] = [None] * len(self.plants)  # type: ignore[list-item]
         for plant, idx in self._groups:
             if idx.size == 1:
