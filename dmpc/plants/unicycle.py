@@ -67,15 +67,16 @@ class UnicyclePlant:
         dth = w * T
         half = dth / 2
         small = np.abs(dth) < 1e-9  # the straight-line limit, as exact_pose
-        factor = np.array(list(map(math.sin, half.tolist()))) / np.where(small, 1.0, half)
+        K = len(xs)
+        factor = np.fromiter(map(math.sin, half.tolist()), FLOAT64, K) / np.where(small, 1.0, half)
         if small.any():
             idx = np.flatnonzero(small)
             factor[idx] = [1.0 - d**2 / 24.0 for d in dth[idx].tolist()]
         mid = (th + half).tolist()
         vTf = v * T * factor
         out = np.empty((len(xs), 3))
-        out[:, 0] = X[:, 0] + vTf * np.array(list(map(math.cos, mid)))
-        out[:, 1] = X[:, 1] + vTf * np.array(list(map(math.sin, mid)))
+        out[:, 0] = X[:, 0] + vTf * np.fromiter(map(math.cos, mid), FLOAT64, K)
+        out[:, 1] = X[:, 1] + vTf * np.fromiter(map(math.sin, mid), FLOAT64, K)
         out[:, 2] = th + dth
         return list(out)
 
@@ -89,4 +90,8 @@ def _stack(vectors: Sequence[np.ndarray], size: int) -> np.ndarray | None:
     if set(map(type, vectors)) != {np.ndarray} or set(map(attrgetter("dtype"), vectors)) != {FLOAT64} \
             or set(map(attrgetter("shape"), vectors)) != {(size,)}:  # fmt: skip
         return None
-    return np.concatenate(vectors).reshape(len(vectors), size)
+    try:  # the vectors' bytes joined (one copy, without numpy's per-item conversion of a concatenation)
+        joined = b"".join(vectors)
+    except (BufferError, TypeError, ValueError):  # a strided vector (no contiguous buffer): numpy copies it
+        return np.concatenate(vectors).reshape(len(vectors), size)
+    return np.frombuffer(joined, dtype=FLOAT64).reshape(len(vectors), size)  # read-only: only read here

@@ -465,6 +465,9 @@ class UnicycleNMPC:
     exchange = "plan"
     #: ``output`` of stacked poses (..., 3) is, row for row, ``output`` of each pose (a selection of columns).
     output_by_rows = True
+    #: The shared output (positions) is not the state (poses): messages carry both (said here, not left to a
+    #: ``getattr`` default, which raises and catches an ``AttributeError`` in every message).
+    output_is_state = False
     record_fields: Mapping[str, tuple[int, ...]] = {"reference": (3,), "slack": ()}
     state_names = ("x", "y", "theta")
     output_names = ("x", "y")

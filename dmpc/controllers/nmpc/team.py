@@ -18,7 +18,9 @@ applies its shifted previous plan.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from operator import is_
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -31,7 +33,18 @@ if TYPE_CHECKING:  # pragma: no cover
     from ...messages import StateMessage
     from .controller import NMPCInfo, NMPCSolution, UnicycleNMPC
 
-__all__ = ["NMPCPlan", "NMPCReference", "NMPCWorkspace", "PlanBatch", "decide", "fallback", "reference"]
+__all__ = [
+    "NMPCPlan",
+    "NMPCReference",
+    "NMPCWorkspace",
+    "PlanBatch",
+    "decide",
+    "fallback",
+    "reference",
+    "stacked_states",
+]
+
+_new = object.__new__
 
 #: Message kinds whose ``state`` is a pose ``(x, y, theta)`` (their headings enter the reference).
 POSE_KINDS = frozenset({"unicycle-nmpc"})
@@ -89,18 +102,36 @@ class PlanBatch:
     """Plans of one step of a team whose predicted states are rolled out together, on first use.
 
     The team RTI step (:class:`~dmpc.controllers.nmpc.team_rti.TeamRTI`) makes its agents' plans members of one
-    batch; the first plan whose :attr:`NMPCPlan.states` is read rolls out every member still without
-    states in one call of :func:`~dmpc.plants.kinematics.rollouts` (the arithmetic of the per-plan
+    batch (:meth:`plan`); the first plan whose :attr:`NMPCPlan.states` is read rolls out every member still
+    without states in one call of :func:`~dmpc.plants.kinematics.rollouts` (the arithmetic of the per-plan
     rollout, on arrays over the members).  A member's shifted plan joins the batch's successor, so the
     plans broadcast one step later are rolled out together too (their inputs, the shifted ones, formed
-    there in one array operation).
+    there in one array operation: from the team's array of inputs itself when the batch was told it
+    (:attr:`source`) and the shifted plans' parents are its rows, in order).
     """
 
-    __slots__ = ("_next", "plans")
+    __slots__ = ("_next", "plans", "rolled", "source")
 
     def __init__(self) -> None:
         self.plans: list[NMPCPlan] = []
         self._next: PlanBatch | None = None
+        #: ``(rows, array)``: the members' inputs are the rows ``rows`` (the views ``list(array)`` made) of one
+        #: array (K, Hp, 2); ``None`` when not known.
+        self.source: tuple[list[np.ndarray], np.ndarray] | None = None
+        #: ``(members, X)``: when one fill rolled out every member, the members in order and their states
+        #: (K, Hp, 3), each member's :attr:`NMPCPlan.states` its row; ``None`` otherwise.
+        self.rolled: tuple[list[NMPCPlan], np.ndarray] | None = None
+
+    def plan(self, ctrl: UnicycleNMPC, x: np.ndarray, inputs: np.ndarray, first: np.ndarray) -> NMPCPlan:
+        """Return the member ``NMPCPlan(ctrl, x, inputs, self)`` whose first input is ``first`` (read-only).
+
+        ``first`` holds the values of ``inputs[0]`` (the team step computes the first inputs once, for all).
+        """
+        plan = _new(NMPCPlan)
+        plan.ctrl, plan.x, plan._inputs, plan._parent, plan._first, plan._states, plan._batch = \
+            ctrl, x, inputs, None, first, None, self  # fmt: skip
+        self.plans.append(plan)
+        return plan
 
     def successor(self) -> PlanBatch:
         """Return the batch of the members' shifted plans."""
@@ -110,15 +141,17 @@ class PlanBatch:
 
     def fill(self) -> None:
         """Roll out every member without states, in one call; the batch then lets go of them."""
-        pending = [p for p in self.plans if p._states is None]
+        members = self.plans
+        pending = [p for p in members if p._states is None]
         self.plans = []
         if not pending:
             return
         lazy = [p for p in pending if p._inputs is None]  # shifted plans whose inputs were not read yet
         U = None
         if lazy:  # their parents' inputs, shifted in one operation
-            U = np.array([p._parent.inputs for p in lazy], dtype=float)  # type: ignore[union-attr]
-            U = np.concatenate((U[:, 1:], U[:, -1:]), axis=1)
+            parents = [p._parent for p in lazy]
+            inputs = [q._inputs if q._inputs is not None else q.inputs for q in parents]  # type: ignore[union-attr]
+            U = _shift_rows_of(parents[0]._batch, inputs)  # type: ignore[union-attr]
             for p, inputs in zip(lazy, U):
                 p._inputs, p._parent = inputs, None
         if len(lazy) < len(pending):
@@ -127,6 +160,36 @@ class PlanBatch:
         X = rollouts(np.array([p.x for p in pending], dtype=float), U, ctrl.T, ctrl.settings.substeps)
         for p, Xi in zip(pending, X):
             p._states = Xi
+        if len(pending) == len(members):
+            self.rolled = (pending, X)
+
+
+def stacked_states(plans: Sequence[Any]) -> np.ndarray | None:
+    """Return the states (K, Hp, 3) of ``plans`` as one array when that array is at hand, else ``None``.
+
+    At hand: ``plans`` are, in order, every member of one :class:`PlanBatch` rolled out by one fill (the
+    array is that rollout, each plan's :attr:`~NMPCPlan.states` its row: the same numbers as stacking them).
+    """
+    first = plans[0] if plans else None
+    batch = first._batch if type(first) is NMPCPlan else None
+    rolled = None if batch is None else batch.rolled
+    if rolled is None or len(rolled[0]) != len(plans) or not all(map(is_, plans, rolled[0])):
+        return None
+    return rolled[1]
+
+
+def _shift_rows_of(batch: PlanBatch | None, inputs: list[np.ndarray]) -> np.ndarray:
+    """Return the inputs ``inputs`` (each (Hp, 2)) stacked and shifted one step: ``[U[1:], U[-1]]`` of each.
+
+    When they are the rows of ``batch``'s :attr:`~PlanBatch.source` array, in order (the same objects), that
+    array is shifted itself (the same numbers as stacking its rows: copies of the same values).
+    """
+    source = None if batch is None else batch.source
+    if source is not None and len(source[0]) == len(inputs) and all(map(is_, inputs, source[0])):
+        U = source[1]
+    else:
+        U = np.array(inputs, dtype=float)
+    return np.concatenate((U[:, 1:], U[:, -1:]), axis=1)
 
 
 class NMPCPlan:
@@ -185,8 +248,14 @@ class NMPCPlan:
         """Return the plan one step later from pose ``x``: ``[U[1:], U[-1]]`` (in its batch's successor)."""
         if self._inputs is None:  # shifted twice before a read: this plan's inputs now (the chain stays one link)
             self._form_inputs()
-        plan = NMPCPlan(self.ctrl, x, None, None if self._batch is None else self._batch.successor())
-        plan._parent = self  # its inputs: this plan's, shifted when first read
+        # NMPCPlan(self.ctrl, x, None, successor) with its parent set, the slots set at once
+        plan = _new(NMPCPlan)
+        batch = self._batch
+        if batch is not None:
+            batch = batch.successor()
+            batch.plans.append(plan)
+        plan.ctrl, plan.x, plan._inputs, plan._parent, plan._first, plan._states, plan._batch = \
+            self.ctrl, x, None, self, None, None, batch  # fmt: skip
         return plan
 
 

@@ -59,13 +59,14 @@ import time
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass, field
 from itertools import chain
-from operator import itemgetter
+from operator import is_, itemgetter
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ...errors import DimensionError, ParameterError, ParameterTypeError
+from ...frozen import maker
 from ...messages import predicted_states
 from ...plants.kinematics import rk4_step, rollouts
 from ...validation import as_array
@@ -74,7 +75,7 @@ from . import team_qp
 from .rti import RTISolver
 from .solution import NMPCInfo, NMPCSolution
 from .sqp import Linearised, iterate
-from .team import POSE_KINDS, NMPCPlan, NMPCReference, PlanBatch, _poses, _positions
+from .team import POSE_KINDS, NMPCPlan, NMPCReference, PlanBatch, _poses, _positions, stacked_states
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..contract import AgentData, Inbox
@@ -173,6 +174,7 @@ class _TeamProblem:
 
 _new = object.__new__
 _set = object.__setattr__
+_reference = maker(NMPCReference)
 
 
 def _solution(X: np.ndarray, U: np.ndarray, slack: np.ndarray) -> NMPCSolution:
@@ -320,6 +322,9 @@ class TeamRTI:
         self._working: dict[Hashable, np.ndarray] = {}
         #: Timing of the last :meth:`decide` (s): ``prepare``, ``lin``, ``build``, ``kernel``, ``finish``, ``total``.
         self.last_timing: dict[str, float] = {}
+        #: ``(solutions, X, U)``: the last call's solutions when every member's is a row of its X (K, Hp+1, 3) and
+        #: U (K, Hp, 2) (the next call's warm starts shift those arrays); ``None`` otherwise.
+        self._solutions: tuple[list[NMPCSolution], np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ set-up
     def _constants(self) -> None:
@@ -827,7 +832,9 @@ class TeamRTI:
         if s.consistency > 0:
             planned = [i for i, a in enumerate(agents) if a.plan is not None]
             if planned:
-                own[planned] = np.array([agents[i].plan.states for i in planned])[:, :, :2]
+                plans = [agents[i].plan for i in planned]
+                states = stacked_states(plans)  # the usual step: the batch's own rollout, in the agents' order
+                own[planned] = (states if states is not None else np.array([p.states for p in plans]))[:, :, :2]
                 cw[planned] = s.consistency
         t1 = time.perf_counter()
         res = self._solve(x, R, up, ur, own, cw, Xw.copy(), Uw.copy(), cold, [a.id for a in agents], t1)
@@ -846,25 +853,31 @@ class TeamRTI:
         u0 = U[:, 0].copy()
         u0.setflags(write=False)
         usable = (res.success & np.isfinite(u0).all(axis=1)).tolist()
+        warm = (~cold).tolist()
+        # The members' rows of the team's arrays, made by one C-level pass each (``list`` of an array: the views
+        # ``a[i]`` indexing makes one by one), for the usual members' records below.
+        X_rows, U_rows, P_rows, R_rows, first_rows, u0_rows = map(list, (X, U, predicted, R, first, u0))
+        batch.source = (U_rows, U)  # the usual members' inputs: rows of U (their shifted plans' from U, shifted)
         out: list[Decision] = []
+        sols: list[NMPCSolution] = []  # the usual members' solutions (rows of X and U), in order
         for i, agent in enumerate(agents):
             details = res.details[i]  # this call's own dict, completed here
             details["qp_iterations"], details["compiled"], details["team_rti"] = qp_its[i], compiled, True
             fell = fell_of.get(i) if fell_of else None
             if usable[i] and fell is None:  # the usual member: solved by the iteration, its plan usable
-                sol = _solution(X[i], U[i], empty)
+                Ui = U_rows[i]
+                sol = _solution(X_rows[i], Ui, empty)
+                sols.append(sol)
                 ws = agent.workspace
                 ws.solution = sol
-                info = _info(status[i], True, per_agent, steps[i], cost[i], predicted[i], 0.0, not cold[i], sol,
-                             details)  # fmt: skip
+                info = _info(status[i], True, per_agent, steps[i], cost[i], P_rows[i], 0.0, warm[i], sol, details)
                 if ws.warned or 2 * ws.rti_fallbacks <= ws.decisions + 1:  # this decision cannot make it warn
                     ws.decisions += 1
                 else:
                     ws.count(info, agent.id)
-                step = StepInfo(info.status, True, per_agent, steps[i], {"reference": first[i], "slack": 0.0}, info)
-                plan = NMPCPlan(ctrl, agent.x, U[i], batch)
-                plan._first = u0[i]
-                out.append(Decision(NMPCReference(R[i]), plan, step, False))
+                step = StepInfo(status[i], True, per_agent, steps[i], {"reference": first_rows[i], "slack": 0.0}, info)
+                out.append(Decision(_reference(R_rows[i], None), batch.plan(ctrl, agent.x, Ui, u0_rows[i]), step,
+                                    False))  # fmt: skip
                 continue
             ok = success[i]
             t_i = per_agent + (fell.solve_time if fell is not None else 0.0)
@@ -882,6 +895,7 @@ class TeamRTI:
             step = StepInfo(info.status, ok, t_i, info.iterations, {"reference": first[i], "slack": 0.0}, info)
             plan = NMPCPlan(ctrl, agent.x, Ui, batch) if ok else None
             out.append(settle(ctrl, agent, NMPCReference(R[i]), plan, step))
+        self._solutions = (sols, X, U) if len(sols) == n else None
         t3 = time.perf_counter()
         self.last_timing = {"prepare": t1 - t0, "lin": res.timing["lin"], "build": res.timing["build"],
                             "kernel": res.timing["kernel"], "eval": res.timing["eval"],
@@ -1047,8 +1061,12 @@ class TeamRTI:
         have = np.flatnonzero(~cold)
         if not have.size:
             return X, U, cold
-        Xs = np.array([prev[i].X for i in have])  # type: ignore[union-attr]
-        Us = np.array([prev[i].U for i in have])  # type: ignore[union-attr]
+        last = self._solutions
+        if last is not None and have.size == n and len(last[0]) == n and all(map(is_, prev, last[0])):
+            Xs, Us = last[1], last[2]  # the last call's solutions, in order: rows of its own X and U (same numbers)
+        else:
+            Xs = np.array([prev[i].X for i in have])  # type: ignore[union-attr]
+            Us = np.array([prev[i].U for i in have])  # type: ignore[union-attr]
         U[have, :-1], U[have, -1] = Us[:, 1:], Us[:, -1]
         X[have, 1:-1] = Xs[:, 2:]
         # the last pose one RK4 step on: the rollout's arithmetic (the per-agent shift's, rk4_pose)
