@@ -24,7 +24,8 @@ pytest.importorskip("daqp")
 from dmpc import UnicycleNMPC
 from dmpc.controllers.nmpc.team import NMPCPlan, NMPCReference, PlanBatch
 from dmpc.controllers.nmpc.team_rti import _reference
-from dmpc.plants.unicycle import UnicyclePlant, _stack
+from dmpc.plants.base import stack_vectors as _stack
+from dmpc.plants.unicycle import UnicyclePlant
 from dmpc.scenarios.nmpc_unicycle import line_circle_pose
 
 pytestmark = pytest.mark.filterwarnings("ignore::dmpc.errors.NoSpanningTreeWarning")

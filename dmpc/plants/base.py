@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from operator import attrgetter
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -25,7 +26,9 @@ import numpy as np
 from ..errors import DimensionError, ParameterError, ParameterTypeError
 from ..validation import FLOAT64, flag, numbers, positive_float
 
-__all__ = ["AgentPlant", "AgentPlants", "Plant", "agent_step_arrays", "step_length", "team_step_arrays"]
+__all__ = [
+    "AgentPlant", "AgentPlants", "Plant", "agent_step_arrays", "stack_vectors", "step_length", "team_step_arrays",
+]  # fmt: skip
 
 
 @runtime_checkable
@@ -160,6 +163,21 @@ def _rows_of(plant: object) -> Any:
     if owner is None or not callable(getattr(plant, "step_rows", None)):
         return None
     return plant.step_rows if owner is next(c for c in mro if "step" in c.__dict__) else None  # type: ignore[attr-defined]
+
+
+def stack_vectors(vectors: Sequence[np.ndarray], size: int) -> np.ndarray | None:
+    """Return the float vectors ``vectors`` of shape (size,) stacked to (K, size); ``None`` if one is not one.
+
+    The stack is read-only when the vectors are contiguous (their bytes joined, one copy): for reading.
+    """
+    if set(map(type, vectors)) != {np.ndarray} or set(map(attrgetter("dtype"), vectors)) != {FLOAT64} \
+            or set(map(attrgetter("shape"), vectors)) != {(size,)}:  # fmt: skip
+        return None
+    try:  # the vectors' bytes joined (one copy, without numpy's per-item conversion of a concatenation)
+        joined = b"".join(vectors)
+    except (BufferError, TypeError, ValueError):  # a strided vector (no contiguous buffer): numpy copies it
+        return np.concatenate(vectors).reshape(len(vectors), size)
+    return np.frombuffer(joined, dtype=FLOAT64).reshape(len(vectors), size)
 
 
 def check_states(name: str, states: Sequence[np.ndarray], sizes: Sequence[int]) -> list[np.ndarray]:

@@ -16,8 +16,7 @@ import numpy as np
 
 from ..errors import DimensionError, ParameterError
 from ..models import LinearModel, discretize
-from ..validation import FLOAT64
-from .base import agent_step_arrays, step_length
+from .base import agent_step_arrays, stack_vectors, step_length
 
 __all__ = ["LinearPlant", "affine_rows"]
 
@@ -113,14 +112,13 @@ class LinearPlant:
         """
         if len(xs) != len(us):
             raise DimensionError(f"xs and us must hold one vector per agent, got {len(xs)} and {len(us)}")
-        n, m = self.n, self.m
-        if not all([type(x) is np.ndarray and type(u) is np.ndarray and x.dtype is FLOAT64 and u.dtype is FLOAT64
-                    and x.shape == (n,) and u.shape == (m,) for x, u in zip(xs, us)]):  # fmt: skip
+        X, U = stack_vectors(xs, self.n), stack_vectors(us, self.m)  # (K, n), (K, m)
+        if xs and (X is None or U is None):
             return [self.step(t, dt, x, u) for x, u in zip(xs, us)]  # the one-agent call words what is wrong
         A, B = self._step_matrices(dt)
         if not xs:
             return []
-        return list(affine_rows(A, B, np.concatenate(xs).reshape(-1, n), np.concatenate(us).reshape(-1, m)))
+        return list(affine_rows(A, B, X, U))
 
     def describe(self) -> dict[str, Any]:
         """JSON-able description."""

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from operator import attrgetter
 from typing import Any
 
 import numpy as np
 
 from ..errors import DimensionError
 from ..validation import FLOAT64
-from .base import agent_step_arrays, step_length
+from .base import agent_step_arrays, stack_vectors, step_length
 from .kinematics import exact_pose, exact_step
 
 __all__ = ["UnicyclePlant"]
@@ -57,7 +56,7 @@ class UnicyclePlant:
             raise DimensionError(f"xs and us must hold one vector per agent, got {len(xs)} and {len(us)}")
         if not xs:
             return []
-        X, U = _stack(xs, 3), _stack(us, 2)  # (K, 3), (K, 2)
+        X, U = stack_vectors(xs, 3), stack_vectors(us, 2)  # (K, 3), (K, 2)
         if X is None or U is None:
             return [self.step(t, dt, x, u) for x, u in zip(xs, us)]
         T = step_length(dt)
@@ -83,15 +82,3 @@ class UnicyclePlant:
     def describe(self) -> dict[str, Any]:
         """JSON-able description."""
         return {"type": "UnicyclePlant", "integration": "exact arc, inputs held over the step"}
-
-
-def _stack(vectors: Sequence[np.ndarray], size: int) -> np.ndarray | None:
-    """Return the float vectors ``vectors`` of shape (size,) stacked to (K, size); ``None`` if one is not one."""
-    if set(map(type, vectors)) != {np.ndarray} or set(map(attrgetter("dtype"), vectors)) != {FLOAT64} \
-            or set(map(attrgetter("shape"), vectors)) != {(size,)}:  # fmt: skip
-        return None
-    try:  # the vectors' bytes joined (one copy, without numpy's per-item conversion of a concatenation)
-        joined = b"".join(vectors)
-    except (BufferError, TypeError, ValueError):  # a strided vector (no contiguous buffer): numpy copies it
-        return np.concatenate(vectors).reshape(len(vectors), size)
-    return np.frombuffer(joined, dtype=FLOAT64).reshape(len(vectors), size)  # read-only: only read here

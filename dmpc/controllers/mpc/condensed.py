@@ -27,7 +27,7 @@ from ...validation import FLOAT64, MAX_MAGNITUDE, as_array, as_bounds, choice, f
 from ..contract import AgentData, Inbox, StepInfo
 from .plan import LinearPlan
 from .prediction import cumulative_sum_matrix, difference_matrix, incremental_matrices, positional_matrices
-from .reference import StateLift, constant_reference, general_reference, preview_reference
+from .reference import StateLift, array_reference, constant_reference
 from .weights import weight_matrix
 from .workspace import MPCWorkspace, SolveInfo
 
@@ -599,9 +599,7 @@ class CondensedMPC:
         fast = constant_reference(self, agent, inbox)  # the common case, on Python floats
         if fast is not None:
             return np.array(fast if self.output_is_state else self._lift.values(fast), dtype=float)
-        ref = preview_reference(self, agent, inbox)  # a pinned agent hearing the leader's preview
-        if ref is None:
-            ref = general_reference(self, agent, inbox)
+        ref = array_reference(self, agent, inbox)
         return ref if self.output_is_state else self._lift(ref)
 
     def decide(self, agent: AgentData, reference: np.ndarray) -> tuple[LinearPlan | None, StepInfo]:

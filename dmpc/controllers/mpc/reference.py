@@ -24,6 +24,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "StateLift",
+    "array_reference",
     "consensus_reference",
     "constant_reference",
     "general_reference",
@@ -227,8 +228,14 @@ def output_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.nda
     numpy.ndarray, shape (p,) or (Hp, p)
     """
     fast = constant_reference(ctrl, agent, inbox)
-    if fast is not None:
-        return np.array(fast, dtype=float)
+    return np.array(fast, dtype=float) if fast is not None else array_reference(ctrl, agent, inbox)
+
+
+def array_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.ndarray:
+    """Return :func:`output_reference` as an array where :func:`constant_reference` does not apply.
+
+    The preview shortcut (:func:`preview_reference`) when it applies, else the general path.
+    """
     preview = preview_reference(ctrl, agent, inbox)
     return preview if preview is not None else general_reference(ctrl, agent, inbox)
 
