@@ -96,6 +96,7 @@ def test_instructions_need_valgrind_and_the_per_agent_workload(monkeypatch, caps
     assert "--count-N >= 4" in capsys.readouterr().err
 
 
+@pytest.mark.valgrind
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
 def test_one_tree_counted_twice_gives_the_same_instructions(tmp_path):
     # Valgrind counts a deterministic loop: the same tree as OLD and NEW gives the same totals but for the tens of

@@ -48,6 +48,7 @@ def test_the_parent_refuses_a_missing_valgrind_and_impossible_sizes(monkeypatch,
     assert "--N and --steps must be positive" in capsys.readouterr().err
 
 
+@pytest.mark.valgrind
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
 def test_a_count_is_positive_and_of_the_size_of_a_python_step(tmp_path):
     bench = _script()
@@ -68,6 +69,7 @@ def test_the_parent_refuses_a_simulated_cache_it_cannot_read(monkeypatch, capsys
         assert "--l2 must be size,associativity,line" in capsys.readouterr().err
 
 
+@pytest.mark.valgrind
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")
 def test_a_count_with_the_caches_simulated_has_misses_below_the_data_accesses(tmp_path):
     bench = _script()
