@@ -1,7 +1,8 @@
 """pytest-benchmark timings of the solver layer (not part of the default test run).
 
-Run with ``pytest benchmarks/ --benchmark-only``; pin BLAS to one thread
-(``OPENBLAS_NUM_THREADS=1``) for numbers comparable with docs/benchmarks.
+Run with ``pytest -n 0 benchmarks/ --benchmark-only`` (one process: pytest-benchmark times nothing under the
+test-suite's pytest-xdist workers); pin BLAS to one thread (``OPENBLAS_NUM_THREADS=1``) for numbers comparable
+with docs/benchmarks.
 """
 
 from __future__ import annotations

@@ -167,9 +167,21 @@ class ForeignRobot:
         self._thread.start()
         return self
 
-    def stop(self):
+    def stop(self, drain: float = 0.5, longest: float = 5.0):
+        """Stop the robot's loop, then keep reading commands until none came for ``drain`` s (at most ``longest``).
+
+        A real base goes on listening after its driver stops it: a last command still in flight (a member's halt
+        on a loaded machine) is logged rather than lost to the test's own timing.
+        """
         self._stop.set()
         self._thread.join(timeout=2.0)
+        quiet_since = start = time.monotonic()
+        while time.monotonic() - quiet_since < drain and time.monotonic() - start < longest:
+            before = len(self.commands)
+            self._take_commands()
+            if len(self.commands) > before:
+                quiet_since = time.monotonic()
+            time.sleep(0.02)
 
     def odometry(self, x, y, theta, stamp_ns, frame=None, child=None):
         """An Odometry message of this robot's (foreign) type."""
