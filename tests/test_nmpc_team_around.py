@@ -24,7 +24,7 @@ pytest.importorskip("daqp")
 from dmpc import UnicycleNMPC
 from dmpc.controllers.nmpc.team import NMPCPlan, NMPCReference, PlanBatch
 from dmpc.controllers.nmpc.team_rti import _reference
-from dmpc.plants.base import stack_vectors as _stack
+from dmpc.plants.base import stack_vectors
 from dmpc.plants.unicycle import UnicyclePlant
 from dmpc.scenarios.nmpc_unicycle import line_circle_pose
 
@@ -224,11 +224,11 @@ def test_stacking_the_vectors_equals_their_concatenation(layout: str) -> None:
         vs[4] = np.arange(9.0)[::3]
     elif layout == "one_fortran":
         vs[2] = np.asfortranarray(np.arange(3.0))
-    got = _stack(vs, 3)
+    got = stack_vectors(vs, 3)
     assert _same(got, np.concatenate(vs).reshape(9, 3))
-    assert _stack([*vs[:3], vs[3].astype(np.float32)], 3) is None
-    assert _stack([*vs[:3], np.zeros(2)], 3) is None
-    assert _stack([*vs[:3], np.zeros((3, 1))], 3) is None
+    assert stack_vectors([*vs[:3], vs[3].astype(np.float32)], 3) is None
+    assert stack_vectors([*vs[:3], np.zeros(2)], 3) is None
+    assert stack_vectors([*vs[:3], np.zeros((3, 1))], 3) is None
 
 
 @pytest.mark.parametrize("layout", ["rows_of_one_array", "own_arrays", "one_strided"])
