@@ -840,6 +840,12 @@ def _member_endpoints(cfg: MemberConfig) -> dict[int, str]:
     return {m: str(e) for name, e in (cfg.endpoints or {}).items() if (m := member_from_name(str(name))) is not None}
 
 
+def _unended(builder: Any, N: int) -> list[int]:
+    """Return the members that started (or sent a row) and whose end record has not come."""
+    done = builder.ended()
+    return [i for i in range(N) if (builder.starts[i] or builder.rows[i]) and i not in done]
+
+
 def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
     """Run the recorder until the fleet has finished (or ``SIGTERM``/``SIGINT``) and save the result.
 
@@ -962,8 +968,7 @@ def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
                 # `linger` after the stop request (a second request cuts that short), so that no end record sent
                 # in that time is lost, and the result says which never came.
                 with lock_state:  # as of now (an end record may have come since `ended`): what the result will say
-                    done = builder.ended()
-                    unended = [i for i in range(team.N) if (builder.starts[i] or builder.rows[i]) and i not in done]
+                    unended = _unended(builder, team.N)
                 waited = now - (stop.t_stop if stop.t_stop is not None else now)
                 if not unended or waited >= linger or stop.count > 1:
                     lingered = {"bound": linger, "seconds": waited, "gave_up_on": [member_name(i) for i in unended]}
@@ -992,6 +997,12 @@ def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
         transport.close()
         log.close()
     with lock_state:
+        if lingered is None and stop:  # the stop came as the loop ended for another reason: nothing was waited for
+            lingered = {
+                "bound": linger,
+                "seconds": 0.0,
+                "gave_up_on": [member_name(i) for i in _unended(builder, team.N)],
+            }
         planned = builder.truncate()
         meta = _meta(team, cfg, builder, desc, gaps, refused, saved_by="recorder", stopped_by=stop.reason or stopped_by,
                      journal={"torn_lines": log.torn, "bad_entries": log.bad},
