@@ -846,6 +846,35 @@ def _unended(builder: Any, N: int) -> list[int]:
     return [i for i in range(N) if (builder.starts[i] or builder.rows[i]) and i not in done]
 
 
+def linger_record(
+    stopped: bool, lingered: dict[str, Any] | None, builder: RecordBuilder, bound: float
+) -> dict[str, Any] | None:
+    """Return what ``meta["recorder"]["linger"]`` says, or ``None`` for a recorder that was not stopped.
+
+    Parameters
+    ----------
+    stopped : bool
+        Whether a stop request came (a signal, or the launcher gone).
+    lingered : dict or None
+        What the listening loop wrote when it ended on the stop request (``bound``, ``seconds`` waited,
+        ``gave_up_on``), or ``None`` when it ended for another reason (every member ended, or fell silent).
+    builder : RecordBuilder
+        The records received so far.
+    bound : float
+        The longest the recorder listens after a stop request, s.
+
+    Returns
+    -------
+    dict or None
+        ``lingered`` when the loop wrote it; for a stop that came as the loop ended for another reason,
+        nothing waited for (``seconds`` 0.0) and the members whose end record never came.  Whenever the
+        recorder was stopped the record says what it waited for.
+    """
+    if lingered is not None or not stopped:
+        return lingered
+    return {"bound": bound, "seconds": 0.0, "gave_up_on": [member_name(i) for i in _unended(builder, builder.team.N)]}
+
+
 def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
     """Run the recorder until the fleet has finished (or ``SIGTERM``/``SIGINT``) and save the result.
 
@@ -997,12 +1026,7 @@ def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
         transport.close()
         log.close()
     with lock_state:
-        if lingered is None and stop:  # the stop came as the loop ended for another reason: nothing was waited for
-            lingered = {
-                "bound": linger,
-                "seconds": 0.0,
-                "gave_up_on": [member_name(i) for i in _unended(builder, team.N)],
-            }
+        lingered = linger_record(bool(stop), lingered, builder, linger)
         planned = builder.truncate()
         meta = _meta(team, cfg, builder, desc, gaps, refused, saved_by="recorder", stopped_by=stop.reason or stopped_by,
                      journal={"torn_lines": log.torn, "bad_entries": log.bad},

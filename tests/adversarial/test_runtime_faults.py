@@ -368,6 +368,34 @@ def test_the_record_names_the_agents_whose_end_record_it_lacks():
     assert runtime["ends_missing"] == [] and runtime["stop_reasons"] == {}  # both ran to the end
 
 
+def test_a_stop_as_the_fleet_ends_still_says_what_was_waited_for():
+    """The race of a stop request that comes as the recorder's loop ends for another reason (every member ended).
+
+    The loop wrote no linger then; the record must still say it waited 0 s and whose end never came.
+    """
+    from dmpc.runtime.recorder import linger_record
+
+    builder = RecordBuilder(_team(), 10)
+    assert builder.add(0, _start_line(0, 1.0), 1.0) is None and builder.add(1, _start_line(0, 1.0), 1.0) is None
+    assert builder.add(0, _end_line(10, 2.0), 2.0) is None
+    assert linger_record(True, None, builder, 3.5) == {"bound": 3.5, "seconds": 0.0, "gave_up_on": ["1"]}
+    assert builder.add(1, _end_line(10, 2.5), 2.5) is None
+    assert linger_record(True, None, builder, 3.5) == {"bound": 3.5, "seconds": 0.0, "gave_up_on": []}
+
+
+def test_a_member_that_never_started_is_not_waited_for_and_the_loops_linger_is_kept():
+    from dmpc.runtime.recorder import linger_record
+
+    builder = RecordBuilder(_team(), 10)
+    assert linger_record(True, None, builder, 2.0) == {"bound": 2.0, "seconds": 0.0, "gave_up_on": []}
+    row = json.loads(_record_line(1, 0, 1.0))["record"]
+    assert builder.add(1, row, 1.0) is None  # a row without a start record: that member ran
+    assert linger_record(True, None, builder, 2.0)["gave_up_on"] == ["1"]
+    waited = {"bound": 2.0, "seconds": 1.25, "gave_up_on": ["1"]}
+    assert linger_record(True, waited, builder, 2.0) is waited  # what the loop wrote on the stop request
+    assert linger_record(False, None, builder, 2.0) is None  # never stopped: no linger claimed
+
+
 @pytest.mark.parametrize("text", ["3", "3:", "x:1", "3:-1", "3:nan", "3:inf", "3:1:2"])
 def test_a_bad_end_delay_rule_is_refused_naming_the_variable(text):
     from dmpc.runtime.node import END_DELAY_ENV, _end_delay
