@@ -127,7 +127,8 @@ class StateMessage:
         # ``output_plan`` are formed from them when first read (by then the sender may have changed its arrays).
         # A prediction that is not a float64 array of two dimensions is converted now (a vector's array is made
         # from its tuple on first use: as cheap as the copy, and often not asked for).
-        plan_arr, out_arr = _copy(plan, 2), _copy(output_plan, 2)
+        plan_arr = None if plan is None else _copy(plan, 2)
+        out_arr = None if output_plan is None else _copy(output_plan, 2)
         arrays = None if plan is None and output_plan is None else (None, plan_arr, None, out_arr)
         return _make_message(
             int(agent), int(step), _vector(state),

@@ -658,3 +658,104 @@ def test_preview_reference_leaves_other_cases_to_the_general_path():
     assert preview_reference(mpc, plans, inbox) is None
     odd = Inbox(0, 0.0, {1: (1.0, StateMessage(1, 0, (1.0, 2.0, 3.0)))}, leader)  # a sender of another size
     assert preview_reference(mpc, AgentData(0, own, np.zeros(2), pinning=1.0), odd) is None
+
+
+_bound = st.sampled_from([0.0, 1.0, -3.5, 1e150, -1e150, 1e200, -1e200, 1e201, -1e250, 1.7e308, math.inf, -math.inf,
+                          math.nan])  # fmt: skip
+
+
+@settings(max_examples=600, deadline=None)
+@given(out=st.lists(_edge, min_size=30, max_size=30), lo=st.lists(_bound, min_size=20, max_size=20),
+       hi=st.lists(_bound, min_size=20, max_size=20), slack=st.lists(_bound, min_size=0, max_size=2))  # fmt: skip
+def test_the_products_proof_of_usable_vectors_implies_the_full_test(out, lo, hi, slack):
+    """Where CondensedMPC.decide skips the vectors' test (plain constants, a norm of out below 1e150), it passes."""
+    from dmpc.controllers.mpc.condensed import _PROVEN, _plain_constants
+    from dmpc.controllers.mpc.workspace import usable_qp_vectors
+
+    out, lo, hi, q_slack = np.array(out), np.array(lo), np.array(hi), np.array(slack, dtype=float)
+    with np.errstate(all="ignore"):
+        proven = _plain_constants(lo, hi, q_slack) and math.hypot(*out.tolist()) < _PROVEN
+        q, lo_k, hi_k = np.concatenate([out[:10], q_slack]), lo - out[10:], hi - out[10:]
+        if proven:
+            assert usable_qp_vectors(q, lo_k, hi_k)
+            assert math.hypot(*q.tolist()) <= math.sqrt(1.7976931348623157e308)
+            assert sum(lo_k.tolist()) - sum(hi_k.tolist()) < math.inf  # the workspace's own test, on Python floats
+
+
+def test_plain_constants_refuse_what_the_proof_cannot_cover():
+    from dmpc.controllers.mpc.condensed import _plain_constants
+
+    ok, none = np.array([-1.0, -math.inf]), np.zeros(0)
+    assert _plain_constants(ok, np.array([1.0, math.inf]), none)
+    assert _plain_constants(ok, np.array([1.0, math.inf]), np.array([1e6]))
+    assert not _plain_constants(np.array([math.inf, 0.0]), np.array([1.0, 1.0]), none)  # a lower bound at +inf
+    assert not _plain_constants(ok, np.array([-math.inf, 1.0]), none)  # an upper bound at -inf
+    assert not _plain_constants(np.array([math.nan, 0.0]), np.array([1.0, 1.0]), none)
+    assert not _plain_constants(np.array([-1e201, 0.0]), np.array([1.0, 1.0]), none)  # sums could overflow
+    assert not _plain_constants(ok, np.array([1.0, math.inf]), np.array([1e101]))
+    assert not _plain_constants(ok, np.array([1.0, math.inf]), np.array([math.inf]))
+
+
+@pytest.mark.parametrize("scale", [1e140, 1e150, 1e160, 1e200])
+def test_decide_with_a_huge_reference_is_the_tested_solve(scale):
+    """decide() skips the vectors' test only where it is proved: any reference gives the status the test gives."""
+    from dmpc.controllers.contract import NONFINITE_STATUS
+    from dmpc.controllers.mpc.workspace import usable_qp_vectors
+
+    mpc = dmpc.CondensedMPC(models.double_integrator(0.1, dim=2), Hp=10, Hu=5, u_bounds=(-1.0, 1.0),
+                            du_bounds=(-0.2, 0.2))  # fmt: skip
+    agent = dmpc.Agent(0, mpc, x0=np.zeros(4), solver="daqp")
+    ref = np.array([scale, -scale, 0.0, 0.0])
+    with np.errstate(all="ignore"):
+        expected = bool(usable_qp_vectors(*mpc.step_vectors(agent.x, agent.u_prev, ref)))
+    _, info = mpc.decide(agent, ref)
+    assert (info.status == NONFINITE_STATUS) is (not expected)
+    _, tested = agent.workspace.solve_vectors(*mpc.step_vectors(agent.x, agent.u_prev, ref))
+    assert tested.status == info.status
+
+
+@settings(max_examples=200, deadline=None)
+@given(data=st.data())
+def test_state_lift_of_sums_is_the_lift_of_their_quotient(data):
+    """``quotient(total, mass)`` is ``values(total / mass)`` bit for bit: selections (with zero rows or not, of
+    one row or more) and general maps, NaN and infinities included."""
+    n, p = data.draw(st.integers(1, 5)), data.draw(st.integers(1, 3))
+    entries = st.sampled_from([0.0, 1.0]) if data.draw(st.booleans()) else st.sampled_from([0.0, 1.0, -0.5, 2.5])
+    L = np.array(data.draw(st.lists(st.lists(entries, min_size=p, max_size=p), min_size=n, max_size=n)))
+    total = data.draw(st.lists(st.one_of(floats, st.sampled_from([math.inf, -math.inf, math.nan, 1e308])),
+                               min_size=p, max_size=p))  # fmt: skip
+    mass = data.draw(st.sampled_from([1.0, 3.0, 7.0, 2.3, 1e-300]))
+    lift = StateLift(L)
+    got = np.array(lift.quotient(total, mass), dtype=float)
+    want = np.array(lift.values([t / mass for t in total]), dtype=float)
+    assert got.tobytes() == want.tobytes()
+
+
+def test_state_lift_pickled_before_its_getter_makes_it_again():
+    import pickle
+
+    select = np.zeros((4, 2))
+    select[0, 0] = select[1, 1] = 1.0
+    lift = StateLift(select)
+    state = dict(lift.__dict__)
+    state.pop("_pick")
+    old = StateLift.__new__(StateLift)
+    old.__setstate__(state)
+    assert old.quotient([3.0, -1.5], 2.0) == lift.quotient([3.0, -1.5], 2.0) == (1.5, -0.75, 0.0, 0.0)
+    assert pickle.loads(pickle.dumps(lift)).quotient([3.0, -1.5], 2.0) == (1.5, -0.75, 0.0, 0.0)
+
+
+def test_reference_reads_array_outputs_and_missing_outputs_as_the_general_path_does():
+    """Messages whose output is an array, or None (the output is the state), give the general path's numbers."""
+    from dmpc.controllers.mpc.reference import general_reference
+
+    mpc = dmpc.CondensedMPC(models.single_integrator(0.1, dim=2), Hp=4, Hu=2)
+    agent = dmpc.Agent(0, mpc, [1.0, 2.0])
+    inboxes = [
+        Inbox(0, 0.0, {1: (1.0, StateMessage(1, 0, (3.0, -1.0), output=np.array([3.0, -1.0]))),
+                       2: (1.0, StateMessage(2, 0, (0.5, 0.25)))}),
+        Inbox(0, 0.0, {1: (1.0, StateMessage(1, 0, (3.0, -1.0))), 2: (2.0, StateMessage(2, 0, (0.5, 0.25)))}),
+        Inbox(0, 0.0, {}),
+    ]  # fmt: skip
+    for inbox in inboxes:
+        assert mpc.reference(agent, inbox).tobytes() == general_reference(mpc, agent, inbox).tobytes()

@@ -12,6 +12,7 @@ term so that ``P`` stays positive definite).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
@@ -27,7 +28,7 @@ from ...validation import FLOAT64, MAX_MAGNITUDE, as_array, as_bounds, choice, f
 from ..contract import AgentData, Inbox, StepInfo
 from .plan import LinearPlan
 from .prediction import cumulative_sum_matrix, difference_matrix, incremental_matrices, positional_matrices
-from .reference import StateLift, array_reference, constant_reference
+from .reference import StateLift, array_reference, constant_sums
 from .weights import weight_matrix
 from .workspace import MPCWorkspace, SolveInfo
 
@@ -313,6 +314,10 @@ class CondensedMPC:
         self, x: np.ndarray, u_prev: np.ndarray, ref: np.ndarray, d_hat: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return ``(q, l, u)`` for validated inputs with ``ref`` of shape (n,) or (Hp, n) (the hot path)."""
+        return self._split(self._product(x, u_prev, ref, d_hat))
+
+    def _product(self, x: np.ndarray, u_prev: np.ndarray, ref: np.ndarray, d_hat: np.ndarray | None) -> np.ndarray:
+        """Return ``M [x; u_prev; d_hat; ref]`` (n_w + nc,): the head of ``q`` and the bounds' offset."""
         if ref.ndim == 1:
             M, v, vx, vu, vd, vr = self._const_parts
         else:
@@ -322,7 +327,7 @@ class CondensedMPC:
         vu[...] = u_prev
         vd[...] = 0.0 if d_hat is None else d_hat
         vr[...] = ref
-        return self._split(M.dot(v))  # M.dot(v): the numbers of M @ v, with less call overhead
+        return M.dot(v)  # M.dot(v): the numbers of M @ v, with less call overhead
 
     def batch_vectors(
         self, x: np.ndarray, u_prev: np.ndarray, ref: np.ndarray, d_hat: np.ndarray | None = None
@@ -365,6 +370,7 @@ class CondensedMPC:
         is copied alone), so the buffers are not part of the state (:meth:`__getstate__`): made again.
         """
         n, m = self.n, self.m
+        self._plain_constants = _plain_constants(self._lo_const, self._hi_const, self._q_slack)
         self._const_parts, self._traj_parts = (
             (M, v, v[:n], v[n : n + m], v[n + m : n + 2 * m], v[n + 2 * m :])
             for M, v in ((M, np.zeros(M.shape[1])) for M in (self._M_const, self._M_traj))
@@ -596,9 +602,12 @@ class CondensedMPC:
 
     def reference(self, agent: AgentData, inbox: Inbox) -> np.ndarray:
         """Return the state reference (n,) or (Hp, n) of this step: (3.14) on the outputs, lifted to the states."""
-        fast = constant_reference(self, agent, inbox)  # the common case, on Python floats
-        if fast is not None:
-            return np.array(fast if self.output_is_state else self._lift.values(fast), dtype=float)
+        sums = constant_sums(self, agent, inbox)  # the common case, on Python floats
+        if sums is not None:
+            total, mass = sums
+            if self.output_is_state:
+                return np.array([t / mass for t in total], dtype=float)
+            return np.array(self._lift.quotient(total, mass), dtype=float)
         ref = array_reference(self, agent, inbox)
         return ref if self.output_is_state else self._lift(ref)
 
@@ -606,8 +615,12 @@ class CondensedMPC:
         """Solve this step's QP with the agent's workspace."""
         ws: MPCWorkspace = agent.workspace
         d_hat = ws.d_hat if ws.estimate_disturbance else self._zero_m  # ws.disturbance_estimate
-        q, lo, hi = self.step_vectors(agent.x, agent.u_prev, reference, d_hat)
-        decision, info = ws.solve_vectors(q, lo, hi)
+        out = self._product(agent.x, agent.u_prev, reference, d_hat)
+        q, lo, hi = self._split(out)
+        # |out| below 1e150 proves the vectors usable (see _plain_constants): one test instead of three, on Python
+        # floats (no floating-point flags: hypot does not overflow, and a NaN or an infinity fails it)
+        usable = self._plain_constants and math.hypot(*out.tolist()) < _PROVEN
+        decision, info = ws.solve_vectors(q, lo, hi, usable=usable)
         plan = LinearPlan(self, agent.x, agent.u_prev, decision) if info.success else None
         return plan, StepInfo(info.status, info.success, info.solve_time, info.iterations, {}, info)
 
@@ -657,6 +670,34 @@ class CondensedMPC:
             f"CondensedMPC(form={self.form!r}, n={self.n}, m={self.m}, Hp={self.Hp}, Hu={self.Hu}, "
             f"nz={self.nz}, nc={self.nc})"
         )
+
+
+#: Bound on the norm of ``out`` (the product of :meth:`CondensedMPC._product`) below which the QP vectors
+#: are usable without testing them (with :func:`_plain_constants`).
+_PROVEN = 1e150
+
+
+def _plain_constants(lo: np.ndarray, hi: np.ndarray, q_slack: np.ndarray) -> bool:
+    """Whether a product ``out`` of norm below 1e150 proves the QP vectors usable (:func:`usable_qp_vectors`).
+
+    Every entry of ``out`` is then finite and below 1e150 in magnitude, so ``q = [out[:n_w]; q_slack]`` is finite
+    with ``q . q`` far from overflowing, and ``l = lo - out[n_w:]``, ``u = hi - out[n_w:]`` are finite or
+    open (``-inf`` below, ``+inf`` above) with finite sums: the checks of :meth:`MPCWorkspace.solve_vectors`
+    pass.  That holds when no constant lower bound is ``+inf`` or NaN, no upper bound ``-inf`` or NaN, the
+    finite ones are at most 1e200 in magnitude and the slack costs are finite, at most 1e100.
+
+    Parameters
+    ----------
+    lo, hi : numpy.ndarray, shape (nc,)
+        The constant parts of the bounds.
+    q_slack : numpy.ndarray, shape (n_slack,)
+        The slack costs.
+    """
+    with np.errstate(invalid="ignore"):
+        lo_ok = not np.any(np.isnan(lo) | (lo == np.inf) | (np.isfinite(lo) & (np.abs(lo) > 1e200)))
+        hi_ok = not np.any(np.isnan(hi) | (hi == -np.inf) | (np.isfinite(hi) & (np.abs(hi) > 1e200)))
+    slack_ok = bool(np.all(np.isfinite(q_slack)) and np.all(np.abs(q_slack) <= 1e100))
+    return bool(lo_ok and hi_ok and slack_ok and lo.size + hi.size < 10**9)
 
 
 def _selection(C: np.ndarray) -> np.ndarray | None:

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from functools import reduce
-from operator import add, mul
-from typing import TYPE_CHECKING
+from operator import add, itemgetter, mul
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -171,12 +171,24 @@ def constant_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> list
     The shortcut of :func:`output_reference` for the common case (states exchanged, no formation offsets,
     and a leader, if heard, without a preview of the horizon's length): the same numbers.
     """
+    sums = constant_sums(ctrl, agent, inbox)
+    if sums is None:
+        return None
+    total, mass = sums
+    return [t / mass for t in total]
+
+
+def constant_sums(ctrl: Controller, agent: AgentData, inbox: Inbox) -> tuple[list[float], float] | None:
+    """Return the numerator (p floats) and the mass of :func:`constant_reference`'s quotient, or ``None``.
+
+    ``None`` where :func:`constant_reference` leaves the case to the general path.
+    """
     if agent.exchange != "state" or agent.offsets is not None:
         return None
     leader = _heard_leader(inbox, agent.pinning)
     if leader is not None and _previews(leader, ctrl.Hp):
         return None  # a reference per prediction step
-    return _state_reference(_own_output(ctrl, agent), inbox, leader, agent.pinning)
+    return _weighted_sums(_own_output(ctrl, agent), inbox, leader, agent.pinning)
 
 
 def preview_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.ndarray | None:
@@ -286,12 +298,32 @@ class StateLift:
         single = all(len(r) <= 1 and all(c == 1.0 for _, c in r) for r in self._rows)
         #: Per row, the output entry it selects (-1 for a zero row), when ``L`` is a selection; else ``None``.
         self._select = tuple(r[0][0] if r else -1 for r in self._rows) if single else None
+        self._pick = _picker(self._select, self.p)
 
     def values(self, r: Sequence[float]) -> list[float]:
         """Return ``L r`` (n,) as Python floats for one output reference ``r`` (p,)."""
         if self._select is not None:
             return [r[j] if j >= 0 else 0.0 for j in self._select]
         return [reduce(add, [c * r[j] for j, c in row]) if row else 0.0 for row in self._rows]
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Restore a lift (one pickled before it kept its getter makes it again)."""
+        self.__dict__.update(state)
+        if "_pick" not in state:
+            self._pick = _picker(self._select, self.p)
+
+    def quotient(self, total: Sequence[float], mass: float) -> list[float] | tuple[float, ...]:
+        """Return :meth:`values` of ``r = total / mass`` (each entry divided): ``L r`` (n,) as Python floats.
+
+        A selection takes the quotients it selects with one :func:`operator.itemgetter`, its zero rows reading
+        the 0.0 appended after them: one list built where :meth:`values` builds two.
+        """
+        r = [t / mass for t in total]
+        pick = self._pick
+        if pick is None or len(total) != self.p:
+            return self.values(r)
+        r.append(0.0)
+        return pick(r)
 
     def __call__(self, ref: np.ndarray) -> np.ndarray:
         """Return the state reference (n,) or (Hp, n) of an output reference ``ref`` (p,) or (Hp, p)."""
@@ -304,3 +336,14 @@ class StateLift:
                 term = ref[:, j] if c == 1.0 else c * ref[:, j]
                 out[:, i] = term if t == 0 else out[:, i] + term
         return out
+
+
+def _picker(select: tuple[int, ...] | None, p: int) -> Any:
+    """Return a getter of ``[r[j] for j in select]`` from ``r + [0.0]`` (``-1``, a zero row, reads the 0.0).
+
+    It gives a tuple (an :func:`operator.itemgetter` of two or more items), or ``None`` without a selection
+    or for fewer than two rows.
+    """
+    if select is None or len(select) < 2:
+        return None
+    return itemgetter(*(j if j >= 0 else p for j in select))

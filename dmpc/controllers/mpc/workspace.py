@@ -214,21 +214,23 @@ class MPCWorkspace:
         return out[self._sq], out[self._sl], out[self._su]
 
     def solve_vectors(
-        self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, warm: bool = True
+        self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, warm: bool = True, *, usable: bool = False
     ) -> tuple[np.ndarray, SolveInfo]:
-        """Solve from precomputed QP vectors.
+        """Solve from precomputed QP vectors ``q`` (nz,), ``lo``, ``hi`` (nc,).
 
         Vectors that overflowed (a NaN anywhere, an infinite cost entry, a lower bound at ``+inf`` or an
         upper bound at ``-inf``) are not handed to the backend: the answer is a failed solve of status
         :data:`~dmpc.controllers.contract.NONFINITE_STATUS`, so that the loop applies its non-finite
         policy.  A backend that raises is a failed solve too (status ``"error: <exception>"``, the
-        exception in ``extras["exception"]``): the agent falls back and the run goes on.
+        exception in ``extras["exception"]``): the agent falls back and the run goes on.  ``usable=True``
+        says the caller has proved what that test checks (:meth:`CondensedMPC.decide` does, from the product
+        that made the vectors), and skips it; ``False`` (the default) tests the vectors.
         """
         backend = self._backend if self._ready else self.backend
         # usable_qp_vectors(q, lo, hi) on Python floats (no floating-point flags to silence): q.q is finite
         # (hypot(*q) <= sqrt(max float): NaN fails it, an infinity or an overflowing square too), and
         # sum(l) - sum(u) < inf (open sides make it -inf; a NaN, l = +inf or u = -inf make it NaN or +inf)
-        if not (math.hypot(*q.tolist()) <= _ROOT_MAX and sum(lo.tolist()) - sum(hi.tolist()) < math.inf):
+        if not usable and not (math.hypot(*q.tolist()) <= _ROOT_MAX and sum(lo.tolist()) - sum(hi.tolist()) < math.inf):
             return self._failed(NONFINITE_STATUS, backend.name, (q, lo, hi), {})
         try:
             sol: Solution = backend.solve(q, lo, hi, warm=warm)
