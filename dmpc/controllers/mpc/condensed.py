@@ -697,7 +697,7 @@ def _plain_constants(lo: np.ndarray, hi: np.ndarray, q_slack: np.ndarray) -> boo
         lo_ok = not np.any(np.isnan(lo) | (lo == np.inf) | (np.isfinite(lo) & (np.abs(lo) > 1e200)))
         hi_ok = not np.any(np.isnan(hi) | (hi == -np.inf) | (np.isfinite(hi) & (np.abs(hi) > 1e200)))
     slack_ok = bool(np.all(np.isfinite(q_slack)) and np.all(np.abs(q_slack) <= 1e100))
-    return bool(lo_ok and hi_ok and slack_ok and lo.size + hi.size < 10**9)
+    return bool(lo_ok and hi_ok and slack_ok)
 
 
 def _selection(C: np.ndarray) -> np.ndarray | None:
