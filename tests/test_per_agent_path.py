@@ -759,3 +759,19 @@ def test_reference_reads_array_outputs_and_missing_outputs_as_the_general_path_d
     ]  # fmt: skip
     for inbox in inboxes:
         assert mpc.reference(agent, inbox).tobytes() == general_reference(mpc, agent, inbox).tobytes()
+
+
+def test_a_controller_saved_before_the_proof_of_usable_vectors_makes_it_again():
+    mpc = dmpc.CondensedMPC(models.double_integrator(0.1, dim=2), Hp=4, Hu=2, u_bounds=(-1.0, 1.0))
+    state = mpc.__getstate__()
+    state.pop("_plain_constants")
+    old = dmpc.CondensedMPC.__new__(dmpc.CondensedMPC)
+    old.__setstate__(state)
+    assert old._plain_constants is True
+    agent = dmpc.Agent(0, mpc, [1.0, 2.0, 0.5, -0.5], solver="daqp")
+    ref = np.array([0.5, 0.0, 0.0, 0.0])
+    plan, info = old.decide(agent, ref)
+    assert (
+        info.success
+        and plan.decision.tobytes() == mpc.decide(dmpc.Agent(0, mpc, agent.x, solver="daqp"), ref)[0].decision.tobytes()
+    )

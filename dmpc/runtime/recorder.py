@@ -840,10 +840,15 @@ def _member_endpoints(cfg: MemberConfig) -> dict[int, str]:
     return {m: str(e) for name, e in (cfg.endpoints or {}).items() if (m := member_from_name(str(name))) is not None}
 
 
-def _unended(builder: Any, N: int) -> list[int]:
+def _unended(builder: RecordBuilder) -> list[int]:
     """Return the members that started (or sent a row) and whose end record has not come."""
     done = builder.ended()
-    return [i for i in range(N) if (builder.starts[i] or builder.rows[i]) and i not in done]
+    return [i for i in range(builder.team.N) if (builder.starts[i] or builder.rows[i]) and i not in done]
+
+
+def _linger(bound: float, seconds: float, unended: list[int]) -> dict[str, Any]:
+    """Return ``meta["recorder"]["linger"]``: the bound, the seconds waited, the members given up on."""
+    return {"bound": bound, "seconds": seconds, "gave_up_on": [member_name(i) for i in unended]}
 
 
 def linger_record(
@@ -872,7 +877,7 @@ def linger_record(
     """
     if lingered is not None or not stopped:
         return lingered
-    return {"bound": bound, "seconds": 0.0, "gave_up_on": [member_name(i) for i in _unended(builder, builder.team.N)]}
+    return _linger(bound, 0.0, _unended(builder))
 
 
 def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
@@ -997,10 +1002,10 @@ def run_recorder(config: MemberConfig | Mapping[str, Any]) -> Path:
                 # `linger` after the stop request (a second request cuts that short), so that no end record sent
                 # in that time is lost, and the result says which never came.
                 with lock_state:  # as of now (an end record may have come since `ended`): what the result will say
-                    unended = _unended(builder, team.N)
+                    unended = _unended(builder)
                 waited = now - (stop.t_stop if stop.t_stop is not None else now)
                 if not unended or waited >= linger or stop.count > 1:
-                    lingered = {"bound": linger, "seconds": waited, "gave_up_on": [member_name(i) for i in unended]}
+                    lingered = _linger(linger, waited, unended)
                     break
                 time.sleep(_PERIOD)
                 continue

@@ -253,6 +253,7 @@ class CondensedMPC:
         P[nw:, nw:] = 2.0 * 1e-3 * self.soft_penalty * np.eye(ns)
         self.P = 0.5 * (P + P.T)
         self._q_slack = np.full(ns, self.soft_penalty)
+        self._plain_constants = _plain_constants(self._lo_const, self._hi_const, self._q_slack)
         self.row_labels = tuple(lbl for b in blocks for lbl in [b[0]] * b[1].size)
         try:
             check_hessian(self.P, "P (the QP Hessian built from Q, R, the model and horizons)")
@@ -370,7 +371,6 @@ class CondensedMPC:
         is copied alone), so the buffers are not part of the state (:meth:`__getstate__`): made again.
         """
         n, m = self.n, self.m
-        self._plain_constants = _plain_constants(self._lo_const, self._hi_const, self._q_slack)
         self._const_parts, self._traj_parts = (
             (M, v, v[:n], v[n : n + m], v[n + m : n + 2 * m], v[n + 2 * m :])
             for M, v in ((M, np.zeros(M.shape[1])) for M in (self._M_const, self._M_traj))
@@ -384,12 +384,14 @@ class CondensedMPC:
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        """Restore the state and make the work buffers again (and the state lift of a controller saved without it)."""
+        """Restore the state and make the work buffers again (and what a controller saved before it kept is made)."""
         self.__dict__.update(state)
         if "_lift" not in state:
             self._lift = StateLift(self.output_to_state)
         if "_select" not in state:
             self._select = _selection(self.model.C)
+        if "_plain_constants" not in state:
+            self._plain_constants = _plain_constants(self._lo_const, self._hi_const, self._q_slack)
         self._work_buffers()
 
     def _split(self, out: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
