@@ -151,6 +151,15 @@ class Agent(AgentData):
         self._y, self._y_of = y, x
         return y
 
+    def keep_output(self, x: np.ndarray, y: np.ndarray) -> None:
+        """Keep ``y`` (p,), the shared output of the state ``x`` (n,) computed elsewhere, for :attr:`y`.
+
+        For the loop, which computes a team's outputs in one call where the controller's output of stacked
+        states is, row for row, its output of each (``output_by_rows``): ``y`` is what :meth:`output_of`
+        gives for ``x``, read-only.
+        """
+        self._y, self._y_of = y, x
+
     @property
     def offset(self) -> np.ndarray | None:
         """Return the agent's formation offset (p,), or ``None`` without a formation."""

@@ -25,7 +25,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .agent import Agent, StepRecord
-from .controllers.contract import NONFINITE_STATUS, Decision, Inbox
+from .controllers.contract import NONFINITE_STATUS, Controller, Decision, Inbox
 from .errors import (
     BudgetExceeded,
     DimensionError,
@@ -43,6 +43,9 @@ from .validation import MAX_MAGNITUDE, in_range, numbers
 __all__ = ["Hook", "Scheduler", "check_hooks"]
 
 _make_inbox = maker(Inbox)
+
+#: What an agent's inbox reads of one graph: ``(in-neighbours, weights, sources, avoided, pinned)``.
+_Sources = tuple[tuple[int, ...], tuple[float, ...], Sequence[int], "list[int] | None", bool]
 
 #: A hook is called after every decision: ``hook(step, agent, decision)``.
 Hook = Callable[[int, Agent, Decision], None]
@@ -77,6 +80,12 @@ class Scheduler:
         Publish the leader's messages from here (the simulator; in the runtime a leader process does).
     plant : Plant, optional
         Overrides ``team.plant`` (the runtime advances its one agent with the agent's own plant).
+
+    Notes
+    -----
+    What each agent's inbox collects of each graph is made here, once per distinct graph, from the team as it
+    is now (its topology, collision graph, leader, and each agent's pinning weight and controller): a team's
+    are fixed for its run.
     """
 
     def __init__(
@@ -98,23 +107,33 @@ class Scheduler:
         self.hooks = list(hooks)
         self.publish_leader = publish_leader and team.leader is not None
         self.plant = plant or team.plant
-        # In-neighbour lists (indices, weights, and the indices with the leader's) as Python tuples, converted
-        # once per distinct graph.
-        topo, lists = team.topology, {}
-        self._neighbors: list[list[tuple[tuple[int, ...], tuple[float, ...], tuple[int, ...]]]] = []
-        for g in range(topo.n_graphs):
-            nb = topo.neighbors(g)
-            if id(nb) not in lists:
-                lists[id(nb)] = [(tuple(idx.tolist()), tuple(w.tolist()), (*idx.tolist(), LEADER)) for idx, w in nb]
-            self._neighbors.append(lists[id(nb)])
         self._avoid = None
         if team.collision is not None:
             self._avoid = [[int(j) for j in np.flatnonzero(team.collision[i] > 0) if j != i] for i in range(team.N)]
+        # Per graph and agent: its in-neighbours and their weights as Python tuples, what its inbox collects and
+        # avoids, and whether it hears the leader; made once per distinct graph (the agents' pinning weights and
+        # controllers as they are now: a team's, fixed for its run).
+        topo, lists = team.topology, {}
+        self._neighbors: list[list[_Sources]] = []
+        for g in range(topo.n_graphs):
+            nb = topo.neighbors(g)
+            if id(nb) not in lists:
+                lists[id(nb)] = [self._sources(agent, tuple(idx.tolist()), tuple(w.tolist()))
+                                 for agent, (idx, w) in zip(team.agents, nb)]  # fmt: skip
+            self._neighbors.append(lists[id(nb)])
         self.record = StepLog(team, self.local)
         self._sizes = [a.controller.n for a in self.agents]
         self._every_step = all(a.period == 1 for a in self.agents)  # every local agent decides at every step
         self._everyone = [True] * len(self.agents)  # who is in the team, when nobody is out
         self._outputs_differ = not all(getattr(a.controller, "output_is_state", False) for a in self.agents)
+        # One controller shared by the local agents whose output of stacked states is, row for row, its output of
+        # each (``output_by_rows``): the range test computes the team's next outputs in one call
+        shared = {id(a.controller): a.controller for a in self.agents}
+        only = next(iter(shared.values())) if len(shared) == 1 else None
+        self._row_outputs = only if self._outputs_differ and getattr(only, "output_by_rows", False) else None
+        # The transport's statistics of the local agents each step, or the empty ones of a transport that keeps none
+        self._asks_stats = bool(getattr(transport, "records_stats", True))
+        self._no_stats: list[dict[str, Any]] = [{} for _ in self.agents]
         #: Agents taken out of the team by the non-finite policy: id -> (step, what was not finite).
         self.excluded: dict[int, tuple[int, str]] = {}
         self._refused: dict[int, int] = {}
@@ -126,22 +145,31 @@ class Scheduler:
             self._publish_leader(0)
         self._broadcast([agent.message(0, 0.0) for agent in self.agents if self.in_team(agent, 0)])
 
-    def inbox(self, agent: Agent, g: int, k: int, t: float) -> Inbox:
-        """Collect agent's messages of step ``k`` through the transport (graph ``g`` active)."""
-        team = self.team
-        i = agent.id
-        nbrs, weights, with_leader = self._neighbors[g][i]
-        pinned = agent.pinning > 0.0 and team.leader is not None
+    def _sources(self, agent: Agent, nbrs: tuple[int, ...], weights: tuple[float, ...]) -> _Sources:
+        """Return what ``agent``'s inbox reads for the in-neighbours ``nbrs`` (with their ``weights``).
+
+        ``(nbrs, weights, sources, avoid, pinned)``: the sources to collect (the in-neighbours, the robots it
+        avoids, the leader when it is pinned), the robots it avoids (``None`` unless its controller avoids
+        collisions) and whether it hears the leader.
+        """
+        pinned = agent.pinning > 0.0 and self.team.leader is not None
         avoids = getattr(agent.controller, "avoids_collisions", False)
-        avoid = self._avoid[i] if self._avoid is not None and avoids else None
-        sources: Sequence[int] = with_leader if pinned else nbrs
+        avoid = self._avoid[agent.id] if self._avoid is not None and avoids else None
+        sources: Sequence[int] = (*nbrs, LEADER) if pinned else nbrs
         if avoids:
             if avoid is not None:
                 sources = sorted(set(nbrs) | set(avoid))
             else:  # collision_graph="communication": avoid the in-neighbours
                 sources = avoid = list(nbrs)
-            if pinned:  # a list of this call's own (with "communication", the one avoid is too)
+            if pinned:  # a list of its own (with "communication", the one avoid is too)
                 sources.append(LEADER)
+        return nbrs, weights, sources, avoid, pinned
+
+    def inbox(self, agent: Agent, g: int, k: int, t: float) -> Inbox:
+        """Collect agent's messages of step ``k`` through the transport (graph ``g`` active)."""
+        team = self.team
+        i = agent.id
+        nbrs, weights, sources, avoid, pinned = self._neighbors[g][i]
         if self.excluded:
             sources = [j for j in sources if j not in self.excluded]
         got = self.transport.collect(i, sources, k)
@@ -214,8 +242,9 @@ class Scheduler:
         for hook in self.hooks:
             for agent, decision in zip(acting, decisions):
                 hook(k, agent, decision)
-        by_id = {a.id: d for a, d in zip(acting, decisions)}
-        if excluded or acting is not agents:
+        # the decisions by agent, needed when some agent did not decide (or when a next state is out of range)
+        by_id = {a.id: d for a, d in zip(acting, decisions)} if excluded or acting is not agents else None
+        if by_id is not None:
             u = [_zero(a) if a.id in excluded else by_id[a.id].plan.first_input if a.id in by_id else a.u_prev
                  for a in agents]  # fmt: skip
         else:
@@ -232,9 +261,11 @@ class Scheduler:
         x_next = check_states("plant.step", self.plant.step(t, team.dt, [a.x for a in agents], applied),
                               self._sizes)  # fmt: skip
         usual = not excluded and acting is agents  # every local agent decided, in order, and none is excluded
-        if usual and _all_in_range(agents, x_next, self._outputs_differ):  # the usual step: all commit
+        # the usual step: all commit
+        if usual and _all_in_range(agents, x_next, self._outputs_differ, self._row_outputs):
             records: list[StepRecord | None] = [a.commit(d, xn) for a, d, xn in zip(agents, decisions, x_next)]
         else:
+            by_id = by_id if by_id is not None else {a.id: d for a, d in zip(acting, decisions)}
             records = self._commit_each(k, x_next, by_id)
         if self.publish_leader:
             self._publish_leader(k + 1)
@@ -242,7 +273,7 @@ class Scheduler:
         alive = self._everyone if whole_next else [self.in_team(a, k + 1) for a in agents]
         step_next, t_next = k + 1, t + team.dt
         self._broadcast([agent.message(step_next, t_next) for agent, ok in zip(agents, alive) if ok])
-        stats = [self.transport.stats(a.id) for a in agents]
+        stats = [self.transport.stats(a.id) for a in agents] if self._asks_stats else self._no_stats
         refused, self._refused = self._refused, {}
         self.record.add(k, g, records, stats, alive, refused)
 
@@ -318,17 +349,36 @@ def _zero(agent: Agent) -> np.ndarray:
     return np.zeros(agent.controller.m)
 
 
-def _all_in_range(agents: Sequence[Agent], x_next: Sequence[np.ndarray], outputs: bool) -> bool:
+def _all_in_range(agents: Sequence[Agent], x_next: Sequence[np.ndarray], outputs: bool,
+                  rows: Controller | None = None) -> bool:  # fmt: skip
     """Whether every next state (and, with ``outputs``, its shared output) is in range, decided for all at once.
 
     The same answer as :func:`in_range` on each state and :func:`_output_in_range` on each agent, from one
     range test over the stacked states and one over the stacked outputs (computed only when every state is
     in range, and kept by each agent); ``False`` sends the step to the agent-by-agent commit, which finds
-    the agents out of range.
+    the agents out of range.  ``rows`` is the controller every agent shares when its output of stacked states
+    is, row for row, its output of each (``output_by_rows``): the outputs are then computed for all the
+    agents in one call on the stacked states, each agent keeping its row.
     """
-    if not _stack_in_range(x_next):
+    if rows is None or not outputs:
+        if not _stack_in_range(x_next):
+            return False
+        return not outputs or _stack_in_range([a.output_of(xn) for a, xn in zip(agents, x_next)])
+    try:
+        states = np.concatenate(x_next, dtype=float).reshape(len(x_next), -1) if x_next else None
+    except (ValueError, TypeError):  # not all vectors, or of several sizes: each agent's own output
+        states = None
+    if states is None or states.shape[1] != rows.n:
+        return _all_in_range(agents, x_next, outputs)
+    if not in_range(states):
         return False
-    return not outputs or _stack_in_range([a.output_of(xn) for a, xn in zip(agents, x_next)])
+    ys = np.asarray(rows.output(states), dtype=float)  # (L, p): row i is rows.output(x_next[i])
+    ys.setflags(write=False)
+    if not in_range(ys):
+        return False
+    for agent, xn, y in zip(agents, x_next, ys):
+        agent.keep_output(xn, y)
+    return True
 
 
 def _stack_in_range(rows: Sequence[np.ndarray]) -> bool:

@@ -14,6 +14,7 @@ import numpy as np
 
 from .agent import Agent, StepRecord
 from .controllers.contract import Controller
+from .plants.base import stack_vectors
 from .renamed import renamed
 from .results import SimulationResult, result_class
 from .team import Team, initial_states
@@ -67,6 +68,9 @@ class StepLog:
         """Return one step's vectors of the local agents: an (L, size) array when they share ``size``, else the list."""
         if size is None or not values:
             return values
+        stacked = stack_vectors(values, size)  # float vectors of that size: their bytes joined, one copy (read-only)
+        if stacked is not None:
+            return stacked
         try:  # one copy of the vectors (those of np.array, in fewer steps)
             return np.concatenate(values).reshape(len(values), size)
         except ValueError:  # not all vectors (scalars, mixed dimensions): numpy's general conversion

@@ -60,6 +60,22 @@ class Solution:
             raise ValueError(f"status must be one of {STATUSES}, got {self.status!r}")
 
 
+_new_solution = object.__new__
+
+
+def solved_solution(z: np.ndarray, y: np.ndarray, iterations: int, solve_time: float,
+                    extras: dict[str, Any]) -> Solution:  # fmt: skip
+    """Return ``Solution(z, y, SOLVED, iterations, solve_time, True, extras)``, made without the status check.
+
+    For a backend's hot path: the status is the constant :data:`SOLVED`, so the check of ``__post_init__``
+    (a status among :data:`STATUSES`) has nothing to decide.  The caller has checked ``z`` (a usable answer).
+    """
+    sol = _new_solution(Solution)
+    sol.z, sol.y, sol.status, sol.iterations, sol.solve_time, sol.found, sol.extras = (
+        z, y, SOLVED, iterations, solve_time, True, extras)  # fmt: skip
+    return sol
+
+
 def failed_solution(nz: int, nc: int, status: str = FAILED, **extras: Any) -> Solution:
     """Return a NaN-filled :class:`Solution` with ``found=False``."""
     return Solution(np.full(nz, np.nan), np.full(nc, np.nan), status, found=False, extras=dict(extras))

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .base import FAILED, INFEASIBLE, MAX_ITER, SOLVED, Solution, failed_solution, finalize
+from .base import FAILED, INFEASIBLE, MAX_ITER, SOLVED, Solution, failed_solution, finalize, solved_solution
 from .registry import BackendInfo, register
 from .settings import check, daqp_schema
 
@@ -98,8 +98,8 @@ class DAQPBackend:
         wall = time.perf_counter() - start
         if (flag == 1 or flag == 2) and math.hypot(*x.tolist()) < math.inf:  # every entry finite (hypot: no overflow)
             self._lam = y = info["lam"]
-            return Solution(x, y, SOLVED, info["iterations"], info["solve_time"], True,
-                            {"daqp_exitflag": flag, "wall_time": wall})  # fmt: skip
+            extras = {"daqp_exitflag": flag, "wall_time": wall}
+            return solved_solution(x, y, info["iterations"], info["solve_time"], extras)
         return self._unsolved(x, flag, info, wall)
 
     def solve_from(self, q: np.ndarray, l: np.ndarray, u: np.ndarray, sense: np.ndarray | None) -> Solution:

@@ -302,20 +302,27 @@ def _scaled_team(scale):
     return [dmpc.Agent(i, mpc, x0=np.zeros(4)) for i in range(6)]
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=300, deadline=None)
 @given(
-    rows=st.lists(st.lists(_edge, min_size=4, max_size=4), min_size=1, max_size=6), scale=st.sampled_from([1.0, 1e10])
+    rows=st.lists(st.lists(_edge, min_size=4, max_size=4), min_size=1, max_size=6),
+    scale=st.sampled_from([1.0, 1e10]),
+    shared=st.booleans(),
 )
-def test_team_range_check_is_each_agents_check(rows, scale):
+def test_team_range_check_is_each_agents_check(rows, scale, shared):
+    """Each agent's own check, with each agent's output computed alone or the team's in one call (``shared``);
+    the outputs computed are kept by their agents, the bits of their own computation, read-only."""
     from dmpc.loop import _all_in_range, _output_in_range
 
     agents = _scaled_team(scale)[: len(rows)]
     states = [np.array(r) for r in rows]
-    expected = all(in_range(x) and _output_in_range(a, x) for a, x in zip(agents, states))
     with np.errstate(over="ignore", invalid="ignore"):  # a huge state's output overflows in both checks alike
-        assert _all_in_range(agents, states, True) is expected
-    if all(in_range(x) for x in states):  # the outputs were computed once, and kept for the messages
-        assert all(a.output_of(x) is not None for a, x in zip(agents, states))
+        expected = all(in_range(x) and _output_in_range(a, x) for a, x in zip(agents, states))
+        assert _all_in_range(agents, states, True, agents[0].controller if shared else None) is expected
+        if expected:
+            for a, x in zip(agents, states):
+                a.x = x
+                assert a.y.tobytes() == np.asarray(a.controller.output(x), dtype=float).tobytes()
+                assert not a.y.flags.writeable
 
 
 def test_held_outputs_are_numpys_tile():
@@ -775,3 +782,247 @@ def test_a_controller_saved_before_the_proof_of_usable_vectors_makes_it_again():
         info.success
         and plan.decision.tobytes() == mpc.decide(dmpc.Agent(0, mpc, agent.x, solver="daqp"), ref)[0].decision.tobytes()
     )
+
+
+_vector_like = st.one_of(
+    st.lists(_plant_values, min_size=0, max_size=5).map(lambda v: np.array(v, dtype=float)),
+    st.lists(st.integers(-3, 3), min_size=1, max_size=4).map(np.array),  # integers: not float vectors
+    st.lists(_plant_values, min_size=1, max_size=4).map(lambda v: np.array(v, dtype=np.float32)),
+    st.lists(_plant_values, min_size=4, max_size=4).map(lambda v: np.array(v).reshape(2, 2)),  # a matrix
+    st.sampled_from([np.array(1.0), 1.0, [1.0, 2.0], None]),  # a 0-d array, a number, a list, nothing
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(values=st.lists(_vector_like, min_size=0, max_size=6), size=st.integers(0, 5))
+def test_float_vectors_and_their_stack_are_the_per_entry_tests(values, size):
+    """``float_vectors`` is the test of each entry (a float64 numpy array of one dimension) and ``stack_vectors``
+    stacks exactly the lists of such vectors of one size, their bytes unchanged."""
+    from dmpc.plants.base import float_vectors, stack_vectors
+
+    each = [type(v) is np.ndarray and v.dtype == np.float64 and v.ndim == 1 for v in values]
+    assert float_vectors(values) is all(each)
+    stacked = stack_vectors(values, size)
+    if values and all(each) and all(v.shape == (size,) for v in values):
+        assert stacked.shape == (len(values), size) and stacked.tobytes() == b"".join(v.tobytes() for v in values)
+    else:
+        assert stacked is None
+
+
+@settings(max_examples=200, deadline=None)
+@given(values=st.lists(_vector_like, min_size=1, max_size=5), data=st.data())
+def test_checked_plant_states_pass_as_they_are_exactly_when_each_is_a_float_vector_of_its_size(values, data):
+    from dmpc.errors import DimensionError
+    from dmpc.plants.base import check_states
+
+    sizes = [data.draw(st.sampled_from([len(v) if isinstance(v, np.ndarray) and v.ndim else 1, 0, 3]))
+             for v in values]  # fmt: skip
+    fit = all(type(v) is np.ndarray and v.dtype == np.float64 and v.shape == (n,) for v, n in zip(values, sizes))
+    try:
+        out = check_states("plant.step", values, sizes)
+    except (DimensionError, TypeError, ValueError):
+        assert not fit
+        return
+    assert (out is values) is fit
+    assert all(o.dtype == np.float64 and o.shape == (n,) for o, n in zip(out, sizes))
+
+
+def test_team_plant_arrays_pass_the_loops_vectors_as_they_are_and_word_the_rest():
+    from dmpc.errors import DimensionError
+    from dmpc.plants.base import team_step_arrays
+
+    xs, us = [np.zeros(4), np.ones(4)], [np.zeros(2), np.ones(2)]
+    x, u = team_step_arrays(xs, us, 2)
+    assert all(a is b for a, b in zip(x + u, xs + us))
+    stacked, _ = team_step_arrays(np.arange(8.0).reshape(2, 4), us, 2)  # a stack: its rows
+    assert [r.tolist() for r in stacked] == [[0.0, 1.0, 2.0, 3.0], [4.0, 5.0, 6.0, 7.0]]
+    converted, _ = team_step_arrays([[1, 2], np.ones(2)], us, 2)  # a list of integers: converted
+    assert converted[0].dtype == np.float64 and converted[0].tolist() == [1.0, 2.0]
+    with pytest.raises(DimensionError, match=r"x\[0\] must be a vector"):
+        team_step_arrays(np.zeros(2), us, 2)  # one vector where two were due: its entries are no vectors
+
+
+def test_record_columns_of_float_vectors_are_their_bytes_and_of_the_rest_numpys_conversion():
+    from dmpc.record import StepLog
+
+    log = object.__new__(StepLog)
+    rows = [np.array([1.0, -0.0]), np.array([np.nan, np.inf])]
+    column = log._column(rows, 2)
+    assert column.tobytes() == np.array(rows).tobytes() and not column.flags.writeable  # for reading only
+    mixed = [np.array([1, 2]), np.array([3.0, 4.0])]  # integers: numpy's conversion, not their bytes
+    assert log._column(mixed, 2).tolist() == [[1.0, 2.0], [3.0, 4.0]]
+
+
+@settings(max_examples=100, deadline=None)
+@given(rows=st.lists(st.lists(_plant_values, min_size=4, max_size=4), min_size=1, max_size=6),
+       C=st.sampled_from(["select", "swap", "scaled", "state"]))  # fmt: skip
+def test_output_by_rows_is_the_output_of_each_state_bit_for_bit(rows, C):
+    """A controller that says ``output_by_rows`` gives, for stacked states, each state's own output bits."""
+    mats = {"select": [[1.0, 0, 0, 0], [0, 1.0, 0, 0]], "swap": [[0, 1.0, 0, 0], [1.0, 0, 0, 0]],
+            "scaled": [[2.0, 0, 0, 0], [0, 1.0, 0, 0]], "state": np.eye(4)}  # fmt: skip
+    model = models.LinearModel(np.eye(4), np.ones((4, 1)), 0.1, np.array(mats[C], dtype=float))
+    mpc = dmpc.CondensedMPC(model, Hp=3, Hu=1)
+    assert mpc.output_by_rows is (C != "scaled")  # a scaling is a product: rounding may depend on the stack
+    if mpc.output_by_rows:
+        X = np.array(rows)
+        with np.errstate(all="ignore"):
+            assert [r.tobytes() for r in mpc.output(X)] == [mpc.output(x).tobytes() for x in X]
+
+
+def test_team_range_check_on_states_of_another_size_is_each_agents_check():
+    from dmpc.loop import _all_in_range
+
+    agents = _scaled_team(1.0)[:2]
+    for rows in (None, agents[0].controller):  # a state the controller cannot read: its own error, either way
+        with pytest.raises(ValueError, match="mismatch"):
+            _all_in_range(agents, [np.zeros(4), np.zeros(3)], True, rows)
+
+
+def test_the_loop_computes_a_teams_selected_outputs_at_once_with_the_same_results():
+    """A shared controller whose output picks states: the loop keeps each agent's row of one stacked output, and
+    the run is the run of outputs computed agent by agent, bit for bit."""
+    from dmpc.agent import Agent
+
+    mpc = dmpc.CondensedMPC(models.double_integrator(0.1, dim=2), Hp=5, Hu=2, u_bounds=(-1.0, 1.0))
+    assert mpc.output_by_rows
+    x0 = np.random.default_rng(2).uniform(-2, 2, (6, 4))
+    calls = []
+    original = Agent.output_of
+
+    def counted(self, x):
+        calls.append(self.id)
+        return original(self, x)
+
+    kept = dmpc.simulate(
+        mpc, dmpc.graphs.ring(6), x0, 12, options=dmpc.TeamOptions(solver="daqp"), engine="agents", progress=False
+    )
+    Agent.output_of = counted
+    try:
+        assert kept.meta["engine"] == "agents"
+        with pytest.MonkeyPatch.context() as mp:  # the loop told the controller's output is not by rows
+            mp.setattr(type(mpc), "output_by_rows", property(lambda self: False))
+            each = dmpc.simulate(
+                mpc,
+                dmpc.graphs.ring(6),
+                x0,
+                12,
+                options=dmpc.TeamOptions(solver="daqp"),
+                engine="agents",
+                progress=False,
+            )
+    finally:
+        Agent.output_of = original
+    assert calls  # the run without the shared rows computed each agent's output
+    for name in ("x", "y", "u", "du"):
+        assert getattr(kept, name).tobytes() == getattr(each, name).tobytes()
+
+
+def test_a_transport_that_keeps_no_statistics_is_not_asked_and_one_without_the_attribute_is():
+    from dmpc.scheduler import Scheduler, prepare_run
+    from dmpc.transports import InProcessBus
+
+    assert InProcessBus(None).records_stats is False
+    assert InProcessBus(dmpc.Channel(stats=True)).records_stats is True
+    assert InProcessBus(dmpc.Channel(loss=0.1, seed=1)).records_stats is False
+
+    class Counted:  # a transport of its own: the bus's messages, its statistics counted, no records_stats
+        def __init__(self, bus):
+            self.bus, self.asked = bus, 0
+            self.publish, self.collect, self.describe = bus.publish, bus.collect, bus.describe
+
+        def stats(self, receiver):
+            self.asked += 1
+            return self.bus.stats(receiver)
+
+    class CountedBus(InProcessBus):  # the bus itself, its statistics counted
+        asked = 0
+
+        def stats(self, receiver):
+            CountedBus.asked += 1
+            return super().stats(receiver)
+
+    mpc = dmpc.CondensedMPC(models.double_integrator(0.1, dim=2), Hp=4, Hu=2)
+    runs = {}
+    for name, transport in (("own", Counted(InProcessBus(None))), ("bus", CountedBus(None)),
+                            ("stats", CountedBus(dmpc.Channel(stats=True)))):  # fmt: skip
+        CountedBus.asked = 0
+        run = prepare_run(mpc, dmpc.graphs.ring(3), np.zeros((3, 4)), 2, dmpc.options.TeamOptions(solver="daqp"))
+        scheduler = Scheduler(run.team, transport)
+        scheduler.run(2, progress=False)
+        runs[name] = (getattr(transport, "asked", 0) or CountedBus.asked, scheduler.record.arrays())
+    assert runs["own"][0] == 6 and runs["bus"][0] == 0 and runs["stats"][0] == 6  # 3 agents, 2 steps
+    assert runs["own"][1]["extras"] == runs["bus"][1]["extras"] == {}
+    assert set(runs["stats"][1]["extras"]) >= {"age_steps", "fresh"}
+
+
+def test_a_solved_solution_made_without_its_check_is_the_checked_one():
+    from solvers.base import SOLVED, Solution, solved_solution
+
+    z, y, extras = np.array([1.0, -2.0]), np.array([0.0, 0.5, -0.5]), {"daqp_exitflag": 1, "wall_time": 1e-5}
+    fast, checked = solved_solution(z, y, 3, 2e-6, extras), Solution(z, y, SOLVED, 3, 2e-6, True, extras)
+    assert type(fast) is Solution
+    for f in dataclasses.fields(Solution):  # the same objects in every field (arrays compared by identity)
+        assert getattr(fast, f.name) is getattr(checked, f.name) or getattr(fast, f.name) == getattr(checked, f.name)
+
+
+def _spelled_out_sources(agent, nbrs, team, avoid_row):
+    """What an inbox collects, spelled out from the definition: the in-neighbours (and the robots avoided, sorted,
+    with collision avoidance), then the leader when the agent is pinned; what it avoids."""
+    pinned = agent.pinning > 0.0 and team.leader is not None
+    if not getattr(agent.controller, "avoids_collisions", False):
+        return list(nbrs) + ([-1] if pinned else []), None, pinned
+    avoid = list(nbrs) if avoid_row is None else avoid_row
+    sources = sorted(set(nbrs) | set(avoid)) if avoid_row is not None else list(nbrs)
+    if pinned:
+        sources = [*sources, -1]
+        if avoid_row is None:  # "communication": the avoided robots are the sources (the leader too)
+            avoid = sources
+    return sources, avoid, pinned
+
+
+@pytest.mark.parametrize("collision_graph", [None, "all", "communication"])
+@pytest.mark.parametrize("leader", [False, True])
+def test_an_inbox_collects_what_its_definition_names_for_every_graph(collision_graph, leader):
+    from dmpc.controllers.nmpc import UnicycleNMPC
+    from dmpc.scheduler import Scheduler, prepare_run
+    from dmpc.transports import InProcessBus
+
+    N = 4
+    graphs = dmpc.graphs.periodic([dmpc.graphs.ring(N), dmpc.graphs.chain(N)], dwell=2)
+    ctrl = UnicycleNMPC(T=0.1, Hp=4, collision_radius=0.3 if collision_graph else None)
+    opts = dmpc.TeamOptions(collision_graph=collision_graph, leader=np.zeros(3) if leader else None,
+                            pinning=[1.0, 0.0, 0.0, 0.5] if leader else None)  # fmt: skip
+    run = prepare_run(ctrl, graphs, np.c_[np.arange(N), np.zeros(N), np.zeros(N)], 2, opts)
+    s = Scheduler(run.team, InProcessBus(None, N=N))
+    for g in range(run.team.topology.n_graphs):
+        for agent, (idx, w) in zip(run.team.agents, run.team.topology.neighbors(g)):
+            nbrs, weights, sources, avoid, pinned = s._neighbors[g][agent.id]
+            row = None if s._avoid is None else s._avoid[agent.id]
+            want = _spelled_out_sources(agent, idx.tolist(), run.team, row)
+            assert (list(nbrs), list(weights)) == (idx.tolist(), w.tolist())
+            assert (list(sources), None if avoid is None else list(avoid), pinned) == want
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.05])
+def test_messages_not_decided_yet_are_decided_in_the_inbox_and_none_is_refused_for_it(noise):
+    """A noisy channel hands each receiver a message of its own, not decided in range yet: the inbox decides it
+    and, every number being in range, refuses nothing and records no refusal; a message out of range is
+    refused and counted, decided or not."""
+    from dmpc.scheduler import Scheduler, prepare_run
+    from dmpc.transports import InProcessBus
+
+    mpc = dmpc.CondensedMPC(models.double_integrator(0.1, dim=2), Hp=4, Hu=2, u_bounds=(-1.0, 1.0))
+    x0 = np.random.default_rng(4).uniform(-1, 1, (4, 4))
+    res = dmpc.simulate(mpc, dmpc.graphs.ring(4), x0, 10, options=dmpc.TeamOptions(solver="daqp"),
+                        channel=dmpc.Channel(0.0, 0, seed=3, noise=noise), engine="agents", progress=False)  # fmt: skip
+    assert "refused_messages" not in res.extras
+    run = prepare_run(mpc, dmpc.graphs.ring(4), x0, 1, dmpc.options.TeamOptions(solver="daqp"))
+    s = Scheduler(run.team, InProcessBus(None, N=4))
+    s.start()
+    bad = StateMessage(2, 0, (np.nan, 0.0, 0.0, 0.0), output=(np.nan, 0.0))  # not decided yet, not in range
+    s.transport.publish(bad)
+    inbox = s.inbox(run.team.agents[3], 0, 0, 0.0)  # agent 3 hears agent 2 (the ring's in-neighbour)
+    assert 2 not in inbox.neighbors and s._refused == {3: 1}
+    s._refused.clear()
+    assert set(s.inbox(run.team.agents[1], 0, 0, 0.0).neighbors) == {0}  # decided by the broadcast, in range
+    assert s._refused == {}

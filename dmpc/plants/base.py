@@ -27,7 +27,8 @@ from ..errors import DimensionError, ParameterError, ParameterTypeError
 from ..validation import FLOAT64, flag, numbers, positive_float
 
 __all__ = [
-    "AgentPlant", "AgentPlants", "Plant", "agent_step_arrays", "stack_vectors", "step_length", "team_step_arrays",
+    "AgentPlant", "AgentPlants", "Plant", "agent_step_arrays", "float_vectors", "stack_vectors", "step_length",
+    "team_step_arrays",
 ]  # fmt: skip
 
 
@@ -165,13 +166,24 @@ def _rows_of(plant: object) -> Any:
     return plant.step_rows if owner is next(c for c in mro if "step" in c.__dict__) else None  # type: ignore[attr-defined]
 
 
+_DTYPE, _NDIM = attrgetter("dtype"), attrgetter("ndim")
+
+
+def float_vectors(values: Sequence[object]) -> bool:
+    """Whether every entry of ``values`` is a float64 numpy vector (one dimension, any length).
+
+    Three passes in C (the entries' types, then their dtypes and dimensions), not a Python test per entry.
+    """
+    return set(map(type, values)) <= {np.ndarray} and set(map(_DTYPE, values)) <= {FLOAT64} \
+        and set(map(_NDIM, values)) <= {1}  # fmt: skip
+
+
 def stack_vectors(vectors: Sequence[np.ndarray], size: int) -> np.ndarray | None:
     """Return the float vectors ``vectors`` of shape (size,) stacked to (K, size); ``None`` if one is not one.
 
     The stack is read-only when the vectors are contiguous (their bytes joined, one copy): for reading.
     """
-    if set(map(type, vectors)) != {np.ndarray} or set(map(attrgetter("dtype"), vectors)) != {FLOAT64} \
-            or set(map(attrgetter("shape"), vectors)) != {(size,)}:  # fmt: skip
+    if not vectors or not float_vectors(vectors) or set(map(len, vectors)) != {size}:
         return None
     try:  # the vectors' bytes joined (one copy, without numpy's per-item conversion of a concatenation)
         joined = b"".join(vectors)
@@ -184,8 +196,8 @@ def check_states(name: str, states: Sequence[np.ndarray], sizes: Sequence[int]) 
     """Validate a plant's output: one finite-or-not float vector of the right size per agent."""
     if len(states) != len(sizes):
         raise DimensionError(f"{name} returned {len(states)} states for {len(sizes)} agents")
-    if type(states) is list and all([type(xi) is np.ndarray and xi.dtype is FLOAT64 and xi.shape == (n,)
-                                     for xi, n in zip(states, sizes)]):  # fmt: skip
+    if type(states) is list and float_vectors(states) \
+            and list(map(len, states)) == (sizes if type(sizes) is list else list(sizes)):  # fmt: skip
         return states  # float vectors of the right sizes (what the plants return): as they are
     out = []
     for i, (xi, n) in enumerate(zip(states, sizes)):
@@ -235,6 +247,9 @@ def team_step_arrays(x: object, u: object, N: int) -> tuple[list[np.ndarray], li
             raise ParameterTypeError(f"{name} must be a sequence of {N} vectors (one per agent), got {value!r}")
         if len(value) != N:
             raise DimensionError(f"{name} must hold one vector per agent ({N}), got {len(value)}")
+        if float_vectors(value):  # what the loop passes: as they are
+            rows.append(list(value))
+            continue
         rows.append([v if type(v) is np.ndarray and v.dtype is FLOAT64 and v.ndim == 1
                      else _vector(f"{name}[{i}]", v) for i, v in enumerate(value)])  # fmt: skip
     return rows[0], rows[1]

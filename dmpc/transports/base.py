@@ -17,6 +17,10 @@ class Transport(Protocol):
     ``collect`` may block (a synchronous network transport waits for the
     messages of step ``k``) and may return fewer sources than asked (lost,
     late or silent senders); the agent then decides with what it has.
+
+    A transport may also say ``records_stats = False`` (an attribute, fixed for its life) when
+    :meth:`stats` returns ``{}`` for every receiver: the loop then does not ask it each step.  Without the
+    attribute, the loop asks.
     """
 
     def publish(self, message: StateMessage) -> None:

@@ -406,6 +406,11 @@ class InProcessBus:
         out["fresh"] = fresh
         return out
 
+    @property
+    def records_stats(self) -> bool:
+        """Whether :meth:`stats` can return anything but ``{}``: only with ``Channel(stats=True)``."""
+        return self._record
+
     def stats(self, receiver: int) -> dict[str, Any]:
         """Return what the last :meth:`collect` for ``receiver`` saw (consumed: ``{}`` until the next collect).
 

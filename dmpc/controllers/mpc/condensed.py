@@ -578,6 +578,15 @@ class CondensedMPC:
             out.append(units[int(hits[0])] if hits.size == 1 and row[hits[0]] == 1.0 else "")
         return tuple(out)
 
+    @property
+    def output_by_rows(self) -> bool:
+        """Whether :meth:`output` of stacked states (..., n) is, row for row, its output of each state.
+
+        True when ``C`` picks states (every row one entry 1 among zeros: the outputs are copies) or the output
+        is the state; a general ``C`` is a matrix product, whose rounding may depend on the stack.
+        """
+        return self.output_is_state or self._select is not None
+
     def output(self, x: np.ndarray) -> np.ndarray:
         """Return ``y = C x`` for ``x`` (n,) or stacked (..., n)."""
         if self.output_is_state:
@@ -604,12 +613,10 @@ class CondensedMPC:
 
     def reference(self, agent: AgentData, inbox: Inbox) -> np.ndarray:
         """Return the state reference (n,) or (Hp, n) of this step: (3.14) on the outputs, lifted to the states."""
-        sums = constant_sums(self, agent, inbox)  # the common case, on Python floats
+        sums = constant_sums(self, agent, inbox, divided=True)  # the common case, on Python floats
         if sums is not None:
-            total, mass = sums
-            if self.output_is_state:
-                return np.array([t / mass for t in total], dtype=float)
-            return np.array(self._lift.quotient(total, mass), dtype=float)
+            r = sums[0]
+            return np.array(r if self.output_is_state else self._lift.of_list(r), dtype=float)
         ref = array_reference(self, agent, inbox)
         return ref if self.output_is_state else self._lift(ref)
 

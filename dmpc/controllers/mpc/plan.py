@@ -50,11 +50,11 @@ class LinearPlan:
     @property
     def first_input(self) -> np.ndarray:
         """``u(k) = u(k-1) + dU[0]`` (incremental) or ``U[0]`` (positional), shape (m,), computed once (read-only)."""
-        if self._first is None:
-            first = self.mpc.first_input(self.u_prev, self.decision)
+        first = self._first
+        if first is None:
+            first = self._first = self.mpc.first_input(self.u_prev, self.decision)
             first.setflags(write=False)
-            self._first = first
-        return self._first
+        return first
 
     @property
     def inputs(self) -> np.ndarray:

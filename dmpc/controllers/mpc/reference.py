@@ -33,6 +33,10 @@ __all__ = [
 ]
 
 
+#: A neighbour's weight in its ``(weight, message)`` pair of an inbox.
+_WEIGHT = itemgetter(0)
+
+
 def consensus_reference(
     own: np.ndarray,
     neighbors: np.ndarray,
@@ -106,27 +110,33 @@ def _state_reference(own: np.ndarray, inbox: Inbox, leader: StateMessage | None 
     return [t / mass for t in total]
 
 
-def _weighted_sums(own: np.ndarray, inbox: Inbox, leader: StateMessage | None = None,
-                   pinning: float = 0.0) -> tuple[list[float], float] | None:  # fmt: skip
+def _weighted_sums(own: np.ndarray, inbox: Inbox, leader: StateMessage | None = None, pinning: float = 0.0,
+                   divided: bool = False) -> tuple[list[float], float] | None:  # fmt: skip
     """Return the numerator (p floats) and the mass of :func:`_state_reference`, before the quotient.
 
     ``own + a_i1 y_1 + ... (+ b_i y_0)`` summed left to right, and ``1 + a_i1 + ... (+ b_i)`` the same way;
-    ``None`` where :func:`_state_reference` leaves the case to the general path.
+    ``None`` where :func:`_state_reference` leaves the case to the general path.  ``divided=True`` gives the
+    quotients ``total / mass`` in place of the numerator (each sum divided as it is made: the same floats).
     """
     if own.ndim != 1:
         return None
     received = inbox.neighbors.values()
     others = [m.state if m.output is None else m.output for _, m in received]  # the numbers of output_array
-    weights = [w for w, _ in received]
+    weights = list(map(_WEIGHT, received))
     if leader is not None:
         others.append(leader.state if leader.output is None else leader.output)
         weights.append(pinning)
-    if not all(map(own.shape[0].__eq__, map(len, others))):
+    if not set(map(len, others)) <= {len(own)}:
         return None  # outputs of another size: the general path words it
     if weights.count(1.0) == len(weights):  # unit weights (the thesis's (3.14)): no products, a mass of 1 + k
-        return [reduce(add, col) for col in zip(own.tolist(), *others)], 1.0 + len(weights)
+        mass = 1.0 + len(weights)
+        if divided:
+            return [reduce(add, col) / mass for col in zip(own.tolist(), *others)], mass
+        return [reduce(add, col) for col in zip(own.tolist(), *others)], mass
     weights.insert(0, 1.0)  # the own value's weight: its product is exact
-    return [reduce(add, map(mul, col, weights)) for col in zip(own.tolist(), *others)], reduce(add, weights)
+    mass = reduce(add, weights)
+    total = [reduce(add, map(mul, col, weights)) for col in zip(own.tolist(), *others)]
+    return ([t / mass for t in total] if divided else total), mass
 
 
 def _held(value: np.ndarray, Hp: int) -> np.ndarray:
@@ -178,17 +188,25 @@ def constant_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> list
     return [t / mass for t in total]
 
 
-def constant_sums(ctrl: Controller, agent: AgentData, inbox: Inbox) -> tuple[list[float], float] | None:
+def constant_sums(ctrl: Controller, agent: AgentData, inbox: Inbox,
+                  divided: bool = False) -> tuple[list[float], float] | None:  # fmt: skip
     """Return the numerator (p floats) and the mass of :func:`constant_reference`'s quotient, or ``None``.
 
-    ``None`` where :func:`constant_reference` leaves the case to the general path.
+    ``None`` where :func:`constant_reference` leaves the case to the general path; ``divided=True`` gives the
+    quotients in place of the numerator (:func:`_weighted_sums`).  The leader heard (:func:`_heard_leader`),
+    its preview (:func:`_previews`) and the own output (:func:`_own_output`) are decided here as those do, in
+    line: this is every agent's reference at every step.
     """
     if agent.exchange != "state" or agent.offsets is not None:
         return None
-    leader = _heard_leader(inbox, agent.pinning)
-    if leader is not None and _previews(leader, ctrl.Hp):
+    pinning = agent.pinning
+    leader = inbox.leader
+    if leader is None or not pinning > 0.0:
+        leader = None
+    elif leader.output_plan_length == ctrl.Hp:
         return None  # a reference per prediction step
-    return _weighted_sums(_own_output(ctrl, agent), inbox, leader, agent.pinning)
+    own = getattr(agent, "y", None) if getattr(agent, "controller", None) is ctrl else None
+    return _weighted_sums(ctrl.output(agent.x) if own is None else own, inbox, leader, pinning, divided)
 
 
 def preview_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.ndarray | None:
@@ -313,14 +331,18 @@ class StateLift:
             self._pick = _picker(self._select, self.p)
 
     def quotient(self, total: Sequence[float], mass: float) -> list[float] | tuple[float, ...]:
-        """Return :meth:`values` of ``r = total / mass`` (each entry divided): ``L r`` (n,) as Python floats.
+        """Return :meth:`values` of ``r = total / mass`` (each entry divided): ``L r`` (n,) as Python floats."""
+        return self.of_list([t / mass for t in total])
 
-        A selection takes the quotients it selects with one :func:`operator.itemgetter`, its zero rows reading
-        the 0.0 appended after them: one list built where :meth:`values` builds two.
+    def of_list(self, r: list[float]) -> list[float] | tuple[float, ...]:
+        """Return :meth:`values` of ``r`` (p floats), a list of the caller's own: ``L r`` (n,) as Python floats.
+
+        A selection takes the entries it selects with one :func:`operator.itemgetter`, its zero rows reading
+        the 0.0 appended to ``r`` (which is why the list must be the caller's): one list built where
+        :meth:`values` builds two.
         """
-        r = [t / mass for t in total]
         pick = self._pick
-        if pick is None or len(total) != self.p:
+        if pick is None or len(r) != self.p:
             return self.values(r)
         r.append(0.0)
         return pick(r)
