@@ -398,10 +398,7 @@ def decide_in_range(messages: Sequence[StateMessage]) -> None:
     messages : sequence of StateMessage
         The messages (the loop passes the broadcasts of one step, before they are published).
     """
-    plan, out = _RAW_PLAN.__get__, _RAW_OUTPUT_PLAN.__get__
-    # messages without predictions (most) are told apart here; the others by _own_prediction_arrays
-    batch = [m for m in messages if m._in_range is None
-             and ((plan(m) is None and out(m) is None) or _own_prediction_arrays(m))]  # fmt: skip
+    batch = [m for m in messages if m._in_range is None and _own_prediction_arrays(m)]
     if not batch:
         return
     total = 0.0

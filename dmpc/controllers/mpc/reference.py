@@ -193,20 +193,14 @@ def constant_sums(ctrl: Controller, agent: AgentData, inbox: Inbox,
     """Return the numerator (p floats) and the mass of :func:`constant_reference`'s quotient, or ``None``.
 
     ``None`` where :func:`constant_reference` leaves the case to the general path; ``divided=True`` gives the
-    quotients in place of the numerator (:func:`_weighted_sums`).  The leader heard (:func:`_heard_leader`),
-    its preview (:func:`_previews`) and the own output (:func:`_own_output`) are decided here as those do, in
-    line: this is every agent's reference at every step.
+    quotients in place of the numerator (:func:`_weighted_sums`).
     """
     if agent.exchange != "state" or agent.offsets is not None:
         return None
-    pinning = agent.pinning
-    leader = inbox.leader
-    if leader is None or not pinning > 0.0:
-        leader = None
-    elif leader.output_plan_length == ctrl.Hp:
+    leader = _heard_leader(inbox, agent.pinning)
+    if leader is not None and _previews(leader, ctrl.Hp):
         return None  # a reference per prediction step
-    own = getattr(agent, "y", None) if getattr(agent, "controller", None) is ctrl else None
-    return _weighted_sums(ctrl.output(agent.x) if own is None else own, inbox, leader, pinning, divided)
+    return _weighted_sums(_own_output(ctrl, agent), inbox, leader, agent.pinning, divided)
 
 
 def preview_reference(ctrl: Controller, agent: AgentData, inbox: Inbox) -> np.ndarray | None:
